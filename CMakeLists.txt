@@ -1,0 +1,64 @@
+cmake_minimum_required(VERSION 3.20)
+project(darkhole VERSION 0.1.0 LANGUAGES CXX
+        DESCRIPTION "Header-only C++20 toolkit for coronagraph dark-hole wavefront control (pair-wise probing + EFC)")
+
+set(DARKHOLE_TOP_LEVEL OFF)
+if(CMAKE_SOURCE_DIR STREQUAL PROJECT_SOURCE_DIR)
+  set(DARKHOLE_TOP_LEVEL ON)
+endif()
+
+option(DARKHOLE_BUILD_TESTS "Build the darkhole tests" ${DARKHOLE_TOP_LEVEL})
+option(DARKHOLE_BUILD_EXAMPLES "Build the darkhole examples" ${DARKHOLE_TOP_LEVEL})
+option(DARKHOLE_BUILD_BENCHMARKS "Build the darkhole benchmarks" ${DARKHOLE_TOP_LEVEL})
+option(DARKHOLE_WITH_IO "Provide darkhole::io (FITS through cfitsio, PNG through libpng)" ON)
+
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+
+add_library(darkhole INTERFACE)
+add_library(darkhole::darkhole ALIAS darkhole)
+target_compile_features(darkhole INTERFACE cxx_std_20)
+target_include_directories(darkhole INTERFACE
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(darkhole INTERFACE Eigen3::Eigen)
+
+set(darkhole_targets darkhole)
+if(DARKHOLE_WITH_IO)
+  find_package(PNG REQUIRED)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(CFITSIO REQUIRED IMPORTED_TARGET GLOBAL cfitsio)
+  add_library(darkhole_io INTERFACE)
+  add_library(darkhole::io ALIAS darkhole_io)
+  set_target_properties(darkhole_io PROPERTIES EXPORT_NAME io)
+  target_link_libraries(darkhole_io INTERFACE darkhole PNG::PNG PkgConfig::CFITSIO)
+  list(APPEND darkhole_targets darkhole_io)
+endif()
+
+install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(TARGETS ${darkhole_targets} EXPORT darkholeTargets)
+set(DARKHOLE_CMAKE_DIR ${CMAKE_INSTALL_DATADIR}/cmake/darkhole)
+install(EXPORT darkholeTargets NAMESPACE darkhole:: DESTINATION ${DARKHOLE_CMAKE_DIR})
+configure_package_config_file(cmake/darkholeConfig.cmake.in ${PROJECT_BINARY_DIR}/darkholeConfig.cmake
+  INSTALL_DESTINATION ${DARKHOLE_CMAKE_DIR})
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/darkholeConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
+install(FILES ${PROJECT_BINARY_DIR}/darkholeConfig.cmake ${PROJECT_BINARY_DIR}/darkholeConfigVersion.cmake
+  DESTINATION ${DARKHOLE_CMAKE_DIR})
+
+if(DARKHOLE_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+if(DARKHOLE_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(DARKHOLE_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(DARKHOLE_BUILD_BENCHMARKS)
+  add_subdirectory(benchmarks)
+endif()

@@ -1,0 +1,145 @@
+#pragma once
+// Sampling grids of the pupil plane (units of the pupil diameter D) and the focal plane (units of λ/D).
+
+#include <cmath>
+
+#include "darkhole/core/types.hpp"
+
+namespace darkhole {
+
+/// One sampled axis: sample i sits at (i − (size−1)/2)·step + offset, so an even axis has its origin between
+/// its two central samples.
+struct Axis {
+    Eigen::Index size = 0;
+    double step = 1.0;
+    double offset = 0.0;
+
+    /// Coordinate of sample `i`.
+    [[nodiscard]] double coordinate(Eigen::Index i) const {
+        return (static_cast<double>(i) - 0.5 * static_cast<double>(size - 1)) * step + offset;
+    }
+    /// All coordinates, in sample order.
+    [[nodiscard]] Eigen::ArrayXd coordinates() const {
+        Eigen::ArrayXd c(size);
+        for (Eigen::Index i = 0; i < size; ++i) c(i) = coordinate(i);
+        return c;
+    }
+};
+
+/// Pupil-plane grid: `pixels_across` samples across the pupil diameter, in a square array of `size` pixels
+/// (size ≥ pixels_across leaves a margin). Coordinates are in units of the diameter D.
+class PupilGrid {
+public:
+    PupilGrid(int pixels_across, double diameter_m, int size = 0)
+        : pixels_across_(pixels_across), size_(size == 0 ? pixels_across : size), diameter_m_(diameter_m) {
+        detail::require(pixels_across >= 2, "PupilGrid pixels_across", "at least 2", pixels_across);
+        detail::require(size == 0 || size >= pixels_across, "PupilGrid size",
+                        "0 (same as pixels_across) or at least pixels_across", size);
+        detail::require(std::isfinite(diameter_m) && diameter_m > 0, "PupilGrid diameter_m",
+                        "a positive finite diameter in metres", diameter_m);
+    }
+
+    [[nodiscard]] int pixels_across() const { return pixels_across_; }
+    [[nodiscard]] int size() const { return size_; }
+    [[nodiscard]] double diameter_m() const { return diameter_m_; }
+    /// Pixel pitch in units of D.
+    [[nodiscard]] double pixel_size() const { return 1.0 / pixels_across_; }
+    /// The x (column) axis in units of D; the y (row) axis is the same.
+    [[nodiscard]] Axis axis() const { return {size_, pixel_size(), 0.0}; }
+
+    /// Map of the x coordinate of every pixel (units of D).
+    [[nodiscard]] Image x() const { return axis().coordinates().transpose().replicate(size_, 1); }
+    /// Map of the y coordinate of every pixel (units of D).
+    [[nodiscard]] Image y() const { return axis().coordinates().replicate(1, size_); }
+
+    friend bool operator==(const PupilGrid&, const PupilGrid&) = default;
+
+private:
+    int pixels_across_;
+    int size_;
+    double diameter_m_;
+};
+
+/// Focal-plane grid in units of λ/D: `rows` × `cols` pixels at `pixels_per_lambda_d`, its centre at
+/// (`center_x`, `center_y`) λ/D from the optical axis.
+class FocalGrid {
+public:
+    FocalGrid(double pixels_per_lambda_d, int rows, int cols, double center_x = 0.0, double center_y = 0.0)
+        : pixels_per_lambda_d_(pixels_per_lambda_d), rows_(rows), cols_(cols), center_x_(center_x),
+          center_y_(center_y) {
+        detail::require(std::isfinite(pixels_per_lambda_d) && pixels_per_lambda_d > 0,
+                        "FocalGrid pixels_per_lambda_d", "a positive finite sampling", pixels_per_lambda_d);
+        detail::require(rows >= 1 && cols >= 1, "FocalGrid rows/cols", "at least one pixel each", rows, "x",
+                        cols);
+        detail::require(std::isfinite(center_x) && std::isfinite(center_y), "FocalGrid center",
+                        "finite coordinates in λ/D");
+    }
+    /// A square grid of `size` pixels centred on the optical axis.
+    FocalGrid(double pixels_per_lambda_d, int size) : FocalGrid(pixels_per_lambda_d, size, size) {}
+
+    /// The smallest even square grid, centred on the axis, that spans `extent_lambda_d` (full width).
+    static FocalGrid covering(double pixels_per_lambda_d, double extent_lambda_d) {
+        detail::require(std::isfinite(extent_lambda_d) && extent_lambda_d > 0, "FocalGrid extent_lambda_d",
+                        "a positive finite extent", extent_lambda_d);
+        detail::require(std::isfinite(pixels_per_lambda_d) && pixels_per_lambda_d > 0,
+                        "FocalGrid pixels_per_lambda_d", "a positive finite sampling", pixels_per_lambda_d);
+        int n = static_cast<int>(std::ceil(extent_lambda_d * pixels_per_lambda_d - 1e-9));
+        n += n % 2;
+        return FocalGrid(pixels_per_lambda_d, n);
+    }
+
+    [[nodiscard]] double pixels_per_lambda_d() const { return pixels_per_lambda_d_; }
+    [[nodiscard]] int rows() const { return rows_; }
+    [[nodiscard]] int cols() const { return cols_; }
+    [[nodiscard]] double pixel_size() const { return 1.0 / pixels_per_lambda_d_; }
+    [[nodiscard]] double center_x() const { return center_x_; }
+    [[nodiscard]] double center_y() const { return center_y_; }
+    [[nodiscard]] Axis x_axis() const { return {cols_, pixel_size(), center_x_}; }
+    [[nodiscard]] Axis y_axis() const { return {rows_, pixel_size(), center_y_}; }
+
+    /// Map of the x coordinate of every pixel (λ/D).
+    [[nodiscard]] Image x() const { return x_axis().coordinates().transpose().replicate(rows_, 1); }
+    /// Map of the y coordinate of every pixel (λ/D).
+    [[nodiscard]] Image y() const { return y_axis().coordinates().replicate(1, cols_); }
+    /// Map of the separation from the optical axis of every pixel (λ/D).
+    [[nodiscard]] Image radius() const { return (x().square() + y().square()).sqrt(); }
+
+    friend bool operator==(const FocalGrid&, const FocalGrid&) = default;
+
+private:
+    double pixels_per_lambda_d_;
+    int rows_;
+    int cols_;
+    double center_x_;
+    double center_y_;
+};
+
+/// Converts angles between λ/D and milliarcseconds for one wavelength and pupil diameter.
+class AngularScale {
+public:
+    AngularScale(double wavelength_m, double diameter_m) : wavelength_m_(wavelength_m), diameter_m_(diameter_m) {
+        detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "AngularScale wavelength_m",
+                        "a positive wavelength in metres", wavelength_m);
+        detail::require(std::isfinite(diameter_m) && diameter_m > 0, "AngularScale diameter_m",
+                        "a positive diameter in metres", diameter_m);
+    }
+    static constexpr double mas_per_radian = 180.0 / pi * 3600.0 * 1000.0;
+
+    [[nodiscard]] double mas_per_lambda_d() const { return wavelength_m_ / diameter_m_ * mas_per_radian; }
+    [[nodiscard]] double to_mas(double lambda_d) const { return lambda_d * mas_per_lambda_d(); }
+    [[nodiscard]] double to_lambda_d(double mas) const { return mas / mas_per_lambda_d(); }
+    /// Detector sampling in pixels per λ/D for a pixel scale in mas per pixel.
+    [[nodiscard]] double pixels_per_lambda_d(double mas_per_pixel) const {
+        detail::require(std::isfinite(mas_per_pixel) && mas_per_pixel > 0, "AngularScale mas_per_pixel",
+                        "a positive pixel scale", mas_per_pixel);
+        return mas_per_lambda_d() / mas_per_pixel;
+    }
+    [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
+    [[nodiscard]] double diameter_m() const { return diameter_m_; }
+
+private:
+    double wavelength_m_;
+    double diameter_m_;
+};
+
+}  // namespace darkhole

@@ -1,0 +1,3 @@
+#pragma once
+// Room `dm`: deformable mirrors.
+#include "darkhole/dm/deformable_mirror.hpp"

@@ -1,0 +1,29 @@
+#pragma once
+// The concept every coronagraph propagator policy satisfies.
+
+#include <concepts>
+
+#include "darkhole/core/grid.hpp"
+
+namespace darkhole {
+
+/// A coronagraph propagator: a linear map from an entrance-pupil field to a detector field.
+///
+/// Valid expressions, for `const C c` and an entrance field `e` on `c.pupil_grid()`:
+/// - `c.pupil_grid()`, `c.focal_grid()`: the entrance sampling and the detector sampling;
+/// - `c.lyot_plane_field(e)`: the field arriving on the Lyot stop (before it);
+/// - `c.detector_field(e)`: the coronagraphic field on the detector, in the MFT's energy-conserving units;
+/// - `c.off_axis_field(e)`: the same optics without the focal-plane mask (for the normalisation);
+/// - `c.lyot_stop()`: the Lyot-stop transmission.
+/// Semantics: every map is linear in `e`; `detector_field` = MFT[lyot_plane_field(e) · lyot_stop].
+template <class C>
+concept Coronagraph = requires(const C& c, const Field& e) {
+    { c.pupil_grid() } -> std::convertible_to<PupilGrid>;
+    { c.focal_grid() } -> std::convertible_to<FocalGrid>;
+    { c.lyot_plane_field(e) } -> std::convertible_to<Field>;
+    { c.detector_field(e) } -> std::convertible_to<Field>;
+    { c.off_axis_field(e) } -> std::convertible_to<Field>;
+    { c.lyot_stop() } -> std::convertible_to<const Image&>;
+};
+
+}  // namespace darkhole

@@ -1,0 +1,124 @@
+#pragma once
+// Coronagraph propagator policies: none (the PSF), perfect (reference), and Lyot (Babinet form; with an
+// apodizer in the entrance amplitude it is the APLC).
+
+#include "darkhole/core/mft.hpp"
+#include "darkhole/masks/fpm.hpp"
+#include "darkhole/masks/shapes.hpp"
+#include "darkhole/optics/concepts.hpp"
+
+namespace darkhole {
+
+namespace detail {
+
+/// What every policy shares: the Lyot stop and the transform from the Lyot plane to the detector.
+class LyotPlaneImaging {
+public:
+    LyotPlaneImaging(const PupilGrid& pupil, const FocalGrid& detector, Image lyot_stop)
+        : pupil_(pupil), detector_(detector), lyot_stop_(transmission_map(lyot_stop, pupil, "lyot_stop")),
+          to_detector_(pupil, detector) {}
+
+    [[nodiscard]] const PupilGrid& pupil_grid() const { return pupil_; }
+    [[nodiscard]] const FocalGrid& focal_grid() const { return detector_; }
+    [[nodiscard]] const Image& lyot_stop() const { return lyot_stop_; }
+    /// The transform from the Lyot plane to the detector.
+    [[nodiscard]] const Mft& detector_mft() const { return to_detector_; }
+    [[nodiscard]] Field off_axis_field(const Field& entrance) const {
+        return to_detector_.forward(entrance * lyot_stop_);
+    }
+
+protected:
+    void require_entrance(const Field& entrance) const {
+        require_shape(entrance, pupil_.size(), pupil_.size(), "coronagraph entrance field");
+    }
+    [[nodiscard]] Field image_lyot_plane(const Field& lyot_plane) const {
+        return to_detector_.forward(lyot_plane * lyot_stop_);
+    }
+
+private:
+    PupilGrid pupil_;
+    FocalGrid detector_;
+    Image lyot_stop_;
+    Mft to_detector_;
+};
+
+}  // namespace detail
+
+/// No coronagraph: the detector sees the (Lyot-stopped) pupil's PSF.
+class NoCoronagraph : public detail::LyotPlaneImaging {
+public:
+    /// Imaging through `lyot_stop` (a clear stop by default).
+    NoCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& lyot_stop)
+        : LyotPlaneImaging(pupil, detector, lyot_stop) {}
+    NoCoronagraph(const PupilGrid& pupil, const FocalGrid& detector)
+        : NoCoronagraph(pupil, detector, Image::Ones(pupil.size(), pupil.size())) {}
+
+    [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
+        require_entrance(entrance);
+        return entrance;
+    }
+    [[nodiscard]] Field detector_field(const Field& entrance) const {
+        return image_lyot_plane(lyot_plane_field(entrance));
+    }
+};
+
+/// Perfect coronagraph: removes exactly the projection of the field on the unaberrated entrance amplitude
+/// (the coherent on-axis mode), so an unaberrated star leaves nothing. A reference for the other policies.
+class PerfectCoronagraph : public detail::LyotPlaneImaging {
+public:
+    PerfectCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& reference_amplitude,
+                       const Image& lyot_stop)
+        : LyotPlaneImaging(pupil, detector, lyot_stop),
+          reference_(transmission_map(reference_amplitude, pupil, "PerfectCoronagraph reference_amplitude")),
+          reference_norm2_(reference_.square().sum()) {
+        detail::require(reference_norm2_ > 0, "PerfectCoronagraph reference_amplitude", "a non-zero amplitude");
+    }
+    PerfectCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& reference_amplitude)
+        : PerfectCoronagraph(pupil, detector, reference_amplitude, Image::Ones(pupil.size(), pupil.size())) {}
+
+    [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
+        require_entrance(entrance);
+        const Complex projection = (entrance * reference_).sum() / reference_norm2_;
+        return entrance - projection * reference_.cast<Complex>();
+    }
+    [[nodiscard]] Field detector_field(const Field& entrance) const {
+        return image_lyot_plane(lyot_plane_field(entrance));
+    }
+
+private:
+    Image reference_;
+    double reference_norm2_;
+};
+
+/// Lyot coronagraph with an opaque focal-plane disk in the Babinet form (Soummer et al. 2007): the Lyot-plane
+/// field is E − F⁻¹[M·F[E]] with M the disk's area, so both transforms are small MFTs over the disk only.
+class LyotCoronagraph : public detail::LyotPlaneImaging {
+public:
+    LyotCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const OpaqueDisk& fpm, const Image& lyot_stop)
+        : LyotPlaneImaging(pupil, detector, lyot_stop), fpm_(fpm), to_fpm_(pupil, fpm.area_grid()),
+          fpm_area_(fpm.area()) {}
+
+    [[nodiscard]] const OpaqueDisk& fpm() const { return fpm_; }
+    /// The transform from the entrance pupil to the mask's area grid.
+    [[nodiscard]] const Mft& fpm_mft() const { return to_fpm_; }
+    [[nodiscard]] const Image& fpm_area() const { return fpm_area_; }
+
+    [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
+        require_entrance(entrance);
+        return entrance - to_fpm_.inverse(to_fpm_.forward(entrance) * fpm_area_);
+    }
+    [[nodiscard]] Field detector_field(const Field& entrance) const {
+        return image_lyot_plane(lyot_plane_field(entrance));
+    }
+
+private:
+    OpaqueDisk fpm_;
+    Mft to_fpm_;
+    Image fpm_area_;
+};
+
+static_assert(Coronagraph<NoCoronagraph>);
+static_assert(Coronagraph<PerfectCoronagraph>);
+static_assert(Coronagraph<LyotCoronagraph>);
+
+}  // namespace darkhole

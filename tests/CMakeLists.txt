@@ -1,0 +1,25 @@
+find_package(doctest REQUIRED)
+include(doctest)
+
+add_executable(darkhole_tests
+  main.cpp
+  core/test_grid.cpp
+  core/test_mft.cpp
+  masks/test_masks.cpp
+  dm/test_deformable_mirror.cpp
+  optics/test_psf.cpp
+  optics/test_coronagraph.cpp
+  optics/test_aberrations.cpp
+  io/test_files.cpp)
+target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
+target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic)
+doctest_discover_tests(darkhole_tests)
+
+# The library embeds in another project: once installed (find_package), once as a subdirectory.
+add_test(NAME consumer_find_package
+  COMMAND ${CMAKE_COMMAND} -DMODE=find_package -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_find_package -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+add_test(NAME consumer_add_subdirectory
+  COMMAND ${CMAKE_COMMAND} -DMODE=add_subdirectory -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
+          -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_add_subdirectory -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)

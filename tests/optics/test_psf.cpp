@@ -1,0 +1,77 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "darkhole/darkhole.hpp"
+
+using namespace darkhole;
+
+namespace {
+// Airy pattern [2 J1(πr) / (πr)]², r in λ/D, from the standard library's Bessel function.
+double airy(double r) {
+    const double v = pi * r;
+    return v == 0 ? 1.0 : std::pow(2 * std::cyl_bessel_j(1.0, v) / v, 2);
+}
+// Golden-section search for the extremum of f on [a, b].
+template <class F>
+double extremum(F f, double a, double b, bool maximum) {
+    const double g = 0.5 * (std::sqrt(5.0) - 1);
+    for (int i = 0; i < 100; ++i) {
+        const double c = b - g * (b - a), d = a + g * (b - a);
+        const bool left = maximum ? f(c) > f(d) : f(c) < f(d);
+        (left ? b : a) = left ? d : c;
+    }
+    return 0.5 * (a + b);
+}
+}  // namespace
+
+TEST_CASE("circular-pupil PSF: Airy dark ring, bright ring and encircled energy") {
+    const PupilGrid grid(512, 8.0);
+    const Image pupil = circular_aperture(grid);
+    const DeformableMirror dm(grid, {.actuators_across = 3, .pitch = 0.5});
+    // A radial cut at 400 samples per λ/D along +x, evaluated by the model itself.
+    const FocalGrid cut(400.0, 1, 400, 1.5, 0.0);
+    const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, cut), pupil, dm, 1.6e-6);
+    const Image profile = model.normalized_intensity(model.flat_command());
+    const Eigen::ArrayXd r = cut.x_axis().coordinates();
+    const auto sample = [&](double at) {  // linear interpolation of the cut
+        const double s = (at - r(0)) / cut.pixel_size();
+        const auto i = std::clamp<Eigen::Index>(static_cast<Eigen::Index>(s), 0, r.size() - 2);
+        const double t = s - i;
+        return (1 - t) * profile(0, i) + t * profile(0, i + 1);
+    };
+    const double dark = extremum(sample, 1.1, 1.35, false);
+    const double bright = extremum(sample, 1.45, 1.85, true);
+    const double dark_expected = extremum(airy, 1.1, 1.35, false);
+    const double bright_expected = extremum(airy, 1.45, 1.85, true);
+    MESSAGE("dark ring at ", dark, " λ/D, bright ring ", sample(bright), " at ", bright, " λ/D");
+    CHECK(dark_expected == doctest::Approx(1.2197).epsilon(1e-4));
+    CHECK(std::abs(dark / dark_expected - 1) < 1e-3);
+    CHECK(std::abs(bright / bright_expected - 1) < 1e-3);
+    CHECK(std::abs(sample(bright) / airy(bright_expected) - 1) < 1e-3);
+    CHECK(airy(bright_expected) == doctest::Approx(0.0175).epsilon(2e-3));
+
+    // Encircled energy inside the first dark ring: 1 − J0²(x) − J1²(x) at x = π·1.2197 ≈ 0.838.
+    const double x0 = pi * dark_expected;
+    const double ee_expected = 1 - std::pow(std::cyl_bessel_j(0.0, x0), 2) - std::pow(std::cyl_bessel_j(1.0, x0), 2);
+    const FocalGrid core(8.0, 32);
+    const Field focal = Mft(grid, core).forward(pupil.cast<Complex>());
+    const double inside = (core.radius() <= dark_expected).select(focal.abs2(), 0.0).sum();
+    // The aperture's energy is its area (Σ A, not Σ A²): a grey edge pixel stands for a partly covered pixel,
+    // whose light beyond the sampled band the discrete field cannot hold.
+    const double ee = inside / pupil.sum();
+    MESSAGE("encircled energy ", ee, " (expected ", ee_expected, ")");
+    CHECK(ee_expected == doctest::Approx(0.838).epsilon(1e-3));
+    CHECK(std::abs(ee / ee_expected - 1) < 1e-3);
+}
+
+TEST_CASE("off-axis PSF is normalised to 1 on the optical axis") {
+    const PupilGrid grid(64, 8.0);
+    const Image pupil = circular_aperture(grid);
+    const DeformableMirror dm(grid, {.actuators_across = 9, .pitch = 1.0 / 8});
+    const FocalGrid odd(4.0, 33);  // a pixel on the axis
+    const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, odd), pupil, dm, 1.6e-6);
+    const Image psf = model.off_axis_psf();
+    CHECK(psf(16, 16) == doctest::Approx(1.0).epsilon(1e-12));
+    CHECK(psf.maxCoeff() == doctest::Approx(1.0).epsilon(1e-12));
+}

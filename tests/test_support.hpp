@@ -1,0 +1,47 @@
+#pragma once
+// Helpers shared by the tests: an independent FFT-based Fourier transform and random fields.
+
+#include <doctest/doctest.h>
+#include <unsupported/Eigen/FFT>
+
+#include <random>
+
+#include "darkhole/core/types.hpp"
+
+namespace darkhole::test {
+
+/// Random complex field with independent N(0, 1) real and imaginary parts.
+inline Field random_field(Eigen::Index rows, Eigen::Index cols, unsigned seed) {
+    std::mt19937 engine(seed);
+    std::normal_distribution<double> normal;
+    Field f(rows, cols);
+    for (Eigen::Index i = 0; i < f.size(); ++i) f.data()[i] = Complex(normal(engine), normal(engine));
+    return f;
+}
+
+/// Unnormalised 2-D DFT Σ f[r, c]·exp(∓2πi(r·k/K + c·l/K)) of `f` zero-padded to K×K, through Eigen's FFT.
+inline Field fft2(const Field& f, int size, bool inverse = false) {
+    Eigen::FFT<double> fft;
+    Field padded = Field::Zero(size, size);
+    padded.topLeftCorner(f.rows(), f.cols()) = f;
+    Field out(size, size);
+    for (int c = 0; c < size; ++c) {
+        Eigen::VectorXcd in = padded.col(c).matrix(), res;
+        inverse ? fft.inv(res, in) : fft.fwd(res, in);
+        out.col(c) = res.array();
+    }
+    for (int r = 0; r < size; ++r) {
+        Eigen::VectorXcd in = out.row(r).transpose().matrix(), res;
+        inverse ? fft.inv(res, in) : fft.fwd(res, in);
+        out.row(r) = res.transpose().array();
+    }
+    return out;  // Eigen's inverse includes 1/size per axis
+}
+
+/// Largest |a − b| relative to the largest |b|.
+template <class A, class B>
+double relative_max_difference(const A& a, const B& b) {
+    return (a - b).abs().maxCoeff() / b.abs().maxCoeff();
+}
+
+}  // namespace darkhole::test
