@@ -4,3 +4,4 @@
 #include "darkhole/optics/concepts.hpp"
 #include "darkhole/optics/coronagraph.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/sphere.hpp"

@@ -1,0 +1,42 @@
+// Propagation through the SPHERE APLC model, next to Eigen's complex matrix-product rate in the same binary.
+
+#include <benchmark/benchmark.h>
+
+#include "darkhole/darkhole.hpp"
+
+using namespace darkhole;
+
+namespace {
+
+// Complex multiply-adds of one APLC propagation: Babinet MFT there and back, then the detector MFT.
+double propagation_flops(int n, int m, int k) {
+    const double cmac = 2.0 * m * n * n + 2.0 * m * m * n + k * n * n + k * k * n;
+    return 8.0 * cmac;  // a complex multiply-add is 8 real flops
+}
+
+void aplc_propagation(benchmark::State& state) {
+    const int n = static_cast<int>(state.range(0));
+    const auto bench = sphere::bench({.pupil_pixels = n});
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench));
+    const Vector flat = model.flat_command();
+    for (auto _ : state) benchmark::DoNotOptimize(model.detector_field(flat));
+    const int m = bench.fpm.area_grid().rows(), k = bench.detector.rows();
+    state.counters["flop/s"] = benchmark::Counter(propagation_flops(n, m, k), benchmark::Counter::kIsIterationInvariantRate);
+}
+
+// The machine's own limit for this kind of work: a square complex matrix product through Eigen.
+void complex_gemm(benchmark::State& state) {
+    const auto n = state.range(0);
+    const Eigen::MatrixXcd a = Eigen::MatrixXcd::Random(n, n), b = Eigen::MatrixXcd::Random(n, n);
+    Eigen::MatrixXcd c(n, n);
+    for (auto _ : state) {
+        c.noalias() = a * b;
+        benchmark::DoNotOptimize(c.data());
+    }
+    state.counters["flop/s"] = benchmark::Counter(8.0 * n * n * n, benchmark::Counter::kIsIterationInvariantRate);
+}
+
+}  // namespace
+
+BENCHMARK(aplc_propagation)->Arg(256)->Arg(512)->Unit(benchmark::kMillisecond);
+BENCHMARK(complex_gemm)->Arg(256)->Arg(512)->Unit(benchmark::kMillisecond);

@@ -1,0 +1,250 @@
+#pragma once
+// Annotated figures drawn by gnuplot (Debian package gnuplot-nox): images with axes, a labelled colour bar and
+// a dashed dark-hole outline, and curve plots. The data go to a temporary folder, gnuplot renders with its
+// pngcairo terminal, and the PNG is renamed onto its target only when complete.
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "darkhole/core/grid.hpp"
+#include "darkhole/io/atomic_file.hpp"
+#include "darkhole/masks/dark_hole.hpp"
+
+namespace darkhole {
+
+/// Axes of an image plot: the sample spacing and the coordinate of the array's centre, in `unit`.
+struct PlotAxes {
+    double step = 1.0;
+    double center_x = 0.0;
+    double center_y = 0.0;
+    std::string unit = "λ/D";
+
+    /// Axes of a focal grid, in λ/D.
+    static PlotAxes of(const FocalGrid& g) { return {g.pixel_size(), g.center_x(), g.center_y(), "λ/D"}; }
+    /// Axes of a pupil grid, in units of D.
+    static PlotAxes of(const PupilGrid& g) { return {g.pixel_size(), 0.0, 0.0, "D"}; }
+};
+
+/// How `plot_image` draws an array.
+struct ImagePlot {
+    std::string title;
+    std::string colorbar_label;
+    bool log_scale = true;
+    /// Colour range; NaN takes it from the data (log: max and max / 1e8).
+    double min = std::numeric_limits<double>::quiet_NaN();
+    double max = std::numeric_limits<double>::quiet_NaN();
+    PlotAxes axes = {};
+    /// A region whose outline is drawn dashed (must share the image's shape).
+    std::optional<Region> outline = std::nullopt;
+    int width_px = 720;
+    int height_px = 600;
+};
+
+/// One curve of a `CurvePlot`.
+struct Curve {
+    std::string label;
+    std::vector<double> x;
+    std::vector<double> y;
+    bool dashed = false;
+};
+
+/// How `plot_curves` draws curves.
+struct CurvePlot {
+    std::string title;
+    std::string x_label;
+    std::string y_label;
+    bool log_y = true;
+    std::vector<Curve> curves;
+    int width_px = 800;
+    int height_px = 560;
+};
+
+namespace detail {
+
+/// A gnuplot single-quoted string.
+inline std::string gnuplot_quote(const std::string& s) {
+    std::string out = "'";
+    for (char c : s) out += c == '\'' ? std::string("''") : std::string(1, c);
+    return out + "'";
+}
+/// A gnuplot double-quoted string (enhanced-text labels).
+inline std::string gnuplot_text(const std::string& s) {
+    std::string out = "\"";
+    for (char c : s) {
+        if (c == '"' || c == '\\') out += '\\';
+        out += c;
+    }
+    return out + "\"";
+}
+
+/// A temporary folder, removed with everything in it when this goes out of scope.
+class ScratchFolder {
+public:
+    ScratchFolder() {
+        std::string pattern = (std::filesystem::temp_directory_path() / "darkhole-plot-XXXXXX").string();
+        if (!::mkdtemp(pattern.data())) fail<FileError>("plot scratch folder", "a writable temporary directory");
+        path_ = pattern;
+    }
+    ScratchFolder(const ScratchFolder&) = delete;
+    ScratchFolder& operator=(const ScratchFolder&) = delete;
+    ~ScratchFolder() {
+        std::error_code ec;
+        std::filesystem::remove_all(path_, ec);
+    }
+    [[nodiscard]] const std::filesystem::path& path() const { return path_; }
+
+private:
+    std::filesystem::path path_;
+};
+
+inline const char* gnuplot_palette() {
+    // matplotlib's "inferno" anchors, as in write_png
+    return "set palette defined (0 '#000004', 1 '#1f0c48', 2 '#550f6d', 3 '#88226a', 4 '#ba3655', "
+           "5 '#e35933', 6 '#f98c0a', 7 '#f9c932', 8 '#fcffa4')\n";
+}
+
+/// Runs gnuplot on `script` (which writes `file.temporary()`), then commits the file.
+inline void run_gnuplot(const std::filesystem::path& script, AtomicFile& file, const ScratchFolder& scratch) {
+    const std::string log = (scratch.path() / "gnuplot.log").string();
+    const std::string command = "gnuplot " + gnuplot_quote(script.string()) + " > " + gnuplot_quote(log) + " 2>&1";
+    const int rc = std::system(command.c_str());
+    std::error_code ec;
+    if (rc != 0 || !std::filesystem::exists(file.temporary(), ec) || std::filesystem::file_size(file.temporary(), ec) == 0) {
+        std::ifstream in(log);
+        std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+        if (text.size() > 400) text = text.substr(text.size() - 400);
+        fail<FileError>(file.target().string(),
+                        "a figure drawn by gnuplot (is the Debian package gnuplot-nox installed?); gnuplot said: ",
+                        text.empty() ? std::string("nothing") : text);
+    }
+    file.commit();
+}
+
+/// Segments along the pixel edges where membership of `region` changes, as gnuplot line data; collinear
+/// edges are merged so a dashed line stays dashed.
+inline std::string outline_segments(const Region& region, const PlotAxes& axes) {
+    const BoolMap& m = region.map();
+    const Eigen::Index rows = m.rows(), cols = m.cols();
+    const double x0 = axes.center_x - 0.5 * cols * axes.step, y0 = axes.center_y - 0.5 * rows * axes.step;
+    const auto at = [&](Eigen::Index r, Eigen::Index c) { return r >= 0 && r < rows && c >= 0 && c < cols && m(r, c); };
+    std::ostringstream out;
+    const auto segment = [&](double xa, double ya, double xb, double yb) {
+        out << xa << ' ' << ya << '\n' << xb << ' ' << yb << "\n\n";
+    };
+    for (Eigen::Index r = 0; r <= rows; ++r)  // horizontal edges, below row r
+        for (Eigen::Index c = 0; c < cols;) {
+            if (at(r, c) == at(r - 1, c)) { ++c; continue; }
+            const Eigen::Index start = c;
+            while (c < cols && at(r, c) != at(r - 1, c)) ++c;
+            segment(x0 + start * axes.step, y0 + r * axes.step, x0 + c * axes.step, y0 + r * axes.step);
+        }
+    for (Eigen::Index c = 0; c <= cols; ++c)  // vertical edges, left of column c
+        for (Eigen::Index r = 0; r < rows;) {
+            if (at(r, c) == at(r, c - 1)) { ++r; continue; }
+            const Eigen::Index start = r;
+            while (r < rows && at(r, c) != at(r, c - 1)) ++r;
+            segment(x0 + c * axes.step, y0 + start * axes.step, x0 + c * axes.step, y0 + r * axes.step);
+        }
+    return out.str();
+}
+
+}  // namespace detail
+
+/// Draws `image` (row 0 at the bottom) as a PNG figure at `path`.
+inline void plot_image(const std::filesystem::path& path, const Image& image, const ImagePlot& plot) {
+    detail::require(image.rows() > 0 && image.cols() > 0, "plot_image image", "a non-empty image");
+    detail::require(plot.axes.step > 0, "ImagePlot axes step", "a positive sample spacing");
+    detail::require(plot.width_px >= 100 && plot.height_px >= 100, "ImagePlot size", "at least 100x100 pixels");
+    if (plot.outline)
+        detail::require_shape(plot.outline->map(), image.rows(), image.cols(), "ImagePlot outline");
+    double lo = plot.min, hi = plot.max;
+    const Image finite = image.isFinite().select(image, std::numeric_limits<double>::quiet_NaN());
+    double data_max = -INFINITY, data_min = INFINITY;
+    for (Eigen::Index i = 0; i < image.size(); ++i)
+        if (std::isfinite(image(i))) data_max = std::max(data_max, image(i)), data_min = std::min(data_min, image(i));
+    detail::require(std::isfinite(data_max), "plot_image image", "some finite values");
+    if (std::isnan(hi)) hi = data_max;
+    if (std::isnan(lo)) lo = plot.log_scale ? hi * 1e-8 : data_min;
+    if (plot.log_scale) detail::require(hi > 0 && lo > 0, "plot_image image", "positive values for a log scale");
+    if (hi <= lo) hi = lo + (lo == 0 ? 1.0 : std::abs(lo) * 1e-6);
+
+    const detail::ScratchFolder scratch;
+    const auto data = scratch.path() / "image.bin";
+    {
+        std::ofstream out(data, std::ios::binary);
+        for (Eigen::Index r = 0; r < image.rows(); ++r)
+            for (Eigen::Index c = 0; c < image.cols(); ++c) {
+                double v = finite(r, c);
+                if (plot.log_scale && std::isfinite(v)) v = std::max(v, lo);
+                out.write(reinterpret_cast<const char*>(&v), sizeof v);
+            }
+    }
+    detail::AtomicFile file(path);
+    const auto& a = plot.axes;
+    const double x0 = a.center_x - 0.5 * (image.cols() - 1) * a.step, y0 = a.center_y - 0.5 * (image.rows() - 1) * a.step;
+    std::ostringstream s;
+    s.precision(10);
+    s << "set terminal pngcairo enhanced size " << plot.width_px << "," << plot.height_px << " font 'DejaVu Sans,11'\n"
+      << "set output " << detail::gnuplot_quote(file.temporary().string()) << "\n"
+      << "set title " << detail::gnuplot_text(plot.title) << "\n"
+      << "set xlabel " << detail::gnuplot_text("x [" + a.unit + "]") << "\n"
+      << "set ylabel " << detail::gnuplot_text("y [" + a.unit + "]") << "\n"
+      << "set cblabel " << detail::gnuplot_text(plot.colorbar_label) << "\n"
+      << "set size ratio -1\nset tics out\nunset key\n"
+      << "set xrange [" << x0 - 0.5 * a.step << ":" << x0 + (image.cols() - 0.5) * a.step << "]\n"
+      << "set yrange [" << y0 - 0.5 * a.step << ":" << y0 + (image.rows() - 0.5) * a.step << "]\n"
+      << "set cbrange [" << lo << ":" << hi << "]\n" << detail::gnuplot_palette();
+    if (plot.log_scale) s << "set logscale cb\nset format cb '10^{%L}'\n";
+    s << "plot " << detail::gnuplot_quote(data.string()) << " binary array=(" << image.cols() << "," << image.rows()
+      << ") format='%float64' dx=" << a.step << " dy=" << a.step << " origin=(" << x0 << "," << y0 << ") with image";
+    if (plot.outline) {
+        const auto outline = scratch.path() / "outline.dat";
+        std::ofstream(outline) << detail::outline_segments(*plot.outline, a);
+        s << ", " << detail::gnuplot_quote(outline.string()) << " with lines dt 2 lw 1.5 lc rgb '#40c0ff'";
+    }
+    s << "\n";
+    const auto script = scratch.path() / "plot.gp";
+    std::ofstream(script) << s.str();
+    detail::run_gnuplot(script, file, scratch);
+}
+
+/// Draws the curves of `plot` as a PNG figure at `path`.
+inline void plot_curves(const std::filesystem::path& path, const CurvePlot& plot) {
+    detail::require(!plot.curves.empty(), "CurvePlot curves", "at least one curve");
+    detail::require(plot.width_px >= 100 && plot.height_px >= 100, "CurvePlot size", "at least 100x100 pixels");
+    const detail::ScratchFolder scratch;
+    detail::AtomicFile file(path);
+    std::ostringstream s;
+    s << "set terminal pngcairo enhanced size " << plot.width_px << "," << plot.height_px << " font 'DejaVu Sans,11'\n"
+      << "set output " << detail::gnuplot_quote(file.temporary().string()) << "\n"
+      << "set title " << detail::gnuplot_text(plot.title) << "\n"
+      << "set xlabel " << detail::gnuplot_text(plot.x_label) << "\n"
+      << "set ylabel " << detail::gnuplot_text(plot.y_label) << "\n"
+      << "set grid\nset key outside right top\n";
+    if (plot.log_y) s << "set logscale y\nset format y '10^{%L}'\n";
+    s << "plot ";
+    for (std::size_t i = 0; i < plot.curves.size(); ++i) {
+        const Curve& c = plot.curves[i];
+        detail::require(c.x.size() == c.y.size() && !c.x.empty(), "Curve x/y", "equally long, non-empty samples");
+        const auto data = scratch.path() / ("curve" + std::to_string(i) + ".dat");
+        std::ofstream out(data);
+        out.precision(12);
+        for (std::size_t k = 0; k < c.x.size(); ++k)
+            if (std::isfinite(c.x[k]) && std::isfinite(c.y[k]) && (!plot.log_y || c.y[k] > 0)) out << c.x[k] << ' ' << c.y[k] << '\n';
+        s << (i ? ", " : "") << detail::gnuplot_quote(data.string()) << " with lines lw 2" << (c.dashed ? " dt 2" : "")
+          << " title " << detail::gnuplot_text(c.label);
+    }
+    s << "\n";
+    const auto script = scratch.path() / "plot.gp";
+    std::ofstream(script) << s.str();
+    detail::run_gnuplot(script, file, scratch);
+}
+
+}  // namespace darkhole
