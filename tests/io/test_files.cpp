@@ -39,8 +39,8 @@ TEST_CASE("FITS image and cube round trip with keywords") {
     CHECK(data.number("NAXIS1") == 5);  // x runs along the columns
     CHECK(data.text("NORM") == "off-axis PSF peak");
     CHECK(data.text("DEEP") == "T");
-    CHECK_THROWS_AS(data.number("NORM"), FileError);
-    CHECK_THROWS_AS(data.number("ABSENT"), FileError);
+    CHECK_THROWS_AS((void)data.number("NORM"), FileError);
+    CHECK_THROWS_AS((void)data.number("ABSENT"), FileError);
 
     const std::vector<Image> cube = {image, 2 * image, 3 * image};
     write_fits(dir / "cube.fits", cube);

@@ -21,8 +21,10 @@ public:
         std::error_code ec;
         if (!std::filesystem::is_directory(dir, ec))
             fail<FileError>(target_.string(), "an existing folder to write into");
-        temporary_ = dir / ("." + target_.filename().string() + ".tmp-" + std::to_string(::getpid()) + "-" +
-                            std::to_string(counter++));
+        std::string name(1, '.');
+        name.append(target_.filename().string()).append(".tmp-").append(std::to_string(::getpid()));
+        name.append(1, '-').append(std::to_string(counter++));
+        temporary_ = dir / name;
     }
     AtomicFile(const AtomicFile&) = delete;
     AtomicFile& operator=(const AtomicFile&) = delete;

@@ -70,7 +70,8 @@ inline void fits_write_planes(const std::filesystem::path& path, const std::vect
     AtomicFile file(path);
     fitsfile* f = nullptr;
     int status = 0;
-    const std::string name = "!" + file.temporary().string();
+    std::string name(1, '!');  // cfitsio: overwrite
+    name += file.temporary().string();
     fits_create_file(&f, name.c_str(), &status);
     if (status) fits_fail(path, status, "create");
     long naxes[3] = {static_cast<long>(cols), static_cast<long>(rows), static_cast<long>(planes.size())};

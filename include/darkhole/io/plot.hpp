@@ -70,18 +70,23 @@ namespace detail {
 
 /// A gnuplot single-quoted string.
 inline std::string gnuplot_quote(const std::string& s) {
-    std::string out = "'";
-    for (char c : s) out += c == '\'' ? std::string("''") : std::string(1, c);
-    return out + "'";
+    std::string out(1, '\'');
+    for (char c : s) {
+        out.push_back(c);
+        if (c == '\'') out.push_back('\'');
+    }
+    out.push_back('\'');
+    return out;
 }
 /// A gnuplot double-quoted string (enhanced-text labels).
 inline std::string gnuplot_text(const std::string& s) {
-    std::string out = "\"";
+    std::string out(1, '"');
     for (char c : s) {
-        if (c == '"' || c == '\\') out += '\\';
-        out += c;
+        if (c == '"' || c == '\\') out.push_back('\\');
+        out.push_back(c);
     }
-    return out + "\"";
+    out.push_back('"');
+    return out;
 }
 
 /// A temporary folder, removed with everything in it when this goes out of scope.

@@ -64,21 +64,14 @@ inline Rgb colormap_rgb(Colormap map, double t) {
 }
 
 /// libpng reports errors by longjmp; this function holds only trivially destructible locals around setjmp.
-inline bool png_write_rgb(std::FILE* fp, int width, int height, const unsigned char* rgb,
-                          const std::vector<std::pair<std::string, std::string>>& text) {
+inline bool png_write_rgb(std::FILE* fp, int width, int height, const unsigned char* rgb, png_text* chunks,
+                          int chunk_count) {
     png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
     if (!png) return false;
     png_infop info = png_create_info_struct(png);
     if (!info) {
         png_destroy_write_struct(&png, nullptr);
         return false;
-    }
-    std::vector<png_text> chunks(text.size());
-    for (std::size_t i = 0; i < text.size(); ++i) {
-        chunks[i] = {};
-        chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
-        chunks[i].key = const_cast<char*>(text[i].first.c_str());
-        chunks[i].text = const_cast<char*>(text[i].second.c_str());
     }
     if (setjmp(png_jmpbuf(png))) {
         png_destroy_write_struct(&png, &info);
@@ -87,7 +80,7 @@ inline bool png_write_rgb(std::FILE* fp, int width, int height, const unsigned c
     png_init_io(png, fp);
     png_set_IHDR(png, info, static_cast<png_uint_32>(width), static_cast<png_uint_32>(height), 8, PNG_COLOR_TYPE_RGB,
                  PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-    if (!chunks.empty()) png_set_text(png, info, chunks.data(), static_cast<int>(chunks.size()));
+    if (chunk_count > 0) png_set_text(png, info, chunks, chunk_count);
     png_write_info(png, info);
     for (int r = 0; r < height; ++r)
         png_write_row(png, const_cast<png_bytep>(rgb + static_cast<std::size_t>(r) * 3 * static_cast<std::size_t>(width)));
@@ -166,7 +159,14 @@ inline void write_png(const std::filesystem::path& path, const Image& image, con
     detail::AtomicFile file(path);
     std::FILE* fp = std::fopen(file.temporary().c_str(), "wb");
     if (!fp) detail::fail<FileError>(path.string(), "a writable PNG file");
-    const bool ok = detail::png_write_rgb(fp, width, height, rgb.data(), text);
+    std::vector<png_text> chunks(text.size());
+    for (std::size_t i = 0; i < text.size(); ++i) {
+        chunks[i] = {};
+        chunks[i].compression = PNG_TEXT_COMPRESSION_NONE;
+        chunks[i].key = const_cast<char*>(text[i].first.c_str());
+        chunks[i].text = const_cast<char*>(text[i].second.c_str());
+    }
+    const bool ok = detail::png_write_rgb(fp, width, height, rgb.data(), chunks.data(), static_cast<int>(chunks.size()));
     const bool closed = std::fclose(fp) == 0;
     if (!ok || !closed) detail::fail<FileError>(path.string(), "a PNG written completely (libpng or disk error)");
     file.commit();
