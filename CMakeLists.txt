@@ -52,6 +52,13 @@ if(DARKHOLE_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
+# Our own programs (tests, examples, benchmarks) run where they are built: let the compiler use the machine's
+# vector units (AVX2/AVX-512 make Eigen's complex products about 3x faster than the SSE2 baseline).
+option(DARKHOLE_NATIVE "Build tests, examples and benchmarks with -march=native" ${DARKHOLE_TOP_LEVEL})
+if(DARKHOLE_NATIVE)
+  add_compile_options(-march=native)
+endif()
+
 if(DARKHOLE_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

@@ -10,7 +10,8 @@ add_executable(darkhole_tests
   optics/test_psf.cpp
   optics/test_coronagraph.cpp
   optics/test_aberrations.cpp
-  io/test_files.cpp)
+  io/test_files.cpp
+  control/test_jacobian.cpp)
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic)

@@ -1,5 +1,6 @@
 #pragma once
 // Room `core`: array aliases, errors, grids and the matrix Fourier transform.
+#include "darkhole/core/concepts.hpp"
 #include "darkhole/core/error.hpp"
 #include "darkhole/core/grid.hpp"
 #include "darkhole/core/mft.hpp"

@@ -76,6 +76,10 @@ public:
     PerfectCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& reference_amplitude)
         : PerfectCoronagraph(pupil, detector, reference_amplitude, Image::Ones(pupil.size(), pupil.size())) {}
 
+    /// The amplitude whose component is removed.
+    [[nodiscard]] const Image& reference_amplitude() const { return reference_; }
+    [[nodiscard]] double reference_norm2() const { return reference_norm2_; }
+
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
         const Complex projection = (entrance * reference_).sum() / reference_norm2_;

@@ -1,0 +1,310 @@
+// The PW + EFC experiment of Potier et al. 2020 on the SPHERE model: dig a dark hole in simulation and write
+// the images, the DM surface, the PW invertibility map, contrast curves and a summary.
+
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <variant>
+
+#include "darkhole/darkhole.hpp"
+#include "darkhole/io/io.hpp"
+
+namespace fs = std::filesystem;
+using namespace darkhole;
+using json = nlohmann::json;
+
+namespace {
+
+/// Everything the command line sets.
+struct Settings {
+    std::string preset = "paper";
+    std::string pupil = "internal";
+    std::string dark_hole = "half";
+    std::string estimator = "pairwise";
+    std::string jacobian_model = "ideal";
+    std::optional<int> iterations, modes, probes, relinearize_every;
+    std::optional<double> tikhonov, gain, probe_nm;
+    double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
+    std::uint64_t seed = 1;
+    int pupil_pixels = 256;
+    fs::path out = "out/sphere_dark_hole";
+};
+
+/// The settings a preset resolves to, after the command line's overrides.
+struct Plan {
+    int iterations, probes, relinearize_every;
+    double probe_nm, gain;
+    std::variant<TruncatedSvd, Tikhonov> regularization;
+    bool schedule;  // relax Tikhonov over the iterations with periodic bumps
+    bool follow_dm;
+};
+
+Plan make_plan(const Settings& s) {
+    const bool deep = s.preset == "deep";
+    const bool full = s.dark_hole == "full";
+    Plan p{deep ? 15 : 10, deep ? 3 : 2, 0, deep ? 100.0 : sphere::probe_height_m * 1e9, sphere::loop_gain,
+           TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep};
+    if (deep) p.regularization = Tikhonov{3e-2};
+    if (s.iterations) p.iterations = *s.iterations;
+    if (s.probes) p.probes = *s.probes;
+    if (s.relinearize_every) p.relinearize_every = *s.relinearize_every;
+    if (s.probe_nm) p.probe_nm = *s.probe_nm;
+    if (s.gain) p.gain = *s.gain;
+    if (s.modes) p.regularization = TruncatedSvd{*s.modes}, p.schedule = false;
+    if (s.tikhonov) p.regularization = Tikhonov{*s.tikhonov}, p.schedule = false;
+    return p;
+}
+
+/// The deep preset's Tikhonov schedule: halved each iteration from α₀ down to α₀/4, bumped back to α₀ every
+/// fifth iteration (FALCO's "beta bumping"), so weakly sensed modes are reached without running away.
+std::optional<Tikhonov> deep_schedule(double alpha0, int iteration) {
+    if (iteration % 5 == 0) return Tikhonov{alpha0};
+    return Tikhonov{std::max(alpha0 / 4.0, alpha0 / std::pow(2.0, iteration % 5 - 1))};
+}
+
+std::vector<Vector> make_probes(const DeformableMirror& dm, int count, double nm) {
+    std::vector<Vector> probes = probes_below_obstruction(dm, 0.20, nm * 1e-9, 2);
+    // Further probes are horizontal neighbours of the first two: they lift the degeneracy along the
+    // horizontal bar where two vertical pokes leave M ill-conditioned (the paper's Fig. 3).
+    int first = 0, second = 0;
+    probes[0].cwiseAbs().maxCoeff(&first);
+    probes[1].cwiseAbs().maxCoeff(&second);
+    const std::vector<int> extra = {first + 1, first - 1, second + 1, second - 1};
+    std::vector<int> chosen(extra.begin(), extra.begin() + (count - 2));
+    for (auto& p : actuator_pokes(dm, chosen, nm * 1e-9)) probes.push_back(std::move(p));
+    return probes;
+}
+
+FitsHeader focal_header(const sphere::Bench& bench, const Settings& s) {
+    return {{"WAVELEN", sphere::wavelength_m, "wavelength [m]"},
+            {"PIXLAMD", bench.detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
+            {"PIXSCALE", sphere::angular_scale().mas_per_lambda_d() / bench.detector.pixels_per_lambda_d(), "[mas]"},
+            {"NORMALIZ", std::string("peak of off-axis PSF"), "image / off-axis PSF peak (no FPM)"},
+            {"PRESET", s.preset, "sphere_dark_hole preset"},
+            {"SOURCE", s.pupil, "internal or vlt"}};
+}
+
+void write_focal(const fs::path& dir, const std::string& name, const std::string& title, const Image& image,
+                 const sphere::Bench& bench, const Region& dark_hole, const Settings& s) {
+    write_fits(dir / (name + ".fits"), image, focal_header(bench, s));
+    plot_image(dir / (name + ".png"), image,
+               {.title = title, .colorbar_label = "normalised intensity (off-axis PSF peak = 1)", .min = 1e-11,
+                .max = 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
+}
+
+template <class Controller, class Estimator, class Instrument, class Model, class Truth>
+json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, const Model& model, const Truth& truth,
+              const Model& jacobian_model, const Region& dark_hole, Instrument& instrument, Estimator& estimator,
+              Controller& controller, double jacobian_seconds) {
+    using R = typename Controller::regularization_type;
+    LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every};
+    options.jacobian = [&](const Vector& command) { return jacobian(jacobian_model, dark_hole, command); };
+    if constexpr (std::is_same_v<R, Tikhonov>)
+        if (plan.schedule)
+            options.regularization = [alpha0 = std::get<Tikhonov>(plan.regularization).alpha](int it) {
+                return deep_schedule(alpha0, it);
+            };
+
+    const std::vector<Eigen::Index> pixels = dark_hole.indices();
+    json iterations = json::array();
+    std::vector<Image> true_images;
+    std::vector<ContrastCurve> curves;
+    Vector previous = model.flat_command();
+    double previous_mean = 0;
+    const auto observer = [&](const IterationRecord& r) {
+        const Image true_image = truth.normalized_intensity(r.command);
+        const double mean = mean_normalized_intensity(true_image, dark_hole);
+        json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
+                   {"measured_mean_normalized_intensity", r.mean_normalized_intensity},
+                   {"valid_pixel_fraction", r.valid_fraction}, {"clipped_actuators", r.clipped_actuators},
+                   {"relinearized", r.relinearized}, {"seconds", r.seconds}};
+        std::string error_text = "";
+        if (r.iteration > 0) {
+            const Field field = truth.detector_field(previous);
+            double num = 0, den = 0;
+            for (std::size_t p = 0; p < pixels.size(); ++p)
+                if (r.estimate.valid(static_cast<Eigen::Index>(p))) {
+                    num += std::norm(r.estimate.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
+                    den += std::norm(field(pixels[p]));
+                }
+            it["estimation_relative_error"] = std::sqrt(num / den);
+            char buffer[64];
+            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %%", 100 * std::sqrt(num / den));
+            error_text = buffer;
+        }
+        std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s\n", r.iteration, mean,
+                    r.iteration > 0 ? (mean < previous_mean ? "  (down " : "  (up ") : "",
+                    r.iteration > 0 ? (std::to_string(std::lround(100 * std::abs(1 - mean / previous_mean))) + " %)").c_str() : "",
+                    100 * r.valid_fraction, error_text.c_str(), r.seconds);
+        std::fflush(stdout);
+        previous = r.command;
+        previous_mean = mean;
+        true_images.push_back(true_image);
+        curves.push_back(contrast_curve(true_image, dark_hole));
+        iterations.push_back(std::move(it));
+    };
+    const auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
+
+    // Files: images, cube, DM surface, contrast curves.
+    const fs::path& dir = s.out;
+    write_focal(dir, "initial_image", "Before correction (" + s.pupil + ", " + s.dark_hole + " dark hole)", true_images.front(),
+                bench, dark_hole, s);
+    write_focal(dir, "final_image", "After " + std::to_string(plan.iterations) + " iterations of PW+EFC (" + s.preset + ")",
+                true_images.back(), bench, dark_hole, s);
+    FitsHeader cube_header = focal_header(bench, s);
+    cube_header.push_back({"CUBEAXIS", std::string("iteration (0 = before correction)"), ""});
+    write_fits(dir / "images.fits", true_images, cube_header);
+    const Vector& final_command = records.back().command;
+    const Image surface_nm = model.dm().surface(final_command) * 1e9;
+    write_fits(dir / "dm_surface.fits", surface_nm, {{"BUNIT", std::string("nm"), "DM surface height"}});
+    plot_image(dir / "dm_surface.png", surface_nm,
+               {.title = "DM surface after correction", .colorbar_label = "surface [nm]", .log_scale = false,
+                .axes = PlotAxes::of(bench.pupil_grid)});
+
+    const double mas = sphere::angular_scale().mas_per_lambda_d();
+    {
+        std::ofstream csv(dir / "contrast_curves.csv.tmp");
+        csv << "iteration,separation_lambda_d,separation_mas,sigma,mean,pixels\n";
+        for (std::size_t i = 0; i < curves.size(); ++i)
+            for (std::size_t b = 0; b < curves[i].sigma.size(); ++b)
+                csv << i << ',' << curves[i].separation_lambda_d[b] << ',' << curves[i].separation_lambda_d[b] * mas << ','
+                    << curves[i].sigma[b] << ',' << curves[i].mean[b] << ',' << curves[i].pixels[b] << '\n';
+        if (!csv) detail::fail<FileError>((dir / "contrast_curves.csv").string(), "a writable file");
+    }
+    fs::rename(dir / "contrast_curves.csv.tmp", dir / "contrast_curves.csv");
+    CurvePlot plot{.title = "1σ contrast in the dark hole (" + s.preset + " preset)", .x_label = "separation [λ/D]",
+                   .y_label = "1σ normalised intensity"};
+    for (std::size_t i = 0; i < curves.size(); ++i)
+        plot.curves.push_back({i == 0 ? "before correction" : "iteration " + std::to_string(i), curves[i].separation_lambda_d,
+                               curves[i].sigma, i == 0});
+    plot_curves(dir / "contrast_curves.png", plot);
+
+    json result;
+    result["iterations"] = iterations;
+    result["jacobian_seconds"] = jacobian_seconds;
+    result["decompositions"] = controller.decompositions();
+    result["images_taken"] = instrument.images_taken();
+    result["final_mean_normalized_intensity"] = iterations.back()["mean_normalized_intensity"];
+    result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
+    return result;
+}
+
+template <class R, class Model, class Truth>
+json run_with(const Settings& s, const Plan& plan, const sphere::Bench& bench, const Model& model, const Truth& truth,
+              const Region& dark_hole, json& config) {
+    const Model& jacobian_model = s.jacobian_model == "truth" ? truth : model;
+    NoiseOptions noise{.peak_photons_per_second = s.photons, .exposure_s = s.exposure, .read_noise_e = s.read_noise,
+                       .seed = s.seed + 100};
+    SimulatedInstrument instrument(truth, noise);
+
+    const auto t0 = std::chrono::steady_clock::now();
+    Jacobian g = jacobian(jacobian_model, dark_hole, model.flat_command());
+    const double jacobian_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::printf("Jacobian: %ld dark-hole pixels x %ld actuators in %.2f s\n", static_cast<long>(g.matrix.rows()),
+                static_cast<long>(g.matrix.cols()), jacobian_seconds);
+    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+
+    if (s.estimator == "perfect") {
+        PerfectEstimator estimator(dark_hole);
+        return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
+    }
+    PairwiseEstimator estimator(model, dark_hole, make_probes(model.dm(), plan.probes, plan.probe_nm), {.follow_dm = plan.follow_dm});
+    controller.use_pixels(estimator.usable());
+    config["flagged_pixels"] = estimator.flagged_count();
+    std::printf("pair-wise probing: %d probes of %.0f nm, %ld of %ld dark-hole pixels flagged as ill-conditioned\n", plan.probes,
+                plan.probe_nm, static_cast<long>(estimator.flagged_count()), static_cast<long>(dark_hole.count()));
+    const Image invertibility = estimator.inverse_smallest_singular_value();
+    write_fits(s.out / "invertibility.fits", invertibility, focal_header(bench, s));
+    plot_image(s.out / "invertibility.png", invertibility,
+               {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / σ_min (normalised field units)",
+                .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
+    return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    Settings s;
+    CLI::App app{"PW + EFC dark hole on the SPHERE model (Potier et al. 2020): writes images, DM surface, "
+                 "invertibility map, contrast curves and summary.json"};
+    app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 3 probes of 100 nm, Tikhonov schedule, 15 iterations")
+        ->check(CLI::IsMember({"paper", "deep"}))->capture_default_str();
+    app.add_option("--pupil", s.pupil, "internal (circular, calibration source) or vlt (on-sky pupil)")
+        ->check(CLI::IsMember({"internal", "vlt"}))->capture_default_str();
+    app.add_option("--dark-hole", s.dark_hole, "half (13x31 λ/D) or full (31x31 λ/D, 800 modes)")
+        ->check(CLI::IsMember({"half", "full"}))->capture_default_str();
+    app.add_option("--estimator", s.estimator, "pairwise or perfect (the simulation's true field)")
+        ->check(CLI::IsMember({"pairwise", "perfect"}))->capture_default_str();
+    app.add_option("--jacobian-model", s.jacobian_model,
+                   "ideal: the controller's model ignores the aberrations; truth: it knows them (a diagnostic)")
+        ->check(CLI::IsMember({"ideal", "truth"}))->capture_default_str();
+    app.add_option("--iterations", s.iterations, "loop iterations")->check(CLI::Range(1, 1000));
+    app.add_option("--modes", s.modes, "truncated-SVD modes kept (selects truncated SVD)")->check(CLI::Range(1, 100000));
+    app.add_option("--tikhonov", s.tikhonov, "Tikhonov α relative to the largest singular value (selects Tikhonov)")
+        ->check(CLI::PositiveNumber);
+    app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
+    app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 6));
+    app.add_option("--probe-nm", s.probe_nm, "probe height [nm of DM surface]")->check(CLI::PositiveNumber);
+    app.add_option("--relinearize-every", s.relinearize_every, "re-linearise the Jacobian every n iterations (0: never)")
+        ->check(CLI::Range(0, 1000));
+    app.add_option("--photons", s.photons, "photons/s at the off-axis PSF peak (0: no noise)")->check(CLI::NonNegativeNumber)->capture_default_str();
+    app.add_option("--exposure", s.exposure, "exposure per image [s]")->check(CLI::PositiveNumber)->capture_default_str();
+    app.add_option("--read-noise", s.read_noise, "read noise [e- rms]")->check(CLI::NonNegativeNumber)->capture_default_str();
+    app.add_option("--seed", s.seed, "seed of the aberrations and the noise")->capture_default_str();
+    app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
+    app.add_option("--out", s.out, "output folder")->capture_default_str();
+    CLI11_PARSE(app, argc, argv);
+
+    try {
+        const auto start = std::chrono::steady_clock::now();
+        const Plan plan = make_plan(s);
+        fs::create_directories(s.out);
+        const auto source = s.pupil == "vlt" ? sphere::Source::on_sky : sphere::Source::internal;
+        const sphere::Bench bench = sphere::bench({.source = source, .pupil_pixels = s.pupil_pixels});
+        const auto model = bench.aplc_model();
+        const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, s.seed));
+        const Region dark_hole = s.dark_hole == "full"
+                                     ? full_dark_hole(bench.detector).minus(annulus(bench.detector, 0.0, 2.85))
+                                     : half_dark_hole(bench.detector);
+        json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
+                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
+                       {"probes", plan.probes}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
+                       {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
+                       {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"wavelength_m", sphere::wavelength_m},
+                       {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},
+                       {"phase_rms_nm", sphere::ncpa_rms_m * 1e9}, {"amplitude_rms", sphere::amplitude_rms}};
+        std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s\n", s.pupil.c_str(), s.dark_hole.c_str(),
+                    static_cast<long>(dark_hole.count()), s.estimator.c_str(), s.preset.c_str());
+        json result;
+        if (std::holds_alternative<TruncatedSvd>(plan.regularization)) {
+            config["regularization"] = {{"kind", "truncated_svd"}, {"modes", std::get<TruncatedSvd>(plan.regularization).modes}};
+            result = run_with<TruncatedSvd>(s, plan, bench, model, truth, dark_hole, config);
+        } else {
+            config["regularization"] = {{"kind", "tikhonov"}, {"alpha", std::get<Tikhonov>(plan.regularization).alpha},
+                                        {"alpha_scale", "relative to the largest singular value"},
+                                        {"schedule", plan.schedule ? "halved per iteration down to alpha/4, bumped back every 5th iteration" : "fixed"}};
+            result = run_with<Tikhonov>(s, plan, bench, model, truth, dark_hole, config);
+        }
+        result["configuration"] = config;
+        result["total_seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        {
+            std::ofstream out(s.out / "summary.json.tmp");
+            out << result.dump(2) << '\n';
+            if (!out) detail::fail<FileError>((s.out / "summary.json").string(), "a writable file");
+        }
+        fs::rename(s.out / "summary.json.tmp", s.out / "summary.json");
+        std::printf("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all\n",
+                    result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
+                    result["total_seconds"].get<double>());
+        std::printf("results in %s: summary.json, initial_image.png, final_image.png, contrast_curves.png, dm_surface.png%s\n",
+                    s.out.c_str(), s.estimator == "pairwise" ? ", invertibility.png (and FITS files)" : " (and FITS files)");
+    } catch (const darkhole::Error& e) {
+        std::fprintf(stderr, "sphere_dark_hole: %s\n", e.what());
+        return 1;
+    }
+}

@@ -1,0 +1,201 @@
+#pragma once
+// Electric field conjugation (Give'on et al. 2007; Potier et al. 2020, Sect. 3.2): the DM step that minimises
+// ‖E + G·Δa‖² over the dark hole, a = −g·[Re G; Im G]†·[Re E; Im E], with a regularised pseudo-inverse.
+
+#include <Eigen/Dense>
+#include <concepts>
+
+#include "darkhole/control/jacobian.hpp"
+#include "darkhole/core/concepts.hpp"
+
+namespace darkhole {
+
+/// Regularisation by truncated SVD: keep the `modes` largest singular values of [Re G; Im G].
+struct TruncatedSvd {
+    int modes = 700;
+    /// Weights w_i = 1/s_i² on the kept modes (the step is V·diag(w)·Vᵀ·Gᵣᵀ·x).
+    [[nodiscard]] Vector weights(const Vector& s, Eigen::Index rank) const {
+        detail::require(modes >= 1, "TruncatedSvd modes", "at least one mode", modes);
+        detail::require(modes <= rank, "TruncatedSvd modes", "at most the rank of the Jacobian (", rank, "), got ", modes);
+        Vector w = Vector::Zero(s.size());
+        w.head(modes) = s.head(modes).array().square().inverse().matrix();
+        return w;
+    }
+};
+
+/// Tikhonov regularisation: filter s²/(s² + (α·s_max)²); `alpha` is relative to the largest singular value.
+struct Tikhonov {
+    double alpha = 1e-3;
+    [[nodiscard]] Vector weights(const Vector& s, Eigen::Index rank) const {
+        detail::require(std::isfinite(alpha) && alpha > 0, "Tikhonov alpha", "a positive value relative to the largest singular value", alpha);
+        const double a2 = std::pow(alpha * s(0), 2);
+        Vector w = Vector::Zero(s.size());
+        w.head(rank) = (s.head(rank).array().square() + a2).inverse().matrix();
+        return w;
+    }
+};
+
+/// A regularisation policy: given the singular values (descending) and the rank, the weight of each mode.
+template <class R>
+concept Regularization = std::copy_constructible<R> && requires(const R& r, const Vector& s, Eigen::Index rank) {
+    { r.weights(s, rank) } -> std::convertible_to<Vector>;
+};
+
+/// Gain and stroke limit of an EFC controller.
+struct EfcOptions {
+    double gain = 0.5;
+    /// Largest |height| (m) an active actuator may reach; 0 = no limit.
+    double stroke_limit_m = 0.0;
+    /// Singular values below this fraction of the largest count as zero (the rank).
+    double rank_threshold = 1e-7;
+};
+
+/// One EFC step: the new command and what happened on the way.
+struct Correction {
+    Vector command;
+    /// Actuators clipped at the stroke limit.
+    Eigen::Index clipped = 0;
+    /// Dark-hole pixels the step was computed from.
+    Eigen::Index pixels_used = 0;
+};
+
+/// EFC with regularisation policy `R`. The decomposition of [Re G; Im G] (through its Gram matrix: an
+/// eigen-decomposition of GᵣᵀGᵣ gives V and s²) is computed once per Jacobian and per set of usable pixels;
+/// changing the regularisation or the gain costs no new decomposition. Dead actuators are not in the Jacobian,
+/// so they are never commanded.
+template <Regularization R>
+class Efc {
+public:
+    using regularization_type = R;
+
+    Efc(Jacobian jacobian, R regularization, EfcOptions options = {})
+        : regularization_(std::move(regularization)), options_(options) {
+        detail::require(std::isfinite(options.gain) && options.gain > 0 && options.gain <= 2, "EfcOptions gain",
+                        "a gain in (0, 2]", options.gain);
+        detail::require(std::isfinite(options.stroke_limit_m) && options.stroke_limit_m >= 0, "EfcOptions stroke_limit_m",
+                        "a non-negative limit in metres", options.stroke_limit_m);
+        detail::require(options.rank_threshold > 0 && options.rank_threshold < 1, "EfcOptions rank_threshold",
+                        "a fraction in (0, 1)", options.rank_threshold);
+        set_jacobian(std::move(jacobian));
+    }
+
+    /// Replaces the Jacobian (a re-linearisation): the decomposition is redone, for the pixels usable so far.
+    void set_jacobian(Jacobian jacobian) {
+        detail::require(jacobian.matrix.rows() > 0 && jacobian.matrix.cols() > 0, "Efc jacobian", "a non-empty matrix");
+        detail::require(jacobian.matrix.allFinite(), "Efc jacobian", "finite entries");
+        detail::require(static_cast<std::size_t>(jacobian.matrix.rows()) == jacobian.pixels.size() &&
+                            static_cast<std::size_t>(jacobian.matrix.cols()) == jacobian.actuators.size(),
+                        "Efc jacobian", "a matrix of dark-hole pixels × active actuators");
+        if (usable_.size() != jacobian.matrix.rows()) usable_ = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(jacobian.matrix.rows(), true);
+        jacobian_ = std::move(jacobian);
+        decompose(usable_);
+        regularization_weights_ = regularization_.weights(singular_values_, rank_);
+    }
+    /// Restricts the decomposition to the usable pixels of an estimator (e.g. `PairwiseEstimator::usable()`),
+    /// so the first estimate does not trigger a second decomposition.
+    void use_pixels(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
+        detail::require(usable.size() == jacobian_.matrix.rows(), "Efc::use_pixels usable",
+                        "one flag per dark-hole pixel of the Jacobian (", jacobian_.matrix.rows(), "), got ", usable.size());
+        detail::require(usable.count() > 0, "Efc::use_pixels usable", "at least one usable pixel");
+        if ((usable != usable_).any()) {
+            decompose(usable);
+            regularization_weights_ = regularization_.weights(singular_values_, rank_);
+        }
+    }
+    /// Changes the regularisation; the decomposition is kept.
+    void set_regularization(R regularization) {
+        regularization_weights_ = regularization.weights(singular_values_, rank_);
+        regularization_ = std::move(regularization);
+    }
+    void set_gain(double gain) {
+        detail::require(std::isfinite(gain) && gain > 0 && gain <= 2, "Efc gain", "a gain in (0, 2]", gain);
+        options_.gain = gain;
+    }
+
+    [[nodiscard]] const Jacobian& jacobian() const { return jacobian_; }
+    [[nodiscard]] const R& regularization() const { return regularization_; }
+    [[nodiscard]] const EfcOptions& options() const { return options_; }
+    /// Singular values of [Re G; Im G] over the usable pixels, descending.
+    [[nodiscard]] const Vector& singular_values() const { return singular_values_; }
+    [[nodiscard]] Eigen::Index rank() const { return rank_; }
+    /// How many decompositions this controller has computed.
+    [[nodiscard]] int decompositions() const { return decompositions_; }
+
+    /// The step Δa (active actuators, metres) for a field estimate, before the gain sign: −g·Gᵣ†·x.
+    [[nodiscard]] Vector step(const FieldEstimate& estimate) {
+        detail::require(estimate.field.size() == jacobian_.matrix.rows() && estimate.valid.size() == estimate.field.size(),
+                        "Efc estimate", "one value per dark-hole pixel of the Jacobian (", jacobian_.matrix.rows(), "), got ",
+                        estimate.field.size());
+        detail::require(estimate.valid.count() > 0, "Efc estimate", "at least one usable pixel");
+        use_pixels(estimate.valid);
+        Vector x(2 * real_rows_);
+        Eigen::Index at = 0;
+        for (Eigen::Index p = 0; p < estimate.field.size(); ++p)
+            if (usable_(p)) {
+                detail::require(std::isfinite(estimate.field(p).real()) && std::isfinite(estimate.field(p).imag()),
+                                "Efc estimate", "finite field values on usable pixels");
+                x(at) = estimate.field(p).real();
+                x(real_rows_ + at) = estimate.field(p).imag();
+                ++at;
+            }
+        const Vector projected = modes_.transpose() * (stacked_.transpose() * x);
+        return -options_.gain * (modes_ * regularization_weights_.cwiseProduct(projected));
+    }
+
+    /// The new command: `command` plus the step on the active actuators, clipped at the stroke limit.
+    [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
+        detail::require(command.size() == jacobian_.actuator_count, "Efc command", "one height per actuator (",
+                        jacobian_.actuator_count, "), got ", command.size());
+        const Vector delta = step(estimate);
+        Correction c{command, 0, usable_.count()};
+        for (std::size_t i = 0; i < jacobian_.actuators.size(); ++i) {
+            double& a = c.command(jacobian_.actuators[i]);
+            a += delta(static_cast<Eigen::Index>(i));
+            if (options_.stroke_limit_m > 0 && std::abs(a) > options_.stroke_limit_m) {
+                a = std::copysign(options_.stroke_limit_m, a);
+                ++c.clipped;
+            }
+        }
+        return c;
+    }
+
+private:
+    void decompose(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
+        usable_ = usable;
+        real_rows_ = usable.count();
+        const Eigen::Index na = jacobian_.matrix.cols();
+        stacked_.resize(2 * real_rows_, na);
+        Eigen::Index at = 0;
+        for (Eigen::Index p = 0; p < jacobian_.matrix.rows(); ++p)
+            if (usable(p)) {
+                stacked_.row(at) = jacobian_.matrix.row(p).real();
+                stacked_.row(real_rows_ + at) = jacobian_.matrix.row(p).imag();
+                ++at;
+            }
+        Eigen::MatrixXd gram = Eigen::MatrixXd::Zero(na, na);
+        gram.selfadjointView<Eigen::Lower>().rankUpdate(stacked_.transpose());
+        const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen(gram.selfadjointView<Eigen::Lower>());
+        detail::require(eigen.info() == Eigen::Success, "Efc jacobian", "a matrix whose decomposition converges");
+        // eigenvalues ascend: reverse to descending singular values
+        singular_values_ = eigen.eigenvalues().reverse().cwiseMax(0.0).cwiseSqrt();
+        modes_ = eigen.eigenvectors().rowwise().reverse();
+        const double smax = singular_values_(0);
+        detail::require(smax > 0, "Efc jacobian", "a Jacobian with some response in the dark hole");
+        rank_ = (singular_values_.array() > options_.rank_threshold * smax).count();
+        ++decompositions_;
+    }
+
+    Jacobian jacobian_;
+    R regularization_;
+    EfcOptions options_;
+    Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
+    Eigen::Index real_rows_ = 0;
+    Eigen::MatrixXd stacked_;
+    Eigen::MatrixXd modes_;
+    Vector singular_values_;
+    Vector regularization_weights_;
+    Eigen::Index rank_ = 0;
+    int decompositions_ = 0;
+};
+
+}  // namespace darkhole

@@ -1,0 +1,41 @@
+#pragma once
+// Concepts and data shared by the estimation, control and loop rooms: the instrument the loop talks to and the
+// field estimate an estimator hands to a controller.
+
+#include <concepts>
+
+#include "darkhole/core/grid.hpp"
+#include <vector>
+
+namespace darkhole {
+
+/// An instrument: takes a DM command, returns an image.
+///
+/// Valid expressions, for `I inst` and a command `a` (surface heights in metres, one per actuator, row-major):
+/// - `inst.image(a)`: an image in normalised intensity (off-axis PSF peak = 1) on `inst.focal_grid()`;
+/// - `inst.focal_grid()`: the detector sampling the model uses.
+/// Semantics: applying the command and exposing happen inside `image`; on a bench it drives the hardware.
+template <class I>
+concept Instrument = requires(I& inst, const Vector& command) {
+    { inst.image(command) } -> std::convertible_to<Image>;
+    { inst.focal_grid() } -> std::convertible_to<FocalGrid>;
+};
+
+/// An instrument that also knows its true focal-plane field (a simulation).
+template <class I>
+concept FieldInstrument = Instrument<I> && requires(const I& inst, const Vector& command) {
+    { inst.true_field(command) } -> std::convertible_to<Field>;
+};
+
+/// An estimate of the normalised focal-plane field over the pixels of a dark hole (`Region::indices()` order).
+struct FieldEstimate {
+    ComplexVector field;
+    /// Pixels whose estimate can be used; the others are excluded from control and counted, never zero-filled.
+    Eigen::Array<bool, Eigen::Dynamic, 1> valid;
+    /// Images the estimate took, in the order they were taken (PW: +ψ₁, −ψ₁, +ψ₂, …).
+    std::vector<Image> images;
+
+    [[nodiscard]] Eigen::Index valid_count() const { return valid.count(); }
+};
+
+}  // namespace darkhole

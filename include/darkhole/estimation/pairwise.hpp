@@ -1,0 +1,218 @@
+#pragma once
+// Pair-wise probing (Give'on et al. 2011; Potier et al. 2020, Sect. 3.1): for probes ±ψ_m the difference
+// images are I⁺ − I⁻ = 4·[Re P_m, Im P_m]·[Re E; Im E] per pixel, P_m the probe's field; k ≥ 2 probes give
+// D = 4·M·x, solved per pixel with the pseudo-inverse x = ¼·M†·D.
+
+#include <Eigen/Dense>
+#include <vector>
+
+#include "darkhole/core/concepts.hpp"
+#include "darkhole/masks/dark_hole.hpp"
+#include "darkhole/optics/optical_model.hpp"
+
+namespace darkhole {
+
+/// Tuning of the pair-wise estimator.
+struct PairwiseOptions {
+    /// A pixel whose 2-column probe matrix M has a condition number above this is flagged and excluded.
+    double max_condition = 20.0;
+    /// Recompute the probe fields and M† around each DM state the estimator is asked about (2k + 1 model
+    /// propagations per estimate), instead of once around the state of the last `relinearize`.
+    bool follow_dm = false;
+};
+
+/// Probes made of single-actuator pokes of `height_m` on the actuators `indices` (one probe each).
+inline std::vector<Vector> actuator_pokes(const DeformableMirror& dm, const std::vector<int>& indices, double height_m) {
+    detail::require(std::isfinite(height_m) && height_m != 0, "actuator_pokes height_m", "a non-zero finite height", height_m);
+    std::vector<Vector> probes;
+    for (int index : indices) {
+        detail::require(index >= 0 && index < dm.actuator_count() && !dm.is_dead(index), "actuator_pokes indices",
+                        "live actuators of the DM", index);
+        Vector probe = Vector::Zero(dm.actuator_count());
+        probe(index) = height_m;
+        probes.push_back(std::move(probe));
+    }
+    return probes;
+}
+
+/// The paper's probes: `count` vertically neighbouring actuators just below the shadow of a central obstruction
+/// of `obstruction_diameter` (units of D) in the Lyot stop, each poked by `height_m`.
+inline std::vector<Vector> probes_below_obstruction(const DeformableMirror& dm, double obstruction_diameter, double height_m,
+                                                   int count = 2) {
+    detail::require(count >= 2, "probes_below_obstruction count", "at least 2 probes", count);
+    detail::require(obstruction_diameter >= 0 && obstruction_diameter < 1, "probes_below_obstruction obstruction_diameter",
+                    "a fraction of D in [0, 1)", obstruction_diameter);
+    const int n = dm.actuators_across(), centre = n / 2;
+    // first row whose actuator (with half a pitch of its influence) clears the shadow
+    const int offset = static_cast<int>(std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5));
+    std::vector<int> indices;
+    for (int i = 0; i < count; ++i) indices.push_back(dm.index(centre - offset - i, centre));
+    return actuator_pokes(dm, indices, height_m);
+}
+
+/// Pair-wise estimator over a dark hole. The model's probe fields, P_m = (E(a + ψ_m) − E(a − ψ_m))/2 around a
+/// DM state a, and the per-pixel pseudo-inverses M† are computed once per probe set (and on `relinearize`).
+/// Probes of a few hundred nm are not small phases: E(a ± ψ) = E(a) ± P_m + Q_m with an even part
+/// Q_m = (E(a + ψ) + E(a − ψ))/2 − E(a), so I⁺ − I⁻ = 4·Re[(E + Q_m)·conj(P_m)]; the model's Q_m term is
+/// removed from each difference before the inversion;
+/// each estimate is then a per-pixel product of the 2×k matrices with the k difference images. Holds its own
+/// copy of the model.
+template <Coronagraph C>
+class PairwiseEstimator {
+public:
+    PairwiseEstimator(const OpticalModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
+                      PairwiseOptions options = {})
+        : model_(model), dark_hole_(dark_hole), pixels_(dark_hole.indices()), probes_(std::move(probes)), options_(options) {
+        detail::require(dark_hole.grid() == model.focal_grid(), "PairwiseEstimator dark_hole",
+                        "a region on the model's detector grid");
+        detail::require(!dark_hole.empty(), "PairwiseEstimator dark_hole", "a region with at least one pixel");
+        detail::require(probes_.size() >= 2, "PairwiseEstimator probes", "at least 2 probes", probes_.size());
+        for (const auto& p : probes_) {
+            detail::require(p.size() == model.dm().actuator_count(), "PairwiseEstimator probe",
+                            "one height per actuator (", model.dm().actuator_count(), "), got ", p.size());
+            detail::require(p.allFinite(), "PairwiseEstimator probe", "finite heights");
+            detail::require(p.cwiseAbs().maxCoeff() > 0, "PairwiseEstimator probe", "a probe that moves the DM (not all zero)");
+        }
+        detail::require(std::isfinite(options.max_condition) && options.max_condition > 1, "PairwiseOptions max_condition",
+                        "a condition number above 1", options.max_condition);
+        relinearize(model.flat_command());
+    }
+
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    [[nodiscard]] const std::vector<Vector>& probes() const { return probes_; }
+    /// Model probe fields P_m over the dark hole's pixels (one column per probe).
+    [[nodiscard]] const Eigen::MatrixXcd& probe_fields() const { return probe_fields_; }
+    /// Pixels whose M is well enough conditioned to estimate.
+    [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return usable_; }
+    [[nodiscard]] Eigen::Index flagged_count() const { return usable_.size() - usable_.count(); }
+
+    /// 1 / (smallest singular value of M) per detector pixel of the dark hole, 0 elsewhere: the paper's
+    /// invertibility map (Fig. 3), in units of normalised field.
+    [[nodiscard]] Image inverse_smallest_singular_value() const {
+        Image map = Image::Zero(dark_hole_.grid().rows(), dark_hole_.grid().cols());
+        for (std::size_t p = 0; p < pixels_.size(); ++p) map(pixels_[p]) = 1.0 / smallest_(static_cast<Eigen::Index>(p));
+        return map;
+    }
+
+    /// Recomputes the probe fields and M† around the DM state `command`.
+    void relinearize(const Vector& command) {
+        const auto k = static_cast<Eigen::Index>(probes_.size());
+        const auto n = static_cast<Eigen::Index>(pixels_.size());
+        probe_fields_.resize(n, k);
+        bias_.resize(n, k);
+        const Field centre = model_.detector_field(command);
+        for (Eigen::Index m = 0; m < k; ++m) {
+            const Field plus = model_.detector_field(command + probes_[static_cast<std::size_t>(m)]);
+            const Field minus = model_.detector_field(command - probes_[static_cast<std::size_t>(m)]);
+            for (Eigen::Index p = 0; p < n; ++p) {
+                const Eigen::Index i = pixels_[static_cast<std::size_t>(p)];
+                const Complex odd = 0.5 * (plus(i) - minus(i)), even = 0.5 * (plus(i) + minus(i)) - centre(i);
+                probe_fields_(p, m) = odd;
+                bias_(p, m) = 4.0 * (even * std::conj(odd)).real();
+            }
+        }
+        // M† stored as two rows of k coefficients per pixel (structure of arrays, so estimates vectorise).
+        pinv_re_.resize(n, k);
+        pinv_im_.resize(n, k);
+        smallest_.resize(n);
+        usable_.resize(n);
+        Eigen::MatrixXd m(k, 2);
+        for (Eigen::Index p = 0; p < n; ++p) {
+            m.col(0) = probe_fields_.row(p).real().transpose();
+            m.col(1) = probe_fields_.row(p).imag().transpose();
+            const Eigen::JacobiSVD<Eigen::MatrixXd> svd(m, Eigen::ComputeThinU | Eigen::ComputeThinV);
+            const Eigen::Vector2d s = svd.singularValues();
+            smallest_(p) = s(1);
+            usable_(p) = s(1) > 0 && s(0) / s(1) <= options_.max_condition;
+            if (s(1) > 0) {
+                const Eigen::MatrixXd pinv = svd.matrixV() * s.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
+                pinv_re_.row(p) = 0.25 * pinv.row(0);
+                pinv_im_.row(p) = 0.25 * pinv.row(1);
+            } else {
+                pinv_re_.row(p).setZero();
+                pinv_im_.row(p).setZero();
+            }
+        }
+        linearized_at_ = command;
+    }
+
+    /// Estimates the field from 2k images taken in the order +ψ₁, −ψ₁, +ψ₂, −ψ₂, … (a bench can call this
+    /// with its own images).
+    [[nodiscard]] FieldEstimate estimate_from(std::vector<Image> images) const {
+        const auto k = static_cast<Eigen::Index>(probes_.size());
+        detail::require(static_cast<Eigen::Index>(images.size()) == 2 * k, "PairwiseEstimator images",
+                        "two images (+ and −) per probe, ", 2 * k, " in all, got ", images.size());
+        const auto n = static_cast<Eigen::Index>(pixels_.size());
+        Eigen::MatrixXd differences(n, k);
+        for (Eigen::Index m = 0; m < k; ++m) {
+            const Image& plus = images[static_cast<std::size_t>(2 * m)];
+            const Image& minus = images[static_cast<std::size_t>(2 * m + 1)];
+            detail::require_shape(plus, dark_hole_.grid().rows(), dark_hole_.grid().cols(), "PairwiseEstimator image");
+            detail::require_shape(minus, dark_hole_.grid().rows(), dark_hole_.grid().cols(), "PairwiseEstimator image");
+            for (Eigen::Index p = 0; p < n; ++p)
+                differences(p, m) = plus(pixels_[static_cast<std::size_t>(p)]) - minus(pixels_[static_cast<std::size_t>(p)]) - bias_(p, m);
+        }
+        FieldEstimate e;
+        const Eigen::ArrayXd re = (pinv_re_.array() * differences.array()).rowwise().sum();
+        const Eigen::ArrayXd im = (pinv_im_.array() * differences.array()).rowwise().sum();
+        e.field.resize(n);
+        e.field.real() = re.matrix();
+        e.field.imag() = im.matrix();
+        e.valid = usable_ && re.isFinite() && im.isFinite();
+        e.images = std::move(images);
+        return e;
+    }
+
+    /// Takes the 2k probe images around `command` from `instrument` and estimates the field.
+    template <Instrument I>
+    [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) {
+        if (options_.follow_dm && command != linearized_at_) relinearize(command);
+        std::vector<Image> images;
+        images.reserve(2 * probes_.size());
+        for (const auto& probe : probes_) {
+            images.push_back(instrument.image(command + probe));
+            images.push_back(instrument.image(command - probe));
+        }
+        return estimate_from(std::move(images));
+    }
+
+private:
+    OpticalModel<C> model_;
+    Region dark_hole_;
+    std::vector<Eigen::Index> pixels_;
+    std::vector<Vector> probes_;
+    PairwiseOptions options_;
+    Eigen::MatrixXcd probe_fields_;
+    Eigen::MatrixXd bias_;
+    Eigen::MatrixXd pinv_re_, pinv_im_;
+    Eigen::ArrayXd smallest_;
+    Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
+    Vector linearized_at_;
+};
+
+/// The simulation's true field as the estimate, to separate estimation error from control error.
+class PerfectEstimator {
+public:
+    explicit PerfectEstimator(const Region& dark_hole) : dark_hole_(dark_hole), pixels_(dark_hole.indices()) {
+        detail::require(!dark_hole.empty(), "PerfectEstimator dark_hole", "a region with at least one pixel");
+    }
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+
+    template <FieldInstrument I>
+    [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) const {
+        detail::require(instrument.focal_grid() == dark_hole_.grid(), "PerfectEstimator instrument",
+                        "an instrument on the dark hole's focal grid");
+        const Field field = instrument.true_field(command);
+        FieldEstimate e;
+        e.field.resize(static_cast<Eigen::Index>(pixels_.size()));
+        for (std::size_t p = 0; p < pixels_.size(); ++p) e.field(static_cast<Eigen::Index>(p)) = field(pixels_[p]);
+        e.valid = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(e.field.size(), true);
+        return e;
+    }
+
+private:
+    Region dark_hole_;
+    std::vector<Eigen::Index> pixels_;
+};
+
+}  // namespace darkhole

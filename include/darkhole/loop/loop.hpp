@@ -1,0 +1,3 @@
+#pragma once
+// Room `loop`: the dark-hole loop.
+#include "darkhole/loop/dark_hole_loop.hpp"

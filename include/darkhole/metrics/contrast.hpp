@@ -1,0 +1,66 @@
+#pragma once
+// Normalised-intensity metrics: the mean in a region and the paper's 1σ contrast curve.
+
+#include <cmath>
+#include <vector>
+
+#include "darkhole/masks/dark_hole.hpp"
+
+namespace darkhole {
+
+/// Mean normalised intensity of `image` over `region`.
+inline double mean_normalized_intensity(const Image& image, const Region& region) {
+    detail::require_shape(image, region.grid().rows(), region.grid().cols(), "mean_normalized_intensity image");
+    detail::require(!region.empty(), "mean_normalized_intensity region", "a region with at least one pixel");
+    return region.map().select(image, 0.0).sum() / static_cast<double>(region.count());
+}
+
+/// A contrast curve: per annulus of separation, the mean and the azimuthal standard deviation (the paper's 1σ
+/// contrast) of the normalised intensity over the region's pixels in that annulus.
+struct ContrastCurve {
+    std::vector<double> separation_lambda_d;
+    std::vector<double> mean;
+    std::vector<double> sigma;
+    std::vector<Eigen::Index> pixels;
+
+    /// Separations in milliarcseconds for `mas_per_lambda_d`.
+    [[nodiscard]] std::vector<double> separation_mas(double mas_per_lambda_d) const {
+        std::vector<double> out;
+        for (double s : separation_lambda_d) out.push_back(s * mas_per_lambda_d);
+        return out;
+    }
+};
+
+/// The 1σ contrast curve of `image` inside `region`, in annuli of `width_lambda_d` (centres at the middle of
+/// each annulus). Annuli with fewer than `min_pixels` pixels are left out.
+inline ContrastCurve contrast_curve(const Image& image, const Region& region, double width_lambda_d = 1.0, int min_pixels = 4) {
+    detail::require_shape(image, region.grid().rows(), region.grid().cols(), "contrast_curve image");
+    detail::require(std::isfinite(width_lambda_d) && width_lambda_d > 0, "contrast_curve width_lambda_d",
+                    "a positive annulus width in λ/D", width_lambda_d);
+    detail::require(min_pixels >= 2, "contrast_curve min_pixels", "at least 2", min_pixels);
+    const Image r = region.grid().radius();
+    const double r_max = region.map().select(r, 0.0).maxCoeff();
+    const auto bins = static_cast<std::size_t>(std::floor(r_max / width_lambda_d)) + 1;
+    std::vector<double> sum(bins, 0.0), sum2(bins, 0.0);
+    std::vector<Eigen::Index> count(bins, 0);
+    for (Eigen::Index i : region.indices()) {
+        if (!std::isfinite(image(i))) continue;
+        const auto b = static_cast<std::size_t>(std::floor(r(i) / width_lambda_d));
+        sum[b] += image(i);
+        sum2[b] += image(i) * image(i);
+        ++count[b];
+    }
+    ContrastCurve curve;
+    for (std::size_t b = 0; b < bins; ++b) {
+        if (count[b] < min_pixels) continue;
+        const double n = static_cast<double>(count[b]);
+        const double mean = sum[b] / n;
+        curve.separation_lambda_d.push_back((static_cast<double>(b) + 0.5) * width_lambda_d);
+        curve.mean.push_back(mean);
+        curve.sigma.push_back(std::sqrt(std::max(0.0, sum2[b] / n - mean * mean) * n / (n - 1)));
+        curve.pixels.push_back(count[b]);
+    }
+    return curve;
+}
+
+}  // namespace darkhole

@@ -1,0 +1,3 @@
+#pragma once
+// Room `sim`: simulated instruments.
+#include "darkhole/sim/simulated_instrument.hpp"

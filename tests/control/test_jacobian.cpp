@@ -1,0 +1,71 @@
+#include <doctest/doctest.h>
+
+#include "darkhole/control/jacobian.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+namespace {
+/// rms |a − b| / rms |b| over a column.
+double relative_rms(const Eigen::VectorXcd& a, const Eigen::VectorXcd& b) { return (a - b).norm() / b.norm(); }
+
+template <class C>
+void check_against_finite_differences(const OpticalModel<C>& model, const Region& dh, const Vector& around) {
+    const Jacobian g = jacobian(model, dh, around);
+    REQUIRE(g.matrix.rows() == dh.count());
+    REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.dm().active_actuators().size()));
+    const double step = 1e-10;  // m: far inside the linear regime, far above round-off
+    double worst = 0;
+    for (std::size_t k = 0; k < g.actuators.size(); k += 97) {
+        Vector plus = around, minus = around;
+        plus(g.actuators[k]) += step;
+        minus(g.actuators[k]) -= step;
+        const Field diff = (model.detector_field(plus) - model.detector_field(minus)) / (2 * step);
+        Eigen::VectorXcd fd(dh.count());
+        for (std::size_t p = 0; p < g.pixels.size(); ++p) fd(static_cast<Eigen::Index>(p)) = diff(g.pixels[p]);
+        worst = std::max(worst, relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
+    }
+    MESSAGE("largest rms relative difference to central finite differences: ", worst);
+    CHECK(worst < 0.01);
+}
+}  // namespace
+
+TEST_CASE("APLC Jacobian agrees with central finite differences of the non-linear model") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 3));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    check_against_finite_differences(model, dh, model.flat_command());
+    // around a non-flat DM state too: the loop re-linearises there
+    Vector shaped = model.flat_command();
+    for (int k : model.dm().active_actuators()) shaped(k) = 20e-9 * std::sin(0.37 * k);
+    check_against_finite_differences(model, dh, shaped);
+}
+
+TEST_CASE("fast Jacobian equals the one-propagation-per-actuator reference for every policy") {
+    const auto bench = test::small_sphere(sphere::Source::on_sky);
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto aplc = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 5));
+    Vector command = aplc.flat_command();
+    command(aplc.dm().active_actuators()[100]) = 30e-9;
+    const Jacobian fast = jacobian(aplc, dh, command), slow = jacobian_by_propagation(aplc, dh, command);
+    CHECK((fast.matrix - slow.matrix).norm() / slow.matrix.norm() < 1e-10);
+
+    const Image amplitude = bench.pupil * bench.apodizer;
+    const OpticalModel<PerfectCoronagraph> perfect(PerfectCoronagraph(bench.pupil_grid, bench.detector, amplitude, bench.lyot_stop),
+                                                   amplitude, DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
+    CHECK((jacobian(perfect, dh, command).matrix - jacobian_by_propagation(perfect, dh, command).matrix).norm() /
+              jacobian_by_propagation(perfect, dh, command).matrix.norm() < 1e-10);
+    const OpticalModel<NoCoronagraph> psf(NoCoronagraph(bench.pupil_grid, bench.detector, bench.lyot_stop), amplitude,
+                                          DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
+    CHECK((jacobian(psf, dh, command).matrix - jacobian_by_propagation(psf, dh, command).matrix).norm() /
+              jacobian_by_propagation(psf, dh, command).matrix.norm() < 1e-10);
+}
+
+TEST_CASE("Jacobian rejects a dark hole or command that does not fit the model") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region elsewhere = full_dark_hole(FocalGrid(3.0, 32), 8.0);
+    CHECK_THROWS_WITH_AS(jacobian(model, elsewhere, model.flat_command()), doctest::Contains("dark_hole"), Error);
+    CHECK_THROWS_WITH_AS(jacobian(model, test::small_half_dark_hole(bench.detector), Vector::Zero(5)),
+                         doctest::Contains("command"), Error);
+}
