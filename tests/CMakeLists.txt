@@ -11,10 +11,16 @@ add_executable(darkhole_tests
   optics/test_coronagraph.cpp
   optics/test_aberrations.cpp
   io/test_files.cpp
-  control/test_jacobian.cpp)
+  control/test_jacobian.cpp
+  control/test_efc.cpp
+  estimation/test_pairwise.cpp
+  sim/test_simulated_instrument.cpp
+  metrics/test_contrast.cpp
+  loop/test_dark_hole_loop.cpp)
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic)
+# -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
+target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
 doctest_discover_tests(darkhole_tests)
 
 # The library embeds in another project: once installed (find_package), once as a subdirectory.

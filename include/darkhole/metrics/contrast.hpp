@@ -41,23 +41,25 @@ inline ContrastCurve contrast_curve(const Image& image, const Region& region, do
     const Image r = region.grid().radius();
     const double r_max = region.map().select(r, 0.0).maxCoeff();
     const auto bins = static_cast<std::size_t>(std::floor(r_max / width_lambda_d)) + 1;
-    std::vector<double> sum(bins, 0.0), sum2(bins, 0.0);
+    // two passes (mean, then spread) so a nearly uniform annulus does not lose its σ to cancellation
+    std::vector<double> sum(bins, 0.0), spread(bins, 0.0);
     std::vector<Eigen::Index> count(bins, 0);
-    for (Eigen::Index i : region.indices()) {
-        if (!std::isfinite(image(i))) continue;
-        const auto b = static_cast<std::size_t>(std::floor(r(i) / width_lambda_d));
-        sum[b] += image(i);
-        sum2[b] += image(i) * image(i);
-        ++count[b];
-    }
+    const auto bin_of = [&](Eigen::Index i) { return static_cast<std::size_t>(std::floor(r(i) / width_lambda_d)); };
+    const std::vector<Eigen::Index> pixels = region.indices();
+    for (Eigen::Index i : pixels)
+        if (std::isfinite(image(i))) sum[bin_of(i)] += image(i), ++count[bin_of(i)];
+    for (Eigen::Index i : pixels)
+        if (std::isfinite(image(i))) {
+            const std::size_t b = bin_of(i);
+            spread[b] += std::pow(image(i) - sum[b] / static_cast<double>(count[b]), 2);
+        }
     ContrastCurve curve;
     for (std::size_t b = 0; b < bins; ++b) {
         if (count[b] < min_pixels) continue;
         const double n = static_cast<double>(count[b]);
-        const double mean = sum[b] / n;
         curve.separation_lambda_d.push_back((static_cast<double>(b) + 0.5) * width_lambda_d);
-        curve.mean.push_back(mean);
-        curve.sigma.push_back(std::sqrt(std::max(0.0, sum2[b] / n - mean * mean) * n / (n - 1)));
+        curve.mean.push_back(sum[b] / n);
+        curve.sigma.push_back(std::sqrt(spread[b] / (n - 1)));
         curve.pixels.push_back(count[b]);
     }
     return curve;

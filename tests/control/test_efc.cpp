@@ -1,0 +1,141 @@
+#include <doctest/doctest.h>
+
+#include <random>
+
+#include "darkhole/darkhole.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+namespace {
+/// A small random Jacobian with its bookkeeping.
+Jacobian random_jacobian(Eigen::Index pixels, int actuators, unsigned seed) {
+    std::srand(seed);
+    Jacobian j;
+    j.matrix = Eigen::MatrixXcd::Random(pixels, actuators);
+    for (int k = 0; k < actuators; ++k) j.actuators.push_back(k);
+    j.actuator_count = actuators;
+    for (Eigen::Index p = 0; p < pixels; ++p) j.pixels.push_back(p);
+    j.command = Vector::Zero(actuators);
+    return j;
+}
+FieldEstimate all_valid(const ComplexVector& field) {
+    return {field, Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(field.size(), true), {}};
+}
+Eigen::MatrixXd stacked(const Eigen::MatrixXcd& g) {
+    Eigen::MatrixXd s(2 * g.rows(), g.cols());
+    s << g.real(), g.imag();
+    return s;
+}
+Vector stacked(const ComplexVector& e) {
+    Vector s(2 * e.size());
+    s << e.real(), e.imag();
+    return s;
+}
+}  // namespace
+
+TEST_CASE("truncated SVD and Tikhonov steps equal direct dense least-squares solutions") {
+    const Jacobian g = random_jacobian(40, 15, 3);
+    const ComplexVector e = ComplexVector::Random(40);
+    const Eigen::MatrixXd a = stacked(g.matrix);
+    const Vector x = stacked(e);
+    const Eigen::JacobiSVD<Eigen::MatrixXd> svd(a, Eigen::ComputeThinU | Eigen::ComputeThinV);
+
+    SUBCASE("all modes: the least-squares solution") {
+        Efc<TruncatedSvd> efc(g, {15}, {.gain = 1.0});
+        const Vector expected = -a.colPivHouseholderQr().solve(x);
+        CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-10 * expected.norm());
+        CHECK(efc.rank() == 15);
+        CHECK((efc.singular_values() - svd.singularValues()).norm() < 1e-10 * svd.singularValues()(0));
+    }
+    SUBCASE("five modes: the pseudo-inverse restricted to the five largest singular values") {
+        Efc<TruncatedSvd> efc(g, {5}, {.gain = 0.5});
+        const Vector s = svd.singularValues().head(5);
+        const Vector expected = -0.5 * svd.matrixV().leftCols(5) * (svd.matrixU().leftCols(5).transpose() * x).cwiseQuotient(s);
+        CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-9 * expected.norm());
+    }
+    SUBCASE("Tikhonov: the regularised normal equations, α relative to the largest singular value") {
+        Efc<Tikhonov> efc(g, {0.3}, {.gain = 1.0});
+        const double alpha = 0.3 * svd.singularValues()(0);
+        const Eigen::MatrixXd normal = a.transpose() * a + alpha * alpha * Eigen::MatrixXd::Identity(15, 15);
+        const Vector expected = -normal.ldlt().solve(a.transpose() * x);
+        CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-10 * expected.norm());
+        // a new α costs no new decomposition
+        efc.set_regularization({0.01});
+        CHECK(efc.decompositions() == 1);
+    }
+    SUBCASE("excluded pixels are left out of the least-squares problem") {
+        Efc<TruncatedSvd> efc(g, {15}, {.gain = 1.0});
+        FieldEstimate partial = all_valid(e);
+        partial.valid.head(10) = false;
+        partial.field.head(10).setConstant(Complex(1e6, 1e6));  // ignored, whatever it holds
+        const Eigen::MatrixXd a_kept = stacked(Eigen::MatrixXcd(g.matrix.bottomRows(30)));
+        const Vector expected = -a_kept.colPivHouseholderQr().solve(stacked(ComplexVector(e.tail(30))));
+        CHECK((efc.step(partial) - expected).norm() < 1e-9 * expected.norm());
+        CHECK(efc.decompositions() == 2);
+    }
+}
+
+TEST_CASE("EFC with a perfect estimator and model = truth reduces the field by (1 − g) per iteration") {
+    // A perfect coronagraph leaves no field of its own, and an aberration made by the DM itself (0.05 nm
+    // heights, far inside the linear regime) puts the whole field in the range of the Jacobian.
+    const auto bench = test::small_sphere();
+    const Image amplitude = bench.pupil * bench.apodizer;
+    const OpticalModel<PerfectCoronagraph> model(PerfectCoronagraph(bench.pupil_grid, bench.detector, amplitude, bench.lyot_stop),
+                                                 amplitude, DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
+    Vector a0 = model.flat_command();
+    for (int k : model.dm().active_actuators()) a0(k) = 5e-11 * std::cos(0.71 * k + 0.3);
+    const auto truth = model.with_aberrations({.log_amplitude = {}, .phase = -model.dm_phase(a0)});
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const Jacobian g = jacobian(truth, dh, truth.flat_command());
+    Efc<TruncatedSvd> probe_rank(g, {1});
+    const Vector& s = probe_rank.singular_values();
+    const int modes = static_cast<int>((s.array() > 1e-3 * s(0)).count());
+    for (double gain : {0.3, 0.6}) {
+        CAPTURE(gain);
+        Efc<TruncatedSvd> efc(g, {modes}, {.gain = gain});
+        SimulatedInstrument instrument(truth);
+        PerfectEstimator estimator(dh);
+        const auto records = run_dark_hole_loop(instrument, estimator, efc, truth.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 4});
+        for (std::size_t it = 1; it <= 4; ++it) {
+            const double rate = std::sqrt(records[it].mean_normalized_intensity / records[it - 1].mean_normalized_intensity);
+            MESSAGE("gain ", gain, " iteration ", it, ": field ratio ", rate);
+            CHECK(rate == doctest::Approx(1 - gain).epsilon(0.01));
+        }
+    }
+}
+
+TEST_CASE("stroke limit clips and reports; dead actuators are never commanded") {
+    const Jacobian g = random_jacobian(30, 10, 5);
+    Efc<TruncatedSvd> efc(g, {10}, {.gain = 1.0, .stroke_limit_m = 1e-3});
+    const Correction c = efc.correct(all_valid(ComplexVector::Random(30) * 1e3), Vector::Zero(10));
+    CHECK(c.clipped > 0);
+    CHECK(c.command.cwiseAbs().maxCoeff() <= 1e-3);
+
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    Efc<TruncatedSvd> sphere_efc(jacobian(model, dh, model.flat_command()), {200});
+    SimulatedInstrument instrument(model.with_aberrations(sphere::paper_aberrations(bench)));
+    PerfectEstimator estimator(dh);
+    const Correction step = sphere_efc.correct(estimator.estimate(instrument, model.flat_command()), model.flat_command());
+    for (const auto& d : sphere::dead_actuators()) CHECK(step.command(d.index) == 0.0);
+    CHECK(step.command.cwiseAbs().maxCoeff() > 0.0);
+}
+
+TEST_CASE("EFC rejects what it cannot use") {
+    const Jacobian g = random_jacobian(20, 8, 7);
+    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {9}), doctest::Contains("rank"), Error);
+    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {0}), doctest::Contains("modes"), Error);
+    CHECK_THROWS_WITH_AS(Efc<Tikhonov>(g, {-1.0}), doctest::Contains("alpha"), Error);
+    CHECK_THROWS_WITH_AS(Efc<Tikhonov>(g, {0.1}, {.gain = 3.0}), doctest::Contains("gain"), Error);
+    Efc<TruncatedSvd> efc(g, {4});
+    CHECK_THROWS_WITH_AS((void)efc.step(all_valid(ComplexVector::Zero(19))), doctest::Contains("one value per dark-hole pixel"), Error);
+    FieldEstimate none = all_valid(ComplexVector::Zero(20));
+    none.valid.setConstant(false);
+    CHECK_THROWS_WITH_AS((void)efc.step(none), doctest::Contains("usable pixel"), Error);
+    CHECK_THROWS_WITH_AS((void)efc.correct(all_valid(ComplexVector::Zero(20)), Vector::Zero(3)), doctest::Contains("command"), Error);
+    Jacobian bad = g;
+    bad.matrix(0, 0) = Complex(std::nan(""), 0);
+    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(bad, {4}), doctest::Contains("finite"), Error);
+}

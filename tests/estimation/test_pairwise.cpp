@@ -1,0 +1,100 @@
+#include <doctest/doctest.h>
+
+#include "darkhole/estimation/pairwise.hpp"
+#include "darkhole/sim/simulated_instrument.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+TEST_CASE("pair-wise estimate equals the true field when the model is the truth (noiseless)") {
+    const auto bench = test::small_sphere();
+    const auto truth = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 2));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(truth);
+    const auto& dm = truth.dm();
+    // three pokes: two vertical neighbours below the obstruction and a horizontal neighbour
+    auto probes = probes_below_obstruction(dm, 0.20, 1e-9, 2);
+    const auto third = actuator_pokes(dm, {dm.index(15, 21)}, 1e-9);
+    probes.push_back(third.front());
+    PairwiseEstimator estimator(truth, dh, probes);
+    const Vector command = truth.flat_command();
+    const FieldEstimate e = estimator.estimate(instrument, command);
+    const Field field = instrument.true_field(command);
+    const auto pixels = dh.indices();
+    double num = 0, den = 0;
+    for (std::size_t p = 0; p < pixels.size(); ++p)
+        if (e.valid(static_cast<Eigen::Index>(p))) {
+            num += std::norm(e.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
+            den += std::norm(field(pixels[p]));
+        }
+    MESSAGE("relative error ", std::sqrt(num / den), ", ", e.valid_count(), " of ", pixels.size(), " pixels usable");
+    CHECK(std::sqrt(num / den) < 1e-4);
+    CHECK(e.valid_count() > 0.9 * static_cast<double>(pixels.size()));
+    CHECK(e.images.size() == 6);
+    CHECK(instrument.images_taken() == 6);
+}
+
+TEST_CASE("large probes: the even part of the probe field is removed, so the estimate stays exact") {
+    const auto bench = test::small_sphere();
+    const auto truth = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 4));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(truth);
+    PairwiseEstimator estimator(truth, dh, probes_below_obstruction(truth.dm(), 0.20, 400e-9, 3));
+    const FieldEstimate e = estimator.estimate(instrument, truth.flat_command());
+    const Field field = instrument.true_field(truth.flat_command());
+    const auto pixels = dh.indices();
+    double num = 0, den = 0;
+    for (std::size_t p = 0; p < pixels.size(); ++p)
+        if (e.valid(static_cast<Eigen::Index>(p))) {
+            num += std::norm(e.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
+            den += std::norm(field(pixels[p]));
+        }
+    CHECK(std::sqrt(num / den) < 1e-6);
+}
+
+TEST_CASE("two vertical pokes leave an ill-conditioned band that is flagged, not zero-filled") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = full_dark_hole(bench.detector, 16.0);
+    PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 1e-9), {.max_condition = 20});
+    const auto pixels = dh.indices();
+    const Image y = bench.detector.y();
+    const Image inverse = estimator.inverse_smallest_singular_value();
+    Eigen::Index flagged_near_axis = 0, flagged = 0;
+    double worst_kept = 0, best_flagged = INFINITY;
+    for (std::size_t p = 0; p < pixels.size(); ++p) {
+        const bool usable = estimator.usable()(static_cast<Eigen::Index>(p));
+        if (!usable) ++flagged, flagged_near_axis += std::abs(y(pixels[p])) < 1.5;
+        (usable ? worst_kept : best_flagged) =
+            usable ? std::max(worst_kept, inverse(pixels[p])) : std::min(best_flagged, inverse(pixels[p]));
+    }
+    MESSAGE(flagged, " flagged, ", flagged_near_axis, " of them within 1.5 λ/D of the horizontal axis");
+    CHECK(flagged == estimator.flagged_count());
+    CHECK(flagged > 0);
+    CHECK(flagged_near_axis > flagged / 2);  // the paper's horizontal bar
+    // a flagged estimate is marked invalid, and the flag matches M's condition number
+    SimulatedInstrument instrument(model);
+    const FieldEstimate e = estimator.estimate(instrument, model.flat_command());
+    CHECK(e.valid_count() == static_cast<Eigen::Index>(pixels.size()) - flagged);
+}
+
+TEST_CASE("pair-wise estimator rejects bad probes and images") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 1e-9);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0]}), doctest::Contains("at least 2 probes"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], Vector::Zero(probes[0].size())}),
+                         doctest::Contains("not all zero"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], Vector::Zero(7)}), doctest::Contains("one height per actuator"), Error);
+    Vector nan_probe = probes[1];
+    nan_probe(0) = std::nan("");
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], nan_probe}), doctest::Contains("finite"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, full_dark_hole(FocalGrid(3.0, 40), 8.0), probes), doctest::Contains("dark_hole"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, probes, {.max_condition = 0.5}), doctest::Contains("max_condition"), Error);
+    const PairwiseEstimator estimator(model, dh, probes);
+    CHECK_THROWS_WITH_AS((void)estimator.estimate_from({Image::Zero(64, 64)}), doctest::Contains("two images"), Error);
+    CHECK_THROWS_WITH_AS((void)estimator.estimate_from(std::vector<Image>(4, Image::Zero(8, 8))), doctest::Contains("image"), Error);
+    CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {sphere::dead_actuators()[0].index}, 1e-9), doctest::Contains("live actuators"), Error);
+    CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {5}, 0.0), doctest::Contains("height_m"), Error);
+}
