@@ -32,6 +32,7 @@ struct Settings {
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
     std::uint64_t seed = 1;
     int pupil_pixels = 256;
+    int max_rising = 2;
     fs::path out = "out/sphere_dark_hole";
 };
 
@@ -102,7 +103,8 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
               const Model& jacobian_model, const Region& dark_hole, Instrument& instrument, Estimator& estimator,
               Controller& controller, double jacobian_seconds) {
     using R = typename Controller::regularization_type;
-    LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every};
+    LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
+                           .max_rising_iterations = s.max_rising};
     options.jacobian = [&](const Vector& command) { return jacobian(jacobian_model, dark_hole, command); };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (plan.schedule)
@@ -122,7 +124,7 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity},
                    {"valid_pixel_fraction", r.valid_fraction}, {"clipped_actuators", r.clipped_actuators},
-                   {"relinearized", r.relinearized}, {"seconds", r.seconds}};
+                   {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"seconds", r.seconds}};
         std::string error_text = "";
         if (r.iteration > 0) {
             const Field field = truth.detector_field(previous);
@@ -137,10 +139,11 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
             std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %%", 100 * std::sqrt(num / den));
             error_text = buffer;
         }
-        std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s\n", r.iteration, mean,
+        std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s%s\n", r.iteration, mean,
                     r.iteration > 0 ? (mean < previous_mean ? "  (down " : "  (up ") : "",
                     r.iteration > 0 ? (std::to_string(std::lround(100 * std::abs(1 - mean / previous_mean))) + " %)").c_str() : "",
-                    100 * r.valid_fraction, error_text.c_str(), r.seconds);
+                    100 * r.valid_fraction, error_text.c_str(), r.seconds,
+                    r.reverted ? "  [intensity rose: back to the best command, gain halved]" : "");
         std::fflush(stdout);
         previous = r.command;
         previous_mean = mean;
@@ -256,6 +259,9 @@ int main(int argc, char** argv) {
     app.add_option("--exposure", s.exposure, "exposure per image [s]")->check(CLI::PositiveNumber)->capture_default_str();
     app.add_option("--read-noise", s.read_noise, "read noise [e- rms]")->check(CLI::NonNegativeNumber)->capture_default_str();
     app.add_option("--seed", s.seed, "seed of the aberrations and the noise")->capture_default_str();
+    app.add_option("--max-rising", s.max_rising,
+                   "after this many rising iterations in a row return to the best command and halve the gain (0: off)")
+        ->check(CLI::Range(0, 1000))->capture_default_str();
     app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
     app.add_option("--out", s.out, "output folder")->capture_default_str();
     CLI11_PARSE(app, argc, argv);
@@ -275,7 +281,7 @@ int main(int argc, char** argv) {
                        {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
                        {"probes", plan.probes}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
-                       {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"wavelength_m", sphere::wavelength_m},
+                       {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", s.max_rising}, {"wavelength_m", sphere::wavelength_m},
                        {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},
                        {"phase_rms_nm", sphere::ncpa_rms_m * 1e9}, {"amplitude_rms", sphere::amplitude_rms}};
         std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s\n", s.pupil.c_str(), s.dark_hole.c_str(),

@@ -75,3 +75,25 @@ TEST_CASE("the loop rejects inconsistent options") {
     bad(0) = std::nan("");
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, bad, LoopOptions<TruncatedSvd>{}), doctest::Contains("command"), Error);
 }
+
+TEST_CASE("divergence guard: a wrong-sign Jacobian makes the loop return to its best command and lower the gain") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 8));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    Jacobian wrong = jacobian(model, dh, model.flat_command());
+    wrong.matrix = -wrong.matrix;
+    Efc<Tikhonov> efc(wrong, {3e-2}, {.gain = 0.5});
+    SimulatedInstrument instrument(truth);
+    PerfectEstimator estimator(dh);
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(),
+                                            LoopOptions<Tikhonov>{.iterations = 6, .max_rising_iterations = 2});
+    int reverts = 0;
+    for (const auto& r : records) {
+        reverts += r.reverted;
+        if (r.reverted) CHECK(r.command == records.front().command);  // the best command was the initial one
+    }
+    CHECK(reverts == 3);
+    CHECK(efc.options().gain == doctest::Approx(0.5 * 0.125));
+    CHECK(records.back().mean_normalized_intensity <= records.front().mean_normalized_intensity * (1 + 1e-12));
+}

@@ -39,6 +39,9 @@ struct IterationRecord {
     double valid_fraction = 0.0;
     Eigen::Index clipped_actuators = 0;
     bool relinearized = false;
+    /// The intensity rose `max_rising_iterations` times in a row: the loop went back to the best command so
+    /// far and lowered the gain; `command` and `image` are then the best command's.
+    bool reverted = false;
     Vector command;
     Image image;
     /// The estimate of the field before this iteration's correction (empty for iteration 0).
@@ -59,6 +62,10 @@ struct LoopOptions {
     std::function<Jacobian(const Vector& command)> jacobian = {};
     /// Regularisation for an iteration (1-based); an empty optional keeps the current one.
     std::function<std::optional<R>(int iteration)> regularization = {};
+    /// Divergence guard: after this many iterations in a row that raise the dark hole's mean intensity above
+    /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off.
+    int max_rising_iterations = 0;
+    double gain_backoff = 0.5;
 };
 
 /// The default observer: ignores every record.
@@ -79,6 +86,10 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     detail::require(options.relinearize_every == 0 || static_cast<bool>(options.jacobian), "LoopOptions jacobian",
                     "a Jacobian function when relinearize_every > 0");
     detail::require(command.allFinite(), "run_dark_hole_loop command", "finite heights");
+    detail::require(options.max_rising_iterations >= 0, "LoopOptions max_rising_iterations", "a non-negative count",
+                    options.max_rising_iterations);
+    detail::require(options.gain_backoff > 0 && options.gain_backoff <= 1, "LoopOptions gain_backoff",
+                    "a factor in (0, 1]", options.gain_backoff);
     using clock = std::chrono::steady_clock;
     const auto seconds_since = [](clock::time_point t) { return std::chrono::duration<double>(clock::now() - t).count(); };
     const Region& dark_hole = estimator.dark_hole();
@@ -92,6 +103,9 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     initial.valid_pixels = dark_hole.count();
     initial.valid_fraction = 1.0;
     initial.seconds = seconds_since(t0);
+    double best_mean = initial.mean_normalized_intensity;
+    Vector best_command = command;
+    int rising = 0;
     observer(initial);
     records.push_back(std::move(initial));
 
@@ -123,6 +137,20 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
         r.command = command;
         r.image = instrument.image(command);
         r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
+        if (r.mean_normalized_intensity < best_mean) {
+            best_mean = r.mean_normalized_intensity;
+            best_command = command;
+            rising = 0;
+        } else if (options.max_rising_iterations > 0 && ++rising >= options.max_rising_iterations) {
+            command = best_command;
+            if constexpr (requires { controller.set_gain(controller.options().gain); })
+                controller.set_gain(controller.options().gain * options.gain_backoff);
+            r.reverted = true;
+            r.command = command;
+            r.image = instrument.image(command);
+            r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
+            rising = 0;
+        }
         r.seconds = seconds_since(start);
         observer(r);
         records.push_back(std::move(r));
