@@ -112,7 +112,6 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
                 return deep_schedule(alpha0, it);
             };
 
-    const std::vector<Eigen::Index> pixels = dark_hole.indices();
     json iterations = json::array();
     std::vector<Image> true_images;
     std::vector<ContrastCurve> curves;
@@ -127,16 +126,10 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"seconds", r.seconds}};
         std::string error_text = "";
         if (r.iteration > 0) {
-            const Field field = truth.detector_field(previous);
-            double num = 0, den = 0;
-            for (std::size_t p = 0; p < pixels.size(); ++p)
-                if (r.estimate.valid(static_cast<Eigen::Index>(p))) {
-                    num += std::norm(r.estimate.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
-                    den += std::norm(field(pixels[p]));
-                }
-            it["estimation_relative_error"] = std::sqrt(num / den);
+            const double error = estimation_relative_error(r.estimate, truth.detector_field(previous), dark_hole);
+            it["estimation_relative_error"] = error;
             char buffer[64];
-            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %%", 100 * std::sqrt(num / den));
+            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %%", 100 * error);
             error_text = buffer;
         }
         std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s%s\n", r.iteration, mean,
@@ -224,7 +217,7 @@ json run_with(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
     const Image invertibility = estimator.inverse_smallest_singular_value();
     write_fits(s.out / "invertibility.fits", invertibility, focal_header(bench, s));
     plot_image(s.out / "invertibility.png", invertibility,
-               {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / σ_min (normalised field units)",
+               {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / smallest singular value of M (normalised field units)",
                 .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
     return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
 }

@@ -1,6 +1,7 @@
 #include <doctest/doctest.h>
 
 #include "darkhole/estimation/pairwise.hpp"
+#include "darkhole/metrics/contrast.hpp"
 #include "darkhole/sim/simulated_instrument.hpp"
 #include "sphere_fixture.hpp"
 
@@ -19,17 +20,10 @@ TEST_CASE("pair-wise estimate equals the true field when the model is the truth 
     PairwiseEstimator estimator(truth, dh, probes);
     const Vector command = truth.flat_command();
     const FieldEstimate e = estimator.estimate(instrument, command);
-    const Field field = instrument.true_field(command);
-    const auto pixels = dh.indices();
-    double num = 0, den = 0;
-    for (std::size_t p = 0; p < pixels.size(); ++p)
-        if (e.valid(static_cast<Eigen::Index>(p))) {
-            num += std::norm(e.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
-            den += std::norm(field(pixels[p]));
-        }
-    MESSAGE("relative error ", std::sqrt(num / den), ", ", e.valid_count(), " of ", pixels.size(), " pixels usable");
-    CHECK(std::sqrt(num / den) < 1e-4);
-    CHECK(e.valid_count() > 0.9 * static_cast<double>(pixels.size()));
+    const double error = estimation_relative_error(e, instrument.true_field(command), dh);
+    MESSAGE("relative error ", error, ", ", e.valid_count(), " of ", dh.count(), " pixels usable");
+    CHECK(error < 1e-4);
+    CHECK(e.valid_count() > 0.9 * static_cast<double>(dh.count()));
     CHECK(e.images.size() == 6);
     CHECK(instrument.images_taken() == 6);
 }
@@ -41,15 +35,7 @@ TEST_CASE("large probes: the even part of the probe field is removed, so the est
     SimulatedInstrument instrument(truth);
     PairwiseEstimator estimator(truth, dh, probes_below_obstruction(truth.dm(), 0.20, 400e-9, 3));
     const FieldEstimate e = estimator.estimate(instrument, truth.flat_command());
-    const Field field = instrument.true_field(truth.flat_command());
-    const auto pixels = dh.indices();
-    double num = 0, den = 0;
-    for (std::size_t p = 0; p < pixels.size(); ++p)
-        if (e.valid(static_cast<Eigen::Index>(p))) {
-            num += std::norm(e.field(static_cast<Eigen::Index>(p)) - field(pixels[p]));
-            den += std::norm(field(pixels[p]));
-        }
-    CHECK(std::sqrt(num / den) < 1e-6);
+    CHECK(estimation_relative_error(e, instrument.true_field(truth.flat_command()), dh) < 1e-6);
 }
 
 TEST_CASE("two vertical pokes leave an ill-conditioned band that is flagged, not zero-filled") {

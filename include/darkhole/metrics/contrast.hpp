@@ -4,6 +4,7 @@
 #include <cmath>
 #include <vector>
 
+#include "darkhole/core/concepts.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 
 namespace darkhole {
@@ -13,6 +14,24 @@ inline double mean_normalized_intensity(const Image& image, const Region& region
     detail::require_shape(image, region.grid().rows(), region.grid().cols(), "mean_normalized_intensity image");
     detail::require(!region.empty(), "mean_normalized_intensity region", "a region with at least one pixel");
     return region.map().select(image, 0.0).sum() / static_cast<double>(region.count());
+}
+
+/// ‖Ê − E‖ / ‖E‖ over the usable pixels of an estimate of the field over `region` (simulation only: needs
+/// the true field `truth` on the region's grid).
+inline double estimation_relative_error(const FieldEstimate& estimate, const Field& truth, const Region& region) {
+    detail::require_shape(truth, region.grid().rows(), region.grid().cols(), "estimation_relative_error truth");
+    detail::require(estimate.field.size() == region.count() && estimate.valid.size() == region.count(),
+                    "estimation_relative_error estimate", "one value per pixel of the region (", region.count(), "), got ",
+                    estimate.field.size());
+    const std::vector<Eigen::Index> pixels = region.indices();
+    double error = 0, norm = 0;
+    for (std::size_t p = 0; p < pixels.size(); ++p)
+        if (estimate.valid(static_cast<Eigen::Index>(p))) {
+            error += std::norm(estimate.field(static_cast<Eigen::Index>(p)) - truth(pixels[p]));
+            norm += std::norm(truth(pixels[p]));
+        }
+    detail::require(norm > 0, "estimation_relative_error truth", "a non-zero field on the usable pixels");
+    return std::sqrt(error / norm);
 }
 
 /// A contrast curve: per annulus of separation, the mean and the azimuthal standard deviation (the paper's 1σ
