@@ -6,3 +6,17 @@ find_package(nlohmann_json REQUIRED)
 
 add_executable(sphere_dark_hole sphere_dark_hole/main.cpp)
 target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
+
+# The examples run, at reduced sampling, as part of the test suite; their outputs are checked by check_outputs.cmake.
+if(DARKHOLE_BUILD_TESTS)
+  add_test(NAME example_coronagraph_images
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:coronagraph_images> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_coronagraph_images
+            "-DARGS=--pupil-pixels;96"
+            "-DEXPECT=internal/pupil.png;internal/apodizer.fits;internal/lyot_stop.png;internal/off_axis_psf.fits;internal/coronagraph_aberrated.png;vlt/coronagraph_unaberrated.fits;vlt/pupil.png"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_test(NAME example_sphere_dark_hole
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole
+            "-DARGS=--pupil-pixels;96;--iterations;2"
+            "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+endif()
