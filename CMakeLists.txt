@@ -24,6 +24,11 @@ target_include_directories(darkhole INTERFACE
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(darkhole INTERFACE Eigen3::Eigen)
+option(DARKHOLE_WITH_OPENMP "Run darkhole's kernels and Eigen's products on several threads (OpenMP)" ON)
+if(DARKHOLE_WITH_OPENMP)
+  find_package(OpenMP REQUIRED)
+  target_link_libraries(darkhole INTERFACE OpenMP::OpenMP_CXX)
+endif()
 
 set(darkhole_targets darkhole)
 if(DARKHOLE_WITH_IO)

@@ -155,32 +155,42 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
             // with U = Byᴴ·Z, so the Lyot stop is applied without forming any full pupil-plane field.
             std::vector<Eigen::MatrixXcd> row_kernel(static_cast<std::size_t>(n));
             const Eigen::MatrixXcd bx_conj = bx.conjugate();
+#pragma omp parallel for
             for (Eigen::Index y = 0; y < n; ++y)
                 row_kernel[static_cast<std::size_t>(y)] = bx_conj * (stop.row(y).transpose().cast<Complex>().matrix().asDiagonal() * dx.transpose());
 
-            constexpr std::size_t batch = 32;
-            std::vector<Eigen::MatrixXcd> u(batch);
-            Eigen::MatrixXcd rows(static_cast<Eigen::Index>(batch), m);
-            std::vector<Eigen::MatrixXcd> h(batch, Eigen::MatrixXcd(n, box.cols));
-            for (std::size_t first = 0; first < j.actuators.size(); first += batch) {
-                const std::size_t count = std::min(batch, j.actuators.size() - first);
-                for (std::size_t b = 0; b < count; ++b) {
-                    const auto& patch = dm.influence(j.actuators[first + b]);
-                    const Eigen::MatrixXcd x = patch_field(patch);
-                    const Eigen::MatrixXcd z = (by.middleCols(patch.row0, patch.values.rows()) * x *
+            // Batches of actuators turn the per-row products into matrix products; batches run in parallel
+            // (each writes its own columns).
+            constexpr Eigen::Index batch = 32;
+            const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
+            const Eigen::Index batches = (actuators + batch - 1) / batch;
+#pragma omp parallel for schedule(dynamic)
+            for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
+                const Eigen::Index first = batch_index * batch;
+                const Eigen::Index count = std::min(batch, actuators - first);
+                std::vector<Eigen::MatrixXcd> u(static_cast<std::size_t>(count));
+                std::vector<Eigen::MatrixXcd> h(static_cast<std::size_t>(count), Eigen::MatrixXcd(n, box.cols));
+                Eigen::MatrixXcd rows(count, m), hy(count, box.cols);
+                const auto patch_of = [&](Eigen::Index b) -> const InfluencePatch& {
+                    return dm.influence(j.actuators[static_cast<std::size_t>(first + b)]);
+                };
+                for (Eigen::Index b = 0; b < count; ++b) {
+                    const auto& patch = patch_of(b);
+                    const Eigen::MatrixXcd z = (by.middleCols(patch.row0, patch.values.rows()) * patch_field(patch) *
                                                 bx.middleCols(patch.col0, patch.values.cols()).transpose())
                                                    .cwiseProduct(mask);
-                    u[b].noalias() = by_adjoint * z;
+                    u[static_cast<std::size_t>(b)].noalias() = by_adjoint * z;
                 }
                 for (Eigen::Index y = 0; y < n; ++y) {
-                    for (std::size_t b = 0; b < count; ++b) rows.row(static_cast<Eigen::Index>(b)) = u[b].row(y);
-                    const Eigen::MatrixXcd hy = rows.topRows(static_cast<Eigen::Index>(count)) * row_kernel[static_cast<std::size_t>(y)];
-                    for (std::size_t b = 0; b < count; ++b) h[b].row(y) = hy.row(static_cast<Eigen::Index>(b));
+                    for (Eigen::Index b = 0; b < count; ++b) rows.row(b) = u[static_cast<std::size_t>(b)].row(y);
+                    hy.noalias() = rows * row_kernel[static_cast<std::size_t>(y)];
+                    for (Eigen::Index b = 0; b < count; ++b) h[static_cast<std::size_t>(b)].row(y) = hy.row(b);
                 }
-                for (std::size_t b = 0; b < count; ++b) {
-                    const auto& patch = dm.influence(j.actuators[first + b]);
-                    const Eigen::MatrixXcd column_box = direct(patch, stopped(patch, patch_field(patch))) - dy * h[b];
-                    detail::store_column(j, static_cast<Eigen::Index>(first + b), column_box, box, grid_rows, factor);
+                for (Eigen::Index b = 0; b < count; ++b) {
+                    const auto& patch = patch_of(b);
+                    const Eigen::MatrixXcd column_box =
+                        direct(patch, stopped(patch, patch_field(patch))) - dy * h[static_cast<std::size_t>(b)];
+                    detail::store_column(j, first + b, column_box, box, grid_rows, factor);
                 }
             }
         }

@@ -4,4 +4,5 @@
 #include "darkhole/core/error.hpp"
 #include "darkhole/core/grid.hpp"
 #include "darkhole/core/mft.hpp"
+#include "darkhole/core/parallel.hpp"
 #include "darkhole/core/types.hpp"
