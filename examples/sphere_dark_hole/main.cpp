@@ -126,10 +126,13 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"seconds", r.seconds}};
         std::string error_text = "";
         if (r.iteration > 0) {
-            const double error = estimation_relative_error(r.estimate, truth.detector_field(previous), dark_hole);
-            it["estimation_relative_error"] = error;
-            char buffer[64];
-            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %%", 100 * error);
+            const EstimationError error = estimation_error(r.estimate, truth.detector_field(previous), dark_hole);
+            it["estimation_relative_error"] = error.relative;
+            it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
+            it["estimation_global_gain"] = {{"modulus", std::abs(error.global_gain)}, {"phase_rad", std::arg(error.global_gain)}};
+            char buffer[96];
+            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %% (%4.1f %% in shape)", 100 * error.relative,
+                          100 * error.relative_after_global_gain);
             error_text = buffer;
         }
         std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s%s\n", r.iteration, mean,

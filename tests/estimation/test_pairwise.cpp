@@ -20,7 +20,7 @@ TEST_CASE("pair-wise estimate equals the true field when the model is the truth 
     PairwiseEstimator estimator(truth, dh, probes);
     const Vector command = truth.flat_command();
     const FieldEstimate e = estimator.estimate(instrument, command);
-    const double error = estimation_relative_error(e, instrument.true_field(command), dh);
+    const double error = estimation_error(e, instrument.true_field(command), dh).relative;
     MESSAGE("relative error ", error, ", ", e.valid_count(), " of ", dh.count(), " pixels usable");
     CHECK(error < 1e-4);
     CHECK(e.valid_count() > 0.9 * static_cast<double>(dh.count()));
@@ -35,7 +35,7 @@ TEST_CASE("large probes: the even part of the probe field is removed, so the est
     SimulatedInstrument instrument(truth);
     PairwiseEstimator estimator(truth, dh, probes_below_obstruction(truth.dm(), 0.20, 400e-9, 3));
     const FieldEstimate e = estimator.estimate(instrument, truth.flat_command());
-    CHECK(estimation_relative_error(e, instrument.true_field(truth.flat_command()), dh) < 1e-6);
+    CHECK(estimation_error(e, instrument.true_field(truth.flat_command()), dh).relative < 1e-6);
 }
 
 TEST_CASE("two vertical pokes leave an ill-conditioned band that is flagged, not zero-filled") {

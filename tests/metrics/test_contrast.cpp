@@ -2,6 +2,8 @@
 
 #include "darkhole/metrics/contrast.hpp"
 
+#include <cmath>
+
 using namespace darkhole;
 
 TEST_CASE("contrast curve: azimuthal mean and standard deviation per annulus") {
@@ -41,4 +43,26 @@ TEST_CASE("metrics reject mismatched images") {
     const Region region = annulus(grid, 1.0, 3.0);
     CHECK_THROWS_WITH_AS(mean_normalized_intensity(Image::Zero(3, 3), region), doctest::Contains("image"), Error);
     CHECK_THROWS_WITH_AS(contrast_curve(Image::Zero(40, 40), region, 0.0), doctest::Contains("width_lambda_d"), Error);
+}
+
+TEST_CASE("estimation error separates a global complex gain from the error in shape") {
+    const FocalGrid grid(2.0, 16);
+    const Region region = annulus(grid, 1.0, 3.0);
+    const auto pixels = region.indices();
+    Field truth = Field::Zero(16, 16);
+    FieldEstimate estimate;
+    estimate.field.resize(region.count());
+    estimate.valid = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(region.count(), true);
+    const Complex gain = std::polar(0.8, 0.4);
+    for (std::size_t p = 0; p < pixels.size(); ++p) {
+        truth(pixels[p]) = Complex(std::cos(0.3 * p), std::sin(0.7 * p));
+        estimate.field(static_cast<Eigen::Index>(p)) = truth(pixels[p]) / gain;
+    }
+    const EstimationError e = estimation_error(estimate, truth, region);
+    CHECK(e.relative == doctest::Approx(std::abs(1.0 / gain - 1.0)).epsilon(1e-12));
+    CHECK(std::abs(e.global_gain - gain) < 1e-12);
+    CHECK(e.relative_after_global_gain < 1e-12);
+    estimate.valid(0) = false;
+    estimate.field(0) = Complex(1e9, 0);  // excluded pixels do not count
+    CHECK(estimation_error(estimate, truth, region).relative_after_global_gain < 1e-12);
 }

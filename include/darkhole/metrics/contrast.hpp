@@ -16,22 +16,45 @@ inline double mean_normalized_intensity(const Image& image, const Region& region
     return region.map().select(image, 0.0).sum() / static_cast<double>(region.count());
 }
 
-/// ‖Ê − E‖ / ‖E‖ over the usable pixels of an estimate of the field over `region` (simulation only: needs
-/// the true field `truth` on the region's grid).
-inline double estimation_relative_error(const FieldEstimate& estimate, const Field& truth, const Region& region) {
-    detail::require_shape(truth, region.grid().rows(), region.grid().cols(), "estimation_relative_error truth");
+/// How far a field estimate is from the truth over its usable pixels.
+struct EstimationError {
+    /// ‖Ê − E‖ / ‖E‖.
+    double relative = 0.0;
+    /// The complex factor κ minimising ‖κ·Ê − E‖. Pair-wise probing cannot see it: a model that misses the
+    /// aberrations where the probes sit scales and rotates the whole estimate by it.
+    Complex global_gain = 1.0;
+    /// ‖κ·Ê − E‖ / ‖E‖: the error in the estimate's shape.
+    double relative_after_global_gain = 0.0;
+};
+
+/// Compares an estimate of the field over `region` with the true field `truth` on the region's grid
+/// (simulation only).
+inline EstimationError estimation_error(const FieldEstimate& estimate, const Field& truth, const Region& region) {
+    detail::require_shape(truth, region.grid().rows(), region.grid().cols(), "estimation_error truth");
     detail::require(estimate.field.size() == region.count() && estimate.valid.size() == region.count(),
-                    "estimation_relative_error estimate", "one value per pixel of the region (", region.count(), "), got ",
+                    "estimation_error estimate", "one value per pixel of the region (", region.count(), "), got ",
                     estimate.field.size());
     const std::vector<Eigen::Index> pixels = region.indices();
-    double error = 0, norm = 0;
+    double error = 0, norm = 0, estimate_norm = 0;
+    Complex overlap = 0;
     for (std::size_t p = 0; p < pixels.size(); ++p)
         if (estimate.valid(static_cast<Eigen::Index>(p))) {
-            error += std::norm(estimate.field(static_cast<Eigen::Index>(p)) - truth(pixels[p]));
-            norm += std::norm(truth(pixels[p]));
+            const Complex e = estimate.field(static_cast<Eigen::Index>(p)), t = truth(pixels[p]);
+            error += std::norm(e - t);
+            norm += std::norm(t);
+            estimate_norm += std::norm(e);
+            overlap += std::conj(e) * t;
         }
-    detail::require(norm > 0, "estimation_relative_error truth", "a non-zero field on the usable pixels");
-    return std::sqrt(error / norm);
+    detail::require(norm > 0, "estimation_error truth", "a non-zero field on the usable pixels");
+    EstimationError result;
+    result.relative = std::sqrt(error / norm);
+    if (estimate_norm > 0) result.global_gain = overlap / estimate_norm;
+    double aligned = 0;
+    for (std::size_t p = 0; p < pixels.size(); ++p)
+        if (estimate.valid(static_cast<Eigen::Index>(p)))
+            aligned += std::norm(result.global_gain * estimate.field(static_cast<Eigen::Index>(p)) - truth(pixels[p]));
+    result.relative_after_global_gain = std::sqrt(aligned / norm);
+    return result;
 }
 
 /// A contrast curve: per annulus of separation, the mean and the azimuthal standard deviation (the paper's 1σ
