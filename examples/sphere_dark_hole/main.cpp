@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <optional>
+#include <sstream>
 #include <variant>
 
 #include "darkhole/darkhole.hpp"
@@ -167,15 +168,14 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
 
     const double mas = sphere::angular_scale().mas_per_lambda_d();
     {
-        std::ofstream csv(dir / "contrast_curves.csv.tmp");
+        std::ostringstream csv;
         csv << "iteration,separation_lambda_d,separation_mas,sigma,mean,pixels\n";
         for (std::size_t i = 0; i < curves.size(); ++i)
             for (std::size_t b = 0; b < curves[i].sigma.size(); ++b)
                 csv << i << ',' << curves[i].separation_lambda_d[b] << ',' << curves[i].separation_lambda_d[b] * mas << ','
                     << curves[i].sigma[b] << ',' << curves[i].mean[b] << ',' << curves[i].pixels[b] << '\n';
-        if (!csv) detail::fail<FileError>((dir / "contrast_curves.csv").string(), "a writable file");
+        write_text_file(dir / "contrast_curves.csv", csv.str());
     }
-    fs::rename(dir / "contrast_curves.csv.tmp", dir / "contrast_curves.csv");
     CurvePlot plot{.title = "1σ contrast in the dark hole (" + s.preset + " preset)", .x_label = "separation [λ/D]",
                    .y_label = "1σ normalised intensity"};
     for (std::size_t i = 0; i < curves.size(); ++i)
@@ -294,12 +294,7 @@ int main(int argc, char** argv) {
         }
         result["configuration"] = config;
         result["total_seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-        {
-            std::ofstream out(s.out / "summary.json.tmp");
-            out << result.dump(2) << '\n';
-            if (!out) detail::fail<FileError>((s.out / "summary.json").string(), "a writable file");
-        }
-        fs::rename(s.out / "summary.json.tmp", s.out / "summary.json");
+        write_text_file(s.out / "summary.json", result.dump(2) + "\n");
         std::printf("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all\n",
                     result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
                     result["total_seconds"].get<double>());

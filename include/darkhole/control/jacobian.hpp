@@ -168,7 +168,7 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
             for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
                 const Eigen::Index first = batch_index * batch;
                 const Eigen::Index count = std::min(batch, actuators - first);
-                std::vector<Eigen::MatrixXcd> u(static_cast<std::size_t>(count));
+                std::vector<Eigen::MatrixXcd> x(static_cast<std::size_t>(count)), u(static_cast<std::size_t>(count));
                 std::vector<Eigen::MatrixXcd> h(static_cast<std::size_t>(count), Eigen::MatrixXcd(n, box.cols));
                 Eigen::MatrixXcd rows(count, m), hy(count, box.cols);
                 const auto patch_of = [&](Eigen::Index b) -> const InfluencePatch& {
@@ -176,7 +176,8 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
                 };
                 for (Eigen::Index b = 0; b < count; ++b) {
                     const auto& patch = patch_of(b);
-                    const Eigen::MatrixXcd z = (by.middleCols(patch.row0, patch.values.rows()) * patch_field(patch) *
+                    x[static_cast<std::size_t>(b)] = patch_field(patch);
+                    const Eigen::MatrixXcd z = (by.middleCols(patch.row0, patch.values.rows()) * x[static_cast<std::size_t>(b)] *
                                                 bx.middleCols(patch.col0, patch.values.cols()).transpose())
                                                    .cwiseProduct(mask);
                     u[static_cast<std::size_t>(b)].noalias() = by_adjoint * z;
@@ -189,7 +190,7 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
                 for (Eigen::Index b = 0; b < count; ++b) {
                     const auto& patch = patch_of(b);
                     const Eigen::MatrixXcd column_box =
-                        direct(patch, stopped(patch, patch_field(patch))) - dy * h[static_cast<std::size_t>(b)];
+                        direct(patch, stopped(patch, x[static_cast<std::size_t>(b)])) - dy * h[static_cast<std::size_t>(b)];
                     detail::store_column(j, first + b, column_box, box, grid_rows, factor);
                 }
             }

@@ -53,3 +53,21 @@ private:
 };
 
 }  // namespace darkhole::detail
+
+#include <fstream>
+
+namespace darkhole {
+
+/// Writes `text` to `path` atomically (temporary file beside it, then rename); throws `FileError`.
+inline void write_text_file(const std::filesystem::path& path, const std::string& text) {
+    detail::AtomicFile file(path);
+    {
+        std::ofstream out(file.temporary(), std::ios::binary);
+        out << text;
+        out.flush();
+        if (!out) detail::fail<FileError>(path.string(), "a writable file (write failed)");
+    }
+    file.commit();
+}
+
+}  // namespace darkhole
