@@ -29,26 +29,29 @@ TEST_CASE("circular-pupil PSF: Airy dark ring, bright ring and encircled energy"
     const PupilGrid grid(512, 8.0);
     const Image pupil = circular_aperture(grid);
     const DeformableMirror dm(grid, {.actuators_across = 3, .pitch = 0.5});
-    // A radial cut at 400 samples per λ/D along +x, evaluated by the model itself.
-    const FocalGrid cut(400.0, 1, 400, 1.5, 0.0);
-    const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, cut), pupil, dm, 1.6e-6);
-    const Image profile = model.normalized_intensity(model.flat_command());
-    const Eigen::ArrayXd r = cut.x_axis().coordinates();
-    const auto sample = [&](double at) {  // linear interpolation of the cut
-        const double s = (at - r(0)) / cut.pixel_size();
-        const auto i = std::clamp<Eigen::Index>(static_cast<Eigen::Index>(s), 0, r.size() - 2);
-        const double t = s - i;
-        return (1 - t) * profile(0, i) + t * profile(0, i + 1);
+    // Radial cuts along +x at 4000 samples per λ/D around each ring, evaluated by the model itself.
+    const auto cut_around = [&](double centre) {
+        const FocalGrid cut(4000.0, 1, 1000, centre, 0.0);
+        const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, cut), pupil, dm, 1.6e-6);
+        const Image profile = model.normalized_intensity(model.flat_command());
+        const Eigen::ArrayXd r = cut.x_axis().coordinates();
+        return [profile, r, step = cut.pixel_size()](double at) {  // linear interpolation of the cut
+            const double s = (at - r(0)) / step;
+            const auto i = std::clamp<Eigen::Index>(static_cast<Eigen::Index>(s), 0, r.size() - 2);
+            const double t = s - static_cast<double>(i);
+            return (1 - t) * profile(0, i) + t * profile(0, i + 1);
+        };
     };
-    const double dark = extremum(sample, 1.1, 1.35, false);
-    const double bright = extremum(sample, 1.45, 1.85, true);
+    const auto near_dark = cut_around(1.22), near_bright = cut_around(1.635);
+    const double dark = extremum(near_dark, 1.12, 1.32, false);
+    const double bright = extremum(near_bright, 1.54, 1.73, true);
     const double dark_expected = extremum(airy, 1.1, 1.35, false);
     const double bright_expected = extremum(airy, 1.45, 1.85, true);
-    MESSAGE("dark ring at ", dark, " λ/D, bright ring ", sample(bright), " at ", bright, " λ/D");
+    MESSAGE("dark ring at ", dark, " λ/D, bright ring ", near_bright(bright), " at ", bright, " λ/D");
     CHECK(dark_expected == doctest::Approx(1.2197).epsilon(1e-4));
     CHECK(std::abs(dark / dark_expected - 1) < 1e-3);
     CHECK(std::abs(bright / bright_expected - 1) < 1e-3);
-    CHECK(std::abs(sample(bright) / airy(bright_expected) - 1) < 1e-3);
+    CHECK(std::abs(near_bright(bright) / airy(bright_expected) - 1) < 1e-3);
     CHECK(airy(bright_expected) == doctest::Approx(0.0175).epsilon(2e-3));
 
     // Encircled energy inside the first dark ring: 1 − J0²(x) − J1²(x) at x = π·1.2197 ≈ 0.838.
