@@ -78,7 +78,10 @@ TEST_CASE("pair-wise estimator rejects bad probes and images") {
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], nan_probe}), doctest::Contains("finite"), Error);
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, full_dark_hole(FocalGrid(3.0, 40), 8.0), probes), doctest::Contains("dark_hole"), Error);
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, probes, {.max_condition = 0.5}), doctest::Contains("max_condition"), Error);
-    const PairwiseEstimator estimator(model, dh, probes);
+    PairwiseEstimator estimator(model, dh, probes);
+    SimulatedInstrument instrument(model);
+    CHECK_THROWS_WITH_AS((void)estimator.estimate(instrument, Vector::Zero(3)), doctest::Contains("PairwiseEstimator command"), Error);
+    CHECK_THROWS_WITH_AS(estimator.relinearize(Vector::Zero(3)), doctest::Contains("PairwiseEstimator command"), Error);
     CHECK_THROWS_WITH_AS((void)estimator.estimate_from({Image::Zero(64, 64)}), doctest::Contains("two images"), Error);
     CHECK_THROWS_WITH_AS((void)estimator.estimate_from(std::vector<Image>(4, Image::Zero(8, 8))), doctest::Contains("image"), Error);
     CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {sphere::dead_actuators()[0].index}, 1e-9), doctest::Contains("live actuators"), Error);

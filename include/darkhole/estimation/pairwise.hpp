@@ -96,6 +96,7 @@ public:
 
     /// Recomputes the probe fields and M† around the DM state `command`.
     void relinearize(const Vector& command) {
+        require_command(command);
         const auto k = static_cast<Eigen::Index>(probes_.size());
         const auto n = static_cast<Eigen::Index>(pixels_.size());
         probe_fields_.resize(n, k);
@@ -166,6 +167,7 @@ public:
     /// Takes the 2k probe images around `command` from `instrument` and estimates the field.
     template <Instrument I>
     [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) {
+        require_command(command);
         if (options_.follow_dm && command != linearized_at_) relinearize(command);
         std::vector<Image> images;
         images.reserve(2 * probes_.size());
@@ -177,6 +179,11 @@ public:
     }
 
 private:
+    void require_command(const Vector& command) const {
+        detail::require(command.size() == model_.dm().actuator_count(), "PairwiseEstimator command",
+                        "one height per actuator (", model_.dm().actuator_count(), "), got ", command.size());
+    }
+
     OpticalModel<C> model_;
     Region dark_hole_;
     std::vector<Eigen::Index> pixels_;
