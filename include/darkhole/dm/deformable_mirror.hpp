@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <optional>
+#include <utility>
 #include <vector>
 
 #include "darkhole/core/grid.hpp"
@@ -31,6 +32,13 @@ struct DmGeometry {
     double active_margin = 1.05;
     std::vector<DeadActuator> dead = {};
 };
+
+/// Position (units of D) of actuator `index` of a DM with `geometry`: row-major, row 0 at the bottom.
+inline std::pair<double, double> actuator_position(const DmGeometry& geometry, int index) {
+    const int n = geometry.actuators_across;
+    const double centre = 0.5 * (n - 1);
+    return {(index % n - centre) * geometry.pitch + geometry.center_x, (index / n - centre) * geometry.pitch + geometry.center_y};
+}
 
 /// A sampled influence function: `map` centred on its array centre, `samples_per_pitch` samples per pitch.
 struct SampledInfluence {
@@ -92,12 +100,8 @@ public:
     [[nodiscard]] const std::vector<int>& actuators_in_pupil() const { return in_pupil_; }
     [[nodiscard]] bool is_dead(int index) const { return dead_height_[static_cast<std::size_t>(index)].has_value(); }
     /// Position of actuator `index` in units of D.
-    [[nodiscard]] double actuator_x(int index) const {
-        return (index % actuators_across() - 0.5 * (actuators_across() - 1)) * geometry_.pitch + geometry_.center_x;
-    }
-    [[nodiscard]] double actuator_y(int index) const {
-        return (index / actuators_across() - 0.5 * (actuators_across() - 1)) * geometry_.pitch + geometry_.center_y;
-    }
+    [[nodiscard]] double actuator_x(int index) const { return actuator_position(geometry_, index).first; }
+    [[nodiscard]] double actuator_y(int index) const { return actuator_position(geometry_, index).second; }
     /// Index of the actuator at grid `row` and `column`.
     [[nodiscard]] int index(int row, int column) const {
         detail::require(row >= 0 && row < actuators_across() && column >= 0 && column < actuators_across(),

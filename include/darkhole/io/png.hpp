@@ -107,7 +107,7 @@ inline void write_png(const std::filesystem::path& path, const Image& image, con
         data_min = std::min(data_min, v);
         if (v > 0) data_min_positive = std::min(data_min_positive, v);
     }
-    if (std::isnan(hi)) hi = options.log_scale ? data_max : data_max;
+    if (std::isnan(hi)) hi = data_max;
     if (std::isnan(lo))
         lo = options.log_scale ? std::max(data_min_positive, hi / options.auto_dynamic_range) : data_min;
     if (options.log_scale) {

@@ -82,9 +82,10 @@ inline Bench bench(const BenchOptions& options = {}) {
     LyotStopGeometry stop;
     if (options.dead_actuators) {
         dm.dead = dead_actuators();
-        const DeformableMirror probe_grid(grid, DmGeometry{});
-        for (const auto& d : dm.dead)
-            stop.patches.push_back({probe_grid.actuator_x(d.index), probe_grid.actuator_y(d.index), 0.05});
+        for (const auto& d : dm.dead) {
+            const auto [x, y] = actuator_position(dm, d.index);
+            stop.patches.push_back({x, y, 0.05});
+        }
     }
     return Bench{grid,
                  FocalGrid(detector_pixels_per_lambda_d(), options.detector_pixels),
