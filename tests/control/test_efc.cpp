@@ -125,12 +125,12 @@ TEST_CASE("stroke limit clips and reports; dead actuators are never commanded") 
 
 TEST_CASE("EFC rejects what it cannot use") {
     const Jacobian g = random_jacobian(20, 8, 7);
-    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {9}), doctest::Contains("rank"), Error);
+    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {9}), doctest::Contains("expected at most the rank of the Jacobian, got 9 (rank 8)"), Error);
     CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {0}), doctest::Contains("modes"), Error);
     CHECK_THROWS_WITH_AS(Efc<Tikhonov>(g, {-1.0}), doctest::Contains("alpha"), Error);
     CHECK_THROWS_WITH_AS(Efc<Tikhonov>(g, {0.1}, {.gain = 3.0}), doctest::Contains("gain"), Error);
     Efc<TruncatedSvd> efc(g, {4});
-    CHECK_THROWS_WITH_AS((void)efc.step(all_valid(ComplexVector::Zero(19))), doctest::Contains("one value per dark-hole pixel"), Error);
+    CHECK_THROWS_WITH_AS((void)efc.step(all_valid(ComplexVector::Zero(19))), doctest::Contains("expected 20 values (one per dark-hole pixel), got 19"), Error);
     FieldEstimate none = all_valid(ComplexVector::Zero(20));
     none.valid.setConstant(false);
     CHECK_THROWS_WITH_AS((void)efc.step(none), doctest::Contains("usable pixel"), Error);

@@ -88,7 +88,7 @@ TEST_CASE("DM rejects bad geometry and commands") {
     CHECK_THROWS_WITH_AS(DeformableMirror(g, {}, SampledInfluence{Image::Ones(1, 1), 1.0}),
                          doctest::Contains("SampledInfluence map"), Error);
     const DeformableMirror dm(g, {.actuators_across = 9, .pitch = 1.0 / 8});
-    CHECK_THROWS_WITH_AS(dm.surface(Vector::Zero(80)), doctest::Contains("command"), Error);
+    CHECK_THROWS_WITH_AS(dm.surface(Vector::Zero(80)), doctest::Contains("surface command: expected 81 heights (one per actuator), got 80"), Error);
     Vector bad = Vector::Zero(81);
     bad(3) = std::nan("");
     CHECK_THROWS_WITH_AS(dm.surface(bad), doctest::Contains("finite"), Error);

@@ -72,7 +72,7 @@ TEST_CASE("pair-wise estimator rejects bad probes and images") {
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0]}), doctest::Contains("at least 2 probes"), Error);
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], Vector::Zero(probes[0].size())}),
                          doctest::Contains("not all zero"), Error);
-    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], Vector::Zero(7)}), doctest::Contains("one height per actuator"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], Vector::Zero(7)}), doctest::Contains("heights (one per actuator), got 7"), Error);
     Vector nan_probe = probes[1];
     nan_probe(0) = std::nan("");
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, {probes[0], nan_probe}), doctest::Contains("finite"), Error);
@@ -82,7 +82,7 @@ TEST_CASE("pair-wise estimator rejects bad probes and images") {
     SimulatedInstrument instrument(model);
     CHECK_THROWS_WITH_AS((void)estimator.estimate(instrument, Vector::Zero(3)), doctest::Contains("PairwiseEstimator command"), Error);
     CHECK_THROWS_WITH_AS(estimator.relinearize(Vector::Zero(3)), doctest::Contains("PairwiseEstimator command"), Error);
-    CHECK_THROWS_WITH_AS((void)estimator.estimate_from({Image::Zero(64, 64)}), doctest::Contains("two images"), Error);
+    CHECK_THROWS_WITH_AS((void)estimator.estimate_from({Image::Zero(64, 64)}), doctest::Contains("expected 4 images (a + and a − image per probe), got 1"), Error);
     CHECK_THROWS_WITH_AS((void)estimator.estimate_from(std::vector<Image>(4, Image::Zero(8, 8))), doctest::Contains("image"), Error);
     CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {sphere::dead_actuators()[0].index}, 1e-9), doctest::Contains("live actuators"), Error);
     CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {5}, 0.0), doctest::Contains("height_m"), Error);

@@ -16,7 +16,7 @@ struct TruncatedSvd {
     /// Weights w_i = 1/s_i² on the kept modes (the step is V·diag(w)·Vᵀ·Gᵣᵀ·x).
     [[nodiscard]] Vector weights(const Vector& s, Eigen::Index rank) const {
         detail::require(modes >= 1, "TruncatedSvd modes", "at least one mode", modes);
-        detail::require(modes <= rank, "TruncatedSvd modes", "at most the rank of the Jacobian (", rank, "), got ", modes);
+        detail::require(modes <= rank, "TruncatedSvd modes", "at most the rank of the Jacobian", modes, " (rank ", rank, ")");
         Vector w = Vector::Zero(s.size());
         w.head(modes) = s.head(modes).array().square().inverse().matrix();
         return w;
@@ -94,8 +94,7 @@ public:
     /// Restricts the decomposition to the usable pixels of an estimator (e.g. `PairwiseEstimator::usable()`),
     /// so the first estimate does not trigger a second decomposition.
     void use_pixels(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
-        detail::require(usable.size() == jacobian_.matrix.rows(), "Efc::use_pixels usable",
-                        "one flag per dark-hole pixel of the Jacobian (", jacobian_.matrix.rows(), "), got ", usable.size());
+        detail::require_count(usable.size(), jacobian_.matrix.rows(), "Efc::use_pixels usable", "flags (one per dark-hole pixel)");
         detail::require(usable.count() > 0, "Efc::use_pixels usable", "at least one usable pixel");
         if ((usable != usable_).any()) {
             decompose(usable);
@@ -123,9 +122,8 @@ public:
 
     /// The step Δa (active actuators, metres) for a field estimate, before the gain sign: −g·Gᵣ†·x.
     [[nodiscard]] Vector step(const FieldEstimate& estimate) {
-        detail::require(estimate.field.size() == jacobian_.matrix.rows() && estimate.valid.size() == estimate.field.size(),
-                        "Efc estimate", "one value per dark-hole pixel of the Jacobian (", jacobian_.matrix.rows(), "), got ",
-                        estimate.field.size());
+        detail::require_count(estimate.field.size(), jacobian_.matrix.rows(), "Efc estimate", "values (one per dark-hole pixel)");
+        detail::require_count(estimate.valid.size(), jacobian_.matrix.rows(), "Efc estimate", "flags (one per dark-hole pixel)");
         detail::require(estimate.valid.count() > 0, "Efc estimate", "at least one usable pixel");
         use_pixels(estimate.valid);
         Vector x(2 * real_rows_);
@@ -144,8 +142,7 @@ public:
 
     /// The new command: `command` plus the step on the active actuators, clipped at the stroke limit.
     [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
-        detail::require(command.size() == jacobian_.actuator_count, "Efc command", "one height per actuator (",
-                        jacobian_.actuator_count, "), got ", command.size());
+        detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, "Efc command", "heights (one per actuator)");
         const Vector delta = step(estimate);
         Correction c{command, 0, usable_.count()};
         for (std::size_t i = 0; i < jacobian_.actuators.size(); ++i) {

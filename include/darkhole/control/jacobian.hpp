@@ -41,8 +41,7 @@ template <Coronagraph C>
 void require_jacobian_inputs(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
     require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
     require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
-    require(command.size() == model.dm().actuator_count(), "jacobian command", "one height per actuator (",
-            model.dm().actuator_count(), "), got ", command.size());
+    require_count<Eigen::Index>(command.size(), model.dm().actuator_count(), "jacobian command", "heights (one per actuator)");
 }
 
 inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_hole, const Vector& command) {

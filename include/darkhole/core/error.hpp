@@ -2,6 +2,7 @@
 // Library exceptions and the always-on input checks that raise them.
 
 #include <sstream>
+#include <string_view>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -40,6 +41,13 @@ template <class... Got>
 inline void require(bool ok, std::string_view argument, std::string_view expected, const Got&... got) {
     if (!ok) [[unlikely]]
         fail(argument, expected, got...);
+}
+
+/// Throws `darkhole::Error` unless `got == expected`: "expected <expected> <what>, got <got>".
+template <class Count>
+inline void require_count(Count got, Count expected, std::string_view argument, std::string_view what) {
+    if (got != expected) [[unlikely]]
+        fail(argument, std::to_string(expected) + " " + std::string(what), got);
 }
 
 }  // namespace detail

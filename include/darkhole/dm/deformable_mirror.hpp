@@ -117,8 +117,7 @@ public:
 
     /// Surface height map (m) on the pupil grid for `command` (m, one entry per actuator).
     [[nodiscard]] Image surface(const Vector& command) const {
-        detail::require(command.size() == actuator_count(), "DeformableMirror::surface command",
-                        "one height per actuator (", actuator_count(), " entries), got ", command.size());
+        detail::require_count<Eigen::Index>(command.size(), actuator_count(), "DeformableMirror::surface command", "heights (one per actuator)");
         detail::require(command.allFinite(), "DeformableMirror::surface command", "finite heights in metres");
         Image s = Image::Zero(grid_.size(), grid_.size());
         for (int k = 0; k < actuator_count(); ++k) {
@@ -133,17 +132,15 @@ public:
 
     /// A full command from heights of the active actuators only (others 0), in `active_actuators()` order.
     [[nodiscard]] Vector expand(const Vector& active_command) const {
-        detail::require(active_command.size() == static_cast<Eigen::Index>(active_.size()),
-                        "DeformableMirror::expand active_command", "one height per active actuator (",
-                        active_.size(), "), got ", active_command.size());
+        detail::require_count<Eigen::Index>(active_command.size(), static_cast<Eigen::Index>(active_.size()),
+                                            "DeformableMirror::expand active_command", "heights (one per active actuator)");
         Vector full = Vector::Zero(actuator_count());
         for (std::size_t i = 0; i < active_.size(); ++i) full(active_[i]) = active_command(static_cast<Eigen::Index>(i));
         return full;
     }
     /// The heights of the active actuators taken from a full command.
     [[nodiscard]] Vector restrict(const Vector& command) const {
-        detail::require(command.size() == actuator_count(), "DeformableMirror::restrict command",
-                        "one height per actuator (", actuator_count(), " entries), got ", command.size());
+        detail::require_count<Eigen::Index>(command.size(), actuator_count(), "DeformableMirror::restrict command", "heights (one per actuator)");
         Vector active(static_cast<Eigen::Index>(active_.size()));
         for (std::size_t i = 0; i < active_.size(); ++i) active(static_cast<Eigen::Index>(i)) = command(active_[i]);
         return active;
@@ -151,8 +148,8 @@ public:
 
 private:
     void require_index(int index, std::string_view argument) const {
-        detail::require(index >= 0 && index < actuator_count(), argument, "an actuator index in [0, ",
-                        actuator_count(), "), got ", index);
+        detail::require(index >= 0 && index < actuator_count(), argument, "an actuator index in [0, actuator_count)", index,
+                        " (actuator_count ", actuator_count(), ")");
     }
 
     void validate() {

@@ -68,8 +68,7 @@ public:
         detail::require(!dark_hole.empty(), "PairwiseEstimator dark_hole", "a region with at least one pixel");
         detail::require(probes_.size() >= 2, "PairwiseEstimator probes", "at least 2 probes", probes_.size());
         for (const auto& p : probes_) {
-            detail::require(p.size() == model.dm().actuator_count(), "PairwiseEstimator probe",
-                            "one height per actuator (", model.dm().actuator_count(), "), got ", p.size());
+            detail::require_count<Eigen::Index>(p.size(), model.dm().actuator_count(), "PairwiseEstimator probe", "heights (one per actuator)");
             detail::require(p.allFinite(), "PairwiseEstimator probe", "finite heights");
             detail::require(p.cwiseAbs().maxCoeff() > 0, "PairwiseEstimator probe", "a probe that moves the DM (not all zero)");
         }
@@ -141,8 +140,8 @@ public:
     /// with its own images).
     [[nodiscard]] FieldEstimate estimate_from(std::vector<Image> images) const {
         const auto k = static_cast<Eigen::Index>(probes_.size());
-        detail::require(static_cast<Eigen::Index>(images.size()) == 2 * k, "PairwiseEstimator images",
-                        "two images (+ and −) per probe, ", 2 * k, " in all, got ", images.size());
+        detail::require_count<Eigen::Index>(static_cast<Eigen::Index>(images.size()), 2 * k, "PairwiseEstimator images",
+                                            "images (a + and a − image per probe)");
         const auto n = static_cast<Eigen::Index>(pixels_.size());
         Eigen::MatrixXd differences(n, k);
         for (Eigen::Index m = 0; m < k; ++m) {
@@ -180,8 +179,7 @@ public:
 
 private:
     void require_command(const Vector& command) const {
-        detail::require(command.size() == model_.dm().actuator_count(), "PairwiseEstimator command",
-                        "one height per actuator (", model_.dm().actuator_count(), "), got ", command.size());
+        detail::require_count<Eigen::Index>(command.size(), model_.dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
     }
 
     OpticalModel<C> model_;

@@ -31,9 +31,8 @@ struct EstimationError {
 /// (simulation only).
 inline EstimationError estimation_error(const FieldEstimate& estimate, const Field& truth, const Region& region) {
     detail::require_shape(truth, region.grid().rows(), region.grid().cols(), "estimation_error truth");
-    detail::require(estimate.field.size() == region.count() && estimate.valid.size() == region.count(),
-                    "estimation_error estimate", "one value per pixel of the region (", region.count(), "), got ",
-                    estimate.field.size());
+    detail::require_count(estimate.field.size(), region.count(), "estimation_error estimate", "values (one per pixel of the region)");
+    detail::require_count(estimate.valid.size(), region.count(), "estimation_error estimate", "flags (one per pixel of the region)");
     const std::vector<Eigen::Index> pixels = region.indices();
     double error = 0, norm = 0, estimate_norm = 0;
     Complex overlap = 0;
