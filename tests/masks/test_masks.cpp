@@ -118,7 +118,7 @@ TEST_CASE("APLC apodizer: the prolate converges and short iterations pass more l
 
 TEST_CASE("mask generators reject bad input") {
     const PupilGrid g(64, 8.0);
-    CHECK_THROWS_WITH_AS(circular_aperture(g, 1.5), doctest::Contains("circular_aperture diameter"), Error);
+    CHECK_THROWS_WITH_AS(circular_aperture(g, 1.5), doctest::Contains("circular_aperture diameter: expected a diameter that fits in the pupil array, got 1.5 (the array is 1 D wide)"), Error);
     CHECK_THROWS_WITH_AS(circular_aperture(g, -1.0), doctest::Contains("circular_aperture diameter"), Error);
     CHECK_THROWS_WITH_AS(circular_aperture(g, 1.0, std::nan("")), doctest::Contains("center"), Error);
     CHECK_THROWS_WITH_AS(annular_aperture(g, 1.0, 1.2), doctest::Contains("inner_diameter"), Error);

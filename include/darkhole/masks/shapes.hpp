@@ -36,8 +36,8 @@ Image sample_shape(const Axis& x_axis, const Axis& y_axis, SignedDistance inside
 inline void require_fits_grid(const PupilGrid& grid, double diameter, std::string_view argument) {
     require(std::isfinite(diameter) && diameter > 0, argument, "a positive diameter in units of D", diameter);
     const double grid_extent = grid.size() * grid.pixel_size();
-    require(diameter <= grid_extent * (1.0 + 1e-12), argument, "a diameter that fits in the pupil array (at most ",
-            diameter, " > ", grid_extent, ")");
+    require(diameter <= grid_extent * (1.0 + 1e-12), argument, "a diameter that fits in the pupil array", diameter,
+            " (the array is ", grid_extent, " D wide)");
 }
 
 }  // namespace detail
