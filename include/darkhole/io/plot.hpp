@@ -15,6 +15,7 @@
 
 #include "darkhole/core/grid.hpp"
 #include "darkhole/io/atomic_file.hpp"
+#include "darkhole/io/png.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 
 namespace darkhole {
@@ -109,10 +110,25 @@ private:
     std::filesystem::path path_;
 };
 
-inline const char* gnuplot_palette() {
-    // matplotlib's "inferno" anchors, as in write_png
-    return "set palette defined (0 '#000004', 1 '#1f0c48', 2 '#550f6d', 3 '#88226a', 4 '#ba3655', "
-           "5 '#e35933', 6 '#f98c0a', 7 '#f9c932', 8 '#fcffa4')\n";
+/// gnuplot's palette from the same "inferno" anchors as `write_png`.
+inline std::string gnuplot_palette() {
+    std::ostringstream out;
+    out << "set palette defined (";
+    for (std::size_t i = 0; i < inferno_anchors.size(); ++i) {
+        char rgb[16];
+        std::snprintf(rgb, sizeof rgb, "'#%02x%02x%02x'", static_cast<int>(inferno_anchors[i][0]),
+                      static_cast<int>(inferno_anchors[i][1]), static_cast<int>(inferno_anchors[i][2]));
+        out << (i ? ", " : "") << i << ' ' << rgb;
+    }
+    out << ")\n";
+    return out.str();
+}
+
+/// The lines every figure script starts with: PNG terminal, output file, title.
+inline void gnuplot_preamble(std::ostream& s, const AtomicFile& file, const std::string& title, int width, int height) {
+    s << "set terminal pngcairo enhanced size " << width << "," << height << " font 'DejaVu Sans,11'\n"
+      << "set output " << gnuplot_quote(file.temporary().string()) << "\n"
+      << "set title " << gnuplot_text(title) << "\n";
 }
 
 /// Runs gnuplot on `script` (which writes `file.temporary()`), then commits the file.
@@ -196,10 +212,8 @@ inline void plot_image(const std::filesystem::path& path, const Image& image, co
     const double x0 = a.center_x - 0.5 * (image.cols() - 1) * a.step, y0 = a.center_y - 0.5 * (image.rows() - 1) * a.step;
     std::ostringstream s;
     s.precision(10);
-    s << "set terminal pngcairo enhanced size " << plot.width_px << "," << plot.height_px << " font 'DejaVu Sans,11'\n"
-      << "set output " << detail::gnuplot_quote(file.temporary().string()) << "\n"
-      << "set title " << detail::gnuplot_text(plot.title) << "\n"
-      << "set xlabel " << detail::gnuplot_text("x [" + a.unit + "]") << "\n"
+    detail::gnuplot_preamble(s, file, plot.title, plot.width_px, plot.height_px);
+    s << "set xlabel " << detail::gnuplot_text("x [" + a.unit + "]") << "\n"
       << "set ylabel " << detail::gnuplot_text("y [" + a.unit + "]") << "\n"
       << "set cblabel " << detail::gnuplot_text(plot.colorbar_label) << "\n"
       << "set size ratio -1\nset tics out\nunset key\n"
@@ -227,10 +241,8 @@ inline void plot_curves(const std::filesystem::path& path, const CurvePlot& plot
     const detail::ScratchFolder scratch;
     detail::AtomicFile file(path);
     std::ostringstream s;
-    s << "set terminal pngcairo enhanced size " << plot.width_px << "," << plot.height_px << " font 'DejaVu Sans,11'\n"
-      << "set output " << detail::gnuplot_quote(file.temporary().string()) << "\n"
-      << "set title " << detail::gnuplot_text(plot.title) << "\n"
-      << "set xlabel " << detail::gnuplot_text(plot.x_label) << "\n"
+    detail::gnuplot_preamble(s, file, plot.title, plot.width_px, plot.height_px);
+    s << "set xlabel " << detail::gnuplot_text(plot.x_label) << "\n"
       << "set ylabel " << detail::gnuplot_text(plot.y_label) << "\n"
       << "set grid\nset key outside right top\n";
     if (plot.log_y) s << "set logscale y\nset format y '10^{%L}'\n";

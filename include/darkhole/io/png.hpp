@@ -42,16 +42,18 @@ namespace detail {
 
 using Rgb = std::array<unsigned char, 3>;
 
+/// Anchors of matplotlib's perceptually uniform "inferno" map at t = 0, 1/8, …, 1 (also gnuplot's palette).
+inline constexpr std::array<std::array<double, 3>, 9> inferno_anchors = {{{0, 0, 4}, {31, 12, 72}, {85, 15, 109},
+                                                                           {136, 34, 106}, {186, 54, 85}, {227, 89, 51},
+                                                                           {249, 140, 10}, {249, 201, 50}, {252, 255, 164}}};
+
 inline Rgb colormap_rgb(Colormap map, double t) {
     t = std::clamp(t, 0.0, 1.0);
     if (map == Colormap::gray) {
         const auto v = static_cast<unsigned char>(std::lround(255 * t));
         return {v, v, v};
     }
-    // Anchors of matplotlib's perceptually uniform "inferno" map at t = 0, 1/8, …, 1.
-    static constexpr std::array<std::array<double, 3>, 9> anchors = {{{0, 0, 4}, {31, 12, 72}, {85, 15, 109},
-                                                                       {136, 34, 106}, {186, 54, 85}, {227, 89, 51},
-                                                                       {249, 140, 10}, {249, 201, 50}, {252, 255, 164}}};
+    const auto& anchors = inferno_anchors;
     const double s = t * 8.0;
     const int i = std::min(7, static_cast<int>(s));
     const double w = s - i;
