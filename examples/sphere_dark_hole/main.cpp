@@ -28,6 +28,7 @@ struct Settings {
     std::string dark_hole = "half";
     std::string estimator = "pairwise";
     std::string jacobian_model = "ideal";
+    std::optional<std::string> probe_layout;
     std::optional<int> iterations, modes, probes, relinearize_every;
     std::optional<double> tikhonov, gain, probe_nm;
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
@@ -41,6 +42,7 @@ struct Settings {
 struct Plan {
     int iterations, probes, relinearize_every;
     double probe_nm, gain;
+    std::string probe_layout;
     std::variant<TruncatedSvd, Tikhonov> regularization;
     bool schedule;  // relax Tikhonov over the iterations with periodic bumps
     bool follow_dm;
@@ -49,13 +51,14 @@ struct Plan {
 Plan make_plan(const Settings& s) {
     const bool deep = s.preset == "deep";
     const bool full = s.dark_hole == "full";
-    Plan p{deep ? 15 : 10, deep ? 3 : 2, 0, deep ? 100.0 : sphere::probe_height_m * 1e9, sphere::loop_gain,
-           TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep};
-    if (deep) p.regularization = Tikhonov{3e-2};
+    Plan p{deep ? 15 : 10, deep ? 8 : 2, 0, deep ? 100.0 : sphere::probe_height_m * 1e9, deep ? 0.8 : sphere::loop_gain,
+           deep ? "ring" : "paper", TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep};
+    if (deep) p.regularization = Tikhonov{1e-2};
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
     if (s.relinearize_every) p.relinearize_every = *s.relinearize_every;
     if (s.probe_nm) p.probe_nm = *s.probe_nm;
+    if (s.probe_layout) p.probe_layout = *s.probe_layout;
     if (s.gain) p.gain = *s.gain;
     if (s.modes) p.regularization = TruncatedSvd{*s.modes}, p.schedule = false;
     if (s.tikhonov) p.regularization = Tikhonov{*s.tikhonov}, p.schedule = false;
@@ -69,7 +72,9 @@ std::optional<Tikhonov> deep_schedule(double alpha0, int iteration) {
     return Tikhonov{std::max(alpha0 / 4.0, alpha0 / std::pow(2.0, iteration % 5 - 1))};
 }
 
-std::vector<Vector> make_probes(const DeformableMirror& dm, int count, double nm) {
+std::vector<Vector> make_probes(const DeformableMirror& dm, const std::string& layout, int count, double nm) {
+    if (layout == "ring") return probes_on_ring(dm, count, 14.0, nm * 1e-9);
+    detail::require(count <= 6, "--probes", "at most 6 probes with --probe-layout paper", count);
     std::vector<Vector> probes = probes_below_obstruction(dm, 0.20, nm * 1e-9, 2);
     // Further probes are horizontal neighbours of the first two: they lift the degeneracy along the
     // horizontal bar where two vertical pokes leave M ill-conditioned (the paper's Fig. 3).
@@ -212,7 +217,7 @@ json run_with(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
         PerfectEstimator estimator(dark_hole);
         return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
     }
-    PairwiseEstimator estimator(model, dark_hole, make_probes(model.dm(), plan.probes, plan.probe_nm), {.follow_dm = plan.follow_dm});
+    PairwiseEstimator estimator(model, dark_hole, make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm), {.follow_dm = plan.follow_dm});
     controller.use_pixels(estimator.usable());
     config["flagged_pixels"] = estimator.flagged_count();
     std::printf("pair-wise probing: %d probes of %.0f nm, %ld of %ld dark-hole pixels flagged as ill-conditioned\n", plan.probes,
@@ -231,7 +236,7 @@ int main(int argc, char** argv) {
     Settings s;
     CLI::App app{"PW + EFC dark hole on the SPHERE model (Potier et al. 2020): writes images, DM surface, "
                  "invertibility map, contrast curves and summary.json"};
-    app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 3 probes of 100 nm, Tikhonov schedule, 15 iterations")
+    app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 8 ring probes of 100 nm, Tikhonov 1e-2 schedule, gain 0.8, 15 iterations")
         ->check(CLI::IsMember({"paper", "deep"}))->capture_default_str();
     app.add_option("--pupil", s.pupil, "internal (circular, calibration source) or vlt (on-sky pupil)")
         ->check(CLI::IsMember({"internal", "vlt"}))->capture_default_str();
@@ -247,7 +252,11 @@ int main(int argc, char** argv) {
     app.add_option("--tikhonov", s.tikhonov, "Tikhonov α relative to the largest singular value (selects Tikhonov)")
         ->check(CLI::PositiveNumber);
     app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
-    app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 6));
+    app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 16));
+    app.add_option("--probe-layout", s.probe_layout,
+                   "paper: vertical neighbours below the central obstruction (then horizontal ones); ring: pokes spread "
+                   "on a ring of 14 pitches, so the unknown aberration phases under them average out")
+        ->check(CLI::IsMember({"paper", "ring"}));
     app.add_option("--probe-nm", s.probe_nm, "probe height [nm of DM surface]")->check(CLI::PositiveNumber);
     app.add_option("--relinearize-every", s.relinearize_every, "re-linearise the Jacobian every n iterations (0: never)")
         ->check(CLI::Range(0, 1000));
@@ -275,7 +284,7 @@ int main(int argc, char** argv) {
                                      : half_dark_hole(bench.detector);
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
                        {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
-                       {"probes", plan.probes}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
+                       {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", s.max_rising}, {"wavelength_m", sphere::wavelength_m},
                        {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},

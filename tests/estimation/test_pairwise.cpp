@@ -87,3 +87,44 @@ TEST_CASE("pair-wise estimator rejects bad probes and images") {
     CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {sphere::dead_actuators()[0].index}, 1e-9), doctest::Contains("live actuators"), Error);
     CHECK_THROWS_WITH_AS(actuator_pokes(model.dm(), {5}, 0.0), doctest::Contains("height_m"), Error);
 }
+
+TEST_CASE("ring probes: live, distinct pokes on the requested ring") {
+    const auto bench = test::small_sphere();
+    const auto& dm = bench.aplc_model().dm();
+    const auto probes = probes_on_ring(dm, 8, 14.0, 100e-9);
+    REQUIRE(probes.size() == 8);
+    const double centre = 0.5 * (dm.actuators_across() - 1);
+    std::vector<int> poked;
+    for (const auto& p : probes) {
+        CHECK((p.array() != 0).count() == 1);
+        int index = 0;
+        CHECK(p.cwiseAbs().maxCoeff(&index) == doctest::Approx(100e-9));
+        CHECK_FALSE(dm.is_dead(index));
+        const double radius = std::hypot(index % dm.actuators_across() - centre, index / dm.actuators_across() - centre);
+        CHECK(radius == doctest::Approx(14.0).epsilon(0.05));
+        CHECK(std::find(poked.begin(), poked.end(), index) == poked.end());
+        poked.push_back(index);
+    }
+    CHECK_THROWS_WITH_AS(probes_on_ring(dm, 1, 14.0, 1e-9), doctest::Contains("probes_on_ring count"), Error);
+    CHECK_THROWS_WITH_AS(probes_on_ring(dm, 4, 25.0, 1e-9), doctest::Contains("probes_on_ring radius"), Error);
+    CHECK_THROWS_WITH_AS(probes_on_ring(dm, 4, 10.0, 0.0), doctest::Contains("actuator_pokes height_m"), Error);
+}
+
+TEST_CASE("pokes spread on a ring average out the model's ignorance of the aberrations better than neighbours") {
+    // A poke's true field carries the unknown local factor (1 + a)·exp(iφ) of the pupil under it; neighbouring
+    // pokes share that factor, pokes far apart do not, so the least-squares estimate averages it down.
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    double neighbours = 0, ring = 0;
+    for (std::uint64_t seed : {1, 2, 3}) {
+        SimulatedInstrument instrument(model.with_aberrations(sphere::paper_aberrations(bench, seed)));
+        const Field truth = instrument.true_field(model.flat_command());
+        PairwiseEstimator close(model, dh, probes_below_obstruction(model.dm(), 0.20, 20e-9, 2));
+        PairwiseEstimator spread(model, dh, probes_on_ring(model.dm(), 8, 14.0, 20e-9));
+        neighbours += estimation_error(close.estimate(instrument, model.flat_command()), truth, dh).relative / 3;
+        ring += estimation_error(spread.estimate(instrument, model.flat_command()), truth, dh).relative / 3;
+    }
+    MESSAGE("mean relative estimate error over 3 aberration draws: neighbours ", neighbours, ", ring of 8 ", ring);
+    CHECK(ring < 0.7 * neighbours);  // 1/√(8/2) = 0.5 for independent phases
+}

@@ -4,6 +4,9 @@
 // D = 4·M·x, solved per pixel with the pseudo-inverse x = ¼·M†·D.
 
 #include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <numbers>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
@@ -47,6 +50,32 @@ inline std::vector<Vector> probes_below_obstruction(const DeformableMirror& dm, 
     const int offset = static_cast<int>(std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5));
     std::vector<int> indices;
     for (int i = 0; i < count; ++i) indices.push_back(dm.index(centre - offset - i, centre));
+    return actuator_pokes(dm, indices, height_m);
+}
+
+/// `count` single-actuator pokes of `height_m` spread evenly in angle on a ring of `radius` pitches around the
+/// DM centre (the nearest live actuator to each point). Pokes far apart see independent aberration phases under
+/// them, so the error the model's ignorance of those phases puts into the estimate averages down as 1/√count,
+/// where neighbouring pokes share one phase error.
+inline std::vector<Vector> probes_on_ring(const DeformableMirror& dm, int count, double radius, double height_m) {
+    detail::require(count >= 2, "probes_on_ring count", "at least 2 probes", count);
+    const double centre = 0.5 * (dm.actuators_across() - 1);
+    detail::require(radius > 0 && radius <= centre, "probes_on_ring radius", "a radius in pitches inside the actuator grid, at most " + std::to_string(centre), radius);
+    std::vector<int> indices;
+    for (int m = 0; m < count; ++m) {
+        const double angle = 2 * std::numbers::pi * (m + 0.25) / count;
+        const double x = centre + radius * std::cos(angle), y = centre + radius * std::sin(angle);
+        int best = -1;
+        double best_distance = 0;
+        for (int a = 0; a < dm.actuator_count(); ++a) {
+            const double d = std::hypot(a % dm.actuators_across() - x, a / dm.actuators_across() - y);
+            if (!dm.is_dead(a) && std::find(indices.begin(), indices.end(), a) == indices.end() && (best < 0 || d < best_distance)) {
+                best = a;
+                best_distance = d;
+            }
+        }
+        indices.push_back(best);
+    }
     return actuator_pokes(dm, indices, height_m);
 }
 
