@@ -90,7 +90,8 @@ TEST_CASE("pair-wise estimator rejects bad probes and images") {
 
 TEST_CASE("ring probes: live, distinct pokes on the requested ring") {
     const auto bench = test::small_sphere();
-    const auto& dm = bench.aplc_model().dm();
+    const auto model = bench.aplc_model();
+    const auto& dm = model.dm();
     const auto probes = probes_on_ring(dm, 8, 14.0, 100e-9);
     REQUIRE(probes.size() == 8);
     const double centre = 0.5 * (dm.actuators_across() - 1);
