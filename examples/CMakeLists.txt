@@ -7,6 +7,14 @@ find_package(nlohmann_json REQUIRED)
 add_executable(sphere_dark_hole sphere_dark_hole/main.cpp)
 target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
 
+# The `darkhole` program: experiments described by TOML files (toml++), installed with the library.
+find_package(tomlplusplus REQUIRED)
+add_executable(darkhole_program darkhole/main.cpp)
+set_target_properties(darkhole_program PROPERTIES OUTPUT_NAME darkhole)
+target_link_libraries(darkhole_program PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json
+                      tomlplusplus::tomlplusplus)
+install(TARGETS darkhole_program RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+
 # The examples run, at reduced sampling, as part of the test suite; their outputs are checked by check_outputs.cmake.
 if(DARKHOLE_BUILD_TESTS)
   add_test(NAME example_coronagraph_images

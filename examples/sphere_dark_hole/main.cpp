@@ -65,13 +65,6 @@ Plan make_plan(const Settings& s) {
     return p;
 }
 
-/// The deep preset's Tikhonov schedule: halved each iteration from α₀ down to α₀/4, bumped back to α₀ every
-/// fifth iteration (FALCO's "beta bumping"), so weakly sensed modes are reached without running away.
-std::optional<Tikhonov> deep_schedule(double alpha0, int iteration) {
-    if (iteration % 5 == 0) return Tikhonov{alpha0};
-    return Tikhonov{std::max(alpha0 / 4.0, alpha0 / std::pow(2.0, iteration % 5 - 1))};
-}
-
 std::vector<Vector> make_probes(const DeformableMirror& dm, const std::string& layout, int count, double nm) {
     if (layout == "ring") return probes_on_ring(dm, count, 14.0, nm * 1e-9);
     detail::require(count <= 6, "--probes", "at most 6 probes with --probe-layout paper", count);
@@ -114,9 +107,7 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
     options.jacobian = [&](const Vector& command) { return jacobian(jacobian_model, dark_hole, command); };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (plan.schedule)
-            options.regularization = [alpha0 = std::get<Tikhonov>(plan.regularization).alpha](int it) {
-                return deep_schedule(alpha0, it);
-            };
+            options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(plan.regularization).alpha};
 
     json iterations = json::array();
     std::vector<Image> true_images;

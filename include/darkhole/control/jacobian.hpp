@@ -3,6 +3,8 @@
 // of surface on each active actuator, around any DM state.
 
 #include <Eigen/Dense>
+#include <atomic>
+#include <functional>
 #include <type_traits>
 #include <vector>
 
@@ -21,6 +23,9 @@ struct Jacobian {
     /// The DM command it was linearised around.
     Vector command;
 };
+
+/// Told how many of the Jacobian's columns are done, of how many; called from one thread at a time.
+using JacobianProgress = std::function<void(Eigen::Index done, Eigen::Index total)>;
 
 namespace detail {
 
@@ -91,13 +96,17 @@ Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dar
 /// It works on each actuator's influence patch only: the Lyot stop's direct term is a cropped transform of the
 /// patch, and the Babinet term goes through the small mask grid and a per-row kernel precomputed for the
 /// dark hole's box, in batched matrix products. Other coronagraph policies fall back to propagation.
+/// `progress`, if given, hears of each finished batch of columns.
 template <Coronagraph C>
-Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
+Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command,
+                  const JacobianProgress& progress = {}) {
     constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
     constexpr bool perfect = std::is_same_v<C, PerfectCoronagraph>;
     constexpr bool none = std::is_same_v<C, NoCoronagraph>;
     if constexpr (!(lyot || perfect || none)) {
-        return jacobian_by_propagation(model, dark_hole, command);
+        Jacobian j = jacobian_by_propagation(model, dark_hole, command);
+        if (progress) progress(j.matrix.cols(), j.matrix.cols());
+        return j;
     } else {
         detail::require_jacobian_inputs(model, dark_hole, command);
         const DeformableMirror& dm = model.dm();
@@ -163,6 +172,7 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
             constexpr Eigen::Index batch = 32;
             const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
             const Eigen::Index batches = (actuators + batch - 1) / batch;
+            std::atomic<Eigen::Index> done{0};
 #pragma omp parallel for schedule(dynamic)
             for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
                 const Eigen::Index first = batch_index * batch;
@@ -192,8 +202,14 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
                         direct(patch, stopped(patch, x[static_cast<std::size_t>(b)])) - dy * h[static_cast<std::size_t>(b)];
                     detail::store_column(j, first + b, column_box, box, grid_rows, factor);
                 }
+                done += count;
+                if (progress) {
+#pragma omp critical(darkhole_jacobian_progress)
+                    progress(done.load(), actuators);  // loaded inside: the counts a callback sees never go down
+                }
             }
         }
+        if (progress && !lyot) progress(j.matrix.cols(), j.matrix.cols());
         return j;
     }
 }

@@ -11,6 +11,7 @@
 #include <optional>
 #include <sstream>
 #include <string>
+#include <variant>
 #include <vector>
 
 #include "darkhole/core/grid.hpp"
@@ -79,11 +80,12 @@ inline std::string gnuplot_quote(const std::string& s) {
     out.push_back('\'');
     return out;
 }
-/// A gnuplot double-quoted string (enhanced-text labels).
+/// A gnuplot double-quoted string shown literally by the enhanced-text terminal (no sub- or superscripts).
 inline std::string gnuplot_text(const std::string& s) {
     std::string out(1, '"');
     for (char c : s) {
         if (c == '"' || c == '\\') out.push_back('\\');
+        else if (c == '_' || c == '^' || c == '@' || c == '&' || c == '~' || c == '{' || c == '}') out += "\\\\";
         out.push_back(c);
     }
     out.push_back('"');
@@ -124,15 +126,16 @@ inline std::string gnuplot_palette() {
     return out.str();
 }
 
-/// The lines every figure script starts with: PNG terminal, output file, title.
-inline void gnuplot_preamble(std::ostream& s, const AtomicFile& file, const std::string& title, int width, int height) {
+/// The lines every figure script starts with: PNG terminal and output file.
+inline void gnuplot_preamble(std::ostream& s, const AtomicFile& file, int width, int height) {
     s << "set terminal pngcairo enhanced size " << width << "," << height << " font 'DejaVu Sans,11'\n"
-      << "set output " << gnuplot_quote(file.temporary().string()) << "\n"
-      << "set title " << gnuplot_text(title) << "\n";
+      << "set output " << gnuplot_quote(file.temporary().string()) << "\n";
 }
 
-/// Runs gnuplot on `script` (which writes `file.temporary()`), then commits the file.
-inline void run_gnuplot(const std::filesystem::path& script, AtomicFile& file, const ScratchFolder& scratch) {
+/// Saves `script` (which writes `file.temporary()`) in `scratch`, runs gnuplot on it, then commits the file.
+inline void run_gnuplot_script(const std::string& script_text, AtomicFile& file, const ScratchFolder& scratch) {
+    const auto script = scratch.path() / "plot.gp";
+    std::ofstream(script) << script_text;
     const std::string log = (scratch.path() / "gnuplot.log").string();
     const std::string command = "gnuplot " + gnuplot_quote(script.string()) + " > " + gnuplot_quote(log) + " 2>&1";
     const int rc = std::system(command.c_str());
@@ -176,28 +179,26 @@ inline std::string outline_segments(const Region& region, const PlotAxes& axes) 
     return out.str();
 }
 
-}  // namespace detail
-
-/// Draws `image` (row 0 at the bottom) as a PNG figure at `path`.
-inline void plot_image(const std::filesystem::path& path, const Image& image, const ImagePlot& plot) {
-    detail::require(image.rows() > 0 && image.cols() > 0, "plot_image image", "a non-empty image");
-    detail::require(plot.axes.step > 0, "ImagePlot axes step", "a positive sample spacing");
-    detail::require(plot.width_px >= 100 && plot.height_px >= 100, "ImagePlot size", "at least 100x100 pixels");
+/// The gnuplot commands that draw `image` (its data files go to `scratch`, named after `tag`).
+inline void image_panel(std::ostream& s, const Image& image, const ImagePlot& plot, const ScratchFolder& scratch,
+                        const std::string& tag) {
+    require(image.rows() > 0 && image.cols() > 0, "plot_image image", "a non-empty image");
+    require(plot.axes.step > 0, "ImagePlot axes step", "a positive sample spacing");
+    require(plot.width_px >= 100 && plot.height_px >= 100, "ImagePlot size", "at least 100x100 pixels");
     if (plot.outline)
-        detail::require_shape(plot.outline->map(), image.rows(), image.cols(), "ImagePlot outline");
+        require_shape(plot.outline->map(), image.rows(), image.cols(), "ImagePlot outline");
     double lo = plot.min, hi = plot.max;
     const Image finite = image.isFinite().select(image, std::numeric_limits<double>::quiet_NaN());
     double data_max = -INFINITY, data_min = INFINITY;
     for (Eigen::Index i = 0; i < image.size(); ++i)
         if (std::isfinite(image(i))) data_max = std::max(data_max, image(i)), data_min = std::min(data_min, image(i));
-    detail::require(std::isfinite(data_max), "plot_image image", "some finite values");
+    require(std::isfinite(data_max), "plot_image image", "some finite values");
     if (std::isnan(hi)) hi = data_max;
     if (std::isnan(lo)) lo = plot.log_scale ? hi * 1e-8 : data_min;
-    if (plot.log_scale) detail::require(hi > 0 && lo > 0, "plot_image image", "positive values for a log scale");
+    if (plot.log_scale) require(hi > 0 && lo > 0, "plot_image image", "positive values for a log scale");
     if (hi <= lo) hi = lo + (lo == 0 ? 1.0 : std::abs(lo) * 1e-6);
 
-    const detail::ScratchFolder scratch;
-    const auto data = scratch.path() / "image.bin";
+    const auto data = scratch.path() / (tag + ".bin");
     {
         std::ofstream out(data, std::ios::binary);
         for (Eigen::Index r = 0; r < image.rows(); ++r)
@@ -207,61 +208,112 @@ inline void plot_image(const std::filesystem::path& path, const Image& image, co
                 out.write(reinterpret_cast<const char*>(&v), sizeof v);
             }
     }
-    detail::AtomicFile file(path);
     const auto& a = plot.axes;
     const double x0 = a.center_x - 0.5 * (image.cols() - 1) * a.step, y0 = a.center_y - 0.5 * (image.rows() - 1) * a.step;
-    std::ostringstream s;
     s.precision(10);
-    detail::gnuplot_preamble(s, file, plot.title, plot.width_px, plot.height_px);
-    s << "set xlabel " << detail::gnuplot_text("x [" + a.unit + "]") << "\n"
-      << "set ylabel " << detail::gnuplot_text("y [" + a.unit + "]") << "\n"
-      << "set cblabel " << detail::gnuplot_text(plot.colorbar_label) << "\n"
+    s << "set title " << gnuplot_text(plot.title) << "\n";
+    s << "set xlabel " << gnuplot_text("x [" + a.unit + "]") << "\n"
+      << "set ylabel " << gnuplot_text("y [" + a.unit + "]") << "\n"
+      << "set cblabel " << gnuplot_text(plot.colorbar_label) << "\n"
       << "set size ratio -1\nset tics out\nunset key\n"
       << "set xrange [" << x0 - 0.5 * a.step << ":" << x0 + (image.cols() - 0.5) * a.step << "]\n"
       << "set yrange [" << y0 - 0.5 * a.step << ":" << y0 + (image.rows() - 0.5) * a.step << "]\n"
-      << "set cbrange [" << lo << ":" << hi << "]\n" << detail::gnuplot_palette();
+      << "set cbrange [" << lo << ":" << hi << "]\n" << gnuplot_palette();
     if (plot.log_scale) s << "set logscale cb\nset format cb '10^{%L}'\n";
-    s << "plot " << detail::gnuplot_quote(data.string()) << " binary array=(" << image.cols() << "," << image.rows()
+    s << "plot " << gnuplot_quote(data.string()) << " binary array=(" << image.cols() << "," << image.rows()
       << ") format='%float64' dx=" << a.step << " dy=" << a.step << " origin=(" << x0 << "," << y0 << ") with image";
     if (plot.outline) {
-        const auto outline = scratch.path() / "outline.dat";
-        std::ofstream(outline) << detail::outline_segments(*plot.outline, a);
-        s << ", " << detail::gnuplot_quote(outline.string()) << " with lines dt 2 lw 1.5 lc rgb '#40c0ff'";
+        const auto outline = scratch.path() / (tag + "-outline.dat");
+        std::ofstream(outline) << outline_segments(*plot.outline, a);
+        s << ", " << gnuplot_quote(outline.string()) << " with lines dt 2 lw 1.5 lc rgb '#40c0ff'";
     }
     s << "\n";
-    const auto script = scratch.path() / "plot.gp";
-    std::ofstream(script) << s.str();
-    detail::run_gnuplot(script, file, scratch);
 }
 
-/// Draws the curves of `plot` as a PNG figure at `path`.
-inline void plot_curves(const std::filesystem::path& path, const CurvePlot& plot) {
-    detail::require(!plot.curves.empty(), "CurvePlot curves", "at least one curve");
-    detail::require(plot.width_px >= 100 && plot.height_px >= 100, "CurvePlot size", "at least 100x100 pixels");
+}  // namespace detail
+
+/// Draws `image` (row 0 at the bottom) as a PNG figure at `path`.
+inline void plot_image(const std::filesystem::path& path, const Image& image, const ImagePlot& plot) {
     const detail::ScratchFolder scratch;
     detail::AtomicFile file(path);
     std::ostringstream s;
-    detail::gnuplot_preamble(s, file, plot.title, plot.width_px, plot.height_px);
-    s << "set xlabel " << detail::gnuplot_text(plot.x_label) << "\n"
-      << "set ylabel " << detail::gnuplot_text(plot.y_label) << "\n"
+    detail::gnuplot_preamble(s, file, plot.width_px, plot.height_px);
+    detail::image_panel(s, image, plot, scratch, "image");
+    detail::run_gnuplot_script(s.str(), file, scratch);
+}
+
+namespace detail {
+
+/// The gnuplot commands that draw the curves of `plot` (data files to `scratch`, named after `tag`).
+inline void curves_panel(std::ostream& s, const CurvePlot& plot, const ScratchFolder& scratch, const std::string& tag) {
+    require(!plot.curves.empty(), "CurvePlot curves", "at least one curve");
+    s << "set title " << gnuplot_text(plot.title) << "\n"
+      << "set xlabel " << gnuplot_text(plot.x_label) << "\n"
+      << "set ylabel " << gnuplot_text(plot.y_label) << "\n"
       << "set grid\nset key outside right top\n";
     if (plot.log_y) s << "set logscale y\nset format y '10^{%L}'\n";
     s << "plot ";
     for (std::size_t i = 0; i < plot.curves.size(); ++i) {
         const Curve& c = plot.curves[i];
-        detail::require(c.x.size() == c.y.size() && !c.x.empty(), "Curve x/y", "equally long, non-empty samples");
-        const auto data = scratch.path() / ("curve" + std::to_string(i) + ".dat");
+        require(c.x.size() == c.y.size() && !c.x.empty(), "Curve x/y", "equally long, non-empty samples");
+        const auto data = scratch.path() / (tag + "-curve" + std::to_string(i) + ".dat");
         std::ofstream out(data);
         out.precision(12);
         for (std::size_t k = 0; k < c.x.size(); ++k)
             if (std::isfinite(c.x[k]) && std::isfinite(c.y[k]) && (!plot.log_y || c.y[k] > 0)) out << c.x[k] << ' ' << c.y[k] << '\n';
-        s << (i ? ", " : "") << detail::gnuplot_quote(data.string()) << " with lines lw 2" << (c.dashed ? " dt 2" : "")
-          << " title " << detail::gnuplot_text(c.label);
+        s << (i ? ", " : "") << gnuplot_quote(data.string()) << " with lines lw 2" << (c.dashed ? " dt 2" : "")
+          << " title " << gnuplot_text(c.label);
     }
     s << "\n";
-    const auto script = scratch.path() / "plot.gp";
-    std::ofstream(script) << s.str();
-    detail::run_gnuplot(script, file, scratch);
+}
+
+}  // namespace detail
+
+/// Draws the curves of `plot` as a PNG figure at `path`.
+inline void plot_curves(const std::filesystem::path& path, const CurvePlot& plot) {
+    detail::require(plot.width_px >= 100 && plot.height_px >= 100, "CurvePlot size", "at least 100x100 pixels");
+    const detail::ScratchFolder scratch;
+    detail::AtomicFile file(path);
+    std::ostringstream s;
+    detail::gnuplot_preamble(s, file, plot.width_px, plot.height_px);
+    detail::curves_panel(s, plot, scratch, "curves");
+    detail::run_gnuplot_script(s.str(), file, scratch);
+}
+
+/// An image and how to draw it, as one panel of `plot_panels`.
+struct ImagePanel {
+    Image image;
+    ImagePlot plot;
+};
+
+/// One panel of a multi-panel figure.
+using FigurePanel = std::variant<ImagePanel, CurvePlot>;
+
+/// Draws `panels` side by side in one PNG figure under `title` (each panel keeps its own title and axes; their
+/// own sizes are ignored).
+inline void plot_panels(const std::filesystem::path& path, const std::string& title, const std::vector<FigurePanel>& panels,
+                        int width_px, int height_px) {
+    detail::require(!panels.empty(), "plot_panels panels", "at least one panel");
+    detail::require(width_px >= 100 && height_px >= 100, "plot_panels size", "at least 100x100 pixels");
+    const detail::ScratchFolder scratch;
+    detail::AtomicFile file(path);
+    std::ostringstream s;
+    detail::gnuplot_preamble(s, file, width_px, height_px);
+    s << "set multiplot layout 1," << panels.size() << " title " << detail::gnuplot_text(title) << " font ',14'\n";
+    for (std::size_t i = 0; i < panels.size(); ++i) {
+        if (i) s << "reset\n";  // keeps terminal and output, clears the previous panel's settings
+        const std::string tag = "panel" + std::to_string(i);
+        // margins (in characters) leave room for the y label, the colour bar label and the curve key
+        if (const auto* image = std::get_if<ImagePanel>(&panels[i])) {
+            s << "set lmargin 9\nset rmargin 13\n";
+            detail::image_panel(s, image->image, image->plot, scratch, tag);
+        } else {
+            s << "set lmargin 11\nset rmargin 22\n";
+            detail::curves_panel(s, std::get<CurvePlot>(panels[i]), scratch, tag);
+        }
+    }
+    s << "unset multiplot\n";
+    detail::run_gnuplot_script(s.str(), file, scratch);
 }
 
 }  // namespace darkhole

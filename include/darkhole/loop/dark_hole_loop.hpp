@@ -2,7 +2,9 @@
 // The dark-hole loop: per iteration, probe images and an estimate, an EFC step, then the corrected image,
 // composed from any instrument, estimator and controller (in the shape of Boost.Odeint's integrate functions).
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <functional>
 #include <optional>
 #include <utility>
@@ -66,6 +68,23 @@ struct LoopOptions {
     /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off.
     int max_rising_iterations = 0;
     double gain_backoff = 0.5;
+};
+
+/// A Tikhonov schedule in the manner of FALCO's "beta bumping": α₀ on the first iteration, halved on each next
+/// one down to `floor`·α₀, and bumped back to α₀ every `bump_every` iterations, so weakly sensed modes are
+/// reached without running away. Use as `LoopOptions<Tikhonov>::regularization`.
+struct RelaxAndBump {
+    double alpha0 = 1e-2;
+    double floor = 0.25;
+    int bump_every = 5;
+
+    std::optional<Tikhonov> operator()(int iteration) const {
+        detail::require(std::isfinite(alpha0) && alpha0 > 0, "RelaxAndBump alpha0", "a positive Tikhonov parameter", alpha0);
+        detail::require(floor > 0 && floor <= 1, "RelaxAndBump floor", "a fraction in (0, 1]", floor);
+        detail::require(bump_every >= 1, "RelaxAndBump bump_every", "a period of at least 1 iteration", bump_every);
+        if (iteration % bump_every == 0) return Tikhonov{alpha0};
+        return Tikhonov{std::max(alpha0 * floor, alpha0 / std::pow(2.0, iteration % bump_every - 1))};
+    }
 };
 
 /// The default observer: ignores every record.

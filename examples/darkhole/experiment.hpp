@@ -1,0 +1,310 @@
+#pragma once
+// A dark-hole experiment built from a configuration: the controller's optical model, the simulated instrument's
+// true aberrations, the dark hole, the probes and the loop settings. Everything is read and checked (FITS maps
+// included) before anything is written, so a broken configuration leaves no output behind.
+
+#include <nlohmann/json.hpp>
+
+#include <cstdint>
+#include <fstream>
+#include <iterator>
+#include <variant>
+
+#include "config.hpp"
+#include "darkhole/darkhole.hpp"
+#include "darkhole/io/fits.hpp"
+
+namespace darkhole::program {
+
+using json = nlohmann::json;
+
+/// 64-bit FNV-1a: a stable digest of configuration text and input files for cache keys.
+inline std::uint64_t fnv1a(std::string_view bytes, std::uint64_t h = 1469598103934665603ull) {
+    for (unsigned char c : bytes) h = (h ^ c) * 1099511628211ull;
+    return h;
+}
+inline std::string hex(std::uint64_t h) {
+    char buffer[17];
+    std::snprintf(buffer, sizeof buffer, "%016llx", static_cast<unsigned long long>(h));
+    return buffer;
+}
+/// Digest of a file's bytes.
+inline std::string file_digest(const fs::path& path) {
+    std::ifstream in(path, std::ios::binary);
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    return hex(fnv1a(bytes));
+}
+
+/// How the loop is run.
+struct ControlSettings {
+    std::string estimator = "pairwise";
+    PairwiseOptions pairwise = {};
+    std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
+    bool relax_and_bump = false;
+    EfcOptions efc = {};
+    int iterations = 10;
+    int relinearize_every = 0;
+    int max_rising = 2;
+};
+
+/// Everything a run needs, built from a configuration file.
+struct Experiment {
+    PupilGrid pupil_grid;
+    FocalGrid detector;
+    double wavelength_m;
+    double diameter_m;
+    Image pupil, apodizer, lyot_stop;
+    OpaqueDisk fpm;
+    DmGeometry dm;
+    Aberrations truth_aberrations;
+    Region dark_hole;
+    std::vector<Vector> probes;
+    ControlSettings control;
+    NoiseOptions noise;
+    /// What the controller's model depends on (the Jacobian cache key is its digest).
+    json model_description;
+    /// The whole configuration, resolved, for summary.json.
+    json description;
+    /// Digest of the configuration text with overrides: CFGHASH in every FITS file.
+    std::string config_hash;
+
+    [[nodiscard]] OpticalModel<LyotCoronagraph> model() const {
+        return {LyotCoronagraph(pupil_grid, detector, fpm, lyot_stop), pupil * apodizer, DeformableMirror(pupil_grid, dm),
+                wavelength_m};
+    }
+    [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
+    [[nodiscard]] std::string jacobian_key() const { return hex(fnv1a(model_description.dump())); }
+};
+
+namespace detail_experiment {
+
+constexpr auto positive = [](double v) { return v > 0; };
+constexpr auto non_negative = [](double v) { return v >= 0; };
+
+inline Image pupil_map(const Section& s, const PupilGrid& grid, const std::string& kind, json& d) {
+    if (kind == "circular") return circular_aperture(grid);
+    if (kind == "vlt") return vlt_pupil(grid);
+    const fs::path f = s.required_file("file", "(pupil kind = \"fits\")");
+    d["file_digest"] = file_digest(f);
+    return transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
+}
+
+}  // namespace detail_experiment
+
+/// Reads and checks the whole configuration and builds the experiment.
+inline Experiment load_experiment(const ConfigFile& cfg) {
+    using namespace detail_experiment;
+    cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
+                          "probes", "estimator", "control", "noise"});
+    json model, all;
+
+    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels"});
+    const double wavelength_m = optics.number("wavelength_nm", sphere::wavelength_m * 1e9, positive, "a positive wavelength in nm") * 1e-9;
+    const double diameter_m = optics.number("diameter_m", sphere::diameter_m, positive, "a positive pupil diameter in m");
+    const int pupil_pixels = static_cast<int>(optics.integer("pupil_pixels", 256, [](auto v) { return v >= 32 && v <= 4096; },
+                                                             "an integer number of pixels across the pupil in [32, 4096]"));
+    model["optics"] = {{"wavelength_m", wavelength_m}, {"diameter_m", diameter_m}, {"pupil_pixels", pupil_pixels}};
+    const PupilGrid grid(pupil_pixels, diameter_m);
+
+    const Section pupil_s(cfg, "pupil", {"kind", "file"});
+    const std::string pupil_kind = pupil_s.choice("kind", "circular", {"circular", "vlt", "fits"});
+    model["pupil"] = {{"kind", pupil_kind}};
+    const Image pupil = pupil_map(pupil_s, grid, pupil_kind, model["pupil"]);
+
+    const Section fpm_s(cfg, "fpm", {"radius_lambda_d", "pixels_per_lambda_d"});
+    const OpaqueDisk fpm(fpm_s.number("radius_lambda_d", sphere::fpm_radius_lambda_d(), positive, "a positive radius in λ/D"),
+                         fpm_s.number("pixels_per_lambda_d", OpaqueDisk::default_pixels_per_lambda_d, [](double v) { return v >= 1; },
+                                      "a mask sampling of at least 1 pixel per λ/D"));
+    model["fpm"] = {{"radius_lambda_d", fpm.radius_lambda_d()}, {"pixels_per_lambda_d", fpm.pixels_per_lambda_d()}};
+
+    const Section apo_s(cfg, "apodizer", {"kind", "design_pupil", "iterations", "file"});
+    const std::string apo_kind = apo_s.choice("kind", "aplc", {"aplc", "none", "fits"});
+    model["apodizer"] = {{"kind", apo_kind}};
+    Image apodizer;
+    if (apo_kind == "none") {
+        apodizer = Image::Ones(grid.size(), grid.size());
+    } else if (apo_kind == "fits") {
+        const fs::path f = apo_s.required_file("file", "(apodizer kind = \"fits\")");
+        model["apodizer"]["file_digest"] = file_digest(f);
+        apodizer = transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
+    } else {
+        const std::string design = apo_s.choice("design_pupil", "vlt", {"vlt", "circular", "pupil"});
+        const int iterations = static_cast<int>(apo_s.integer("iterations", 1, [](auto v) { return v >= 0 && v <= 100000; },
+                                                              "a count of power iterations >= 0 (0: the converged prolate)"));
+        model["apodizer"]["design_pupil"] = design;
+        model["apodizer"]["iterations"] = iterations;
+        const Image design_pupil = design == "vlt" ? vlt_pupil(grid) : design == "circular" ? circular_aperture(grid) : pupil;
+        apodizer = aplc_apodizer(design_pupil, grid, fpm, {.iterations = iterations}).transmission;
+    }
+
+    const Section dm_s(cfg, "dm", {"actuators_across", "pitch", "coupling", "support_radius", "active_margin", "dead_actuators"});
+    DmGeometry dm;
+    dm.actuators_across = static_cast<int>(dm_s.integer("actuators_across", dm.actuators_across, [](auto v) { return v >= 2 && v <= 200; },
+                                                        "an integer number of actuators across in [2, 200]"));
+    dm.pitch = dm_s.number("pitch", dm.pitch, positive, "a positive actuator pitch in units of D");
+    dm.coupling = dm_s.number("coupling", dm.coupling, [](double v) { return v > 0 && v < 1; }, "an inter-actuator coupling in (0, 1)");
+    dm.support_radius = dm_s.number("support_radius", dm.support_radius, [](double v) { return v >= 1; }, "a support of at least 1 pitch");
+    dm.active_margin = dm_s.number("active_margin", dm.active_margin, non_negative, "a non-negative margin in pitches");
+    const int n = dm.actuators_across;
+    const auto dead = dm_s.pairs("dead_actuators", {}, [n](auto r, auto c) { return r >= 0 && r < n && c >= 0 && c < n; },
+                                 "[row, column] pairs on the actuator grid");
+    json dead_json = json::array();
+    for (auto [row, col] : dead) {
+        dm.dead.push_back({row * n + col, 0.0});
+        dead_json.push_back({row, col});
+    }
+    model["dm"] = {{"actuators_across", n}, {"pitch", dm.pitch}, {"coupling", dm.coupling}, {"support_radius", dm.support_radius},
+                   {"active_margin", dm.active_margin}, {"dead_actuators", dead_json}};
+
+    const Section stop_s(cfg, "lyot_stop", {"outer_diameter", "obstruction_diameter", "spider_width", "dead_actuator_patches",
+                                            "patch_diameter", "file"});
+    Image stop;
+    LyotStopGeometry stop_geometry;
+    if (stop_s.has("file")) {
+        const fs::path f = *stop_s.file("file");
+        model["lyot_stop"] = {{"file_digest", file_digest(f)}};
+        stop = transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
+    } else {
+        stop_geometry.outer_diameter = stop_s.number("outer_diameter", 0.96, positive, "a positive fraction of D");
+        stop_geometry.obstruction_diameter = stop_s.number("obstruction_diameter", 0.20, non_negative, "a non-negative fraction of D");
+        stop_geometry.spider_width = stop_s.number("spider_width", 0.025, non_negative, "a non-negative fraction of D");
+        const bool patches = stop_s.boolean("dead_actuator_patches", true);
+        const double patch = stop_s.number("patch_diameter", 0.05, positive, "a positive fraction of D");
+        if (patches)
+            for (const auto& d : dm.dead) {
+                const auto [x, y] = actuator_position(dm, d.index);
+                stop_geometry.patches.push_back({x, y, patch});
+            }
+        model["lyot_stop"] = {{"outer_diameter", stop_geometry.outer_diameter}, {"obstruction_diameter", stop_geometry.obstruction_diameter},
+                              {"spider_width", stop_geometry.spider_width}, {"dead_actuator_patches", patches}, {"patch_diameter", patch}};
+        stop = lyot_stop(grid, stop_geometry);
+    }
+
+    const Section det_s(cfg, "detector", {"pixels", "mas_per_pixel"});
+    const int pixels = static_cast<int>(det_s.integer("pixels", 128, [](auto v) { return v >= 8 && v <= 4096; },
+                                                      "an integer detector size in [8, 4096] pixels"));
+    const double mas_per_pixel = det_s.number("mas_per_pixel", sphere::mas_per_pixel, positive, "a positive pixel scale in mas");
+    const AngularScale scale(wavelength_m, diameter_m);
+    const FocalGrid detector(scale.pixels_per_lambda_d(mas_per_pixel), pixels);
+    model["detector"] = {{"pixels", pixels}, {"mas_per_pixel", mas_per_pixel}};
+
+    const Section dh_s(cfg, "dark_hole", {"shape", "side", "inner_edge_lambda_d", "depth_lambda_d", "width_lambda_d", "outer_lambda_d"});
+    const std::string shape = dh_s.choice("shape", "half", {"half", "full", "annulus"});
+    const std::string side = dh_s.choice("side", "right", {"right", "left", "top", "bottom"});
+    const double inner = dh_s.number("inner_edge_lambda_d", 2.85, non_negative, "a non-negative separation in λ/D");
+    const double depth = dh_s.number("depth_lambda_d", 13.0, positive, "a positive size in λ/D");
+    const double width = dh_s.number("width_lambda_d", 31.0, positive, "a positive size in λ/D");
+    const double outer = dh_s.number("outer_lambda_d", 15.85, [inner](double v) { return v > inner; }, "an outer radius beyond the inner edge, in λ/D");
+    const Side hdh_side = side == "right" ? Side::right : side == "left" ? Side::left : side == "top" ? Side::top : Side::bottom;
+    const Region dark_hole = shape == "half"  ? half_dark_hole(detector, hdh_side, inner, depth, width)
+                             : shape == "full" ? full_dark_hole(detector, width).minus(annulus(detector, 0.0, std::max(inner, 1e-9)))
+                                               : annulus(detector, inner, outer);
+    if (dark_hole.empty()) dh_s.fail("shape", "a dark hole with at least one detector pixel", "an empty region");
+    model["dark_hole"] = {{"shape", shape}, {"side", side}, {"inner_edge_lambda_d", inner}, {"depth_lambda_d", depth},
+                          {"width_lambda_d", width}, {"outer_lambda_d", outer}};
+    model["method"] = "darkhole 0.1 jacobian, flat DM";
+
+    // The simulated instrument's truth: not part of the model.
+    const Section ab_s(cfg, "aberrations", {"kind", "phase_rms_nm", "amplitude_rms", "power_law", "seed", "phase_file", "log_amplitude_file"});
+    const std::string ab_kind = ab_s.choice("kind", "generated", {"generated", "fits", "none"});
+    Aberrations truth;
+    json ab = {{"kind", ab_kind}};
+    if (ab_kind == "generated") {
+        const double phase_nm = ab_s.number("phase_rms_nm", sphere::ncpa_rms_m * 1e9, non_negative, "a non-negative rms in nm");
+        const double amplitude = ab_s.number("amplitude_rms", sphere::amplitude_rms, [](double v) { return v >= 0 && v < 1; },
+                                             "an rms amplitude fraction in [0, 1)");
+        const double power = ab_s.number("power_law", 2.0, [](double v) { return v >= 0 && v <= 6; }, "a PSD power-law index in [0, 6]");
+        const auto seed = static_cast<std::uint64_t>(ab_s.integer("seed", 1, [](auto v) { return v >= 0; }, "a non-negative seed"));
+        if (phase_nm > 0) truth.phase = phase_aberration(grid, pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed});
+        if (amplitude > 0) truth.log_amplitude = amplitude_aberration(grid, pupil, amplitude, {.power_law = power, .seed = seed + 1});
+        ab.update({{"phase_rms_nm", phase_nm}, {"amplitude_rms", amplitude}, {"power_law", power}, {"seed", seed}});
+    } else if (ab_kind == "fits") {
+        if (const auto f = ab_s.file("phase_file")) {
+            const Image nm = read_fits_image(*f, grid.size(), grid.size());
+            detail::require_finite(nm, f->string());
+            truth.phase = nm * (2 * pi * 1e-9 / wavelength_m);
+            ab["phase_file_digest"] = file_digest(*f);
+        }
+        if (const auto f = ab_s.file("log_amplitude_file")) {
+            truth.log_amplitude = read_fits_image(*f, grid.size(), grid.size());
+            detail::require_finite(truth.log_amplitude, f->string());
+            ab["log_amplitude_file_digest"] = file_digest(*f);
+        }
+        if (truth.phase.size() == 0 && truth.log_amplitude.size() == 0)
+            ab_s.fail("phase_file", "a phase_file or a log_amplitude_file for kind = \"fits\"", "neither");
+    }
+
+    const Section pr_s(cfg, "probes", {"layout", "count", "height_nm", "ring_radius", "actuators"});
+    const std::string layout = pr_s.choice("layout", "below_obstruction", {"below_obstruction", "ring", "actuators"});
+    const int count = static_cast<int>(pr_s.integer("count", 2, [](auto v) { return v >= 2 && v <= 64; }, "a probe count in [2, 64]"));
+    const double height_nm = pr_s.number("height_nm", sphere::probe_height_m * 1e9, positive, "a positive probe height in nm");
+    const double ring_radius = pr_s.number("ring_radius", 14.0, positive, "a positive ring radius in pitches");
+    const DeformableMirror mirror(grid, dm);
+    std::vector<Vector> probes;
+    json pr = {{"layout", layout}, {"height_nm", height_nm}};
+    if (layout == "below_obstruction") {
+        probes = probes_below_obstruction(mirror, stop_geometry.obstruction_diameter, height_nm * 1e-9, count);
+        pr["count"] = count;
+    } else if (layout == "ring") {
+        probes = probes_on_ring(mirror, count, ring_radius, height_nm * 1e-9);
+        pr.update({{"count", count}, {"ring_radius", ring_radius}});
+    } else {
+        const auto at = pr_s.pairs("actuators", {}, [n](auto r, auto c) { return r >= 0 && r < n && c >= 0 && c < n; },
+                                   "[row, column] pairs on the actuator grid");
+        if (at.size() < 2) pr_s.fail("actuators", "at least 2 [row, column] pairs for layout = \"actuators\"", std::to_string(at.size()));
+        std::vector<int> indices;
+        for (auto [r, c] : at) indices.push_back(r * n + c);
+        probes = actuator_pokes(mirror, indices, height_nm * 1e-9);
+        pr["actuators"] = at;
+    }
+
+    ControlSettings control;
+    const Section est_s(cfg, "estimator", {"kind", "max_condition", "follow_dm"});
+    control.estimator = est_s.choice("kind", "pairwise", {"pairwise", "perfect"});
+    control.pairwise.max_condition = est_s.number("max_condition", 20.0, [](double v) { return v > 1; }, "a condition number above 1");
+    control.pairwise.follow_dm = est_s.boolean("follow_dm", false);
+
+    const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every",
+                                         "max_rising", "stroke_limit_nm"});
+    const std::string reg = ctl_s.choice("regularization", "truncated_svd", {"truncated_svd", "tikhonov"});
+    const int modes = static_cast<int>(ctl_s.integer("modes", sphere::modes_half_dark_hole, [](auto v) { return v >= 1; }, "a positive mode count"));
+    const double alpha = ctl_s.number("tikhonov", 1e-2, positive, "a positive Tikhonov parameter relative to the largest singular value");
+    const std::string schedule = ctl_s.choice("schedule", "fixed", {"fixed", "relax_and_bump"});
+    if (reg == "truncated_svd") control.regularization = TruncatedSvd{modes};
+    else control.regularization = Tikhonov{alpha};
+    if (schedule == "relax_and_bump" && reg != "tikhonov")
+        ctl_s.fail("schedule", "\"fixed\" unless regularization = \"tikhonov\"", "\"relax_and_bump\"");
+    control.relax_and_bump = schedule == "relax_and_bump";
+    control.efc.gain = ctl_s.number("gain", sphere::loop_gain, [](double v) { return v > 0 && v <= 2; }, "a loop gain in (0, 2]");
+    control.efc.stroke_limit_m = ctl_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke in nm (0: none)") * 1e-9;
+    control.iterations = static_cast<int>(ctl_s.integer("iterations", 10, [](auto v) { return v >= 0 && v <= 100000; }, "a non-negative iteration count"));
+    control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
+    control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
+
+    const Section noise_s(cfg, "noise", {"photons_per_second", "exposure_s", "read_noise_e", "background_e_per_s", "seed"});
+    NoiseOptions noise;
+    noise.peak_photons_per_second = noise_s.number("photons_per_second", 0.0, non_negative, "a non-negative flux (0: no noise)");
+    noise.exposure_s = noise_s.number("exposure_s", sphere::exposure_s, positive, "a positive exposure time in s");
+    noise.read_noise_e = noise_s.number("read_noise_e", 0.0, non_negative, "a non-negative read noise in e- rms");
+    noise.background_e_per_s = noise_s.number("background_e_per_s", 0.0, non_negative, "a non-negative background in e-/s/pixel");
+    noise.seed = static_cast<std::uint64_t>(noise_s.integer("seed", 101, [](auto v) { return v >= 0; }, "a non-negative seed"));
+
+    all["model"] = model;
+    all["aberrations"] = ab;
+    all["probes"] = pr;
+    all["estimator"] = {{"kind", control.estimator}, {"max_condition", control.pairwise.max_condition}, {"follow_dm", control.pairwise.follow_dm}};
+    all["control"] = {{"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
+                      {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
+                      {"relinearize_every", control.relinearize_every}, {"max_rising", control.max_rising},
+                      {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9}};
+    all["noise"] = {{"photons_per_second", noise.peak_photons_per_second}, {"exposure_s", noise.exposure_s},
+                    {"read_noise_e", noise.read_noise_e}, {"background_e_per_s", noise.background_e_per_s}, {"seed", noise.seed}};
+    all["configuration_file"] = cfg.path().string();
+    const std::string hash = hex(fnv1a(cfg.text()));
+    all["configuration_hash"] = hash;
+
+    return Experiment{grid, detector, wavelength_m, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
+                      std::move(probes), control, noise, std::move(model), std::move(all), hash};
+}
+
+}  // namespace darkhole::program

@@ -1,0 +1,407 @@
+// `darkhole`: runs a PW + EFC dark-hole experiment described by a TOML file, computes and caches its Jacobian,
+// or maps the invertibility of its probes; writes FITS data, PNG figures and a summary.
+
+#include <CLI/CLI.hpp>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+
+#include "darkhole/io/io.hpp"
+#include "experiment.hpp"
+
+namespace fs = std::filesystem;
+using namespace darkhole;
+using namespace darkhole::program;
+
+namespace {
+
+/// What the command line sets besides the configuration.
+struct Options {
+    fs::path config;
+    std::optional<fs::path> out;
+    std::vector<std::string> overrides;
+    std::optional<fs::path> cache_dir;
+    bool no_cache = false;
+    bool quiet = false;
+    std::optional<fs::path> log_json;
+    int threads = 0;
+};
+
+using clock_type = std::chrono::steady_clock;
+double seconds_since(clock_type::time_point t) { return std::chrono::duration<double>(clock_type::now() - t).count(); }
+
+/// Progress lines on stdout (unless quiet) and a progress bar on stderr.
+class Reporter {
+public:
+    explicit Reporter(bool quiet) : quiet_(quiet), tty_(::isatty(STDERR_FILENO) != 0) {}
+    template <class... A>
+    void line(const char* format, A... a) const {
+        if (quiet_) return;
+        std::printf(format, a...);
+        std::printf("\n");
+        std::fflush(stdout);
+    }
+    /// A bar with the time remaining, redrawn in place on a terminal, every quarter otherwise.
+    void bar(const char* what, Eigen::Index done, Eigen::Index total, clock_type::time_point start) {
+        if (quiet_ || total <= 0) return;
+        const double fraction = static_cast<double>(done) / static_cast<double>(total);
+        const int quarter = static_cast<int>(4 * fraction);
+        if (!tty_ && quarter == last_quarter_ && done < total) return;
+        last_quarter_ = quarter;
+        const double elapsed = seconds_since(start);
+        const double left = fraction > 0 ? elapsed * (1 - fraction) / fraction : 0.0;
+        constexpr int width = 30;
+        const int filled = static_cast<int>(width * fraction);
+        std::fprintf(stderr, "%s%s [%.*s%.*s] %3d %%  %ld/%ld  %.1f s left%s", tty_ ? "\r" : "", what, filled,
+                     "##############################", width - filled, "..............................",
+                     static_cast<int>(100 * fraction), static_cast<long>(done), static_cast<long>(total), left,
+                     tty_ && done < total ? "" : "\n");
+        std::fflush(stderr);
+    }
+
+private:
+    bool quiet_, tty_;
+    int last_quarter_ = -1;
+};
+
+/// Keywords every focal-plane FITS file carries.
+FitsHeader focal_header(const Experiment& x) {
+    const double lambda_d_per_pixel = x.detector.pixel_size();
+    return {{"WAVELEN", x.wavelength_m, "wavelength [m]"},
+            {"PIXSCLLD", lambda_d_per_pixel, "pixel scale [lambda/D per pixel]"},
+            {"PIXSCALE", lambda_d_per_pixel * x.angular_scale().mas_per_lambda_d(), "pixel scale [mas per pixel]"},
+            {"NORMALIZ", std::string("peak of off-axis PSF"), "intensities / off-axis PSF peak (no FPM)"},
+            {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+}
+FitsHeader with(FitsHeader h, std::initializer_list<FitsKeyword> more) {
+    h.insert(h.end(), more.begin(), more.end());
+    return h;
+}
+
+fs::path cache_folder(const Options& o) {
+    if (o.cache_dir) return *o.cache_dir;
+    if (const char* xdg = std::getenv("XDG_CACHE_HOME"); xdg && *xdg) return fs::path(xdg) / "darkhole";
+    if (const char* home = std::getenv("HOME"); home && *home) return fs::path(home) / ".cache" / "darkhole";
+    return fs::temp_directory_path() / "darkhole-cache";
+}
+
+/// Writes a Jacobian as a FITS cube: plane 0 the real part, plane 1 the imaginary part (rows: dark-hole pixels,
+/// columns: active actuators).
+void write_jacobian(const fs::path& path, const Jacobian& j, const Experiment& x) {
+    write_fits(path, std::vector<Image>{j.matrix.real().array(), j.matrix.imag().array()},
+               with(focal_header(x), {{"JACKEY", x.jacobian_key(), "digest of what the model depends on"},
+                                      {"BUNIT", std::string("normalized field per m"), "per metre of DM surface"},
+                                      {"PLANES", std::string("real, imaginary"), ""}}));
+}
+
+/// The model's Jacobian around the flat DM: from the cache if a file with its key is there, else computed
+/// (with a progress bar) and stored.
+Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph>& model, const Options& o, Reporter& report,
+                         double& seconds, bool& reused) {
+    const fs::path cached = cache_folder(o) / ("jacobian-" + x.jacobian_key() + ".fits");
+    Jacobian j = detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command());
+    std::error_code ec;
+    const auto t0 = clock_type::now();
+    if (!o.no_cache && fs::is_regular_file(cached, ec)) {
+        const FitsData data = read_fits(cached);
+        if (data.planes.size() == 2 && data.planes[0].rows() == j.matrix.rows() && data.planes[0].cols() == j.matrix.cols() &&
+            data.text("JACKEY") == x.jacobian_key()) {
+            j.matrix.real() = data.planes[0].matrix();
+            j.matrix.imag() = data.planes[1].matrix();
+            seconds = seconds_since(t0);
+            reused = true;
+            report.line("Jacobian: reused the cached %ld x %ld Jacobian %s (same model, key %s)", static_cast<long>(j.matrix.rows()),
+                        static_cast<long>(j.matrix.cols()), cached.c_str(), x.jacobian_key().c_str());
+            return j;
+        }
+        report.line("Jacobian: cached file %s does not match this model; recomputing", cached.c_str());
+    }
+    j = jacobian(model, x.dark_hole, model.flat_command(),
+                 [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
+    seconds = seconds_since(t0);
+    reused = false;
+    report.line("Jacobian: %ld dark-hole pixels x %ld actuators computed in %.2f s", static_cast<long>(j.matrix.rows()),
+                static_cast<long>(j.matrix.cols()), seconds);
+    if (!o.no_cache) {
+        fs::create_directories(cached.parent_path(), ec);
+        try {
+            write_jacobian(cached, j, x);
+            report.line("Jacobian: cached as %s", cached.c_str());
+        } catch (const FileError& e) {
+            report.line("Jacobian: not cached (%s)", e.what());
+        }
+    }
+    return j;
+}
+
+/// A field over the dark hole's pixels placed on the detector, NaN elsewhere and where not valid.
+std::pair<Image, Image> on_detector(const FieldEstimate& e, const Region& dark_hole) {
+    const auto& grid = dark_hole.grid();
+    Image re = Image::Constant(grid.rows(), grid.cols(), std::numeric_limits<double>::quiet_NaN()), im = re;
+    const auto pixels = dark_hole.indices();
+    for (std::size_t p = 0; p < pixels.size(); ++p) {
+        const auto i = static_cast<Eigen::Index>(p);
+        if (i < e.field.size() && e.valid(i)) re(pixels[p]) = e.field(i).real(), im(pixels[p]) = e.field(i).imag();
+    }
+    return {re, im};
+}
+
+void write_invertibility(const fs::path& out, const Image& map, const Experiment& x) {
+    write_fits(out / "invertibility.fits", map, with(focal_header(x), {{"BUNIT", std::string("1/normalized field"), "1 / smallest singular value of M"}}));
+    plot_image(out / "invertibility.png", map,
+               {.title = "PW invertibility: 1 / smallest singular value of M",
+                .colorbar_label = "1 / smallest singular value of M (normalised field units)", .min = map.maxCoeff() * 1e-3,
+                .axes = PlotAxes::of(x.detector), .outline = x.dark_hole});
+}
+
+ImagePlot focal_plot(const Experiment& x, const std::string& title) {
+    return {.title = title, .colorbar_label = "intensity / off-axis PSF peak", .min = 1e-11, .max = 1e-3,
+            .axes = PlotAxes::of(x.detector), .outline = x.dark_hole};
+}
+
+template <class Estimator, class R>
+json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
+              const OpticalModel<LyotCoronagraph>& truth, SimulatedInstrument<LyotCoronagraph>& instrument, Estimator& estimator,
+              Efc<R>& controller, const fs::path& out) {
+    LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
+                           .max_rising_iterations = x.control.max_rising};
+    options.jacobian = [&](const Vector& command) { return jacobian(model, x.dark_hole, command); };
+    if constexpr (std::is_same_v<R, Tikhonov>)
+        if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
+
+    std::unique_ptr<detail::AtomicFile> log;
+    std::ofstream log_stream;
+    if (o.log_json) {
+        log = std::make_unique<detail::AtomicFile>(*o.log_json);
+        log_stream.open(log->temporary());
+    }
+    json iterations = json::array();
+    std::vector<Image> images, surfaces_nm, estimated;
+    std::vector<ContrastCurve> curves;
+    Vector previous = model.flat_command();
+    double previous_mean = 0;
+    const auto observer = [&](const IterationRecord& r) {
+        const Image true_image = truth.normalized_intensity(r.command);
+        const double mean = mean_normalized_intensity(true_image, x.dark_hole);
+        json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
+                   {"measured_mean_normalized_intensity", r.mean_normalized_intensity}, {"valid_pixel_fraction", r.valid_fraction},
+                   {"clipped_actuators", r.clipped_actuators}, {"relinearized", r.relinearized}, {"reverted", r.reverted},
+                   {"seconds", r.seconds}};
+        char error_text[64] = "";
+        if (r.iteration > 0) {
+            const EstimationError error = estimation_error(r.estimate, truth.detector_field(previous), x.dark_hole);
+            it["estimation_relative_error"] = error.relative;
+            it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
+            std::snprintf(error_text, sizeof error_text, "  estimate error %5.1f %%", 100 * error.relative);
+            const auto [re, im] = on_detector(r.estimate, x.dark_hole);
+            estimated.push_back(re);
+            estimated.push_back(im);
+            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last)  valid %5.1f %%%s  %.2f s%s", r.iteration,
+                        mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, error_text, r.seconds,
+                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "");
+        } else {
+            report.line("iteration  0  mean normalised intensity %.3e  (before correction)", mean);
+        }
+        if (log) log_stream << it.dump() << '\n' << std::flush;
+        previous = r.command;
+        previous_mean = mean;
+        images.push_back(true_image);
+        surfaces_nm.push_back(model.dm().surface(r.command) * 1e9);
+        curves.push_back(contrast_curve(true_image, x.dark_hole));
+        iterations.push_back(std::move(it));
+    };
+    const auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
+    if (log) {
+        log_stream.close();
+        log->commit();
+    }
+
+    const FitsHeader focal = focal_header(x);
+    write_fits(out / "initial_image.fits", images.front(), focal);
+    write_fits(out / "final_image.fits", images.back(), focal);
+    write_fits(out / "images.fits", images, with(focal, {{"CUBEAXIS", std::string("iteration (0 = before correction)"), ""}}));
+    const ImagePlot initial_plot = focal_plot(x, "Before correction");
+    const ImagePlot final_plot = focal_plot(x, "After " + std::to_string(records.size() - 1) + " iterations of PW+EFC");
+    plot_image(out / "initial_image.png", images.front(), initial_plot);
+    plot_image(out / "final_image.png", images.back(), final_plot);
+    const FitsHeader dm_header = {{"BUNIT", std::string("nm"), "DM surface height"}, {"WAVELEN", x.wavelength_m, "wavelength [m]"},
+                                  {"PIXSCLD", x.pupil_grid.pixel_size(), "pupil sampling [D per pixel]"},
+                                  {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+    write_fits(out / "dm_surfaces.fits", surfaces_nm, with(dm_header, {{"CUBEAXIS", std::string("iteration (0 = flat)"), ""}}));
+    plot_image(out / "dm_surface.png", surfaces_nm.back(),
+               {.title = "DM surface after correction", .colorbar_label = "surface [nm]", .log_scale = false,
+                .axes = PlotAxes::of(x.pupil_grid)});
+    if (!estimated.empty())
+        write_fits(out / "estimated_fields.fits", estimated,
+                   with(focal, {{"BUNIT", std::string("normalized field"), "sqrt of normalised intensity"},
+                                {"CUBEAXIS", std::string("real, imaginary of iteration 1, then 2, ..."), "NaN: not estimated"}}));
+
+    // Contrast curves: rows are the separation in λ/D, in mas, then the 1σ contrast of each iteration.
+    const double mas = x.angular_scale().mas_per_lambda_d();
+    const auto& separation = curves.front().separation_lambda_d;
+    Image table(static_cast<Eigen::Index>(curves.size() + 2), static_cast<Eigen::Index>(separation.size()));
+    std::ostringstream csv;
+    csv << "iteration,separation_lambda_d,separation_mas,sigma,mean,pixels\n";
+    for (std::size_t b = 0; b < separation.size(); ++b) {
+        table(0, static_cast<Eigen::Index>(b)) = separation[b];
+        table(1, static_cast<Eigen::Index>(b)) = separation[b] * mas;
+    }
+    for (std::size_t i = 0; i < curves.size(); ++i)
+        for (std::size_t b = 0; b < separation.size(); ++b) {
+            table(static_cast<Eigen::Index>(i + 2), static_cast<Eigen::Index>(b)) = curves[i].sigma[b];
+            csv << i << ',' << separation[b] << ',' << separation[b] * mas << ',' << curves[i].sigma[b] << ',' << curves[i].mean[b]
+                << ',' << curves[i].pixels[b] << '\n';
+        }
+    write_fits(out / "contrast_curves.fits", table,
+               with(focal, {{"ROW0", std::string("separation [lambda/D]"), ""}, {"ROW1", std::string("separation [mas]"), ""},
+                            {"ROWS", std::string("row 2 + n: 1-sigma contrast after iteration n"), "n = 0: before correction"}}));
+    write_text_file(out / "contrast_curves.csv", csv.str());
+    CurvePlot plot{.title = "1σ contrast in the dark hole", .x_label = "separation [λ/D]", .y_label = "1σ normalised intensity"};
+    for (std::size_t i = 0; i < curves.size(); ++i)
+        plot.curves.push_back({i == 0 ? "before correction" : "iteration " + std::to_string(i), separation, curves[i].sigma, i == 0});
+    plot_curves(out / "contrast_curves.png", plot);
+    plot_panels(out / "summary.png", "darkhole: " + x.description["configuration_file"].get<std::string>(),
+                {ImagePanel{images.front(), initial_plot}, ImagePanel{images.back(), final_plot}, plot}, 2100, 640);
+
+    json result;
+    result["iterations"] = iterations;
+    result["decompositions"] = controller.decompositions();
+    result["images_taken"] = instrument.images_taken();
+    result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
+    result["final_mean_normalized_intensity"] = iterations.back()["mean_normalized_intensity"];
+    return result;
+}
+
+template <class R>
+json run_with(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model, Jacobian g,
+              const fs::path& out) {
+    const auto truth = model.with_aberrations(x.truth_aberrations);
+    SimulatedInstrument instrument(truth, x.noise);
+    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
+    if (x.control.estimator == "perfect") {
+        PerfectEstimator estimator(x.dark_hole);
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, out);
+    }
+    PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
+    controller.use_pixels(estimator.usable());
+    report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
+                static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
+    write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, out);
+    result["flagged_pixels"] = estimator.flagged_count();
+    return result;
+}
+
+fs::path output_folder(const Options& o) { return o.out ? *o.out : fs::path("out") / o.config.stem(); }
+
+int run(const Options& o) {
+    const auto start = clock_type::now();
+    Reporter report(o.quiet);
+    const ConfigFile cfg(o.config, o.overrides);
+    const Experiment x = load_experiment(cfg);  // every check before anything is written
+    const auto model = x.model();
+    report.line("darkhole run %s: %ld dark-hole pixels, %zu actuators, %s estimation, %d iterations", o.config.c_str(),
+                static_cast<long>(x.dark_hole.count()), model.dm().active_actuators().size(), x.control.estimator.c_str(),
+                x.control.iterations);
+    double jacobian_seconds = 0;
+    bool reused = false;
+    Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
+    const fs::path out = output_folder(o);
+    fs::create_directories(out);
+    write_text_file(out / "config.toml", "# " + o.config.string() + " as run (overrides applied)\n" + cfg.text() + "\n");
+    json result = std::holds_alternative<TruncatedSvd>(x.control.regularization)
+                      ? run_with<TruncatedSvd>(x, o, report, model, std::move(g), out)
+                      : run_with<Tikhonov>(x, o, report, model, std::move(g), out);
+    result["configuration"] = x.description;
+    result["jacobian_seconds"] = jacobian_seconds;
+    result["jacobian_cached"] = reused;
+    result["off_axis_throughput"] = model.off_axis_throughput(x.pupil);
+    result["total_seconds"] = seconds_since(start);
+    write_text_file(out / "summary.json", result.dump(2) + "\n");
+    report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all",
+                result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
+                result["total_seconds"].get<double>());
+    report.line("pictures in %s: summary.png (before, after, contrast), initial_image.png, final_image.png, contrast_curves.png, "
+                "dm_surface.png%s; data as FITS, summary.json", out.c_str(), x.control.estimator == "pairwise" ? ", invertibility.png" : "");
+    return 0;
+}
+
+int jacobian_command(const Options& o) {
+    Reporter report(o.quiet);
+    const ConfigFile cfg(o.config, o.overrides);
+    const Experiment x = load_experiment(cfg);
+    const auto model = x.model();
+    double seconds = 0;
+    bool reused = false;
+    const Jacobian g = obtain_jacobian(x, model, o, report, seconds, reused);
+    const fs::path out = output_folder(o);
+    fs::create_directories(out);
+    write_jacobian(out / "jacobian.fits", g, x);
+    report.line("Jacobian written to %s (plane 0 real, plane 1 imaginary; rows: dark-hole pixels, columns: active actuators)",
+                (out / "jacobian.fits").c_str());
+    return 0;
+}
+
+int probes_command(const Options& o) {
+    Reporter report(o.quiet);
+    const ConfigFile cfg(o.config, o.overrides);
+    const Experiment x = load_experiment(cfg);
+    const auto model = x.model();
+    const PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
+    const fs::path out = output_folder(o);
+    fs::create_directories(out);
+    write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+    std::vector<Image> probe_surfaces;
+    for (const auto& p : x.probes) probe_surfaces.push_back(model.dm().surface(p) * 1e9);
+    write_fits(out / "probes.fits", probe_surfaces, {{"BUNIT", std::string("nm"), "DM surface of each probe"},
+                                                     {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}});
+    report.line("%zu probes: %ld of %ld dark-hole pixels flagged as ill-conditioned (condition number above %g); "
+                "invertibility map in %s, probe surfaces in %s", x.probes.size(), static_cast<long>(estimator.flagged_count()),
+                static_cast<long>(x.dark_hole.count()), x.control.pairwise.max_condition, (out / "invertibility.png").c_str(),
+                (out / "probes.fits").c_str());
+    return 0;
+}
+
+void add_common(CLI::App& command, Options& o) {
+    command.add_option("config", o.config, "TOML configuration file (see examples/configs/)")->required();
+    command.add_option("--out", o.out, "output folder (default: out/<configuration name>)");
+    command.add_option("--set", o.overrides, "override a configuration key, e.g. --set control.iterations=2 (TOML value); repeatable")
+        ->expected(1)
+        ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+    command.add_option("--cache-dir", o.cache_dir, "Jacobian cache folder (default: $XDG_CACHE_HOME/darkhole or ~/.cache/darkhole)");
+    command.add_flag("--no-cache", o.no_cache, "neither read nor write the Jacobian cache");
+    command.add_flag("--quiet", o.quiet, "print nothing but errors");
+    command.add_option("--threads", o.threads, "threads for the Jacobian and products (default: all cores)")->check(CLI::Range(1, 1024));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    CLI::App app{"darkhole: pair-wise probing + EFC dark holes for coronagraphs (Potier et al. 2020), driven by a TOML file"};
+    app.require_subcommand(1);
+    app.footer("Every configuration key is listed, with its meaning, unit and default, in the commented files of "
+               "examples/configs/ (sphere_internal_half.toml, sphere_internal_full.toml, sphere_vlt_half.toml).");
+    Options o;
+    CLI::App* run_app = app.add_subcommand("run", "run the dark-hole experiment the configuration describes and write its results");
+    add_common(*run_app, o);
+    run_app->add_option("--log-json", o.log_json, "also write one JSON object per iteration to this file");
+    CLI::App* jac_app = app.add_subcommand("jacobian", "compute (or take from the cache) the model's Jacobian and write jacobian.fits");
+    add_common(*jac_app, o);
+    CLI::App* probes_app = app.add_subcommand("probes", "write the PW invertibility map and the probe surfaces of the configuration");
+    add_common(*probes_app, o);
+    CLI11_PARSE(app, argc, argv);
+    try {
+        if (o.threads > 0) set_threads(o.threads);
+        if (run_app->parsed()) return run(o);
+        if (jac_app->parsed()) return jacobian_command(o);
+        return probes_command(o);
+    } catch (const darkhole::Error& e) {
+        std::fprintf(stderr, "%s\n", e.what());
+        return 1;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "darkhole: unexpected failure: %s\n", e.what());
+        return 2;
+    }
+}
