@@ -27,4 +27,15 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;2"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_executable(fits_tool darkhole/tests/fits_tool.cpp)
+  target_link_libraries(fits_tool PRIVATE darkhole::io)
+  foreach(config sphere_internal_half sphere_internal_full sphere_vlt_half)
+    add_test(NAME darkhole_run_${config}
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+              -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
+              -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
+  endforeach()
+  add_test(NAME darkhole_broken_configs
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)
 endif()

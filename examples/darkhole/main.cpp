@@ -274,27 +274,38 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     return result;
 }
 
+fs::path output_folder(const Options& o) { return o.out ? *o.out : fs::path("out") / o.config.stem(); }
+
+/// Makes the output folder and records the configuration as run in it.
+fs::path open_output(const Options& o, const ConfigFile& cfg) {
+    const fs::path out = output_folder(o);
+    fs::create_directories(out);
+    write_text_file(out / "config.toml", "# " + o.config.string() + " as run (overrides applied)\n" + cfg.text() + "\n");
+    return out;
+}
+
+/// Builds the controller and the estimator (which check their settings against the Jacobian and the model), and
+/// only then opens the output folder and runs the loop.
 template <class R>
-json run_with(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model, Jacobian g,
-              const fs::path& out) {
+json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
+              Jacobian g) {
     const auto truth = model.with_aberrations(x.truth_aberrations);
     SimulatedInstrument instrument(truth, x.noise);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
     if (x.control.estimator == "perfect") {
         PerfectEstimator estimator(x.dark_hole);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, out);
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, open_output(o, cfg));
     }
     PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
     controller.use_pixels(estimator.usable());
     report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
                 static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
+    const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
     json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, out);
     result["flagged_pixels"] = estimator.flagged_count();
     return result;
 }
-
-fs::path output_folder(const Options& o) { return o.out ? *o.out : fs::path("out") / o.config.stem(); }
 
 int run(const Options& o) {
     const auto start = clock_type::now();
@@ -308,12 +319,10 @@ int run(const Options& o) {
     double jacobian_seconds = 0;
     bool reused = false;
     Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
-    const fs::path out = output_folder(o);
-    fs::create_directories(out);
-    write_text_file(out / "config.toml", "# " + o.config.string() + " as run (overrides applied)\n" + cfg.text() + "\n");
     json result = std::holds_alternative<TruncatedSvd>(x.control.regularization)
-                      ? run_with<TruncatedSvd>(x, o, report, model, std::move(g), out)
-                      : run_with<Tikhonov>(x, o, report, model, std::move(g), out);
+                      ? run_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
+                      : run_with<Tikhonov>(x, cfg, o, report, model, std::move(g));
+    const fs::path out = output_folder(o);
     result["configuration"] = x.description;
     result["jacobian_seconds"] = jacobian_seconds;
     result["jacobian_cached"] = reused;

@@ -61,7 +61,11 @@ TEST_CASE("FITS reading names the file and the problem") {
     }
     CHECK_THROWS_WITH_AS(read_fits(dir / "junk.fits"), doctest::Contains("junk.fits"), FileError);
     write_fits(dir / "small.fits", Image::Ones(4, 4));
-    CHECK_THROWS_WITH_AS(read_fits_image(dir / "small.fits", 8, 8), doctest::Contains("8x8"), FileError);
+    CHECK_THROWS_WITH_AS(read_fits_image(dir / "small.fits", 8, 8), doctest::Contains("small.fits: expected an image of 8x8 pixels, got 4x4"),
+                         FileError);
+    write_fits(dir / "cube2.fits", std::vector<Image>{Image::Ones(2, 2), Image::Ones(2, 2)});
+    CHECK_THROWS_WITH_AS(read_fits_image(dir / "cube2.fits"), doctest::Contains("cube2.fits: expected a 2-D image, got a cube of 2 planes"),
+                         FileError);
     CHECK_THROWS_WITH_AS(write_fits(dir / "no_such_dir" / "x.fits", Image::Ones(2, 2)), doctest::Contains("no_such_dir"),
                          FileError);
     CHECK_THROWS_WITH_AS(write_fits(dir / "k.fits", Image::Ones(2, 2), {{"TOOLONGKEY", 1.0}}), doctest::Contains("keyword"),
@@ -69,7 +73,7 @@ TEST_CASE("FITS reading names the file and the problem") {
     CHECK_THROWS_WITH_AS(write_fits(dir / "cube.fits", std::vector<Image>{Image::Ones(2, 2), Image::Ones(3, 2)}),
                          doctest::Contains("cube plane"), Error);
     CHECK(!fs::exists(dir / "k.fits"));
-    CHECK(files_in(dir) == 2);
+    CHECK(files_in(dir) == 3);
 }
 
 TEST_CASE("PNG quick look: size, colour bar, orientation and text chunks") {

@@ -42,7 +42,7 @@ public:
     void commit() {
         std::error_code ec;
         std::filesystem::rename(temporary_, target_, ec);
-        if (ec) fail<FileError>(target_.string(), "a writable destination (rename failed: ", ec.message(), ")");
+        if (ec) fail<FileError>(target_.string(), "a writable destination", "rename failed: ", ec.message());
         committed_ = true;
     }
 

@@ -190,7 +190,7 @@ inline FitsData read_fits(const std::filesystem::path& path) {
 inline Image read_fits_image(const std::filesystem::path& path) {
     FitsData data = read_fits(path);
     if (data.planes.size() != 1)
-        detail::fail<FileError>(path.string(), "a 2-D image, got a cube of ", data.planes.size(), " planes");
+        detail::fail<FileError>(path.string(), "a 2-D image", "a cube of ", data.planes.size(), " planes");
     return std::move(data.planes.front());
 }
 
@@ -198,7 +198,7 @@ inline Image read_fits_image(const std::filesystem::path& path) {
 inline Image read_fits_image(const std::filesystem::path& path, Eigen::Index rows, Eigen::Index cols) {
     Image image = read_fits_image(path);
     if (image.rows() != rows || image.cols() != cols)
-        detail::fail<FileError>(path.string(), "an image of ", rows, "x", cols, " pixels, got ", image.rows(), "x",
+        detail::fail<FileError>(path.string(), "an image of " + std::to_string(rows) + "x" + std::to_string(cols) + " pixels", image.rows(), "x",
                                 image.cols());
     return image;
 }

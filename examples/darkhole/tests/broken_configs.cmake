@@ -1,0 +1,60 @@
+# Feeds `darkhole` broken configurations: each must fail with a non-zero exit and a message naming the file,
+# the key and what was expected, and leave no output folder behind. Inputs: PROGRAM, FITS_TOOL, WORK.
+file(REMOVE_RECURSE ${WORK})
+file(MAKE_DIRECTORY ${WORK})
+execute_process(COMMAND ${FITS_TOOL} write ${WORK}/small_pupil.fits 10 10 RESULT_VARIABLE rc)
+execute_process(COMMAND ${FITS_TOOL} junk ${WORK}/junk.fits)
+set(count 0)
+
+function(expect_failure name content regex)
+  set(config ${WORK}/${name}.toml)
+  set(out ${WORK}/out_${name})
+  file(WRITE ${config} "${content}")
+  foreach(command run jacobian probes)
+    execute_process(COMMAND ${PROGRAM} ${command} ${config} --out ${out} --cache-dir ${WORK}/cache
+                    RESULT_VARIABLE rc OUTPUT_VARIABLE stdout ERROR_VARIABLE stderr)
+    if(rc EQUAL 0)
+      message(FATAL_ERROR "${name}: darkhole ${command} accepted a broken configuration:\n${stdout}")
+    endif()
+    if(NOT stderr MATCHES "${regex}")
+      message(FATAL_ERROR "${name}: darkhole ${command} said\n${stderr}\nexpected a message matching: ${regex}")
+    endif()
+    if(EXISTS ${out} OR EXISTS ${WORK}/cache)
+      message(FATAL_ERROR "${name}: darkhole ${command} left output behind")
+    endif()
+  endforeach()
+  message(STATUS "${name}: ${stderr}")
+endfunction()
+
+expect_failure(unknown_key "[optics]\nwavelenght_nm = 1600\n"
+               "unknown_key.toml:2: optics.wavelenght_nm: expected one of the keys wavelength_nm")
+expect_failure(unknown_section "[optic]\nwavelength_nm = 1600\n"
+               "unknown_section.toml:1: optic: expected one of the sections")
+expect_failure(wrong_type "[control]\niterations = \"ten\"\n"
+               "wrong_type.toml:2: control.iterations: expected a non-negative iteration count, got a string")
+expect_failure(wrong_type_bool "[estimator]\nfollow_dm = 1\n"
+               "wrong_type_bool.toml:2: estimator.follow_dm: expected true or false, got an integer")
+expect_failure(negative_wavelength "[optics]\nwavelength_nm = -1667\n"
+               "negative_wavelength.toml:2: optics.wavelength_nm: expected a positive wavelength in nm, got -1667")
+expect_failure(bad_choice "[dark_hole]\nshape = \"round\"\n"
+               "bad_choice.toml:2: dark_hole.shape: expected one of half, full, annulus, got \"round\"")
+expect_failure(missing_fits "[pupil]\nkind = \"fits\"\nfile = \"nowhere.fits\"\n"
+               "missing_fits.toml:3: pupil.file: expected an existing file, got .*nowhere.fits")
+expect_failure(fits_needed "[apodizer]\nkind = \"fits\"\n"
+               "fits_needed.toml: apodizer.file: expected a FITS file name \\(apodizer kind = \"fits\"\\)")
+expect_failure(wrong_size_fits "[optics]\npupil_pixels = 96\n[pupil]\nkind = \"fits\"\nfile = \"small_pupil.fits\"\n"
+               "small_pupil.fits: expected an image of 96x96 pixels, got 10x10")
+expect_failure(junk_fits "[pupil]\nkind = \"fits\"\nfile = \"junk.fits\"\n" "junk.fits")
+expect_failure(dead_off_grid "[dm]\ndead_actuators = [[3, 41]]\n"
+               "dead_off_grid.toml:2: dm.dead_actuators: expected \\[row, column\\] pairs on the actuator grid, got \\[3, 41\\]")
+expect_failure(not_toml "[optics\nwavelength_nm = 1600\n" "not_toml.toml:1: expected valid TOML")
+expect_failure(schedule_needs_tikhonov "[control]\nschedule = \"relax_and_bump\"\n"
+               "control.schedule: expected \"fixed\" unless regularization = \"tikhonov\"")
+# Found only once the Jacobian exists: still no output folder (the cache may hold the Jacobian).
+file(WRITE ${WORK}/too_many_modes.toml "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nmodes = 100000\n")
+execute_process(COMMAND ${PROGRAM} run ${WORK}/too_many_modes.toml --out ${WORK}/out_modes --no-cache
+                RESULT_VARIABLE rc ERROR_VARIABLE stderr OUTPUT_QUIET)
+if(rc EQUAL 0 OR NOT stderr MATCHES "TruncatedSvd modes: expected at most the rank of the Jacobian" OR EXISTS ${WORK}/out_modes)
+  message(FATAL_ERROR "too_many_modes: exit ${rc}, said\n${stderr}")
+endif()
+message(STATUS "too_many_modes: ${stderr}")

@@ -1,0 +1,43 @@
+// Test helper for the `darkhole` program's tests, reading through cfitsio (darkhole::read_fits):
+//   fits_tool check FILE KEY...        exit 0 if FILE opens as FITS and carries every KEY, else 1 with the reason
+//   fits_tool write FILE ROWS COLS     write a ROWS x COLS image of ones (a map of the wrong size, on purpose)
+//   fits_tool junk FILE                write bytes that are not FITS
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include "darkhole/io/fits.hpp"
+
+int main(int argc, char** argv) {
+    if (argc < 3) {
+        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE\n");
+        return 2;
+    }
+    const std::string mode = argv[1];
+    try {
+        if (mode == "check") {
+            const darkhole::FitsData data = darkhole::read_fits(argv[2]);
+            for (int i = 3; i < argc; ++i)
+                if (!data.keywords.contains(argv[i])) {
+                    std::fprintf(stderr, "%s: keyword %s missing\n", argv[2], argv[i]);
+                    return 1;
+                }
+            std::printf("%s: %zu plane(s) of %ldx%ld, keywords present\n", argv[2], data.planes.size(),
+                        static_cast<long>(data.planes.front().rows()), static_cast<long>(data.planes.front().cols()));
+            return 0;
+        }
+        if (mode == "write" && argc == 5) {
+            darkhole::write_fits(argv[2], darkhole::Image::Ones(std::stol(argv[3]), std::stol(argv[4])));
+            return 0;
+        }
+        if (mode == "junk") {
+            std::ofstream(argv[2]) << "SIMPLE? not really a FITS file\n";
+            return 0;
+        }
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "%s\n", e.what());
+        return 1;
+    }
+    std::fprintf(stderr, "fits_tool: unknown mode %s\n", argv[1]);
+    return 2;
+}
