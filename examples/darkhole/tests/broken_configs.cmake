@@ -58,3 +58,13 @@ if(rc EQUAL 0 OR NOT stderr MATCHES "TruncatedSvd modes: expected at most the ra
   message(FATAL_ERROR "too_many_modes: exit ${rc}, said\n${stderr}")
 endif()
 message(STATUS "too_many_modes: ${stderr}")
+# The same FITS keys with maps of the right size are accepted (pupil, apodizer, Lyot stop, aberrations).
+execute_process(COMMAND ${FITS_TOOL} write ${WORK}/ones_64.fits 64 64)
+file(WRITE ${WORK}/fits_maps.toml "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[pupil]\nkind = \"fits\"\nfile = \"ones_64.fits\"\n"
+     "[apodizer]\nkind = \"fits\"\nfile = \"ones_64.fits\"\n[lyot_stop]\nfile = \"ones_64.fits\"\n"
+     "[aberrations]\nkind = \"fits\"\nphase_file = \"ones_64.fits\"\n[control]\nmodes = 50\niterations = 1\n")
+execute_process(COMMAND ${PROGRAM} run ${WORK}/fits_maps.toml --out ${WORK}/out_fits_maps --no-cache
+                RESULT_VARIABLE rc OUTPUT_VARIABLE stdout ERROR_VARIABLE stderr)
+if(NOT rc EQUAL 0 OR NOT EXISTS ${WORK}/out_fits_maps/summary.png)
+  message(FATAL_ERROR "fits_maps: a configuration with FITS maps of the right size failed (${rc}):\n${stdout}\n${stderr}")
+endif()
