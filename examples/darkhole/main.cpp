@@ -307,12 +307,19 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
     return result;
 }
 
+/// A configuration read, checked and built: what every subcommand starts from.
+struct Setup {
+    Reporter report;
+    ConfigFile cfg;
+    Experiment x;
+    OpticalModel<LyotCoronagraph> model;
+    explicit Setup(const Options& o) : report(o.quiet), cfg(o.config, o.overrides), x(load_experiment(cfg)), model(x.model()) {}
+};
+
 int run(const Options& o) {
     const auto start = clock_type::now();
-    Reporter report(o.quiet);
-    const ConfigFile cfg(o.config, o.overrides);
-    const Experiment x = load_experiment(cfg);  // every check before anything is written
-    const auto model = x.model();
+    Setup setup(o);  // every check of the configuration before anything is written
+    auto& [report, cfg, x, model] = setup;
     report.line("darkhole run %s: %ld dark-hole pixels, %zu actuators, %s estimation, %d iterations", o.config.c_str(),
                 static_cast<long>(x.dark_hole.count()), model.dm().active_actuators().size(), x.control.estimator.c_str(),
                 x.control.iterations);
@@ -338,15 +345,12 @@ int run(const Options& o) {
 }
 
 int jacobian_command(const Options& o) {
-    Reporter report(o.quiet);
-    const ConfigFile cfg(o.config, o.overrides);
-    const Experiment x = load_experiment(cfg);
-    const auto model = x.model();
+    Setup setup(o);
+    auto& [report, cfg, x, model] = setup;
     double seconds = 0;
     bool reused = false;
     const Jacobian g = obtain_jacobian(x, model, o, report, seconds, reused);
-    const fs::path out = output_folder(o);
-    fs::create_directories(out);
+    const fs::path out = open_output(o, cfg);
     write_jacobian(out / "jacobian.fits", g, x);
     report.line("Jacobian written to %s (plane 0 real, plane 1 imaginary; rows: dark-hole pixels, columns: active actuators)",
                 (out / "jacobian.fits").c_str());
@@ -354,13 +358,10 @@ int jacobian_command(const Options& o) {
 }
 
 int probes_command(const Options& o) {
-    Reporter report(o.quiet);
-    const ConfigFile cfg(o.config, o.overrides);
-    const Experiment x = load_experiment(cfg);
-    const auto model = x.model();
+    Setup setup(o);
+    auto& [report, cfg, x, model] = setup;
     const PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
-    const fs::path out = output_folder(o);
-    fs::create_directories(out);
+    const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
     std::vector<Image> probe_surfaces;
     for (const auto& p : x.probes) probe_surfaces.push_back(model.dm().surface(p) * 1e9);
