@@ -1,5 +1,7 @@
 #include <doctest/doctest.h>
 
+#include <random>
+
 #include "darkhole/estimation/pairwise.hpp"
 #include "darkhole/metrics/contrast.hpp"
 #include "darkhole/sim/simulated_instrument.hpp"
@@ -128,4 +130,41 @@ TEST_CASE("pokes spread on a ring average out the model's ignorance of the aberr
     }
     MESSAGE("mean relative estimate error over 3 aberration draws: neighbours ", neighbours, ", ring of 8 ", ring);
     CHECK(ring < 0.7 * neighbours);  // 1/√(8/2) = 0.5 for independent phases
+}
+
+TEST_CASE("per-pixel inversion: exact for well-posed pixels, singular values as an SVD finds them") {
+    std::mt19937 engine(3);
+    std::normal_distribution<double> normal;
+    for (int k : {2, 3, 4}) {
+        const Eigen::Index n = 500;
+        Eigen::MatrixXcd probes(n, k);
+        for (Eigen::Index i = 0; i < probes.size(); ++i) probes(i) = {normal(engine), normal(engine)};
+        probes.row(7) = probes.row(7).real().cast<Complex>();  // a pixel where all probes share one phase: singular
+        const PairwiseInversion inversion(probes, 20.0);
+        ComplexVector truth(n);
+        for (Eigen::Index p = 0; p < n; ++p) truth(p) = {normal(engine), normal(engine)};
+        Eigen::MatrixXd differences(n, k);  // D = 4·Re(conj(E)·P) = 4·(Re E·Re P + Im E·Im P)
+        for (Eigen::Index p = 0; p < n; ++p)
+            for (int m = 0; m < k; ++m) differences(p, m) = 4.0 * (std::conj(truth(p)) * probes(p, m)).real();
+        ComplexVector field;
+        Eigen::Array<bool, Eigen::Dynamic, 1> valid;
+        inversion.estimate(differences, field, valid);
+        int checked = 0;
+        for (Eigen::Index p = 0; p < n; ++p) {
+            Eigen::MatrixXd m(k, 2);
+            m.col(0) = probes.row(p).real().transpose();
+            m.col(1) = probes.row(p).imag().transpose();
+            const Eigen::Vector2d s = Eigen::JacobiSVD<Eigen::MatrixXd>(m).singularValues();
+            CHECK(inversion.smallest_singular_value()(p) == doctest::Approx(s(1)).epsilon(1e-6).scale(s(0)));
+            CHECK(valid(p) == (s(1) > 1e-12 * s(0) && s(0) / s(1) <= 20.0));
+            if (valid(p)) {
+                CHECK(std::abs(field(p) - truth(p)) < 1e-9 * (1 + std::abs(truth(p))) * s(0) / s(1));
+                ++checked;
+            }
+        }
+        CHECK_FALSE(valid(7));
+        CHECK(checked > n / 2);
+    }
+    CHECK_THROWS_WITH_AS(PairwiseInversion(Eigen::MatrixXcd::Ones(4, 1), 20.0), doctest::Contains("at least 2 probes"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseInversion(Eigen::MatrixXcd::Ones(4, 2), 0.5), doctest::Contains("max_condition"), Error);
 }

@@ -79,6 +79,59 @@ inline std::vector<Vector> probes_on_ring(const DeformableMirror& dm, int count,
     return actuator_pokes(dm, indices, height_m);
 }
 
+/// The per-pixel part of pair-wise probing: from the probe fields P (pixels × k) the pseudo-inverses M† of the
+/// k × 2 matrices M = [Re P, Im P], computed once; then estimates x = ¼·M†·D from difference images D
+/// (pixels × k). Usable on its own by a bench that models its probe fields elsewhere.
+class PairwiseInversion {
+public:
+    PairwiseInversion() = default;
+    /// `max_condition`: pixels whose M has a larger condition number are flagged unusable.
+    PairwiseInversion(const Eigen::MatrixXcd& probe_fields, double max_condition) {
+        detail::require(probe_fields.cols() >= 2, "PairwiseInversion probe_fields", "at least 2 probes (columns)", probe_fields.cols());
+        detail::require(probe_fields.allFinite(), "PairwiseInversion probe_fields", "finite probe fields");
+        detail::require(std::isfinite(max_condition) && max_condition > 1, "PairwiseOptions max_condition",
+                        "a condition number above 1", max_condition);
+        // M†·M = I in closed form from the 2 × 2 normal matrix MᵀM = [a b; b c], all pixels at once (squaring
+        // the condition number costs nothing here: pixels beyond max_condition ≤ a few tens are not used).
+        // M† is stored as two rows of k coefficients per pixel (structure of arrays, so estimates vectorise).
+        const Eigen::ArrayXXd re = probe_fields.real().array(), im = probe_fields.imag().array();
+        const Eigen::ArrayXd a = re.square().rowwise().sum(), b = (re * im).rowwise().sum(), c = im.square().rowwise().sum();
+        const Eigen::ArrayXd det = (a * c - b.square()).cwiseMax(0.0);
+        const Eigen::ArrayXd largest2 = 0.5 * (a + c) + (0.25 * (a - c).square() + b.square()).sqrt();
+        const Eigen::ArrayXd smallest2 = (largest2 > 0).select(det / largest2, 0.0);
+        smallest_ = smallest2.sqrt();
+        usable_ = smallest2 > 0 && largest2 <= max_condition * max_condition * smallest2;
+        const Eigen::ArrayXd scale = (det > 0).select(0.25 / det, 0.0);
+        pinv_re_ = (re.colwise() * (scale * c) - im.colwise() * (scale * b)).matrix();
+        pinv_im_ = (im.colwise() * (scale * a) - re.colwise() * (scale * b)).matrix();
+    }
+
+    [[nodiscard]] Eigen::Index pixels() const { return usable_.size(); }
+    [[nodiscard]] Eigen::Index probes() const { return pinv_re_.cols(); }
+    /// Pixels whose M is well enough conditioned to estimate.
+    [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return usable_; }
+    /// Smallest singular value of M per pixel.
+    [[nodiscard]] const Eigen::ArrayXd& smallest_singular_value() const { return smallest_; }
+
+    /// The field from the difference images D (pixels × probes), valid where the pixel is usable and the
+    /// result finite.
+    void estimate(const Eigen::MatrixXd& differences, ComplexVector& field, Eigen::Array<bool, Eigen::Dynamic, 1>& valid) const {
+        detail::require(differences.rows() == pixels() && differences.cols() == probes(), "PairwiseInversion differences",
+                        "one column per probe and one row per pixel");
+        const Eigen::ArrayXd re = (pinv_re_.array() * differences.array()).rowwise().sum();
+        const Eigen::ArrayXd im = (pinv_im_.array() * differences.array()).rowwise().sum();
+        field.resize(pixels());
+        field.real() = re.matrix();
+        field.imag() = im.matrix();
+        valid = usable_ && re.isFinite() && im.isFinite();
+    }
+
+private:
+    Eigen::MatrixXd pinv_re_, pinv_im_;
+    Eigen::ArrayXd smallest_;
+    Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
+};
+
 /// Pair-wise estimator over a dark hole. The model's probe fields, P_m = (E(a + ψ_m) − E(a − ψ_m))/2 around a
 /// DM state a, and the per-pixel pseudo-inverses M† are computed once per probe set (and on `relinearize`).
 /// Probes of a few hundred nm are not small phases: E(a ± ψ) = E(a) ± P_m + Q_m with an even part
@@ -101,8 +154,6 @@ public:
             detail::require(p.allFinite(), "PairwiseEstimator probe", "finite heights");
             detail::require(p.cwiseAbs().maxCoeff() > 0, "PairwiseEstimator probe", "a probe that moves the DM (not all zero)");
         }
-        detail::require(std::isfinite(options.max_condition) && options.max_condition > 1, "PairwiseOptions max_condition",
-                        "a condition number above 1", options.max_condition);
         relinearize(model.flat_command());
     }
 
@@ -111,14 +162,15 @@ public:
     /// Model probe fields P_m over the dark hole's pixels (one column per probe).
     [[nodiscard]] const Eigen::MatrixXcd& probe_fields() const { return probe_fields_; }
     /// Pixels whose M is well enough conditioned to estimate.
-    [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return usable_; }
-    [[nodiscard]] Eigen::Index flagged_count() const { return usable_.size() - usable_.count(); }
+    [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return inversion_.usable(); }
+    [[nodiscard]] Eigen::Index flagged_count() const { return usable().size() - usable().count(); }
 
     /// 1 / (smallest singular value of M) per detector pixel of the dark hole, 0 elsewhere: the paper's
     /// invertibility map (Fig. 3), in units of normalised field.
     [[nodiscard]] Image inverse_smallest_singular_value() const {
         Image map = Image::Zero(dark_hole_.grid().rows(), dark_hole_.grid().cols());
-        for (std::size_t p = 0; p < pixels_.size(); ++p) map(pixels_[p]) = 1.0 / smallest_(static_cast<Eigen::Index>(p));
+        for (std::size_t p = 0; p < pixels_.size(); ++p)
+            map(pixels_[p]) = 1.0 / inversion_.smallest_singular_value()(static_cast<Eigen::Index>(p));
         return map;
     }
 
@@ -140,28 +192,7 @@ public:
                 bias_(p, m) = 4.0 * (even * std::conj(odd)).real();
             }
         }
-        // M† stored as two rows of k coefficients per pixel (structure of arrays, so estimates vectorise).
-        pinv_re_.resize(n, k);
-        pinv_im_.resize(n, k);
-        smallest_.resize(n);
-        usable_.resize(n);
-        Eigen::MatrixXd m(k, 2);
-        for (Eigen::Index p = 0; p < n; ++p) {
-            m.col(0) = probe_fields_.row(p).real().transpose();
-            m.col(1) = probe_fields_.row(p).imag().transpose();
-            const Eigen::JacobiSVD<Eigen::MatrixXd> svd(m, Eigen::ComputeThinU | Eigen::ComputeThinV);
-            const Eigen::Vector2d s = svd.singularValues();
-            smallest_(p) = s(1);
-            usable_(p) = s(1) > 0 && s(0) / s(1) <= options_.max_condition;
-            if (s(1) > 0) {
-                const Eigen::MatrixXd pinv = svd.matrixV() * s.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
-                pinv_re_.row(p) = 0.25 * pinv.row(0);
-                pinv_im_.row(p) = 0.25 * pinv.row(1);
-            } else {
-                pinv_re_.row(p).setZero();
-                pinv_im_.row(p).setZero();
-            }
-        }
+        inversion_ = PairwiseInversion(probe_fields_, options_.max_condition);
         linearized_at_ = command;
     }
 
@@ -182,12 +213,7 @@ public:
                 differences(p, m) = plus(pixels_[static_cast<std::size_t>(p)]) - minus(pixels_[static_cast<std::size_t>(p)]) - bias_(p, m);
         }
         FieldEstimate e;
-        const Eigen::ArrayXd re = (pinv_re_.array() * differences.array()).rowwise().sum();
-        const Eigen::ArrayXd im = (pinv_im_.array() * differences.array()).rowwise().sum();
-        e.field.resize(n);
-        e.field.real() = re.matrix();
-        e.field.imag() = im.matrix();
-        e.valid = usable_ && re.isFinite() && im.isFinite();
+        inversion_.estimate(differences, e.field, e.valid);
         e.images = std::move(images);
         return e;
     }
@@ -218,9 +244,7 @@ private:
     PairwiseOptions options_;
     Eigen::MatrixXcd probe_fields_;
     Eigen::MatrixXd bias_;
-    Eigen::MatrixXd pinv_re_, pinv_im_;
-    Eigen::ArrayXd smallest_;
-    Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
+    PairwiseInversion inversion_;
     Vector linearized_at_;
 };
 
