@@ -1,8 +1,10 @@
-// The SPHERE half-dark-hole Jacobian (41×41 DM, 1371 live actuators in the pupil, ≈3.5 px per λ/D): the fast
-// patch-and-Babinet method on 1 and 2 threads next to the one-propagation-per-actuator reference, in one run.
+// The SPHERE half-dark-hole case (41×41 DM, 1371 live actuators in the pupil, ≈3.5 px per λ/D): the Jacobian,
+// fast on 1 and 2 threads next to the one-propagation-per-actuator reference; the EFC decomposition and
+// per-iteration solve next to the memory bandwidth; one loop iteration of the SPHERE example.
 
 #include <benchmark/benchmark.h>
 
+#include "bandwidth.hpp"
 #include "darkhole/darkhole.hpp"
 
 using namespace darkhole;
@@ -13,6 +15,7 @@ struct SphereCase {
     sphere::Bench bench = sphere::bench();
     OpticalModel<LyotCoronagraph> model = bench.aplc_model();
     Region dark_hole = half_dark_hole(bench.detector);
+    Jacobian g = jacobian(model, dark_hole, model.flat_command());
 };
 const SphereCase& sphere_case() {
     static const SphereCase c;
@@ -36,17 +39,86 @@ void jacobian_reference(benchmark::State& state) {
     set_threads(2);
 }
 
+// Complex multiply-adds of the fast method: per actuator patch (r × c samples), the direct term through the
+// dark hole's box (b_r × b_c), and the Babinet term through the mask plane (m × m), back to the Lyot plane row
+// by row (n rows) and on to the box.
+double jacobian_flops(const SphereCase& c) {
+    const auto& dm = c.model.dm();
+    const double n = c.model.pupil_grid().size(), m = c.bench.fpm.area_grid().rows();
+    Eigen::Index r0 = c.dark_hole.grid().rows(), r1 = 0, c0 = c.dark_hole.grid().cols(), c1 = 0;
+    for (Eigen::Index r = 0; r < c.dark_hole.map().rows(); ++r)
+        for (Eigen::Index q = 0; q < c.dark_hole.map().cols(); ++q)
+            if (c.dark_hole.map()(r, q)) r0 = std::min(r0, r), r1 = std::max(r1, r), c0 = std::min(c0, q), c1 = std::max(c1, q);
+    const double br = static_cast<double>(r1 - r0 + 1), bc = static_cast<double>(c1 - c0 + 1);
+    double cmac = 0;
+    for (int a : dm.active_actuators()) {
+        const double pr = static_cast<double>(dm.influence(a).values.rows()), pc = static_cast<double>(dm.influence(a).values.cols());
+        cmac += br * pr * pc + br * pc * bc;                          // direct term
+        cmac += m * pr * pc + m * pc * m + n * m * m + n * m * bc + br * n * bc;  // Babinet term
+    }
+    return 8.0 * cmac;
+}
+
+void jacobian_fast_rate(benchmark::State& state) {
+    const auto& c = sphere_case();
+    set_threads(static_cast<int>(state.range(0)));
+    for (auto _ : state) benchmark::DoNotOptimize(jacobian(c.model, c.dark_hole, c.model.flat_command()).matrix.data());
+    state.counters["flop/s"] = benchmark::Counter(jacobian_flops(c), benchmark::Counter::kIsIterationInvariantRate);
+    state.counters["threads"] = static_cast<double>(threads());
+    set_threads(2);
+}
+
 void efc_decomposition(benchmark::State& state) {
     const auto& c = sphere_case();
-    const Jacobian g = jacobian(c.model, c.dark_hole, c.model.flat_command());
     for (auto _ : state) {
-        Efc<TruncatedSvd> efc(g, {700});
+        Efc<TruncatedSvd> efc(c.g, {700});
         benchmark::DoNotOptimize(efc.singular_values().data());
     }
+}
+
+FieldEstimate random_estimate(Eigen::Index pixels) {
+    FieldEstimate e;
+    e.field = ComplexVector::Random(pixels) * 1e-3;
+    e.valid = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(pixels, true);
+    return e;
+}
+
+// The per-iteration solve; the yardstick is the time to read a control matrix of [Re G; Im G]'s size
+// (2 × pixels × actuators doubles) at the bandwidth the triad measures in the same run.
+template <class R>
+void efc_solve(benchmark::State& state, R regularization) {
+    const auto& c = sphere_case();
+    Efc<R> efc(c.g, regularization);
+    const FieldEstimate e = random_estimate(c.g.matrix.rows());
+    for (auto _ : state) benchmark::DoNotOptimize(efc.step(e).data());
+    const double bytes = 2.0 * 8.0 * static_cast<double>(c.g.matrix.rows()) * static_cast<double>(c.g.matrix.cols());
+    state.counters["control_matrix_bytes/s"] =
+        benchmark::Counter(bytes, benchmark::Counter::kIsIterationInvariantRate, benchmark::Counter::kIs1024);
+}
+
+// One iteration of the SPHERE example without the Jacobian: 4 probe images, the PW estimate, the EFC solve
+// and the corrected image (5 propagations of the true model).
+void loop_iteration(benchmark::State& state) {
+    const auto& c = sphere_case();
+    SimulatedInstrument instrument(c.model.with_aberrations(sphere::paper_aberrations(c.bench)));
+    PairwiseEstimator estimator(c.model, c.dark_hole, probes_below_obstruction(c.model.dm(), 0.20, 400e-9));
+    Efc<TruncatedSvd> controller(c.g, {700});
+    controller.use_pixels(estimator.usable());
+    const Vector command = c.model.flat_command();
+    for (auto _ : state) {
+        const FieldEstimate e = estimator.estimate(instrument, command);
+        const Correction k = controller.correct(e, command);
+        benchmark::DoNotOptimize(instrument.image(k.command).data());
+    }
+    state.counters["propagations"] = 5;
 }
 
 }  // namespace
 
 BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK(jacobian_reference)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(jacobian_fast_rate)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK(efc_decomposition)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
+BENCHMARK_CAPTURE(efc_solve, truncated_svd_700, TruncatedSvd{700})->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(efc_solve, tikhonov_1e-2, Tikhonov{1e-2})->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(loop_iteration)->Unit(benchmark::kMillisecond)->UseRealTime();

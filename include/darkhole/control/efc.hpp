@@ -3,6 +3,7 @@
 // ‖E + G·Δa‖² over the dark hole, a = −g·[Re G; Im G]†·[Re E; Im E], with a regularised pseudo-inverse.
 
 #include <Eigen/Dense>
+#include <algorithm>
 #include <concepts>
 
 #include "darkhole/control/jacobian.hpp"
@@ -58,6 +59,30 @@ struct Correction {
     /// Dark-hole pixels the step was computed from.
     Eigen::Index pixels_used = 0;
 };
+
+namespace detail {
+
+/// Runs `f(first, count)` over blocks of [0, n) on the available threads. The solve is a few matrix-vector
+/// products that stream the control matrices from memory; Eigen runs those on one thread, and one core does
+/// not saturate the memory bus.
+template <class F>
+void for_blocks(Eigen::Index n, F&& f) {
+    constexpr Eigen::Index block = 64;
+    const Eigen::Index blocks = (n + block - 1) / block;
+#pragma omp parallel for schedule(static) if (n >= 256)
+    for (Eigen::Index b = 0; b < blocks; ++b) f(b * block, std::min(block, n - b * block));
+}
+
+/// aᵀ·x with the columns of `a` shared out between threads.
+inline Vector parallel_transposed_product(const Eigen::MatrixXd& a, const Vector& x) {
+    Vector out(a.cols());
+    for_blocks(a.cols(), [&](Eigen::Index first, Eigen::Index count) {
+        out.segment(first, count).noalias() = a.middleCols(first, count).transpose() * x;
+    });
+    return out;
+}
+
+}  // namespace detail
 
 /// EFC with regularisation policy `R`. The decomposition of [Re G; Im G] (through its Gram matrix: an
 /// eigen-decomposition of GᵣᵀGᵣ gives V and s²) is computed once per Jacobian and per set of usable pixels;
@@ -136,8 +161,13 @@ public:
                 x(real_rows_ + at) = estimate.field(p).imag();
                 ++at;
             }
-        const Vector projected = modes_.transpose() * (stacked_.transpose() * x);
-        return -options_.gain * (modes_ * regularization_weights_.cwiseProduct(projected));
+        const Vector projected = detail::parallel_transposed_product(modes_, detail::parallel_transposed_product(stacked_, x));
+        const Vector weighted = regularization_weights_.cwiseProduct(projected);
+        Vector delta(modes_.rows());
+        detail::for_blocks(modes_.rows(), [&](Eigen::Index first, Eigen::Index count) {
+            delta.segment(first, count).noalias() = modes_.middleRows(first, count) * weighted;
+        });
+        return -options_.gain * delta;
     }
 
     /// The new command: `command` plus the step on the active actuators, clipped at the stroke limit.

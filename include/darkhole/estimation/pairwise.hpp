@@ -6,6 +6,7 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numbers>
 #include <vector>
 
@@ -91,19 +92,12 @@ public:
         detail::require(probe_fields.allFinite(), "PairwiseInversion probe_fields", "finite probe fields");
         detail::require(std::isfinite(max_condition) && max_condition > 1, "PairwiseOptions max_condition",
                         "a condition number above 1", max_condition);
-        // M†·M = I in closed form from the 2 × 2 normal matrix MᵀM = [a b; b c], all pixels at once (squaring
-        // the condition number costs nothing here: pixels beyond max_condition ≤ a few tens are not used).
-        // M† is stored as two rows of k coefficients per pixel (structure of arrays, so estimates vectorise).
-        const Eigen::ArrayXXd re = probe_fields.real().array(), im = probe_fields.imag().array();
-        const Eigen::ArrayXd a = re.square().rowwise().sum(), b = (re * im).rowwise().sum(), c = im.square().rowwise().sum();
-        const Eigen::ArrayXd det = (a * c - b.square()).cwiseMax(0.0);
-        const Eigen::ArrayXd largest2 = 0.5 * (a + c) + (0.25 * (a - c).square() + b.square()).sqrt();
-        const Eigen::ArrayXd smallest2 = (largest2 > 0).select(det / largest2, 0.0);
-        smallest_ = smallest2.sqrt();
-        usable_ = smallest2 > 0 && largest2 <= max_condition * max_condition * smallest2;
-        const Eigen::ArrayXd scale = (det > 0).select(0.25 / det, 0.0);
-        pinv_re_ = (re.colwise() * (scale * c) - im.colwise() * (scale * b)).matrix();
-        pinv_im_ = (im.colwise() * (scale * a) - re.colwise() * (scale * b)).matrix();
+        const Eigen::Index n = probe_fields.rows(), k = probe_fields.cols();
+        pinv_re_.resize(n, k);
+        pinv_im_.resize(n, k);
+        smallest_.resize(n);
+        usable_.resize(n);
+        with_probe_count(k, [&]<int K>() { invert<K>(probe_fields, max_condition); });
     }
 
     [[nodiscard]] Eigen::Index pixels() const { return usable_.size(); }
@@ -118,15 +112,75 @@ public:
     void estimate(const Eigen::MatrixXd& differences, ComplexVector& field, Eigen::Array<bool, Eigen::Dynamic, 1>& valid) const {
         detail::require(differences.rows() == pixels() && differences.cols() == probes(), "PairwiseInversion differences",
                         "one column per probe and one row per pixel");
-        const Eigen::ArrayXd re = (pinv_re_.array() * differences.array()).rowwise().sum();
-        const Eigen::ArrayXd im = (pinv_im_.array() * differences.array()).rowwise().sum();
         field.resize(pixels());
-        field.real() = re.matrix();
-        field.imag() = im.matrix();
-        valid = usable_ && re.isFinite() && im.isFinite();
+        valid.resize(pixels());
+        with_probe_count(probes(), [&]<int K>() { estimate<K>(differences, field, valid); });
     }
 
 private:
+    // Probe counts 2, 3 and 4 get loops the compiler unrolls over probes and vectorises over pixels.
+    template <class F>
+    static void with_probe_count(Eigen::Index k, F&& f) {
+        if (k == 2) f.template operator()<2>();
+        else if (k == 3) f.template operator()<3>();
+        else if (k == 4) f.template operator()<4>();
+        else f.template operator()<Eigen::Dynamic>();
+    }
+
+    // M† in closed form from the 2 × 2 normal matrix MᵀM = [a b; b c], one pass over the pixels (squaring the
+    // condition number costs nothing here: pixels beyond max_condition, a few tens, are not used). M† is stored
+    // as two rows of k coefficients per pixel, structure of arrays, so both passes stream.
+    template <int K>
+    void invert(const Eigen::MatrixXcd& probe_fields, double max_condition) {
+        const Eigen::Index n = probe_fields.rows(), k = K == Eigen::Dynamic ? probe_fields.cols() : K;
+        const Complex* P = probe_fields.data();
+        double *re_out = pinv_re_.data(), *im_out = pinv_im_.data(), *smallest = smallest_.data();
+        bool* usable = usable_.data();
+        const double max_condition2 = max_condition * max_condition;
+#pragma omp parallel for if (n >= 100000) schedule(static)
+        for (Eigen::Index p = 0; p < n; ++p) {
+            double a = 0, b = 0, c = 0;
+            for (Eigen::Index m = 0; m < k; ++m) {
+                const Complex z = P[p + m * n];
+                a += z.real() * z.real();
+                b += z.real() * z.imag();
+                c += z.imag() * z.imag();
+            }
+            const double det = std::max(a * c - b * b, 0.0);
+            const double largest2 = 0.5 * (a + c) + std::sqrt(0.25 * (a - c) * (a - c) + b * b);
+            const double smallest2 = largest2 > 0 ? det / largest2 : 0.0;
+            smallest[p] = std::sqrt(smallest2);
+            usable[p] = smallest2 > 0 && largest2 <= max_condition2 * smallest2;
+            const double scale = det > 0 ? 0.25 / det : 0.0;
+            for (Eigen::Index m = 0; m < k; ++m) {
+                const Complex z = P[p + m * n];
+                re_out[p + m * n] = scale * (c * z.real() - b * z.imag());
+                im_out[p + m * n] = scale * (a * z.imag() - b * z.real());
+            }
+        }
+    }
+
+    template <int K>
+    void estimate(const Eigen::MatrixXd& differences, ComplexVector& field, Eigen::Array<bool, Eigen::Dynamic, 1>& valid) const {
+        const Eigen::Index n = pixels(), k = K == Eigen::Dynamic ? probes() : K;
+        const double *d = differences.data(), *pre = pinv_re_.data(), *pim = pinv_im_.data();
+        const bool* usable = usable_.data();
+        double* out = reinterpret_cast<double*>(field.data());  // std::complex is an array of two doubles
+        bool* ok = valid.data();
+#pragma omp parallel for if (n >= 100000) schedule(static)
+        for (Eigen::Index p = 0; p < n; ++p) {
+            double re = 0, im = 0;
+            for (Eigen::Index m = 0; m < k; ++m) {
+                re += pre[p + m * n] * d[p + m * n];
+                im += pim[p + m * n] * d[p + m * n];
+            }
+            out[2 * p] = re;
+            out[2 * p + 1] = im;
+            // |x| <= max is false for NaN and infinity, and vectorises where std::isfinite does not
+            ok[p] = usable[p] && std::abs(re) <= std::numeric_limits<double>::max() && std::abs(im) <= std::numeric_limits<double>::max();
+        }
+    }
+
     Eigen::MatrixXd pinv_re_, pinv_im_;
     Eigen::ArrayXd smallest_;
     Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
