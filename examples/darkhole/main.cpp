@@ -2,6 +2,7 @@
 // or maps the invertibility of its probes; writes FITS data, PNG figures and a summary.
 
 #include <CLI/CLI.hpp>
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -31,6 +32,13 @@ struct Options {
 
 using clock_type = std::chrono::steady_clock;
 double seconds_since(clock_type::time_point t) { return std::chrono::duration<double>(clock_type::now() - t).count(); }
+
+/// Peak resident memory of this process so far, MiB (Linux reports ru_maxrss in KiB).
+double peak_memory_mib() {
+    rusage usage{};
+    ::getrusage(RUSAGE_SELF, &usage);
+    return static_cast<double>(usage.ru_maxrss) / 1024.0;
+}
 
 /// Progress lines on stdout (unless quiet) and a progress bar on stderr.
 class Reporter {
@@ -335,10 +343,11 @@ int run(const Options& o) {
     result["jacobian_cached"] = reused;
     result["off_axis_throughput"] = model.off_axis_throughput(x.pupil);
     result["total_seconds"] = seconds_since(start);
+    result["peak_memory_mib"] = peak_memory_mib();
     write_text_file(out / "summary.json", result.dump(2) + "\n");
-    report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all",
+    report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all, peak memory %.0f MiB",
                 result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
-                result["total_seconds"].get<double>());
+                result["total_seconds"].get<double>(), result["peak_memory_mib"].get<double>());
     report.line("pictures in %s: summary.png (before, after, contrast), initial_image.png, final_image.png, contrast_curves.png, "
                 "dm_surface.png%s; data as FITS, summary.json", out.c_str(), x.control.estimator == "pairwise" ? ", invertibility.png" : "");
     return 0;

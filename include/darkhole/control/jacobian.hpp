@@ -4,9 +4,13 @@
 
 #include <Eigen/Dense>
 #include <atomic>
+#include <cstdint>
 #include <functional>
 #include <type_traits>
 #include <vector>
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
 
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
@@ -49,6 +53,17 @@ void require_jacobian_inputs(const OpticalModel<C>& model, const Region& dark_ho
     require_count<Eigen::Index>(command.size(), model.dm().actuator_count(), "jacobian command", "heights (one per actuator)");
 }
 
+/// Asks Linux to back a large buffer with 2 MiB pages where it can: a SPHERE Jacobian is 100 MiB, and touching
+/// it first page by page (4 KiB) costs tens of thousands of page faults. A hint only; elsewhere a no-op.
+inline void advise_huge_pages([[maybe_unused]] void* data, [[maybe_unused]] std::size_t bytes) {
+#ifdef __linux__
+    constexpr std::uintptr_t huge = 2u << 20;
+    const auto begin = (reinterpret_cast<std::uintptr_t>(data) + huge - 1) & ~(huge - 1);
+    const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes) & ~(huge - 1);
+    if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+#endif
+}
+
 inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_hole, const Vector& command) {
     Jacobian j;
     j.actuators = dm.active_actuators();
@@ -56,6 +71,7 @@ inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_ho
     j.pixels = dark_hole.indices();
     j.command = command;
     j.matrix.resize(static_cast<Eigen::Index>(j.pixels.size()), static_cast<Eigen::Index>(j.actuators.size()));
+    advise_huge_pages(j.matrix.data(), static_cast<std::size_t>(j.matrix.size()) * sizeof(Complex));
     return j;
 }
 
@@ -155,51 +171,59 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
         } else {
             const Eigen::MatrixXcd& by = coronagraph.fpm_mft().kernel_y();
             const Eigen::MatrixXcd& bx = coronagraph.fpm_mft().kernel_x();
-            const Eigen::MatrixXcd by_adjoint = by.adjoint();
+            const Eigen::MatrixXcd by_conj = by.conjugate();
             const Image& fpm_area = coronagraph.fpm_area();
             const Eigen::MatrixXcd mask = fpm_area.cast<Complex>().matrix();
             const Eigen::Index m = bx.rows();
             // Row kernels K_y(j, c) = Σ_x conj(Bx(j, x))·L(y, x)·Dx(c, x): D[L·B⁻¹[Z]] = Σ_y Dy(:, y)·(U(y, :)·K_y)
-            // with U = Byᴴ·Z, so the Lyot stop is applied without forming any full pupil-plane field.
-            std::vector<Eigen::MatrixXcd> row_kernel(static_cast<std::size_t>(n));
+            // with U = Byᴴ·Z, so the Lyot stop is applied without forming any full pupil-plane field. Everything
+            // indexed by the Lyot-plane row y is kept transposed (Uᵀ, K_yᵀ, Hᵀ) so that row y is a contiguous column.
+            std::vector<Eigen::MatrixXcd> row_kernel_t(static_cast<std::size_t>(n));
             const Eigen::MatrixXcd bx_conj = bx.conjugate();
 #pragma omp parallel for
             for (Eigen::Index y = 0; y < n; ++y)
-                row_kernel[static_cast<std::size_t>(y)] = bx_conj * (stop.row(y).transpose().cast<Complex>().matrix().asDiagonal() * dx.transpose());
+                row_kernel_t[static_cast<std::size_t>(y)] =
+                    (bx_conj * (stop.row(y).transpose().cast<Complex>().matrix().asDiagonal() * dx.transpose())).transpose();
 
             // Batches of actuators turn the per-row products into matrix products; batches run in parallel
             // (each writes its own columns).
-            constexpr Eigen::Index batch = 32;
+            constexpr Eigen::Index batch = 64;
             const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
             const Eigen::Index batches = (actuators + batch - 1) / batch;
             std::atomic<Eigen::Index> done{0};
-#pragma omp parallel for schedule(dynamic)
+#pragma omp parallel
+            {
+            // Buffers are allocated once per thread: fresh large blocks cost a page fault per 4 KiB on first touch,
+            // which on a virtual machine costs more than the products themselves.
+            std::vector<Eigen::MatrixXcd> x(static_cast<std::size_t>(batch)), u_t(static_cast<std::size_t>(batch), Eigen::MatrixXcd(m, n));
+            std::vector<Eigen::MatrixXcd> h_t(static_cast<std::size_t>(batch), Eigen::MatrixXcd(box.cols, n));
+            Eigen::MatrixXcd rows_t(m, batch), hy_t(box.cols, batch), z(m, m), column_box(box.rows, box.cols);
+#pragma omp for schedule(dynamic)
             for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
                 const Eigen::Index first = batch_index * batch;
                 const Eigen::Index count = std::min(batch, actuators - first);
-                std::vector<Eigen::MatrixXcd> x(static_cast<std::size_t>(count)), u(static_cast<std::size_t>(count));
-                std::vector<Eigen::MatrixXcd> h(static_cast<std::size_t>(count), Eigen::MatrixXcd(n, box.cols));
-                Eigen::MatrixXcd rows(count, m), hy(count, box.cols);
                 const auto patch_of = [&](Eigen::Index b) -> const InfluencePatch& {
                     return dm.influence(j.actuators[static_cast<std::size_t>(first + b)]);
                 };
                 for (Eigen::Index b = 0; b < count; ++b) {
                     const auto& patch = patch_of(b);
                     x[static_cast<std::size_t>(b)] = patch_field(patch);
-                    const Eigen::MatrixXcd z = (by.middleCols(patch.row0, patch.values.rows()) * x[static_cast<std::size_t>(b)] *
-                                                bx.middleCols(patch.col0, patch.values.cols()).transpose())
-                                                   .cwiseProduct(mask);
-                    u[static_cast<std::size_t>(b)].noalias() = by_adjoint * z;
+                    z.noalias() = by.middleCols(patch.row0, patch.values.rows()) * x[static_cast<std::size_t>(b)] *
+                                  bx.middleCols(patch.col0, patch.values.cols()).transpose();
+                    z.array() *= mask.array();
+                    u_t[static_cast<std::size_t>(b)].noalias() = z.transpose() * by_conj;  // (Byᴴ·Z)ᵀ
                 }
+                const auto rows_b = rows_t.leftCols(count);
+                auto hy_b = hy_t.leftCols(count);
                 for (Eigen::Index y = 0; y < n; ++y) {
-                    for (Eigen::Index b = 0; b < count; ++b) rows.row(b) = u[static_cast<std::size_t>(b)].row(y);
-                    hy.noalias() = rows * row_kernel[static_cast<std::size_t>(y)];
-                    for (Eigen::Index b = 0; b < count; ++b) h[static_cast<std::size_t>(b)].row(y) = hy.row(b);
+                    for (Eigen::Index b = 0; b < count; ++b) rows_t.col(b) = u_t[static_cast<std::size_t>(b)].col(y);
+                    hy_b.noalias() = row_kernel_t[static_cast<std::size_t>(y)] * rows_b;
+                    for (Eigen::Index b = 0; b < count; ++b) h_t[static_cast<std::size_t>(b)].col(y) = hy_t.col(b);
                 }
                 for (Eigen::Index b = 0; b < count; ++b) {
                     const auto& patch = patch_of(b);
-                    const Eigen::MatrixXcd column_box =
-                        direct(patch, stopped(patch, x[static_cast<std::size_t>(b)])) - dy * h[static_cast<std::size_t>(b)];
+                    column_box.noalias() = direct(patch, stopped(patch, x[static_cast<std::size_t>(b)]));
+                    column_box.noalias() -= dy * h_t[static_cast<std::size_t>(b)].transpose();
                     detail::store_column(j, first + b, column_box, box, grid_rows, factor);
                 }
                 done += count;
@@ -207,6 +231,7 @@ Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const V
 #pragma omp critical(darkhole_jacobian_progress)
                     progress(done.load(), actuators);  // loaded inside: the counts a callback sees never go down
                 }
+            }
             }
         }
         if (progress && !lyot) progress(j.matrix.cols(), j.matrix.cols());
