@@ -124,3 +124,37 @@ TEST_CASE("PNG writing rejects what it cannot draw") {
     write_png(dir / "linear.png", Image::Constant(4, 4, -1.0), {.log_scale = false});
     CHECK(files_in(dir) == 1);
 }
+
+TEST_CASE("figures through gnuplot: an image with its outline, curves, and panels side by side") {
+    const fs::path dir = scratch("figures");
+    const FocalGrid grid(3.5, 40);
+    Image image = Image::Constant(40, 40, 1e-7);
+    image(20, 20) = 1.0;
+    const ImagePlot plot{.title = "a_title with ^ and _", .colorbar_label = "intensity", .axes = PlotAxes::of(grid),
+                         .outline = half_dark_hole(grid, Side::right, 2.0, 3.0, 6.0)};
+    const CurvePlot curves{.title = "curves", .x_label = "x", .y_label = "y",
+                           .curves = {{"one", {1, 2, 3}, {1e-3, 1e-4, 1e-5}, true}, {"two", {1, 2, 3}, {1e-4, 1e-5, 1e-6}}}};
+    plot_image(dir / "image.png", image, plot);
+    plot_curves(dir / "curves.png", curves);
+    plot_panels(dir / "panels.png", "three_panels", {ImagePanel{image, plot}, ImagePanel{image, plot}, curves}, 1500, 500);
+    const auto size_of = [](const fs::path& path) {
+        png_image decoded{};
+        decoded.version = PNG_IMAGE_VERSION;
+        REQUIRE(png_image_begin_read_from_file(&decoded, path.c_str()));
+        const std::pair<unsigned, unsigned> size{decoded.width, decoded.height};
+        png_image_free(&decoded);
+        return size;
+    };
+    CHECK(size_of(dir / "image.png") == std::pair<unsigned, unsigned>{720, 600});
+    CHECK(size_of(dir / "curves.png") == std::pair<unsigned, unsigned>{800, 560});
+    CHECK(size_of(dir / "panels.png") == std::pair<unsigned, unsigned>{1500, 500});
+    CHECK(files_in(dir) == 3);  // no temporary left
+    CHECK_THROWS_WITH_AS(plot_panels(dir / "none.png", "t", {}, 800, 600), doctest::Contains("at least one panel"), Error);
+    CHECK_THROWS_WITH_AS(plot_curves(dir / "empty.png", CurvePlot{}), doctest::Contains("at least one curve"), Error);
+    CHECK(files_in(dir) == 3);
+}
+
+TEST_CASE("gnuplot text is shown literally: enhanced-text markup is escaped") {
+    CHECK(detail::gnuplot_text("sphere_internal_half") == "\"sphere\\\\_internal\\\\_half\"");
+    CHECK(detail::gnuplot_text("10^3 {x} \"q\"") == "\"10\\\\^3 \\\\{x\\\\} \\\"q\\\"\"");
+}
