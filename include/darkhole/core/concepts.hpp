@@ -34,6 +34,8 @@ struct FieldEstimate {
     Eigen::Array<bool, Eigen::Dynamic, 1> valid;
     /// Images the estimate took, in the order they were taken (PW: +ψ₁, −ψ₁, +ψ₂, …).
     std::vector<Image> images;
+    /// Dark-hole pixels left out because an image was bad there (non-finite, saturated, or in the bad-pixel map).
+    Eigen::Index bad_pixels = 0;
 
     [[nodiscard]] Eigen::Index valid_count() const { return valid.count(); }
 };

@@ -23,6 +23,16 @@ struct PairwiseOptions {
     /// Recompute the probe fields and M† around each DM state the estimator is asked about (2k + 1 model
     /// propagations per estimate), instead of once around the state of the last `relinearize`.
     bool follow_dm = false;
+    /// Pixels at or above this level in any probe image are saturated and left out (in the images' units).
+    double saturation = std::numeric_limits<double>::infinity();
+    /// Detector pixels known to be bad (true = bad), left out; empty: none.
+    BoolMap bad_pixels = {};
+    /// Each probe's pair implies the unprobed intensity, s_m = (I⁺ + I⁻)/2 − |P_m|². A pixel whose s_m spread by
+    /// more than this factor times the intensity expected there (the model's |P|² + |Q|² plus the smallest
+    /// s_m) is left out: a hot pixel or a cosmic ray in one image, which the ± difference cannot cancel. 0: off
+    /// (the default: with probes of a few hundred nm the model's |P|² is far enough from the truth that 4 flags a
+    /// few per cent of good pixels, and each change of the usable set costs the controller a new decomposition).
+    double outlier_factor = 0.0;
 };
 
 /// Probes made of single-actuator pokes of `height_m` on the actuators `indices` (one probe each).
@@ -208,6 +218,11 @@ public:
             detail::require(p.allFinite(), "PairwiseEstimator probe", "finite heights");
             detail::require(p.cwiseAbs().maxCoeff() > 0, "PairwiseEstimator probe", "a probe that moves the DM (not all zero)");
         }
+        detail::require(!(options.saturation <= 0), "PairwiseOptions saturation", "a positive level (or infinity)", options.saturation);
+        detail::require(options.outlier_factor >= 0 && std::isfinite(options.outlier_factor), "PairwiseOptions outlier_factor",
+                        "a non-negative factor (0: off)", options.outlier_factor);
+        if (options.bad_pixels.size() > 0)
+            detail::require_shape(options.bad_pixels, dark_hole.grid().rows(), dark_hole.grid().cols(), "PairwiseOptions bad_pixels");
         relinearize(model.flat_command());
     }
 
@@ -235,6 +250,7 @@ public:
         const auto n = static_cast<Eigen::Index>(pixels_.size());
         probe_fields_.resize(n, k);
         bias_.resize(n, k);
+        expected_.resize(n, k);
         const Field centre = model_.detector_field(command);
         for (Eigen::Index m = 0; m < k; ++m) {
             const Field plus = model_.detector_field(command + probes_[static_cast<std::size_t>(m)]);
@@ -244,6 +260,7 @@ public:
                 const Complex odd = 0.5 * (plus(i) - minus(i)), even = 0.5 * (plus(i) + minus(i)) - centre(i);
                 probe_fields_(p, m) = odd;
                 bias_(p, m) = 4.0 * (even * std::conj(odd)).real();
+                expected_(p, m) = std::norm(odd) + std::norm(even);
             }
         }
         inversion_ = PairwiseInversion(probe_fields_, options_.max_condition);
@@ -258,16 +275,38 @@ public:
                                             "images (a + and a − image per probe)");
         const auto n = static_cast<Eigen::Index>(pixels_.size());
         Eigen::MatrixXd differences(n, k);
+        // A pixel that is non-finite, saturated or known bad in any image, or whose probe pairs disagree (an
+        // outlier), is left out; its differences are set to 0 so that no NaN reaches the estimate, and it is counted.
+        Eigen::Array<bool, Eigen::Dynamic, 1> bad = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(n, false);
+        Eigen::MatrixXd implied(n, k);
+        if (options_.bad_pixels.size() > 0)
+            for (Eigen::Index p = 0; p < n; ++p) bad(p) = options_.bad_pixels(pixels_[static_cast<std::size_t>(p)]);
+        const auto good = [&](double v) { return std::abs(v) <= std::numeric_limits<double>::max() && v < options_.saturation; };
         for (Eigen::Index m = 0; m < k; ++m) {
             const Image& plus = images[static_cast<std::size_t>(2 * m)];
             const Image& minus = images[static_cast<std::size_t>(2 * m + 1)];
             detail::require_shape(plus, dark_hole_.grid().rows(), dark_hole_.grid().cols(), "PairwiseEstimator image");
             detail::require_shape(minus, dark_hole_.grid().rows(), dark_hole_.grid().cols(), "PairwiseEstimator image");
-            for (Eigen::Index p = 0; p < n; ++p)
-                differences(p, m) = plus(pixels_[static_cast<std::size_t>(p)]) - minus(pixels_[static_cast<std::size_t>(p)]) - bias_(p, m);
+            for (Eigen::Index p = 0; p < n; ++p) {
+                const double a = plus(pixels_[static_cast<std::size_t>(p)]), b = minus(pixels_[static_cast<std::size_t>(p)]);
+                if (!good(a) || !good(b)) bad(p) = true;
+                differences(p, m) = bad(p) ? 0.0 : a - b - bias_(p, m);
+                implied(p, m) = 0.5 * (a + b) - std::norm(probe_fields_(p, m));
+            }
         }
+        if (options_.outlier_factor > 0)
+            for (Eigen::Index p = 0; p < n; ++p) {
+                if (bad(p)) continue;
+                const double low = implied.row(p).minCoeff(), high = implied.row(p).maxCoeff();
+                const double expected = expected_.row(p).mean() + std::max(low, 0.0);
+                if (high - low > options_.outlier_factor * expected) bad(p) = true;
+            }
+        for (Eigen::Index p = 0; p < n; ++p)
+            if (bad(p)) differences.row(p).setZero();
         FieldEstimate e;
         inversion_.estimate(differences, e.field, e.valid);
+        e.valid = e.valid && !bad;
+        e.bad_pixels = bad.count();
         e.images = std::move(images);
         return e;
     }
@@ -298,6 +337,7 @@ private:
     PairwiseOptions options_;
     Eigen::MatrixXcd probe_fields_;
     Eigen::MatrixXd bias_;
+    Eigen::MatrixXd expected_;  // |P_m|² + |Q_m|² per pixel and probe, the scale of the outlier test
     PairwiseInversion inversion_;
     Vector linearized_at_;
 };

@@ -39,6 +39,8 @@ struct IterationRecord {
     double mean_normalized_intensity = 0.0;
     Eigen::Index valid_pixels = 0;
     double valid_fraction = 0.0;
+    /// Dark-hole pixels the estimator left out because an image was bad there (`FieldEstimate::bad_pixels`).
+    Eigen::Index bad_pixels = 0;
     Eigen::Index clipped_actuators = 0;
     bool relinearized = false;
     /// The intensity rose `max_rising_iterations` times in a row: the loop went back to the best command so
@@ -151,6 +153,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
         command = std::move(c.command);
         r.clipped_actuators = c.clipped;
         r.valid_pixels = r.estimate.valid_count();
+        r.bad_pixels = r.estimate.bad_pixels;
         r.valid_fraction = static_cast<double>(r.valid_pixels) / static_cast<double>(dark_hole.count());
 
         r.command = command;
