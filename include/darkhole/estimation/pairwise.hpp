@@ -278,7 +278,8 @@ public:
         // A pixel that is non-finite, saturated or known bad in any image, or whose probe pairs disagree (an
         // outlier), is left out; its differences are set to 0 so that no NaN reaches the estimate, and it is counted.
         Eigen::Array<bool, Eigen::Dynamic, 1> bad = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(n, false);
-        Eigen::MatrixXd implied(n, k);
+        const bool outliers = options_.outlier_factor > 0;
+        Eigen::MatrixXd implied(outliers ? n : 0, k);
         if (options_.bad_pixels.size() > 0)
             for (Eigen::Index p = 0; p < n; ++p) bad(p) = options_.bad_pixels(pixels_[static_cast<std::size_t>(p)]);
         const auto good = [&](double v) { return std::abs(v) <= std::numeric_limits<double>::max() && v < options_.saturation; };
@@ -290,11 +291,11 @@ public:
             for (Eigen::Index p = 0; p < n; ++p) {
                 const double a = plus(pixels_[static_cast<std::size_t>(p)]), b = minus(pixels_[static_cast<std::size_t>(p)]);
                 if (!good(a) || !good(b)) bad(p) = true;
-                differences(p, m) = bad(p) ? 0.0 : a - b - bias_(p, m);
-                implied(p, m) = 0.5 * (a + b) - std::norm(probe_fields_(p, m));
+                differences(p, m) = a - b - bias_(p, m);  // a bad pixel's row is zeroed below
+                if (outliers) implied(p, m) = 0.5 * (a + b) - std::norm(probe_fields_(p, m));
             }
         }
-        if (options_.outlier_factor > 0)
+        if (outliers)
             for (Eigen::Index p = 0; p < n; ++p) {
                 if (bad(p)) continue;
                 const double low = implied.row(p).minCoeff(), high = implied.row(p).maxCoeff();
