@@ -4,11 +4,26 @@
 #include <doctest/doctest.h>
 #include <unsupported/Eigen/FFT>
 
+#include <unistd.h>
+
+#include <filesystem>
 #include <random>
+#include <string>
 
 #include "darkhole/core/types.hpp"
 
 namespace darkhole::test {
+
+/// A fresh empty folder for one test.
+inline std::filesystem::path scratch(const std::string& name) {
+    const auto dir = std::filesystem::temp_directory_path() / ("darkhole_test_" + name + "_" + std::to_string(::getpid()));
+    std::filesystem::remove_all(dir);
+    std::filesystem::create_directories(dir);
+    return dir;
+}
+inline std::size_t files_in(const std::filesystem::path& dir) {
+    return static_cast<std::size_t>(std::distance(std::filesystem::directory_iterator(dir), std::filesystem::directory_iterator{}));
+}
 
 /// Random complex field with independent N(0, 1) real and imaginary parts.
 inline Field random_field(Eigen::Index rows, Eigen::Index cols, unsigned seed) {

@@ -6,22 +6,13 @@
 #include <random>
 
 #include "darkhole/io/io.hpp"
+#include "test_support.hpp"
 
 using namespace darkhole;
 namespace fs = std::filesystem;
 
-namespace {
-/// A fresh empty folder for one test.
-fs::path scratch(const std::string& name) {
-    const fs::path dir = fs::temp_directory_path() / ("darkhole_test_" + name + "_" + std::to_string(::getpid()));
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
-}
-std::size_t files_in(const fs::path& dir) {
-    return static_cast<std::size_t>(std::distance(fs::directory_iterator(dir), fs::directory_iterator{}));
-}
-}  // namespace
+using test::files_in;
+using test::scratch;
 
 TEST_CASE("FITS image and cube round trip with keywords") {
     const fs::path dir = scratch("fits");

@@ -4,7 +4,9 @@
 #include <random>
 
 #include "darkhole/darkhole.hpp"
+#include "darkhole/io/checkpoint.hpp"
 #include "sphere_fixture.hpp"
+#include "test_support.hpp"
 
 using namespace darkhole;
 
@@ -179,4 +181,137 @@ TEST_CASE("a bad-pixel map leaves its pixels out of every estimate") {
                          doctest::Contains("PairwiseOptions bad_pixels"), Error);
     CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 10e-9), {.saturation = -1}),
                          doctest::Contains("PairwiseOptions saturation"), Error);
+}
+
+TEST_CASE("through a diverging loop the DM stays within its stroke and step limits and ends at the best command") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 8));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    Jacobian wrong = jacobian(model, dh, model.flat_command());
+    wrong.matrix = -wrong.matrix;
+    const double stroke = 4e-9, step = 1.5e-9;
+    Efc<TruncatedSvd> efc(wrong, {60}, {.gain = 1.0, .stroke_limit_m = stroke, .step_limit_m = step});
+    SimulatedInstrument instrument(truth);
+    PerfectEstimator estimator(dh);
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(),
+                                            LoopOptions<TruncatedSvd>{.iterations = 8, .max_rising_iterations = 3, .max_rise_factor = 1.5});
+    int reverts = 0, limited = 0;
+    for (std::size_t i = 1; i < records.size(); ++i) {
+        const auto& r = records[i];
+        CHECK(r.command.cwiseAbs().maxCoeff() <= stroke * (1 + 1e-12));
+        reverts += r.reverted;
+        limited += r.step_scale < 1;
+        if (!r.reverted) CHECK((r.command - records[i - 1].command).cwiseAbs().maxCoeff() <= step * (1 + 1e-9));
+        if (r.reverted) CHECK(r.command == records.front().command);  // the best command: the one it started from
+    }
+    MESSAGE(reverts, " reverts, ", limited, " steps scaled to the limit; final ", records.back().mean_normalized_intensity, " vs start ",
+            records.front().mean_normalized_intensity);
+    CHECK(reverts >= 2);
+    CHECK(limited >= 1);
+    CHECK(records.back().mean_normalized_intensity <= records.front().mean_normalized_intensity * (1 + 1e-12));
+    CHECK(records.back().command == records.front().command);
+}
+
+TEST_CASE("an oversized gain: a jump above max_rise_factor returns to the best command at once") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 8));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const Jacobian g = jacobian(model, dh, model.flat_command());
+    // every mode the Jacobian has, at gain 2: the weakest modes' steps are far outside the linear regime
+    Efc<Tikhonov> efc(g, {1e-4}, {.gain = 2.0});
+    SimulatedInstrument instrument(truth);
+    PerfectEstimator estimator(dh);
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(),
+                                            LoopOptions<Tikhonov>{.iterations = 6, .max_rise_factor = 1.5, .gain_backoff = 0.25});
+    CHECK(records[1].reverted);  // the first step overshoots: 1.9x the starting intensity
+    CHECK(records[1].command == records[0].command);
+    CHECK(efc.options().gain <= 0.5);
+    double best = records.front().mean_normalized_intensity;
+    for (std::size_t i = 1; i < records.size(); ++i) {
+        // a record above 1.5x the best so far would have been reverted to the best
+        CHECK(records[i].mean_normalized_intensity <= 1.5 * best);
+        best = std::min(best, records[i].mean_normalized_intensity);
+    }
+    CHECK(records.back().mean_normalized_intensity == best);  // the guarded loop ends at its best
+    CHECK(best < 0.3 * records.front().mean_normalized_intensity);
+}
+
+namespace {
+/// The parts of a record a resumed run must reproduce exactly (all but timings and probe images).
+void check_same_record(const IterationRecord& a, const IterationRecord& b) {
+    CAPTURE(a.iteration);
+    CHECK(a.iteration == b.iteration);
+    CHECK(a.mean_normalized_intensity == b.mean_normalized_intensity);
+    CHECK(a.valid_pixels == b.valid_pixels);
+    CHECK(a.bad_pixels == b.bad_pixels);
+    CHECK(a.clipped_actuators == b.clipped_actuators);
+    CHECK(a.step_scale == b.step_scale);
+    CHECK(a.relinearized == b.relinearized);
+    CHECK(a.reverted == b.reverted);
+    CHECK(a.command == b.command);
+    CHECK((a.image == b.image).all());
+    CHECK(a.estimate.field.size() == b.estimate.field.size());
+    if (a.estimate.field.size() == b.estimate.field.size() && a.estimate.field.size() > 0) {
+        CHECK((a.estimate.field.array() == b.estimate.field.array()).all());
+        CHECK((a.estimate.valid == b.estimate.valid).all());
+    }
+}
+}  // namespace
+
+TEST_CASE("a loop resumed from its checkpoint file ends with the same records and command as one that never stopped") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 6));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 50e-9, 3);
+    const NoiseOptions noise{.peak_photons_per_second = 1e10, .read_noise_e = 2, .seed = 5};
+    const std::filesystem::path dir = test::scratch("resume");
+    const int stop_after = 3;
+    LoopOptions<Tikhonov> options{.iterations = 6, .relinearize_every = 2,
+                                  .jacobian = [&](const Vector& c) { return jacobian(model, dh, c); },
+                                  .regularization = RelaxAndBump{.alpha0 = 3e-2, .bump_every = 4}, .max_rising_iterations = 2};
+    // the whole state is in these objects; a resumed run builds them afresh, as a restarted process does
+    const auto fresh_run = [&](auto&& go) {
+        SimulatedInstrument instrument(truth, noise);
+        PairwiseEstimator estimator(model, dh, probes, {.saturation = 1e-2});
+        Efc<Tikhonov> efc(jacobian(model, dh, model.flat_command()), {3e-2}, {.gain = 0.7, .stroke_limit_m = 60e-9, .step_limit_m = 10e-9});
+        return go(instrument, estimator, efc);
+    };
+
+    auto writing = options;
+    writing.checkpoint = [&](const LoopCheckpoint& state) {
+        write_checkpoint(dir / "checkpoint.fits", state, {{"CFGHASH", std::string("test"), ""}});
+        if (state.iteration() == stop_after) std::filesystem::copy_file(dir / "checkpoint.fits", dir / "at_3.fits");
+    };
+    const auto whole = fresh_run([&](auto& i, auto& e, auto& k) { return run_dark_hole_loop(i, e, k, model.flat_command(), writing); });
+    REQUIRE(whole.size() == 7);
+    CHECK(whole[3].relinearized);
+    CHECK(whole[5].relinearized);
+
+    const CheckpointFile file = read_checkpoint(dir / "at_3.fits");
+    CHECK(file.keywords.at("CFGHASH") == "test");
+    REQUIRE(file.state.iteration() == stop_after);
+    CHECK(file.state.jacobian_command.has_value());
+    CHECK(file.state.images_taken == 1 + 3 * 7);
+    std::vector<int> seen;
+    const auto resumed = fresh_run([&](auto& i, auto& e, auto& k) {
+        return resume_dark_hole_loop(i, e, k, file.state, options, [&](const IterationRecord& r) { seen.push_back(r.iteration); });
+    });
+    CHECK(seen == std::vector<int>{0, 1, 2, 3, 4, 5, 6});
+    REQUIRE(resumed.size() == whole.size());
+    for (std::size_t i = 0; i < whole.size(); ++i) check_same_record(resumed[i], whole[i]);
+    CHECK(whole.back().mean_normalized_intensity < 0.1 * whole.front().mean_normalized_intensity);
+
+    // a checkpoint of more iterations than asked for, or records out of order, is refused
+    auto fewer = options;
+    fewer.iterations = 2;
+    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k) { return resume_dark_hole_loop(i, e, k, file.state, fewer); }),
+                         doctest::Contains("LoopCheckpoint records"), Error);
+    LoopCheckpoint shuffled = file.state;
+    std::swap(shuffled.records[1], shuffled.records[2]);
+    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k) { return resume_dark_hole_loop(i, e, k, shuffled, options); }),
+                         doctest::Contains("in order"), Error);
+    std::filesystem::remove_all(dir);
 }

@@ -47,6 +47,9 @@ struct EfcOptions {
     double gain = 0.5;
     /// Largest |height| (m) an active actuator may reach; 0 = no limit.
     double stroke_limit_m = 0.0;
+    /// Largest change (m) of any actuator in one step; a larger step is scaled down as a whole (its direction
+    /// is kept, unlike clipping each actuator); 0 = no limit.
+    double step_limit_m = 0.0;
     /// Singular values below this fraction of the largest count as zero (the rank).
     double rank_threshold = 1e-7;
 };
@@ -58,6 +61,8 @@ struct Correction {
     Eigen::Index clipped = 0;
     /// Dark-hole pixels the step was computed from.
     Eigen::Index pixels_used = 0;
+    /// The factor the step was scaled by to respect the step limit (1: not limited).
+    double step_scale = 1.0;
 };
 
 namespace detail {
@@ -99,6 +104,8 @@ public:
                         "a gain in (0, 2]", options.gain);
         detail::require(std::isfinite(options.stroke_limit_m) && options.stroke_limit_m >= 0, "EfcOptions stroke_limit_m",
                         "a non-negative limit in metres", options.stroke_limit_m);
+        detail::require(std::isfinite(options.step_limit_m) && options.step_limit_m >= 0, "EfcOptions step_limit_m",
+                        "a non-negative limit in metres", options.step_limit_m);
         detail::require(options.rank_threshold > 0 && options.rank_threshold < 1, "EfcOptions rank_threshold",
                         "a fraction in (0, 1)", options.rank_threshold);
         set_jacobian(std::move(jacobian));
@@ -170,14 +177,18 @@ public:
         return -options_.gain * delta;
     }
 
-    /// The new command: `command` plus the step on the active actuators, clipped at the stroke limit.
+    /// The new command: `command` plus the step on the active actuators, the step scaled to the step limit and
+    /// the heights clipped at the stroke limit.
     [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
         detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, "Efc command", "heights (one per actuator)");
+        detail::require(command.allFinite(), "Efc command", "finite heights");
         const Vector delta = step(estimate);
         Correction c{command, 0, usable_.count()};
+        const double largest = delta.size() > 0 ? delta.cwiseAbs().maxCoeff() : 0.0;
+        if (options_.step_limit_m > 0 && largest > options_.step_limit_m) c.step_scale = options_.step_limit_m / largest;
         for (std::size_t i = 0; i < jacobian_.actuators.size(); ++i) {
             double& a = c.command(jacobian_.actuators[i]);
-            a += delta(static_cast<Eigen::Index>(i));
+            a += c.step_scale * delta(static_cast<Eigen::Index>(i));
             if (options_.stroke_limit_m > 0 && std::abs(a) > options_.stroke_limit_m) {
                 a = std::copysign(options_.stroke_limit_m, a);
                 ++c.clipped;

@@ -233,6 +233,9 @@ public:
     /// Pixels whose M is well enough conditioned to estimate.
     [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return inversion_.usable(); }
     [[nodiscard]] Eigen::Index flagged_count() const { return usable().size() - usable().count(); }
+    /// The DM state the probe fields were last computed around (the estimator's only state; a loop checkpoint
+    /// keeps it).
+    [[nodiscard]] const Vector& linearization_command() const { return linearized_at_; }
 
     /// 1 / (smallest singular value of M) per detector pixel of the dark hole, 0 elsewhere: the paper's
     /// invertibility map (Fig. 3), in units of normalised field.
@@ -329,6 +332,7 @@ public:
 private:
     void require_command(const Vector& command) const {
         detail::require_count<Eigen::Index>(command.size(), model_.dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
+        detail::require(command.allFinite(), "PairwiseEstimator command", "finite heights");
     }
 
     OpticalModel<C> model_;

@@ -1,5 +1,7 @@
 #pragma once
-// Room `io` (optional; needs cfitsio and libpng, target darkhole::io): FITS files, PNG quick looks, and gnuplot figures.
+// Room `io` (optional; needs cfitsio and libpng, target darkhole::io): FITS files, loop checkpoints, PNG quick
+// looks, and gnuplot figures.
+#include "darkhole/io/checkpoint.hpp"
 #include "darkhole/io/fits.hpp"
 #include "darkhole/io/plot.hpp"
 #include "darkhole/io/png.hpp"

@@ -6,6 +6,8 @@
 #include <chrono>
 #include <cmath>
 #include <functional>
+#include <limits>
+#include <string>
 #include <optional>
 #include <utility>
 #include <vector>
@@ -35,25 +37,52 @@ concept Controller = requires(K& k, const FieldEstimate& e, const Vector& comman
 /// What happened in one iteration; iteration 0 is the image before any correction.
 struct IterationRecord {
     int iteration = 0;
-    /// Mean normalised intensity over the dark hole in the corrected image the instrument returned.
+    /// Mean normalised intensity over the dark hole's finite pixels in the corrected image the instrument
+    /// returned (a camera's NaN pixels are left out of the mean).
     double mean_normalized_intensity = 0.0;
     Eigen::Index valid_pixels = 0;
     double valid_fraction = 0.0;
     /// Dark-hole pixels the estimator left out because an image was bad there (`FieldEstimate::bad_pixels`).
     Eigen::Index bad_pixels = 0;
     Eigen::Index clipped_actuators = 0;
+    /// The factor the controller scaled its step by to respect the per-iteration step limit (1: not limited).
+    double step_scale = 1.0;
     bool relinearized = false;
-    /// The intensity rose `max_rising_iterations` times in a row: the loop went back to the best command so
-    /// far and lowered the gain; `command` and `image` are then the best command's.
+    /// The divergence guard fired (or the guarded loop's last iteration rose): the loop went back to the best
+    /// command so far and lowered the gain; `command` and `image` are then the best command's.
     bool reverted = false;
     Vector command;
     Image image;
-    /// The estimate of the field before this iteration's correction (empty for iteration 0).
+    /// The estimate of the field before this iteration's correction (empty for iteration 0). A checkpoint
+    /// keeps its field and flags, not its probe images.
     FieldEstimate estimate;
     double seconds_linearization = 0.0;
     double seconds_estimation = 0.0;
     double seconds_control = 0.0;
     double seconds = 0.0;
+};
+
+/// Everything the loop needs to go on after its last record as if it had never stopped: written after every
+/// iteration through `LoopOptions::checkpoint`, read back by `resume_dark_hole_loop`.
+struct LoopCheckpoint {
+    std::vector<IterationRecord> records;
+    /// The command the next iteration starts from.
+    Vector command;
+    Vector best_command;
+    double best_mean = 0.0;
+    /// Iterations in a row that stayed above the best so far.
+    int rising = 0;
+    /// The controller's gain after the guard's back-offs (0: the controller has no gain to restore).
+    double gain = 0.0;
+    /// Where the loop last re-linearised the controller's Jacobian (empty: the Jacobian it was given).
+    std::optional<Vector> jacobian_command;
+    /// The estimator's linearisation point, if it has one (`linearization_command()`).
+    std::optional<Vector> estimator_command;
+    /// The instrument's image count, if it keeps one (`images_taken()`, restored by `resume_after`); −1: none.
+    long images_taken = -1;
+
+    /// The last completed iteration.
+    [[nodiscard]] int iteration() const { return records.empty() ? -1 : records.back().iteration; }
 };
 
 /// Options of `run_dark_hole_loop` for a controller whose regularisation type is `R`.
@@ -64,12 +93,19 @@ struct LoopOptions {
     /// iterations; 0 never. Needs `jacobian`.
     int relinearize_every = 0;
     std::function<Jacobian(const Vector& command)> jacobian = {};
-    /// Regularisation for an iteration (1-based); an empty optional keeps the current one.
+    /// Regularisation for an iteration (1-based); an empty optional keeps the current one. Must depend on the
+    /// iteration only (a resumed loop replays it to find the current one).
     std::function<std::optional<R>(int iteration)> regularization = {};
-    /// Divergence guard: after this many iterations in a row that raise the dark hole's mean intensity above
-    /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off.
+    /// Divergence guard: after this many iterations in a row that leave the dark hole's mean intensity above
+    /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off. With
+    /// either guard on, a last iteration above the best also returns to the best command.
     int max_rising_iterations = 0;
+    /// Divergence guard: an iteration whose mean intensity exceeds this factor times the best so far returns
+    /// to the best command at once (and lowers the gain); 0 = off.
+    double max_rise_factor = 0.0;
     double gain_backoff = 0.5;
+    /// Called after every iteration (0 included) with the loop's whole state, e.g. to write it to a file.
+    std::function<void(const LoopCheckpoint&)> checkpoint = {};
 };
 
 /// A Tikhonov schedule in the manner of FALCO's "beta bumping": α₀ on the first iteration, halved on each next
@@ -94,49 +130,56 @@ struct NullObserver {
     void operator()(const IterationRecord&) const {}
 };
 
-/// Runs the dark-hole loop from `command` and returns the records of iterations 0 … options.iterations; the
-/// observer sees each record as soon as it is complete.
-template <class I, class E, Controller K, class Observer = NullObserver>
-    requires Instrument<I> && EstimatorFor<E, I> && std::invocable<Observer&, const IterationRecord&>
-std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& controller, Vector command,
-                                                const LoopOptions<typename K::regularization_type>& options,
-                                                Observer&& observer = {}) {
-    detail::require(options.iterations >= 0, "LoopOptions iterations", "a non-negative count", options.iterations);
-    detail::require(options.relinearize_every >= 0, "LoopOptions relinearize_every", "a non-negative period",
-                    options.relinearize_every);
-    detail::require(options.relinearize_every == 0 || static_cast<bool>(options.jacobian), "LoopOptions jacobian",
-                    "a Jacobian function when relinearize_every > 0");
-    detail::require(command.allFinite(), "run_dark_hole_loop command", "finite heights");
-    detail::require(options.max_rising_iterations >= 0, "LoopOptions max_rising_iterations", "a non-negative count",
-                    options.max_rising_iterations);
-    detail::require(options.gain_backoff > 0 && options.gain_backoff <= 1, "LoopOptions gain_backoff",
-                    "a factor in (0, 1]", options.gain_backoff);
+namespace detail {
+
+template <class R>
+void require_loop_options(const LoopOptions<R>& options) {
+    require(options.iterations >= 0, "LoopOptions iterations", "a non-negative count", options.iterations);
+    require(options.relinearize_every >= 0, "LoopOptions relinearize_every", "a non-negative period", options.relinearize_every);
+    require(options.relinearize_every == 0 || static_cast<bool>(options.jacobian), "LoopOptions jacobian",
+            "a Jacobian function when relinearize_every > 0");
+    require(options.max_rising_iterations >= 0, "LoopOptions max_rising_iterations", "a non-negative count",
+            options.max_rising_iterations);
+    require(options.max_rise_factor == 0 || (std::isfinite(options.max_rise_factor) && options.max_rise_factor > 1),
+            "LoopOptions max_rise_factor", "a factor above 1 (or 0: off)", options.max_rise_factor);
+    require(options.gain_backoff > 0 && options.gain_backoff <= 1, "LoopOptions gain_backoff", "a factor in (0, 1]",
+            options.gain_backoff);
+}
+
+/// Mean normalised intensity over the region's finite pixels; NaN if none is finite.
+inline double finite_mean(const Image& image, const Region& region) {
+    require_shape(image, region.grid().rows(), region.grid().cols(), "instrument image");
+    double sum = 0;
+    Eigen::Index count = 0;
+    for (const Eigen::Index i : region.indices())
+        if (std::isfinite(image(i))) sum += image(i), ++count;
+    return count > 0 ? sum / static_cast<double>(count) : std::numeric_limits<double>::quiet_NaN();
+}
+
+/// Records the state the estimator, controller and instrument keep, for a checkpoint.
+template <class I, class E, class K>
+void capture_state(LoopCheckpoint& state, const I& instrument, const E& estimator, const K& controller) {
+    if constexpr (requires { controller.options().gain; }) state.gain = controller.options().gain;
+    if constexpr (requires { estimator.linearization_command(); }) state.estimator_command = estimator.linearization_command();
+    if constexpr (requires { instrument.images_taken(); }) state.images_taken = instrument.images_taken();
+}
+
+/// The loop from the state after iteration `state.iteration()` to `options.iterations`.
+template <class I, class E, class K, class Observer>
+std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& controller, LoopCheckpoint state,
+                                           const LoopOptions<typename K::regularization_type>& options, Observer& observer) {
     using clock = std::chrono::steady_clock;
     const auto seconds_since = [](clock::time_point t) { return std::chrono::duration<double>(clock::now() - t).count(); };
     const Region& dark_hole = estimator.dark_hole();
-
-    std::vector<IterationRecord> records;
-    IterationRecord initial;
-    const auto t0 = clock::now();
-    initial.command = command;
-    initial.image = instrument.image(command);
-    initial.mean_normalized_intensity = mean_normalized_intensity(initial.image, dark_hole);
-    initial.valid_pixels = dark_hole.count();
-    initial.valid_fraction = 1.0;
-    initial.seconds = seconds_since(t0);
-    double best_mean = initial.mean_normalized_intensity;
-    Vector best_command = command;
-    int rising = 0;
-    observer(initial);
-    records.push_back(std::move(initial));
-
-    for (int it = 1; it <= options.iterations; ++it) {
+    for (int it = state.iteration() + 1; it <= options.iterations; ++it) {
         IterationRecord r;
         r.iteration = it;
+        Vector& command = state.command;
         const auto start = clock::now();
         if (options.relinearize_every > 0 && it > 1 && (it - 1) % options.relinearize_every == 0) {
             controller.set_jacobian(options.jacobian(command));
             if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
+            state.jacobian_command = command;
             r.relinearized = true;
         }
         if (options.regularization)
@@ -152,32 +195,114 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
         r.seconds_control = seconds_since(t_control);
         command = std::move(c.command);
         r.clipped_actuators = c.clipped;
+        r.step_scale = c.step_scale;
         r.valid_pixels = r.estimate.valid_count();
         r.bad_pixels = r.estimate.bad_pixels;
         r.valid_fraction = static_cast<double>(r.valid_pixels) / static_cast<double>(dark_hole.count());
 
         r.command = command;
         r.image = instrument.image(command);
-        r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
-        if (r.mean_normalized_intensity < best_mean) {
-            best_mean = r.mean_normalized_intensity;
-            best_command = command;
-            rising = 0;
-        } else if (options.max_rising_iterations > 0 && ++rising >= options.max_rising_iterations) {
-            command = best_command;
+        r.mean_normalized_intensity = finite_mean(r.image, dark_hole);
+        const bool guarded = options.max_rising_iterations > 0 || options.max_rise_factor > 0;
+        const bool jumped = options.max_rise_factor > 0 && !(r.mean_normalized_intensity <= options.max_rise_factor * state.best_mean);
+        if (r.mean_normalized_intensity < state.best_mean) {
+            state.best_mean = r.mean_normalized_intensity;
+            state.best_command = command;
+            state.rising = 0;
+        } else if (jumped || (options.max_rising_iterations > 0 && ++state.rising >= options.max_rising_iterations) ||
+                   (guarded && it == options.iterations)) {  // a guarded loop never ends above its best
+            command = state.best_command;
             if constexpr (requires { controller.set_gain(controller.options().gain); })
                 controller.set_gain(controller.options().gain * options.gain_backoff);
             r.reverted = true;
             r.command = command;
             r.image = instrument.image(command);
-            r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
-            rising = 0;
+            r.mean_normalized_intensity = finite_mean(r.image, dark_hole);
+            state.rising = 0;
         }
         r.seconds = seconds_since(start);
-        observer(r);
-        records.push_back(std::move(r));
+        state.records.push_back(std::move(r));
+        if (options.checkpoint) {
+            capture_state(state, instrument, estimator, controller);
+            options.checkpoint(state);
+        }
+        observer(state.records.back());
     }
-    return records;
+    return std::move(state.records);
+}
+
+}  // namespace detail
+
+/// Runs the dark-hole loop from `command` and returns the records of iterations 0 … options.iterations; the
+/// observer sees each record as soon as it is complete (after the checkpoint, if one is written).
+template <class I, class E, Controller K, class Observer = NullObserver>
+    requires Instrument<I> && EstimatorFor<E, I> && std::invocable<Observer&, const IterationRecord&>
+std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& controller, Vector command,
+                                                const LoopOptions<typename K::regularization_type>& options,
+                                                Observer&& observer = {}) {
+    detail::require_loop_options(options);
+    detail::require(command.allFinite(), "run_dark_hole_loop command", "finite heights");
+    const auto t0 = std::chrono::steady_clock::now();
+    LoopCheckpoint state;
+    IterationRecord initial;
+    initial.command = command;
+    initial.image = instrument.image(command);
+    initial.mean_normalized_intensity = detail::finite_mean(initial.image, estimator.dark_hole());
+    initial.valid_pixels = estimator.dark_hole().count();
+    initial.valid_fraction = 1.0;
+    initial.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    state.best_mean = initial.mean_normalized_intensity;
+    state.best_command = command;
+    state.command = std::move(command);
+    state.records.push_back(std::move(initial));
+    if (options.checkpoint) {
+        detail::capture_state(state, instrument, estimator, controller);
+        options.checkpoint(state);
+    }
+    observer(state.records.back());
+    return detail::continue_loop(instrument, estimator, controller, std::move(state), options, observer);
+}
+
+/// Continues a loop from a checkpoint: restores the instrument's image count, the estimator's linearisation,
+/// the controller's Jacobian (through `options.jacobian`), gain and regularisation, shows the observer the
+/// checkpoint's records, and runs the remaining iterations. With the same configuration and seeds the records
+/// and the final command equal those of a run that never stopped.
+template <class I, class E, Controller K, class Observer = NullObserver>
+    requires Instrument<I> && EstimatorFor<E, I> && std::invocable<Observer&, const IterationRecord&>
+std::vector<IterationRecord> resume_dark_hole_loop(I& instrument, E& estimator, K& controller, LoopCheckpoint state,
+                                                   const LoopOptions<typename K::regularization_type>& options,
+                                                   Observer&& observer = {}) {
+    detail::require_loop_options(options);
+    detail::require(!state.records.empty(), "LoopCheckpoint records", "at least the record of iteration 0");
+    for (std::size_t i = 0; i < state.records.size(); ++i)
+        detail::require(state.records[i].iteration == static_cast<int>(i), "LoopCheckpoint records",
+                        "iterations 0, 1, 2, ... in order", "iteration ", state.records[i].iteration, " at position ", i);
+    detail::require(state.iteration() <= options.iterations, "LoopCheckpoint records",
+                    "no more iterations than LoopOptions iterations (" + std::to_string(options.iterations) + ")", state.iteration());
+    const Eigen::Index n = state.records.front().command.size();
+    detail::require(state.command.size() == n && state.best_command.size() == n && state.command.allFinite() &&
+                        state.best_command.allFinite(),
+                    "LoopCheckpoint command", "finite commands of " + std::to_string(n) + " heights");
+    if (state.jacobian_command) {
+        detail::require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
+                        "a Jacobian function to rebuild the checkpoint's re-linearised Jacobian");
+        controller.set_jacobian(options.jacobian(*state.jacobian_command));
+    }
+    if constexpr (requires { estimator.relinearize(state.command); })
+        if (state.estimator_command && *state.estimator_command != estimator.linearization_command())
+            estimator.relinearize(*state.estimator_command);
+    if constexpr (requires { controller.set_gain(state.gain); })
+        if (state.gain > 0) controller.set_gain(state.gain);
+    if constexpr (requires { instrument.resume_after(state.images_taken); })
+        if (state.images_taken >= 0) instrument.resume_after(state.images_taken);
+    if (options.regularization) {
+        std::optional<typename K::regularization_type> current;
+        for (int it = 1; it <= state.iteration(); ++it)
+            if (auto reg = options.regularization(it)) current = std::move(reg);
+        if (current) controller.set_regularization(std::move(*current));
+    }
+    for (const auto& r : state.records) observer(r);
+    return detail::continue_loop(instrument, estimator, controller, std::move(state), options, observer);
 }
 
 }  // namespace darkhole

@@ -1,6 +1,9 @@
 #pragma once
 // A simulated instrument: a second optical model holding the true aberrations, with photon, read and
 // background noise, all seeded. It satisfies the `Instrument` concept the loop talks to.
+//
+// The noise of image n is drawn from a generator seeded by (seed, n), so a run resumed from a checkpoint (which
+// keeps n) draws the same noise as one that never stopped.
 
 #include <cstdint>
 #include <random>
@@ -27,7 +30,7 @@ template <Coronagraph C>
 class SimulatedInstrument {
 public:
     explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {})
-        : truth_(std::move(truth)), noise_(noise), engine_(noise.seed) {
+        : truth_(std::move(truth)), noise_(noise) {
         detail::require(std::isfinite(noise.peak_photons_per_second) && noise.peak_photons_per_second >= 0,
                         "NoiseOptions peak_photons_per_second", "a non-negative flux", noise.peak_photons_per_second);
         detail::require(std::isfinite(noise.exposure_s) && noise.exposure_s > 0, "NoiseOptions exposure_s",
@@ -45,6 +48,12 @@ public:
     [[nodiscard]] const OpticalModel<C>& truth() const { return truth_; }
     /// Images taken so far (each probe image counts).
     [[nodiscard]] long images_taken() const { return images_; }
+    /// Continues as if `images` images had been taken (a resumed run): the next image draws the noise that
+    /// image `images` + 1 of an uninterrupted run draws.
+    void resume_after(long images) {
+        detail::require(images >= 0, "SimulatedInstrument::resume_after images", "a non-negative count", images);
+        images_ = images;
+    }
 
     /// A normalised-intensity image for DM `command`, with noise if configured.
     [[nodiscard]] Image image(const Vector& command) {
@@ -53,11 +62,14 @@ public:
         if (noise_.peak_photons_per_second == 0) return intensity;
         const double scale = noise_.peak_photons_per_second * noise_.exposure_s;
         const double background = noise_.background_e_per_s * noise_.exposure_s;
+        std::seed_seq seeds{static_cast<std::uint32_t>(noise_.seed), static_cast<std::uint32_t>(noise_.seed >> 32),
+                            static_cast<std::uint32_t>(images_), static_cast<std::uint32_t>(static_cast<std::uint64_t>(images_) >> 32)};
+        std::mt19937_64 engine(seeds);
         std::normal_distribution<double> read(0.0, 1.0);
         for (Eigen::Index i = 0; i < intensity.size(); ++i) {
             const double mean = intensity(i) * scale + background;
-            double counts = mean > 0 ? static_cast<double>(std::poisson_distribution<long long>(mean)(engine_)) : 0.0;
-            if (noise_.read_noise_e > 0) counts += noise_.read_noise_e * read(engine_);
+            double counts = mean > 0 ? static_cast<double>(std::poisson_distribution<long long>(mean)(engine)) : 0.0;
+            if (noise_.read_noise_e > 0) counts += noise_.read_noise_e * read(engine);
             intensity(i) = (counts - background) / scale;
         }
         return intensity;
@@ -68,7 +80,6 @@ public:
 private:
     OpticalModel<C> truth_;
     NoiseOptions noise_;
-    std::mt19937_64 engine_;
     long images_ = 0;
 };
 
