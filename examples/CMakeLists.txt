@@ -35,6 +35,16 @@ if(DARKHOLE_BUILD_TESTS)
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
+  # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
+  # re-linearisation and a saturation level on, so that every piece of state the checkpoint keeps matters).
+  add_executable(kill_and_resume darkhole/tests/kill_and_resume.cpp)
+  target_link_libraries(kill_and_resume PRIVATE darkhole::io)
+  add_test(NAME darkhole_kill_and_resume
+    COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml
+            ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
+            --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=7 --set control.modes=300
+            --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
+            --set noise.photons_per_second=1e10 --set noise.read_noise_e=2)
   add_test(NAME darkhole_broken_configs
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)

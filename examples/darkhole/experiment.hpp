@@ -45,6 +45,7 @@ struct ControlSettings {
     int iterations = 10;
     int relinearize_every = 0;
     int max_rising = 2;
+    double max_rise_factor = 0.0;
 };
 
 /// Everything a run needs, built from a configuration file.
@@ -259,13 +260,26 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     }
 
     ControlSettings control;
-    const Section est_s(cfg, "estimator", {"kind", "max_condition", "follow_dm"});
+    const Section est_s(cfg, "estimator", {"kind", "max_condition", "follow_dm", "saturation", "bad_pixel_map", "outlier_factor"});
     control.estimator = est_s.choice("kind", "pairwise", {"pairwise", "perfect"});
     control.pairwise.max_condition = est_s.number("max_condition", 20.0, [](double v) { return v > 1; }, "a condition number above 1");
     control.pairwise.follow_dm = est_s.boolean("follow_dm", false);
+    control.pairwise.saturation = est_s.number("saturation", std::numeric_limits<double>::infinity(), positive,
+                                               "a positive saturation level in normalised intensity");
+    control.pairwise.outlier_factor = est_s.number("outlier_factor", 0.0, non_negative, "a non-negative factor (0: off)");
+    json est = {{"kind", control.estimator}, {"max_condition", control.pairwise.max_condition}, {"follow_dm", control.pairwise.follow_dm},
+                {"outlier_factor", control.pairwise.outlier_factor}};
+    if (std::isfinite(control.pairwise.saturation)) est["saturation"] = control.pairwise.saturation;
+    if (const auto f = est_s.file("bad_pixel_map")) {
+        const Image map = read_fits_image(*f, detector.rows(), detector.cols());
+        detail::require_finite(map, f->string());
+        control.pairwise.bad_pixels = map != 0.0;
+        est["bad_pixel_map_digest"] = file_digest(*f);
+        est["bad_pixels"] = control.pairwise.bad_pixels.count();
+    }
 
     const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every",
-                                         "max_rising", "stroke_limit_nm"});
+                                         "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm"});
     const std::string reg = ctl_s.choice("regularization", "truncated_svd", {"truncated_svd", "tikhonov"});
     const int modes = static_cast<int>(ctl_s.integer("modes", sphere::modes_half_dark_hole, [](auto v) { return v >= 1; }, "a positive mode count"));
     const double alpha = ctl_s.number("tikhonov", 1e-2, positive, "a positive Tikhonov parameter relative to the largest singular value");
@@ -277,6 +291,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.relax_and_bump = schedule == "relax_and_bump";
     control.efc.gain = ctl_s.number("gain", sphere::loop_gain, [](double v) { return v > 0 && v <= 2; }, "a loop gain in (0, 2]");
     control.efc.stroke_limit_m = ctl_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke in nm (0: none)") * 1e-9;
+    control.efc.step_limit_m = ctl_s.number("step_limit_nm", 0.0, non_negative, "a non-negative step in nm (0: none)") * 1e-9;
+    control.max_rise_factor = ctl_s.number("max_rise_factor", 0.0, [](double v) { return v == 0 || v > 1; }, "a factor above 1 (0: off)");
     control.iterations = static_cast<int>(ctl_s.integer("iterations", 10, [](auto v) { return v >= 0 && v <= 100000; }, "a non-negative iteration count"));
     control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
     control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
@@ -292,11 +308,12 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     all["model"] = model;
     all["aberrations"] = ab;
     all["probes"] = pr;
-    all["estimator"] = {{"kind", control.estimator}, {"max_condition", control.pairwise.max_condition}, {"follow_dm", control.pairwise.follow_dm}};
+    all["estimator"] = est;
     all["control"] = {{"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
                       {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
                       {"relinearize_every", control.relinearize_every}, {"max_rising", control.max_rising},
-                      {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9}};
+                      {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
+                      {"step_limit_nm", control.efc.step_limit_m * 1e9}};
     all["noise"] = {{"photons_per_second", noise.peak_photons_per_second}, {"exposure_s", noise.exposure_s},
                     {"read_noise_e", noise.read_noise_e}, {"background_e_per_s", noise.background_e_per_s}, {"seed", noise.seed}};
     all["configuration_file"] = cfg.path().string();

@@ -28,6 +28,8 @@ struct Options {
     bool quiet = false;
     std::optional<fs::path> log_json;
     int threads = 0;
+    bool resume = false;
+    bool no_checkpoint = false;
 };
 
 using clock_type = std::chrono::steady_clock;
@@ -174,7 +176,27 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
               const OpticalModel<LyotCoronagraph>& truth, SimulatedInstrument<LyotCoronagraph>& instrument, Estimator& estimator,
               Efc<R>& controller, const fs::path& out) {
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
-                           .max_rising_iterations = x.control.max_rising};
+                           .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
+    const fs::path checkpoint_file = out / "checkpoint.fits";
+    if (!o.no_checkpoint)
+        options.checkpoint = [&](const LoopCheckpoint& state) {
+            write_checkpoint(checkpoint_file, state, {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}});
+        };
+    std::optional<LoopCheckpoint> resume_from;
+    if (o.resume) {
+        std::error_code ec;
+        if (fs::is_regular_file(checkpoint_file, ec)) {
+            CheckpointFile file = read_checkpoint(checkpoint_file);
+            const auto hash = file.keywords.find("CFGHASH");
+            if (hash == file.keywords.end() || hash->second != x.config_hash)
+                detail::fail(checkpoint_file.string(), "a checkpoint of this configuration (CFGHASH " + x.config_hash + ")",
+                             hash == file.keywords.end() ? std::string("none") : hash->second);
+            report.line("resuming from %s after iteration %d", checkpoint_file.c_str(), file.state.iteration());
+            resume_from = std::move(file.state);
+        } else {
+            report.line("no checkpoint in %s: starting from the beginning", out.c_str());
+        }
+    }
     options.jacobian = [&](const Vector& command) { return jacobian(model, x.dark_hole, command); };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
@@ -195,7 +217,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         const double mean = mean_normalized_intensity(true_image, x.dark_hole);
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity}, {"valid_pixel_fraction", r.valid_fraction},
-                   {"clipped_actuators", r.clipped_actuators}, {"relinearized", r.relinearized}, {"reverted", r.reverted},
+                   {"clipped_actuators", r.clipped_actuators}, {"step_scale", r.step_scale}, {"bad_pixels", r.bad_pixels},
+                   {"relinearized", r.relinearized}, {"reverted", r.reverted},
                    {"seconds", r.seconds}};
         char error_text[64] = "";
         if (r.iteration > 0) {
@@ -220,7 +243,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         curves.push_back(contrast_curve(true_image, x.dark_hole));
         iterations.push_back(std::move(it));
     };
-    const auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
+    const auto records = resume_from ? resume_dark_hole_loop(instrument, estimator, controller, std::move(*resume_from), options, observer)
+                                     : run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
     if (log) {
         log_stream.close();
         log->commit();
@@ -284,10 +308,16 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
 
 fs::path output_folder(const Options& o) { return o.out ? *o.out : fs::path("out") / o.config.stem(); }
 
-/// Makes the output folder and records the configuration as run in it.
+/// Makes the output folder and records the configuration as run in it. When resuming, first removes the
+/// temporary files a killed run left (atomic writes not yet renamed: `.NAME.tmp-PID-N`).
 fs::path open_output(const Options& o, const ConfigFile& cfg) {
     const fs::path out = output_folder(o);
     fs::create_directories(out);
+    if (o.resume)
+        for (const auto& entry : fs::directory_iterator(out)) {
+            const std::string name = entry.path().filename().string();
+            if (name.starts_with('.') && name.find(".tmp-") != std::string::npos) fs::remove(entry.path());
+        }
     write_text_file(out / "config.toml", "# " + o.config.string() + " as run (overrides applied)\n" + cfg.text() + "\n");
     return out;
 }
@@ -406,6 +436,9 @@ int main(int argc, char** argv) {
     CLI::App* run_app = app.add_subcommand("run", "run the dark-hole experiment the configuration describes and write its results");
     add_common(*run_app, o);
     run_app->add_option("--log-json", o.log_json, "also write one JSON object per iteration to this file");
+    run_app->add_flag("--resume", o.resume,
+                      "continue from the output folder's checkpoint.fits (same configuration); without one, start afresh");
+    run_app->add_flag("--no-checkpoint", o.no_checkpoint, "do not write checkpoint.fits after every iteration");
     CLI::App* jac_app = app.add_subcommand("jacobian", "compute (or take from the cache) the model's Jacobian and write jacobian.fits");
     add_common(*jac_app, o);
     CLI::App* probes_app = app.add_subcommand("probes", "write the PW invertibility map and the probe surfaces of the configuration");
