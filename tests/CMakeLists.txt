@@ -5,6 +5,7 @@ add_executable(darkhole_tests
   main.cpp
   core/test_grid.cpp
   core/test_mft.cpp
+  core/test_bad_input.cpp
   masks/test_masks.cpp
   dm/test_deformable_mirror.cpp
   optics/test_psf.cpp

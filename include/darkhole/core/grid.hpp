@@ -2,6 +2,7 @@
 // Sampling grids of the pupil plane (units of the pupil diameter D) and the focal plane (units of λ/D).
 
 #include <cmath>
+#include <string>
 
 #include "darkhole/core/types.hpp"
 
@@ -30,11 +31,15 @@ struct Axis {
 /// (size ≥ pixels_across leaves a margin). Coordinates are in units of the diameter D.
 class PupilGrid {
 public:
+    /// The largest array side accepted (a 16384² complex field is already 4 GiB).
+    static constexpr int max_pixels = 16384;
+
     PupilGrid(int pixels_across, double diameter_m, int size = 0)
         : pixels_across_(pixels_across), size_(size == 0 ? pixels_across : size), diameter_m_(diameter_m) {
-        detail::require(pixels_across >= 2, "PupilGrid pixels_across", "at least 2", pixels_across);
-        detail::require(size == 0 || size >= pixels_across, "PupilGrid size",
-                        "0 (same as pixels_across) or at least pixels_across", size);
+        detail::require(pixels_across >= 2 && pixels_across <= max_pixels, "PupilGrid pixels_across",
+                        "2 to " + std::to_string(max_pixels) + " pixels", pixels_across);
+        detail::require(size == 0 || (size >= pixels_across && size <= max_pixels), "PupilGrid size",
+                        "0 (same as pixels_across) or pixels_across to " + std::to_string(max_pixels), size);
         detail::require(std::isfinite(diameter_m) && diameter_m > 0, "PupilGrid diameter_m",
                         "a positive finite diameter in metres", diameter_m);
     }
@@ -69,8 +74,8 @@ public:
           center_y_(center_y) {
         detail::require(std::isfinite(pixels_per_lambda_d) && pixels_per_lambda_d > 0,
                         "FocalGrid pixels_per_lambda_d", "a positive finite sampling", pixels_per_lambda_d);
-        detail::require(rows >= 1 && cols >= 1, "FocalGrid rows/cols", "at least one pixel each", rows, "x",
-                        cols);
+        detail::require(rows >= 1 && cols >= 1 && rows <= PupilGrid::max_pixels && cols <= PupilGrid::max_pixels,
+                        "FocalGrid rows/cols", "1 to " + std::to_string(PupilGrid::max_pixels) + " pixels each", rows, "x", cols);
         detail::require(std::isfinite(center_x) && std::isfinite(center_y), "FocalGrid center",
                         "finite coordinates in λ/D");
     }

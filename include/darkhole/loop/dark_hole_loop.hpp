@@ -6,7 +6,6 @@
 #include <chrono>
 #include <cmath>
 #include <functional>
-#include <limits>
 #include <string>
 #include <optional>
 #include <utility>
@@ -146,16 +145,6 @@ void require_loop_options(const LoopOptions<R>& options) {
             options.gain_backoff);
 }
 
-/// Mean normalised intensity over the region's finite pixels; NaN if none is finite.
-inline double finite_mean(const Image& image, const Region& region) {
-    require_shape(image, region.grid().rows(), region.grid().cols(), "instrument image");
-    double sum = 0;
-    Eigen::Index count = 0;
-    for (const Eigen::Index i : region.indices())
-        if (std::isfinite(image(i))) sum += image(i), ++count;
-    return count > 0 ? sum / static_cast<double>(count) : std::numeric_limits<double>::quiet_NaN();
-}
-
 /// Records the state the estimator, controller and instrument keep, for a checkpoint.
 template <class I, class E, class K>
 void capture_state(LoopCheckpoint& state, const I& instrument, const E& estimator, const K& controller) {
@@ -202,7 +191,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
 
         r.command = command;
         r.image = instrument.image(command);
-        r.mean_normalized_intensity = finite_mean(r.image, dark_hole);
+        r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
         const bool guarded = options.max_rising_iterations > 0 || options.max_rise_factor > 0;
         const bool jumped = options.max_rise_factor > 0 && !(r.mean_normalized_intensity <= options.max_rise_factor * state.best_mean);
         if (r.mean_normalized_intensity < state.best_mean) {
@@ -217,7 +206,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             r.reverted = true;
             r.command = command;
             r.image = instrument.image(command);
-            r.mean_normalized_intensity = finite_mean(r.image, dark_hole);
+            r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
             state.rising = 0;
         }
         r.seconds = seconds_since(start);
@@ -247,7 +236,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     IterationRecord initial;
     initial.command = command;
     initial.image = instrument.image(command);
-    initial.mean_normalized_intensity = detail::finite_mean(initial.image, estimator.dark_hole());
+    initial.mean_normalized_intensity = mean_normalized_intensity(initial.image, estimator.dark_hole());
     initial.valid_pixels = estimator.dark_hole().count();
     initial.valid_fraction = 1.0;
     initial.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

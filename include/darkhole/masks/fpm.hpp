@@ -20,6 +20,10 @@ public:
         detail::require(std::isfinite(pixels_per_lambda_d) && pixels_per_lambda_d >= 1,
                         "OpaqueDisk pixels_per_lambda_d", "a sampling of at least 1 pixel per λ/D",
                         pixels_per_lambda_d);
+        // the mask's area grid is (2·radius·sampling + 1)² pixels: keep it an array one can allocate
+        detail::require(radius_lambda_d * pixels_per_lambda_d <= 8192, "OpaqueDisk radius_lambda_d",
+                        "a radius of at most 8192 mask pixels (radius × pixels_per_lambda_d)", radius_lambda_d, " x ",
+                        pixels_per_lambda_d);
     }
 
     [[nodiscard]] double radius_lambda_d() const { return radius_lambda_d_; }

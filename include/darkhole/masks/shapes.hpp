@@ -69,6 +69,8 @@ inline Image annular_aperture(const PupilGrid& grid, double outer_diameter, doub
 /// Transmission of an opaque straight spider of `width` from (ax, ay) to (bx, by), units of D.
 inline Image spider(const PupilGrid& grid, double ax, double ay, double bx, double by, double width) {
     detail::require(std::isfinite(width) && width > 0, "spider width", "a positive width in units of D", width);
+    const auto near = [](double v) { return std::abs(v) <= 1e3; };  // also rejects NaN
+    detail::require(near(ax) && near(ay) && near(bx) && near(by), "spider end points", "coordinates within ±1000 D");
     return detail::sample_shape(grid.axis(), grid.axis(), [&](double x, double y) {
         return detail::distance_to_segment(x, y, ax, ay, bx, by) - 0.5 * width;
     });
@@ -79,6 +81,7 @@ inline Image spider(const PupilGrid& grid, double ax, double ay, double bx, doub
 inline Image opaque_patch(const PupilGrid& grid, double diameter, double center_x, double center_y) {
     detail::require(std::isfinite(diameter) && diameter > 0, "opaque_patch diameter", "a positive diameter",
                     diameter);
+    detail::require(std::isfinite(center_x) && std::isfinite(center_y), "opaque_patch center", "finite coordinates");
     return detail::sample_shape(grid.axis(), grid.axis(), [&](double x, double y) {
         return std::hypot(x - center_x, y - center_y) - 0.5 * diameter;
     });

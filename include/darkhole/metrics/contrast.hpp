@@ -9,11 +9,17 @@
 
 namespace darkhole {
 
-/// Mean normalised intensity of `image` over `region`.
+/// Mean normalised intensity of `image` over the finite pixels of `region` (a camera's NaN or infinite pixels
+/// are left out, as in `contrast_curve`).
 inline double mean_normalized_intensity(const Image& image, const Region& region) {
     detail::require_shape(image, region.grid().rows(), region.grid().cols(), "mean_normalized_intensity image");
     detail::require(!region.empty(), "mean_normalized_intensity region", "a region with at least one pixel");
-    return region.map().select(image, 0.0).sum() / static_cast<double>(region.count());
+    double sum = 0;
+    Eigen::Index count = 0;
+    for (const Eigen::Index i : region.indices())
+        if (std::isfinite(image(i))) sum += image(i), ++count;
+    detail::require(count > 0, "mean_normalized_intensity image", "at least one finite pixel in the region");
+    return sum / static_cast<double>(count);
 }
 
 /// How far a field estimate is from the truth over its usable pixels.
@@ -81,6 +87,8 @@ inline ContrastCurve contrast_curve(const Image& image, const Region& region, do
     detail::require(min_pixels >= 2, "contrast_curve min_pixels", "at least 2", min_pixels);
     const Image r = region.grid().radius();
     const double r_max = region.map().select(r, 0.0).maxCoeff();
+    detail::require(r_max / width_lambda_d < 1e6, "contrast_curve width_lambda_d",
+                    "an annulus width above 1e-6 of the region's outer radius", width_lambda_d);
     const auto bins = static_cast<std::size_t>(std::floor(r_max / width_lambda_d)) + 1;
     // two passes (mean, then spread) so a nearly uniform annulus does not lose its σ to cancellation
     std::vector<double> sum(bins, 0.0), spread(bins, 0.0);

@@ -5,6 +5,8 @@
 // The noise of image n is drawn from a generator seeded by (seed, n), so a run resumed from a checkpoint (which
 // keeps n) draws the same noise as one that never stopped.
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <random>
 
@@ -39,6 +41,13 @@ public:
                         "a non-negative read noise", noise.read_noise_e);
         detail::require(std::isfinite(noise.background_e_per_s) && noise.background_e_per_s >= 0,
                         "NoiseOptions background_e_per_s", "a non-negative background", noise.background_e_per_s);
+        // bounds that keep every count, and every count divided by the peak's, a finite double
+        const double peak = noise.peak_photons_per_second * noise.exposure_s;
+        detail::require(noise.peak_photons_per_second == 0 || (peak >= 1e-6 && peak <= 1e30), "NoiseOptions exposure_s",
+                        "an exposure giving 1e-6 to 1e30 photons in the PSF peak (flux × exposure)", noise.exposure_s);
+        detail::require(noise.read_noise_e <= 1e9, "NoiseOptions read_noise_e", "at most 1e9 electrons rms", noise.read_noise_e);
+        detail::require(noise.background_e_per_s * noise.exposure_s <= 1e30, "NoiseOptions background_e_per_s",
+                        "a background of at most 1e30 electrons per exposure", noise.background_e_per_s);
         detail::require(noise.peak_photons_per_second > 0 || (noise.read_noise_e == 0 && noise.background_e_per_s == 0),
                         "NoiseOptions peak_photons_per_second",
                         "a positive flux when read noise or background is set (images are normalised by it)");
@@ -68,7 +77,11 @@ public:
         std::normal_distribution<double> read(0.0, 1.0);
         for (Eigen::Index i = 0; i < intensity.size(); ++i) {
             const double mean = intensity(i) * scale + background;
-            double counts = mean > 0 ? static_cast<double>(std::poisson_distribution<long long>(mean)(engine)) : 0.0;
+            // Above 1e6 counts the Poisson law is Gaussian to better than 1e-3 (and std::poisson_distribution's
+            // rejection sampler slows down without bound as the mean grows).
+            double counts = 0.0;
+            if (mean > 1e6) counts = std::max(0.0, mean + std::sqrt(mean) * read(engine));
+            else if (mean > 0) counts = static_cast<double>(std::poisson_distribution<long long>(mean)(engine));
             if (noise_.read_noise_e > 0) counts += noise_.read_noise_e * read(engine);
             intensity(i) = (counts - background) / scale;
         }
