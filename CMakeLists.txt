@@ -53,7 +53,17 @@ write_basic_package_version_file(${PROJECT_BINARY_DIR}/darkholeConfigVersion.cma
 install(FILES ${PROJECT_BINARY_DIR}/darkholeConfig.cmake ${PROJECT_BINARY_DIR}/darkholeConfigVersion.cmake
   DESTINATION ${DARKHOLE_CMAKE_DIR})
 
-if(DARKHOLE_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+# Tests and examples under AddressSanitizer and UndefinedBehaviorSanitizer (scripts/test.sh runs the suite this
+# way too). -O1 keeps the suite fast enough; UBSan's alignment, null, pointer-overflow, object-size and vptr
+# checks are left out: ASan covers null and object-size, and the pointer checks triple the compile time of
+# Eigen's expression templates.
+option(DARKHOLE_SANITIZE "Build tests and examples with ASan + UBSan (-O1)" OFF)
+if(DARKHOLE_SANITIZE)
+  set(DARKHOLE_SANITIZERS -fsanitize=address,undefined -fno-sanitize=alignment,null,pointer-overflow,object-size,vptr
+      -fno-sanitize-recover=all)
+  add_compile_options(-O1 -fno-omit-frame-pointer ${DARKHOLE_SANITIZERS})
+  add_link_options(${DARKHOLE_SANITIZERS})
+elseif(DARKHOLE_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 

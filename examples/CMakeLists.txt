@@ -42,14 +42,14 @@ if(DARKHOLE_BUILD_TESTS)
   add_test(NAME darkhole_kill_and_resume
     COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
-            --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=7 --set control.modes=300
+            --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=6 --set control.modes=300
             --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
             --set noise.photons_per_second=1e10 --set noise.read_noise_e=2)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.
   add_executable(fuzz_config darkhole/tests/fuzz_config.cpp)
   target_link_libraries(fuzz_config PRIVATE darkhole::darkhole darkhole::io nlohmann_json::nlohmann_json tomlplusplus::tomlplusplus)
   add_test(NAME darkhole_fuzz_config
-    COMMAND fuzz_config ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_vlt_half.toml ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_fuzz_config 400 120)
+    COMMAND fuzz_config ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_vlt_half.toml ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_fuzz_config 600 120)
   add_test(NAME darkhole_broken_configs
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)

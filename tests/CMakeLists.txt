@@ -11,6 +11,7 @@ add_executable(darkhole_tests
   optics/test_psf.cpp
   optics/test_coronagraph.cpp
   optics/test_aberrations.cpp
+  optics/test_threads.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
@@ -19,12 +20,16 @@ add_executable(darkhole_tests
   metrics/test_contrast.cpp
   loop/test_dark_hole_loop.cpp)
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
+# Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
+# two batches keep both cores of a CI machine busy.
+set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 10)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
 doctest_discover_tests(darkhole_tests)
 
-# The library embeds in another project: once installed (find_package), once as a subdirectory.
+# The library embeds in another project: once installed (find_package), once as a subdirectory (a separate
+# project with its own flags, also in the sanitizer build).
 add_test(NAME consumer_find_package
   COMMAND ${CMAKE_COMMAND} -DMODE=find_package -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
           -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_find_package -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)

@@ -53,12 +53,12 @@ TEST_CASE("fast Jacobian equals the one-propagation-per-actuator reference for e
     const Image amplitude = bench.pupil * bench.apodizer;
     const OpticalModel<PerfectCoronagraph> perfect(PerfectCoronagraph(bench.pupil_grid, bench.detector, amplitude, bench.lyot_stop),
                                                    amplitude, DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
-    CHECK((jacobian(perfect, dh, command).matrix - jacobian_by_propagation(perfect, dh, command).matrix).norm() /
-              jacobian_by_propagation(perfect, dh, command).matrix.norm() < 1e-10);
+    const Eigen::MatrixXcd perfect_reference = jacobian_by_propagation(perfect, dh, command).matrix;
+    CHECK((jacobian(perfect, dh, command).matrix - perfect_reference).norm() / perfect_reference.norm() < 1e-10);
     const OpticalModel<NoCoronagraph> psf(NoCoronagraph(bench.pupil_grid, bench.detector, bench.lyot_stop), amplitude,
                                           DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
-    CHECK((jacobian(psf, dh, command).matrix - jacobian_by_propagation(psf, dh, command).matrix).norm() /
-              jacobian_by_propagation(psf, dh, command).matrix.norm() < 1e-10);
+    const Eigen::MatrixXcd psf_reference = jacobian_by_propagation(psf, dh, command).matrix;
+    CHECK((jacobian(psf, dh, command).matrix - psf_reference).norm() / psf_reference.norm() < 1e-10);
 }
 
 TEST_CASE("Jacobian rejects a dark hole or command that does not fit the model") {

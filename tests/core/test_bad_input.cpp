@@ -335,3 +335,34 @@ TEST_CASE("random bytes and mutated FITS files (images, cubes, checkpoints) give
     for (const auto& e : fs::directory_iterator(dir)) CHECK(e.path().filename().string().find(".tmp-") == std::string::npos);
     fs::remove_all(dir);
 }
+
+TEST_CASE("the bad inputs the reliability issue lists are rejected with a message naming the argument") {
+    const SmallModel s;
+    const auto& model = s.model;
+    const auto n = model.dm().actuator_count();
+    Vector nan_command = model.flat_command();
+    nan_command(3) = std::numeric_limits<double>::quiet_NaN();
+    Image nan_pupil = s.aperture;
+    nan_pupil(16, 16) = std::numeric_limits<double>::quiet_NaN();
+    const Region empty(s.detector, BoolMap::Constant(24, 24, false));
+    const auto probes = actuator_pokes(model.dm(), {44, 45}, 20e-9);
+    const Jacobian g = jacobian(model, s.dh, model.flat_command());
+
+    CHECK_THROWS_WITH_AS(model.normalized_intensity(Vector::Zero(n + 1)), doctest::Contains("command: expected 100 heights"), Error);
+    CHECK_THROWS_WITH_AS(model.normalized_intensity(nan_command), doctest::Contains("command"), Error);
+    CHECK_THROWS_WITH_AS(jacobian(model, s.dh, nan_command), doctest::Contains("command"), Error);
+    CHECK_THROWS_WITH_AS(OpticalModel<LyotCoronagraph>(model.coronagraph(), nan_pupil, model.dm(), 1.6e-6),
+                         doctest::Contains("OpticalModel entrance_amplitude"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, s.dh, {probes[0], Vector::Zero(n)}), doctest::Contains("not all zero"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, empty, probes), doctest::Contains("at least one pixel"), Error);
+    CHECK_THROWS_WITH_AS(jacobian(model, empty, model.flat_command()), doctest::Contains("dark_hole"), Error);
+    CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {100000}), doctest::Contains("TruncatedSvd modes: expected at most the rank"), Error);
+    CHECK_THROWS_WITH_AS(SimulatedInstrument(model, {.exposure_s = -1}), doctest::Contains("NoiseOptions exposure_s"), Error);
+    // a Jacobian of another dark hole than the estimator's
+    Efc<Tikhonov> efc(jacobian(model, annulus(s.detector, 1.5, 3.0), model.flat_command()), {1e-2});
+    SimulatedInstrument instrument(model);
+    PairwiseEstimator estimator(model, s.dh, probes);
+    CHECK_THROWS_WITH_AS(efc.correct(estimator.estimate(instrument, model.flat_command()), model.flat_command()),
+                         doctest::Contains("Efc estimate: expected"), Error);
+    CHECK_THROWS_WITH_AS(efc.correct(estimator.estimate(instrument, model.flat_command()), nan_command), doctest::Contains("Efc command"), Error);
+}

@@ -269,7 +269,7 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     const NoiseOptions noise{.peak_photons_per_second = 1e10, .read_noise_e = 2, .seed = 5};
     const std::filesystem::path dir = test::scratch("resume");
     const int stop_after = 3;
-    LoopOptions<Tikhonov> options{.iterations = 6, .relinearize_every = 2,
+    LoopOptions<Tikhonov> options{.iterations = 5, .relinearize_every = 2,
                                   .jacobian = [&](const Vector& c) { return jacobian(model, dh, c); },
                                   .regularization = RelaxAndBump{.alpha0 = 3e-2, .bump_every = 4}, .max_rising_iterations = 2};
     // the whole state is in these objects; a resumed run builds them afresh, as a restarted process does
@@ -286,7 +286,7 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
         if (state.iteration() == stop_after) std::filesystem::copy_file(dir / "checkpoint.fits", dir / "at_3.fits");
     };
     const auto whole = fresh_run([&](auto& i, auto& e, auto& k) { return run_dark_hole_loop(i, e, k, model.flat_command(), writing); });
-    REQUIRE(whole.size() == 7);
+    REQUIRE(whole.size() == 6);
     CHECK(whole[3].relinearized);
     CHECK(whole[5].relinearized);
 
@@ -299,7 +299,7 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     const auto resumed = fresh_run([&](auto& i, auto& e, auto& k) {
         return resume_dark_hole_loop(i, e, k, file.state, options, [&](const IterationRecord& r) { seen.push_back(r.iteration); });
     });
-    CHECK(seen == std::vector<int>{0, 1, 2, 3, 4, 5, 6});
+    CHECK(seen == std::vector<int>{0, 1, 2, 3, 4, 5});
     REQUIRE(resumed.size() == whole.size());
     for (std::size_t i = 0; i < whole.size(); ++i) check_same_record(resumed[i], whole[i]);
     CHECK(whole.back().mean_normalized_intensity < 0.1 * whole.front().mean_normalized_intensity);

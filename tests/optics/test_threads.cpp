@@ -1,0 +1,43 @@
+#include <doctest/doctest.h>
+
+#include <thread>
+
+#include "darkhole/darkhole.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+TEST_CASE("one optical model and one Jacobian shared by threads for reading give each thread the serial results") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 3));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    std::vector<Vector> commands;
+    for (int t = 0; t < 4; ++t) {
+        Vector c = model.flat_command();
+        c(model.dm().active_actuators()[static_cast<std::size_t>(40 * t)]) = 5e-9 * (t + 1);
+        commands.push_back(c);
+    }
+    std::vector<Image> serial;
+    for (const auto& c : commands) serial.push_back(model.normalized_intensity(c));
+    const Jacobian g = jacobian(model, dh, model.flat_command());
+    const PairwiseInversion inversion(g.matrix.leftCols(2), 20.0);
+    Eigen::MatrixXd differences = Eigen::MatrixXd::Random(g.matrix.rows(), 2);
+    ComplexVector serial_estimate;
+    Eigen::Array<bool, Eigen::Dynamic, 1> serial_valid;
+    inversion.estimate(differences, serial_estimate, serial_valid);
+
+    std::vector<Image> shared(commands.size());
+    std::vector<ComplexVector> estimates(commands.size());
+    std::vector<std::thread> threads;
+    for (std::size_t t = 0; t < commands.size(); ++t)
+        threads.emplace_back([&, t] {
+            for (int repeat = 0; repeat < 3; ++repeat) shared[t] = model.normalized_intensity(commands[t]);
+            Eigen::Array<bool, Eigen::Dynamic, 1> valid;
+            inversion.estimate(differences, estimates[t], valid);
+        });
+    for (auto& th : threads) th.join();
+    for (std::size_t t = 0; t < commands.size(); ++t) {
+        CHECK((shared[t] == serial[t]).all());
+        CHECK((estimates[t].array() == serial_estimate.array()).all());
+    }
+}
