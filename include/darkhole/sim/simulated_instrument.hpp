@@ -77,8 +77,8 @@ public:
         std::normal_distribution<double> read(0.0, 1.0);
         for (Eigen::Index i = 0; i < intensity.size(); ++i) {
             const double mean = intensity(i) * scale + background;
-            // Above 1e6 counts the Poisson law is Gaussian to better than 1e-3 (and std::poisson_distribution's
-            // rejection sampler slows down without bound as the mean grows).
+            // Above 1e6 counts the Poisson law is Gaussian (its skewness 1/√mean is below 1e-3), and
+            // std::poisson_distribution's sampler slows down without bound as the mean grows.
             double counts = 0.0;
             if (mean > 1e6) counts = std::max(0.0, mean + std::sqrt(mean) * read(engine));
             else if (mean > 0) counts = static_cast<double>(std::poisson_distribution<long long>(mean)(engine));
