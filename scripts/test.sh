@@ -9,7 +9,7 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/install-deps.sh"
 build="${DARKHOLE_SANITIZE_DIR:-$root/build-sanitize}"
 mkdir -p "$build"
-cmake -S "$root" -B "$build" -DDARKHOLE_SANITIZE=ON > "$build/configure.log" 2>&1 || { cat "$build/configure.log"; exit 1; }
+cmake -S "$root" -B "$build" -DDARKHOLE_SANITIZE=ON -DDARKHOLE_BUILD_BENCHMARKS=ON > "$build/configure.log" 2>&1 || { cat "$build/configure.log"; exit 1; }
 cmake --build "$build" -j"$(nproc)"
 # exit code 86 for a sanitizer report, so that it is never mistaken for darkhole's own exit 1 (a clean error)
 export ASAN_OPTIONS="exitcode=86:detect_leaks=1" UBSAN_OPTIONS="exitcode=86:print_stacktrace=1:halt_on_error=1"
