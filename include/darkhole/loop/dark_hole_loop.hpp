@@ -145,12 +145,16 @@ void require_loop_options(const LoopOptions<R>& options) {
             options.gain_backoff);
 }
 
-/// Records the state the estimator, controller and instrument keep, for a checkpoint.
-template <class I, class E, class K>
-void capture_state(LoopCheckpoint& state, const I& instrument, const E& estimator, const K& controller) {
+/// Hands the loop's state to `options.checkpoint`, if set, with the state the estimator, controller and
+/// instrument keep.
+template <class R, class I, class E, class K>
+void save_checkpoint(LoopCheckpoint& state, const LoopOptions<R>& options, const I& instrument, const E& estimator,
+                     const K& controller) {
+    if (!options.checkpoint) return;
     if constexpr (requires { controller.options().gain; }) state.gain = controller.options().gain;
     if constexpr (requires { estimator.linearization_command(); }) state.estimator_command = estimator.linearization_command();
     if constexpr (requires { instrument.images_taken(); }) state.images_taken = instrument.images_taken();
+    options.checkpoint(state);
 }
 
 /// The loop from the state after iteration `state.iteration()` to `options.iterations`.
@@ -211,10 +215,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         }
         r.seconds = seconds_since(start);
         state.records.push_back(std::move(r));
-        if (options.checkpoint) {
-            capture_state(state, instrument, estimator, controller);
-            options.checkpoint(state);
-        }
+        save_checkpoint(state, options, instrument, estimator, controller);
         observer(state.records.back());
     }
     return std::move(state.records);
@@ -244,10 +245,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     state.best_command = command;
     state.command = std::move(command);
     state.records.push_back(std::move(initial));
-    if (options.checkpoint) {
-        detail::capture_state(state, instrument, estimator, controller);
-        options.checkpoint(state);
-    }
+    detail::save_checkpoint(state, options, instrument, estimator, controller);
     observer(state.records.back());
     return detail::continue_loop(instrument, estimator, controller, std::move(state), options, observer);
 }
