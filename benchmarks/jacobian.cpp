@@ -31,20 +31,30 @@ void jacobian_fast(benchmark::State& state) {
     set_threads(2);
 }
 
+// The yardstick; it also reports how far the fast Jacobian is from it (rms over the matrix, relative).
 void jacobian_reference(benchmark::State& state) {
     const auto& c = sphere_case();
     set_threads(1);
-    for (auto _ : state)
-        benchmark::DoNotOptimize(jacobian_by_propagation(c.model, c.dark_hole, c.model.flat_command()).matrix.data());
+    Eigen::MatrixXcd reference;
+    for (auto _ : state) {
+        reference = jacobian_by_propagation(c.model, c.dark_hole, c.model.flat_command()).matrix;
+        benchmark::DoNotOptimize(reference.data());
+    }
+    state.counters["fast_relative_difference"] = (c.g.matrix - reference).norm() / reference.norm();
     set_threads(2);
 }
 
-// Complex multiply-adds of the fast method: per actuator patch (r × c samples), the direct term through the
-// dark hole's box (b_r × b_c), and the Babinet term through the mask plane (m × m), back to the Lyot plane row
-// by row (n rows) and on to the box.
-double jacobian_flops(const SphereCase& c) {
+// Complex multiply-adds of the fast method (plan and per-actuator work). Per actuator patch (p_r × p_c
+// samples): its coefficients Y (r_y × r_x), the R mode coefficients, their dark-hole image (R per pixel), and
+// the direct term through the dark hole's box (b_r × b_c). The plan: the mask's matrix N (r² columns through
+// the m × m mask grid), its pivoted Cholesky factor, and the R mode images row by row through the open rows of
+// the Lyot stop.
+double jacobian_flops(const SphereCase& c, bool with_plan) {
     const auto& dm = c.model.dm();
-    const double n = c.model.pupil_grid().size(), m = c.bench.fpm.area_grid().rows();
+    const JacobianPlan<LyotCoronagraph> plan(c.model, c.dark_hole);
+    const double n = c.model.pupil_grid().size(), m = c.bench.fpm.area_grid().rows(), pixels = c.dark_hole.count();
+    const double modes = static_cast<double>(plan.babinet_modes());
+    const double ry = static_cast<double>(plan.mask_kernel_ranks().first), rx = static_cast<double>(plan.mask_kernel_ranks().second);
     Eigen::Index r0 = c.dark_hole.grid().rows(), r1 = 0, c0 = c.dark_hole.grid().cols(), c1 = 0;
     for (Eigen::Index r = 0; r < c.dark_hole.map().rows(); ++r)
         for (Eigen::Index q = 0; q < c.dark_hole.map().cols(); ++q)
@@ -53,8 +63,15 @@ double jacobian_flops(const SphereCase& c) {
     double cmac = 0;
     for (int a : dm.active_actuators()) {
         const double pr = static_cast<double>(dm.influence(a).values.rows()), pc = static_cast<double>(dm.influence(a).values.cols());
-        cmac += br * pr * pc + br * pc * bc;                          // direct term
-        cmac += m * pr * pc + m * pc * m + n * m * m + n * m * bc + br * n * bc;  // Babinet term
+        cmac += pr * pc * rx + ry * pr * rx + modes * ry * rx + pixels * modes;  // Babinet term
+        cmac += pr * pc * bc + br * pr * bc;                                     // direct term
+    }
+    if (with_plan) {
+        double open = 0;
+        for (Eigen::Index y = 0; y < c.bench.lyot_stop.rows(); ++y) open += (c.bench.lyot_stop.row(y) != 0).any() ? 1 : 0;
+        const double r2 = ry * rx;
+        cmac += r2 * (ry * m * m + ry * m * rx) + 0.5 * r2 * modes * modes;
+        cmac += open * (bc * n * rx + rx * modes * ry + bc * rx * modes + br * bc * modes);
     }
     return 8.0 * cmac;
 }
@@ -63,8 +80,29 @@ void jacobian_fast_rate(benchmark::State& state) {
     const auto& c = sphere_case();
     set_threads(static_cast<int>(state.range(0)));
     for (auto _ : state) benchmark::DoNotOptimize(jacobian(c.model, c.dark_hole, c.model.flat_command()).matrix.data());
-    state.counters["flop/s"] = benchmark::Counter(jacobian_flops(c), benchmark::Counter::kIsIterationInvariantRate);
+    state.counters["flop/s"] = benchmark::Counter(jacobian_flops(c, true), benchmark::Counter::kIsIterationInvariantRate);
     state.counters["threads"] = static_cast<double>(threads());
+    set_threads(2);
+}
+
+// The plan alone (once per coronagraph and dark hole), and a re-linearisation with a plan kept from before.
+void jacobian_plan(benchmark::State& state) {
+    const auto& c = sphere_case();
+    set_threads(static_cast<int>(state.range(0)));
+    for (auto _ : state) {
+        const JacobianPlan<LyotCoronagraph> plan(c.model, c.dark_hole);
+        benchmark::DoNotOptimize(plan.babinet_modes());
+    }
+    state.counters["modes"] = static_cast<double>(JacobianPlan<LyotCoronagraph>(c.model, c.dark_hole).babinet_modes());
+    set_threads(2);
+}
+
+void jacobian_relinearize(benchmark::State& state) {
+    const auto& c = sphere_case();
+    set_threads(static_cast<int>(state.range(0)));
+    const JacobianPlan<LyotCoronagraph> plan(c.model, c.dark_hole);
+    for (auto _ : state) benchmark::DoNotOptimize(plan(c.model, c.model.flat_command()).matrix.data());
+    state.counters["flop/s"] = benchmark::Counter(jacobian_flops(c, false), benchmark::Counter::kIsIterationInvariantRate);
     set_threads(2);
 }
 
@@ -115,9 +153,11 @@ void loop_iteration(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
+BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_reference)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(jacobian_fast_rate)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
+BENCHMARK(jacobian_plan)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
+BENCHMARK(jacobian_relinearize)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(efc_decomposition)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK_CAPTURE(efc_solve, truncated_svd_700, TruncatedSvd{700})->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK_CAPTURE(efc_solve, tikhonov_1e-2, Tikhonov{1e-2})->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
 
 #include "darkhole/io/io.hpp"
 #include "experiment.hpp"
@@ -197,7 +198,12 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
             report.line("no checkpoint in %s: starting from the beginning", out.c_str());
         }
     }
-    options.jacobian = [&](const Vector& command) { return jacobian(model, x.dark_hole, command); };
+    // Re-linearisations share one plan, built the first time one is asked for.
+    std::optional<JacobianPlan<LyotCoronagraph>> jacobian_plan;
+    options.jacobian = [&](const Vector& command) {
+        if (!jacobian_plan) jacobian_plan.emplace(model, x.dark_hole);
+        return (*jacobian_plan)(model, command);
+    };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
 

@@ -1,5 +1,8 @@
 #include <doctest/doctest.h>
 
+#include <algorithm>
+#include <random>
+
 #include "darkhole/control/jacobian.hpp"
 #include "sphere_fixture.hpp"
 
@@ -68,4 +71,64 @@ TEST_CASE("Jacobian rejects a dark hole or command that does not fit the model")
     CHECK_THROWS_WITH_AS(jacobian(model, elsewhere, model.flat_command()), doctest::Contains("dark_hole"), Error);
     CHECK_THROWS_WITH_AS(jacobian(model, test::small_half_dark_hole(bench.detector), Vector::Zero(5)),
                          doctest::Contains("command"), Error);
+}
+
+TEST_CASE("a Jacobian plan re-linearises any DM state and aberrations of its coronagraph") {
+    const auto bench = test::small_sphere(sphere::Source::on_sky);
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto perfect_optics = bench.aplc_model();
+    const JacobianPlan<LyotCoronagraph> plan(perfect_optics, dh);
+    // the low-rank form is in play: fewer mask modes than coefficients, fewer coefficients than mask samples
+    const auto [ry, rx] = plan.mask_kernel_ranks();
+    const Eigen::Index m = bench.fpm.area_grid().rows();
+    CHECK(ry < m);
+    CHECK(rx < m);
+    CHECK(plan.babinet_modes() < ry * rx);
+
+    const auto truth = perfect_optics.with_aberrations(sphere::paper_aberrations(bench, 9));
+    Vector shaped = truth.flat_command();
+    for (int k : truth.dm().active_actuators()) shaped(k) = 15e-9 * std::cos(0.23 * k);
+    const Eigen::MatrixXcd reference = jacobian_by_propagation(truth, dh, shaped).matrix;
+    const Jacobian g = plan(truth, shaped);
+    CHECK((g.matrix - reference).norm() / reference.norm() < 1e-10);
+    CHECK(g.command == shaped);
+    CHECK((plan(truth, shaped).matrix.array() == g.matrix.array()).all());  // the plan is not changed by use
+
+    std::vector<Eigen::Index> seen;
+    (void)plan(truth, shaped, [&](Eigen::Index done, Eigen::Index total) {
+        seen.push_back(done);
+        CHECK(total == g.matrix.cols());
+    });
+    REQUIRE(!seen.empty());
+    CHECK(std::is_sorted(seen.begin(), seen.end()));
+    CHECK(seen.back() == g.matrix.cols());
+}
+
+TEST_CASE("a Jacobian plan refuses a model with another coronagraph") {
+    const auto bench = test::small_sphere();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const JacobianPlan<LyotCoronagraph> plan(bench.aplc_model(), dh);
+    auto no_patches = test::small_sphere();
+    no_patches.lyot_stop = lyot_stop(no_patches.pupil_grid, LyotStopGeometry{});
+    CHECK_THROWS_WITH_AS((void)plan(no_patches.aplc_model(), no_patches.aplc_model().flat_command()),
+                         doctest::Contains("JacobianPlan model"), Error);
+    auto larger_mask = test::small_sphere();
+    larger_mask.fpm = OpaqueDisk(2.5);
+    CHECK_THROWS_WITH_AS((void)plan(larger_mask.aplc_model(), larger_mask.aplc_model().flat_command()),
+                         doctest::Contains("JacobianPlan model"), Error);
+    CHECK_THROWS_WITH_AS(JacobianPlan<LyotCoronagraph>(bench.aplc_model(), full_dark_hole(FocalGrid(3.0, 32), 8.0)),
+                         doctest::Contains("dark_hole"), Error);
+}
+
+TEST_CASE("pivoted Cholesky recovers a positive semi-definite matrix and its rank") {
+    std::mt19937 rng(11);
+    std::normal_distribution<double> normal;
+    for (const Eigen::Index rank : {1, 7, 30}) {
+        Eigen::MatrixXcd b(30, rank);
+        for (Eigen::Index i = 0; i < b.size(); ++i) b(i) = Complex(normal(rng), normal(rng));
+        const Eigen::MatrixXcd a = b * b.adjoint();
+        const Eigen::MatrixXcd f = detail::pivoted_cholesky(a, 1e-13);
+        CHECK(f.cols() == rank);
+        CHECK((f * f.adjoint() - a).norm() / a.norm() < 1e-12);
+    }
 }

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <functional>
 #include <type_traits>
+#include <utility>
 #include <vector>
 #ifdef __linux__
 #include <sys/mman.h>
@@ -75,15 +76,6 @@ inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_ho
     return j;
 }
 
-/// Copies the region's pixels of a box-sized field into column `k`, times `factor`.
-inline void store_column(Jacobian& j, Eigen::Index k, const Eigen::MatrixXcd& box_field, const Box& box, Eigen::Index grid_rows,
-                         Complex factor) {
-    for (std::size_t p = 0; p < j.pixels.size(); ++p) {
-        const Eigen::Index r = j.pixels[p] % grid_rows - box.row0, c = j.pixels[p] / grid_rows - box.col0;
-        j.matrix(static_cast<Eigen::Index>(p), k) = factor * box_field(r, c);
-    }
-}
-
 }  // namespace detail
 
 /// Reference Jacobian: one full propagation of the perturbed entrance field per actuator. Any coronagraph;
@@ -108,135 +100,270 @@ Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dar
     return j;
 }
 
-/// The Jacobian of `model` over `dark_hole` around `command`: ∂E/∂a_k = i·(4π/λ)·C[W·h_k], W the entrance field.
-/// It works on each actuator's influence patch only: the Lyot stop's direct term is a cropped transform of the
-/// patch, and the Babinet term goes through the small mask grid and a per-row kernel precomputed for the
-/// dark hole's box, in batched matrix products. Other coronagraph policies fall back to propagation.
-/// `progress`, if given, hears of each finished batch of columns.
+namespace detail {
+
+/// Singular values of the mask-grid kernels and pivots of the mask's matrix N below this fraction of the largest
+/// are dropped from the low-rank form of the Babinet term: measured against the propagation reference on the
+/// SPHERE case the Jacobians then differ by a few 1e-15 of their norm.
+inline constexpr double babinet_rank_tolerance = 1e-13;
+
+/// How many leading values of a non-increasing list exceed `tolerance` times the first.
+inline Eigen::Index leading_count(const Eigen::VectorXd& values, double tolerance) {
+    Eigen::Index r = 0;
+    while (r < values.size() && values(r) > tolerance * values(0)) ++r;
+    return std::max<Eigen::Index>(r, 1);
+}
+
+/// One MFT kernel B (mask samples × pupil samples) as A·Vᴴ with A = U·S: only its leading singular vectors. A
+/// pupil field seen through a mask a few λ/D across has few degrees of freedom along each axis.
+struct LowRankKernel {
+    Eigen::MatrixXcd a;  ///< mask samples × rank
+    Eigen::MatrixXcd v;  ///< pupil samples × rank
+    explicit LowRankKernel(const Eigen::MatrixXcd& b) {
+        Eigen::JacobiSVD<Eigen::MatrixXcd> svd(b, Eigen::ComputeThinU | Eigen::ComputeThinV);
+        const Eigen::Index r = leading_count(svd.singularValues(), babinet_rank_tolerance);
+        a = svd.matrixU().leftCols(r) * svd.singularValues().head(r).asDiagonal();
+        v = svd.matrixV().leftCols(r);
+    }
+};
+
+/// Pivoted Cholesky factor of a Hermitian positive semi-definite matrix, a ≈ F·Fᴴ, stopped once the largest
+/// diagonal entry left is below `tolerance` times the first pivot. The entries left bound the error (their sum
+/// is the trace of the remainder), and for a spectrum that falls as fast as the Babinet term's the rank is
+/// close to that of an eigen-decomposition, at a small fraction of its cost.
+inline Eigen::MatrixXcd pivoted_cholesky(const Eigen::MatrixXcd& a, double tolerance) {
+    const Eigen::Index n = a.rows();
+    Eigen::VectorXd left = a.diagonal().real();
+    const double first = left.maxCoeff();
+    Eigen::MatrixXcd f(n, n);
+    Eigen::Index rank = 0;
+    while (rank < n) {
+        Eigen::Index pivot = 0;
+        const double d = left.maxCoeff(&pivot);
+        if (!(d > tolerance * first)) break;
+        f.col(rank) = (a.col(pivot) - f.leftCols(rank) * f.row(pivot).head(rank).adjoint()) / std::sqrt(d);
+        left -= f.col(rank).cwiseAbs2();
+        left(pivot) = 0;
+        ++rank;
+    }
+    return f.leftCols(std::max<Eigen::Index>(rank, 1));
+}
+
+inline bool same_map(const Image& a, const Image& b) {
+    return a.rows() == b.rows() && a.cols() == b.cols() && (a == b).all();
+}
+
+}  // namespace detail
+
+/// The part of a Jacobian that depends only on the coronagraph and the dark hole, not on the DM state or the
+/// aberrations: build it once and re-linearise with it as often as the loop needs.
+///
+/// For the Lyot coronagraph ∂E/∂a_k = i·(4π/λ)·(D[L·X_k] − D[L·B⁻¹[M·B[X_k]]]), X_k = W·h_k the entrance field
+/// W times actuator k's influence h_k. The direct term is a transform of the influence patch alone. The Babinet
+/// term is a fixed linear map of X_k, and the plan stores it in low-rank form. Each MFT kernel to the mask grid
+/// is B = A·Vᴴ (rank r ≈ 20 for SPHERE's 4.3 λ/D mask), so B[X] = A_y·Y·A_xᵀ with the r × r coefficients
+/// Y = V_yᴴ·X·conj(V_x). The mask acts on Y as a Hermitian r² × r² matrix N, factored as N ≈ F·Fᴴ by pivoted
+/// Cholesky (R ≈ 130 columns), so the Babinet term of column k is P·(Fᴴ·vec Y_k), with P (dark-hole pixels × R)
+/// the dark-hole images of F's columns. Per actuator that is R multiply-adds per dark-hole pixel, in matrix
+/// products over batches of actuators, where a propagation costs about n²·(2m + detector size).
+/// Other coronagraph policies use their own exact forms (the perfect one is a projection, none is the direct
+/// term), and any further policy falls back to propagation. Immutable after construction: share it freely.
 template <Coronagraph C>
-Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command,
-                  const JacobianProgress& progress = {}) {
-    constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
-    constexpr bool perfect = std::is_same_v<C, PerfectCoronagraph>;
-    constexpr bool none = std::is_same_v<C, NoCoronagraph>;
-    if constexpr (!(lyot || perfect || none)) {
-        Jacobian j = jacobian_by_propagation(model, dark_hole, command);
-        if (progress) progress(j.matrix.cols(), j.matrix.cols());
-        return j;
-    } else {
-        detail::require_jacobian_inputs(model, dark_hole, command);
-        const DeformableMirror& dm = model.dm();
-        const auto& coronagraph = model.coronagraph();
-        Jacobian j = detail::empty_jacobian(dm, dark_hole, command);
-        const detail::Box box = detail::bounding_box(dark_hole);
-        const Eigen::Index grid_rows = model.focal_grid().rows();
-        const Field w = model.entrance_field(command);
-        const Image& stop = coronagraph.lyot_stop();
-        const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
-        const Eigen::MatrixXcd dy = coronagraph.detector_mft().kernel_y().middleRows(box.row0, box.rows);
-        const Eigen::MatrixXcd dx = coronagraph.detector_mft().kernel_x().middleRows(box.col0, box.cols);
-        const Eigen::Index n = model.pupil_grid().size();
+class JacobianPlan {
+    static constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
+    static constexpr bool perfect = std::is_same_v<C, PerfectCoronagraph>;
+    static constexpr bool none = std::is_same_v<C, NoCoronagraph>;
 
-        // The detector field of a patch of the Lyot plane: a transform of the patch only.
-        const auto direct = [&](const InfluencePatch& patch, const Eigen::MatrixXcd& lyot_patch) -> Eigen::MatrixXcd {
-            return dy.middleCols(patch.row0, patch.values.rows()) * lyot_patch *
-                   dx.middleCols(patch.col0, patch.values.cols()).transpose();
-        };
-        const auto patch_field = [&](const InfluencePatch& patch) -> Eigen::MatrixXcd {
-            return (w.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) * patch.values).matrix();
-        };
-        const auto stopped = [&](const InfluencePatch& patch, const Eigen::MatrixXcd& x) -> Eigen::MatrixXcd {
-            return (x.array() * stop.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols())).matrix();
-        };
+public:
+    /// Precomputes what `model`'s coronagraph and `dark_hole` fix.
+    JacobianPlan(const OpticalModel<C>& model, const Region& dark_hole) : coronagraph_(model.coronagraph()), dark_hole_(dark_hole) {
+        detail::require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
+        detail::require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
+        if constexpr (lyot || perfect || none) {
+            box_ = detail::bounding_box(dark_hole);
+            dy_ = coronagraph_.detector_mft().kernel_y().middleRows(box_.row0, box_.rows);
+            dx_ = coronagraph_.detector_mft().kernel_x().middleRows(box_.col0, box_.cols);
+            const Eigen::Index grid_rows = dark_hole.grid().rows();
+            for (Eigen::Index p : dark_hole.indices()) box_pixels_.push_back((p % grid_rows - box_.row0) + box_.rows * (p / grid_rows - box_.col0));
+        }
+        if constexpr (perfect) {
+            const Image& ref = coronagraph_.reference_amplitude();
+            reference_image_ = to_dark_hole(dy_ * (ref * coronagraph_.lyot_stop()).template cast<Complex>().matrix() * dx_.transpose());
+        }
+        if constexpr (lyot) build_babinet();
+    }
 
-        if constexpr (none) {
-            for (std::size_t k = 0; k < j.actuators.size(); ++k) {
-                const auto& patch = dm.influence(j.actuators[k]);
-                detail::store_column(j, static_cast<Eigen::Index>(k), direct(patch, stopped(patch, patch_field(patch))), box,
-                                     grid_rows, factor);
-            }
-        } else if constexpr (perfect) {
-            // C[X] = D[L·X] − (⟨R, X⟩/‖R‖²)·D[L·R]: the projection is a sum over the patch.
-            const Image& ref = coronagraph.reference_amplitude();
-            const Eigen::MatrixXcd ref_image = dy * (ref * stop).cast<Complex>().matrix() * dx.transpose();
-            for (std::size_t k = 0; k < j.actuators.size(); ++k) {
-                const auto& patch = dm.influence(j.actuators[k]);
-                const Eigen::MatrixXcd x = patch_field(patch);
-                const Complex projection =
-                    (x.array() * ref.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols())).sum() /
-                    coronagraph.reference_norm2();
-                detail::store_column(j, static_cast<Eigen::Index>(k), direct(patch, stopped(patch, x)) - projection * ref_image,
-                                     box, grid_rows, factor);
-            }
+    /// The dark hole the plan is for.
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// Lyot coronagraph: the number R of Babinet modes kept (0 for other policies).
+    [[nodiscard]] Eigen::Index babinet_modes() const { return modes_to_dark_hole_.cols(); }
+    /// Lyot coronagraph: the ranks kept of the mask-grid MFT kernels along y and x (0 for other policies).
+    [[nodiscard]] std::pair<Eigen::Index, Eigen::Index> mask_kernel_ranks() const { return {vy_h_.rows(), vx_c_.cols()}; }
+
+    /// The Jacobian of `model` (with this plan's coronagraph; any aberrations) around `command`. `progress`, if
+    /// given, hears of each finished batch of columns.
+    [[nodiscard]] Jacobian operator()(const OpticalModel<C>& model, const Vector& command, const JacobianProgress& progress = {}) const {
+        require_model(model);
+        detail::require_jacobian_inputs(model, dark_hole_, command);
+        if constexpr (!(lyot || perfect || none)) {
+            Jacobian j = jacobian_by_propagation(model, dark_hole_, command);
+            if (progress) progress(j.matrix.cols(), j.matrix.cols());
+            return j;
         } else {
-            const Eigen::MatrixXcd& by = coronagraph.fpm_mft().kernel_y();
-            const Eigen::MatrixXcd& bx = coronagraph.fpm_mft().kernel_x();
-            const Eigen::MatrixXcd by_conj = by.conjugate();
-            const Image& fpm_area = coronagraph.fpm_area();
-            const Eigen::MatrixXcd mask = fpm_area.cast<Complex>().matrix();
-            const Eigen::Index m = bx.rows();
-            // Row kernels K_y(j, c) = Σ_x conj(Bx(j, x))·L(y, x)·Dx(c, x): D[L·B⁻¹[Z]] = Σ_y Dy(:, y)·(U(y, :)·K_y)
-            // with U = Byᴴ·Z, so the Lyot stop is applied without forming any full pupil-plane field. Everything
-            // indexed by the Lyot-plane row y is kept transposed (Uᵀ, K_yᵀ, Hᵀ) so that row y is a contiguous column.
-            std::vector<Eigen::MatrixXcd> row_kernel_t(static_cast<std::size_t>(n));
-            const Eigen::MatrixXcd bx_conj = bx.conjugate();
-#pragma omp parallel for
-            for (Eigen::Index y = 0; y < n; ++y)
-                row_kernel_t[static_cast<std::size_t>(y)] =
-                    (bx_conj * (stop.row(y).transpose().cast<Complex>().matrix().asDiagonal() * dx.transpose())).transpose();
-
-            // Batches of actuators turn the per-row products into matrix products; batches run in parallel
-            // (each writes its own columns).
-            constexpr Eigen::Index batch = 64;
+            const DeformableMirror& dm = model.dm();
+            Jacobian j = detail::empty_jacobian(dm, dark_hole_, command);
+            const Field w = model.entrance_field(command);
+            const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
             const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
+            const Eigen::Index coefficients = lyot ? vy_h_.rows() * vx_c_.cols() : 0;
+            // Batches of columns, in parallel: the direct term and (Lyot) the coefficients Y_k of each patch, then
+            // the Babinet term of the batch in two matrix products. Each thread reuses its buffers from batch to
+            // batch: on a virtual machine, first touching fresh memory costs more than the products.
+            constexpr Eigen::Index batch = 128;
             const Eigen::Index batches = (actuators + batch - 1) / batch;
             std::atomic<Eigen::Index> done{0};
 #pragma omp parallel
             {
-            // Buffers are allocated once per thread: fresh large blocks cost a page fault per 4 KiB on first touch,
-            // which on a virtual machine costs more than the products themselves.
-            std::vector<Eigen::MatrixXcd> x(static_cast<std::size_t>(batch)), u_t(static_cast<std::size_t>(batch), Eigen::MatrixXcd(m, n));
-            std::vector<Eigen::MatrixXcd> h_t(static_cast<std::size_t>(batch), Eigen::MatrixXcd(box.cols, n));
-            Eigen::MatrixXcd rows_t(m, batch), hy_t(box.cols, batch), z(m, m), column_box(box.rows, box.cols);
+                Eigen::MatrixXcd x, stopped, half, box(box_.rows, box_.cols), y_batch(coefficients, batch), modes;
 #pragma omp for schedule(dynamic)
-            for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
-                const Eigen::Index first = batch_index * batch;
-                const Eigen::Index count = std::min(batch, actuators - first);
-                const auto patch_of = [&](Eigen::Index b) -> const InfluencePatch& {
-                    return dm.influence(j.actuators[static_cast<std::size_t>(first + b)]);
-                };
-                for (Eigen::Index b = 0; b < count; ++b) {
-                    const auto& patch = patch_of(b);
-                    x[static_cast<std::size_t>(b)] = patch_field(patch);
-                    z.noalias() = by.middleCols(patch.row0, patch.values.rows()) * x[static_cast<std::size_t>(b)] *
-                                  bx.middleCols(patch.col0, patch.values.cols()).transpose();
-                    z.array() *= mask.array();
-                    u_t[static_cast<std::size_t>(b)].noalias() = z.transpose() * by_conj;  // (Byᴴ·Z)ᵀ
-                }
-                const auto rows_b = rows_t.leftCols(count);
-                auto hy_b = hy_t.leftCols(count);
-                for (Eigen::Index y = 0; y < n; ++y) {
-                    for (Eigen::Index b = 0; b < count; ++b) rows_t.col(b) = u_t[static_cast<std::size_t>(b)].col(y);
-                    hy_b.noalias() = row_kernel_t[static_cast<std::size_t>(y)] * rows_b;
-                    for (Eigen::Index b = 0; b < count; ++b) h_t[static_cast<std::size_t>(b)].col(y) = hy_t.col(b);
-                }
-                for (Eigen::Index b = 0; b < count; ++b) {
-                    const auto& patch = patch_of(b);
-                    column_box.noalias() = direct(patch, stopped(patch, x[static_cast<std::size_t>(b)]));
-                    column_box.noalias() -= dy * h_t[static_cast<std::size_t>(b)].transpose();
-                    detail::store_column(j, first + b, column_box, box, grid_rows, factor);
-                }
-                done += count;
-                if (progress) {
+                for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
+                    const Eigen::Index first = batch_index * batch, count = std::min(batch, actuators - first);
+                    for (Eigen::Index b = 0; b < count; ++b) {
+                        const auto& patch = dm.influence(j.actuators[static_cast<std::size_t>(first + b)]);
+                        const Eigen::Index rows = patch.values.rows(), cols = patch.values.cols();
+                        x = (w.block(patch.row0, patch.col0, rows, cols) * patch.values).matrix();
+                        stopped = (x.array() * coronagraph_.lyot_stop().block(patch.row0, patch.col0, rows, cols)).matrix();
+                        half.noalias() = stopped * dx_.middleCols(patch.col0, cols).transpose();
+                        box.noalias() = dy_.middleCols(patch.row0, rows) * half;
+                        auto column = j.matrix.col(first + b);
+                        for (std::size_t p = 0; p < box_pixels_.size(); ++p) column(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
+                        if constexpr (perfect) {
+                            const Complex projection =
+                                (x.array() * coronagraph_.reference_amplitude().block(patch.row0, patch.col0, rows, cols)).sum() /
+                                coronagraph_.reference_norm2();
+                            column -= projection * reference_image_;
+                        }
+                        if constexpr (lyot) {
+                            Eigen::Map<Eigen::MatrixXcd> y(y_batch.col(b).data(), vy_h_.rows(), vx_c_.cols());
+                            y.noalias() = vy_h_.middleCols(patch.row0, rows) * (x * vx_c_.middleRows(patch.col0, cols));
+                        }
+                    }
+                    auto columns = j.matrix.middleCols(first, count);
+                    if constexpr (lyot) {
+                        modes.noalias() = mode_coefficients_ * y_batch.leftCols(count);
+                        columns.noalias() -= modes_to_dark_hole_ * modes;
+                    }
+                    columns *= factor;
+                    done += count;
+                    if (progress) {
 #pragma omp critical(darkhole_jacobian_progress)
-                    progress(done.load(), actuators);  // loaded inside: the counts a callback sees never go down
+                        progress(done.load(), actuators);  // loaded inside: the counts a callback sees never go down
+                    }
                 }
             }
+            return j;
+        }
+    }
+
+private:
+    void require_model(const OpticalModel<C>& model) const {
+        const C& c = model.coronagraph();
+        bool same = c.pupil_grid() == coronagraph_.pupil_grid() && c.focal_grid() == coronagraph_.focal_grid() &&
+                    detail::same_map(c.lyot_stop(), coronagraph_.lyot_stop());
+        if constexpr (lyot) same = same && detail::same_map(c.fpm_area(), coronagraph_.fpm_area()) &&
+                                   c.fpm().pixels_per_lambda_d() == coronagraph_.fpm().pixels_per_lambda_d();
+        if constexpr (perfect) same = same && detail::same_map(c.reference_amplitude(), coronagraph_.reference_amplitude());
+        detail::require(same, "JacobianPlan model", "a model with the coronagraph the plan was built for");
+    }
+
+    /// The dark-hole pixels of a box-sized image, in `Region::indices()` order.
+    [[nodiscard]] Eigen::VectorXcd to_dark_hole(const Eigen::MatrixXcd& box) const {
+        Eigen::VectorXcd v(static_cast<Eigen::Index>(box_pixels_.size()));
+        for (std::size_t p = 0; p < box_pixels_.size(); ++p) v(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
+        return v;
+    }
+
+    void build_babinet() {
+        const detail::LowRankKernel ky(coronagraph_.fpm_mft().kernel_y()), kx(coronagraph_.fpm_mft().kernel_x());
+        const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols(), n = coronagraph_.pupil_grid().size();
+        vy_h_ = ky.v.adjoint();
+        vx_c_ = kx.v.conjugate();
+
+        // N maps the coefficients Y of B[X] = A_y·Y·A_xᵀ to those of the field back in the Lyot plane,
+        // B⁻¹[M·B[X]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·A_y·Y·A_xᵀ)·conj(A_x); N = (A ⊗ A)ᴴ·diag(M)·(A ⊗ A) is Hermitian.
+        const Eigen::MatrixXcd mask = coronagraph_.fpm_area().template cast<Complex>().matrix();
+        const Eigen::MatrixXcd ax_conj = kx.a.conjugate();
+        Eigen::MatrixXcd n_map(ry * rx, ry * rx);
+#pragma omp parallel for
+        for (Eigen::Index col = 0; col < ry * rx; ++col) {
+            const Eigen::Index a = col % ry, b = col / ry;
+            const Eigen::MatrixXcd z = (mask.array() * (ky.a.col(a) * kx.a.col(b).transpose()).array()).matrix();
+            const Eigen::MatrixXcd z_hat = ky.a.adjoint() * z * ax_conj;
+            n_map.col(col) = Eigen::Map<const Eigen::VectorXcd>(z_hat.data(), ry * rx);
+        }
+        const Eigen::MatrixXcd factor = detail::pivoted_cholesky(n_map, detail::babinet_rank_tolerance);
+        const Eigen::Index modes = factor.cols();
+        mode_coefficients_ = factor.adjoint();
+
+        // The dark-hole image of mode j, D[L·V_y·G_j·V_xᵀ] with G_j = F(:, j) as an r_y × r_x matrix, Lyot
+        // row by row: row y of the Lyot field is (V_y(y, :)·G_j)·V_xᵀ, and with K_y = V_xᵀ·diag(L(y, :))·D_xᵀ its
+        // stopped transform along x is (V_y(y, :)·G_j)·K_y. The transform along y is then one product with D_y.
+        Eigen::MatrixXcd g_by_row(ry, rx * modes);  // column d + r_x·j = G_j(:, d)
+        for (Eigen::Index jm = 0; jm < modes; ++jm)
+            g_by_row.middleCols(jm * rx, rx) = Eigen::Map<const Eigen::MatrixXcd>(factor.col(jm).data(), ry, rx);
+        const Image& stop = coronagraph_.lyot_stop();
+        std::vector<Eigen::Index> open_rows;
+        for (Eigen::Index y = 0; y < n; ++y)
+            if ((stop.row(y) != 0).any()) open_rows.push_back(y);
+        const auto open = static_cast<Eigen::Index>(open_rows.size());
+        std::vector<Eigen::MatrixXcd> k_t(open_rows.size());  // K_yᵀ, bc × r_x, for the rows the stop opens
+        Eigen::MatrixXcd dy_open(box_.rows, open);
+#pragma omp parallel for
+        for (Eigen::Index i = 0; i < open; ++i) {
+            const Eigen::Index y = open_rows[static_cast<std::size_t>(i)];
+            const Eigen::MatrixXcd stopped_v = stop.row(y).transpose().template cast<Complex>().matrix().asDiagonal() * kx.v;
+            k_t[static_cast<std::size_t>(i)].noalias() = dx_ * stopped_v;
+            dy_open.col(i) = dy_.col(y);
+        }
+        // A few modes at a time keep the Lyot-plane buffers in the caches (measured fastest from 2 to 8).
+        modes_to_dark_hole_.resize(static_cast<Eigen::Index>(box_pixels_.size()), modes);
+        constexpr Eigen::Index chunk = 8;
+        const Eigen::Index bc = box_.cols;
+#pragma omp parallel
+        {
+            Eigen::MatrixXcd stopped_rows(open, bc * chunk), images(box_.rows, bc * chunk);  // row y, column q + bc·j
+            Eigen::RowVectorXcd row(rx * chunk);
+#pragma omp for schedule(dynamic)
+            for (Eigen::Index first = 0; first < modes; first += chunk) {
+                const Eigen::Index count = std::min(chunk, modes - first);
+                for (Eigen::Index i = 0; i < open; ++i) {
+                    // column d + r_x·j: (V_y(y, :)·G_j)(d)
+                    row.leftCols(rx * count).noalias() = ky.v.row(open_rows[static_cast<std::size_t>(i)]) * g_by_row.middleCols(first * rx, rx * count);
+                    const Eigen::MatrixXcd hy = k_t[static_cast<std::size_t>(i)] * Eigen::Map<const Eigen::MatrixXcd>(row.data(), rx, count);
+                    stopped_rows.row(i).head(bc * count) = Eigen::Map<const Eigen::RowVectorXcd>(hy.data(), bc * count);
+                }
+                images.leftCols(bc * count).noalias() = dy_open * stopped_rows.leftCols(bc * count);
+                for (Eigen::Index jm = 0; jm < count; ++jm)
+                    modes_to_dark_hole_.col(first + jm) = to_dark_hole(images.middleCols(jm * bc, bc));
             }
         }
-        if (progress && !lyot) progress(j.matrix.cols(), j.matrix.cols());
-        return j;
     }
+
+    C coronagraph_;
+    Region dark_hole_;
+    detail::Box box_{};
+    Eigen::MatrixXcd dy_, dx_;
+    std::vector<Eigen::Index> box_pixels_;
+    Eigen::VectorXcd reference_image_;
+    Eigen::MatrixXcd vy_h_, vx_c_, mode_coefficients_, modes_to_dark_hole_;
+};
+
+/// The Jacobian of `model` over `dark_hole` around `command`, ∂E/∂a_k = i·(4π/λ)·C[W·h_k] with W the entrance
+/// field: a `JacobianPlan` built and used once. Keep a plan to re-linearise without rebuilding it.
+template <Coronagraph C>
+Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command, const JacobianProgress& progress = {}) {
+    detail::require_jacobian_inputs(model, dark_hole, command);
+    return JacobianPlan<C>(model, dark_hole)(model, command, progress);
 }
 
 }  // namespace darkhole

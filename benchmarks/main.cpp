@@ -1,0 +1,90 @@
+// The benchmark program: Google Benchmark's console output, then the ratios of each rate to the machine's own
+// limit measured by the same binary in the same run (the machine is shared and noisy: compare only within a run).
+
+#include <benchmark/benchmark.h>
+
+#include <cstdio>
+#include <map>
+#include <string>
+
+namespace {
+
+/// What one benchmark measured: real seconds per iteration and its counters.
+struct Measured {
+    double seconds = 0;
+    std::map<std::string, double> counters;
+};
+
+/// The console reporter, keeping every run by "function/args" for the ratios printed at the end.
+class RatioReporter : public benchmark::ConsoleReporter {
+public:
+    void ReportRuns(const std::vector<Run>& runs) override {
+        for (const Run& run : runs) {
+            if (run.error_occurred || run.run_type != Run::RT_Iteration || run.iterations == 0) continue;
+            Measured m;
+            m.seconds = run.real_accumulated_time / static_cast<double>(run.iterations);
+            for (const auto& [name, counter] : run.counters) m.counters[name] = counter.value;
+            const std::string key = run.run_name.function_name + (run.run_name.args.empty() ? "" : "/" + run.run_name.args);
+            measured_[key] = m;
+        }
+        ConsoleReporter::ReportRuns(runs);
+    }
+
+    /// The ratios the benchmarks exist for; a line is left out when a filter skipped one of its two runs.
+    void print_ratios() const {
+        std::printf("\nRatios in this run (rate / the machine's limit measured above)\n");
+        const double triad = counter("darkhole::bench::stream_triad/16777216/2", "bytes/s");
+        for (const char* k : {"2", "3", "4"})
+            for (const char* pixels : {"100000", "1000000"}) {
+                const std::string name = std::string("pw_estimate/") + k + "/" + pixels;
+                line(name + " / triad (2 threads)", counter(name, "bytes/s"), triad, "%");
+            }
+        for (const char* n : {"256", "512"})
+            line(std::string("aplc_propagation/") + n + " / complex_gemm/" + n, counter(std::string("aplc_propagation/") + n, "flop/s"),
+                 counter(std::string("complex_gemm/") + n, "flop/s"), "%");
+        const double reference = seconds("jacobian_reference");
+        for (const char* run : {"jacobian_fast/1", "jacobian_fast/2", "jacobian_relinearize/1", "jacobian_relinearize/2"})
+            line(std::string("jacobian_reference (1 thread) / ") + run, reference, seconds(run), "x");
+        line("jacobian_fast_rate/2 / complex_gemm/512", counter("jacobian_fast_rate/2", "flop/s"), counter("complex_gemm/512", "flop/s"),
+             "%");
+        // The bound of an EFC solve: reading [Re G; Im G] once at the triad's bandwidth (both in bytes/s, base 1024).
+        for (const char* solve : {"efc_solve/truncated_svd_700", "efc_solve/tikhonov_1e-2"})
+            line(std::string(solve) + " time / its bandwidth bound", triad, counter(solve, "control_matrix_bytes/s"), "x");
+        const double propagation = seconds("aplc_propagation/256");
+        line("loop_iteration / 5 x aplc_propagation/256", seconds("loop_iteration"), propagation > 0 ? 5 * propagation : 0, "x");
+    }
+
+private:
+    [[nodiscard]] double seconds(const std::string& key) const {
+        const auto it = measured_.find(key);
+        return it == measured_.end() ? 0 : it->second.seconds;
+    }
+    [[nodiscard]] double counter(const std::string& key, const std::string& name) const {
+        const auto it = measured_.find(key);
+        if (it == measured_.end()) return 0;
+        const auto c = it->second.counters.find(name);
+        return c == it->second.counters.end() ? 0 : c->second;
+    }
+    static void line(const std::string& what, double numerator, double denominator, const char* unit) {
+        if (!(numerator > 0 && denominator > 0)) return;
+        const double ratio = numerator / denominator;
+        if (unit[0] == '%')
+            std::printf("  %-62s %7.1f %%\n", what.c_str(), 100 * ratio);
+        else
+            std::printf("  %-62s %7.2f x\n", what.c_str(), ratio);
+    }
+
+    std::map<std::string, Measured> measured_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    benchmark::Initialize(&argc, argv);
+    if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+    RatioReporter reporter;
+    benchmark::RunSpecifiedBenchmarks(&reporter);
+    reporter.print_ratios();
+    benchmark::Shutdown();
+    return 0;
+}
