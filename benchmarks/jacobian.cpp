@@ -34,13 +34,14 @@ void jacobian_fast(benchmark::State& state) {
 // The yardstick; it also reports how far the fast Jacobian is from it (rms over the matrix, relative).
 void jacobian_reference(benchmark::State& state) {
     const auto& c = sphere_case();
-    set_threads(1);
+    set_threads(static_cast<int>(state.range(0)));
     Eigen::MatrixXcd reference;
     for (auto _ : state) {
         reference = jacobian_by_propagation(c.model, c.dark_hole, c.model.flat_command()).matrix;
         benchmark::DoNotOptimize(reference.data());
     }
     state.counters["fast_relative_difference"] = (c.g.matrix - reference).norm() / reference.norm();
+    state.counters["threads"] = static_cast<double>(threads());
     set_threads(2);
 }
 
@@ -154,7 +155,7 @@ void loop_iteration(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
-BENCHMARK(jacobian_reference)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(jacobian_reference)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(jacobian_fast_rate)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK(jacobian_plan)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_relinearize)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();

@@ -42,9 +42,11 @@ public:
         for (const char* n : {"256", "512"})
             line(std::string("aplc_propagation/") + n + " / complex_gemm/" + n, counter(std::string("aplc_propagation/") + n, "flop/s"),
                  counter(std::string("complex_gemm/") + n, "flop/s"), "%");
-        const double reference = seconds("jacobian_reference");
-        for (const char* run : {"jacobian_fast/1", "jacobian_fast/2", "jacobian_relinearize/1", "jacobian_relinearize/2"})
-            line(std::string("jacobian_reference (1 thread) / ") + run, reference, seconds(run), "x");
+        for (const char* threads : {"1", "2"})
+            for (const char* run : {"jacobian_fast/", "jacobian_relinearize/"})
+                for (const char* reference : {"1", "2"})
+                    line(std::string("jacobian_reference/") + reference + " / " + run + threads, seconds(std::string("jacobian_reference/") + reference),
+                         seconds(std::string(run) + threads), "x");
         line("jacobian_fast_rate/2 / complex_gemm/512", counter("jacobian_fast_rate/2", "flop/s"), counter("complex_gemm/512", "flop/s"),
              "%");
         // The bound of an EFC solve: reading [Re G; Im G] once at the triad's bandwidth (both in bytes/s, base 1024).
