@@ -17,6 +17,7 @@ add_executable(darkhole_tests
   control/test_efc.cpp
   estimation/test_pairwise.cpp
   sim/test_simulated_instrument.cpp
+  sim/test_ao_residuals.cpp
   metrics/test_contrast.cpp
   loop/test_dark_hole_loop.cpp)
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)

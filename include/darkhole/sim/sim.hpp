@@ -1,3 +1,4 @@
 #pragma once
-// Room `sim`: simulated instruments.
+// Room `sim`: simulated instruments and AO residuals.
 #include "darkhole/sim/simulated_instrument.hpp"
+#include "darkhole/sim/ao_residuals.hpp"
