@@ -7,6 +7,9 @@ find_package(nlohmann_json REQUIRED)
 add_executable(sphere_dark_hole sphere_dark_hole/main.cpp)
 target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
 
+add_executable(sphere_on_sky sphere_on_sky/main.cpp)
+target_link_libraries(sphere_on_sky PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
+
 # The `darkhole` program: experiments described by TOML files (toml++), installed with the library.
 find_package(tomlplusplus REQUIRED)
 add_executable(darkhole_program darkhole/main.cpp)
@@ -26,6 +29,11 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole
             "-DARGS=--pupil-pixels;96;--iterations;2"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_test(NAME example_sphere_on_sky
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky
+            "-DARGS=--pupil-pixels;96;--iterations;2;--screens;8"
+            "-DEXPECT=summary.json;contrast_curves.csv;contrast_curves.png;saxo_uncorrected.fits;saxo_corrected.png;saxo_plus_uncorrected.png;saxo_plus_corrected.fits"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)

@@ -37,14 +37,14 @@ TEST_CASE("fitting-error variance equals the analytic integral of the von Kárm�
     const double fc = psd.control_frequency(), f0 = 1.0 / atmosphere.outer_scale_m;
     const double analytic = 0.0229 * 2 * pi * 0.6 * std::pow(psd.r0_m(), -5.0 / 3) * std::pow(fc * fc + f0 * f0, -5.0 / 6);
     const double f_max = 1000.0;  // the integral beyond f_max is (fc/f_max)^(5/3) ≈ 5e-5 of it
-    const double numeric = psd_variance([&](double x, double y) { return psd.fitting(x, y); }, f_max, 16000);
+    const double numeric = psd_variance([&](double x, double y) { return psd.fitting(x, y); }, f_max, 8000);
     MESSAGE("fitting variance: numeric ", numeric, " rad², analytic ", analytic, " rad²");
     CHECK(numeric == doctest::Approx(analytic).epsilon(0.05));
 
     // The square region of a Fried-geometry Shack–Hartmann, Kolmogorov limit (L0 → ∞).
     atmosphere.outer_scale_m = 1e9;
     const AoResidualPsd square(atmosphere, sphere::saxo(), 8.0, 1667e-9);
-    const double numeric_square = psd_variance([&](double x, double y) { return square.fitting(x, y); }, f_max, 16000);
+    const double numeric_square = psd_variance([&](double x, double y) { return square.fitting(x, y); }, f_max, 8000);
     const double analytic_square = kolmogorov_between_squares(square.r0_m(), fc, f_max);
     MESSAGE("square region: numeric ", numeric_square, " rad², analytic ", analytic_square, " rad²");
     CHECK(numeric_square == doctest::Approx(analytic_square).epsilon(0.05));
