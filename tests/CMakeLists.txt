@@ -18,6 +18,7 @@ add_executable(darkhole_tests
   estimation/test_pairwise.cpp
   sim/test_simulated_instrument.cpp
   sim/test_ao_residuals.cpp
+  instrument/test_instrument.cpp
   metrics/test_contrast.cpp
   loop/test_dark_hole_loop.cpp)
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)

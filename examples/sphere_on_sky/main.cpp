@@ -27,6 +27,8 @@ struct Settings {
     std::uint64_t seed = 1;
     int threads = 2;
     std::string preset = "deep";
+    Atmosphere atmosphere = sphere::paper_atmosphere();
+    AoSystem saxo = sphere::saxo(), saxo_plus = sphere::saxo_plus();
     fs::path out = "out/sphere_on_sky";
 };
 
@@ -78,8 +80,23 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"deep", "paper"}))
         ->capture_default_str();
     app.add_option("--threads", s.threads, "threads")->check(CLI::Range(1, 256));
+    // Every preset value of the atmosphere and of both AO systems can be changed from here.
+    app.add_option("--seeing", s.atmosphere.seeing_arcsec, "seeing at 500 nm, arcsec")->capture_default_str();
+    app.add_option("--outer-scale", s.atmosphere.outer_scale_m, "outer scale, m")->capture_default_str();
+    double wind = s.atmosphere.layers.front().wind_speed_m_s;
+    app.add_option("--wind", wind, "wind speed of every layer, m/s")->capture_default_str();
+    for (auto [prefix, ao] : {std::pair<std::string, AoSystem*>{"saxo", &s.saxo}, {"saxo-plus", &s.saxo_plus}}) {
+        app.add_option("--" + prefix + "-actuators", ao->actuators_across, "actuators across the pupil")->capture_default_str();
+        app.add_option("--" + prefix + "-frequency", ao->loop_frequency_hz, "loop rate, Hz")->capture_default_str();
+        app.add_option("--" + prefix + "-delay", ao->delay_frames, "loop delay, frames")->capture_default_str();
+        app.add_option("--" + prefix + "-gain", ao->gain, "loop gain")->capture_default_str();
+        app.add_option("--" + prefix + "-aliasing", ao->aliasing_factor, "Shack–Hartmann aliasing factor (0: none)")
+            ->capture_default_str();
+        app.add_option("--" + prefix + "-wfs-wavelength", ao->wfs_wavelength_m, "WFS wavelength, m")->capture_default_str();
+    }
     app.add_option("--out", s.out, "output folder");
     CLI11_PARSE(app, argc, argv);
+    for (auto& layer : s.atmosphere.layers) layer.wind_speed_m_s = wind;
 
     try {
         set_threads(s.threads);
@@ -118,7 +135,7 @@ int main(int argc, char** argv) {
             std::string name, label;
             AoSystem ao;
         };
-        const std::vector<System> systems = {{"saxo", "SAXO", sphere::saxo()}, {"saxo_plus", "SAXO+", sphere::saxo_plus()}};
+        const std::vector<System> systems = {{"saxo", "SAXO", s.saxo}, {"saxo_plus", "SAXO+", s.saxo_plus}};
         fs::create_directories(s.out);
         const FitsHeader header = {{"WAVELEN", sphere::wavelength_m, "wavelength [m]"},
                                    {"PIXLAMD", bench.detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
@@ -129,7 +146,7 @@ int main(int argc, char** argv) {
         json systems_json = json::object();
         for (const auto& system : systems) {
             const auto t1 = std::chrono::steady_clock::now();
-            const AoResidualPsd psd(sphere::paper_atmosphere(), system.ao, sphere::diameter_m, sphere::wavelength_m);
+            const AoResidualPsd psd(s.atmosphere, system.ao, sphere::diameter_m, sphere::wavelength_m);
             const PhaseScreens screens(truth.pupil_grid(), psd, s.seed + 100);
             const auto images = long_exposures(truth, {model.flat_command(), correction}, screens, s.screens);
             const Image halo = ao_halo(truth, psd);
@@ -145,7 +162,14 @@ int main(int argc, char** argv) {
                 curves[name] = contrast_curve(images[corrected], dark_hole);
             }
             halos[system.name] = annulus_means(halo, dark_hole, curves[system.name + "_uncorrected"]);
-            systems_json[system.name] = {{"residual_variance_rad2", variance},
+            systems_json[system.name] = {{"actuators_across", system.ao.actuators_across},
+                                         {"sensor", system.ao.sensor == WavefrontSensor::pyramid ? "pyramid" : "shack_hartmann"},
+                                         {"aliasing_factor", system.ao.aliasing_factor},
+                                         {"loop_frequency_hz", system.ao.loop_frequency_hz},
+                                         {"delay_frames", system.ao.delay_frames},
+                                         {"gain", system.ao.gain},
+                                         {"wfs_wavelength_m", system.ao.wfs_wavelength_m},
+                                         {"residual_variance_rad2", variance},
                                          {"strehl_estimate", std::exp(-variance)},
                                          {"seconds", seconds_since(t1)},
                                          {"mean_uncorrected", mean_normalized_intensity(images[0], dark_hole)},
@@ -187,7 +211,8 @@ int main(int argc, char** argv) {
         const auto [gain_min, gain_mean] = ratio_over(reference, curves["saxo_uncorrected"].sigma, curves["saxo_plus_corrected"].sigma, 3.0, 16.0);
         const auto [halo_min, halo_mean] = ratio_over(reference, curves["saxo_corrected"].mean, halos["saxo"], 3.0, 16.0);
         json summary = {
-            {"settings", {{"screens", s.screens}, {"iterations", s.iterations}, {"preset", s.preset}, {"pupil_pixels", s.pupil_pixels}, {"seed", s.seed}, {"threads", s.threads}}},
+            {"settings", {{"screens", s.screens}, {"iterations", s.iterations}, {"preset", s.preset},
+                          {"seeing_arcsec", s.atmosphere.seeing_arcsec}, {"outer_scale_m", s.atmosphere.outer_scale_m}, {"wind_m_s", wind}, {"pupil_pixels", s.pupil_pixels}, {"seed", s.seed}, {"threads", s.threads}}},
             {"correction", {{"mean_before", before}, {"mean_after", after}}},
             {"systems", systems_json},
             {"checks_3_to_16_lambda_d",

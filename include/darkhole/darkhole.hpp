@@ -5,6 +5,7 @@
 #include "darkhole/core/core.hpp"
 #include "darkhole/dm/dm.hpp"
 #include "darkhole/estimation/estimation.hpp"
+#include "darkhole/instrument/instrument.hpp"
 #include "darkhole/loop/loop.hpp"
 #include "darkhole/masks/masks.hpp"
 #include "darkhole/metrics/metrics.hpp"

@@ -74,7 +74,7 @@ TEST_CASE("Jacobian rejects a dark hole or command that does not fit the model")
 }
 
 TEST_CASE("a Jacobian plan re-linearises any DM state and aberrations of its coronagraph") {
-    const auto bench = test::small_sphere(sphere::Source::on_sky);
+    const auto bench = test::small_sphere(sphere::Source::on_sky, 64);  // a coarse pupil: the reference is costly
     const Region dh = test::small_half_dark_hole(bench.detector);
     const auto perfect_optics = bench.aplc_model();
     const JacobianPlan<LyotCoronagraph> plan(perfect_optics, dh);

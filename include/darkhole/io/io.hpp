@@ -2,6 +2,7 @@
 // Room `io` (optional; needs cfitsio and libpng, target darkhole::io): FITS files, loop checkpoints, PNG quick
 // looks, and gnuplot figures.
 #include "darkhole/io/checkpoint.hpp"
+#include "darkhole/io/command_map_file.hpp"
 #include "darkhole/io/fits.hpp"
 #include "darkhole/io/plot.hpp"
 #include "darkhole/io/png.hpp"

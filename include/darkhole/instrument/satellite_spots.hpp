@@ -1,0 +1,127 @@
+#pragma once
+// Centring with satellite spots (the paper's Sect. 4.1): a cosine on the DM makes two spots symmetric about the
+// star; their mid-point is the star's position on the detector, their separation the pixel scale, and their
+// direction against the pattern's the rotation between DM and detector.
+
+#include <cmath>
+#include <vector>
+
+#include "darkhole/core/concepts.hpp"
+#include "darkhole/dm/deformable_mirror.hpp"
+
+namespace darkhole {
+
+/// A cosine on the DM: `cycles` periods across the pupil diameter along direction `angle_rad` (from the DM's x
+/// axis), `amplitude_m` of surface. Its two spots sit at ±cycles λ/D along that direction.
+struct CosinePattern {
+    double cycles = 10.0;
+    double angle_rad = 0.0;
+    double amplitude_m = 10e-9;
+    double phase_rad = 0.0;
+};
+
+/// The actuator heights of `pattern` on `dm` (dead actuators left at zero: they do not move).
+inline Vector cosine_command(const DeformableMirror& dm, const CosinePattern& pattern) {
+    detail::require(std::isfinite(pattern.cycles) && pattern.cycles > 0 && pattern.cycles < 0.5 * dm.geometry().actuators_across,
+                    "CosinePattern cycles", "a frequency between 0 and the DM's Nyquist frequency (actuators across / 2)",
+                    pattern.cycles);
+    detail::require(std::isfinite(pattern.angle_rad) && std::isfinite(pattern.phase_rad), "CosinePattern angle_rad",
+                    "finite angles");
+    detail::require(std::isfinite(pattern.amplitude_m) && std::abs(pattern.amplitude_m) < 1e-5, "CosinePattern amplitude_m",
+                    "a surface amplitude below 10 µm", pattern.amplitude_m);
+    Vector command = Vector::Zero(dm.actuator_count());
+    const double cx = std::cos(pattern.angle_rad), sy = std::sin(pattern.angle_rad);
+    for (int k : dm.active_actuators())
+        command(k) = pattern.amplitude_m *
+                     std::cos(2.0 * pi * pattern.cycles * (dm.actuator_x(k) * cx + dm.actuator_y(k) * sy) + pattern.phase_rad);
+    return command;
+}
+
+/// The spots alone: (I(+pattern) + I(−pattern))/2 − I(0) on top of `command`. The cross terms between the spots'
+/// field and the star's (±, linear in the pattern) cancel, leaving the spots' own intensity.
+template <Instrument I>
+Image satellite_spot_image(I& instrument, const Vector& command, const Vector& pattern) {
+    detail::require_count<Eigen::Index>(pattern.size(), command.size(), "satellite_spot_image pattern", "heights (one per actuator)");
+    const Image plus = instrument.image(command + pattern);
+    const Image minus = instrument.image(command - pattern);
+    const Image flat = instrument.image(command);
+    return 0.5 * (plus + minus) - flat;
+}
+
+/// A position on the detector, in pixels: `x` along columns, `y` along rows, (0, 0) at the centre of pixel (0, 0).
+struct PixelPosition {
+    double x = 0.0;
+    double y = 0.0;
+};
+
+/// What the spots tell: the star's position, the pixel scale and the rotation of the detector against the DM
+/// (angle of the spots on the detector minus the pattern's, counter-clockwise).
+struct SpotMeasurement {
+    PixelPosition centre;
+    double pixels_per_lambda_d = 0.0;
+    double rotation_rad = 0.0;
+    /// The two spots of each pattern, in the order the patterns were given (+ direction first).
+    std::vector<PixelPosition> spots;
+};
+
+/// Where a spot's Gaussian-weighted centroid settles, starting from `guess`: the weight (width `sigma_px`) follows
+/// the estimate until it stops moving, so the fixed point is the spot's centre of symmetry, free of the pixel
+/// grid's bias a plain centroid in a fixed box has.
+inline PixelPosition windowed_centroid(const Image& image, PixelPosition guess, double sigma_px) {
+    PixelPosition p = guess;
+    const double reach = 3.0 * sigma_px;
+    for (int iteration = 0; iteration < 100; ++iteration) {
+        double sum = 0, sx = 0, sy = 0;
+        const auto c0 = static_cast<Eigen::Index>(std::max(0.0, std::floor(p.x - reach)));
+        const auto c1 = static_cast<Eigen::Index>(std::min<double>(image.cols() - 1, std::ceil(p.x + reach)));
+        const auto r0 = static_cast<Eigen::Index>(std::max(0.0, std::floor(p.y - reach)));
+        const auto r1 = static_cast<Eigen::Index>(std::min<double>(image.rows() - 1, std::ceil(p.y + reach)));
+        for (Eigen::Index c = c0; c <= c1; ++c)
+            for (Eigen::Index r = r0; r <= r1; ++r) {
+                const double dx = static_cast<double>(c) - p.x, dy = static_cast<double>(r) - p.y;
+                const double w = std::exp(-(dx * dx + dy * dy) / (2 * sigma_px * sigma_px)) * image(r, c);
+                if (!std::isfinite(w)) continue;
+                sum += w, sx += w * static_cast<double>(c), sy += w * static_cast<double>(r);
+            }
+        detail::require(sum > 0, "satellite spot image", "a bright spot near each expected position (no positive signal found)", sum);
+        const PixelPosition next{sx / sum, sy / sum};
+        const double moved = std::hypot(next.x - p.x, next.y - p.y);
+        p = next;
+        detail::require(std::hypot(p.x - guess.x, p.y - guess.y) < 2 * reach, "satellite spot image",
+                        "a spot within a few pixels of its expected position (the centroid ran away)");
+        if (moved < 1e-6) break;
+    }
+    return p;
+}
+
+/// Measures the star's position from a spot image of `patterns` (see `satellite_spot_image`) on `grid`, the
+/// detector sampling the model assumes (its centre is the first guess of the star's position). Each spot is
+/// found by a windowed centroid of width ≈ λ/D / 2; the centre is the mean of the spots' mid-points.
+inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGrid& grid, const std::vector<CosinePattern>& patterns) {
+    detail::require_shape(spots, grid.rows(), grid.cols(), "measure_satellite_spots spots");
+    detail::require(!patterns.empty(), "measure_satellite_spots patterns", "at least one cosine pattern");
+    const double ppl = grid.pixels_per_lambda_d();
+    // Pixel of the optical axis on the assumed grid.
+    const PixelPosition axis{0.5 * (grid.cols() - 1) - grid.center_x() * ppl, 0.5 * (grid.rows() - 1) - grid.center_y() * ppl};
+    SpotMeasurement m;
+    double sx = 0, sy = 0, scale = 0, rotation = 0;
+    for (const auto& pattern : patterns) {
+        detail::require(std::isfinite(pattern.cycles) && pattern.cycles > 0, "CosinePattern cycles", "a positive frequency", pattern.cycles);
+        const double r = pattern.cycles * ppl, ux = std::cos(pattern.angle_rad), uy = std::sin(pattern.angle_rad);
+        const PixelPosition plus = windowed_centroid(spots, {axis.x + r * ux, axis.y + r * uy}, 0.5 * ppl);
+        const PixelPosition minus = windowed_centroid(spots, {axis.x - r * ux, axis.y - r * uy}, 0.5 * ppl);
+        m.spots.push_back(plus);
+        m.spots.push_back(minus);
+        sx += 0.5 * (plus.x + minus.x), sy += 0.5 * (plus.y + minus.y);
+        const double dx = plus.x - minus.x, dy = plus.y - minus.y;
+        scale += std::hypot(dx, dy) / (2 * pattern.cycles);
+        rotation += std::remainder(std::atan2(dy, dx) - pattern.angle_rad, 2 * pi);
+    }
+    const auto n = static_cast<double>(patterns.size());
+    m.centre = {sx / n, sy / n};
+    m.pixels_per_lambda_d = scale / n;
+    m.rotation_rad = rotation / n;
+    return m;
+}
+
+}  // namespace darkhole

@@ -1,0 +1,143 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <random>
+
+#include "darkhole/instrument/instrument.hpp"
+#include "darkhole/io/command_map_file.hpp"
+#include "sphere_fixture.hpp"
+#include "test_support.hpp"
+
+using namespace darkhole;
+
+namespace {
+
+/// The small SPHERE bench whose detector sees the star `dx`, `dy` pixels off the array's centre.
+OpticalModel<LyotCoronagraph> offset_truth(const sphere::Bench& bench, double dx, double dy) {
+    const FocalGrid& g = bench.detector;
+    const FocalGrid shifted(g.pixels_per_lambda_d(), g.rows(), g.cols(), -dx / g.pixels_per_lambda_d(), -dy / g.pixels_per_lambda_d());
+    const OpticalModel<LyotCoronagraph> model(LyotCoronagraph(bench.pupil_grid, shifted, bench.fpm, bench.lyot_stop), bench.pupil * bench.apodizer,
+                                              DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
+    // The paper's amplitude aberrations only: any phase aberration moves the star's image itself (tip and tilt
+    // shift it, coma skews it), and the test is of the measurement, not of where the star is.
+    Aberrations ab = sphere::paper_aberrations(bench, 4);
+    ab.phase = Image::Zero(ab.phase.rows(), ab.phase.cols());
+    return model.with_aberrations(ab);
+}
+
+}  // namespace
+
+TEST_CASE("satellite spots find a sub-pixel offset of the star with photon noise") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const double dx = 0.3, dy = -0.2;
+    SimulatedInstrument instrument(offset_truth(bench, dx, dy),
+                                   NoiseOptions{.peak_photons_per_second = 1e8, .exposure_s = 0.83, .read_noise_e = 5.0, .seed = 21});
+    const DeformableMirror dm(bench.pupil_grid, bench.dm);
+    const std::vector<CosinePattern> patterns = {{.cycles = 6.0, .angle_rad = 0.0, .amplitude_m = 10e-9},
+                                                 {.cycles = 6.0, .angle_rad = 0.5 * pi, .amplitude_m = 10e-9}};
+    const Vector pattern = cosine_command(dm, patterns[0]) + cosine_command(dm, patterns[1]);
+    const Image spots = satellite_spot_image(instrument, Vector::Zero(dm.actuator_count()), pattern);
+    const SpotMeasurement m = measure_satellite_spots(spots, bench.detector, patterns);
+    const double cx = 0.5 * (bench.detector.cols() - 1) + dx, cy = 0.5 * (bench.detector.rows() - 1) + dy;
+    MESSAGE("centre found at (", m.centre.x - 0.5 * (bench.detector.cols() - 1), ", ", m.centre.y - 0.5 * (bench.detector.rows() - 1),
+            ") px from the array centre; true (", dx, ", ", dy, "); ", m.pixels_per_lambda_d, " px per λ/D; rotation ",
+            m.rotation_rad * 180 / pi, "°");
+    CHECK(std::abs(m.centre.x - cx) < 0.02);
+    CHECK(std::abs(m.centre.y - cy) < 0.02);
+    CHECK(m.pixels_per_lambda_d == doctest::Approx(bench.detector.pixels_per_lambda_d()).epsilon(0.005));
+    CHECK(std::abs(m.rotation_rad) < 0.2 * pi / 180);
+    REQUIRE(m.spots.size() == 4);
+
+    // A pattern turned by 0.5° that the finder is not told of reads as a 0.5° rotation of the detector.
+    std::vector<CosinePattern> turned = patterns;
+    for (auto& p : turned) p.angle_rad += 0.5 * pi / 180;
+    const Image turned_spots = satellite_spot_image(instrument, Vector::Zero(dm.actuator_count()),
+                                                    cosine_command(dm, turned[0]) + cosine_command(dm, turned[1]));
+    const SpotMeasurement r = measure_satellite_spots(turned_spots, bench.detector, patterns);
+    MESSAGE("rotation read from a pattern turned by 0.5°: ", r.rotation_rad * 180 / pi, "°");
+    CHECK(r.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.1));
+}
+
+TEST_CASE("satellite spots reject patterns and images they cannot use") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const DeformableMirror dm(bench.pupil_grid, bench.dm);
+    CHECK_THROWS_WITH_AS(cosine_command(dm, {.cycles = 25.0}), doctest::Contains("CosinePattern cycles"), Error);
+    CHECK_THROWS_WITH_AS(cosine_command(dm, {.amplitude_m = NAN}), doctest::Contains("amplitude_m"), Error);
+    CHECK_THROWS_WITH_AS(measure_satellite_spots(Image::Zero(64, 64), bench.detector, {CosinePattern{.cycles = 6.0}}),
+                         doctest::Contains("satellite spot image"), Error);
+    CHECK_THROWS_WITH_AS(measure_satellite_spots(Image::Zero(10, 10), bench.detector, {CosinePattern{}}), doctest::Contains("spots"), Error);
+    CHECK_THROWS_WITH_AS(measure_satellite_spots(Image::Zero(64, 64), bench.detector, {}), doctest::Contains("patterns"), Error);
+}
+
+namespace {
+
+/// A bench that takes "slopes": it recovers heights through the map's left inverse, as a real interaction
+/// matrix's reconstructor would, and images them.
+struct SlopeBench {
+    SimulatedInstrument<LyotCoronagraph>& inner;
+    Eigen::MatrixXd reconstructor;
+    Vector offset;
+    Image image(const Vector& slopes) { return inner.image(reconstructor * (slopes - offset)); }
+    [[nodiscard]] FocalGrid focal_grid() const { return inner.focal_grid(); }
+};
+
+}  // namespace
+
+TEST_CASE("a command map carries the loop's heights to a bench that takes other commands") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    const Eigen::Index heights = model.dm().actuator_count(), outputs = heights + 300;
+    std::mt19937 rng(5);
+    std::normal_distribution<double> normal;
+    Eigen::MatrixXd m(outputs, heights);
+    for (Eigen::Index i = 0; i < m.size(); ++i) m(i) = normal(rng);
+    Vector offset(outputs);
+    for (Eigen::Index i = 0; i < outputs; ++i) offset(i) = normal(rng);
+
+    // through a FITS file, as an instrument team would hand it over
+    const auto dir = test::scratch("command_map");
+    write_fits(dir / "interaction.fits", Image(m.array()));
+    const LinearCommandMap from_file = read_command_map(dir / "interaction.fits", heights);
+    CHECK((from_file.matrix().array() == m.array()).all());
+    const LinearCommandMap map(m, offset);
+
+    SimulatedInstrument direct(truth), behind(truth);
+    SlopeBench device{behind, m.completeOrthogonalDecomposition().pseudoInverse(), offset};
+    MappedInstrument mapped(device, map);
+    static_assert(Instrument<MappedInstrument<SlopeBench>>);
+    Vector command = model.flat_command();
+    command(model.dm().active_actuators()[40]) = 20e-9;
+    const Image a = direct.image(command), b = mapped.image(command);
+    CHECK((a - b).abs().maxCoeff() < 1e-9 * a.maxCoeff());
+
+    // the loop runs unchanged through the map
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto run = [&](auto& instrument) {
+        PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 400e-9));
+        Efc<TruncatedSvd> efc(jacobian(model, dh, model.flat_command()), {100});
+        efc.use_pixels(estimator.usable());
+        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 3});
+    };
+    SimulatedInstrument direct_loop(truth), behind_loop(truth);
+    SlopeBench loop_device{behind_loop, device.reconstructor, offset};
+    MappedInstrument loop_mapped(loop_device, map);
+    const auto plain = run(direct_loop), through = run(loop_mapped);
+    CHECK(through.back().mean_normalized_intensity == doctest::Approx(plain.back().mean_normalized_intensity).epsilon(1e-6));
+    CHECK(through.back().mean_normalized_intensity < 0.5 * through.front().mean_normalized_intensity);
+}
+
+TEST_CASE("command maps refuse matrices and heights that do not fit") {
+    CHECK_THROWS_WITH_AS((void)LinearCommandMap(Eigen::MatrixXd(0, 3)), doctest::Contains("LinearCommandMap matrix"), Error);
+    Eigen::MatrixXd nan_matrix = Eigen::MatrixXd::Ones(4, 3);
+    nan_matrix(1, 1) = NAN;
+    CHECK_THROWS_WITH_AS((void)LinearCommandMap(nan_matrix), doctest::Contains("finite"), Error);
+    CHECK_THROWS_WITH_AS((void)LinearCommandMap(Eigen::MatrixXd::Ones(4, 3), Vector::Zero(2)), doctest::Contains("offset"), Error);
+    const LinearCommandMap map(Eigen::MatrixXd::Ones(4, 3));
+    CHECK_THROWS_WITH_AS((void)map(Vector::Zero(5)), doctest::Contains("heights"), Error);
+    const auto dir = test::scratch("command_map_bad");
+    write_fits(dir / "wide.fits", Image::Ones(4, 7));
+    CHECK_THROWS_WITH_AS(read_command_map(dir / "wide.fits", 3), doctest::Contains("one column per actuator"), FileError);
+    write_fits(dir / "cube.fits", std::vector<Image>{Image::Ones(4, 3), Image::Ones(4, 3)});
+    CHECK_THROWS_WITH_AS(read_command_map(dir / "cube.fits", 3), doctest::Contains("one 2-D matrix"), FileError);
+}
