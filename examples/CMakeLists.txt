@@ -10,6 +10,10 @@ target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io C
 add_executable(sphere_on_sky sphere_on_sky/main.cpp)
 target_link_libraries(sphere_on_sky PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
 
+# A simulated bench behind the file exchange (the loop's side is darkhole/io/file_exchange.hpp).
+add_executable(file_bench_simulator file_bench_simulator/main.cpp)
+target_link_libraries(file_bench_simulator PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11)
+
 # The `darkhole` program: experiments described by TOML files (toml++), installed with the library.
 find_package(tomlplusplus REQUIRED)
 add_executable(darkhole_program darkhole/main.cpp)
@@ -35,6 +39,10 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;2;--screens;8"
             "-DEXPECT=summary.json;contrast_curves.csv;contrast_curves.png;saxo_uncorrected.fits;saxo_corrected.png;saxo_plus_uncorrected.png;saxo_plus_corrected.fits"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_executable(two_processes file_bench_simulator/tests/two_processes.cpp)
+  target_link_libraries(two_processes PRIVATE darkhole::darkhole darkhole::io)
+  add_test(NAME file_exchange_two_processes
+    COMMAND two_processes $<TARGET_FILE:file_bench_simulator> ${CMAKE_CURRENT_BINARY_DIR}/test_file_exchange 96 3)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
   foreach(config sphere_internal_half sphere_internal_full sphere_vlt_half)

@@ -5,6 +5,7 @@
 
 #include "darkhole/instrument/instrument.hpp"
 #include "darkhole/io/command_map_file.hpp"
+#include "darkhole/io/file_exchange.hpp"
 #include "sphere_fixture.hpp"
 #include "test_support.hpp"
 
@@ -140,4 +141,26 @@ TEST_CASE("command maps refuse matrices and heights that do not fit") {
     CHECK_THROWS_WITH_AS(read_command_map(dir / "wide.fits", 3), doctest::Contains("one column per actuator"), FileError);
     write_fits(dir / "cube.fits", std::vector<Image>{Image::Ones(4, 3), Image::Ones(4, 3)});
     CHECK_THROWS_WITH_AS(read_command_map(dir / "cube.fits", 3), doctest::Contains("one 2-D matrix"), FileError);
+}
+
+TEST_CASE("the file exchange times out clearly, refuses foreign images and stops on request") {
+    const auto dir = test::scratch("file_exchange");
+    std::filesystem::create_directories(dir / "outbox");
+    std::filesystem::create_directories(dir / "inbox");
+    const FocalGrid detector(3.5, 16);
+    FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 0.05});
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("is the bench running"), FileError);
+    // the command went out, under its number, and the bench side reads it back
+    const auto sent = wait_for_command(dir / "outbox", 1, 1.0);
+    REQUIRE(sent.has_value());
+    CHECK(sent->size() == 9);
+    // an image of the wrong shape, then one with the wrong sequence number
+    send_image(dir / "inbox", 2, Image::Zero(8, 8));
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("image on the detector grid"), FileError);
+    write_fits(dir / "inbox" / exchange::image_name(3), Image::Zero(16, 16), {{"SEQUENCE", 7.0, ""}});
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("SEQUENCE = 3"), FileError);
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Constant(9, NAN)), doctest::Contains("command"), Error);
+    instrument.stop_bench();
+    CHECK_FALSE(wait_for_command(dir / "outbox", 99, 1.0).has_value());
+    CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "missing", dir / "inbox", detector), doctest::Contains("existing folder"), FileError);
 }

@@ -1,0 +1,44 @@
+// Plays a SPHERE bench for the file-exchange instrument: watches the outbox for DM commands, images them with
+// the true aberrations and noise, and writes each image into the inbox. Run it beside a loop that uses
+// `FileExchangeInstrument` on the same two folders; it stops on the loop's `stop` file or when no command
+// comes for --timeout seconds.
+
+#include <CLI/CLI.hpp>
+
+#include <cstdio>
+
+#include "bench.hpp"
+#include "darkhole/io/file_exchange.hpp"
+
+using namespace darkhole;
+
+int main(int argc, char** argv) {
+    std::filesystem::path outbox, inbox;
+    file_bench::BenchSettings s;
+    double timeout = 120.0;
+    CLI::App app{"A simulated SPHERE bench behind a file exchange (commands in --outbox, images out to --inbox)"};
+    app.add_option("--outbox", outbox, "folder the loop writes commands into")->required();
+    app.add_option("--inbox", inbox, "folder this bench writes images into")->required();
+    app.add_option("--pupil-pixels", s.pupil_pixels, "pupil sampling")->check(CLI::Range(32, 2048))->capture_default_str();
+    app.add_option("--seed", s.seed, "seed of the true aberrations and of the noise")->capture_default_str();
+    app.add_option("--photons", s.photons_per_second, "photons per second in the off-axis PSF's peak pixel (0: no noise)")
+        ->check(CLI::NonNegativeNumber)->capture_default_str();
+    app.add_option("--read-noise", s.read_noise_e, "read noise, electrons rms")->check(CLI::NonNegativeNumber)->capture_default_str();
+    app.add_option("--timeout", timeout, "seconds to wait for each command")->check(CLI::PositiveNumber)->capture_default_str();
+    CLI11_PARSE(app, argc, argv);
+    try {
+        const sphere::Bench b = file_bench::bench(s);
+        SimulatedInstrument instrument(file_bench::truth(b, s), file_bench::noise(s));
+        const Eigen::Index actuators = instrument.truth().dm().actuator_count();
+        long n = 1;
+        for (; auto command = wait_for_command(outbox, n, timeout); ++n) {
+            detail::require_count<Eigen::Index>(command->size(), actuators, "command " + std::to_string(n), "heights (one per actuator)");
+            send_image(inbox, n, instrument.image(*command));
+        }
+        std::printf("file_bench_simulator: %ld images, stopped by the loop\n", n - 1);
+    } catch (const Error& e) {
+        std::fprintf(stderr, "file_bench_simulator: %s\n", e.what());
+        return 1;
+    }
+    return 0;
+}

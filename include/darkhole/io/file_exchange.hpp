@@ -1,0 +1,125 @@
+#pragma once
+// An instrument for any bench that can exchange files. For image n the loop writes the DM command as
+// `command-<n>.fits` (a 1 × actuators image, keyword SEQUENCE = n) into the outbox and waits for the bench to
+// write `image-<n>.fits` (the detector image in normalised intensity, SEQUENCE = n) into the inbox. Both sides
+// write through a temporary name and rename, so a half-written file never carries a name the other side reads.
+// `stop` in the outbox tells the bench to finish.
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "darkhole/core/concepts.hpp"
+#include "darkhole/io/fits.hpp"
+
+namespace darkhole {
+
+/// The file names of the exchange.
+namespace exchange {
+inline std::string sequence_name(const char* stem, long n) {
+    char buffer[32];
+    std::snprintf(buffer, sizeof buffer, "%s-%06ld.fits", stem, n);
+    return buffer;
+}
+inline std::string command_name(long n) { return sequence_name("command", n); }
+inline std::string image_name(long n) { return sequence_name("image", n); }
+inline constexpr const char* stop_name = "stop";
+}  // namespace exchange
+
+/// Options of a `FileExchangeInstrument`.
+struct FileExchangeOptions {
+    /// How long to wait for each image before giving up.
+    double timeout_s = 60.0;
+    /// How often to look for it.
+    double poll_interval_s = 0.002;
+};
+
+/// An `Instrument` whose images come from another process through two folders (see the header comment).
+class FileExchangeInstrument {
+public:
+    FileExchangeInstrument(std::filesystem::path outbox, std::filesystem::path inbox, FocalGrid detector,
+                           FileExchangeOptions options = {})
+        : outbox_(std::move(outbox)), inbox_(std::move(inbox)), detector_(detector), options_(options) {
+        std::error_code ec;
+        for (const auto* dir : {&outbox_, &inbox_})
+            if (!std::filesystem::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
+        detail::require(std::isfinite(options_.timeout_s) && options_.timeout_s > 0 && options_.timeout_s <= 1e6,
+                        "FileExchangeOptions timeout_s", "a timeout from 0 to 1e6 s", options_.timeout_s);
+        detail::require(std::isfinite(options_.poll_interval_s) && options_.poll_interval_s > 0 && options_.poll_interval_s <= 10,
+                        "FileExchangeOptions poll_interval_s", "an interval from 0 to 10 s", options_.poll_interval_s);
+    }
+
+    [[nodiscard]] FocalGrid focal_grid() const { return detector_; }
+    [[nodiscard]] long images_taken() const { return sequence_; }
+    /// Continues the numbering after `images` images (a resumed run).
+    void resume_after(long images) {
+        detail::require(images >= 0, "FileExchangeInstrument::resume_after images", "a non-negative count", images);
+        sequence_ = images;
+    }
+
+    /// Sends `command`, waits for the bench's image and returns it (the image file is removed once read).
+    [[nodiscard]] Image image(const Vector& command) {
+        detail::require(command.size() > 0 && command.allFinite(), "FileExchangeInstrument command", "finite heights");
+        const long n = ++sequence_;
+        const FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"},
+                                   {"BUNIT", std::string("m"), "DM surface heights, one per actuator"}};
+        write_fits(outbox_ / exchange::command_name(n), Image(command.transpose().array()), header);
+        const std::filesystem::path path = inbox_ / exchange::image_name(n);
+        const auto start = std::chrono::steady_clock::now();
+        std::error_code ec;
+        while (!std::filesystem::exists(path, ec)) {
+            if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > options_.timeout_s)
+                detail::fail<FileError>(path.string(), "the bench's image within " + std::to_string(options_.timeout_s) + " s (is the bench running?)");
+            std::this_thread::sleep_for(std::chrono::duration<double>(options_.poll_interval_s));
+        }
+        const FitsData data = read_fits(path);
+        if (data.planes.size() != 1 || data.planes[0].rows() != detector_.rows() || data.planes[0].cols() != detector_.cols())
+            detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " + std::to_string(detector_.cols()) +
+                                                       " image on the detector grid");
+        if (data.number("SEQUENCE") != static_cast<double>(n))
+            detail::fail<FileError>(path.string(), "SEQUENCE = " + std::to_string(n), data.text("SEQUENCE"));
+        std::filesystem::remove(path, ec);
+        return data.planes[0];
+    }
+
+    /// Tells the bench to finish (writes `stop` into the outbox).
+    void stop_bench() const { write_fits(outbox_ / exchange::stop_name, Image::Zero(1, 1)); }
+
+private:
+    std::filesystem::path outbox_, inbox_;
+    FocalGrid detector_;
+    FileExchangeOptions options_;
+    long sequence_ = 0;
+};
+
+static_assert(Instrument<FileExchangeInstrument>);
+
+/// The bench's side of the exchange: waits for command `n` in `outbox` (or `stop`), for at most `timeout_s`.
+/// Returns the command, or nothing once told to stop; the command file is removed once read.
+inline std::optional<Vector> wait_for_command(const std::filesystem::path& outbox, long n, double timeout_s, double poll_interval_s = 0.002) {
+    const std::filesystem::path path = outbox / exchange::command_name(n), stop = outbox / exchange::stop_name;
+    const auto start = std::chrono::steady_clock::now();
+    std::error_code ec;
+    while (!std::filesystem::exists(path, ec)) {
+        if (std::filesystem::exists(stop, ec)) return std::nullopt;
+        if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > timeout_s)
+            detail::fail<FileError>(path.string(), "a command from the loop within " + std::to_string(timeout_s) + " s");
+        std::this_thread::sleep_for(std::chrono::duration<double>(poll_interval_s));
+    }
+    const FitsData data = read_fits(path);
+    if (data.planes.size() != 1 || data.planes[0].rows() != 1)
+        detail::fail<FileError>(path.string(), "a 1 x actuators command image");
+    if (data.number("SEQUENCE") != static_cast<double>(n)) detail::fail<FileError>(path.string(), "SEQUENCE = " + std::to_string(n), data.text("SEQUENCE"));
+    std::filesystem::remove(path, ec);
+    return Vector(data.planes[0].row(0).transpose().matrix());
+}
+
+/// The bench's answer to command `n`: the image, written atomically into `inbox`.
+inline void send_image(const std::filesystem::path& inbox, long n, const Image& image) {
+    write_fits(inbox / exchange::image_name(n), image, {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"}});
+}
+
+}  // namespace darkhole
