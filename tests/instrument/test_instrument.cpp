@@ -164,3 +164,65 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
     CHECK_FALSE(wait_for_command(dir / "outbox", 99, 1.0).has_value());
     CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "missing", dir / "inbox", detector), doctest::Contains("existing folder"), FileError);
 }
+
+namespace {
+
+/// A camera in counts: the simulated normalised image times the off-axis peak rate and a flat, plus a background.
+struct CountingCamera {
+    SimulatedInstrument<LyotCoronagraph>& inner;
+    double peak_rate, exposure;
+    Image flat, background;
+    Image raw_image(const Vector& command) { return (inner.image(command) * peak_rate * flat + background) * exposure; }
+    [[nodiscard]] double exposure_s() const { return exposure; }
+    [[nodiscard]] FocalGrid focal_grid() const { return inner.focal_grid(); }
+};
+
+}  // namespace
+
+TEST_CASE("calibration frames turn raw counts into normalised intensity, through a neutral-density reference") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    const int n = bench.detector.rows();
+    std::mt19937 rng(8);
+    std::uniform_real_distribution<double> uniform(0.9, 1.1);
+    Image flat(n, n), background(n, n), bad = Image::Zero(n, n);
+    for (Eigen::Index i = 0; i < flat.size(); ++i) flat(i) = uniform(rng), background(i) = 40.0 * uniform(rng);
+    bad(10, 12) = bad(30, 31) = 1;
+    flat(10, 12) = 0;  // a dead pixel: its flat is meaningless, and the calibration must not mind
+    const double peak_rate = 3e9;
+
+    // The reference: the off-axis PSF through ND 1e-3 for 0.01 s; on this even array its brightest pixel sees a
+    // fraction of the peak the model knows.
+    const Image psf = model.off_axis_psf();
+    const double transmission = 1e-3, t_psf = 0.01;
+    const Image psf_frame = (psf * peak_rate * transmission * flat + background) * t_psf;
+    const OffAxisPeak peak = DetectorCalibration::measure_peak(psf_frame, t_psf, transmission, psf.maxCoeff(), background, flat, bad);
+    CHECK(peak.counts_per_second == doctest::Approx(peak_rate).epsilon(1e-9));
+    CHECK(psf.maxCoeff() < 1.0);  // the fraction matters: the star sits between pixels
+
+    SimulatedInstrument sim(truth), behind(truth);
+    CountingCamera camera{behind, peak_rate, 0.83, flat, background};
+    CalibratedInstrument calibrated(camera, DetectorCalibration(background, flat, bad, peak));
+    static_assert(Instrument<CalibratedInstrument<CountingCamera>>);
+    const Image expected = sim.image(model.flat_command()), got = calibrated.image(model.flat_command());
+    CHECK(std::isnan(got(10, 12)));
+    CHECK(std::isnan(got(30, 31)));
+    double worst = 0;
+    for (Eigen::Index i = 0; i < got.size(); ++i)
+        if (bad(i) == 0) worst = std::max(worst, std::abs(got(i) - expected(i)));
+    CHECK(worst < 1e-12);
+}
+
+TEST_CASE("calibration frames refuse what cannot calibrate") {
+    const Image ones = Image::Ones(8, 8);
+    CHECK_THROWS_WITH_AS(DetectorCalibration(Image(), ones, Image(), {1.0}), doctest::Contains("background_rate"), Error);
+    CHECK_THROWS_WITH_AS(DetectorCalibration(ones, Image::Ones(4, 4), Image(), {1.0}), doctest::Contains("flat"), Error);
+    CHECK_THROWS_WITH_AS(DetectorCalibration(ones, Image::Zero(8, 8), Image(), {1.0}), doctest::Contains("positive response"), Error);
+    CHECK_THROWS_WITH_AS(DetectorCalibration(ones, ones, Image(), {0.0}), doctest::Contains("peak"), Error);
+    const DetectorCalibration c(ones, ones, Image(), {1.0});
+    CHECK_THROWS_WITH_AS((void)c.normalize(ones, 0.0), doctest::Contains("exposure_s"), Error);
+    CHECK_THROWS_WITH_AS((void)c.normalize(Image::Ones(3, 3), 1.0), doctest::Contains("raw"), Error);
+    CHECK_THROWS_WITH_AS(DetectorCalibration::measure_peak(ones, 1.0, 2.0, 0.9, ones), doctest::Contains("transmission"), Error);
+    CHECK_THROWS_WITH_AS(DetectorCalibration::measure_peak(ones, 1.0, 0.5, 0.9, ones), doctest::Contains("positive peak"), Error);
+}

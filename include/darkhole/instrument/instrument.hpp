@@ -1,5 +1,7 @@
 #pragma once
-// Room `instrument`: what driving a real bench needs beside the loop: centring with satellite spots, command
-// maps from heights to the hardware's own commands.
+// Room `instrument`: what driving a real bench needs beside the loop: centring with satellite spots, calibration
+// frames (background, flat, bad pixels, off-axis normalisation), command maps from heights to the hardware's
+// own commands.
+#include "darkhole/instrument/calibration.hpp"
 #include "darkhole/instrument/command_map.hpp"
 #include "darkhole/instrument/satellite_spots.hpp"
