@@ -39,10 +39,6 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;2;--screens;8"
             "-DEXPECT=summary.json;contrast_curves.csv;contrast_curves.png;saxo_uncorrected.fits;saxo_corrected.png;saxo_plus_uncorrected.png;saxo_plus_corrected.fits"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  add_executable(two_processes file_bench_simulator/tests/two_processes.cpp)
-  target_link_libraries(two_processes PRIVATE darkhole::darkhole darkhole::io)
-  add_test(NAME file_exchange_two_processes
-    COMMAND two_processes $<TARGET_FILE:file_bench_simulator> ${CMAKE_CURRENT_BINARY_DIR}/test_file_exchange 96 3)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
   foreach(config sphere_internal_half sphere_internal_full sphere_vlt_half)

@@ -28,6 +28,12 @@ set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
+# The file-exchange test runs a loop against examples/file_bench_simulator in another process.
+if(DARKHOLE_BUILD_EXAMPLES)
+  add_dependencies(darkhole_tests file_bench_simulator)
+  target_compile_definitions(darkhole_tests PRIVATE DARKHOLE_FILE_BENCH_SIMULATOR="$<TARGET_FILE:file_bench_simulator>")
+  target_include_directories(darkhole_tests PRIVATE ${PROJECT_SOURCE_DIR}/examples/file_bench_simulator)
+endif()
 doctest_discover_tests(darkhole_tests)
 
 # The library embeds in another project: once installed (find_package), once as a subdirectory (a separate

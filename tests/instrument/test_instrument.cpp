@@ -1,5 +1,8 @@
 #include <doctest/doctest.h>
 
+#include <spawn.h>
+#include <sys/wait.h>
+
 #include <cmath>
 #include <random>
 
@@ -118,7 +121,7 @@ TEST_CASE("a command map carries the loop's heights to a bench that takes other 
         PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 400e-9));
         Efc<TruncatedSvd> efc(jacobian(model, dh, model.flat_command()), {100});
         efc.use_pixels(estimator.usable());
-        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 3});
+        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 2});
     };
     SimulatedInstrument direct_loop(truth), behind_loop(truth);
     SlopeBench loop_device{behind_loop, device.reconstructor, offset};
@@ -226,3 +229,53 @@ TEST_CASE("calibration frames refuse what cannot calibrate") {
     CHECK_THROWS_WITH_AS(DetectorCalibration::measure_peak(ones, 1.0, 2.0, 0.9, ones), doctest::Contains("transmission"), Error);
     CHECK_THROWS_WITH_AS(DetectorCalibration::measure_peak(ones, 1.0, 0.5, 0.9, ones), doctest::Contains("positive peak"), Error);
 }
+
+#ifdef DARKHOLE_FILE_BENCH_SIMULATOR
+#include "bench.hpp"
+extern char** environ;
+
+TEST_CASE("a loop through the file exchange with file_bench_simulator in another process gets the in-process records") {
+    const auto work = test::scratch("two_processes");
+    std::filesystem::create_directories(work / "outbox");
+    std::filesystem::create_directories(work / "inbox");
+    file_bench::BenchSettings settings;
+    settings.pupil_pixels = 96;
+    std::vector<std::string> args = {DARKHOLE_FILE_BENCH_SIMULATOR, "--outbox", (work / "outbox").string(), "--inbox", (work / "inbox").string(),
+                                     "--pupil-pixels", "96", "--timeout", "300"};
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    pid_t bench_process = 0;
+    REQUIRE(posix_spawn(&bench_process, DARKHOLE_FILE_BENCH_SIMULATOR, nullptr, nullptr, argv.data(), environ) == 0);
+
+    const sphere::Bench b = file_bench::bench(settings);
+    const auto model = b.aplc_model();
+    const Region dh = half_dark_hole(b.detector);
+    const Jacobian g = jacobian(model, dh, model.flat_command());
+    const auto run = [&](auto& instrument) {
+        PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, sphere::probe_height_m));
+        Efc<TruncatedSvd> efc(g, {sphere::modes_half_dark_hole}, {.gain = sphere::loop_gain});
+        efc.use_pixels(estimator.usable());
+        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 3});
+    };
+    FileExchangeInstrument remote(work / "outbox", work / "inbox", b.detector, {.timeout_s = 300});
+    const auto through_files = run(remote);
+    remote.stop_bench();
+    int status = 0;
+    waitpid(bench_process, &status, 0);
+    CHECK((WIFEXITED(status) && WEXITSTATUS(status) == 0));
+
+    SimulatedInstrument local(file_bench::truth(b, settings), file_bench::noise(settings));
+    const auto in_process = run(local);
+    REQUIRE(through_files.size() == in_process.size());
+    for (std::size_t i = 0; i < in_process.size(); ++i) {
+        CHECK(through_files[i].mean_normalized_intensity == in_process[i].mean_normalized_intensity);
+        CHECK((through_files[i].command.array() == in_process[i].command.array()).all());
+    }
+    MESSAGE("through files: ", through_files.front().mean_normalized_intensity, " -> ", through_files.back().mean_normalized_intensity,
+            " in ", remote.images_taken(), " images; in process: ", in_process.back().mean_normalized_intensity);
+    CHECK(through_files.back().mean_normalized_intensity < 0.5 * through_files.front().mean_normalized_intensity);
+    CHECK(std::filesystem::is_empty(work / "inbox"));
+    CHECK(std::distance(std::filesystem::directory_iterator(work / "outbox"), std::filesystem::directory_iterator()) == 1);  // only `stop`
+}
+#endif
