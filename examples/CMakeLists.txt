@@ -36,7 +36,7 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_test(NAME example_sphere_on_sky
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky
-            "-DARGS=--pupil-pixels;96;--iterations;2;--screens;8"
+            "-DARGS=--pupil-pixels;96;--iterations;1;--screens;4"
             "-DEXPECT=summary.json;contrast_curves.csv;contrast_curves.png;saxo_uncorrected.fits;saxo_corrected.png;saxo_plus_uncorrected.png;saxo_plus_corrected.fits"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)

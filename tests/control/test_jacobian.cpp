@@ -50,7 +50,9 @@ TEST_CASE("fast Jacobian equals the one-propagation-per-actuator reference for e
     const auto aplc = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 5));
     Vector command = aplc.flat_command();
     command(aplc.dm().active_actuators()[100]) = 30e-9;
-    const Jacobian fast = jacobian(aplc, dh, command), slow = jacobian_by_propagation(aplc, dh, command);
+    // a plan built without the aberrations, used on the aberrated model: what a re-linearisation does
+    const JacobianPlan<LyotCoronagraph> plan(bench.aplc_model(), dh);
+    const Jacobian fast = plan(aplc, command), slow = jacobian_by_propagation(aplc, dh, command);
     CHECK((fast.matrix - slow.matrix).norm() / slow.matrix.norm() < 1e-10);
 
     const Image amplitude = bench.pupil * bench.apodizer;
@@ -85,12 +87,12 @@ TEST_CASE("a Jacobian plan re-linearises any DM state and aberrations of its cor
     CHECK(rx < m);
     CHECK(plan.babinet_modes() < ry * rx);
 
+    // (the test above checks a re-used plan against the propagation reference)
     const auto truth = perfect_optics.with_aberrations(sphere::paper_aberrations(bench, 9));
     Vector shaped = truth.flat_command();
     for (int k : truth.dm().active_actuators()) shaped(k) = 15e-9 * std::cos(0.23 * k);
-    const Eigen::MatrixXcd reference = jacobian_by_propagation(truth, dh, shaped).matrix;
     const Jacobian g = plan(truth, shaped);
-    CHECK((g.matrix - reference).norm() / reference.norm() < 1e-10);
+    CHECK((g.matrix.array() == jacobian(truth, dh, shaped).matrix.array()).all());  // a kept plan = a fresh one
     CHECK(g.command == shaped);
     CHECK((plan(truth, shaped).matrix.array() == g.matrix.array()).all());  // the plan is not changed by use
 

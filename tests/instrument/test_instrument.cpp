@@ -117,9 +117,10 @@ TEST_CASE("a command map carries the loop's heights to a bench that takes other 
 
     // the loop runs unchanged through the map
     const Region dh = test::small_half_dark_hole(bench.detector);
+    const Jacobian g = jacobian(model, dh, model.flat_command());
     const auto run = [&](auto& instrument) {
         PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 400e-9));
-        Efc<TruncatedSvd> efc(jacobian(model, dh, model.flat_command()), {100});
+        Efc<TruncatedSvd> efc(g, {100});
         efc.use_pixels(estimator.usable());
         return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 2});
     };
