@@ -56,11 +56,8 @@ double jacobian_flops(const SphereCase& c, bool with_plan) {
     const double n = c.model.pupil_grid().size(), m = c.bench.fpm.area_grid().rows(), pixels = c.dark_hole.count();
     const double modes = static_cast<double>(plan.babinet_modes());
     const double ry = static_cast<double>(plan.mask_kernel_ranks().first), rx = static_cast<double>(plan.mask_kernel_ranks().second);
-    Eigen::Index r0 = c.dark_hole.grid().rows(), r1 = 0, c0 = c.dark_hole.grid().cols(), c1 = 0;
-    for (Eigen::Index r = 0; r < c.dark_hole.map().rows(); ++r)
-        for (Eigen::Index q = 0; q < c.dark_hole.map().cols(); ++q)
-            if (c.dark_hole.map()(r, q)) r0 = std::min(r0, r), r1 = std::max(r1, r), c0 = std::min(c0, q), c1 = std::max(c1, q);
-    const double br = static_cast<double>(r1 - r0 + 1), bc = static_cast<double>(c1 - c0 + 1);
+    const detail::Box box = detail::bounding_box(c.dark_hole);
+    const double br = static_cast<double>(box.rows), bc = static_cast<double>(box.cols);
     double cmac = 0;
     for (int a : dm.active_actuators()) {
         const double pr = static_cast<double>(dm.influence(a).values.rows()), pc = static_cast<double>(dm.influence(a).values.cols());

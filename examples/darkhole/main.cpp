@@ -8,7 +8,6 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
-#include <optional>
 
 #include "darkhole/io/io.hpp"
 #include "experiment.hpp"
@@ -198,12 +197,7 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
             report.line("no checkpoint in %s: starting from the beginning", out.c_str());
         }
     }
-    // Re-linearisations share one plan, built the first time one is asked for.
-    std::optional<JacobianPlan<LyotCoronagraph>> jacobian_plan;
-    options.jacobian = [&](const Vector& command) {
-        if (!jacobian_plan) jacobian_plan.emplace(model, x.dark_hole);
-        return (*jacobian_plan)(model, command);
-    };
+    options.jacobian = relinearization(model, x.dark_hole);  // one plan for every re-linearisation
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
 

@@ -104,12 +104,7 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
     using R = typename Controller::regularization_type;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
                            .max_rising_iterations = s.max_rising};
-    // Re-linearisations share one plan, built the first time one is asked for.
-    std::optional<JacobianPlan<LyotCoronagraph>> jacobian_plan;
-    options.jacobian = [&](const Vector& command) {
-        if (!jacobian_plan) jacobian_plan.emplace(jacobian_model, dark_hole);
-        return (*jacobian_plan)(jacobian_model, command);
-    };
+    options.jacobian = relinearization(jacobian_model, dark_hole);  // one plan for every re-linearisation
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (plan.schedule)
             options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(plan.regularization).alpha};

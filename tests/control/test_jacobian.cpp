@@ -93,6 +93,8 @@ TEST_CASE("a Jacobian plan re-linearises any DM state and aberrations of its cor
     for (int k : truth.dm().active_actuators()) shaped(k) = 15e-9 * std::cos(0.23 * k);
     const Jacobian g = plan(truth, shaped);
     CHECK((g.matrix.array() == jacobian(truth, dh, shaped).matrix.array()).all());  // a kept plan = a fresh one
+    const auto hook = relinearization(truth, dh);  // the loop's re-linearisation hook, on one lazily built plan
+    CHECK((hook(shaped).matrix.array() == g.matrix.array()).all());
     CHECK(g.command == shaped);
     CHECK((plan(truth, shaped).matrix.array() == g.matrix.array()).all());  // the plan is not changed by use
 

@@ -6,6 +6,8 @@
 #include <atomic>
 #include <cstdint>
 #include <functional>
+#include <memory>
+#include <optional>
 #include <type_traits>
 #include <utility>
 #include <vector>
@@ -236,7 +238,7 @@ public:
                         half.noalias() = stopped * dx_.middleCols(patch.col0, cols).transpose();
                         box.noalias() = dy_.middleCols(patch.row0, rows) * half;
                         auto column = j.matrix.col(first + b);
-                        for (std::size_t p = 0; p < box_pixels_.size(); ++p) column(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
+                        gather_dark_hole(box, column);
                         if constexpr (perfect) {
                             const Complex projection =
                                 (x.array() * coronagraph_.reference_amplitude().block(patch.row0, patch.col0, rows, cols)).sum() /
@@ -276,10 +278,14 @@ private:
         detail::require(same, "JacobianPlan model", "a model with the coronagraph the plan was built for");
     }
 
-    /// The dark-hole pixels of a box-sized image, in `Region::indices()` order.
+    /// Writes the dark-hole pixels of a box-sized image into `out`, in `Region::indices()` order.
+    template <class Out>
+    void gather_dark_hole(const Eigen::MatrixXcd& box, Out&& out) const {
+        for (std::size_t p = 0; p < box_pixels_.size(); ++p) out(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
+    }
     [[nodiscard]] Eigen::VectorXcd to_dark_hole(const Eigen::MatrixXcd& box) const {
         Eigen::VectorXcd v(static_cast<Eigen::Index>(box_pixels_.size()));
-        for (std::size_t p = 0; p < box_pixels_.size(); ++p) v(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
+        gather_dark_hole(box, v);
         return v;
     }
 
@@ -344,7 +350,7 @@ private:
                 }
                 images.leftCols(bc * count).noalias() = dy_open * stopped_rows.leftCols(bc * count);
                 for (Eigen::Index jm = 0; jm < count; ++jm)
-                    modes_to_dark_hole_.col(first + jm) = to_dark_hole(images.middleCols(jm * bc, bc));
+                    gather_dark_hole(images.middleCols(jm * bc, bc), modes_to_dark_hole_.col(first + jm));
             }
         }
     }
@@ -364,6 +370,18 @@ template <Coronagraph C>
 Jacobian jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command, const JacobianProgress& progress = {}) {
     detail::require_jacobian_inputs(model, dark_hole, command);
     return JacobianPlan<C>(model, dark_hole)(model, command, progress);
+}
+
+/// A hook for `LoopOptions::jacobian`: Jacobians of `model` over `dark_hole` around each command it is given,
+/// all from one `JacobianPlan`, built the first time it is called (a loop that never re-linearises never pays
+/// for it). `model` must outlive the hook.
+template <Coronagraph C>
+std::function<Jacobian(const Vector&)> relinearization(const OpticalModel<C>& model, const Region& dark_hole) {
+    auto plan = std::make_shared<std::optional<JacobianPlan<C>>>();
+    return [&model, dark_hole, plan](const Vector& command) {
+        if (!*plan) plan->emplace(model, dark_hole);
+        return (**plan)(model, command);
+    };
 }
 
 }  // namespace darkhole

@@ -29,6 +29,37 @@ inline std::string image_name(long n) { return sequence_name("image", n); }
 inline constexpr const char* stop_name = "stop";
 }  // namespace exchange
 
+namespace detail {
+
+/// Waits until `path` exists; false if `stop` (when given) appears first. After `timeout_s`, throws `FileError`
+/// saying what was `expected`.
+inline bool wait_for_file(const std::filesystem::path& path, double timeout_s, double poll_interval_s, const std::string& expected,
+                          const std::filesystem::path& stop = {}) {
+    const auto start = std::chrono::steady_clock::now();
+    std::error_code ec;
+    while (!std::filesystem::exists(path, ec)) {
+        if (!stop.empty() && std::filesystem::exists(stop, ec)) return false;
+        if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > timeout_s)
+            fail<FileError>(path.string(), expected);
+        std::this_thread::sleep_for(std::chrono::duration<double>(poll_interval_s));
+    }
+    return true;
+}
+
+/// Reads exchange file `path`, checks its planes with `check_planes` and that it carries SEQUENCE = `n`, then
+/// removes it.
+template <class CheckPlanes>
+FitsData take_sequenced(const std::filesystem::path& path, long n, CheckPlanes check_planes) {
+    FitsData data = read_fits(path);
+    check_planes(data.planes);
+    if (data.number("SEQUENCE") != static_cast<double>(n)) fail<FileError>(path.string(), "SEQUENCE = " + std::to_string(n), data.text("SEQUENCE"));
+    std::error_code ec;
+    std::filesystem::remove(path, ec);
+    return data;
+}
+
+}  // namespace detail
+
 /// Options of a `FileExchangeInstrument`.
 struct FileExchangeOptions {
     /// How long to wait for each image before giving up.
@@ -68,21 +99,13 @@ public:
                                    {"BUNIT", std::string("m"), "DM surface heights, one per actuator"}};
         write_fits(outbox_ / exchange::command_name(n), Image(command.transpose().array()), header);
         const std::filesystem::path path = inbox_ / exchange::image_name(n);
-        const auto start = std::chrono::steady_clock::now();
-        std::error_code ec;
-        while (!std::filesystem::exists(path, ec)) {
-            if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > options_.timeout_s)
-                detail::fail<FileError>(path.string(), "the bench's image within " + std::to_string(options_.timeout_s) + " s (is the bench running?)");
-            std::this_thread::sleep_for(std::chrono::duration<double>(options_.poll_interval_s));
-        }
-        const FitsData data = read_fits(path);
-        if (data.planes.size() != 1 || data.planes[0].rows() != detector_.rows() || data.planes[0].cols() != detector_.cols())
-            detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " + std::to_string(detector_.cols()) +
-                                                       " image on the detector grid");
-        if (data.number("SEQUENCE") != static_cast<double>(n))
-            detail::fail<FileError>(path.string(), "SEQUENCE = " + std::to_string(n), data.text("SEQUENCE"));
-        std::filesystem::remove(path, ec);
-        return data.planes[0];
+        detail::wait_for_file(path, options_.timeout_s, options_.poll_interval_s,
+                              "the bench's image within " + std::to_string(options_.timeout_s) + " s (is the bench running?)");
+        return detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
+                   if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
+                       detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " +
+                                                                  std::to_string(detector_.cols()) + " image on the detector grid");
+               }).planes[0];
     }
 
     /// Tells the bench to finish (writes `stop` into the outbox).
@@ -100,20 +123,13 @@ static_assert(Instrument<FileExchangeInstrument>);
 /// The bench's side of the exchange: waits for command `n` in `outbox` (or `stop`), for at most `timeout_s`.
 /// Returns the command, or nothing once told to stop; the command file is removed once read.
 inline std::optional<Vector> wait_for_command(const std::filesystem::path& outbox, long n, double timeout_s, double poll_interval_s = 0.002) {
-    const std::filesystem::path path = outbox / exchange::command_name(n), stop = outbox / exchange::stop_name;
-    const auto start = std::chrono::steady_clock::now();
-    std::error_code ec;
-    while (!std::filesystem::exists(path, ec)) {
-        if (std::filesystem::exists(stop, ec)) return std::nullopt;
-        if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > timeout_s)
-            detail::fail<FileError>(path.string(), "a command from the loop within " + std::to_string(timeout_s) + " s");
-        std::this_thread::sleep_for(std::chrono::duration<double>(poll_interval_s));
-    }
-    const FitsData data = read_fits(path);
-    if (data.planes.size() != 1 || data.planes[0].rows() != 1)
-        detail::fail<FileError>(path.string(), "a 1 x actuators command image");
-    if (data.number("SEQUENCE") != static_cast<double>(n)) detail::fail<FileError>(path.string(), "SEQUENCE = " + std::to_string(n), data.text("SEQUENCE"));
-    std::filesystem::remove(path, ec);
+    const std::filesystem::path path = outbox / exchange::command_name(n);
+    if (!detail::wait_for_file(path, timeout_s, poll_interval_s, "a command from the loop within " + std::to_string(timeout_s) + " s",
+                               outbox / exchange::stop_name))
+        return std::nullopt;
+    const FitsData data = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
+        if (planes.size() != 1 || planes[0].rows() != 1) detail::fail<FileError>(path.string(), "a 1 x actuators command image");
+    });
     return Vector(data.planes[0].row(0).transpose().matrix());
 }
 
