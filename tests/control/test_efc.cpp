@@ -105,7 +105,7 @@ TEST_CASE("EFC with a perfect estimator and model = truth reduces the field by (
     }
 }
 
-TEST_CASE("stroke limit clips and reports; dead actuators are never commanded") {
+TEST_CASE("stroke limit clips and reports, and dead actuators are never commanded") {
     const Jacobian g = random_jacobian(30, 10, 5);
     Efc<TruncatedSvd> efc(g, {10}, {.gain = 1.0, .stroke_limit_m = 1e-3});
     const Correction c = efc.correct(all_valid(ComplexVector::Random(30) * 1e3), Vector::Zero(10));
