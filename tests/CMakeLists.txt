@@ -12,6 +12,7 @@ add_executable(darkhole_tests
   optics/test_coronagraph.cpp
   optics/test_aberrations.cpp
   optics/test_threads.cpp
+  optics/test_registration.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp

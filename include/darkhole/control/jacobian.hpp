@@ -11,12 +11,11 @@
 #include <type_traits>
 #include <utility>
 #include <vector>
-#ifdef __linux__
-#include <sys/mman.h>
-#endif
 
+#include "darkhole/core/parallel.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/registration.hpp"
 
 namespace darkhole {
 
@@ -54,17 +53,6 @@ void require_jacobian_inputs(const OpticalModel<C>& model, const Region& dark_ho
     require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
     require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
     require_count<Eigen::Index>(command.size(), model.dm().actuator_count(), "jacobian command", "heights (one per actuator)");
-}
-
-/// Asks Linux to back a large buffer with 2 MiB pages where it can: a SPHERE Jacobian is 100 MiB, and touching
-/// it first page by page (4 KiB) costs tens of thousands of page faults. A hint only; elsewhere a no-op.
-inline void advise_huge_pages([[maybe_unused]] void* data, [[maybe_unused]] std::size_t bytes) {
-#ifdef __linux__
-    constexpr std::uintptr_t huge = 2u << 20;
-    const auto begin = (reinterpret_cast<std::uintptr_t>(data) + huge - 1) & ~(huge - 1);
-    const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes) & ~(huge - 1);
-    if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
-#endif
 }
 
 inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_hole, const Vector& command) {
@@ -382,6 +370,29 @@ std::function<Jacobian(const Vector&)> relinearization(const OpticalModel<C>& mo
         if (!*plan) plan->emplace(model, dark_hole);
         return (**plan)(model, command);
     };
+}
+
+/// A Jacobian over the model region of `registration`, resampled at its detector's dark-hole pixels: rows
+/// follow `registration.dark_hole().indices()`.
+inline Jacobian registered(const Registration& registration, Jacobian on_model) {
+    detail::require(on_model.pixels == registration.model_region().indices(), "registered jacobian",
+                    "a Jacobian over the registration's model region");
+    on_model.matrix = registration.resample_rows(on_model.matrix);
+    on_model.pixels = registration.dark_hole().indices();
+    return on_model;
+}
+
+/// The Jacobian of `model` at the detector pixels of `registration`'s dark hole, around `command`.
+template <Coronagraph C>
+Jacobian jacobian(const OpticalModel<C>& model, const Registration& registration, const Vector& command, const JacobianProgress& progress = {}) {
+    return registered(registration, jacobian(model, registration.model_region(), command, progress));
+}
+
+/// `relinearization` for a model registered on a detector: each Jacobian is resampled at its dark-hole pixels.
+template <Coronagraph C>
+std::function<Jacobian(const Vector&)> relinearization(const OpticalModel<C>& model, const Registration& registration) {
+    auto on_model = relinearization(model, registration.model_region());
+    return [on_model, registration](const Vector& command) { return registered(registration, on_model(command)); };
 }
 
 }  // namespace darkhole

@@ -119,6 +119,51 @@ private:
     double center_y_;
 };
 
+/// A position on a detector, in pixels: `x` along columns, `y` along rows, (0, 0) at the centre of pixel (0, 0).
+struct PixelPosition {
+    double x = 0.0;
+    double y = 0.0;
+};
+
+/// Where a detector's pixels sit on the optics' focal plane: the pixel the optical axis (the star) falls on, the
+/// sampling, and the rotation of the detector against the optics' axes, counter-clockwise (a direction at angle α
+/// in the optics appears at α + `rotation_rad` on the detector), as satellite spots measure them.
+struct DetectorPlacement {
+    PixelPosition star;
+    double pixels_per_lambda_d = 1.0;
+    double rotation_rad = 0.0;
+
+    /// The placement of a detector that is exactly `grid`: its axis pixel and sampling, no rotation.
+    static DetectorPlacement of(const FocalGrid& grid) {
+        const double ppl = grid.pixels_per_lambda_d();
+        return {{0.5 * (grid.cols() - 1) - grid.center_x() * ppl, 0.5 * (grid.rows() - 1) - grid.center_y() * ppl}, ppl, 0.0};
+    }
+
+    /// Throws unless every number is finite and the sampling positive.
+    void validate() const {
+        detail::require(std::isfinite(star.x) && std::isfinite(star.y), "DetectorPlacement star", "finite pixel coordinates");
+        detail::require(std::isfinite(pixels_per_lambda_d) && pixels_per_lambda_d > 0, "DetectorPlacement pixels_per_lambda_d",
+                        "a positive finite sampling", pixels_per_lambda_d);
+        detail::require(std::isfinite(rotation_rad) && std::abs(rotation_rad) <= pi, "DetectorPlacement rotation_rad",
+                        "an angle within ±π", rotation_rad);
+    }
+
+    /// The optics' focal-plane position (λ/D) that detector position (`col`, `row`) sees.
+    [[nodiscard]] PixelPosition lambda_d(double col, double row) const {
+        const double dx = (col - star.x) / pixels_per_lambda_d, dy = (row - star.y) / pixels_per_lambda_d;
+        const double c = std::cos(rotation_rad), s = std::sin(rotation_rad);
+        return {c * dx + s * dy, -s * dx + c * dy};
+    }
+
+    /// A `rows` × `cols` grid with this sampling whose axis pixel is the star's, in the detector's own axes: the
+    /// grid that images from this detector, and dark holes drawn on them, live on.
+    [[nodiscard]] FocalGrid detector_grid(int rows, int cols) const {
+        validate();
+        return {pixels_per_lambda_d, rows, cols, (0.5 * (cols - 1) - star.x) / pixels_per_lambda_d,
+                (0.5 * (rows - 1) - star.y) / pixels_per_lambda_d};
+    }
+};
+
 /// Converts angles between λ/D and milliarcseconds for one wavelength and pupil diameter.
 class AngularScale {
 public:

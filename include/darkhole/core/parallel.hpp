@@ -1,10 +1,16 @@
 #pragma once
-// Thread count of the library's parallel kernels (OpenMP when the build has it; one thread otherwise).
+// Thread count of the library's parallel kernels (OpenMP when the build has it; one thread otherwise), and a
+// hint for the large buffers they fill.
 
 #include <Eigen/Core>
 
+#include <cstddef>
+#include <cstdint>
 #ifdef _OPENMP
 #include <omp.h>
+#endif
+#ifdef __linux__
+#include <sys/mman.h>
 #endif
 
 #include "darkhole/core/error.hpp"
@@ -28,5 +34,20 @@ inline int threads() {
     return 1;
 #endif
 }
+
+namespace detail {
+
+/// Asks Linux to back a large buffer with 2 MiB pages where it can: a SPHERE Jacobian is 100 MiB, and touching
+/// it first page by page (4 KiB) costs tens of thousands of page faults. A hint only; elsewhere a no-op.
+inline void advise_huge_pages([[maybe_unused]] void* data, [[maybe_unused]] std::size_t bytes) {
+#ifdef __linux__
+    constexpr std::uintptr_t huge = 2u << 20;
+    const auto begin = (reinterpret_cast<std::uintptr_t>(data) + huge - 1) & ~(huge - 1);
+    const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes) & ~(huge - 1);
+    if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+#endif
+}
+
+}  // namespace detail
 
 }  // namespace darkhole

@@ -8,11 +8,13 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <optional>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/registration.hpp"
 
 namespace darkhole {
 
@@ -208,9 +210,24 @@ class PairwiseEstimator {
 public:
     PairwiseEstimator(const OpticalModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
                       PairwiseOptions options = {})
-        : model_(model), dark_hole_(dark_hole), pixels_(dark_hole.indices()), probes_(std::move(probes)), options_(options) {
-        detail::require(dark_hole.grid() == model.focal_grid(), "PairwiseEstimator dark_hole",
-                        "a region on the model's detector grid");
+        : PairwiseEstimator(model, dark_hole, std::nullopt, std::move(probes), options) {}
+    /// The estimator on a detector that the model's grid is registered on: probe fields are the model's,
+    /// resampled at the detector's dark-hole pixels (`registration.dark_hole()`); images are the detector's.
+    PairwiseEstimator(const OpticalModel<C>& model, const Registration& registration, std::vector<Vector> probes,
+                      PairwiseOptions options = {})
+        : PairwiseEstimator(model, registration.dark_hole(), registration, std::move(probes), options) {}
+
+private:
+    PairwiseEstimator(const OpticalModel<C>& model, const Region& dark_hole, std::optional<Registration> registration,
+                      std::vector<Vector> probes, PairwiseOptions options)
+        : model_(model), dark_hole_(dark_hole), pixels_(dark_hole.indices()), registration_(std::move(registration)),
+          probes_(std::move(probes)), options_(options) {
+        if (registration_)
+            detail::require(registration_->model_region().grid() == model.focal_grid(), "PairwiseEstimator registration",
+                            "a registration of the model's focal grid");
+        else
+            detail::require(dark_hole.grid() == model.focal_grid(), "PairwiseEstimator dark_hole",
+                            "a region on the model's detector grid");
         detail::require(!dark_hole.empty(), "PairwiseEstimator dark_hole", "a region with at least one pixel");
         detail::require(probes_.size() >= 2, "PairwiseEstimator probes", "at least 2 probes", probes_.size());
         for (const auto& p : probes_) {
@@ -226,6 +243,7 @@ public:
         relinearize(model.flat_command());
     }
 
+public:
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
     [[nodiscard]] const std::vector<Vector>& probes() const { return probes_; }
     /// Model probe fields P_m over the dark hole's pixels (one column per probe).
@@ -254,13 +272,12 @@ public:
         probe_fields_.resize(n, k);
         bias_.resize(n, k);
         expected_.resize(n, k);
-        const Field centre = model_.detector_field(command);
+        const ComplexVector centre = at_dark_hole(model_.detector_field(command));
         for (Eigen::Index m = 0; m < k; ++m) {
-            const Field plus = model_.detector_field(command + probes_[static_cast<std::size_t>(m)]);
-            const Field minus = model_.detector_field(command - probes_[static_cast<std::size_t>(m)]);
+            const ComplexVector plus = at_dark_hole(model_.detector_field(command + probes_[static_cast<std::size_t>(m)]));
+            const ComplexVector minus = at_dark_hole(model_.detector_field(command - probes_[static_cast<std::size_t>(m)]));
             for (Eigen::Index p = 0; p < n; ++p) {
-                const Eigen::Index i = pixels_[static_cast<std::size_t>(p)];
-                const Complex odd = 0.5 * (plus(i) - minus(i)), even = 0.5 * (plus(i) + minus(i)) - centre(i);
+                const Complex odd = 0.5 * (plus(p) - minus(p)), even = 0.5 * (plus(p) + minus(p)) - centre(p);
                 probe_fields_(p, m) = odd;
                 bias_(p, m) = 4.0 * (even * std::conj(odd)).real();
                 expected_(p, m) = std::norm(odd) + std::norm(even);
@@ -330,6 +347,13 @@ public:
     }
 
 private:
+    /// A model field at the dark hole's pixels: gathered, or resampled onto the registered detector.
+    [[nodiscard]] ComplexVector at_dark_hole(const Field& model_field) const {
+        if (registration_) return registration_->resample(model_field);
+        ComplexVector v(static_cast<Eigen::Index>(pixels_.size()));
+        for (std::size_t p = 0; p < pixels_.size(); ++p) v(static_cast<Eigen::Index>(p)) = model_field(pixels_[p]);
+        return v;
+    }
     void require_command(const Vector& command) const {
         detail::require_count<Eigen::Index>(command.size(), model_.dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
         detail::require(command.allFinite(), "PairwiseEstimator command", "finite heights");
@@ -338,6 +362,7 @@ private:
     OpticalModel<C> model_;
     Region dark_hole_;
     std::vector<Eigen::Index> pixels_;
+    std::optional<Registration> registration_;
     std::vector<Vector> probes_;
     PairwiseOptions options_;
     Eigen::MatrixXcd probe_fields_;

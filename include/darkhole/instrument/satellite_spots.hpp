@@ -48,12 +48,6 @@ Image satellite_spot_image(I& instrument, const Vector& command, const Vector& p
     return 0.5 * (plus + minus) - flat;
 }
 
-/// A position on the detector, in pixels: `x` along columns, `y` along rows, (0, 0) at the centre of pixel (0, 0).
-struct PixelPosition {
-    double x = 0.0;
-    double y = 0.0;
-};
-
 /// What the spots tell: the star's position, the pixel scale and the rotation of the detector against the DM
 /// (angle of the spots on the detector minus the pattern's, counter-clockwise).
 struct SpotMeasurement {
@@ -62,6 +56,9 @@ struct SpotMeasurement {
     double rotation_rad = 0.0;
     /// The two spots of each pattern, in the order the patterns were given (+ direction first).
     std::vector<PixelPosition> spots;
+
+    /// The detector's placement these numbers make, for `Registration`.
+    [[nodiscard]] DetectorPlacement placement() const { return {centre, pixels_per_lambda_d, rotation_rad}; }
 };
 
 /// Where a spot's Gaussian-weighted centroid settles, starting from `guess`: the weight (width `sigma_px`) follows

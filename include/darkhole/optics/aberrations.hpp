@@ -79,4 +79,23 @@ inline Image amplitude_aberration(const PupilGrid& grid, const Image& pupil, dou
     return power_law_screen(grid, pupil, rms_fraction, options);
 }
 
+/// `phase` less its piston, tip and tilt over `pupil` (least squares, weighted by the pupil's transmission): what
+/// a tip-tilt loop that keeps the star on the focal-plane mask leaves (SPHERE's differential tip-tilt sensor).
+inline Image without_tip_tilt(const PupilGrid& grid, const Image& pupil, const Image& phase) {
+    transmission_map(pupil, grid, "without_tip_tilt pupil");
+    detail::require_shape(phase, grid.size(), grid.size(), "without_tip_tilt phase");
+    detail::require_finite(phase, "without_tip_tilt phase");
+    const Image x = grid.x(), y = grid.y(), one = Image::Ones(grid.size(), grid.size());
+    const Image* modes[] = {&one, &x, &y};
+    Eigen::Matrix3d normal;
+    Eigen::Vector3d projection;
+    for (int i = 0; i < 3; ++i) {
+        projection(i) = (pupil * *modes[i] * phase).sum();
+        for (int j = 0; j < 3; ++j) normal(i, j) = (pupil * *modes[i] * *modes[j]).sum();
+    }
+    detail::require(std::abs(normal.determinant()) > 0, "without_tip_tilt pupil", "a pupil wide enough to define tip and tilt");
+    const Eigen::Vector3d c = normal.ldlt().solve(projection);
+    return phase - c(0) * one - c(1) * x - c(2) * y;
+}
+
 }  // namespace darkhole

@@ -1,0 +1,205 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "darkhole/darkhole.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+namespace {
+
+/// The small SPHERE bench's model with the paper's aberrations (tip and tilt taken out: the star on the mask).
+OpticalModel<LyotCoronagraph> aberrated(const sphere::Bench& bench, std::uint64_t seed = 3) {
+    Aberrations ab = sphere::paper_aberrations(bench, seed);
+    ab.phase = without_tip_tilt(bench.pupil_grid, bench.pupil, ab.phase);
+    return bench.aplc_model().with_aberrations(ab);
+}
+
+/// The bench's detector with the star (0.3, −0.2) px off the array centre and turned by 0.5°.
+DetectorPlacement misplaced(const FocalGrid& grid) {
+    DetectorPlacement p = DetectorPlacement::of(grid);
+    p.star.x += 0.3, p.star.y -= 0.2, p.rotation_rad = 0.5 * pi / 180;
+    return p;
+}
+
+/// A half dark hole that leaves the model's 64-pixel grid room for the interpolation's 4-pixel margin on a
+/// shifted, turned detector: 2.85 to 7.35 λ/D, ±6 λ/D.
+Region dark_hole_on(const FocalGrid& grid) { return half_dark_hole(grid, Side::right, 2.85, 4.5, 12.0); }
+
+/// rms of a − b over rms of b.
+double field_error(const ComplexVector& a, const ComplexVector& b) { return (a - b).norm() / b.norm(); }
+
+ComplexVector on_region(const Field& f, const Region& region) {
+    const auto idx = region.indices();
+    ComplexVector v(static_cast<Eigen::Index>(idx.size()));
+    for (std::size_t i = 0; i < idx.size(); ++i) v(static_cast<Eigen::Index>(i)) = f(idx[i]);
+    return v;
+}
+
+}  // namespace
+
+TEST_CASE("a placed detector where the model expects it images as the MFT does, and turned by 90° it sees the image turned") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 32);
+    const auto model = aberrated(bench);
+    const Field entrance = model.entrance_field(model.flat_command());
+    const Field mft = model.coronagraph().detector_field(entrance);
+    const PlacedDetector<LyotCoronagraph> same(model.coronagraph(), DetectorPlacement::of(bench.detector), 32, 32);
+    CHECK((same.detector_field(entrance) - mft).abs().maxCoeff() < 1e-12 * mft.abs().maxCoeff());
+
+    // Turned counter-clockwise by 90° about the array centre: the optics' +x lands on the detector's +y, so
+    // detector pixel (row, col) sees the model's pixel (N − 1 − col, row).
+    DetectorPlacement turned = DetectorPlacement::of(bench.detector);
+    turned.rotation_rad = 0.5 * pi;
+    const Field quarter = PlacedDetector<LyotCoronagraph>(model.coronagraph(), turned, 32, 32).detector_field(entrance);
+    double worst = 0;
+    for (int r = 0; r < 32; ++r)
+        for (int c = 0; c < 32; ++c) worst = std::max(worst, std::abs(quarter(r, c) - mft(31 - c, r)));
+    CHECK(worst < 1e-12 * mft.abs().maxCoeff());
+
+    // Normalisation: the off-axis peak stays 1 on any placement (it is the field at the star, wherever it falls).
+    const auto placed = on_placed_detector(model, misplaced(bench.detector), 32, 32);
+    CHECK(placed.field_scale() == doctest::Approx(model.field_scale()).epsilon(1e-12));
+}
+
+TEST_CASE("registration resamples the model at a shifted, turned detector's pixels as the exact transform images them") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const auto model = aberrated(bench);
+    const DetectorPlacement placement = misplaced(bench.detector);
+    const auto truth = on_placed_detector(model, placement, 64, 64);
+    const Region dh = dark_hole_on(placement.detector_grid(64, 64));
+    const Registration registration = Registration::of(model, placement, dh);
+    // A model field holds no frequency beyond the Lyot stop's half-width (0.96 D / 2, to the pixel).
+    CHECK(detail::detector_band_limit(model) == doctest::Approx(0.48).epsilon(0.02));
+
+    const Vector command = cosine_command(model.dm(), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9});
+    const ComplexVector exact = on_region(truth.detector_field(command), dh);
+    const ComplexVector resampled = registration.resample(model.detector_field(command));
+    const ComplexVector unregistered = on_region(model.detector_field(command), dh);
+    const double error = field_error(resampled, exact), ignored = field_error(unregistered, exact);
+    MESSAGE("resampled model against the exact transform: ", error, " rms relative; the model's own pixels: ", ignored);
+    CHECK(error < 1e-4);
+    CHECK(ignored > 0.05);
+    CHECK(registration.model_region().count() > dh.count());
+
+    // Weights of a pixel interpolate: they sum to 1 (a constant field is kept) up to the band-limited fit's error.
+    CHECK(registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4));
+
+    // The identity placement reads each pixel itself.
+    const Region plain = dark_hole_on(bench.detector);
+    const Registration identity = Registration::of(model, DetectorPlacement::of(bench.detector), plain);
+    const Field f = model.detector_field(command);
+    CHECK((identity.resample(f) - on_region(f, plain)).cwiseAbs().maxCoeff() < 1e-12 * f.abs().maxCoeff());
+}
+
+TEST_CASE("registration refuses dark holes off the model's grid, coarse model grids and foreign regions") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 32);
+    const auto model = bench.aplc_model();
+    const FocalGrid& g = bench.detector;
+    const DetectorPlacement p = misplaced(g);
+    // the whole 32-pixel detector needs model pixels beyond the model's 32-pixel grid
+    const Region everything(p.detector_grid(32, 32), BoolMap::Constant(32, 32, true));
+    CHECK_THROWS_WITH_AS(Registration::of(model, p, everything), doctest::Contains("inside the model's focal grid"), Error);
+    const Region small = dark_hole_on(p.detector_grid(32, 32)) & rectangle(p.detector_grid(32, 32), 2, 5, -2, 2);
+    CHECK_THROWS_WITH_AS(Registration(FocalGrid(1.1, 32, 32), 0.48, p, small), doctest::Contains("Nyquist"), Error);
+    CHECK_THROWS_WITH_AS(Registration::of(model, p, dark_hole_on(g)), doctest::Contains("placement's detector grid"), Error);
+    CHECK_THROWS_WITH_AS(Registration::of(model, p, small, 1), doctest::Contains("taps"), Error);
+    DetectorPlacement bad = p;
+    bad.pixels_per_lambda_d = -1;
+    CHECK_THROWS_WITH_AS((void)bad.detector_grid(32, 32), doctest::Contains("DetectorPlacement pixels_per_lambda_d"), Error);
+    bad = p;
+    bad.star.x = std::nan("");
+    CHECK_THROWS_WITH_AS(bad.validate(), doctest::Contains("DetectorPlacement star"), Error);
+}
+
+TEST_CASE("on a registered detector, pair-wise probing and the Jacobian see the detector's pixels") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const auto model = aberrated(bench);
+    const DetectorPlacement placement = misplaced(bench.detector);
+    const auto truth = on_placed_detector(model, placement, 64, 64);
+    const Region dh = dark_hole_on(placement.detector_grid(64, 64));
+    const Registration registration = Registration::of(model, placement, dh);
+    SimulatedInstrument instrument(truth);
+
+    // A model that knows the aberrations, registered: the estimate is the true field on the turned detector.
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 20e-9);
+    const PairwiseEstimator registered_pw(model, registration, probes);
+    const Vector flat = model.flat_command();
+    const FieldEstimate e = registered_pw.estimate_from([&] {
+        std::vector<Image> images;
+        for (const auto& probe : probes) images.push_back(instrument.image(probe)), images.push_back(instrument.image(-probe));
+        return images;
+    }());
+    const ComplexVector exact = on_region(instrument.true_field(flat), dh);
+    double error = 0, norm = 0;
+    for (Eigen::Index p = 0; p < exact.size(); ++p)
+        if (e.valid(p)) error += std::norm(e.field(p) - exact(p)), norm += std::norm(exact(p));
+    MESSAGE("registered pair-wise estimate against the true field: ", std::sqrt(error / norm), " rms relative (", e.valid_count(), " pixels)");
+    CHECK(std::sqrt(error / norm) < 1e-3);
+    CHECK(e.valid_count() > exact.size() / 2);
+
+    // The registered Jacobian against central differences of the exact transform, for three actuators.
+    const Jacobian j = jacobian(model, registration, flat);
+    REQUIRE(j.matrix.rows() == dh.count());
+    CHECK(j.pixels == dh.indices());
+    const double h = 1e-10;
+    for (int column : {100, 700, 1200}) {
+        Vector step = Vector::Zero(model.dm().actuator_count());
+        step(j.actuators[static_cast<std::size_t>(column)]) = h;
+        const ComplexVector difference = (on_region(truth.detector_field(step), dh) - on_region(truth.detector_field(-step), dh)) / (2 * h);
+        const double rel = field_error(j.matrix.col(column), difference);
+        MESSAGE("actuator column ", column, ": registered Jacobian against finite differences ", rel);
+        CHECK(rel < 1e-4);
+    }
+    // re-linearisation goes through the same registration
+    const Jacobian again = relinearization(model, registration)(flat);
+    CHECK((again.matrix - j.matrix).norm() < 1e-12 * j.matrix.norm());
+}
+
+TEST_CASE("satellite spots measure a detector turned by 0.5° and shifted by (0.3, -0.2) px, and the registered loop digs as deep as a well-placed one") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const auto model = bench.aplc_model();
+    const auto truth = aberrated(bench, 1);
+    const DetectorPlacement placement = misplaced(bench.detector);
+    const NoiseOptions noise{.peak_photons_per_second = 1e9, .exposure_s = 0.83, .read_noise_e = 5.0, .seed = 7};
+    SimulatedInstrument instrument(on_placed_detector(truth, placement, 64, 64), noise);
+    const DeformableMirror& dm = model.dm();
+    const std::vector<CosinePattern> patterns = {{.cycles = 6.0, .angle_rad = 0.0, .amplitude_m = 10e-9},
+                                                 {.cycles = 6.0, .angle_rad = 0.5 * pi, .amplitude_m = 10e-9}};
+    const Image spots = satellite_spot_image(instrument, model.flat_command(), cosine_command(dm, patterns[0]) + cosine_command(dm, patterns[1]));
+    const SpotMeasurement m = measure_satellite_spots(spots, bench.detector, patterns);
+    MESSAGE("star found at (", m.centre.x - placement.star.x, ", ", m.centre.y - placement.star.y, ") px from the truth; rotation ",
+            m.rotation_rad * 180 / pi, "° for 0.5°; ", m.pixels_per_lambda_d, " px per λ/D for ", placement.pixels_per_lambda_d);
+    // The phase aberrations' coma moves the spots' mid-point a few hundredths of a pixel (the amplitude-only test
+    // in test_instrument.cpp holds it to 0.02 px).
+    CHECK(std::hypot(m.centre.x - placement.star.x, m.centre.y - placement.star.y) < 0.1);
+    CHECK(m.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.05));
+    CHECK(m.pixels_per_lambda_d == doctest::Approx(placement.pixels_per_lambda_d).epsilon(0.005));
+
+    const auto run = [&](auto& bench_instrument, const DetectorPlacement& assumed) {
+        const Region dh = dark_hole_on(assumed.detector_grid(64, 64));
+        const Registration registration = Registration::of(model, assumed, dh);
+        PairwiseEstimator estimator(model, registration, probes_below_obstruction(dm, 0.20, sphere::probe_height_m));
+        Efc<TruncatedSvd> efc(jacobian(model, registration, model.flat_command()), {100}, {.gain = sphere::loop_gain});
+        efc.use_pixels(estimator.usable());
+        return run_dark_hole_loop(bench_instrument, estimator, efc, model.flat_command(),
+                                  LoopOptions<TruncatedSvd>{.iterations = 3, .max_rising_iterations = 2});
+    };
+    const auto registered = run(instrument, m.placement());
+    SimulatedInstrument well_placed(truth, noise);
+    const auto reference = run(well_placed, DetectorPlacement::of(bench.detector));
+    MESSAGE("registered on the measured placement: ", registered.front().mean_normalized_intensity, " -> ",
+            registered.back().mean_normalized_intensity, "; detector where the model expects it: ", reference.back().mean_normalized_intensity);
+    CHECK(registered.back().mean_normalized_intensity < 0.2 * registered.front().mean_normalized_intensity);
+    CHECK(registered.back().mean_normalized_intensity < 3 * reference.back().mean_normalized_intensity);
+}
+
+TEST_CASE("tip and tilt leave the phase, what is orthogonal to them stays") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 32);
+    const Image x = bench.pupil_grid.x(), y = bench.pupil_grid.y();
+    const Image astigmatism = x * y;  // orthogonal to piston, tip and tilt on the centred circular pupil
+    const Image phase = 0.7 + 2.0 * x - 5.0 * y + astigmatism;
+    const Image left = without_tip_tilt(bench.pupil_grid, bench.pupil, phase);
+    CHECK(((left - astigmatism) * bench.pupil).abs().maxCoeff() < 1e-12);
+    CHECK_THROWS_WITH_AS(without_tip_tilt(bench.pupil_grid, bench.pupil, Image::Zero(3, 3)), doctest::Contains("without_tip_tilt phase"), Error);
+}
