@@ -34,6 +34,14 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;2"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
+  # shifted and turned without telling it; centring must find the placement and the loop must dig.
+  add_test(NAME example_sphere_dark_hole_through_files
+    COMMAND ${CMAKE_COMMAND} -DSIMULATOR=$<TARGET_FILE:file_bench_simulator> -DPROGRAM=$<TARGET_FILE:sphere_dark_hole>
+            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_through_files -DOFFSET_X=0.3 -DOFFSET_Y=-0.2 -DROTATION=0.5
+            "-DSIMULATOR_ARGS=--pupil-pixels;96;--remove-tip-tilt;--timeout;300"
+            "-DARGS=--pupil-pixels;96;--iterations;2;--remove-tip-tilt;--timeout;300"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/file_bench_simulator/run_pair.cmake)
   add_test(NAME example_sphere_on_sky
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky
             "-DARGS=--pupil-pixels;96;--iterations;1;--screens;4"

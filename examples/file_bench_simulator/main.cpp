@@ -25,16 +25,22 @@ int main(int argc, char** argv) {
         ->check(CLI::NonNegativeNumber)->capture_default_str();
     app.add_option("--read-noise", s.read_noise_e, "read noise, electrons rms")->check(CLI::NonNegativeNumber)->capture_default_str();
     app.add_option("--timeout", timeout, "seconds to wait for each command")->check(CLI::PositiveNumber)->capture_default_str();
+    app.add_option("--offset-x", s.offset_x_px, "the star's offset on the detector along columns, pixels (unknown to the loop)")
+        ->check(CLI::Range(-20.0, 20.0))->capture_default_str();
+    app.add_option("--offset-y", s.offset_y_px, "the star's offset along rows, pixels")->check(CLI::Range(-20.0, 20.0))->capture_default_str();
+    app.add_option("--rotation", s.rotation_deg, "the detector's rotation against the DM, degrees counter-clockwise")
+        ->check(CLI::Range(-10.0, 10.0))->capture_default_str();
+    app.add_flag("--remove-tip-tilt", s.remove_tip_tilt, "take tip and tilt out of the true phase (the star held on the mask)");
     CLI11_PARSE(app, argc, argv);
     try {
-        const sphere::Bench b = file_bench::bench(s);
-        SimulatedInstrument instrument(file_bench::truth(b, s), file_bench::noise(s));
-        const Eigen::Index actuators = instrument.truth().dm().actuator_count();
         long n = 1;
-        for (; auto command = wait_for_command(outbox, n, timeout); ++n) {
-            detail::require_count<Eigen::Index>(command->size(), actuators, "command " + std::to_string(n), "heights (one per actuator)");
-            send_image(inbox, n, instrument.image(*command));
-        }
+        file_bench::with_instrument(s, [&](auto& instrument) {
+            const Eigen::Index actuators = instrument.truth().dm().actuator_count();
+            for (; auto command = wait_for_command(outbox, n, timeout); ++n) {
+                detail::require_count<Eigen::Index>(command->size(), actuators, "command " + std::to_string(n), "heights (one per actuator)");
+                send_image(inbox, n, instrument.image(*command));
+            }
+        });
         std::printf("file_bench_simulator: %ld images, stopped by the loop\n", n - 1);
     } catch (const Error& e) {
         std::fprintf(stderr, "file_bench_simulator: %s\n", e.what());

@@ -1,5 +1,7 @@
-// The PW + EFC experiment of Potier et al. 2020 on the SPHERE model: dig a dark hole in simulation and write
-// the images, the DM surface, the PW invertibility map, contrast curves and a summary.
+// The PW + EFC experiment of Potier et al. 2020 on the SPHERE model: dig a dark hole in simulation, or on a bench
+// behind a file exchange (`--bench files`, e.g. examples/file_bench_simulator), and write the images, the DM
+// surface, the PW invertibility map, contrast curves and a summary. `--centre` first finds the star on the
+// detector with satellite spots and registers the model's focal grid on it.
 
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
@@ -8,6 +10,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <optional>
 #include <sstream>
 #include <variant>
@@ -36,6 +39,46 @@ struct Settings {
     int pupil_pixels = 256;
     int max_rising = 2;
     fs::path out = "out/sphere_dark_hole";
+    std::string bench = "simulated";
+    fs::path outbox, inbox;
+    double timeout = 120;
+    bool centre = false, remove_tip_tilt = false;
+    double offset_x = 0, offset_y = 0, rotation_deg = 0;  // the simulated detector's true placement
+};
+
+/// Whichever instrument the loop talks to, the simulated bench in this process or a bench behind files, behind
+/// one type: the loop and its estimators are compiled once.
+class AnyInstrument {
+public:
+    template <Instrument I>
+    explicit AnyInstrument(I& instrument)
+        : image_([&instrument](const Vector& a) { return Image(instrument.image(a)); }),
+          images_taken_([&instrument] { return instrument.images_taken(); }), grid_(instrument.focal_grid()) {
+        if constexpr (FieldInstrument<I>) true_field_ = [&instrument](const Vector& a) { return Field(instrument.true_field(a)); };
+    }
+    Image image(const Vector& command) { return image_(command); }
+    [[nodiscard]] FocalGrid focal_grid() const { return grid_; }
+    [[nodiscard]] long images_taken() const { return images_taken_(); }
+    /// A simulation knows its field; a bench behind files does not.
+    [[nodiscard]] bool knows_field() const { return static_cast<bool>(true_field_); }
+    [[nodiscard]] Field true_field(const Vector& command) const {
+        detail::require(knows_field(), "--estimator perfect", "the simulated bench (a bench behind files keeps its field to itself)");
+        return true_field_(command);
+    }
+
+private:
+    std::function<Image(const Vector&)> image_;
+    std::function<long()> images_taken_;
+    std::function<Field(const Vector&)> true_field_;
+    FocalGrid grid_;
+};
+
+/// Where the loop's images and dark hole live: the detector grid, and the model's registration on it if the star
+/// was centred.
+struct Detector {
+    FocalGrid grid;
+    Region dark_hole;
+    std::optional<Registration> registration;
 };
 
 /// The settings a preset resolves to, after the command line's overrides.
@@ -80,50 +123,69 @@ std::vector<Vector> make_probes(const DeformableMirror& dm, const std::string& l
     return probes;
 }
 
-FitsHeader focal_header(const sphere::Bench& bench, const Settings& s) {
+FitsHeader focal_header(const FocalGrid& detector, const Settings& s) {
     return {{"WAVELEN", sphere::wavelength_m, "wavelength [m]"},
-            {"PIXLAMD", bench.detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
-            {"PIXSCALE", sphere::angular_scale().mas_per_lambda_d() / bench.detector.pixels_per_lambda_d(), "[mas]"},
+            {"PIXLAMD", detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
+            {"PIXSCALE", sphere::angular_scale().mas_per_lambda_d() / detector.pixels_per_lambda_d(), "[mas]"},
             {"NORMALIZ", std::string("peak of off-axis PSF"), "image / off-axis PSF peak (no FPM)"},
             {"PRESET", s.preset, "sphere_dark_hole preset"},
-            {"SOURCE", s.pupil, "internal or vlt"}};
+            {"SOURCE", s.pupil, "internal or vlt"},
+            {"BENCH", s.bench, "simulated in process, or behind files"}};
 }
 
-void write_focal(const fs::path& dir, const std::string& name, const std::string& title, const Image& image,
-                 const sphere::Bench& bench, const Region& dark_hole, const Settings& s) {
-    write_fits(dir / (name + ".fits"), image, focal_header(bench, s));
+void write_focal(const fs::path& dir, const std::string& name, const std::string& title, const Image& image, const FocalGrid& grid,
+                 const std::optional<Region>& dark_hole, const Settings& s, double min = 1e-11) {
+    write_fits(dir / (name + ".fits"), image, focal_header(grid, s));
     plot_image(dir / (name + ".png"), image,
-               {.title = title, .colorbar_label = "normalised intensity (off-axis PSF peak = 1)", .min = 1e-11,
-                .max = 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
+               {.title = title, .colorbar_label = "normalised intensity (off-axis PSF peak = 1)", .min = min,
+                .max = 1e-3, .axes = PlotAxes::of(grid), .outline = dark_hole});
 }
 
-template <class Controller, class Estimator, class Instrument, class Model, class Truth>
-json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, const Model& model, const Truth& truth,
-              const Model& jacobian_model, const Region& dark_hole, Instrument& instrument, Estimator& estimator,
+/// Satellite spots of two 10-cycle, 10 nm cosines (along the DM's x and y) find the star's pixel, the sampling and
+/// the detector's rotation; the spot image is written too.
+SpotMeasurement centre_star(AnyInstrument& instrument, const DeformableMirror& dm, const FocalGrid& nominal, const Settings& s) {
+    const std::vector<CosinePattern> patterns = {{.cycles = 10.0, .angle_rad = 0.0, .amplitude_m = 10e-9},
+                                                 {.cycles = 10.0, .angle_rad = 0.5 * pi, .amplitude_m = 10e-9}};
+    const Image spots = satellite_spot_image(instrument, Vector::Zero(dm.actuator_count()),
+                                             cosine_command(dm, patterns[0]) + cosine_command(dm, patterns[1]));
+    const SpotMeasurement m = measure_satellite_spots(spots, nominal, patterns);
+    write_focal(s.out, "satellite_spots", "Satellite spots: (I(+c) + I(-c))/2 - I(0)", spots, nominal, std::nullopt, s, 1e-7);
+    std::printf("centring: star at (%+.3f, %+.3f) px from the array centre, %.4f px per λ/D (model %.4f), rotation %+.3f°\n",
+                m.centre.x - 0.5 * (nominal.cols() - 1), m.centre.y - 0.5 * (nominal.rows() - 1), m.pixels_per_lambda_d,
+                nominal.pixels_per_lambda_d(), m.rotation_rad * 180 / pi);
+    return m;
+}
+
+template <class Controller, class Estimator>
+json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const Detector& detector,
+              std::function<Jacobian(const Vector&)> relinearize, AnyInstrument& instrument, Estimator& estimator,
               Controller& controller, double jacobian_seconds) {
     using R = typename Controller::regularization_type;
+    const Region& dark_hole = detector.dark_hole;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
                            .max_rising_iterations = s.max_rising};
-    options.jacobian = relinearization(jacobian_model, dark_hole);  // one plan for every re-linearisation
+    options.jacobian = std::move(relinearize);
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (plan.schedule)
             options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(plan.regularization).alpha};
 
+    // A simulation is judged by its true images; a bench behind files only by the images it returns.
+    const bool truth = instrument.knows_field();
     json iterations = json::array();
-    std::vector<Image> true_images;
+    std::vector<Image> images;
     std::vector<ContrastCurve> curves;
     Vector previous = model.flat_command();
     double previous_mean = 0;
     const auto observer = [&](const IterationRecord& r) {
-        const Image true_image = truth.normalized_intensity(r.command);
-        const double mean = mean_normalized_intensity(true_image, dark_hole);
+        const Image image = truth ? Image(instrument.true_field(r.command).abs2()) : r.image;
+        const double mean = mean_normalized_intensity(image, dark_hole);
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity},
                    {"valid_pixel_fraction", r.valid_fraction}, {"clipped_actuators", r.clipped_actuators},
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"seconds", r.seconds}};
         std::string error_text = "";
-        if (r.iteration > 0) {
-            const EstimationError error = estimation_error(r.estimate, truth.detector_field(previous), dark_hole);
+        if (r.iteration > 0 && truth) {
+            const EstimationError error = estimation_error(r.estimate, instrument.true_field(previous), dark_hole);
             it["estimation_relative_error"] = error.relative;
             it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
             it["estimation_global_gain"] = {{"modulus", std::abs(error.global_gain)}, {"phase_rad", std::arg(error.global_gain)}};
@@ -140,27 +202,28 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
         std::fflush(stdout);
         previous = r.command;
         previous_mean = mean;
-        true_images.push_back(true_image);
-        curves.push_back(contrast_curve(true_image, dark_hole));
+        images.push_back(image);
+        curves.push_back(contrast_curve(image, dark_hole));
         iterations.push_back(std::move(it));
     };
     const auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
 
     // Files: images, cube, DM surface, contrast curves.
     const fs::path& dir = s.out;
-    write_focal(dir, "initial_image", "Before correction (" + s.pupil + ", " + s.dark_hole + " dark hole)", true_images.front(),
-                bench, dark_hole, s);
-    write_focal(dir, "final_image", "After " + std::to_string(plan.iterations) + " iterations of PW+EFC (" + s.preset + ")",
-                true_images.back(), bench, dark_hole, s);
-    FitsHeader cube_header = focal_header(bench, s);
+    const std::string kind = truth ? "" : " (measured)";
+    write_focal(dir, "initial_image", "Before correction (" + s.pupil + ", " + s.dark_hole + " dark hole)" + kind, images.front(),
+                detector.grid, dark_hole, s);
+    write_focal(dir, "final_image", "After " + std::to_string(plan.iterations) + " iterations of PW+EFC (" + s.preset + ")" + kind,
+                images.back(), detector.grid, dark_hole, s);
+    FitsHeader cube_header = focal_header(detector.grid, s);
     cube_header.push_back({"CUBEAXIS", std::string("iteration (0 = before correction)"), ""});
-    write_fits(dir / "images.fits", true_images, cube_header);
+    write_fits(dir / "images.fits", images, cube_header);
     const Vector& final_command = records.back().command;
     const Image surface_nm = model.dm().surface(final_command) * 1e9;
     write_fits(dir / "dm_surface.fits", surface_nm, {{"BUNIT", std::string("nm"), "DM surface height"}});
     plot_image(dir / "dm_surface.png", surface_nm,
                {.title = "DM surface after correction", .colorbar_label = "surface [nm]", .log_scale = false,
-                .axes = PlotAxes::of(bench.pupil_grid)});
+                .axes = PlotAxes::of(model.pupil_grid())});
 
     const double mas = sphere::angular_scale().mas_per_lambda_d();
     {
@@ -172,7 +235,7 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
                     << curves[i].sigma[b] << ',' << curves[i].mean[b] << ',' << curves[i].pixels[b] << '\n';
         write_text_file(dir / "contrast_curves.csv", csv.str());
     }
-    CurvePlot plot{.title = "1σ contrast in the dark hole (" + s.preset + " preset)", .x_label = "separation [λ/D]",
+    CurvePlot plot{.title = "1σ contrast in the dark hole (" + s.preset + " preset)" + kind, .x_label = "separation [λ/D]",
                    .y_label = "1σ normalised intensity"};
     for (std::size_t i = 0; i < curves.size(); ++i)
         plot.curves.push_back({i == 0 ? "before correction" : "iteration " + std::to_string(i), curves[i].separation_lambda_d,
@@ -181,6 +244,7 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
 
     json result;
     result["iterations"] = iterations;
+    result["intensities_from"] = truth ? "the simulation's true images" : "the measured images";
     result["jacobian_seconds"] = jacobian_seconds;
     result["decompositions"] = controller.decompositions();
     result["images_taken"] = instrument.images_taken();
@@ -189,36 +253,39 @@ json run_loop(const Settings& s, const Plan& plan, const sphere::Bench& bench, c
     return result;
 }
 
-template <class R, class Model, class Truth>
-json run_with(const Settings& s, const Plan& plan, const sphere::Bench& bench, const Model& model, const Truth& truth,
-              const Region& dark_hole, json& config) {
-    const Model& jacobian_model = s.jacobian_model == "truth" ? truth : model;
-    NoiseOptions noise{.peak_photons_per_second = s.photons, .exposure_s = s.exposure, .read_noise_e = s.read_noise,
-                       .seed = s.seed + 100};
-    SimulatedInstrument instrument(truth, noise);
-
+template <class R>
+json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const OpticalModel<LyotCoronagraph>& truth,
+              const Detector& detector, AnyInstrument& instrument, json& config) {
+    const auto& jacobian_model = s.jacobian_model == "truth" ? truth : model;
+    const Region& dark_hole = detector.dark_hole;
     const auto t0 = std::chrono::steady_clock::now();
-    Jacobian g = jacobian(jacobian_model, dark_hole, model.flat_command());
+    Jacobian g = detector.registration ? jacobian(jacobian_model, *detector.registration, model.flat_command())
+                                       : jacobian(jacobian_model, dark_hole, model.flat_command());
     const double jacobian_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    std::printf("Jacobian: %ld dark-hole pixels x %ld actuators in %.2f s\n", static_cast<long>(g.matrix.rows()),
-                static_cast<long>(g.matrix.cols()), jacobian_seconds);
+    std::printf("Jacobian: %ld dark-hole pixels x %ld actuators in %.2f s%s\n", static_cast<long>(g.matrix.rows()),
+                static_cast<long>(g.matrix.cols()), jacobian_seconds, detector.registration ? " (registered on the detector)" : "");
     Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+    // one plan for every re-linearisation
+    auto relinearize = detector.registration ? relinearization(jacobian_model, *detector.registration) : relinearization(jacobian_model, dark_hole);
 
     if (s.estimator == "perfect") {
         PerfectEstimator estimator(dark_hole);
-        return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
+        return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds);
     }
-    PairwiseEstimator estimator(model, dark_hole, make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm), {.follow_dm = plan.follow_dm});
+    auto probes = make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm);
+    const PairwiseOptions options{.follow_dm = plan.follow_dm};
+    PairwiseEstimator estimator = detector.registration ? PairwiseEstimator(model, *detector.registration, std::move(probes), options)
+                                                        : PairwiseEstimator(model, dark_hole, std::move(probes), options);
     controller.use_pixels(estimator.usable());
     config["flagged_pixels"] = estimator.flagged_count();
     std::printf("pair-wise probing: %d probes of %.0f nm, %ld of %ld dark-hole pixels flagged as ill-conditioned\n", plan.probes,
                 plan.probe_nm, static_cast<long>(estimator.flagged_count()), static_cast<long>(dark_hole.count()));
     const Image invertibility = estimator.inverse_smallest_singular_value();
-    write_fits(s.out / "invertibility.fits", invertibility, focal_header(bench, s));
+    write_fits(s.out / "invertibility.fits", invertibility, focal_header(detector.grid, s));
     plot_image(s.out / "invertibility.png", invertibility,
                {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / smallest singular value of M (normalised field units)",
-                .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
-    return run_loop(s, plan, bench, model, truth, jacobian_model, dark_hole, instrument, estimator, controller, jacobian_seconds);
+                .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(detector.grid), .outline = dark_hole});
+    return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds);
 }
 
 }  // namespace
@@ -260,38 +327,112 @@ int main(int argc, char** argv) {
         ->check(CLI::Range(0, 1000))->capture_default_str();
     app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
     app.add_option("--out", s.out, "output folder")->capture_default_str();
+    app.add_option("--bench", s.bench,
+                   "simulated: the SPHERE bench in this process; files: a bench behind a file exchange (--outbox, --inbox), "
+                   "e.g. examples/file_bench_simulator; its star is centred first (--centre)")
+        ->check(CLI::IsMember({"simulated", "files"}))->capture_default_str();
+    app.add_option("--outbox", s.outbox, "--bench files: folder the DM commands are written into");
+    app.add_option("--inbox", s.inbox, "--bench files: folder the bench writes its images into");
+    app.add_option("--timeout", s.timeout, "--bench files: seconds to wait for each image")->check(CLI::PositiveNumber)->capture_default_str();
+    app.add_flag("--centre", s.centre,
+                 "find the star's pixel, the sampling and the detector's rotation with satellite spots, and register the model on them");
+    app.add_option("--offset-x", s.offset_x, "simulated bench: the star's true offset on the detector along columns, pixels (unknown to the model)")
+        ->check(CLI::Range(-20.0, 20.0))->capture_default_str();
+    app.add_option("--offset-y", s.offset_y, "simulated bench: the star's true offset along rows, pixels")->check(CLI::Range(-20.0, 20.0))->capture_default_str();
+    app.add_option("--rotation", s.rotation_deg, "simulated bench: the detector's true rotation against the DM, degrees counter-clockwise")
+        ->check(CLI::Range(-10.0, 10.0))->capture_default_str();
+    app.add_flag("--remove-tip-tilt", s.remove_tip_tilt,
+                 "take tip and tilt out of the true phase: the star held on the mask, as SPHERE's tip-tilt loop does (satellite "
+                 "spots find the star's image, which tip and tilt would move off the mask)");
     CLI11_PARSE(app, argc, argv);
 
     try {
         const auto start = std::chrono::steady_clock::now();
         const Plan plan = make_plan(s);
+        const bool files = s.bench == "files";
+        const bool misplaced = s.offset_x != 0 || s.offset_y != 0 || s.rotation_deg != 0;
+        if (files) {
+            detail::require(!s.outbox.empty() && !s.inbox.empty(), "--bench files", "--outbox and --inbox folders");
+            detail::require(!misplaced, "--offset-x/--offset-y/--rotation", "no detector placement with --bench files (the bench has its own)");
+            detail::require(s.estimator == "pairwise" && s.jacobian_model == "ideal", "--bench files",
+                            "--estimator pairwise and --jacobian-model ideal (a bench behind files keeps its truth to itself)");
+            s.centre = true;
+        }
+        detail::require(s.estimator == "pairwise" || !(misplaced || s.centre), "--estimator perfect",
+                        "a detector where the model expects it (no --offset, --rotation or --centre)");
         fs::create_directories(s.out);
         const auto source = s.pupil == "vlt" ? sphere::Source::on_sky : sphere::Source::internal;
         const sphere::Bench bench = sphere::bench({.source = source, .pupil_pixels = s.pupil_pixels});
         const auto model = bench.aplc_model();
-        const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, s.seed));
-        const Region dark_hole = s.dark_hole == "full"
-                                     ? full_dark_hole(bench.detector).minus(annulus(bench.detector, 0.0, 2.85))
-                                     : half_dark_hole(bench.detector);
+        Aberrations aberrations = sphere::paper_aberrations(bench, s.seed);
+        if (s.remove_tip_tilt) aberrations.phase = without_tip_tilt(bench.pupil_grid, bench.pupil, aberrations.phase);
+        const auto truth = model.with_aberrations(aberrations);
+
+        // The instrument: a bench behind files, the simulated bench on a detector placed as the flags say, or the
+        // simulated bench on the model's own detector grid.
+        NoiseOptions noise{.peak_photons_per_second = s.photons, .exposure_s = s.exposure, .read_noise_e = s.read_noise,
+                           .seed = s.seed + 100};
+        std::optional<FileExchangeInstrument> remote;
+        std::optional<SimulatedInstrument<PlacedDetector<LyotCoronagraph>>> placed;
+        std::optional<SimulatedInstrument<LyotCoronagraph>> local;
+        std::optional<AnyInstrument> instrument;
+        if (files) {
+            remote.emplace(s.outbox, s.inbox, bench.detector, FileExchangeOptions{.timeout_s = s.timeout});
+            instrument.emplace(*remote);
+        } else if (misplaced) {
+            DetectorPlacement p = DetectorPlacement::of(bench.detector);
+            p.star.x += s.offset_x, p.star.y += s.offset_y, p.rotation_rad = s.rotation_deg * pi / 180;
+            placed.emplace(on_placed_detector(truth, p, bench.detector.rows(), bench.detector.cols()), noise);
+            instrument.emplace(*placed);
+        } else {
+            local.emplace(truth, noise);
+            instrument.emplace(*local);
+        }
+
+        // The detector: the model's grid, or the one centring measures (with the model registered on it).
+        const auto draw_dark_hole = [&](const FocalGrid& grid) {
+            return s.dark_hole == "full" ? full_dark_hole(grid).minus(annulus(grid, 0.0, 2.85)) : half_dark_hole(grid);
+        };
+        json centring = nullptr;
+        std::optional<Detector> detector;
+        if (s.centre) {
+            const SpotMeasurement m = centre_star(*instrument, model.dm(), bench.detector, s);
+            const DetectorPlacement p = m.placement();
+            const FocalGrid grid = p.detector_grid(bench.detector.rows(), bench.detector.cols());
+            const Region dh = draw_dark_hole(grid);
+            detector.emplace(Detector{grid, dh, Registration::of(model, p, dh)});
+            centring = {{"star_offset_px", {m.centre.x - 0.5 * (grid.cols() - 1), m.centre.y - 0.5 * (grid.rows() - 1)}},
+                        {"pixels_per_lambda_d", m.pixels_per_lambda_d},
+                        {"model_pixels_per_lambda_d", bench.detector.pixels_per_lambda_d()},
+                        {"rotation_deg", m.rotation_rad * 180 / pi},
+                        {"images", instrument->images_taken()}};
+        } else {
+            detector.emplace(Detector{bench.detector, draw_dark_hole(bench.detector), std::nullopt});
+        }
+        const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
                        {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", s.max_rising}, {"wavelength_m", sphere::wavelength_m},
                        {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},
-                       {"phase_rms_nm", sphere::ncpa_rms_m * 1e9}, {"amplitude_rms", sphere::amplitude_rms}};
-        std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s\n", s.pupil.c_str(), s.dark_hole.c_str(),
-                    static_cast<long>(dark_hole.count()), s.estimator.c_str(), s.preset.c_str());
+                       {"phase_rms_nm", sphere::ncpa_rms_m * 1e9}, {"amplitude_rms", sphere::amplitude_rms},
+                       {"bench", s.bench}, {"remove_tip_tilt", s.remove_tip_tilt},
+                       {"true_detector_placement", files ? json("the bench's own") : json{{"offset_px", {s.offset_x, s.offset_y}}, {"rotation_deg", s.rotation_deg}}},
+                       {"centring", centring}};
+        std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s, %s bench\n", s.pupil.c_str(), s.dark_hole.c_str(),
+                    static_cast<long>(dark_hole.count()), s.estimator.c_str(), s.preset.c_str(), s.bench.c_str());
         json result;
         if (std::holds_alternative<TruncatedSvd>(plan.regularization)) {
             config["regularization"] = {{"kind", "truncated_svd"}, {"modes", std::get<TruncatedSvd>(plan.regularization).modes}};
-            result = run_with<TruncatedSvd>(s, plan, bench, model, truth, dark_hole, config);
+            result = run_with<TruncatedSvd>(s, plan, model, truth, *detector, *instrument, config);
         } else {
             config["regularization"] = {{"kind", "tikhonov"}, {"alpha", std::get<Tikhonov>(plan.regularization).alpha},
                                         {"alpha_scale", "relative to the largest singular value"},
                                         {"schedule", plan.schedule ? "halved per iteration down to alpha/4, bumped back every 5th iteration" : "fixed"}};
-            result = run_with<Tikhonov>(s, plan, bench, model, truth, dark_hole, config);
+            result = run_with<Tikhonov>(s, plan, model, truth, *detector, *instrument, config);
         }
+        if (remote) remote->stop_bench();
         result["configuration"] = config;
         result["total_seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
         write_text_file(s.out / "summary.json", result.dump(2) + "\n");

@@ -37,6 +37,17 @@ ComplexVector on_region(const Field& f, const Region& region) {
     return v;
 }
 
+/// The small bench's aberrated model, a 64-pixel detector shifted and turned against it (the truth, imaged
+/// exactly), a dark hole on that detector and the model's registration on it.
+struct MisplacedDetector {
+    sphere::Bench bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    OpticalModel<LyotCoronagraph> model = aberrated(bench);
+    DetectorPlacement placement = misplaced(bench.detector);
+    OpticalModel<PlacedDetector<LyotCoronagraph>> truth = on_placed_detector(model, placement, 64, 64);
+    Region dh = dark_hole_on(placement.detector_grid(64, 64));
+    Registration registration = Registration::of(model, placement, dh);
+};
+
 }  // namespace
 
 TEST_CASE("a placed detector where the model expects it images as the MFT does, and turned by 90° it sees the image turned") {
@@ -63,33 +74,28 @@ TEST_CASE("a placed detector where the model expects it images as the MFT does, 
 }
 
 TEST_CASE("registration resamples the model at a shifted, turned detector's pixels as the exact transform images them") {
-    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
-    const auto model = aberrated(bench);
-    const DetectorPlacement placement = misplaced(bench.detector);
-    const auto truth = on_placed_detector(model, placement, 64, 64);
-    const Region dh = dark_hole_on(placement.detector_grid(64, 64));
-    const Registration registration = Registration::of(model, placement, dh);
+    const MisplacedDetector f;
     // A model field holds no frequency beyond the Lyot stop's half-width (0.96 D / 2, to the pixel).
-    CHECK(detail::detector_band_limit(model) == doctest::Approx(0.48).epsilon(0.02));
+    CHECK(detail::detector_band_limit(f.model) == doctest::Approx(0.48).epsilon(0.02));
 
-    const Vector command = cosine_command(model.dm(), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9});
-    const ComplexVector exact = on_region(truth.detector_field(command), dh);
-    const ComplexVector resampled = registration.resample(model.detector_field(command));
-    const ComplexVector unregistered = on_region(model.detector_field(command), dh);
+    const Vector command = cosine_command(f.model.dm(), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9});
+    const ComplexVector exact = on_region(f.truth.detector_field(command), f.dh);
+    const ComplexVector resampled = f.registration.resample(f.model.detector_field(command));
+    const ComplexVector unregistered = on_region(f.model.detector_field(command), f.dh);
     const double error = field_error(resampled, exact), ignored = field_error(unregistered, exact);
     MESSAGE("resampled model against the exact transform: ", error, " rms relative; the model's own pixels: ", ignored);
     CHECK(error < 1e-4);
     CHECK(ignored > 0.05);
-    CHECK(registration.model_region().count() > dh.count());
+    CHECK(f.registration.model_region().count() > f.dh.count());
 
     // Weights of a pixel interpolate: they sum to 1 (a constant field is kept) up to the band-limited fit's error.
-    CHECK(registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4));
+    CHECK(f.registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4));
 
     // The identity placement reads each pixel itself.
-    const Region plain = dark_hole_on(bench.detector);
-    const Registration identity = Registration::of(model, DetectorPlacement::of(bench.detector), plain);
-    const Field f = model.detector_field(command);
-    CHECK((identity.resample(f) - on_region(f, plain)).cwiseAbs().maxCoeff() < 1e-12 * f.abs().maxCoeff());
+    const Region plain = dark_hole_on(f.bench.detector);
+    const Registration identity = Registration::of(f.model, DetectorPlacement::of(f.bench.detector), plain);
+    const Field field = f.model.detector_field(command);
+    CHECK((identity.resample(field) - on_region(field, plain)).cwiseAbs().maxCoeff() < 1e-12 * field.abs().maxCoeff());
 }
 
 TEST_CASE("registration refuses dark holes off the model's grid, coarse model grids and foreign regions") {
@@ -113,24 +119,19 @@ TEST_CASE("registration refuses dark holes off the model's grid, coarse model gr
 }
 
 TEST_CASE("on a registered detector, pair-wise probing and the Jacobian see the detector's pixels") {
-    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
-    const auto model = aberrated(bench);
-    const DetectorPlacement placement = misplaced(bench.detector);
-    const auto truth = on_placed_detector(model, placement, 64, 64);
-    const Region dh = dark_hole_on(placement.detector_grid(64, 64));
-    const Registration registration = Registration::of(model, placement, dh);
-    SimulatedInstrument instrument(truth);
+    const MisplacedDetector f;
+    SimulatedInstrument instrument(f.truth);
 
     // A model that knows the aberrations, registered: the estimate is the true field on the turned detector.
-    const auto probes = probes_below_obstruction(model.dm(), 0.20, 20e-9);
-    const PairwiseEstimator registered_pw(model, registration, probes);
-    const Vector flat = model.flat_command();
+    const auto probes = probes_below_obstruction(f.model.dm(), 0.20, 20e-9);
+    const PairwiseEstimator registered_pw(f.model, f.registration, probes);
+    const Vector flat = f.model.flat_command();
     const FieldEstimate e = registered_pw.estimate_from([&] {
         std::vector<Image> images;
         for (const auto& probe : probes) images.push_back(instrument.image(probe)), images.push_back(instrument.image(-probe));
         return images;
     }());
-    const ComplexVector exact = on_region(instrument.true_field(flat), dh);
+    const ComplexVector exact = on_region(instrument.true_field(flat), f.dh);
     double error = 0, norm = 0;
     for (Eigen::Index p = 0; p < exact.size(); ++p)
         if (e.valid(p)) error += std::norm(e.field(p) - exact(p)), norm += std::norm(exact(p));
@@ -139,20 +140,20 @@ TEST_CASE("on a registered detector, pair-wise probing and the Jacobian see the 
     CHECK(e.valid_count() > exact.size() / 2);
 
     // The registered Jacobian against central differences of the exact transform, for three actuators.
-    const Jacobian j = jacobian(model, registration, flat);
-    REQUIRE(j.matrix.rows() == dh.count());
-    CHECK(j.pixels == dh.indices());
+    const Jacobian j = jacobian(f.model, f.registration, flat);
+    REQUIRE(j.matrix.rows() == f.dh.count());
+    CHECK(j.pixels == f.dh.indices());
     const double h = 1e-10;
     for (int column : {100, 700, 1200}) {
-        Vector step = Vector::Zero(model.dm().actuator_count());
+        Vector step = Vector::Zero(f.model.dm().actuator_count());
         step(j.actuators[static_cast<std::size_t>(column)]) = h;
-        const ComplexVector difference = (on_region(truth.detector_field(step), dh) - on_region(truth.detector_field(-step), dh)) / (2 * h);
+        const ComplexVector difference = (on_region(f.truth.detector_field(step), f.dh) - on_region(f.truth.detector_field(-step), f.dh)) / (2 * h);
         const double rel = field_error(j.matrix.col(column), difference);
         MESSAGE("actuator column ", column, ": registered Jacobian against finite differences ", rel);
         CHECK(rel < 1e-4);
     }
     // re-linearisation goes through the same registration
-    const Jacobian again = relinearization(model, registration)(flat);
+    const Jacobian again = relinearization(f.model, f.registration)(flat);
     CHECK((again.matrix - j.matrix).norm() < 1e-12 * j.matrix.norm());
 }
 
