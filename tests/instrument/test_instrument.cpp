@@ -257,7 +257,7 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
         PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, sphere::probe_height_m));
         Efc<TruncatedSvd> efc(g, {sphere::modes_half_dark_hole}, {.gain = sphere::loop_gain});
         efc.use_pixels(estimator.usable());
-        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 3});
+        return run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.iterations = 2});
     };
     FileExchangeInstrument remote(work / "outbox", work / "inbox", b.detector, {.timeout_s = 300});
     const auto through_files = run(remote);

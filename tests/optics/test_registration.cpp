@@ -91,11 +91,11 @@ TEST_CASE("registration resamples the model at a shifted, turned detector's pixe
     // Weights of a pixel interpolate: they sum to 1 (a constant field is kept) up to the band-limited fit's error.
     CHECK(f.registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4));
 
-    // The identity placement reads each pixel itself.
+    // The identity placement reads each pixel itself, exactly.
     const Region plain = dark_hole_on(f.bench.detector);
     const Registration identity = Registration::of(f.model, DetectorPlacement::of(f.bench.detector), plain);
     const Field field = f.model.detector_field(command);
-    CHECK((identity.resample(field) - on_region(field, plain)).cwiseAbs().maxCoeff() < 1e-12 * field.abs().maxCoeff());
+    CHECK((identity.resample(field).array() == on_region(field, plain).array()).all());
 }
 
 TEST_CASE("registration refuses dark holes off the model's grid, coarse model grids and foreign regions") {

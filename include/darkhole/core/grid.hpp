@@ -125,6 +125,12 @@ struct PixelPosition {
     double y = 0.0;
 };
 
+/// A focal-plane position in λ/D from the optical axis: `x` along the optics' x axis, `y` along its y axis.
+struct FocalPosition {
+    double x = 0.0;
+    double y = 0.0;
+};
+
 /// Where a detector's pixels sit on the optics' focal plane: the pixel the optical axis (the star) falls on, the
 /// sampling, and the rotation of the detector against the optics' axes, counter-clockwise (a direction at angle α
 /// in the optics appears at α + `rotation_rad` on the detector), as satellite spots measure them.
@@ -149,7 +155,7 @@ struct DetectorPlacement {
     }
 
     /// The optics' focal-plane position (λ/D) that detector position (`col`, `row`) sees.
-    [[nodiscard]] PixelPosition lambda_d(double col, double row) const {
+    [[nodiscard]] FocalPosition lambda_d(double col, double row) const {
         const double dx = (col - star.x) / pixels_per_lambda_d, dy = (row - star.y) / pixels_per_lambda_d;
         const double c = std::cos(rotation_rad), s = std::sin(rotation_rad);
         return {c * dx + s * dy, -s * dx + c * dy};

@@ -30,6 +30,9 @@ public:
             if (stop(i) != 0) open_.push_back(i);
         detail::require(!open_.empty(), "PlacedDetector coronagraph", "a Lyot stop that lets some light through");
         const auto open = static_cast<Eigen::Index>(open_.size());
+        constexpr double max_elements = 1 << 29;  // 8 GiB of kernels: beyond it, bad_alloc would be all a user saw
+        detail::require(static_cast<double>(rows + cols) * static_cast<double>(open) <= max_elements, "PlacedDetector rows/cols",
+                        "a detector whose kernels (rows + cols) x open Lyot pixels fit in 8 GiB", rows, " x ", cols, " with ", open, " open pixels");
         const double c = std::cos(placement.rotation_rad), s = std::sin(placement.rotation_rad), ppl = placement.pixels_per_lambda_d;
         z_y_.resize(rows, open);
         z_x_.resize(open, cols);

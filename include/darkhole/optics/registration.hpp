@@ -24,6 +24,13 @@ namespace detail {
 /// normal equations have the sinc kernel G(d) = sinc(2·band·d) (the prolate problem). Measured worst error over
 /// the band, at SPHERE's 0.137 cycles per pixel: 1.5e-4 with 6 taps, 7e-6 with 8, 3e-7 with 10.
 inline Eigen::VectorXd band_limited_weights(int taps, Eigen::Index first, double t, double band) {
+    // On a sample the fit is that sample (b is a column of G); solving would only add G's rounding error.
+    const double nearest = std::round(t);
+    if (std::abs(t - nearest) < 1e-9 && nearest >= static_cast<double>(first) && nearest < static_cast<double>(first + taps)) {
+        Eigen::VectorXd unit = Eigen::VectorXd::Zero(taps);
+        unit(static_cast<Eigen::Index>(nearest) - first) = 1.0;
+        return unit;
+    }
     const auto sinc = [](double x) { return x == 0 ? 1.0 : std::sin(pi * x) / (pi * x); };
     Eigen::MatrixXd g(taps, taps);
     Eigen::VectorXd b(taps);
@@ -91,16 +98,18 @@ public:
         stencils.reserve(pixels.size());
         BoolMap footprint = BoolMap::Constant(model_rows, model_grid.cols(), false);
         for (Eigen::Index p : pixels) {
-            const PixelPosition at = placement.lambda_d(static_cast<double>(p / rows), static_cast<double>(p % rows));
+            const FocalPosition at = placement.lambda_d(static_cast<double>(p / rows), static_cast<double>(p % rows));
             const double u = to_model_pixel(at.x, model_grid.x_axis()), v = to_model_pixel(at.y, model_grid.y_axis());
-            const auto col0 = static_cast<Eigen::Index>(std::floor(u)) - taps / 2 + 1;
-            const auto row0 = static_cast<Eigen::Index>(std::floor(v)) - taps / 2 + 1;
-            if (col0 < 0 || row0 < 0 || col0 + taps > model_grid.cols() || row0 + taps > model_rows)
+            // the stencil [floor(t) − taps/2 + 1, floor(t) + taps/2] inside [0, size), checked before any cast
+            const auto inside = [&](double t, Eigen::Index size) { return t >= taps / 2 - 1 && t < static_cast<double>(size - taps / 2); };
+            if (!inside(u, model_grid.cols()) || !inside(v, model_rows))
                 detail::fail("Registration dark_hole",
                              "a dark hole whose footprint on the model, with " + std::to_string(taps / 2) +
                                  " pixels of margin, lies inside the model's focal grid of " + std::to_string(model_rows) + " x " +
                                  std::to_string(model_grid.cols()) + " pixels (a larger model grid, or a smaller dark hole)",
                              "detector pixel (", p % rows, ", ", p / rows, ") at model pixel (", v, ", ", u, ")");
+            const auto col0 = static_cast<Eigen::Index>(std::floor(u)) - taps / 2 + 1;
+            const auto row0 = static_cast<Eigen::Index>(std::floor(v)) - taps / 2 + 1;
             stencils.push_back({col0, row0, detail::band_limited_weights(taps, col0, u, band), detail::band_limited_weights(taps, row0, v, band)});
             footprint.block(row0, col0, taps, taps).setConstant(true);
         }
