@@ -1,8 +1,11 @@
 // The SPHERE half-dark-hole case (41×41 DM, 1371 live actuators in the pupil, ≈3.5 px per λ/D): the Jacobian,
 // fast on 1 and 2 threads next to the one-propagation-per-actuator reference; the EFC decomposition and
-// per-iteration solve next to the memory bandwidth; one loop iteration of the SPHERE example.
+// per-iteration solve next to the memory bandwidth; one loop iteration of the SPHERE example; the Jacobian
+// registered on a shifted, turned detector.
 
 #include <benchmark/benchmark.h>
+
+#include <Eigen/SparseCore>
 
 #include "bandwidth.hpp"
 #include "darkhole/darkhole.hpp"
@@ -149,8 +152,66 @@ void loop_iteration(benchmark::State& state) {
     state.counters["propagations"] = 5;
 }
 
+// A detector shifted by (0.3, −0.2) px and turned by 0.5°: the model's Jacobian over the registration's model
+// region, resampled at the detector's dark-hole pixels, next to jacobian_fast on the model's own pixels.
+struct RegisteredCase {
+    Registration registration = [] {
+        const auto& c = sphere_case();
+        DetectorPlacement p = DetectorPlacement::of(c.bench.detector);
+        p.star.x += 0.3, p.star.y -= 0.2, p.rotation_rad = 0.5 * pi / 180;
+        return Registration::of(c.model, p, half_dark_hole(p.detector_grid(c.bench.detector.rows(), c.bench.detector.cols())));
+    }();
+    Jacobian on_model = jacobian(sphere_case().model, registration.model_region(), sphere_case().model.flat_command());
+};
+const RegisteredCase& registered_case() {
+    static const RegisteredCase c;
+    return c;
+}
+
+void jacobian_registered(benchmark::State& state) {
+    const auto& c = sphere_case();
+    const auto& r = registered_case();
+    set_threads(static_cast<int>(state.range(0)));
+    for (auto _ : state) benchmark::DoNotOptimize(jacobian(c.model, r.registration, c.model.flat_command()).matrix.data());
+    state.counters["model_region_pixels"] = static_cast<double>(r.registration.model_region().count());
+    set_threads(2);
+}
+
+// The resampling alone, and the same product through Eigen's sparse-times-dense as the yardstick it replaced.
+void registration_resample(benchmark::State& state) {
+    const auto& r = registered_case();
+    set_threads(static_cast<int>(state.range(0)));
+    for (auto _ : state) benchmark::DoNotOptimize(r.registration.resample_rows(r.on_model.matrix).data());
+    set_threads(2);
+}
+
+void registration_resample_sparse(benchmark::State& state) {
+    const auto& r = registered_case();
+    set_threads(static_cast<int>(state.range(0)));
+    std::vector<Eigen::Triplet<Complex>> entries;
+    const Eigen::Index pixels = r.registration.dark_hole().count();
+    for (Eigen::Index p = 0; p < pixels; ++p) {
+        const Eigen::VectorXd w = r.registration.weights(p);
+        for (Eigen::Index i = 0; i < w.size(); ++i)
+            if (w(i) != 0) entries.emplace_back(p, i, w(i));
+    }
+    Eigen::SparseMatrix<Complex, Eigen::RowMajor> weights(pixels, r.on_model.matrix.rows());
+    weights.setFromTriplets(entries.begin(), entries.end());
+    Eigen::MatrixXcd out;
+    const Eigen::MatrixXcd direct = r.registration.resample_rows(r.on_model.matrix);
+    for (auto _ : state) {
+        out = weights * r.on_model.matrix;
+        benchmark::DoNotOptimize(out.data());
+    }
+    state.counters["difference_from_resample_rows"] = (out - direct).norm() / direct.norm();
+    set_threads(2);
+}
+
 }  // namespace
 
+BENCHMARK(jacobian_registered)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
+BENCHMARK(registration_resample)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
+BENCHMARK(registration_resample_sparse)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_reference)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(jacobian_fast_rate)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();

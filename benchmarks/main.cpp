@@ -47,6 +47,9 @@ public:
                 for (const char* reference : {"1", "2"})
                     line(std::string("jacobian_reference/") + reference + " / " + run + threads, seconds(std::string("jacobian_reference/") + reference),
                          seconds(std::string(run) + threads), "x");
+        line("jacobian_registered/2 / jacobian_fast/2", seconds("jacobian_registered/2"), seconds("jacobian_fast/2"), "x");
+        line("registration_resample_sparse/2 / registration_resample/2", seconds("registration_resample_sparse/2"),
+             seconds("registration_resample/2"), "x");
         line("jacobian_fast_rate/2 / complex_gemm/512", counter("jacobian_fast_rate/2", "flop/s"), counter("complex_gemm/512", "flop/s"),
              "%");
         // The bound of an EFC solve: reading [Re G; Im G] once at the triad's bandwidth (both in bytes/s, base 1024).

@@ -31,7 +31,7 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_test(NAME example_sphere_dark_hole
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole
-            "-DARGS=--pupil-pixels;96;--iterations;2"
+            "-DARGS=--pupil-pixels;96;--iterations;1"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is

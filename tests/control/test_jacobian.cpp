@@ -55,15 +55,18 @@ TEST_CASE("fast Jacobian equals the one-propagation-per-actuator reference for e
     const Jacobian fast = plan(aplc, command), slow = jacobian_by_propagation(aplc, dh, command);
     CHECK((fast.matrix - slow.matrix).norm() / slow.matrix.norm() < 1e-10);
 
-    const Image amplitude = bench.pupil * bench.apodizer;
-    const OpticalModel<PerfectCoronagraph> perfect(PerfectCoronagraph(bench.pupil_grid, bench.detector, amplitude, bench.lyot_stop),
-                                                   amplitude, DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
-    const Eigen::MatrixXcd perfect_reference = jacobian_by_propagation(perfect, dh, command).matrix;
-    CHECK((jacobian(perfect, dh, command).matrix - perfect_reference).norm() / perfect_reference.norm() < 1e-10);
-    const OpticalModel<NoCoronagraph> psf(NoCoronagraph(bench.pupil_grid, bench.detector, bench.lyot_stop), amplitude,
-                                          DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
-    const Eigen::MatrixXcd psf_reference = jacobian_by_propagation(psf, dh, command).matrix;
-    CHECK((jacobian(psf, dh, command).matrix - psf_reference).norm() / psf_reference.norm() < 1e-10);
+    // The other policies' exact forms on a coarser pupil: the reference's 1371 propagations are the cost.
+    const auto coarse = test::small_sphere(sphere::Source::on_sky, 64);
+    const Region coarse_dh = test::small_half_dark_hole(coarse.detector);
+    const Image amplitude = coarse.pupil * coarse.apodizer;
+    const OpticalModel<PerfectCoronagraph> perfect(PerfectCoronagraph(coarse.pupil_grid, coarse.detector, amplitude, coarse.lyot_stop),
+                                                   amplitude, DeformableMirror(coarse.pupil_grid, coarse.dm), sphere::wavelength_m);
+    const Eigen::MatrixXcd perfect_reference = jacobian_by_propagation(perfect, coarse_dh, command).matrix;
+    CHECK((jacobian(perfect, coarse_dh, command).matrix - perfect_reference).norm() / perfect_reference.norm() < 1e-10);
+    const OpticalModel<NoCoronagraph> psf(NoCoronagraph(coarse.pupil_grid, coarse.detector, coarse.lyot_stop), amplitude,
+                                          DeformableMirror(coarse.pupil_grid, coarse.dm), sphere::wavelength_m);
+    const Eigen::MatrixXcd psf_reference = jacobian_by_propagation(psf, coarse_dh, command).matrix;
+    CHECK((jacobian(psf, coarse_dh, command).matrix - psf_reference).norm() / psf_reference.norm() < 1e-10);
 }
 
 TEST_CASE("Jacobian rejects a dark hole or command that does not fit the model") {

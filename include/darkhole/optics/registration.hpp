@@ -2,7 +2,8 @@
 // Registration: the model's focal grid placed on the detector through the star's pixel, the sampling and the
 // rotation (a `DetectorPlacement`, e.g. measured with satellite spots), so that model fields and measured images
 // share pixels. The model is resampled, never the data: its fields are band-limited (their frequencies are the
-// Lyot stop's open pupil coordinates), so a few taps of band-limited interpolation per axis are exact to 1e-5.
+// Lyot stop's open pupil coordinates), so 8 taps of band-limited interpolation per axis match the exact transform
+// to about 1e-6 rms (a few 1e-5 at the worst pixel) at SPHERE's sampling.
 
 #include <Eigen/Dense>
 #include <algorithm>
