@@ -13,4 +13,8 @@ cmake -S "$root" -B "$build" -DDARKHOLE_SANITIZE=ON -DDARKHOLE_BUILD_BENCHMARKS=
 cmake --build "$build" -j"$(nproc)"
 # exit code 86 for a sanitizer report, so that it is never mistaken for darkhole's own exit 1 (a clean error)
 export ASAN_OPTIONS="exitcode=86:detect_leaks=1" UBSAN_OPTIONS="exitcode=86:print_stacktrace=1:halt_on_error=1"
+# One OpenMP thread per test: CTest already runs one test per core, and more threads than cores make GNU
+# OpenMP's waiting threads spin (measured: 317 s against 410 s for the suite). Tests of the parallel kernels
+# set their thread counts themselves.
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 ctest --test-dir "$build" --output-on-failure -j"$(nproc)"

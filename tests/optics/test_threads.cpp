@@ -41,3 +41,27 @@ TEST_CASE("one optical model and one Jacobian shared by threads for reading give
         CHECK((estimates[t].array() == serial_estimate.array()).all());
     }
 }
+
+// The suite runs one OpenMP thread per test (scripts/test.sh: CTest already fills the cores), so the parallel
+// kernels get their threads here, and must give what one thread gives, bit for bit: every thread owns whole
+// columns or batches.
+TEST_CASE("the Jacobian, its registration on a turned detector and the PW precompute on 2 OpenMP threads equal 1 thread's") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 64);
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 3));
+    DetectorPlacement placement = DetectorPlacement::of(bench.detector);
+    placement.star.x += 0.3, placement.rotation_rad = 0.01;
+    const Region dh = half_dark_hole(placement.detector_grid(64, 64), Side::right, 2.85, 4.5, 12.0);
+    const Registration registration = Registration::of(model, placement, dh);
+    const int before = threads();
+    const auto run = [&](int count) {
+        set_threads(count);
+        Jacobian j = jacobian(model, registration, model.flat_command());
+        PairwiseInversion inversion(j.matrix.leftCols(3), 20.0);
+        return std::pair{std::move(j), inversion.smallest_singular_value()};
+    };
+    const auto [one, one_sv] = run(1);
+    const auto [two, two_sv] = run(2);
+    set_threads(before);
+    CHECK((one.matrix.array() == two.matrix.array()).all());
+    CHECK((one_sv == two_sv).all());
+}

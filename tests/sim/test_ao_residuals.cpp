@@ -150,6 +150,7 @@ TEST_CASE("the long-exposure halo behind a perfect coronagraph equals the AO res
     // 0.5" seeing keeps the phase small (≈ 0.03 rad² at H): the halo is then Φ(α/λ)/A.
     const AoResidualPsd psd(Atmosphere{.seeing_arcsec = 0.5, .outer_scale_m = 25.0}, sphere::saxo(), 8.0, 1667e-9);
     const PhaseScreens screens(grid, psd, 7);
+    set_threads(2);  // the suite runs one thread per test; the comparison below needs two
     const auto images = long_exposures(model, {model.flat_command()}, screens, 400);
     const Image halo = ao_halo(model, psd);
     const Image r = detector.radius();
