@@ -1,7 +1,8 @@
 // Plays a SPHERE bench for the file-exchange instrument: watches the outbox for DM commands, images them with
 // the true aberrations and noise, and writes each image into the inbox. Run it beside a loop that uses
 // `FileExchangeInstrument` on the same two folders; it stops on the loop's `stop` file or when no command
-// comes for --timeout seconds.
+// comes for --timeout seconds. --offset-x, --offset-y and --rotation place its detector where the loop's model
+// does not expect it (the exact transform, `PlacedDetector`), for the loop to find by centring.
 
 #include <CLI/CLI.hpp>
 
