@@ -157,8 +157,7 @@ void loop_iteration(benchmark::State& state) {
 struct RegisteredCase {
     Registration registration = [] {
         const auto& c = sphere_case();
-        DetectorPlacement p = DetectorPlacement::of(c.bench.detector);
-        p.star.x += 0.3, p.star.y -= 0.2, p.rotation_rad = 0.5 * pi / 180;
+        const DetectorPlacement p = DetectorPlacement::of(c.bench.detector).moved(0.3, -0.2, 0.5 * pi / 180);
         return Registration::of(c.model, p, half_dark_hole(p.detector_grid(c.bench.detector.rows(), c.bench.detector.cols())));
     }();
     Jacobian on_model = jacobian(sphere_case().model, registration.model_region(), sphere_case().model.flat_command());

@@ -31,11 +31,7 @@ inline OpticalModel<LyotCoronagraph> truth(const sphere::Bench& b, const BenchSe
 
 /// Where the true detector sits: the bench's detector with the settings' offset and rotation.
 inline DetectorPlacement placement(const sphere::Bench& b, const BenchSettings& s) {
-    DetectorPlacement p = DetectorPlacement::of(b.detector);
-    p.star.x += s.offset_x_px;
-    p.star.y += s.offset_y_px;
-    p.rotation_rad = s.rotation_deg * pi / 180;
-    return p;
+    return DetectorPlacement::of(b.detector).moved(s.offset_x_px, s.offset_y_px, s.rotation_deg * pi / 180);
 }
 
 inline NoiseOptions noise(const BenchSettings& s) {

@@ -73,10 +73,9 @@ private:
     FocalGrid grid_;
 };
 
-/// Where the loop's images and dark hole live: the detector grid, and the model's registration on it if the star
-/// was centred.
+/// The dark hole on the detector (its grid is the one the images live on), and the model's registration on it if
+/// the star was centred.
 struct Detector {
-    FocalGrid grid;
     Region dark_hole;
     std::optional<Registration> registration;
 };
@@ -212,10 +211,10 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const fs::path& dir = s.out;
     const std::string kind = truth ? "" : " (measured)";
     write_focal(dir, "initial_image", "Before correction (" + s.pupil + ", " + s.dark_hole + " dark hole)" + kind, images.front(),
-                detector.grid, dark_hole, s);
+                dark_hole.grid(), dark_hole, s);
     write_focal(dir, "final_image", "After " + std::to_string(plan.iterations) + " iterations of PW+EFC (" + s.preset + ")" + kind,
-                images.back(), detector.grid, dark_hole, s);
-    FitsHeader cube_header = focal_header(detector.grid, s);
+                images.back(), dark_hole.grid(), dark_hole, s);
+    FitsHeader cube_header = focal_header(dark_hole.grid(), s);
     cube_header.push_back({"CUBEAXIS", std::string("iteration (0 = before correction)"), ""});
     write_fits(dir / "images.fits", images, cube_header);
     const Vector& final_command = records.back().command;
@@ -281,10 +280,10 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     std::printf("pair-wise probing: %d probes of %.0f nm, %ld of %ld dark-hole pixels flagged as ill-conditioned\n", plan.probes,
                 plan.probe_nm, static_cast<long>(estimator.flagged_count()), static_cast<long>(dark_hole.count()));
     const Image invertibility = estimator.inverse_smallest_singular_value();
-    write_fits(s.out / "invertibility.fits", invertibility, focal_header(detector.grid, s));
+    write_fits(s.out / "invertibility.fits", invertibility, focal_header(dark_hole.grid(), s));
     plot_image(s.out / "invertibility.png", invertibility,
                {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / smallest singular value of M (normalised field units)",
-                .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(detector.grid), .outline = dark_hole});
+                .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(dark_hole.grid()), .outline = dark_hole});
     return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds);
 }
 
@@ -380,8 +379,7 @@ int main(int argc, char** argv) {
             remote.emplace(s.outbox, s.inbox, bench.detector, FileExchangeOptions{.timeout_s = s.timeout});
             instrument.emplace(*remote);
         } else if (misplaced) {
-            DetectorPlacement p = DetectorPlacement::of(bench.detector);
-            p.star.x += s.offset_x, p.star.y += s.offset_y, p.rotation_rad = s.rotation_deg * pi / 180;
+            const DetectorPlacement p = DetectorPlacement::of(bench.detector).moved(s.offset_x, s.offset_y, s.rotation_deg * pi / 180);
             placed.emplace(on_placed_detector(truth, p, bench.detector.rows(), bench.detector.cols()), noise);
             instrument.emplace(*placed);
         } else {
@@ -400,14 +398,14 @@ int main(int argc, char** argv) {
             const DetectorPlacement p = m.placement();
             const FocalGrid grid = p.detector_grid(bench.detector.rows(), bench.detector.cols());
             const Region dh = draw_dark_hole(grid);
-            detector.emplace(Detector{grid, dh, Registration::of(model, p, dh)});
+            detector.emplace(Detector{dh, Registration::of(model, p, dh)});
             centring = {{"star_offset_px", {m.centre.x - 0.5 * (grid.cols() - 1), m.centre.y - 0.5 * (grid.rows() - 1)}},
                         {"pixels_per_lambda_d", m.pixels_per_lambda_d},
                         {"model_pixels_per_lambda_d", bench.detector.pixels_per_lambda_d()},
                         {"rotation_deg", m.rotation_rad * 180 / pi},
                         {"images", instrument->images_taken()}};
         } else {
-            detector.emplace(Detector{bench.detector, draw_dark_hole(bench.detector), std::nullopt});
+            detector.emplace(Detector{draw_dark_hole(bench.detector), std::nullopt});
         }
         const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},

@@ -18,9 +18,7 @@ OpticalModel<LyotCoronagraph> aberrated(const sphere::Bench& bench, std::uint64_
 
 /// The bench's detector with the star (0.3, −0.2) px off the array centre and turned by 0.5°.
 DetectorPlacement misplaced(const FocalGrid& grid) {
-    DetectorPlacement p = DetectorPlacement::of(grid);
-    p.star.x += 0.3, p.star.y -= 0.2, p.rotation_rad = 0.5 * pi / 180;
-    return p;
+    return DetectorPlacement::of(grid).moved(0.3, -0.2, 0.5 * pi / 180);
 }
 
 /// A half dark hole that leaves the model's 64-pixel grid room for the interpolation's 4-pixel margin on a
@@ -60,8 +58,7 @@ TEST_CASE("a placed detector where the model expects it images as the MFT does, 
 
     // Turned counter-clockwise by 90° about the array centre: the optics' +x lands on the detector's +y, so
     // detector pixel (row, col) sees the model's pixel (N − 1 − col, row).
-    DetectorPlacement turned = DetectorPlacement::of(bench.detector);
-    turned.rotation_rad = 0.5 * pi;
+    const DetectorPlacement turned = DetectorPlacement::of(bench.detector).moved(0, 0, 0.5 * pi);
     const Field quarter = PlacedDetector<LyotCoronagraph>(model.coronagraph(), turned, 32, 32).detector_field(entrance);
     double worst = 0;
     for (int r = 0; r < 32; ++r)

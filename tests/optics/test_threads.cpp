@@ -48,8 +48,7 @@ TEST_CASE("one optical model and one Jacobian shared by threads for reading give
 TEST_CASE("the Jacobian, its registration on a turned detector and the PW precompute on 2 OpenMP threads equal 1 thread's") {
     const auto bench = test::small_sphere(sphere::Source::internal, 64, 64);
     const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 3));
-    DetectorPlacement placement = DetectorPlacement::of(bench.detector);
-    placement.star.x += 0.3, placement.rotation_rad = 0.01;
+    const DetectorPlacement placement = DetectorPlacement::of(bench.detector).moved(0.3, 0, 0.01);
     const Region dh = half_dark_hole(placement.detector_grid(64, 64), Side::right, 2.85, 4.5, 12.0);
     const Registration registration = Registration::of(model, placement, dh);
     const int before = threads();

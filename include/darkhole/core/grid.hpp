@@ -145,6 +145,12 @@ struct DetectorPlacement {
         return {{0.5 * (grid.cols() - 1) - grid.center_x() * ppl, 0.5 * (grid.rows() - 1) - grid.center_y() * ppl}, ppl, 0.0};
     }
 
+    /// This placement with the star `dx_px`, `dy_px` further along columns and rows and the detector turned
+    /// `turn_rad` further (counter-clockwise).
+    [[nodiscard]] DetectorPlacement moved(double dx_px, double dy_px, double turn_rad) const {
+        return {{star.x + dx_px, star.y + dy_px}, pixels_per_lambda_d, rotation_rad + turn_rad};
+    }
+
     /// Throws unless every number is finite and the sampling positive.
     void validate() const {
         detail::require(std::isfinite(star.x) && std::isfinite(star.y), "DetectorPlacement star", "finite pixel coordinates");

@@ -85,21 +85,20 @@ public:
                         "a model grid that samples its fields at 1.25× their Nyquist rate or finer (band limit ",
                         band_limit, " cycles per λ/D, sampling ", model_grid.pixels_per_lambda_d(), " px per λ/D)");
 
-        // Model pixel coordinates (column, row) of each dark-hole pixel, and the first tap of its stencil.
+        // Model pixel coordinates (column, row) of each dark-hole pixel, the first tap of its stencil, its weights.
         const std::vector<Eigen::Index> pixels = dark_hole.indices();
+        const auto n = static_cast<Eigen::Index>(pixels.size());
         const Eigen::Index rows = dark_hole.grid().rows(), model_rows = model_grid.rows();
         const auto to_model_pixel = [&](double lambda_d, const Axis& axis) {
             return (lambda_d - axis.offset) / axis.step + 0.5 * static_cast<double>(axis.size - 1);
         };
-        struct Stencil {
-            Eigen::Index col0, row0;
-            Eigen::VectorXd wx, wy;
-        };
-        std::vector<Stencil> stencils;
-        stencils.reserve(pixels.size());
+        Eigen::Matrix<Eigen::Index, 2, Eigen::Dynamic> first(2, n);  // (column, row) of each stencil's first tap
+        wx_.resize(taps, n);
+        wy_.resize(taps, n);
         BoolMap footprint = BoolMap::Constant(model_rows, model_grid.cols(), false);
-        for (Eigen::Index p : pixels) {
-            const FocalPosition at = placement.lambda_d(static_cast<double>(p / rows), static_cast<double>(p % rows));
+        for (Eigen::Index p = 0; p < n; ++p) {
+            const Eigen::Index pixel = pixels[static_cast<std::size_t>(p)];
+            const FocalPosition at = placement.lambda_d(static_cast<double>(pixel / rows), static_cast<double>(pixel % rows));
             const double u = to_model_pixel(at.x, model_grid.x_axis()), v = to_model_pixel(at.y, model_grid.y_axis());
             // the stencil [floor(t) − taps/2 + 1, floor(t) + taps/2] inside [0, size), checked before any cast
             const auto inside = [&](double t, Eigen::Index size) { return t >= taps / 2 - 1 && t < static_cast<double>(size - taps / 2); };
@@ -108,29 +107,22 @@ public:
                              "a dark hole whose footprint on the model, with " + std::to_string(taps / 2) +
                                  " pixels of margin, lies inside the model's focal grid of " + std::to_string(model_rows) + " x " +
                                  std::to_string(model_grid.cols()) + " pixels (a larger model grid, or a smaller dark hole)",
-                             "detector pixel (", p % rows, ", ", p / rows, ") at model pixel (", v, ", ", u, ")");
-            const auto col0 = static_cast<Eigen::Index>(std::floor(u)) - taps / 2 + 1;
-            const auto row0 = static_cast<Eigen::Index>(std::floor(v)) - taps / 2 + 1;
-            stencils.push_back({col0, row0, detail::band_limited_weights(taps, col0, u, band), detail::band_limited_weights(taps, row0, v, band)});
-            footprint.block(row0, col0, taps, taps).setConstant(true);
+                             "detector pixel (", pixel % rows, ", ", pixel / rows, ") at model pixel (", v, ", ", u, ")");
+            first(0, p) = static_cast<Eigen::Index>(std::floor(u)) - taps / 2 + 1;
+            first(1, p) = static_cast<Eigen::Index>(std::floor(v)) - taps / 2 + 1;
+            wx_.col(p) = detail::band_limited_weights(taps, first(0, p), u, band);
+            wy_.col(p) = detail::band_limited_weights(taps, first(1, p), v, band);
+            footprint.block(first(1, p), first(0, p), taps, taps).setConstant(true);
         }
         model_region_ = Region(model_grid, std::move(footprint));
-        const std::vector<Eigen::Index> support = model_region_.indices();
+        support_ = model_region_.indices();
         std::vector<Eigen::Index> position(static_cast<std::size_t>(model_grid.rows() * model_grid.cols()), -1);
-        for (std::size_t i = 0; i < support.size(); ++i) position[static_cast<std::size_t>(support[i])] = static_cast<Eigen::Index>(i);
+        for (std::size_t i = 0; i < support_.size(); ++i) position[static_cast<std::size_t>(support_[i])] = static_cast<Eigen::Index>(i);
         // A stencil's column c is `taps` consecutive rows of the model grid, all in the region, so they are
         // consecutive in the region's column-major order too: each is one contiguous run.
-        const auto n = static_cast<Eigen::Index>(pixels.size());
         runs_.resize(taps, n);
-        wx_.resize(taps, n);
-        wy_.resize(taps, n);
-        for (Eigen::Index p = 0; p < n; ++p) {
-            const Stencil& st = stencils[static_cast<std::size_t>(p)];
-            for (int c = 0; c < taps; ++c) runs_(c, p) = position[static_cast<std::size_t>((st.col0 + c) * model_rows + st.row0)];
-            wx_.col(p) = st.wx;
-            wy_.col(p) = st.wy;
-        }
-        support_ = support;
+        for (Eigen::Index p = 0; p < n; ++p)
+            for (int c = 0; c < taps; ++c) runs_(c, p) = position[static_cast<std::size_t>((first(0, p) + c) * model_rows + first(1, p))];
     }
 
     /// The registration of `model`'s focal grid (band limit from its Lyot stop) on a detector.
