@@ -16,6 +16,15 @@ include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+# LBFGS++ (header-only, on Eigen; Debian: liblbfgspp-dev) minimises the model calibration's cost. It installs into
+# the compiler's default include path and ships no CMake package, so its presence is all there is to check.
+include(CheckIncludeFileCXX)
+set(CMAKE_REQUIRED_INCLUDES ${EIGEN3_INCLUDE_DIRS})
+check_include_file_cxx(LBFGS.h DARKHOLE_HAS_LBFGSPP)
+unset(CMAKE_REQUIRED_INCLUDES)
+if(NOT DARKHOLE_HAS_LBFGSPP)
+  message(FATAL_ERROR "darkhole needs LBFGS++ (LBFGS.h; Debian: apt-get install liblbfgspp-dev)")
+endif()
 
 add_library(darkhole INTERFACE)
 add_library(darkhole::darkhole ALIAS darkhole)

@@ -39,9 +39,12 @@ public:
                 const std::string name = std::string("pw_estimate/") + k + "/" + pixels;
                 line(name + " / triad (2 threads)", counter(name, "bytes/s"), triad, "%");
             }
-        for (const char* n : {"256", "512"})
+        for (const char* n : {"256", "512"}) {
             line(std::string("aplc_propagation/") + n + " / complex_gemm/" + n, counter(std::string("aplc_propagation/") + n, "flop/s"),
                  counter(std::string("complex_gemm/") + n, "flop/s"), "%");
+            line(std::string("aplc_propagation_full_kernels/") + n + " / aplc_propagation/" + n,
+                 seconds(std::string("aplc_propagation_full_kernels/") + n), seconds(std::string("aplc_propagation/") + n), "x");
+        }
         for (const char* threads : {"1", "2"})
             for (const char* run : {"jacobian_fast/", "jacobian_relinearize/"})
                 for (const char* reference : {"1", "2"})

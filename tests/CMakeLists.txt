@@ -17,6 +17,7 @@ add_executable(darkhole_tests
   control/test_jacobian.cpp
   control/test_efc.cpp
   estimation/test_pairwise.cpp
+  estimation/test_model_calibration.cpp
   sim/test_simulated_instrument.cpp
   sim/test_ao_residuals.cpp
   instrument/test_instrument.cpp
@@ -25,7 +26,7 @@ add_executable(darkhole_tests
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 10)
+set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 11)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)

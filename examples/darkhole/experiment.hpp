@@ -35,6 +35,19 @@ inline std::string file_digest(const fs::path& path) {
     return hex(fnv1a(bytes));
 }
 
+/// How the controller's model is calibrated from the loop's own images.
+struct CalibrationSettings {
+    bool enabled = false;
+    int after = 1;
+    int every = 3;
+    /// "fine" (Gaussians `refinement` times as dense as the DM's actuators), "dm" (its influence functions) or
+    /// "pixels" (one per pupil pixel, with the power-law prior).
+    std::string basis = "fine";
+    int refinement = 2;
+    CalibrationOptions options = {};
+    std::size_t exposures = 64;
+};
+
 /// How the loop is run.
 struct ControlSettings {
     std::string estimator = "pairwise";
@@ -46,6 +59,7 @@ struct ControlSettings {
     int relinearize_every = 0;
     int max_rising = 2;
     double max_rise_factor = 0.0;
+    CalibrationSettings calibration = {};
 };
 
 /// Everything a run needs, built from a configuration file.
@@ -74,6 +88,13 @@ struct Experiment {
                 wavelength_m};
     }
     [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
+    /// The basis the calibration fits the aberrations on.
+    [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<LyotCoronagraph>& model) const {
+        const std::string& b = control.calibration.basis;
+        if (b == "dm") return CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+        if (b == "pixels") return CalibrationBasis::pixels(pupil_grid, model.entrance_amplitude());
+        return CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude(), control.calibration.refinement);
+    }
     [[nodiscard]] std::string jacobian_key() const { return hex(fnv1a(model_description.dump())); }
 };
 
@@ -96,7 +117,7 @@ inline Image pupil_map(const Section& s, const PupilGrid& grid, const std::strin
 inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
-                          "probes", "estimator", "control", "noise"});
+                          "probes", "estimator", "control", "calibration", "noise"});
     json model, all;
 
     const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels"});
@@ -191,7 +212,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
 
     const Section dh_s(cfg, "dark_hole", {"shape", "side", "inner_edge_lambda_d", "depth_lambda_d", "width_lambda_d", "outer_lambda_d"});
     const std::string shape = dh_s.choice("shape", "half", {"half", "full", "annulus"});
-    const std::string side = dh_s.choice("side", "right", {"right", "left", "top", "bottom"});
+    // below the star, as in the paper (its Fig. 3): the paper's two vertical pokes leave no ill-conditioned bar there
+    const std::string side = dh_s.choice("side", "bottom", {"right", "left", "top", "bottom"});
     const double inner = dh_s.number("inner_edge_lambda_d", 2.85, non_negative, "a non-negative separation in λ/D");
     const double depth = dh_s.number("depth_lambda_d", 13.0, positive, "a positive size in λ/D");
     const double width = dh_s.number("width_lambda_d", 31.0, positive, "a positive size in λ/D");
@@ -235,7 +257,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
             ab_s.fail("phase_file", "a phase_file or a log_amplitude_file for kind = \"fits\"", "neither");
     }
 
-    const Section pr_s(cfg, "probes", {"layout", "count", "height_nm", "ring_radius", "actuators"});
+    const Section pr_s(cfg, "probes", {"layout", "count", "height_nm", "ring_radius", "actuators", "adaptive", "adaptive_reference",
+                                       "adaptive_min_scale"});
     const std::string layout = pr_s.choice("layout", "below_obstruction", {"below_obstruction", "ring", "actuators"});
     const int count = static_cast<int>(pr_s.integer("count", 2, [](auto v) { return v >= 2 && v <= 64; }, "a probe count in [2, 64]"));
     const double height_nm = pr_s.number("height_nm", sphere::probe_height_m * 1e9, positive, "a positive probe height in nm");
@@ -260,6 +283,12 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     }
 
     ControlSettings control;
+    AdaptiveProbes& adaptive = control.pairwise.adaptive;
+    adaptive.enabled = pr_s.boolean("adaptive", false);
+    adaptive.reference = pr_s.number("adaptive_reference", adaptive.reference, positive, "a positive normalised intensity");
+    adaptive.min_scale = pr_s.number("adaptive_min_scale", adaptive.min_scale, [](double v) { return v > 0 && v <= 1; },
+                                     "a fraction of the probe height in (0, 1]");
+    pr.update({{"adaptive", adaptive.enabled}, {"adaptive_reference", adaptive.reference}, {"adaptive_min_scale", adaptive.min_scale}});
     const Section est_s(cfg, "estimator", {"kind", "max_condition", "follow_dm", "saturation", "bad_pixel_map", "outlier_factor"});
     control.estimator = est_s.choice("kind", "pairwise", {"pairwise", "perfect"});
     control.pairwise.max_condition = est_s.number("max_condition", 20.0, [](double v) { return v > 1; }, "a condition number above 1");
@@ -305,6 +334,33 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     noise.background_e_per_s = noise_s.number("background_e_per_s", 0.0, non_negative, "a non-negative background in e-/s/pixel");
     noise.seed = static_cast<std::uint64_t>(noise_s.integer("seed", 101, [](auto v) { return v >= 0; }, "a non-negative seed"));
 
+    const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
+                                             "fit_amplitude", "iterations", "exposures"});
+    CalibrationSettings& cal = control.calibration;
+    cal.enabled = cal_s.boolean("enabled", false);
+    cal.after = static_cast<int>(cal_s.integer("after", 1, [](auto v) { return v >= 1 && v <= 100000; }, "an iteration in [1, 100000]"));
+    cal.every = static_cast<int>(cal_s.integer("every", 3, [](auto v) { return v >= 0 && v <= 100000; }, "a period in [0, 100000] (0: once)"));
+    cal.basis = cal_s.choice("basis", "fine", {"fine", "dm", "pixels"});
+    cal.refinement = static_cast<int>(cal_s.integer("refinement", 2, [](auto v) { return v >= 1 && v <= 8; }, "1 to 8 functions per actuator pitch"));
+    CalibrationOptions& co = cal.options;
+    const double phase_prior_nm = cal_s.number("phase_prior_nm", co.phase_rms_rad * wavelength_m / (2 * pi) * 1e9, positive,
+                                               "a positive prior rms in nm");
+    co.phase_rms_rad = phase_prior_nm * 1e-9 * 2 * pi / wavelength_m;
+    co.log_amplitude_rms = cal_s.number("log_amplitude_prior", co.log_amplitude_rms, positive, "a positive prior rms of the log-amplitude");
+    co.fit_log_amplitude = cal_s.boolean("fit_amplitude", true);
+    co.max_iterations = static_cast<int>(cal_s.integer("iterations", co.max_iterations, [](auto v) { return v >= 1 && v <= 100000; },
+                                                       "1 to 100000 optimiser iterations"));
+    cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
+                                                           "1 to 10000 images kept"));
+    if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
+    // the images' own noise sets the fit's weights; saturated and bad pixels stay out of it as out of the estimate
+    if (noise.peak_photons_per_second > 0) {
+        co.peak_photons = noise.peak_photons_per_second * noise.exposure_s;
+        co.read_noise_e = noise.read_noise_e;
+    }
+    co.saturation = control.pairwise.saturation;
+    co.bad_pixels = control.pairwise.bad_pixels;
+
     all["model"] = model;
     all["aberrations"] = ab;
     all["probes"] = pr;
@@ -314,6 +370,10 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                       {"relinearize_every", control.relinearize_every}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
                       {"step_limit_nm", control.efc.step_limit_m * 1e9}};
+    all["calibration"] = {{"enabled", cal.enabled}, {"after", cal.after}, {"every", cal.every}, {"basis", cal.basis},
+                          {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
+                          {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
+                          {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e}};
     all["noise"] = {{"photons_per_second", noise.peak_photons_per_second}, {"exposure_s", noise.exposure_s},
                     {"read_noise_e", noise.read_noise_e}, {"background_e_per_s", noise.background_e_per_s}, {"seed", noise.seed}};
     all["configuration_file"] = cfg.path().string();

@@ -171,10 +171,35 @@ ImagePlot focal_plot(const Experiment& x, const std::string& title) {
             .axes = PlotAxes::of(x.detector), .outline = x.dark_hole};
 }
 
+/// Writes the calibrated maps (phase in nm, log-amplitude) on the pupil grid, oriented as the input maps are read.
+void write_calibrated_maps(const fs::path& out, const Aberrations& calibrated, const Experiment& x) {
+    const FitsHeader pupil = {{"WAVELEN", x.wavelength_m, "wavelength [m]"}, {"PIXSCLD", x.pupil_grid.pixel_size(), "pupil sampling [D per pixel]"},
+                              {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+    write_fits(out / "calibrated_phase_nm.fits", Image(calibrated.phase * (x.wavelength_m / (2 * pi) * 1e9)),
+               with(pupil, {{"BUNIT", std::string("nm"), "calibrated wavefront error (phase x lambda / 2 pi)"}}));
+    write_fits(out / "calibrated_log_amplitude.fits", calibrated.log_amplitude,
+               with(pupil, {{"BUNIT", std::string("log-amplitude"), "calibrated alpha: amplitude = exp(alpha)"}}));
+}
+
+/// A simulation's calibrated maps against its true ones, over the open Lyot stop, piston removed, at 3 to 15 cycles
+/// per pupil (what the detector sees outside the mask and inside its field).
+json calibration_against_truth(const Aberrations& calibrated, const Experiment& x) {
+    const auto or_zero = [&](const Image& m) { return m.size() > 0 ? m : Image(Image::Zero(x.pupil_grid.size(), x.pupil_grid.size())); };
+    const double f_max = std::min(15.0, 0.5 * x.pupil_grid.pixels_across());
+    const MapComparison phase = compare_in_band(calibrated.phase, or_zero(x.truth_aberrations.phase), x.pupil_grid, x.lyot_stop, 3.0, f_max);
+    const MapComparison amplitude = compare_in_band(calibrated.log_amplitude, or_zero(x.truth_aberrations.log_amplitude), x.pupil_grid,
+                                                    x.lyot_stop, 3.0, f_max);
+    const double nm = x.wavelength_m / (2 * pi) * 1e9;
+    return {{"band_cycles_per_pupil", {3.0, f_max}},
+            {"phase_true_rms_nm", phase.true_rms * nm}, {"phase_error_rms_nm", phase.error_rms * nm}, {"phase_relative_error", phase.relative_error},
+            {"log_amplitude_true_rms", amplitude.true_rms}, {"log_amplitude_error_rms", amplitude.error_rms},
+            {"log_amplitude_relative_error", amplitude.relative_error}};
+}
+
 template <class Estimator, class R>
 json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
               const OpticalModel<LyotCoronagraph>& truth, SimulatedInstrument<LyotCoronagraph>& instrument, Estimator& estimator,
-              Efc<R>& controller, const fs::path& out) {
+              Efc<R>& controller, ModelCalibration<LyotCoronagraph>* calibration, const fs::path& out) {
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
                            .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
     const fs::path checkpoint_file = out / "checkpoint.fits";
@@ -197,7 +222,14 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
             report.line("no checkpoint in %s: starting from the beginning", out.c_str());
         }
     }
-    options.jacobian = relinearization(model, x.dark_hole);  // one plan for every re-linearisation
+    // one plan for every re-linearisation, of the calibrated model when there is one
+    options.jacobian = relinearization(calibration ? calibration->model() : model, x.dark_hole);
+    if (calibration) {
+        calibrate_with(options, *calibration);
+        options.calibrate_after = x.control.calibration.after;
+        options.calibrate_every = x.control.calibration.every;
+        options.calibration_exposures = x.control.calibration.exposures;
+    }
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
 
@@ -218,8 +250,11 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity}, {"valid_pixel_fraction", r.valid_fraction},
                    {"clipped_actuators", r.clipped_actuators}, {"step_scale", r.step_scale}, {"bad_pixels", r.bad_pixels},
-                   {"relinearized", r.relinearized}, {"reverted", r.reverted},
-                   {"seconds", r.seconds}};
+                   {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
+                   {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
+        if (r.calibrated) it.update({{"calibration_cost", r.calibration_cost}, {"calibration_iterations", r.calibration_iterations}});
+        char calibration_text[64] = "";
+        if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
         char error_text[64] = "";
         if (r.iteration > 0) {
             const EstimationError error = estimation_error(r.estimate, truth.detector_field(previous), x.dark_hole);
@@ -229,11 +264,11 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
             const auto [re, im] = on_detector(r.estimate, x.dark_hole);
             estimated.push_back(re);
             estimated.push_back(im);
-            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last)  valid %5.1f %%%s  %.2f s%s", r.iteration,
+            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last)  valid %5.1f %%%s  %.2f s%s%s", r.iteration,
                         mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, error_text, r.seconds,
-                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "");
+                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
         } else {
-            report.line("iteration  0  mean normalised intensity %.3e  (before correction)", mean);
+            report.line("iteration  0  mean normalised intensity %.3e  (before correction)%s", mean, calibration_text);
         }
         if (log) log_stream << it.dump() << '\n' << std::flush;
         previous = r.command;
@@ -298,6 +333,13 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                 {ImagePanel{images.front(), initial_plot}, ImagePanel{images.back(), final_plot}, plot}, 2100, 640);
 
     json result;
+    if (calibration) {
+        const Aberrations& calibrated = calibration->model().aberrations();
+        write_calibrated_maps(out, calibrated, x);
+        result["calibration"] = {{"against_truth", calibration_against_truth(calibrated, x)},
+                                 {"files", {"calibrated_phase_nm.fits", "calibrated_log_amplitude.fits"}},
+                                 {"basis_functions", calibration->basis().size()}};
+    }
     result["iterations"] = iterations;
     result["decompositions"] = controller.decompositions();
     result["images_taken"] = instrument.images_taken();
@@ -330,9 +372,18 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
     const auto truth = model.with_aberrations(x.truth_aberrations);
     SimulatedInstrument instrument(truth, x.noise);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
+    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    if (x.control.calibration.enabled) {
+        calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
+        report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images",
+                    x.control.calibration.after,
+                    x.control.calibration.every > 0 ? (" then every " + std::to_string(x.control.calibration.every)).c_str() : "",
+                    static_cast<long>(calibration->basis().size()), x.control.calibration.basis.c_str(), x.control.calibration.exposures);
+    }
+    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
     if (x.control.estimator == "perfect") {
         PerfectEstimator estimator(x.dark_hole);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, open_output(o, cfg));
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg));
     }
     PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
     controller.use_pixels(estimator.usable());
@@ -340,7 +391,7 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
                 static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
     const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, out);
+    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out);
     result["flagged_pixels"] = estimator.flagged_count();
     return result;
 }
@@ -378,8 +429,16 @@ int run(const Options& o) {
     report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all, peak memory %.0f MiB",
                 result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
                 result["total_seconds"].get<double>(), result["peak_memory_mib"].get<double>());
+    if (result.contains("calibration")) {
+        const json& c = result["calibration"]["against_truth"];
+        report.line("calibrated maps against the simulation's truth (3-15 cycles per pupil, open Lyot stop): phase %.1f nm rms error for %.1f nm "
+                    "(%.0f %%), log-amplitude %.4f for %.4f (%.0f %%)", c["phase_error_rms_nm"].get<double>(), c["phase_true_rms_nm"].get<double>(),
+                    100 * c["phase_relative_error"].get<double>(), c["log_amplitude_error_rms"].get<double>(),
+                    c["log_amplitude_true_rms"].get<double>(), 100 * c["log_amplitude_relative_error"].get<double>());
+    }
     report.line("pictures in %s: summary.png (before, after, contrast), initial_image.png, final_image.png, contrast_curves.png, "
-                "dm_surface.png%s; data as FITS, summary.json", out.c_str(), x.control.estimator == "pairwise" ? ", invertibility.png" : "");
+                "dm_surface.png%s; data as FITS%s, summary.json", out.c_str(), x.control.estimator == "pairwise" ? ", invertibility.png" : "",
+                x.control.calibration.enabled ? " (calibrated_phase_nm.fits, calibrated_log_amplitude.fits)" : "");
     return 0;
 }
 

@@ -44,6 +44,9 @@ struct Settings {
     double timeout = 120;
     bool centre = false, remove_tip_tilt = false;
     double offset_x = 0, offset_y = 0, rotation_deg = 0;  // the simulated detector's true placement
+    std::string side = "bottom";
+    bool calibrate = false, adaptive_probes = false;
+    std::optional<int> calibrate_every, calibration_iterations;
 };
 
 /// Whichever instrument the loop talks to, the simulated bench in this process or a bench behind files, behind
@@ -74,10 +77,11 @@ private:
 };
 
 /// The dark hole on the detector (its grid is the one the images live on), and the model's registration on it if
-/// the star was centred.
+/// the star was centred (with the registration of every detector pixel the model's grid reaches, for a calibration).
 struct Detector {
     Region dark_hole;
     std::optional<Registration> registration;
+    std::optional<Registration> whole;
 };
 
 /// The settings a preset resolves to, after the command line's overrides.
@@ -88,13 +92,18 @@ struct Plan {
     std::variant<TruncatedSvd, Tikhonov> regularization;
     bool schedule;  // relax Tikhonov over the iterations with periodic bumps
     bool follow_dm;
+    int calibrate_every;
 };
 
 Plan make_plan(const Settings& s) {
     const bool deep = s.preset == "deep";
     const bool full = s.dark_hole == "full";
     Plan p{deep ? 15 : 10, deep ? 8 : 2, 0, deep ? 100.0 : sphere::probe_height_m * 1e9, deep ? 0.8 : sphere::loop_gain,
-           deep ? "ring" : "paper", TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep};
+           deep ? "ring" : "paper", TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep,
+           deep ? 1 : 3};
+    // a calibrated model is worth following: its probe fields stay right around each new DM state
+    if (s.calibrate) p.follow_dm = true;
+    if (s.calibrate_every) p.calibrate_every = *s.calibrate_every;
     if (deep) p.regularization = Tikhonov{1e-2};
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
@@ -158,12 +167,16 @@ SpotMeasurement centre_star(AnyInstrument& instrument, const DeformableMirror& d
 template <class Controller, class Estimator>
 json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const Detector& detector,
               std::function<Jacobian(const Vector&)> relinearize, AnyInstrument& instrument, Estimator& estimator,
-              Controller& controller, double jacobian_seconds) {
+              Controller& controller, double jacobian_seconds, ModelCalibration<LyotCoronagraph>* calibration) {
     using R = typename Controller::regularization_type;
     const Region& dark_hole = detector.dark_hole;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
                            .max_rising_iterations = s.max_rising};
     options.jacobian = std::move(relinearize);
+    if (calibration) {
+        calibrate_with(options, *calibration);
+        options.calibrate_every = plan.calibrate_every;
+    }
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (plan.schedule)
             options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(plan.regularization).alpha};
@@ -181,7 +194,8 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity},
                    {"valid_pixel_fraction", r.valid_fraction}, {"clipped_actuators", r.clipped_actuators},
-                   {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"seconds", r.seconds}};
+                   {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
+                   {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
         std::string error_text = "";
         if (r.iteration > 0 && truth) {
             const EstimationError error = estimation_error(r.estimate, instrument.true_field(previous), dark_hole);
@@ -193,11 +207,14 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
                           100 * error.relative_after_global_gain);
             error_text = buffer;
         }
-        std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s%s\n", r.iteration, mean,
+        char calibration_text[48] = "";
+        if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
+        std::printf("iteration %2d  mean normalised intensity %.3e%s%s  valid %5.1f %%%s  %.2f s%s%s\n", r.iteration, mean,
                     r.iteration > 0 ? (mean < previous_mean ? "  (down " : "  (up ") : "",
                     r.iteration > 0 ? (std::to_string(std::lround(100 * std::abs(1 - mean / previous_mean))) + " %)").c_str() : "",
                     100 * r.valid_fraction, error_text.c_str(), r.seconds,
-                    r.reverted ? "  [intensity rose: back to the best command, gain halved]" : "");
+                    r.reverted ? "  [intensity rose: back to the best command, gain halved]" : "",
+                    calibration_text);
         std::fflush(stdout);
         previous = r.command;
         previous_mean = mean;
@@ -242,6 +259,14 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     plot_curves(dir / "contrast_curves.png", plot);
 
     json result;
+    if (calibration) {
+        const Aberrations& calibrated = calibration->model().aberrations();
+        const double nm = model.wavelength_m() / (2 * pi) * 1e9;
+        write_fits(dir / "calibrated_phase_nm.fits", Image(calibrated.phase * nm), {{"BUNIT", std::string("nm"), "calibrated wavefront error"}});
+        write_fits(dir / "calibrated_log_amplitude.fits", calibrated.log_amplitude, {{"BUNIT", std::string("log-amplitude"), "calibrated alpha"}});
+        result["calibration"] = {{"basis_functions", calibration->basis().size()},
+                                 {"files", {"calibrated_phase_nm.fits", "calibrated_log_amplitude.fits"}}};
+    }
     result["iterations"] = iterations;
     result["intensities_from"] = truth ? "the simulation's true images" : "the measured images";
     result["jacobian_seconds"] = jacobian_seconds;
@@ -264,15 +289,29 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     std::printf("Jacobian: %ld dark-hole pixels x %ld actuators in %.2f s%s\n", static_cast<long>(g.matrix.rows()),
                 static_cast<long>(g.matrix.cols()), jacobian_seconds, detector.registration ? " (registered on the detector)" : "");
     Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+    // A calibration learns the true aberrations from the images, so the controller's model follows it.
+    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    if (s.calibrate) {
+        CalibrationOptions options;
+        if (s.photons > 0) options.peak_photons = s.photons * s.exposure, options.read_noise_e = s.read_noise;
+        if (s.calibration_iterations) options.max_iterations = *s.calibration_iterations;
+        CalibrationBasis basis = CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude());
+        if (detector.whole) calibration.emplace(model, std::move(basis), *detector.whole, options);
+        else calibration.emplace(model, std::move(basis), options);
+        config["calibration"] = {{"basis_functions", calibration->basis().size()}, {"every", plan.calibrate_every},
+                                 {"optimiser_iterations", options.max_iterations}, {"weights_peak_photons", options.peak_photons}};
+    }
+    const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
-    auto relinearize = detector.registration ? relinearization(jacobian_model, *detector.registration) : relinearization(jacobian_model, dark_hole);
+    auto relinearize = detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole);
+    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
     if (s.estimator == "perfect") {
         PerfectEstimator estimator(dark_hole);
-        return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds);
+        return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds, calibrating);
     }
     auto probes = make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm);
-    const PairwiseOptions options{.follow_dm = plan.follow_dm};
+    const PairwiseOptions options{.follow_dm = plan.follow_dm, .adaptive = {.enabled = s.adaptive_probes}};
     PairwiseEstimator estimator = detector.registration ? PairwiseEstimator(model, *detector.registration, std::move(probes), options)
                                                         : PairwiseEstimator(model, dark_hole, std::move(probes), options);
     controller.use_pixels(estimator.usable());
@@ -284,7 +323,7 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     plot_image(s.out / "invertibility.png", invertibility,
                {.title = "PW invertibility: 1 / smallest singular value of M", .colorbar_label = "1 / smallest singular value of M (normalised field units)",
                 .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(dark_hole.grid()), .outline = dark_hole});
-    return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds);
+    return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds, calibrating);
 }
 
 }  // namespace
@@ -299,6 +338,17 @@ int main(int argc, char** argv) {
         ->check(CLI::IsMember({"internal", "vlt"}))->capture_default_str();
     app.add_option("--dark-hole", s.dark_hole, "half (13x31 λ/D) or full (31x31 λ/D, 800 modes)")
         ->check(CLI::IsMember({"half", "full"}))->capture_default_str();
+    app.add_option("--side", s.side, "side of the star the half dark hole lies on (the paper's: bottom)")
+        ->check(CLI::IsMember({"bottom", "top", "left", "right"}))->capture_default_str();
+    app.add_flag("--calibrate", s.calibrate,
+                 "learn the instrument: fit the model's aberrations to the loop's own images after iteration 1 and then every "
+                 "--calibrate-every iterations, and re-linearise the estimator and the Jacobian on the calibrated model");
+    app.add_option("--calibrate-every", s.calibrate_every, "with --calibrate: iterations between calibrations (default 3; deep preset 1; 0: once)")
+        ->check(CLI::Range(0, 1000));
+    app.add_option("--calibration-iterations", s.calibration_iterations, "with --calibrate: L-BFGS iterations per calibration at most (default 100)")
+        ->check(CLI::Range(1, 100000));
+    app.add_flag("--adaptive-probes", s.adaptive_probes,
+                 "probe heights follow the dark hole: probe intensity about sqrt(mean x 1e-5), between 0.1 and 1 times the probe height");
     app.add_option("--estimator", s.estimator, "pairwise or perfect (the simulation's true field)")
         ->check(CLI::IsMember({"pairwise", "perfect"}))->capture_default_str();
     app.add_option("--jacobian-model", s.jacobian_model,
@@ -389,7 +439,8 @@ int main(int argc, char** argv) {
 
         // The detector: the model's grid, or the one centring measures (with the model registered on it).
         const auto draw_dark_hole = [&](const FocalGrid& grid) {
-            return s.dark_hole == "full" ? full_dark_hole(grid).minus(annulus(grid, 0.0, 2.85)) : half_dark_hole(grid);
+            const Side side = s.side == "bottom" ? Side::bottom : s.side == "top" ? Side::top : s.side == "left" ? Side::left : Side::right;
+            return s.dark_hole == "full" ? full_dark_hole(grid).minus(annulus(grid, 0.0, 2.85)) : half_dark_hole(grid, side);
         };
         json centring = nullptr;
         std::optional<Detector> detector;
@@ -398,14 +449,15 @@ int main(int argc, char** argv) {
             const DetectorPlacement p = m.placement();
             const FocalGrid grid = p.detector_grid(bench.detector.rows(), bench.detector.cols());
             const Region dh = draw_dark_hole(grid);
-            detector.emplace(Detector{dh, Registration::of(model, p, dh)});
+            detector.emplace(Detector{dh, Registration::of(model, p, dh), std::nullopt});
+            if (s.calibrate) detector->whole = Registration::of(model, p, Registration::coverable_region(model.focal_grid(), p, grid));
             centring = {{"star_offset_px", {m.centre.x - 0.5 * (grid.cols() - 1), m.centre.y - 0.5 * (grid.rows() - 1)}},
                         {"pixels_per_lambda_d", m.pixels_per_lambda_d},
                         {"model_pixels_per_lambda_d", bench.detector.pixels_per_lambda_d()},
                         {"rotation_deg", m.rotation_rad * 180 / pi},
                         {"images", instrument->images_taken()}};
         } else {
-            detector.emplace(Detector{draw_dark_hole(bench.detector), std::nullopt});
+            detector.emplace(Detector{draw_dark_hole(bench.detector), std::nullopt, std::nullopt});
         }
         const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
@@ -413,6 +465,8 @@ int main(int argc, char** argv) {
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", s.max_rising}, {"wavelength_m", sphere::wavelength_m},
+                       {"side", s.side}, {"calibrate", s.calibrate}, {"calibrate_every", plan.calibrate_every}, {"adaptive_probes", s.adaptive_probes},
+                       {"follow_dm", plan.follow_dm},
                        {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},
                        {"phase_rms_nm", sphere::ncpa_rms_m * 1e9}, {"amplitude_rms", sphere::amplitude_rms},
                        {"bench", s.bench}, {"remove_tip_tilt", s.remove_tip_tilt},

@@ -1,6 +1,6 @@
 #pragma once
 // darkhole: coronagraph dark-hole wavefront control (pair-wise probing + electric field conjugation).
-// Umbrella header of the rooms that need only Eigen; include "darkhole/io/io.hpp" for files.
+// Umbrella header of the rooms that need only Eigen (and the header-only LBFGS++); include "darkhole/io/io.hpp" for files.
 #include "darkhole/control/control.hpp"
 #include "darkhole/core/core.hpp"
 #include "darkhole/dm/dm.hpp"

@@ -64,3 +64,25 @@ TEST_CASE("the Jacobian, its registration on a turned detector and the PW precom
     CHECK((one.matrix.array() == two.matrix.array()).all());
     CHECK((one_sv == two_sv).all());
 }
+
+TEST_CASE("a model calibration's cost and gradient on 2 OpenMP threads equal 1 thread's") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 64);
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
+    std::vector<Exposure> exposures;
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9, 6)) exposures.push_back({p, truth.normalized_intensity(p)});
+    const ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()));
+    const Vector at = Vector::Constant(calibration.coefficients().size(), 0.01);
+    const int before = threads();
+    const auto run = [&](int count) {
+        set_threads(count);
+        Vector gradient;
+        const double cost = calibration.cost(exposures, at, &gradient);
+        return std::pair{cost, gradient};
+    };
+    const auto [one, one_gradient] = run(1);
+    const auto [two, two_gradient] = run(2);
+    set_threads(before);
+    CHECK(one == two);
+    CHECK((one_gradient.array() == two_gradient.array()).all());
+}

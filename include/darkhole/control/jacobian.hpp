@@ -92,31 +92,6 @@ Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dar
 
 namespace detail {
 
-/// Singular values of the mask-grid kernels and pivots of the mask's matrix N below this fraction of the largest
-/// are dropped from the low-rank form of the Babinet term: measured against the propagation reference on the
-/// SPHERE case the Jacobians then differ by a few 1e-15 of their norm.
-inline constexpr double babinet_rank_tolerance = 1e-13;
-
-/// How many leading values of a non-increasing list exceed `tolerance` times the first.
-inline Eigen::Index leading_count(const Eigen::VectorXd& values, double tolerance) {
-    Eigen::Index r = 0;
-    while (r < values.size() && values(r) > tolerance * values(0)) ++r;
-    return std::max<Eigen::Index>(r, 1);
-}
-
-/// One MFT kernel B (mask samples × pupil samples) as A·Vᴴ with A = U·S: only its leading singular vectors. A
-/// pupil field seen through a mask a few λ/D across has few degrees of freedom along each axis.
-struct LowRankKernel {
-    Eigen::MatrixXcd a;  ///< mask samples × rank
-    Eigen::MatrixXcd v;  ///< pupil samples × rank
-    explicit LowRankKernel(const Eigen::MatrixXcd& b) {
-        Eigen::JacobiSVD<Eigen::MatrixXcd> svd(b, Eigen::ComputeThinU | Eigen::ComputeThinV);
-        const Eigen::Index r = leading_count(svd.singularValues(), babinet_rank_tolerance);
-        a = svd.matrixU().leftCols(r) * svd.singularValues().head(r).asDiagonal();
-        v = svd.matrixV().leftCols(r);
-    }
-};
-
 /// Pivoted Cholesky factor of a Hermitian positive semi-definite matrix, a ≈ F·Fᴴ, stopped once the largest
 /// diagonal entry left is below `tolerance` times the first pivot. The entries left bound the error (their sum
 /// is the trace of the remainder), and for a spectrum that falls as fast as the Babinet term's the rank is
@@ -278,7 +253,7 @@ private:
     }
 
     void build_babinet() {
-        const detail::LowRankKernel ky(coronagraph_.fpm_mft().kernel_y()), kx(coronagraph_.fpm_mft().kernel_x());
+        const detail::LowRankKernel &ky = coronagraph_.fpm_kernel_y(), &kx = coronagraph_.fpm_kernel_x();
         const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols(), n = coronagraph_.pupil_grid().size();
         vy_h_ = ky.v.adjoint();
         vx_c_ = kx.v.conjugate();

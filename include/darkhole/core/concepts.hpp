@@ -27,13 +27,21 @@ concept FieldInstrument = Instrument<I> && requires(const I& inst, const Vector&
     { inst.true_field(command) } -> std::convertible_to<Field>;
 };
 
+/// One image an instrument returned and the DM command it was taken with: what a model calibration learns from.
+struct Exposure {
+    Vector command;
+    Image image;
+};
+
 /// An estimate of the normalised focal-plane field over the pixels of a dark hole (`Region::indices()` order).
 struct FieldEstimate {
     ComplexVector field;
     /// Pixels whose estimate can be used; the others are excluded from control and counted, never zero-filled.
     Eigen::Array<bool, Eigen::Dynamic, 1> valid;
     /// Images the estimate took, in the order they were taken (PW: +ψ₁, −ψ₁, +ψ₂, …).
-    std::vector<Image> images;
+    std::vector<Image> images = {};
+    /// The DM command each image was taken with (same order; empty if the estimator does not say).
+    std::vector<Vector> commands = {};
     /// Dark-hole pixels left out because an image was bad there (non-finite, saturated, or in the bad-pixel map).
     Eigen::Index bad_pixels = 0;
 

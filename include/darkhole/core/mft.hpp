@@ -3,6 +3,7 @@
 // pupil sampling and any focal sampling as two matrix products.
 
 #include <Eigen/Dense>
+#include <algorithm>
 
 #include "darkhole/core/grid.hpp"
 
@@ -53,5 +54,35 @@ private:
     Eigen::MatrixXcd kernel_x_;
     Eigen::MatrixXcd kernel_y_;
 };
+
+namespace detail {
+
+/// Singular values of a mask-grid MFT kernel below this fraction of the largest are dropped from its low-rank
+/// form (and pivots of the Jacobian plan's mask matrix likewise): measured against the full kernels on the SPHERE
+/// case, propagations and Jacobians then differ by a few 1e-15 of their norm.
+inline constexpr double babinet_rank_tolerance = 1e-13;
+
+/// How many leading values of a non-increasing list exceed `tolerance` times the first.
+inline Eigen::Index leading_count(const Eigen::VectorXd& values, double tolerance) {
+    Eigen::Index r = 0;
+    while (r < values.size() && values(r) > tolerance * values(0)) ++r;
+    return std::max<Eigen::Index>(r, 1);
+}
+
+/// One MFT kernel B (mask samples × pupil samples) as A·Vᴴ with A = U·S: only its leading singular vectors. A
+/// pupil field seen through a mask a few λ/D across has few degrees of freedom along each axis (20 of 71 for
+/// SPHERE's 4.3 λ/D mask).
+struct LowRankKernel {
+    Eigen::MatrixXcd a;  ///< mask samples × rank
+    Eigen::MatrixXcd v;  ///< pupil samples × rank
+    explicit LowRankKernel(const Eigen::MatrixXcd& b) {
+        Eigen::JacobiSVD<Eigen::MatrixXcd> svd(b, Eigen::ComputeThinU | Eigen::ComputeThinV);
+        const Eigen::Index r = leading_count(svd.singularValues(), babinet_rank_tolerance);
+        a = svd.matrixU().leftCols(r) * svd.singularValues().head(r).asDiagonal();
+        v = svd.matrixV().leftCols(r);
+    }
+};
+
+}  // namespace detail
 
 }  // namespace darkhole

@@ -18,6 +18,19 @@
 
 namespace darkhole {
 
+/// Probe heights that follow the dark hole's intensity (the rule of FALCO and Asterix): before each estimate the
+/// loop tells the estimator the dark hole's latest mean normalised intensity Ī, and every probe is scaled by s, the
+/// same for all, so that its model intensity in the dark hole is about √(Ī·`reference`): s = √(√(Ī·reference)/I₀)
+/// with I₀ the probes' mean model intensity at their given heights (at the flat DM, once), clamped to
+/// [`min_scale`, `max_scale`]. Probes then shrink as the dark hole deepens, which keeps their even part and the
+/// model's error on it small against the field they measure.
+struct AdaptiveProbes {
+    bool enabled = false;
+    double reference = 1e-5;
+    double min_scale = 0.1;
+    double max_scale = 1.0;
+};
+
 /// Tuning of the pair-wise estimator.
 struct PairwiseOptions {
     /// A pixel whose 2-column probe matrix M has a condition number above this is flagged and excluded.
@@ -35,6 +48,8 @@ struct PairwiseOptions {
     /// (the default: with probes of a few hundred nm the model's |P|² is far enough from the truth that 4 flags a
     /// few per cent of good pixels, and each change of the usable set costs the controller a new decomposition).
     double outlier_factor = 0.0;
+    /// Probe heights that follow the dark hole's intensity (off by default).
+    AdaptiveProbes adaptive = {};
 };
 
 /// Probes made of single-actuator pokes of `height_m` on the actuators `indices` (one probe each).
@@ -222,6 +237,11 @@ private:
                       std::vector<Vector> probes, PairwiseOptions options)
         : model_(model), dark_hole_(dark_hole), pixels_(dark_hole.indices()), registration_(std::move(registration)),
           probes_(std::move(probes)), options_(options) {
+        const AdaptiveProbes& ad = options.adaptive;
+        detail::require(std::isfinite(ad.reference) && ad.reference > 0, "AdaptiveProbes reference", "a positive normalised intensity",
+                        ad.reference);
+        detail::require(std::isfinite(ad.min_scale) && std::isfinite(ad.max_scale) && ad.min_scale > 0 && ad.min_scale <= ad.max_scale,
+                        "AdaptiveProbes min_scale/max_scale", "scales with 0 < min_scale <= max_scale", ad.min_scale, ", ", ad.max_scale);
         if (registration_)
             detail::require(registration_->model_region().grid() == model.focal_grid(), "PairwiseEstimator registration",
                             "a registration of the model's focal grid");
@@ -240,12 +260,39 @@ private:
                         "a non-negative factor (0: off)", options.outlier_factor);
         if (options.bad_pixels.size() > 0)
             detail::require_shape(options.bad_pixels, dark_hole.grid().rows(), dark_hole.grid().cols(), "PairwiseOptions bad_pixels");
+        nominal_probes_ = probes_;
         relinearize(model.flat_command());
+        nominal_intensity_ = probe_fields_.cwiseAbs2().mean();
     }
 
 public:
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// The probes as applied now (the given ones times `probe_scale()`).
     [[nodiscard]] const std::vector<Vector>& probes() const { return probes_; }
+    /// The factor the given probes are scaled by (1 unless adaptive).
+    [[nodiscard]] double probe_scale() const { return probe_scale_; }
+    /// The model the probe fields come from.
+    [[nodiscard]] const OpticalModel<C>& model() const { return model_; }
+
+    /// Believes in other aberrations (a calibration's): the probe fields are recomputed around the same DM state.
+    void set_model_aberrations(Aberrations aberrations) {
+        model_ = model_.with_aberrations(std::move(aberrations));
+        relinearize(linearized_at_);
+    }
+
+    /// Adaptive probes: scales them for a dark hole of mean normalised intensity `mean_intensity` (see
+    /// `AdaptiveProbes`) and recomputes the probe fields if the scale changed; nothing if adaptive probes are off
+    /// or the intensity is not a finite number.
+    void follow_intensity(double mean_intensity) {
+        const AdaptiveProbes& ad = options_.adaptive;
+        if (!ad.enabled || !std::isfinite(mean_intensity)) return;
+        const double target = std::sqrt(std::max(mean_intensity, 0.0) * ad.reference);
+        const double scale = std::clamp(std::sqrt(target / nominal_intensity_), ad.min_scale, ad.max_scale);
+        if (scale == probe_scale_) return;
+        probe_scale_ = scale;
+        for (std::size_t m = 0; m < probes_.size(); ++m) probes_[m] = scale * nominal_probes_[m];
+        relinearize(linearized_at_);
+    }
     /// Model probe fields P_m over the dark hole's pixels (one column per probe).
     [[nodiscard]] const Eigen::MatrixXcd& probe_fields() const { return probe_fields_; }
     /// Pixels whose M is well enough conditioned to estimate.
@@ -338,12 +385,17 @@ public:
         require_command(command);
         if (options_.follow_dm && command != linearized_at_) relinearize(command);
         std::vector<Image> images;
+        std::vector<Vector> commands;
         images.reserve(2 * probes_.size());
         for (const auto& probe : probes_) {
-            images.push_back(instrument.image(command + probe));
-            images.push_back(instrument.image(command - probe));
+            for (const double sign : {1.0, -1.0}) {
+                commands.push_back(command + sign * probe);
+                images.push_back(instrument.image(commands.back()));
+            }
         }
-        return estimate_from(std::move(images));
+        FieldEstimate e = estimate_from(std::move(images));
+        e.commands = std::move(commands);
+        return e;
     }
 
 private:
@@ -364,6 +416,9 @@ private:
     std::vector<Eigen::Index> pixels_;
     std::optional<Registration> registration_;
     std::vector<Vector> probes_;
+    std::vector<Vector> nominal_probes_;
+    double nominal_intensity_ = 0.0;  // mean |P_m|² of the given probes at the flat DM
+    double probe_scale_ = 1.0;
     PairwiseOptions options_;
     Eigen::MatrixXcd probe_fields_;
     Eigen::MatrixXd bias_;

@@ -5,9 +5,11 @@
 // Extensions: STATE (best mean, rising count, gain, image count, flags), COMMAND, BEST, JACCMD and ESTCMD
 // (1 × actuators), RECORDS (one row per iteration, columns as `record_columns`), COMMANDS (iterations ×
 // actuators), IMAGES (one plane per iteration), FIELD (planes: real part, imaginary part, valid flag; one row per
-// iteration, row 0 empty). Doubles are stored as IEEE doubles, so a checkpoint reads back bit for bit.
+// iteration, row 0 empty); a calibrating loop adds CALIB (1 × coefficients), EXPCMD (exposures × actuators) and
+// EXPIMG (one plane per exposure). Doubles are stored as IEEE doubles, so a checkpoint reads back bit for bit.
 
 #include <array>
+#include <cmath>
 #include <filesystem>
 #include <string>
 
@@ -19,9 +21,10 @@ namespace darkhole {
 namespace detail {
 
 /// The columns of the RECORDS extension, in order.
-inline constexpr std::array<const char*, 13> record_columns = {
+inline constexpr std::array<const char*, 18> record_columns = {
     "iteration", "mean_normalized_intensity", "valid_pixels", "valid_fraction", "bad_pixels", "clipped_actuators", "step_scale",
-    "relinearized", "reverted", "seconds_linearization", "seconds_estimation", "seconds_control", "seconds"};
+    "relinearized", "reverted", "seconds_linearization", "seconds_estimation", "seconds_control", "seconds", "calibrated",
+    "calibration_cost", "calibration_iterations", "probe_scale", "seconds_calibration"};
 
 inline Image as_row(const Vector& v) { return v.transpose().array(); }
 
@@ -51,9 +54,13 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
         }
     }
     const double nan = std::numeric_limits<double>::quiet_NaN();
-    Image state_row(1, 6);
+    for (const auto& e : state.exposures) {
+        detail::require_count(e.command.size(), n, "write_checkpoint exposure command", "heights (as many as the command)");
+        detail::require_shape(e.image, first.rows(), first.cols(), "write_checkpoint exposure image");
+    }
+    Image state_row(1, 7);
     state_row << state.best_mean, state.rising, state.gain, static_cast<double>(state.images_taken),
-        state.jacobian_command ? 1.0 : 0.0, state.estimator_command ? 1.0 : 0.0;
+        state.jacobian_command ? 1.0 : 0.0, state.estimator_command ? 1.0 : 0.0, static_cast<double>(state.exposures.size());
     Image records(r, static_cast<Eigen::Index>(detail::record_columns.size())), commands(r, n);
     std::vector<Image> images, field{Image::Constant(r, std::max<Eigen::Index>(field_size, 1), nan)};
     field.push_back(field[0]);
@@ -62,7 +69,9 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
         const IterationRecord& rec = state.records[static_cast<std::size_t>(i)];
         records.row(i) << rec.iteration, rec.mean_normalized_intensity, static_cast<double>(rec.valid_pixels), rec.valid_fraction,
             static_cast<double>(rec.bad_pixels), static_cast<double>(rec.clipped_actuators), rec.step_scale, rec.relinearized ? 1.0 : 0.0,
-            rec.reverted ? 1.0 : 0.0, rec.seconds_linearization, rec.seconds_estimation, rec.seconds_control, rec.seconds;
+            rec.reverted ? 1.0 : 0.0, rec.seconds_linearization, rec.seconds_estimation, rec.seconds_control, rec.seconds,
+            rec.calibrated ? 1.0 : 0.0, rec.calibration_cost, static_cast<double>(rec.calibration_iterations), rec.probe_scale,
+            rec.seconds_calibration;
         commands.row(i) = rec.command.transpose().array();
         images.push_back(rec.image);
         if (rec.estimate.field.size() > 0) {
@@ -73,7 +82,7 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
     }
     std::string columns;
     for (const char* c : detail::record_columns) columns += std::string(columns.empty() ? "" : ",") + c;
-    std::vector<FitsExtension> ext = {{"STATE", {state_row}, {{"COLUMNS", std::string("best_mean,rising,gain,images_taken,has_jaccmd,has_estcmd"), ""}}},
+    std::vector<FitsExtension> ext = {{"STATE", {state_row}, {{"COLUMNS", std::string("best_mean,rising,gain,images_taken,has_jaccmd,has_estcmd,exposures"), ""}}},
                                       {"COMMAND", {detail::as_row(state.command)}},
                                       {"BEST", {detail::as_row(state.best_command)}},
                                       {"RECORDS", {records}, {{"COLUMNS", columns, "one row per iteration"}}},
@@ -82,6 +91,17 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
                                       {"FIELD", field, {{"PLANES", std::string("real, imaginary, valid"), "row 0: no estimate"}}}};
     if (state.jacobian_command) ext.push_back({"JACCMD", {detail::as_row(*state.jacobian_command)}});
     if (state.estimator_command) ext.push_back({"ESTCMD", {detail::as_row(*state.estimator_command)}});
+    if (state.calibration) ext.push_back({"CALIB", {detail::as_row(*state.calibration)}, {{"CONTENT", std::string("calibration state"), "coefficients"}}});
+    if (!state.exposures.empty()) {
+        Image exposure_commands(static_cast<Eigen::Index>(state.exposures.size()), n);
+        std::vector<Image> exposure_images;
+        for (std::size_t i = 0; i < state.exposures.size(); ++i) {
+            exposure_commands.row(static_cast<Eigen::Index>(i)) = state.exposures[i].command.transpose().array();
+            exposure_images.push_back(state.exposures[i].image);
+        }
+        ext.push_back({"EXPCMD", {exposure_commands}, {{"CONTENT", std::string("commands of the kept exposures"), "oldest first"}}});
+        ext.push_back({"EXPIMG", exposure_images, {{"CONTENT", std::string("images of the kept exposures"), "oldest first"}}});
+    }
     header.push_back({"CHECKPNT", std::string("darkhole loop"), "written after every iteration"});
     header.push_back({"ITERATIO", static_cast<long>(state.iteration()), "last completed iteration"});
     header.push_back({"FIELDSIZ", static_cast<long>(field_size), "dark-hole pixels per estimate"});
@@ -119,8 +139,8 @@ inline CheckpointFile read_checkpoint(const std::filesystem::path& path) {
     if (field.planes.size() != 3 || field.planes[0].rows() != r || (field_size > 0 && field.planes[0].cols() != field_size))
         detail::fail<FileError>(path.string(), "extension FIELD of 3 planes with one row per record");
     const FitsData& st = file.at("STATE", path);
-    if (st.planes.size() != 1 || st.planes[0].rows() != 1 || st.planes[0].cols() != 6)
-        detail::fail<FileError>(path.string(), "extension STATE of 1 x 6 values");
+    if (st.planes.size() != 1 || st.planes[0].rows() != 1 || st.planes[0].cols() != 7)
+        detail::fail<FileError>(path.string(), "extension STATE of 1 x 7 values (a checkpoint of this darkhole version)");
     const Image& s = st.planes[0];
 
     CheckpointFile out;
@@ -134,6 +154,23 @@ inline CheckpointFile read_checkpoint(const std::filesystem::path& path) {
     state.best_command = detail::row_vector(file.at("BEST", path), "BEST", n, path);
     if (s(0, 4) != 0) state.jacobian_command = detail::row_vector(file.at("JACCMD", path), "JACCMD", n, path);
     if (s(0, 5) != 0) state.estimator_command = detail::row_vector(file.at("ESTCMD", path), "ESTCMD", n, path);
+    if (file.has("CALIB")) {
+        const FitsData& c = file.at("CALIB", path);
+        if (c.planes.size() != 1 || c.planes[0].rows() != 1) detail::fail<FileError>(path.string(), "extension CALIB of one row");
+        state.calibration = c.planes[0].row(0).transpose().matrix();
+    }
+    if (!(s(0, 6) >= 0 && s(0, 6) <= 1e7 && s(0, 6) == std::floor(s(0, 6))))
+        detail::fail<FileError>(path.string(), "a whole, non-negative exposure count in extension STATE");
+    const auto exposures = static_cast<Eigen::Index>(s(0, 6));
+    if (exposures > 0) {
+        const FitsData& commands_kept = file.at("EXPCMD", path);
+        const FitsData& images_kept = file.at("EXPIMG", path);
+        if (commands_kept.planes.size() != 1 || commands_kept.planes[0].rows() != exposures || commands_kept.planes[0].cols() != n ||
+            static_cast<Eigen::Index>(images_kept.planes.size()) != exposures)
+            detail::fail<FileError>(path.string(), "extensions EXPCMD and EXPIMG with " + std::to_string(exposures) + " exposures");
+        for (Eigen::Index i = 0; i < exposures; ++i)
+            state.exposures.push_back({commands_kept.planes[0].row(i).transpose().matrix(), images_kept.planes[static_cast<std::size_t>(i)]});
+    }
     for (Eigen::Index i = 0; i < r; ++i) {
         IterationRecord rec;
         rec.iteration = static_cast<int>(table(i, 0));
@@ -149,6 +186,11 @@ inline CheckpointFile read_checkpoint(const std::filesystem::path& path) {
         rec.seconds_estimation = table(i, 10);
         rec.seconds_control = table(i, 11);
         rec.seconds = table(i, 12);
+        rec.calibrated = table(i, 13) != 0;
+        rec.calibration_cost = table(i, 14);
+        rec.calibration_iterations = static_cast<int>(table(i, 15));
+        rec.probe_scale = table(i, 16);
+        rec.seconds_calibration = table(i, 17);
         rec.command = commands.planes[0].row(i).transpose().matrix();
         rec.image = images.planes[static_cast<std::size_t>(i)];
         if (rec.iteration > 0 && field_size > 0) {

@@ -245,6 +245,8 @@ struct FitsExtensions {
     std::map<std::string, std::string> primary;
     std::map<std::string, FitsData> extensions;
 
+    /// Whether there is an extension called `name`.
+    [[nodiscard]] bool has(const std::string& name) const { return extensions.contains(name); }
     /// The extension called `name`; throws `FileError` naming `file` if there is none.
     [[nodiscard]] const FitsData& at(const std::string& name, const std::filesystem::path& file) const {
         const auto it = extensions.find(name);

@@ -13,6 +13,7 @@
 
 #include "darkhole/control/efc.hpp"
 #include "darkhole/core/concepts.hpp"
+#include "darkhole/estimation/model_calibration.hpp"
 #include "darkhole/metrics/contrast.hpp"
 
 namespace darkhole {
@@ -47,6 +48,13 @@ struct IterationRecord {
     /// The factor the controller scaled its step by to respect the per-iteration step limit (1: not limited).
     double step_scale = 1.0;
     bool relinearized = false;
+    /// A model calibration ran after this iteration's image (the iterations after it use the calibrated model).
+    bool calibrated = false;
+    /// The calibration's cost per data point when it stopped, and its optimiser's iterations (0 if none ran).
+    double calibration_cost = 0.0;
+    int calibration_iterations = 0;
+    /// The factor the estimator's probes were scaled by (adaptive probes; 1 otherwise).
+    double probe_scale = 1.0;
     /// The divergence guard fired (or the guarded loop's last iteration rose): the loop went back to the best
     /// command so far and lowered the gain; `command` and `image` are then the best command's.
     bool reverted = false;
@@ -58,6 +66,7 @@ struct IterationRecord {
     double seconds_linearization = 0.0;
     double seconds_estimation = 0.0;
     double seconds_control = 0.0;
+    double seconds_calibration = 0.0;
     double seconds = 0.0;
 };
 
@@ -79,6 +88,10 @@ struct LoopCheckpoint {
     std::optional<Vector> estimator_command;
     /// The instrument's image count, if it keeps one (`images_taken()`, restored by `resume_after`); −1: none.
     long images_taken = -1;
+    /// A calibrating loop's exposures kept for its next calibrations (oldest first), and the state of its last
+    /// calibration (`CalibrationReport::coefficients`; empty: none yet).
+    std::vector<Exposure> exposures;
+    std::optional<Vector> calibration;
 
     /// The last completed iteration.
     [[nodiscard]] int iteration() const { return records.empty() ? -1 : records.back().iteration; }
@@ -105,7 +118,32 @@ struct LoopOptions {
     double gain_backoff = 0.5;
     /// Called after every iteration (0 included) with the loop's whole state, e.g. to write it to a file.
     std::function<void(const LoopCheckpoint&)> checkpoint = {};
+    /// Model calibration (none if empty; see `calibrate_with`): fits the believed model to the exposures the loop
+    /// keeps (every image it takes, with its command: the latest `calibration_exposures` of them) and returns what
+    /// it found. It runs after iteration `calibrate_after`, then every `calibrate_every` iterations (0: once), but not
+    /// after the last; the loop then gives the calibrated aberrations to the estimator (`set_model_aberrations`),
+    /// re-linearises the estimator and, through `jacobian` (which must read the calibrated model), the controller
+    /// around the current command.
+    std::function<CalibrationReport(const std::vector<Exposure>&)> calibrate = {};
+    /// Puts back the calibration state a report held (`CalibrationReport::coefficients`) and returns its aberrations:
+    /// how a resumed loop restores its calibration.
+    std::function<Aberrations(const Vector& state)> restore_calibration = {};
+    int calibrate_after = 1;
+    int calibrate_every = 0;
+    std::size_t calibration_exposures = 64;
 };
+
+/// Lets `options` calibrate through `calibration` (its `calibrate` and `restore_calibration` hooks); the controller's
+/// Jacobians must come from `calibration.model()` too, e.g. `options.jacobian = relinearization(calibration.model(),
+/// dark_hole)`. `calibration` must outlive the loop.
+template <class R, AdjointCoronagraph C>
+void calibrate_with(LoopOptions<R>& options, ModelCalibration<C>& calibration) {
+    options.calibrate = [&calibration](const std::vector<Exposure>& exposures) { return calibration.calibrate(exposures); };
+    options.restore_calibration = [&calibration](const Vector& state) {
+        calibration.set_coefficients(state);
+        return calibration.model().aberrations();
+    };
+}
 
 /// A Tikhonov schedule in the manner of FALCO's "beta bumping": α₀ on the first iteration, halved on each next
 /// one down to `floor`·α₀, and bumped back to α₀ every `bump_every` iterations, so weakly sensed modes are
@@ -143,6 +181,29 @@ void require_loop_options(const LoopOptions<R>& options) {
             "LoopOptions max_rise_factor", "a factor above 1 (or 0: off)", options.max_rise_factor);
     require(options.gain_backoff > 0 && options.gain_backoff <= 1, "LoopOptions gain_backoff", "a factor in (0, 1]",
             options.gain_backoff);
+    if (options.calibrate) {
+        require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
+                "a Jacobian function (of the calibrated model) when calibrate is set");
+        require(options.calibrate_after >= 1, "LoopOptions calibrate_after", "an iteration of at least 1", options.calibrate_after);
+        require(options.calibrate_every >= 0, "LoopOptions calibrate_every", "a non-negative period (0: once)", options.calibrate_every);
+        require(options.calibration_exposures >= 1, "LoopOptions calibration_exposures", "at least one exposure kept");
+    }
+}
+
+template <class R>
+bool calibrates_after(const LoopOptions<R>& options, int iteration) {
+    if (!options.calibrate || iteration >= options.iterations || iteration < options.calibrate_after) return false;
+    if (iteration == options.calibrate_after) return true;
+    return options.calibrate_every > 0 && (iteration - options.calibrate_after) % options.calibrate_every == 0;
+}
+
+/// Keeps an image and its command for the loop's calibrations, dropping the oldest beyond the limit.
+template <class R>
+void keep_exposure(LoopCheckpoint& state, const LoopOptions<R>& options, const Vector& command, const Image& image) {
+    if (!options.calibrate) return;
+    state.exposures.push_back({command, image});
+    if (state.exposures.size() > options.calibration_exposures)
+        state.exposures.erase(state.exposures.begin(), state.exposures.end() - static_cast<std::ptrdiff_t>(options.calibration_exposures));
 }
 
 /// Hands the loop's state to `options.checkpoint`, if set, with the state the estimator, controller and
@@ -177,11 +238,16 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         }
         if (options.regularization)
             if (auto reg = options.regularization(it)) controller.set_regularization(std::move(*reg));
+        if constexpr (requires { estimator.follow_intensity(0.0); }) estimator.follow_intensity(state.records.back().mean_normalized_intensity);
+        if constexpr (requires { estimator.probe_scale(); }) r.probe_scale = estimator.probe_scale();
         r.seconds_linearization = seconds_since(start);
 
         const auto t_estimate = clock::now();
         r.estimate = estimator.estimate(instrument, command);
         r.seconds_estimation = seconds_since(t_estimate);
+        if (r.estimate.commands.size() == r.estimate.images.size())
+            for (std::size_t i = 0; i < r.estimate.images.size(); ++i)
+                keep_exposure(state, options, r.estimate.commands[i], r.estimate.images[i]);
 
         const auto t_control = clock::now();
         Correction c = controller.correct(r.estimate, command);
@@ -195,6 +261,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
 
         r.command = command;
         r.image = instrument.image(command);
+        keep_exposure(state, options, command, r.image);
         r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
         const bool guarded = options.max_rising_iterations > 0 || options.max_rise_factor > 0;
         const bool jumped = options.max_rise_factor > 0 && !(r.mean_normalized_intensity <= options.max_rise_factor * state.best_mean);
@@ -210,8 +277,22 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             r.reverted = true;
             r.command = command;
             r.image = instrument.image(command);
+            keep_exposure(state, options, command, r.image);
             r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
             state.rising = 0;
+        }
+        if (calibrates_after(options, it)) {
+            const auto t_calibration = clock::now();
+            const CalibrationReport report = options.calibrate(state.exposures);
+            if constexpr (requires { estimator.set_model_aberrations(report.aberrations); }) estimator.set_model_aberrations(report.aberrations);
+            if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
+            controller.set_jacobian(options.jacobian(command));
+            state.jacobian_command = command;
+            state.calibration = report.coefficients;
+            r.calibrated = true;
+            r.calibration_cost = report.final_cost;
+            r.calibration_iterations = report.iterations;
+            r.seconds_calibration = seconds_since(t_calibration);
         }
         r.seconds = seconds_since(start);
         state.records.push_back(std::move(r));
@@ -235,6 +316,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     const auto t0 = std::chrono::steady_clock::now();
     LoopCheckpoint state;
     IterationRecord initial;
+    if constexpr (requires { estimator.probe_scale(); }) initial.probe_scale = estimator.probe_scale();
     initial.command = command;
     initial.image = instrument.image(command);
     initial.mean_normalized_intensity = mean_normalized_intensity(initial.image, estimator.dark_hole());
@@ -243,6 +325,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     initial.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     state.best_mean = initial.mean_normalized_intensity;
     state.best_command = command;
+    detail::keep_exposure(state, options, command, initial.image);
     state.command = std::move(command);
     state.records.push_back(std::move(initial));
     detail::save_checkpoint(state, options, instrument, estimator, controller);
@@ -270,6 +353,12 @@ std::vector<IterationRecord> resume_dark_hole_loop(I& instrument, E& estimator, 
     detail::require(state.command.size() == n && state.best_command.size() == n && state.command.allFinite() &&
                         state.best_command.allFinite(),
                     "LoopCheckpoint command", "finite commands of " + std::to_string(n) + " heights");
+    if (state.calibration) {  // before the Jacobian, which comes from the calibrated model
+        detail::require(static_cast<bool>(options.restore_calibration), "LoopOptions restore_calibration",
+                        "a hook that restores the checkpoint's calibration");
+        Aberrations aberrations = options.restore_calibration(*state.calibration);
+        if constexpr (requires { estimator.set_model_aberrations(aberrations); }) estimator.set_model_aberrations(std::move(aberrations));
+    }
     if (state.jacobian_command) {
         detail::require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
                         "a Jacobian function to rebuild the checkpoint's re-linearised Jacobian");

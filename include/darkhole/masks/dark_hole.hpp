@@ -79,8 +79,9 @@ inline Region full_dark_hole(const FocalGrid& grid, double side = 31.0) {
 }
 
 /// Half dark hole: `depth` × `width` λ/D whose near edge lies `inner_edge` λ/D from the star on `side`
-/// (SPHERE: 13 × 31 λ/D at 2.85 λ/D).
-inline Region half_dark_hole(const FocalGrid& grid, Side side = Side::right, double inner_edge = 2.85,
+/// (SPHERE: 13 × 31 λ/D at 2.85 λ/D, below the star as in Potier et al. 2020, where their two vertically neighbouring
+/// probes leave no ill-conditioned pixels; on the left or right those probes leave a bar along the x axis).
+inline Region half_dark_hole(const FocalGrid& grid, Side side = Side::bottom, double inner_edge = 2.85,
                              double depth = 13.0, double width = 31.0) {
     detail::require(inner_edge >= 0, "half_dark_hole inner_edge", "a non-negative distance", inner_edge);
     detail::require(depth > 0 && width > 0, "half_dark_hole depth/width", "positive sizes in λ/D");

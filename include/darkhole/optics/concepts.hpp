@@ -26,4 +26,14 @@ concept Coronagraph = requires(const C& c, const Field& e) {
     { c.lyot_stop() } -> std::convertible_to<const Image&>;
 };
 
+/// A coronagraph that also offers the adjoint of its detector map, for gradients through it (model calibration).
+///
+/// Valid expression, for `const C c` and a detector field `d` on `c.focal_grid()`:
+/// - `c.detector_field_adjoint(d)`: an entrance-pupil field with ⟨c.detector_field(e), d⟩ = ⟨e, c.detector_field_adjoint(d)⟩
+///   for every entrance field `e` (⟨a, b⟩ = Σ conj(a)·b).
+template <class C>
+concept AdjointCoronagraph = Coronagraph<C> && requires(const C& c, const Field& d) {
+    { c.detector_field_adjoint(d) } -> std::convertible_to<Field>;
+};
+
 }  // namespace darkhole

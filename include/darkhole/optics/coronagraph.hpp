@@ -34,6 +34,10 @@ protected:
     [[nodiscard]] Field image_lyot_plane(const Field& lyot_plane) const {
         return to_detector_.forward(lyot_plane * lyot_stop_);
     }
+    /// The adjoint of `image_lyot_plane`: a detector field back to the Lyot plane, through the stop.
+    [[nodiscard]] Field lyot_plane_from_detector(const Field& detector) const {
+        return to_detector_.inverse(detector) * lyot_stop_;
+    }
 
 private:
     PupilGrid pupil_;
@@ -60,6 +64,8 @@ public:
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
     }
+    /// The adjoint of `detector_field`: ⟨detector_field(e), d⟩ = ⟨e, detector_field_adjoint(d)⟩.
+    [[nodiscard]] Field detector_field_adjoint(const Field& detector) const { return lyot_plane_from_detector(detector); }
 };
 
 /// Perfect coronagraph: removes exactly the projection of the field on the unaberrated entrance amplitude
@@ -88,6 +94,10 @@ public:
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
     }
+    /// The adjoint of `detector_field` (the projection on the reference is self-adjoint).
+    [[nodiscard]] Field detector_field_adjoint(const Field& detector) const {
+        return lyot_plane_field(lyot_plane_from_detector(detector));
+    }
 
 private:
     Image reference_;
@@ -95,34 +105,53 @@ private:
 };
 
 /// Lyot coronagraph with an opaque focal-plane disk in the Babinet form (Soummer et al. 2007): the Lyot-plane
-/// field is E − F⁻¹[M·F[E]] with M the disk's area, so both transforms are small MFTs over the disk only.
+/// field is E − B⁻¹[M·B[E]] with M the disk's area, so both transforms are small MFTs over the disk only. Each
+/// kernel B to the mask grid is applied in low-rank form, B = A·Vᴴ (rank 20 of 71 for SPHERE, singular values
+/// kept to 1e-13 of the largest), so B[E] = A_y·(V_yᴴ·E·conj(V_x))·A_xᵀ: the pupil-sized products shrink by the
+/// rank's ratio to the mask grid, and a propagation costs about 0.6 of the full-kernel one.
 class LyotCoronagraph : public detail::LyotPlaneImaging {
 public:
     LyotCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const OpaqueDisk& fpm, const Image& lyot_stop)
         : LyotPlaneImaging(pupil, detector, lyot_stop), fpm_(fpm), to_fpm_(pupil, fpm.area_grid()),
-          fpm_area_(fpm.area()) {}
+          fpm_area_(fpm.area()), kernel_y_(to_fpm_.kernel_y()), kernel_x_(to_fpm_.kernel_x()),
+          vy_h_(kernel_y_.v.adjoint()), vx_c_(kernel_x_.v.conjugate()), ax_c_(kernel_x_.a.conjugate()) {}
 
     [[nodiscard]] const OpaqueDisk& fpm() const { return fpm_; }
     /// The transform from the entrance pupil to the mask's area grid.
     [[nodiscard]] const Mft& fpm_mft() const { return to_fpm_; }
     [[nodiscard]] const Image& fpm_area() const { return fpm_area_; }
+    /// The low-rank forms of `fpm_mft()`'s kernels along y and x.
+    [[nodiscard]] const detail::LowRankKernel& fpm_kernel_y() const { return kernel_y_; }
+    [[nodiscard]] const detail::LowRankKernel& fpm_kernel_x() const { return kernel_x_; }
 
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
-        return entrance - to_fpm_.inverse(to_fpm_.forward(entrance) * fpm_area_);
+        // B⁻¹[M·B[E]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·(A_y·Y·A_xᵀ))·conj(A_x) and Y = V_yᴴ·E·conj(V_x)
+        const Eigen::MatrixXcd y = vy_h_ * (entrance.matrix() * vx_c_);
+        const Eigen::MatrixXcd on_mask = (kernel_y_.a * y * kernel_x_.a.transpose()).array() * fpm_area_;
+        const Eigen::MatrixXcd z = kernel_y_.a.adjoint() * on_mask * ax_c_;
+        Field out = entrance;
+        out.matrix().noalias() -= kernel_y_.v * (z * kernel_x_.v.transpose());
+        return out;
     }
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
+    }
+    /// The adjoint of `detector_field`: E ↦ E − B⁻¹[M·B[E]] is self-adjoint (M is real and B⁻¹ is B's adjoint).
+    [[nodiscard]] Field detector_field_adjoint(const Field& detector) const {
+        return lyot_plane_field(lyot_plane_from_detector(detector));
     }
 
 private:
     OpaqueDisk fpm_;
     Mft to_fpm_;
     Image fpm_area_;
+    detail::LowRankKernel kernel_y_, kernel_x_;
+    Eigen::MatrixXcd vy_h_, vx_c_, ax_c_;
 };
 
-static_assert(Coronagraph<NoCoronagraph>);
-static_assert(Coronagraph<PerfectCoronagraph>);
-static_assert(Coronagraph<LyotCoronagraph>);
+static_assert(AdjointCoronagraph<NoCoronagraph>);
+static_assert(AdjointCoronagraph<PerfectCoronagraph>);
+static_assert(AdjointCoronagraph<LyotCoronagraph>);
 
 }  // namespace darkhole

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "darkhole/core/parallel.hpp"
@@ -89,20 +90,14 @@ public:
         const std::vector<Eigen::Index> pixels = dark_hole.indices();
         const auto n = static_cast<Eigen::Index>(pixels.size());
         const Eigen::Index rows = dark_hole.grid().rows(), model_rows = model_grid.rows();
-        const auto to_model_pixel = [&](double lambda_d, const Axis& axis) {
-            return (lambda_d - axis.offset) / axis.step + 0.5 * static_cast<double>(axis.size - 1);
-        };
         Eigen::Matrix<Eigen::Index, 2, Eigen::Dynamic> first(2, n);  // (column, row) of each stencil's first tap
         wx_.resize(taps, n);
         wy_.resize(taps, n);
         BoolMap footprint = BoolMap::Constant(model_rows, model_grid.cols(), false);
         for (Eigen::Index p = 0; p < n; ++p) {
             const Eigen::Index pixel = pixels[static_cast<std::size_t>(p)];
-            const FocalPosition at = placement.lambda_d(static_cast<double>(pixel / rows), static_cast<double>(pixel % rows));
-            const double u = to_model_pixel(at.x, model_grid.x_axis()), v = to_model_pixel(at.y, model_grid.y_axis());
-            // the stencil [floor(t) − taps/2 + 1, floor(t) + taps/2] inside [0, size), checked before any cast
-            const auto inside = [&](double t, Eigen::Index size) { return t >= taps / 2 - 1 && t < static_cast<double>(size - taps / 2); };
-            if (!inside(u, model_grid.cols()) || !inside(v, model_rows))
+            const auto [u, v] = model_pixel(model_grid, placement, pixel % rows, pixel / rows);
+            if (!stencil_inside(u, model_grid.cols(), taps) || !stencil_inside(v, model_rows, taps))
                 detail::fail("Registration dark_hole",
                              "a dark hole whose footprint on the model, with " + std::to_string(taps / 2) +
                                  " pixels of margin, lies inside the model's focal grid of " + std::to_string(model_rows) + " x " +
@@ -123,6 +118,22 @@ public:
         runs_.resize(taps, n);
         for (Eigen::Index p = 0; p < n; ++p)
             for (int c = 0; c < taps; ++c) runs_(c, p) = position[static_cast<std::size_t>((first(0, p) + c) * model_rows + first(1, p))];
+    }
+
+    /// The pixels of `detector` (a grid from `placement.detector_grid`) whose stencils of `taps` fall inside
+    /// `model_grid`: every pixel a registration of that model grid can resample.
+    static Region coverable_region(const FocalGrid& model_grid, const DetectorPlacement& placement, const FocalGrid& detector,
+                                   int taps = default_taps) {
+        placement.validate();
+        detail::require(taps >= 2 && taps <= 16, "Registration taps", "2 to 16 taps per axis", taps);
+        BoolMap map(detector.rows(), detector.cols());
+        for (Eigen::Index c = 0; c < detector.cols(); ++c)
+            for (Eigen::Index r = 0; r < detector.rows(); ++r) {
+                const auto [u, v] = model_pixel(model_grid, placement, r, c);
+                map(r, c) = stencil_inside(u, model_grid.cols(), taps) && stencil_inside(v, model_grid.rows(), taps);
+            }
+        detail::require(map.any(), "Registration placement", "a detector that overlaps the model's focal grid");
+        return {detector, std::move(map)};
     }
 
     /// The registration of `model`'s focal grid (band limit from its Lyot stop) on a detector.
@@ -156,6 +167,23 @@ public:
         apply(on_region.data(), out.data());
         return out;
     }
+    /// The adjoint of `resample`: values at the dark hole's detector pixels spread back onto the model's focal grid
+    /// with the same (real) weights.
+    [[nodiscard]] Field resample_adjoint(const ComplexVector& values) const {
+        detail::require_count<Eigen::Index>(values.size(), wx_.cols(), "Registration::resample_adjoint values", "values (one per dark-hole pixel)");
+        const FocalGrid& grid = model_region_.grid();
+        ComplexVector on_region = ComplexVector::Zero(static_cast<Eigen::Index>(support_.size()));
+        const int t = taps();
+        for (Eigen::Index p = 0; p < wx_.cols(); ++p)
+            for (int c = 0; c < t; ++c) {
+                Complex* run = on_region.data() + runs_(c, p);
+                const Complex v = wx_(c, p) * values(p);
+                for (int r = 0; r < t; ++r) run[r] += wy_(r, p) * v;
+            }
+        Field out = Field::Zero(grid.rows(), grid.cols());
+        for (std::size_t i = 0; i < support_.size(); ++i) out(support_[i]) = on_region(static_cast<Eigen::Index>(i));
+        return out;
+    }
     /// Columns over the model region (rows in its `indices()` order), e.g. a Jacobian's, at the dark hole's pixels.
     [[nodiscard]] Eigen::MatrixXcd resample_rows(const Eigen::MatrixXcd& on_model_region) const {
         detail::require_count<Eigen::Index>(on_model_region.rows(), static_cast<Eigen::Index>(support_.size()), "Registration::resample_rows rows",
@@ -168,6 +196,20 @@ public:
     }
 
 private:
+    /// The model-grid pixel coordinates (column, row) that detector pixel (`row`, `col`) sees.
+    static std::pair<double, double> model_pixel(const FocalGrid& model_grid, const DetectorPlacement& placement, Eigen::Index row,
+                                                 Eigen::Index col) {
+        const auto to_model_pixel = [](double lambda_d, const Axis& axis) {
+            return (lambda_d - axis.offset) / axis.step + 0.5 * static_cast<double>(axis.size - 1);
+        };
+        const FocalPosition at = placement.lambda_d(static_cast<double>(col), static_cast<double>(row));
+        return {to_model_pixel(at.x, model_grid.x_axis()), to_model_pixel(at.y, model_grid.y_axis())};
+    }
+    /// The stencil [floor(t) − taps/2 + 1, floor(t) + taps/2] lies inside [0, size); checked before any cast.
+    static bool stencil_inside(double t, Eigen::Index size, int taps) {
+        return t >= taps / 2 - 1 && t < static_cast<double>(size - taps / 2);
+    }
+
     /// Separable interpolation of one column over the model region: per pixel, `taps` contiguous runs weighted by
     /// w_y, summed with w_x (real weights on complex values: 2 multiply-adds each).
     void apply(const Complex* in, Complex* out) const {

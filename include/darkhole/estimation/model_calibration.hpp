@@ -1,0 +1,491 @@
+#pragma once
+// Model calibration: the entrance-pupil log-amplitude α and phase β the controller's model lacks, fitted to the
+// images the loop has taken (every ± probe image and every corrected image, with the DM commands that made them).
+// The DM is the phase diversity: the probes are known, asymmetric changes of the pupil field, so they break the
+// twin-image ambiguity of a single intensity image, and the full detector image carries the field at every
+// spatial frequency the DM controls, not only in the dark hole.
+//
+// The fit is maximum a posteriori, as COFFEE does it for SPHERE (Paul et al. 2013, A&A 552, A48): the squared
+// difference between the model's images and the measured ones, weighted by a photon and read noise model, plus a
+// Gaussian prior on the coefficients of α and β on a smooth basis, minimised by L-BFGS (LBFGS++) with the analytic
+// gradient: the adjoint of the coronagraph (its MFTs and its Babinet term) brings the image residuals back to the
+// entrance pupil. Each evaluation costs one propagation and one adjoint propagation per exposure.
+
+#include <LBFGS.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "darkhole/core/concepts.hpp"
+#include "darkhole/dm/deformable_mirror.hpp"
+#include "darkhole/masks/dark_hole.hpp"
+#include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/registration.hpp"
+
+namespace darkhole {
+
+/// Real functions on the pupil grid whose sums are the calibrated maps: α = Σ a_j h_j, β = Σ b_j h_j.
+/// Immutable after construction.
+class CalibrationBasis {
+public:
+    /// The influence functions of `dm` (every actuator, dead ones too: the basis describes the pupil, not the
+    /// DM) whose support meets `support` (e.g. the entrance amplitude).
+    static CalibrationBasis influence_functions(const DeformableMirror& dm, const Image& support) {
+        detail::require_shape(support, dm.grid().size(), dm.grid().size(), "CalibrationBasis support");
+        CalibrationBasis basis(dm.grid());
+        for (int k = 0; k < dm.actuator_count(); ++k) {
+            const InfluencePatch& p = dm.influence(k);
+            if (p.values.size() == 0) continue;
+            if ((support.block(p.row0, p.col0, p.values.rows(), p.values.cols()) * p.values.abs()).sum() > 0) basis.functions_.push_back(p);
+        }
+        detail::require(!basis.functions_.empty(), "CalibrationBasis support", "a support that meets some influence function");
+        return basis;
+    }
+
+    /// Gaussian functions on a square grid, `across` of them per pupil diameter (and a ring beyond its edge), each
+    /// `coupling` at its neighbours, centred on the pupil.
+    static CalibrationBasis gaussian_grid(const PupilGrid& grid, const Image& support, int across, double coupling = 0.3) {
+        detail::require(across >= 2 && across <= 512, "CalibrationBasis across", "2 to 512 functions across the pupil", across);
+        detail::require(std::isfinite(coupling) && coupling > 0 && coupling < 1, "CalibrationBasis coupling", "a coupling in (0, 1)", coupling);
+        DmGeometry g;
+        g.actuators_across = across + 1;
+        g.pitch = 1.0 / across;
+        g.coupling = coupling;
+        return influence_functions(DeformableMirror(grid, g), support);
+    }
+
+    /// The default basis for a loop driving `dm`: Gaussians `refinement` times as dense as its actuators, with its
+    /// coupling. The DM's own influence functions span what it corrects, but large probes (400 nm on SPHERE is 3 rad
+    /// of phase) see the aberrations under the poked actuator in finer detail: with the HODM's own functions the
+    /// true maps' best representation still leaves a 26 % pair-wise estimation error, with functions twice as
+    /// dense 6 % (measured on the SPHERE case), and denser ones are not constrained better by the images.
+    static CalibrationBasis finer_than(const DeformableMirror& dm, const Image& support, int refinement = 2) {
+        detail::require(refinement >= 1 && refinement <= 8, "CalibrationBasis refinement", "1 to 8 functions per actuator pitch", refinement);
+        const int across = static_cast<int>(std::lround(refinement / dm.geometry().pitch));
+        return gaussian_grid(dm.grid(), support, across, dm.geometry().coupling);
+    }
+
+    /// One function per pupil pixel where `support` > 0: maps of any shape, for the power-law prior.
+    static CalibrationBasis pixels(const PupilGrid& grid, const Image& support) {
+        detail::require_shape(support, grid.size(), grid.size(), "CalibrationBasis support");
+        CalibrationBasis basis(grid);
+        for (int c = 0; c < grid.size(); ++c)
+            for (int r = 0; r < grid.size(); ++r)
+                if (support(r, c) > 0) basis.functions_.push_back({r, c, Image::Ones(1, 1)});
+        detail::require(!basis.functions_.empty(), "CalibrationBasis support", "a support with some positive pixels");
+        return basis;
+    }
+
+    [[nodiscard]] const PupilGrid& grid() const { return grid_; }
+    /// The number of functions (coefficients per map).
+    [[nodiscard]] Eigen::Index size() const { return static_cast<Eigen::Index>(functions_.size()); }
+    [[nodiscard]] const std::vector<InfluencePatch>& functions() const { return functions_; }
+
+    /// Σ c_j h_j on the pupil grid.
+    [[nodiscard]] Image map(const Eigen::Ref<const Vector>& coefficients) const {
+        detail::require_count(coefficients.size(), size(), "CalibrationBasis::map coefficients", "values (one per function)");
+        Image m = Image::Zero(grid_.size(), grid_.size());
+        for (std::size_t j = 0; j < functions_.size(); ++j) {
+            const auto& p = functions_[j];
+            m.block(p.row0, p.col0, p.values.rows(), p.values.cols()) += coefficients(static_cast<Eigen::Index>(j)) * p.values;
+        }
+        return m;
+    }
+    /// The adjoint of `map`: ⟨h_j, image⟩ for every function.
+    [[nodiscard]] Vector project(const Image& image) const {
+        detail::require_shape(image, grid_.size(), grid_.size(), "CalibrationBasis::project image");
+        Vector c(size());
+        for (std::size_t j = 0; j < functions_.size(); ++j) {
+            const auto& p = functions_[j];
+            c(static_cast<Eigen::Index>(j)) = (image.block(p.row0, p.col0, p.values.rows(), p.values.cols()) * p.values).sum();
+        }
+        return c;
+    }
+    /// The rms over `weight` of a map whose coefficients are independent with unit variance: converts a prior rms
+    /// of a map into one of its coefficients.
+    [[nodiscard]] double rms_per_unit_coefficient(const Image& weight) const {
+        detail::require_shape(weight, grid_.size(), grid_.size(), "CalibrationBasis weight");
+        Image sum2 = Image::Zero(grid_.size(), grid_.size());
+        for (const auto& p : functions_) sum2.block(p.row0, p.col0, p.values.rows(), p.values.cols()) += p.values.square();
+        const double w = weight.sum();
+        detail::require(w > 0, "CalibrationBasis weight", "a weight with some positive pixels");
+        return std::sqrt((sum2 * weight).sum() / w);
+    }
+
+private:
+    explicit CalibrationBasis(const PupilGrid& grid) : grid_(grid) {}
+
+    PupilGrid grid_;
+    std::vector<InfluencePatch> functions_;
+};
+
+/// How a model calibration weighs the data and its prior, and how long it searches.
+struct CalibrationOptions {
+    /// The prior's shape: independent coefficients (`white`), or maps with a power spectrum ∝ f⁻² (`power_law`: the
+    /// penalty ½·μ·‖∇map‖², μ set so that a screen of the prior rms is typical; meant for `CalibrationBasis::pixels`).
+    enum class Prior { white, power_law };
+    Prior prior = Prior::white;
+    /// Prior rms, over the entrance pupil, of the phase the fit may add to the model's (radians at the model's
+    /// wavelength) and of the log-amplitude.
+    double phase_rms_rad = 0.5;
+    double log_amplitude_rms = 0.15;
+    /// Fit α as well as β.
+    bool fit_log_amplitude = true;
+    /// The images' noise, for the weights 1/σ²: photons in the off-axis PSF peak per exposure, and read noise in
+    /// electrons rms; σ² = (max(I, 0)·N + read² + 1)/N² in normalised intensity. A noiseless simulation may keep
+    /// the defaults (a bright source: pixels are weighed by about 1/I).
+    double peak_photons = 1e10;
+    double read_noise_e = 0.0;
+    /// Pixels at or above this level in an exposure are left out of it (saturated), as are the pixels of
+    /// `bad_pixels` (true = bad; empty: none) and non-finite ones.
+    double saturation = std::numeric_limits<double>::infinity();
+    BoolMap bad_pixels = {};
+    /// L-BFGS iterations at most, correction pairs kept, and the relative decrease of the cost over 5
+    /// iterations below which the search stops.
+    int max_iterations = 100;
+    int memory = 10;
+    double tolerance = 1e-6;
+};
+
+/// What a calibration found and how it got there.
+struct CalibrationReport {
+    /// The calibrated aberrations: the original model's plus the fitted maps, on the pupil grid.
+    Aberrations aberrations;
+    /// The fitted coefficients, β's then α's: the state a loop checkpoint keeps.
+    Vector coefficients;
+    /// The cost per data point, ½·Σ w·(I − D)² plus the prior, before and after.
+    double initial_cost = 0.0;
+    double final_cost = 0.0;
+    int iterations = 0;
+    int evaluations = 0;
+    Eigen::Index exposures = 0;
+    /// Data points compared (pixels × exposures, less the ones left out).
+    Eigen::Index data_points = 0;
+    double seconds = 0.0;
+    /// Why the search stopped: "converged", "iteration limit", or the line search's complaint (the best point seen
+    /// is kept either way).
+    std::string stop = {};
+};
+
+namespace detail {
+
+/// The pixels of the data a calibration compares: pixels of the model's own grid, or of a detector the model is
+/// registered on.
+class CalibrationPixels {
+public:
+    explicit CalibrationPixels(const Region& region) : grid_(region.grid()), pixels_(region.indices()) {}
+    explicit CalibrationPixels(Registration registration)
+        : grid_(registration.dark_hole().grid()), pixels_(registration.dark_hole().indices()), registration_(std::move(registration)) {}
+
+    /// The grid the measured images are on.
+    [[nodiscard]] const FocalGrid& image_grid() const { return grid_; }
+    [[nodiscard]] Eigen::Index count() const { return static_cast<Eigen::Index>(pixels_.size()); }
+    [[nodiscard]] const std::vector<Eigen::Index>& pixels() const { return pixels_; }
+    /// A model detector field at the data pixels.
+    [[nodiscard]] ComplexVector sample(const Field& model_field) const {
+        if (registration_) return registration_->resample(model_field);
+        ComplexVector v(count());
+        for (Eigen::Index p = 0; p < count(); ++p) v(p) = model_field(pixels_[static_cast<std::size_t>(p)]);
+        return v;
+    }
+    /// The adjoint of `sample`, onto a model detector field of `rows` × `cols`.
+    [[nodiscard]] Field sample_adjoint(const ComplexVector& values, Eigen::Index rows, Eigen::Index cols) const {
+        if (registration_) return registration_->resample_adjoint(values);
+        Field f = Field::Zero(rows, cols);
+        for (Eigen::Index p = 0; p < count(); ++p) f(pixels_[static_cast<std::size_t>(p)]) = values(p);
+        return f;
+    }
+
+private:
+    FocalGrid grid_;
+    std::vector<Eigen::Index> pixels_;
+    std::optional<Registration> registration_;
+};
+
+inline Region whole_grid(const FocalGrid& grid) { return {grid, BoolMap::Constant(grid.rows(), grid.cols(), true)}; }
+
+}  // namespace detail
+
+/// Calibrates the aberrations of an optical model from exposures. The model's own aberrations are the prior mean;
+/// the fit adds α and β on `basis`, and keeps its coefficients, so that the next calibration (on more exposures)
+/// starts from them. `model()` is the believed model, the original one with the calibrated aberrations; it is a
+/// stable reference that follows every calibration, so a hook that keeps it (e.g. `relinearization(calibration.model(),
+/// dark_hole)`) always sees the latest one. Not to be shared between threads while it calibrates.
+template <AdjointCoronagraph C>
+class ModelCalibration {
+public:
+    /// Exposures on the model's own detector grid; `fit_region` (default: the whole detector) the pixels compared.
+    ModelCalibration(const OpticalModel<C>& model, CalibrationBasis basis, CalibrationOptions options = {},
+                     const std::optional<Region>& fit_region = std::nullopt)
+        : ModelCalibration(model, std::move(basis), std::move(options),
+                           detail::CalibrationPixels(fit_region ? *fit_region : detail::whole_grid(model.focal_grid())), true) {
+        if (fit_region) {
+            detail::require(fit_region->grid() == model.focal_grid(), "ModelCalibration fit_region", "a region on the model's detector grid");
+            detail::require(!fit_region->empty(), "ModelCalibration fit_region", "a region with at least one pixel");
+        }
+    }
+    /// Exposures on a detector the model is registered on; `registration.dark_hole()` holds the detector pixels
+    /// compared (e.g. `coverable_region`: all that the model's grid reaches).
+    ModelCalibration(const OpticalModel<C>& model, CalibrationBasis basis, const Registration& registration, CalibrationOptions options = {})
+        : ModelCalibration(model, std::move(basis), std::move(options), detail::CalibrationPixels(registration), true) {
+        detail::require(registration.model_region().grid() == model.focal_grid(), "ModelCalibration registration",
+                        "a registration of the model's focal grid");
+    }
+
+    /// The believed model: the original with the calibrated aberrations.
+    [[nodiscard]] const OpticalModel<C>& model() const { return believed_; }
+    [[nodiscard]] const CalibrationBasis& basis() const { return basis_; }
+    [[nodiscard]] const CalibrationOptions& options() const { return options_; }
+    /// The grid the exposures' images must be on.
+    [[nodiscard]] const FocalGrid& image_grid() const { return pixels_.image_grid(); }
+    /// The current coefficients, β's then α's.
+    [[nodiscard]] const Vector& coefficients() const { return coefficients_; }
+    /// The aberrations for `coefficients` (β's then α's): the original model's plus the basis maps.
+    [[nodiscard]] Aberrations aberrations_for(const Vector& coefficients) const {
+        require_coefficients(coefficients);
+        const Eigen::Index n = basis_.size();
+        return {.log_amplitude = base_.aberrations().log_amplitude + basis_.map(coefficients.tail(n)),
+                .phase = base_.aberrations().phase + basis_.map(coefficients.head(n))};
+    }
+    /// Puts back coefficients found earlier (a resumed loop); the believed model follows.
+    void set_coefficients(const Vector& coefficients) {
+        require_coefficients(coefficients);
+        coefficients_ = coefficients;
+        believed_ = base_.with_aberrations(aberrations_for(coefficients_));
+    }
+
+    /// The cost per data point at `coefficients` for `exposures`, and its gradient if `gradient` is given.
+    [[nodiscard]] double cost(const std::vector<Exposure>& exposures, const Vector& coefficients, Vector* gradient = nullptr) const {
+        require_coefficients(coefficients);
+        const Data data = prepare(exposures);
+        Vector g;
+        const double f = evaluate(data, coefficients, g);
+        if (gradient) *gradient = std::move(g);
+        return f;
+    }
+
+    /// Fits the aberrations to `exposures`, starting from the current coefficients; the believed model becomes the
+    /// calibrated one. The best point seen is kept, whether the search converged or its line search gave up.
+    CalibrationReport calibrate(const std::vector<Exposure>& exposures) {
+        const auto start = std::chrono::steady_clock::now();
+        const Data data = prepare(exposures);
+        CalibrationReport report;
+        report.exposures = static_cast<Eigen::Index>(exposures.size());
+        report.data_points = static_cast<Eigen::Index>(data.count);
+
+        Vector x = coefficients_;
+        if (!options_.fit_log_amplitude) x.tail(basis_.size()).setZero();
+        Vector best = x, gradient;
+        double best_cost = evaluate(data, x, gradient);
+        report.initial_cost = best_cost;
+        int evaluations = 1;
+        auto objective = [&](const Vector& c, Vector& g) {
+            const double f = evaluate(data, c, g);
+            ++evaluations;
+            if (f < best_cost) best_cost = f, best = c;
+            return f;
+        };
+        LBFGSpp::LBFGSParam<double> param;
+        param.m = options_.memory;
+        param.max_iterations = options_.max_iterations;
+        param.past = 5;
+        param.delta = options_.tolerance;
+        param.epsilon = 0;  // stop on the cost's progress (past, delta), not on the gradient's norm
+        param.epsilon_rel = 0;
+        param.max_linesearch = 40;
+        param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
+        LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);
+        double fx = 0;
+        try {
+            report.iterations = solver.minimize(objective, x, fx);
+            report.stop = report.iterations >= options_.max_iterations ? "iteration limit" : "converged";
+        } catch (const std::exception& e) {  // LBFGS++ reports a failed line search by throwing
+            report.stop = e.what();
+        }
+        report.evaluations = evaluations;
+        set_coefficients(best);
+        report.final_cost = best_cost;
+        report.coefficients = coefficients_;
+        report.aberrations = believed_.aberrations();
+        report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        return report;
+    }
+
+private:
+    ModelCalibration(const OpticalModel<C>& model, CalibrationBasis basis, CalibrationOptions options, detail::CalibrationPixels pixels, bool)
+        : base_(model), believed_(model), basis_(std::move(basis)), options_(std::move(options)), pixels_(std::move(pixels)),
+          support_((model.entrance_amplitude() > 0).template cast<double>()) {
+        const auto& o = options_;
+        detail::require(basis_.grid() == model.pupil_grid(), "ModelCalibration basis", "a basis on the model's pupil grid");
+        detail::require(std::isfinite(o.phase_rms_rad) && o.phase_rms_rad > 0, "CalibrationOptions phase_rms_rad",
+                        "a positive prior rms in radians", o.phase_rms_rad);
+        detail::require(std::isfinite(o.log_amplitude_rms) && o.log_amplitude_rms > 0, "CalibrationOptions log_amplitude_rms",
+                        "a positive prior rms", o.log_amplitude_rms);
+        detail::require(std::isfinite(o.peak_photons) && o.peak_photons > 0 && o.peak_photons <= 1e30, "CalibrationOptions peak_photons",
+                        "a photon count in the off-axis PSF peak in (0, 1e30]", o.peak_photons);
+        detail::require(std::isfinite(o.read_noise_e) && o.read_noise_e >= 0 && o.read_noise_e <= 1e9, "CalibrationOptions read_noise_e",
+                        "a read noise in [0, 1e9] electrons", o.read_noise_e);
+        detail::require(!(o.saturation <= 0), "CalibrationOptions saturation", "a positive level (or infinity)", o.saturation);
+        if (o.bad_pixels.size() > 0)
+            detail::require_shape(o.bad_pixels, pixels_.image_grid().rows(), pixels_.image_grid().cols(), "CalibrationOptions bad_pixels");
+        detail::require(o.max_iterations >= 1 && o.max_iterations <= 100000, "CalibrationOptions max_iterations", "1 to 100000", o.max_iterations);
+        detail::require(o.memory >= 1 && o.memory <= 100, "CalibrationOptions memory", "1 to 100 correction pairs", o.memory);
+        detail::require(std::isfinite(o.tolerance) && o.tolerance > 0, "CalibrationOptions tolerance", "a positive tolerance", o.tolerance);
+        const double unit = basis_.rms_per_unit_coefficient(support_);
+        detail::require(unit > 0, "ModelCalibration basis", "functions that meet the entrance pupil");
+        const Eigen::Index n = basis_.size();
+        prior_precision_ = Vector::Zero(2 * n);
+        if (o.prior == CalibrationOptions::Prior::white) {
+            prior_precision_.head(n).setConstant(std::pow(unit / o.phase_rms_rad, 2));
+            prior_precision_.tail(n).setConstant(std::pow(unit / o.log_amplitude_rms, 2));
+        } else {
+            // ½·μ·‖∇m‖² of a typical f⁻² screen of rms σ is half its number of pixel pairs: μ = pairs / (σ²·‖∇s‖²) for
+            // a unit-rms screen s
+            const Image screen = power_law_screen(model.pupil_grid(), support_, 1.0, {.power_law = 2.0, .seed = 7});
+            double pairs = 0;
+            const double g2 = gradient_energy(screen, &pairs);
+            gradient_precision_ = {pairs / g2 / (o.phase_rms_rad * o.phase_rms_rad), pairs / g2 / (o.log_amplitude_rms * o.log_amplitude_rms)};
+        }
+        coefficients_ = Vector::Zero(2 * n);
+    }
+
+    /// The exposures' DM phasors exp(iφ), measured intensities and weights at the data pixels.
+    struct Data {
+        std::vector<Field> dm_phasor;
+        Eigen::MatrixXd measured, weight;  // data pixels × exposures
+        double count = 0;                  // data points with a non-zero weight
+    };
+
+    Data prepare(const std::vector<Exposure>& exposures) const {
+        detail::require(!exposures.empty(), "ModelCalibration exposures", "at least one exposure");
+        const FocalGrid& grid = pixels_.image_grid();
+        const auto n = static_cast<Eigen::Index>(exposures.size());
+        Data d;
+        d.measured.resize(pixels_.count(), n);
+        d.weight.resize(pixels_.count(), n);
+        const double photons = options_.peak_photons, read2 = options_.read_noise_e * options_.read_noise_e;
+        const bool bad_map = options_.bad_pixels.size() > 0;
+        for (Eigen::Index k = 0; k < n; ++k) {
+            const Exposure& e = exposures[static_cast<std::size_t>(k)];
+            detail::require_shape(e.image, grid.rows(), grid.cols(), "ModelCalibration exposure image");
+            detail::require_count<Eigen::Index>(e.command.size(), base_.dm().actuator_count(), "ModelCalibration exposure command",
+                                                "heights (one per actuator)");
+            detail::require(e.command.allFinite(), "ModelCalibration exposure command", "finite heights");
+            d.dm_phasor.push_back((Complex(0, 1) * base_.dm_phase(e.command).template cast<Complex>()).exp());
+            for (Eigen::Index p = 0; p < pixels_.count(); ++p) {
+                const Eigen::Index pixel = pixels_.pixels()[static_cast<std::size_t>(p)];
+                const double v = e.image(pixel);
+                const bool ok = std::abs(v) <= std::numeric_limits<double>::max() && v < options_.saturation && !(bad_map && options_.bad_pixels(pixel));
+                d.measured(p, k) = ok ? v : 0.0;
+                d.weight(p, k) = ok ? photons * photons / (std::max(v, 0.0) * photons + read2 + 1.0) : 0.0;
+                d.count += ok ? 1.0 : 0.0;
+            }
+        }
+        detail::require(d.count > 0, "ModelCalibration exposures", "images with some usable pixels in the fit region");
+        return d;
+    }
+
+    /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W = A·exp(α + iβ) and the images
+    /// I = |s·C[W·exp(iφ_k)]|², dJ = 2·Re Σ conj(Γ)·dW for Γ = Σ_k s·exp(−iφ_k)·C*[w·(I − D)·E_k], and
+    /// dW = W·(dα + i·dβ).
+    double evaluate(const Data& data, const Vector& c, Vector& gradient) const {
+        const Eigen::Index nb = basis_.size();
+        const Aberrations ab = aberrations_for(c);
+        const Field w = base_.entrance_amplitude().template cast<Complex>() *
+                        (ab.log_amplitude.template cast<Complex>() + Complex(0, 1) * ab.phase.template cast<Complex>()).exp();
+        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size());
+        const FocalGrid& focal = base_.focal_grid();
+        const C& coronagraph = base_.coronagraph();
+        const double s = base_.field_scale();
+        const int n = base_.pupil_grid().size();
+        // One exposure per thread (its two propagations are small products that one core runs best), in blocks whose
+        // results are summed in exposure order: the same sums, to the last bit, on any number of threads.
+        constexpr Eigen::Index block = 8;
+        std::vector<Field> back_block(static_cast<std::size_t>(std::min(block, exposures)));
+        std::vector<double> misfit_block(back_block.size());
+        double misfit = 0;
+        Field back = Field::Zero(n, n);
+        for (Eigen::Index first = 0; first < exposures; first += block) {
+            const Eigen::Index count = std::min(block, exposures - first);
+#pragma omp parallel for schedule(dynamic)
+            for (Eigen::Index b = 0; b < count; ++b) {
+                const Eigen::Index k = first + b;
+                const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k)];
+                const ComplexVector e = pixels_.sample(coronagraph.detector_field(w * phasor)) * s;
+                const Eigen::ArrayXd residual = e.array().abs2() - data.measured.col(k).array();
+                const Eigen::ArrayXd wr = data.weight.col(k).array() * residual;
+                misfit_block[static_cast<std::size_t>(b)] = 0.5 * (wr * residual).sum();
+                const ComplexVector g = (wr.template cast<Complex>() * e.array()).matrix() * s;
+                back_block[static_cast<std::size_t>(b)] =
+                    coronagraph.detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols())) * phasor.conjugate();
+            }
+            for (Eigen::Index b = 0; b < count; ++b) {
+                back += back_block[static_cast<std::size_t>(b)];
+                misfit += misfit_block[static_cast<std::size_t>(b)];
+            }
+        }
+        const Field gw = back.conjugate() * w;
+        gradient.resize(c.size());
+        gradient.head(nb) = basis_.project(-2.0 * gw.imag());
+        gradient.tail(nb) = options_.fit_log_amplitude ? basis_.project(2.0 * gw.real()) : Vector::Zero(nb);
+        const Vector pc = prior_precision_.cwiseProduct(c);
+        double prior = 0.5 * c.dot(pc);
+        gradient += pc;
+        if (options_.prior == CalibrationOptions::Prior::power_law)
+            for (int map = 0; map < 2; ++map) {
+                if (map == 1 && !options_.fit_log_amplitude) continue;
+                Image g;
+                prior += 0.5 * gradient_precision_[static_cast<std::size_t>(map)] * gradient_energy(basis_.map(c.segment(map * nb, nb)), nullptr, &g);
+                gradient.segment(map * nb, nb) += gradient_precision_[static_cast<std::size_t>(map)] * basis_.project(g);
+            }
+        gradient /= data.count;
+        return (misfit + prior) / data.count;
+    }
+
+    /// Σ over neighbouring pixel pairs inside the entrance pupil of (m_a − m_b)², the number of pairs, and the
+    /// gradient of half the sum.
+    [[nodiscard]] double gradient_energy(const Image& m, double* pairs = nullptr, Image* gradient = nullptr) const {
+        const Eigen::Index n = m.rows();
+        double sum = 0, count = 0;
+        if (gradient) *gradient = Image::Zero(n, n);
+        for (Eigen::Index c = 0; c < n; ++c)
+            for (Eigen::Index r = 0; r < n; ++r) {
+                if (support_(r, c) == 0) continue;
+                for (const auto& [dr, dc] : {std::pair<Eigen::Index, Eigen::Index>{1, 0}, {0, 1}}) {
+                    const Eigen::Index r2 = r + dr, c2 = c + dc;
+                    if (r2 >= n || c2 >= n || support_(r2, c2) == 0) continue;
+                    const double d = m(r2, c2) - m(r, c);
+                    sum += d * d;
+                    count += 1;
+                    if (gradient) (*gradient)(r2, c2) += d, (*gradient)(r, c) -= d;
+                }
+            }
+        if (pairs) *pairs = count;
+        return sum;
+    }
+
+    void require_coefficients(const Vector& c) const {
+        detail::require_count(c.size(), 2 * basis_.size(), "ModelCalibration coefficients", "values (β's then α's, one per basis function each)");
+        detail::require(c.allFinite(), "ModelCalibration coefficients", "finite values");
+    }
+
+    OpticalModel<C> base_;
+    OpticalModel<C> believed_;
+    CalibrationBasis basis_;
+    CalibrationOptions options_;
+    detail::CalibrationPixels pixels_;
+    Image support_;  // 1 where the entrance amplitude is non-zero
+    Vector prior_precision_;
+    std::array<double, 2> gradient_precision_ = {0, 0};
+    Vector coefficients_;
+};
+
+}  // namespace darkhole

@@ -1,0 +1,366 @@
+#include <doctest/doctest.h>
+
+#include <random>
+
+#include "darkhole/darkhole.hpp"
+#include "darkhole/io/checkpoint.hpp"
+#include "sphere_fixture.hpp"
+#include "test_support.hpp"
+
+using namespace darkhole;
+
+namespace {
+
+Complex inner(const Field& a, const Field& b) { return (a.conjugate() * b).sum(); }
+
+/// A map the test makes itself, independent of the library's screen generator: `count` sinusoids with frequencies
+/// spread evenly in area over f_min ≤ |f| ≤ f_max cycles per pupil (a flat power spectrum in that band), random
+/// orientations and phases, scaled to `rms` over `pupil`.
+Image random_sinusoids(const PupilGrid& grid, const Image& pupil, double f_min, double f_max, double rms, unsigned seed, int count = 60) {
+    std::mt19937 engine(seed);
+    std::uniform_real_distribution<double> uniform(0.0, 1.0);
+    const Image x = grid.x(), y = grid.y();
+    Image map = Image::Zero(grid.size(), grid.size());
+    for (int i = 0; i < count; ++i) {
+        const double f = std::sqrt(f_min * f_min + uniform(engine) * (f_max * f_max - f_min * f_min));
+        const double angle = 2 * pi * uniform(engine), phase = 2 * pi * uniform(engine);
+        map += (2 * pi * f * (std::cos(angle) * x + std::sin(angle) * y) + phase).cos();
+    }
+    const double w = pupil.sum(), mean = (map * pupil).sum() / w;
+    map -= mean;
+    return map * (rms / std::sqrt((map.square() * pupil).sum() / w));
+}
+
+/// The exposures a loop takes: the flat image, then per iteration the probe images and the corrected image.
+std::vector<Exposure> loop_exposures(SimulatedInstrument<LyotCoronagraph>& instrument, PairwiseEstimator<LyotCoronagraph>& estimator,
+                                     Efc<TruncatedSvd>& controller, int iterations, Vector& command) {
+    std::vector<Exposure> exposures{{command, instrument.image(command)}};
+    for (int it = 0; it < iterations; ++it) {
+        const FieldEstimate e = estimator.estimate(instrument, command);
+        for (std::size_t i = 0; i < e.images.size(); ++i) exposures.push_back({e.commands[i], e.images[i]});
+        command = controller.correct(e, command).command;
+        exposures.push_back({command, instrument.image(command)});
+    }
+    return exposures;
+}
+
+}  // namespace
+
+TEST_CASE("coronagraph adjoints: <C e, d> = <e, C* d> for every policy, and the low-rank Babinet term equals the full kernels") {
+    const auto bench = test::small_sphere();
+    const PupilGrid& grid = bench.pupil_grid;
+    const NoCoronagraph none(grid, bench.detector, bench.lyot_stop);
+    const PerfectCoronagraph perfect(grid, bench.detector, bench.pupil * bench.apodizer, bench.lyot_stop);
+    const LyotCoronagraph lyot(grid, bench.detector, bench.fpm, bench.lyot_stop);
+    const Field e = test::random_field(grid.size(), grid.size(), 3), d = test::random_field(bench.detector.rows(), bench.detector.cols(), 4);
+    const auto check_adjoint = [&](const auto& c) {
+        const Complex lhs = inner(c.detector_field(e), d), rhs = inner(e, c.detector_field_adjoint(d));
+        CHECK(std::abs(lhs - rhs) <= 1e-12 * std::abs(lhs));
+    };
+    check_adjoint(none);
+    check_adjoint(perfect);
+    check_adjoint(lyot);
+    // Babinet through the full mask-grid MFTs, E − B⁻¹[M·B[E]], against the low-rank kernels the policy applies
+    const Field full = e - lyot.fpm_mft().inverse(lyot.fpm_mft().forward(e) * lyot.fpm_area());
+    CHECK((lyot.lyot_plane_field(e) - full).abs().maxCoeff() <= 1e-12 * full.abs().maxCoeff());
+    CHECK(lyot.fpm_kernel_y().v.cols() < lyot.fpm_area().rows());  // the low rank is real: fewer vectors than mask samples
+}
+
+TEST_CASE("registration: resampling's adjoint, and the detector pixels a model grid covers") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const DetectorPlacement placement = DetectorPlacement::of(bench.detector).moved(0.3, -0.2, 0.01);
+    const FocalGrid detector = placement.detector_grid(64, 64);
+    const Region covered = Registration::coverable_region(model.focal_grid(), placement, detector);
+    CHECK(covered.count() > 40 * 40);
+    CHECK(covered.count() < 64 * 64);  // the turned, shifted detector's corners lie beyond the model grid's margin
+    const Registration registration = Registration::of(model, placement, covered);  // every covered pixel is accepted
+    const Field f = test::random_field(64, 64, 5);
+    const ComplexVector v = test::random_field(covered.count(), 1, 6).matrix();
+    const Complex lhs = registration.resample(f).dot(v), rhs = inner(f, registration.resample_adjoint(v));
+    CHECK(std::abs(lhs - rhs) <= 1e-12 * std::abs(lhs));
+    // one pixel beyond the covered ones is refused by a registration
+    const Region outside = Region(detector, BoolMap::Constant(64, 64, true)).minus(covered);
+    REQUIRE(!outside.empty());
+    BoolMap one = BoolMap::Constant(64, 64, false);
+    one(outside.indices().front()) = true;
+    CHECK_THROWS_WITH_AS(Registration::of(model, placement, Region(detector, one)), doctest::Contains("Registration dark_hole"), Error);
+}
+
+TEST_CASE("calibration bases: map and project are adjoint, and each basis spans what it should") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Image& support = model.entrance_amplitude();
+    const CalibrationBasis dm = CalibrationBasis::influence_functions(model.dm(), support);
+    const CalibrationBasis fine = CalibrationBasis::finer_than(model.dm(), support);
+    const CalibrationBasis pixels = CalibrationBasis::pixels(bench.pupil_grid, support);
+    // the DM's functions that meet the pupil: its in-pupil actuators and a ring around them, never more than all
+    CHECK(dm.size() >= static_cast<Eigen::Index>(model.dm().actuators_in_pupil().size()));
+    CHECK(dm.size() <= model.dm().actuator_count());
+    CHECK(fine.size() > 3 * dm.size());  // twice as dense along each axis
+    CHECK(pixels.size() == (support > 0).count());
+    CHECK(pixels.rms_per_unit_coefficient((support > 0).cast<double>()) == doctest::Approx(1.0));
+    std::mt19937 engine(2);
+    std::normal_distribution<double> normal;
+    for (const CalibrationBasis* b : {&dm, &fine, &pixels}) {
+        Vector c(b->size());
+        for (Eigen::Index i = 0; i < c.size(); ++i) c(i) = normal(engine);
+        const Image m = test::random_field(bench.pupil_grid.size(), bench.pupil_grid.size(), 7).real();
+        CHECK((b->map(c) * m).sum() == doctest::Approx(c.dot(b->project(m))).epsilon(1e-12));
+    }
+}
+
+TEST_CASE("calibration cost: the analytic gradient matches central differences, for both priors") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 100e-9);
+    std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
+    for (const auto& p : probes) exposures.push_back({p, truth.normalized_intensity(p)});
+    std::mt19937 engine(9);
+    std::normal_distribution<double> normal;
+    for (const bool pixels : {false, true}) {
+        CAPTURE(pixels);
+        CalibrationOptions options{.prior = pixels ? CalibrationOptions::Prior::power_law : CalibrationOptions::Prior::white};
+        const ModelCalibration calibration(model,
+                                           pixels ? CalibrationBasis::pixels(bench.pupil_grid, model.entrance_amplitude())
+                                                  : CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
+                                           options);
+        const Eigen::Index n = calibration.coefficients().size();
+        Vector at(n), direction(n);
+        for (Eigen::Index i = 0; i < n; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
+        Vector gradient;
+        (void)calibration.cost(exposures, at, &gradient);
+        const double h = 1e-5;
+        const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
+        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5));
+    }
+}
+
+TEST_CASE("calibration recovers phase and log-amplitude maps with a flat spectrum from the loop's own images") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Image& pupil = bench.pupil;
+    // a flat spectrum from 1 to 10 cycles per pupil, unlike the generator's power law
+    const Aberrations true_maps{.log_amplitude = random_sinusoids(bench.pupil_grid, pupil, 1.0, 10.0, 0.05, 21),
+                                .phase = random_sinusoids(bench.pupil_grid, pupil, 1.0, 10.0, 0.25, 22)};
+    const auto truth = model.with_aberrations(true_maps);
+    SimulatedInstrument instrument(truth);
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 400e-9));
+    Efc<TruncatedSvd> controller(jacobian(model, dh, model.flat_command()), {300});
+    Vector command = model.flat_command();
+    const std::vector<Exposure> exposures = loop_exposures(instrument, estimator, controller, 2, command);
+    REQUIRE(exposures.size() == 11);
+
+    ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 200});
+    const CalibrationReport report = calibration.calibrate(exposures);
+    CHECK(report.final_cost < 1e-3 * report.initial_cost);
+    CHECK(report.exposures == 11);
+    CHECK(report.data_points == 11 * 64 * 64);
+    CHECK((report.aberrations.phase == calibration.model().aberrations().phase).all());
+    // what the 64-pixel detector sees: 3 cycles (outside the mask) to 8 (inside its ±9 λ/D field)
+    const MapComparison phase = compare_in_band(report.aberrations.phase, true_maps.phase, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
+    const MapComparison amplitude =
+        compare_in_band(report.aberrations.log_amplitude, true_maps.log_amplitude, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
+    CAPTURE(phase.relative_error);
+    CAPTURE(amplitude.relative_error);
+    CHECK(phase.true_rms > 0.1);
+    CHECK(phase.relative_error < 0.25);
+    CHECK(amplitude.relative_error < 0.25);
+    // the calibrated model's Jacobian and probe fields describe the bench: closer to the truth's than the ideal model's
+    const auto relative = [](const Eigen::MatrixXcd& a, const Eigen::MatrixXcd& b) { return (a - b).norm() / b.norm(); };
+    const Jacobian g_truth = jacobian(truth, dh, command);
+    CHECK(relative(jacobian(calibration.model(), dh, command).matrix, g_truth.matrix) <
+          0.25 * relative(jacobian(model, dh, command).matrix, g_truth.matrix));
+}
+
+TEST_CASE("the loop calibrates on schedule, keeps its exposures, and digs deeper than without calibration") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 4));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 400e-9);
+    const auto run = [&](bool calibrate) {
+        SimulatedInstrument instrument(truth);
+        PairwiseEstimator estimator(model, dh, probes, {.follow_dm = true});
+        Efc<Tikhonov> controller(jacobian(model, dh, model.flat_command()), {3e-2});
+        ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 60});
+        LoopOptions<Tikhonov> options{.iterations = 5, .jacobian = relinearization(calibration.model(), dh)};
+        std::vector<std::size_t> kept;
+        if (calibrate) {
+            calibrate_with(options, calibration);
+            options.calibrate_every = 2;
+            options.calibration_exposures = 12;
+            options.checkpoint = [&](const LoopCheckpoint& state) { kept.push_back(state.exposures.size()); };
+        }
+        auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options);
+        if (calibrate) {
+            // the estimator's model holds the calibration's aberrations
+            CHECK((estimator.model().aberrations().phase == calibration.model().aberrations().phase).all());
+            // 1 image, then 5 per iteration, at most 12 kept
+            CHECK(kept == std::vector<std::size_t>{1, 6, 11, 12, 12, 12});
+        }
+        return records;
+    };
+    const auto plain = run(false), calibrated = run(true);
+    std::vector<int> when;
+    for (const auto& r : calibrated)
+        if (r.calibrated) when.push_back(r.iteration);
+    CHECK(when == std::vector<int>{1, 3});  // after 1, then every 2, never after the last (5)
+    CHECK(calibrated[1].seconds_calibration > 0);
+    CHECK(calibrated[1].calibration_iterations > 0);
+    CHECK(calibrated[2].seconds_calibration == 0);
+    const auto error = [&](const std::vector<IterationRecord>& records, int it) {
+        return estimation_error(records[it].estimate, truth.detector_field(records[it - 1].command), dh).relative;
+    };
+    CAPTURE(error(plain, 2));
+    CAPTURE(error(calibrated, 2));
+    CHECK(error(calibrated, 2) < 0.5 * error(plain, 2));
+    CHECK(calibrated.back().mean_normalized_intensity < 0.5 * plain.back().mean_normalized_intensity);
+}
+
+TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that never stopped") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 5));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 200e-9);
+    const std::filesystem::path dir = test::scratch("resume_calibration");
+    const auto fresh_run = [&](auto&& go) {
+        SimulatedInstrument instrument(truth, {.peak_photons_per_second = 1e10, .seed = 3});
+        PairwiseEstimator estimator(model, dh, probes, {.follow_dm = true, .adaptive = {.enabled = true, .reference = 1e-7}});
+        Efc<Tikhonov> controller(jacobian(model, dh, model.flat_command()), {3e-2});
+        ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 15});
+        LoopOptions<Tikhonov> options{.iterations = 4, .jacobian = relinearization(calibration.model(), dh)};
+        calibrate_with(options, calibration);
+        options.calibrate_every = 1;
+        return go(instrument, estimator, controller, options);
+    };
+    const auto whole = fresh_run([&](auto& i, auto& e, auto& k, auto options) {
+        options.checkpoint = [&](const LoopCheckpoint& state) {
+            if (state.iteration() == 2) write_checkpoint(dir / "at_2.fits", state);
+        };
+        return run_dark_hole_loop(i, e, k, truth.flat_command(), options);
+    });
+    REQUIRE(whole.size() == 5);
+    CHECK(whole.back().mean_normalized_intensity < 0.1 * whole.front().mean_normalized_intensity);
+    CHECK(whole[2].calibrated);
+    CHECK(whole[2].probe_scale < 1.0);  // adaptive probes shrank as the dark hole deepened
+    const CheckpointFile file = read_checkpoint(dir / "at_2.fits");
+    REQUIRE(file.state.calibration.has_value());
+    CHECK(file.state.exposures.size() == 11);
+    const auto resumed = fresh_run([&](auto& i, auto& e, auto& k, auto options) { return resume_dark_hole_loop(i, e, k, file.state, options); });
+    REQUIRE(resumed.size() == whole.size());
+    for (std::size_t i = 0; i < whole.size(); ++i) {
+        CAPTURE(i);
+        CHECK(resumed[i].command == whole[i].command);
+        CHECK(resumed[i].mean_normalized_intensity == whole[i].mean_normalized_intensity);
+        CHECK(resumed[i].calibrated == whole[i].calibrated);
+        CHECK(resumed[i].calibration_cost == whole[i].calibration_cost);
+        CHECK(resumed[i].probe_scale == whole[i].probe_scale);
+    }
+    // without the hook that restores it, a checkpoint's calibration is refused, not dropped
+    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k, auto options) {
+                             options.restore_calibration = {};
+                             return resume_dark_hole_loop(i, e, k, file.state, options);
+                         }),
+                         doctest::Contains("restore_calibration"), Error);
+    std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and stay put when off") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 20e-9);
+    PairwiseEstimator fixed(model, dh, probes);
+    fixed.follow_intensity(1e-9);
+    CHECK(fixed.probe_scale() == 1.0);
+    PairwiseEstimator adaptive(model, dh, probes, {.adaptive = {.enabled = true, .reference = 1e-5, .min_scale = 0.05, .max_scale = 1.0}});
+    const double nominal = adaptive.probe_fields().cwiseAbs2().mean();
+    // a 20 nm poke is a small phase (0.15 rad): its intensity scales as the height squared
+    const double mean = 1e-10, target = std::sqrt(mean * 1e-5);
+    adaptive.follow_intensity(mean);
+    const double expected = std::sqrt(target / nominal);
+    REQUIRE(expected > 0.05);
+    REQUIRE(expected < 1.0);
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected));
+    CHECK(adaptive.probes()[0].cwiseAbs().maxCoeff() == doctest::Approx(expected * 20e-9));
+    CHECK(adaptive.probe_fields().cwiseAbs2().mean() == doctest::Approx(target).epsilon(0.01));
+    adaptive.follow_intensity(1e-20);
+    CHECK(adaptive.probe_scale() == 0.05);
+    adaptive.follow_intensity(1.0);
+    CHECK(adaptive.probe_scale() == 1.0);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator(model, dh, probes, {.adaptive = {.enabled = true, .min_scale = 2.0, .max_scale = 1.0}}),
+                         doctest::Contains("AdaptiveProbes min_scale"), Error);
+}
+
+TEST_CASE("band_pass is the padded FFT's filter, and comparisons in a band see only that band") {
+    const PupilGrid grid(64, 1.0);
+    const Image aperture = circular_aperture(grid);
+    const Image map = test::random_field(64, 64, 11).real() + 3.0;
+    const Image kept = band_pass(map, grid, aperture, 3.0, 15.0);
+    // the independent computation: the map less its piston, through the aperture, padded to 128, filtered by
+    // Eigen's FFT (bin k at k/2 cycles per D), back
+    const double piston = (map * aperture).sum() / aperture.sum();
+    Field spectrum = test::fft2(((map - piston) * aperture).cast<Complex>(), 128);
+    for (int c = 0; c < 128; ++c)
+        for (int r = 0; r < 128; ++r) {
+            const double fy = 0.5 * (r < 64 ? r : r - 128), fx = 0.5 * (c < 64 ? c : c - 128), f = std::hypot(fx, fy);
+            if (f < 3.0 || f > 15.0) spectrum(r, c) = 0;
+        }
+    const Image expected = test::fft2(spectrum, 128, true).topLeftCorner(64, 64).real();
+    CHECK((kept - expected).abs().maxCoeff() < 1e-12 * expected.abs().maxCoeff());
+    CHECK(std::abs((kept * aperture).sum()) < 0.05 * aperture_rms(kept, aperture) * aperture.sum());  // no piston left to speak of
+    const MapComparison same = compare_in_band(map, map, grid, aperture, 3.0, 15.0);
+    CHECK(same.error_rms == 0.0);
+    CHECK(same.true_rms == doctest::Approx(aperture_rms(kept, aperture)));
+    // a change at 25 cycles, far beyond the band, barely counts; the same change at 8 cycles counts whole
+    const Image x = grid.x();
+    const MapComparison far = compare_in_band(map + 0.3 * (2 * pi * 25.0 * x).cos(), map, grid, aperture, 3.0, 15.0);
+    const MapComparison inside = compare_in_band(map + 0.3 * (2 * pi * 8.0 * x).cos(), map, grid, aperture, 3.0, 15.0);
+    CHECK(far.error_rms < 0.1 * inside.error_rms);
+    CHECK(inside.error_rms == doctest::Approx(0.3 / std::sqrt(2.0)).epsilon(0.05));
+    CHECK_THROWS_WITH_AS(band_pass(map, grid, aperture, 15.0, 3.0), doctest::Contains("band_pass f_min/f_max"), Error);
+    CHECK_THROWS_WITH_AS(band_pass(map, grid, aperture, 3.0, 40.0), doctest::Contains("Nyquist"), Error);
+}
+
+TEST_CASE("model calibration rejects bad input with a message naming the argument") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const CalibrationBasis basis = CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+    const auto other = test::small_sphere(sphere::Source::internal, 64, 32);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, CalibrationBasis::influence_functions(other.aplc_model().dm(), other.pupil)),
+                         doctest::Contains("ModelCalibration basis"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.phase_rms_rad = 0}), doctest::Contains("phase_rms_rad"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.peak_photons = -1}), doctest::Contains("peak_photons"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.max_iterations = 0}), doctest::Contains("max_iterations"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.bad_pixels = BoolMap::Constant(3, 3, false)}), doctest::Contains("bad_pixels"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {}, Region(other.detector, BoolMap::Constant(32, 32, true))),
+                         doctest::Contains("fit_region"), Error);
+    ModelCalibration calibration(model, basis);
+    CHECK_THROWS_WITH_AS(calibration.calibrate({}), doctest::Contains("exposures"), Error);
+    CHECK_THROWS_WITH_AS(calibration.calibrate({{model.flat_command(), Image::Zero(5, 5)}}), doctest::Contains("exposure image"), Error);
+    CHECK_THROWS_WITH_AS(calibration.calibrate({{Vector::Zero(3), Image::Zero(64, 64)}}), doctest::Contains("exposure command"), Error);
+    const Image all_nan = Image::Constant(64, 64, std::nan(""));
+    CHECK_THROWS_WITH_AS(calibration.calibrate({{model.flat_command(), all_nan}}), doctest::Contains("usable pixels"), Error);
+    Vector bad = calibration.coefficients();
+    bad(0) = std::nan("");
+    CHECK_THROWS_WITH_AS(calibration.set_coefficients(bad), doctest::Contains("ModelCalibration coefficients"), Error);
+    CHECK_THROWS_WITH_AS(calibration.set_coefficients(Vector::Zero(4)), doctest::Contains("ModelCalibration coefficients"), Error);
+    CHECK_THROWS_WITH_AS(CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude(), 0), doctest::Contains("refinement"), Error);
+    CHECK_THROWS_WITH_AS(CalibrationBasis::gaussian_grid(bench.pupil_grid, model.entrance_amplitude(), 1), doctest::Contains("across"), Error);
+    CHECK_THROWS_WITH_AS(CalibrationBasis::pixels(bench.pupil_grid, Image::Zero(96, 96)), doctest::Contains("support"), Error);
+    // a loop told to calibrate needs a Jacobian hook (of the calibrated model) and a sensible schedule
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(model);
+    PerfectEstimator estimator(dh);
+    Efc<TruncatedSvd> efc(jacobian(model, dh, model.flat_command()), {50});
+    LoopOptions<TruncatedSvd> options{.iterations = 2};
+    calibrate_with(options, calibration);
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options), doctest::Contains("jacobian"), Error);
+    options.jacobian = relinearization(calibration.model(), dh);
+    options.calibrate_after = 0;
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options), doctest::Contains("calibrate_after"), Error);
+}
