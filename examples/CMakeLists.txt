@@ -56,7 +56,9 @@ if(DARKHOLE_BUILD_TESTS)
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
-  # re-linearisation and a saturation level on, so that every piece of state the checkpoint keeps matters).
+  # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the
+  # checkpoint keeps matters; the calibrations, 20 L-BFGS iterations each, also make every iteration long enough to be
+  # killed in its middle).
   add_executable(kill_and_resume darkhole/tests/kill_and_resume.cpp)
   target_link_libraries(kill_and_resume PRIVATE darkhole::io)
   add_test(NAME darkhole_kill_and_resume
@@ -64,12 +66,17 @@ if(DARKHOLE_BUILD_TESTS)
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
             --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=6 --set control.modes=300
             --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
-            --set noise.photons_per_second=1e10 --set noise.read_noise_e=2)
+            --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=20
+            --set calibration.every=1)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.
   add_executable(fuzz_config darkhole/tests/fuzz_config.cpp)
   target_link_libraries(fuzz_config PRIVATE darkhole::darkhole darkhole::io nlohmann_json::nlohmann_json tomlplusplus::tomlplusplus)
   add_test(NAME darkhole_fuzz_config
     COMMAND fuzz_config ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_vlt_half.toml ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_fuzz_config 600 120)
+  add_test(NAME darkhole_calibration_fits_truth
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_calibration_fits_truth
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/calibration_fits_truth.cmake)
   add_test(NAME darkhole_broken_configs
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)

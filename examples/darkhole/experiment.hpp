@@ -343,10 +343,11 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     cal.basis = cal_s.choice("basis", "fine", {"fine", "dm", "pixels"});
     cal.refinement = static_cast<int>(cal_s.integer("refinement", 2, [](auto v) { return v >= 1 && v <= 8; }, "1 to 8 functions per actuator pitch"));
     CalibrationOptions& co = cal.options;
-    const double phase_prior_nm = cal_s.number("phase_prior_nm", co.phase_rms_rad * wavelength_m / (2 * pi) * 1e9, positive,
-                                               "a positive prior rms in nm");
+    const double phase_prior_nm = cal_s.number("phase_prior_nm", co.phase_rms_rad * wavelength_m / (2 * pi) * 1e9,
+                                               [](double v) { return v >= 1e-3 && v <= 1e6; }, "a prior rms in [0.001, 1e6] nm");
     co.phase_rms_rad = phase_prior_nm * 1e-9 * 2 * pi / wavelength_m;
-    co.log_amplitude_rms = cal_s.number("log_amplitude_prior", co.log_amplitude_rms, positive, "a positive prior rms of the log-amplitude");
+    co.log_amplitude_rms = cal_s.number("log_amplitude_prior", co.log_amplitude_rms, [](double v) { return v >= 1e-6 && v <= 100; },
+                                        "a prior rms of the log-amplitude in [1e-6, 100]");
     co.fit_log_amplitude = cal_s.boolean("fit_amplitude", true);
     co.max_iterations = static_cast<int>(cal_s.integer("iterations", co.max_iterations, [](auto v) { return v >= 1 && v <= 100000; },
                                                        "1 to 100000 optimiser iterations"));

@@ -182,10 +182,11 @@ void write_calibrated_maps(const fs::path& out, const Aberrations& calibrated, c
 }
 
 /// A simulation's calibrated maps against its true ones, over the open Lyot stop, piston removed, at 3 to 15 cycles
-/// per pupil (what the detector sees outside the mask and inside its field).
+/// per pupil (what the detector sees outside the mask and inside its field; less if the detector is smaller).
 json calibration_against_truth(const Aberrations& calibrated, const Experiment& x) {
     const auto or_zero = [&](const Image& m) { return m.size() > 0 ? m : Image(Image::Zero(x.pupil_grid.size(), x.pupil_grid.size())); };
-    const double f_max = std::min(15.0, 0.5 * x.pupil_grid.pixels_across());
+    const double detector_edge = 0.5 * std::min(x.detector.rows(), x.detector.cols()) * x.detector.pixel_size();
+    const double f_max = std::min({15.0, detector_edge, 0.5 * x.pupil_grid.pixels_across()});
     const MapComparison phase = compare_in_band(calibrated.phase, or_zero(x.truth_aberrations.phase), x.pupil_grid, x.lyot_stop, 3.0, f_max);
     const MapComparison amplitude = compare_in_band(calibrated.log_amplitude, or_zero(x.truth_aberrations.log_amplitude), x.pupil_grid,
                                                     x.lyot_stop, 3.0, f_max);
@@ -431,8 +432,9 @@ int run(const Options& o) {
                 result["total_seconds"].get<double>(), result["peak_memory_mib"].get<double>());
     if (result.contains("calibration")) {
         const json& c = result["calibration"]["against_truth"];
-        report.line("calibrated maps against the simulation's truth (3-15 cycles per pupil, open Lyot stop): phase %.1f nm rms error for %.1f nm "
-                    "(%.0f %%), log-amplitude %.4f for %.4f (%.0f %%)", c["phase_error_rms_nm"].get<double>(), c["phase_true_rms_nm"].get<double>(),
+        report.line("calibrated maps against the simulation's truth (%.0f-%.0f cycles per pupil, open Lyot stop): phase %.1f nm rms error for %.1f nm "
+                    "(%.0f %%), log-amplitude %.4f for %.4f (%.0f %%)", c["band_cycles_per_pupil"][0].get<double>(), c["band_cycles_per_pupil"][1].get<double>(),
+                    c["phase_error_rms_nm"].get<double>(), c["phase_true_rms_nm"].get<double>(),
                     100 * c["phase_relative_error"].get<double>(), c["log_amplitude_error_rms"].get<double>(),
                     c["log_amplitude_true_rms"].get<double>(), 100 * c["log_amplitude_relative_error"].get<double>());
     }

@@ -334,6 +334,7 @@ TEST_CASE("model calibration rejects bad input with a message naming the argumen
     CHECK_THROWS_WITH_AS(ModelCalibration(model, CalibrationBasis::influence_functions(other.aplc_model().dm(), other.pupil)),
                          doctest::Contains("ModelCalibration basis"), Error);
     CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.phase_rms_rad = 0}), doctest::Contains("phase_rms_rad"), Error);
+    CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.log_amplitude_rms = 1e-300}), doctest::Contains("log_amplitude_rms"), Error);
     CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.peak_photons = -1}), doctest::Contains("peak_photons"), Error);
     CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.max_iterations = 0}), doctest::Contains("max_iterations"), Error);
     CHECK_THROWS_WITH_AS(ModelCalibration(model, basis, {.bad_pixels = BoolMap::Constant(3, 3, false)}), doctest::Contains("bad_pixels"), Error);

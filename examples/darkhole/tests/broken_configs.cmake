@@ -50,6 +50,16 @@ expect_failure(dead_off_grid "[dm]\ndead_actuators = [[3, 41]]\n"
 expect_failure(not_toml "[optics\nwavelength_nm = 1600\n" "not_toml.toml:1: expected valid TOML")
 expect_failure(schedule_needs_tikhonov "[control]\nschedule = \"relax_and_bump\"\n"
                "control.schedule: expected \"fixed\" unless regularization = \"tikhonov\"")
+expect_failure(calibration_after_zero "[calibration]\nenabled = true\nafter = 0\n"
+               "calibration_after_zero.toml:3: calibration.after: expected an iteration in \\[1, 100000\\], got 0")
+expect_failure(calibration_bad_basis "[calibration]\nbasis = \"zernike\"\n"
+               "calibration_bad_basis.toml:2: calibration.basis: expected one of fine, dm, pixels, got \"zernike\"")
+expect_failure(calibration_negative_prior "[calibration]\nphase_prior_nm = -10\n"
+               "calibration_negative_prior.toml:2: calibration.phase_prior_nm: expected a prior rms in \\[0.001, 1e6\\] nm, got -10")
+expect_failure(calibration_enabled_type "[calibration]\nenabled = \"yes\"\n"
+               "calibration_enabled_type.toml:2: calibration.enabled: expected true or false, got a string")
+expect_failure(adaptive_scale "[probes]\nadaptive = true\nadaptive_min_scale = 1.5\n"
+               "adaptive_scale.toml:3: probes.adaptive_min_scale: expected a fraction of the probe height in \\(0, 1\\], got 1.5")
 # Found only once the Jacobian exists: still no output folder (the cache may hold the Jacobian).
 file(WRITE ${WORK}/too_many_modes.toml "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nmodes = 100000\n")
 execute_process(COMMAND ${PROGRAM} run ${WORK}/too_many_modes.toml --out ${WORK}/out_modes --no-cache

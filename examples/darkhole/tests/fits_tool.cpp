@@ -2,15 +2,19 @@
 //   fits_tool check FILE KEY...        exit 0 if FILE opens as FITS and carries every KEY, else 1 with the reason
 //   fits_tool write FILE ROWS COLS     write a ROWS x COLS image of ones (a map of the wrong size, on purpose)
 //   fits_tool junk FILE                write bytes that are not FITS
+//   fits_tool screen FILE PIXELS RMS POWER SEED
+//                                      write a random screen on a PIXELS-wide pupil, rms RMS over the disk, PSD ∝ f^-POWER
 #include <cstdio>
 #include <fstream>
 #include <string>
 
 #include "darkhole/io/fits.hpp"
+#include "darkhole/masks/shapes.hpp"
+#include "darkhole/optics/aberrations.hpp"
 
 int main(int argc, char** argv) {
     if (argc < 3) {
-        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE\n");
+        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED\n");
         return 2;
     }
     const std::string mode = argv[1];
@@ -28,6 +32,12 @@ int main(int argc, char** argv) {
         }
         if (mode == "write" && argc == 5) {
             darkhole::write_fits(argv[2], darkhole::Image::Ones(std::stol(argv[3]), std::stol(argv[4])));
+            return 0;
+        }
+        if (mode == "screen" && argc == 7) {
+            const darkhole::PupilGrid grid(std::stoi(argv[3]), 8.0);
+            const darkhole::ScreenOptions options{.power_law = std::stod(argv[5]), .seed = std::stoull(argv[6])};
+            darkhole::write_fits(argv[2], darkhole::power_law_screen(grid, darkhole::circular_aperture(grid), std::stod(argv[4]), options));
             return 0;
         }
         if (mode == "junk") {

@@ -169,7 +169,9 @@ struct CalibrationReport {
     Eigen::Index exposures = 0;
     /// Data points compared (pixels × exposures, less the ones left out).
     Eigen::Index data_points = 0;
+    /// Wall time in all, and the part of it spent preparing the exposures (their DM phasors and weights).
     double seconds = 0.0;
+    double seconds_preparation = 0.0;
     /// Why the search stopped: "converged", "iteration limit", or the line search's complaint (the best point seen
     /// is kept either way).
     std::string stop = {};
@@ -278,6 +280,7 @@ public:
         const auto start = std::chrono::steady_clock::now();
         const Data data = prepare(exposures);
         CalibrationReport report;
+        report.seconds_preparation = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
         report.exposures = static_cast<Eigen::Index>(exposures.size());
         report.data_points = static_cast<Eigen::Index>(data.count);
 
@@ -325,10 +328,11 @@ private:
           support_((model.entrance_amplitude() > 0).template cast<double>()) {
         const auto& o = options_;
         detail::require(basis_.grid() == model.pupil_grid(), "ModelCalibration basis", "a basis on the model's pupil grid");
-        detail::require(std::isfinite(o.phase_rms_rad) && o.phase_rms_rad > 0, "CalibrationOptions phase_rms_rad",
-                        "a positive prior rms in radians", o.phase_rms_rad);
-        detail::require(std::isfinite(o.log_amplitude_rms) && o.log_amplitude_rms > 0, "CalibrationOptions log_amplitude_rms",
-                        "a positive prior rms", o.log_amplitude_rms);
+        // bounds that keep the prior's precision, (unit / rms)², a finite positive double
+        detail::require(o.phase_rms_rad >= 1e-6 && o.phase_rms_rad <= 1e6, "CalibrationOptions phase_rms_rad",
+                        "a prior rms in [1e-6, 1e6] radians", o.phase_rms_rad);
+        detail::require(o.log_amplitude_rms >= 1e-6 && o.log_amplitude_rms <= 1e6, "CalibrationOptions log_amplitude_rms",
+                        "a prior rms in [1e-6, 1e6]", o.log_amplitude_rms);
         detail::require(std::isfinite(o.peak_photons) && o.peak_photons > 0 && o.peak_photons <= 1e30, "CalibrationOptions peak_photons",
                         "a photon count in the off-axis PSF peak in (0, 1e30]", o.peak_photons);
         detail::require(std::isfinite(o.read_noise_e) && o.read_noise_e >= 0 && o.read_noise_e <= 1e9, "CalibrationOptions read_noise_e",
@@ -373,13 +377,19 @@ private:
         d.weight.resize(pixels_.count(), n);
         const double photons = options_.peak_photons, read2 = options_.read_noise_e * options_.read_noise_e;
         const bool bad_map = options_.bad_pixels.size() > 0;
-        for (Eigen::Index k = 0; k < n; ++k) {
-            const Exposure& e = exposures[static_cast<std::size_t>(k)];
+        for (const Exposure& e : exposures) {
             detail::require_shape(e.image, grid.rows(), grid.cols(), "ModelCalibration exposure image");
             detail::require_count<Eigen::Index>(e.command.size(), base_.dm().actuator_count(), "ModelCalibration exposure command",
                                                 "heights (one per actuator)");
             detail::require(e.command.allFinite(), "ModelCalibration exposure command", "finite heights");
-            d.dm_phasor.push_back((Complex(0, 1) * base_.dm_phase(e.command).template cast<Complex>()).exp());
+        }
+        d.dm_phasor.resize(exposures.size());
+#pragma omp parallel for schedule(dynamic)
+        for (Eigen::Index k = 0; k < n; ++k)
+            d.dm_phasor[static_cast<std::size_t>(k)] =
+                (Complex(0, 1) * base_.dm_phase(exposures[static_cast<std::size_t>(k)].command).template cast<Complex>()).exp();
+        for (Eigen::Index k = 0; k < n; ++k) {
+            const Exposure& e = exposures[static_cast<std::size_t>(k)];
             for (Eigen::Index p = 0; p < pixels_.count(); ++p) {
                 const Eigen::Index pixel = pixels_.pixels()[static_cast<std::size_t>(p)];
                 const double v = e.image(pixel);
