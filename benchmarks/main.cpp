@@ -58,6 +58,10 @@ public:
         // The bound of an EFC solve: reading [Re G; Im G] once at the triad's bandwidth (both in bytes/s, base 1024).
         for (const char* solve : {"efc_solve/truncated_svd_700", "efc_solve/tikhonov_1e-2"})
             line(std::string(solve) + " time / its bandwidth bound", triad, counter(solve, "control_matrix_bytes/s"), "x");
+        line("calibration_full/2 (51 exposures) / calibration_jacobian/2", seconds("calibration_full/2"), seconds("calibration_jacobian/2"), "x");
+        line("calibration_full/1 / calibration_full/2", seconds("calibration_full/1"), seconds("calibration_full/2"), "x");
+        line("calibration_full/2 one evaluation / complex_gemm/512", counter("calibration_full/2", "evaluation flop/s"),
+             counter("complex_gemm/512", "flop/s"), "%");
         const double propagation = seconds("aplc_propagation/256");
         line("loop_iteration / 5 x aplc_propagation/256", seconds("loop_iteration"), propagation > 0 ? 5 * propagation : 0, "x");
     }

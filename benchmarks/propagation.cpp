@@ -15,12 +15,13 @@ double propagation_flops(int n, int m, int r, int k) {
     return 8.0 * (babinet + k * n * n + k * k * n);  // a complex multiply-add is 8 real flops
 }
 
+// From the entrance field (the DM's surface is not in the timing) to the detector, as `LyotCoronagraph` does it.
 void aplc_propagation(benchmark::State& state) {
     const int n = static_cast<int>(state.range(0));
     const auto bench = sphere::bench({.pupil_pixels = n});
     const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench));
-    const Vector flat = model.flat_command();
-    for (auto _ : state) benchmark::DoNotOptimize(model.detector_field(flat));
+    const Field entrance = model.entrance_field(model.flat_command());
+    for (auto _ : state) benchmark::DoNotOptimize(model.coronagraph().detector_field(entrance));
     const int m = bench.fpm.area_grid().rows(), k = bench.detector.rows();
     const auto r = static_cast<int>(model.coronagraph().fpm_kernel_y().v.cols());
     state.counters["flop/s"] = benchmark::Counter(propagation_flops(n, m, r, k), benchmark::Counter::kIsIterationInvariantRate);
