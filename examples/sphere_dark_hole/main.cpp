@@ -37,7 +37,7 @@ struct Settings {
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
     std::uint64_t seed = 1;
     int pupil_pixels = 256;
-    int max_rising = 2;
+    std::optional<int> max_rising;
     fs::path out = "out/sphere_dark_hole";
     std::string bench = "simulated";
     fs::path outbox, inbox;
@@ -93,6 +93,7 @@ struct Plan {
     bool schedule;  // relax Tikhonov over the iterations with periodic bumps
     bool follow_dm;
     int calibrate_every;
+    int max_rising;
 };
 
 Plan make_plan(const Settings& s) {
@@ -100,10 +101,16 @@ Plan make_plan(const Settings& s) {
     const bool full = s.dark_hole == "full";
     Plan p{deep ? 15 : 10, deep ? 8 : 2, 0, deep ? 100.0 : sphere::probe_height_m * 1e9, deep ? 0.8 : sphere::loop_gain,
            deep ? "ring" : "paper", TruncatedSvd{full ? sphere::modes_full_dark_hole : sphere::modes_half_dark_hole}, deep, deep,
-           deep ? 1 : 3};
+           deep ? 1 : 3,
+           // The deep schedule relaxes Tikhonov for four iterations and bumps it back on the fifth: the step after
+           // the strongest relaxation can rise, and so can the next while it settles, before the bump brings the
+           // loop below its best. A guard that gives up after two rising iterations fights that schedule (measured:
+           // best 2.5e-9 with 2, 8.9e-10 with 3, no revert, --calibrate).
+           deep ? 3 : 2};
     // a calibrated model is worth following: its probe fields stay right around each new DM state
     if (s.calibrate) p.follow_dm = true;
     if (s.calibrate_every) p.calibrate_every = *s.calibrate_every;
+    if (s.max_rising) p.max_rising = *s.max_rising;
     if (deep) p.regularization = Tikhonov{1e-2};
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
@@ -171,7 +178,7 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     using R = typename Controller::regularization_type;
     const Region& dark_hole = detector.dark_hole;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
-                           .max_rising_iterations = s.max_rising};
+                           .max_rising_iterations = plan.max_rising};
     options.jacobian = std::move(relinearize);
     if (calibration) {
         calibrate_with(options, *calibration);
@@ -372,8 +379,8 @@ int main(int argc, char** argv) {
     app.add_option("--read-noise", s.read_noise, "read noise [e- rms]")->check(CLI::NonNegativeNumber)->capture_default_str();
     app.add_option("--seed", s.seed, "seed of the aberrations and the noise")->capture_default_str();
     app.add_option("--max-rising", s.max_rising,
-                   "after this many rising iterations in a row return to the best command and halve the gain (0: off)")
-        ->check(CLI::Range(0, 1000))->capture_default_str();
+                   "after this many rising iterations in a row return to the best command and halve the gain (default 2; deep preset 3; 0: off)")
+        ->check(CLI::Range(0, 1000));
     app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
     app.add_option("--out", s.out, "output folder")->capture_default_str();
     app.add_option("--bench", s.bench,
@@ -464,7 +471,7 @@ int main(int argc, char** argv) {
                        {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
-                       {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", s.max_rising}, {"wavelength_m", sphere::wavelength_m},
+                       {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", plan.max_rising}, {"wavelength_m", sphere::wavelength_m},
                        {"side", s.side}, {"calibrate", s.calibrate}, {"calibrate_every", plan.calibrate_every}, {"adaptive_probes", s.adaptive_probes},
                        {"follow_dm", plan.follow_dm},
                        {"dark_hole_pixels", dark_hole.count()}, {"off_axis_throughput", model.off_axis_throughput(bench.pupil)},
