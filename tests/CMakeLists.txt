@@ -13,6 +13,7 @@ add_executable(darkhole_tests
   optics/test_aberrations.cpp
   optics/test_threads.cpp
   optics/test_registration.cpp
+  optics/test_band.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp

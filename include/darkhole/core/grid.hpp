@@ -109,6 +109,14 @@ public:
     /// Map of the separation from the optical axis of every pixel (λ/D).
     [[nodiscard]] Image radius() const { return (x().square() + y().square()).sqrt(); }
 
+    /// The same pixels at `ratio` times the wavelength this grid is sampled for: a pixel is a fixed angle, so it
+    /// spans `ratio` times fewer λ/D (more pixels per λ/D), and the centre, in λ/D, moves in by `ratio`.
+    [[nodiscard]] FocalGrid at_wavelength_ratio(double ratio) const {
+        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "FocalGrid::at_wavelength_ratio ratio",
+                        "a wavelength ratio in [0.1, 10]", ratio);
+        return FocalGrid(pixels_per_lambda_d_ * ratio, rows_, cols_, center_x_ / ratio, center_y_ / ratio);
+    }
+
     friend bool operator==(const FocalGrid&, const FocalGrid&) = default;
 
 private:

@@ -1,6 +1,7 @@
 #pragma once
 // Dark-hole regions on a focal grid: squares, half dark holes, rectangles, annuli, and their combinations.
 
+#include <string>
 #include <vector>
 
 #include "darkhole/core/grid.hpp"
@@ -28,6 +29,13 @@ public:
         for (Eigen::Index i = 0; i < map_.size(); ++i)
             if (map_.data()[i]) out.push_back(i);
         return out;
+    }
+
+    /// The same pixels on `grid`, which must have this region's shape (e.g. the detector at another wavelength).
+    [[nodiscard]] Region on(const FocalGrid& grid) const {
+        detail::require(grid.rows() == grid_.rows() && grid.cols() == grid_.cols(), "Region::on grid",
+                        "a grid of the region's shape, " + std::to_string(grid_.rows()) + " x " + std::to_string(grid_.cols()) + " pixels");
+        return {grid, map_};
     }
 
     friend Region operator|(const Region& a, const Region& b) {

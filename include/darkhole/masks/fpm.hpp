@@ -28,6 +28,13 @@ public:
 
     [[nodiscard]] double radius_lambda_d() const { return radius_lambda_d_; }
     [[nodiscard]] double pixels_per_lambda_d() const { return pixels_per_lambda_d_; }
+    /// The same physical disk at `ratio` times the wavelength: its radius in λ/D shrinks by `ratio`; the mask plane
+    /// keeps its sampling in λ/D.
+    [[nodiscard]] OpaqueDisk at_wavelength_ratio(double ratio) const {
+        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "OpaqueDisk::at_wavelength_ratio ratio",
+                        "a wavelength ratio in [0.1, 10]", ratio);
+        return OpaqueDisk(radius_lambda_d_ / ratio, pixels_per_lambda_d_);
+    }
 
     /// Odd square grid centred on the axis (a pixel on the axis) that covers the disk and its grey edge.
     [[nodiscard]] FocalGrid area_grid() const {

@@ -36,4 +36,15 @@ concept AdjointCoronagraph = Coronagraph<C> && requires(const C& c, const Field&
     { c.detector_field_adjoint(d) } -> std::convertible_to<Field>;
 };
 
+/// A coronagraph that can be seen at another wavelength: the physical optics kept, the sampled ones rescaled.
+///
+/// Valid expression, for `const C c` and a wavelength ratio `r` (new wavelength / this one's):
+/// - `c.at_wavelength_ratio(r)`: the same pupil grid, stops and masks at r times the wavelength; on its detector
+///   grid a pixel spans the same angle (so r times more pixels per λ/D), and a focal-plane mask of fixed size spans
+///   r times fewer λ/D.
+template <class C>
+concept ChromaticCoronagraph = Coronagraph<C> && requires(const C& c, double r) {
+    { c.at_wavelength_ratio(r) } -> std::convertible_to<C>;
+};
+
 }  // namespace darkhole

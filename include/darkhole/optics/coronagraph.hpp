@@ -66,6 +66,10 @@ public:
     }
     /// The adjoint of `detector_field`: ⟨detector_field(e), d⟩ = ⟨e, detector_field_adjoint(d)⟩.
     [[nodiscard]] Field detector_field_adjoint(const Field& detector) const { return lyot_plane_from_detector(detector); }
+    /// The same optics at `ratio` times the wavelength (the detector's pixels fixed on the sky).
+    [[nodiscard]] NoCoronagraph at_wavelength_ratio(double ratio) const {
+        return {pupil_grid(), focal_grid().at_wavelength_ratio(ratio), lyot_stop()};
+    }
 };
 
 /// Perfect coronagraph: removes exactly the projection of the field on the unaberrated entrance amplitude
@@ -97,6 +101,10 @@ public:
     /// The adjoint of `detector_field` (the projection on the reference is self-adjoint).
     [[nodiscard]] Field detector_field_adjoint(const Field& detector) const {
         return lyot_plane_field(lyot_plane_from_detector(detector));
+    }
+    /// The same optics at `ratio` times the wavelength: it still removes the unaberrated star's mode.
+    [[nodiscard]] PerfectCoronagraph at_wavelength_ratio(double ratio) const {
+        return {pupil_grid(), focal_grid().at_wavelength_ratio(ratio), reference_, lyot_stop()};
     }
 
 private:
@@ -140,6 +148,11 @@ public:
     /// The adjoint of `detector_field`: E ↦ E − B⁻¹[M·B[E]] is self-adjoint (M is real and B⁻¹ is B's adjoint).
     [[nodiscard]] Field detector_field_adjoint(const Field& detector) const {
         return lyot_plane_field(lyot_plane_from_detector(detector));
+    }
+    /// The same optics at `ratio` times the wavelength: the disk, fixed in size, covers `ratio` times fewer λ/D,
+    /// and the detector's pixels, fixed on the sky, `ratio` times fewer too.
+    [[nodiscard]] LyotCoronagraph at_wavelength_ratio(double ratio) const {
+        return {pupil_grid(), focal_grid().at_wavelength_ratio(ratio), fpm_.at_wavelength_ratio(ratio), lyot_stop()};
     }
 
 private:

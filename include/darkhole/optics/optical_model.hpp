@@ -55,6 +55,19 @@ public:
         return copy;
     }
 
+    /// The same bench at `wavelength_m`: pupil, apodizer, stops, masks and DM are physical and stay; what is sampled
+    /// in λ/D follows (see `ChromaticCoronagraph`); the aberration phase, an optical path, scales as this wavelength
+    /// over the new one, and the log-amplitude stays. The normalisation is the new wavelength's own off-axis peak.
+    [[nodiscard]] OpticalModel at_wavelength(double wavelength_m) const
+        requires ChromaticCoronagraph<C>
+    {
+        detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "OpticalModel::at_wavelength wavelength_m",
+                        "a positive wavelength in metres", wavelength_m);
+        const double ratio = wavelength_m / wavelength_m_;
+        return {coronagraph_.at_wavelength_ratio(ratio), amplitude_, dm_, wavelength_m,
+                {.log_amplitude = aberrations_.log_amplitude, .phase = aberrations_.phase / ratio}};
+    }
+
     /// DM phase φ = 4π/λ · surface (reflection doubles the surface).
     [[nodiscard]] Image dm_phase(const Vector& command) const {
         return dm_.surface(command) * (4.0 * pi / wavelength_m_);

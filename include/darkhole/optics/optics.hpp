@@ -1,10 +1,12 @@
 #pragma once
-// Room `optics`: coronagraph propagator policies, aberration screens, the optical model, detectors placed against
-// it, and the registration of its focal grid on a detector.
+// Room `optics`: coronagraph propagator policies, aberration screens, the optical model at one wavelength and over a
+// band, detectors placed against it, and the registration of its focal grid on a detector.
 #include "darkhole/optics/aberrations.hpp"
+#include "darkhole/optics/band.hpp"
 #include "darkhole/optics/concepts.hpp"
 #include "darkhole/optics/coronagraph.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/polychromatic_model.hpp"
 #include "darkhole/optics/placed_detector.hpp"
 #include "darkhole/optics/registration.hpp"
 #include "darkhole/optics/sphere.hpp"

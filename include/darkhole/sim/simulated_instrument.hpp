@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdint>
 #include <random>
+#include <vector>
 
 #include "darkhole/optics/optical_model.hpp"
 
@@ -26,6 +27,59 @@ struct NoiseOptions {
     std::uint64_t seed = 1;
 };
 
+namespace detail {
+
+/// Refuses noise options whose counts would not be finite doubles, naming the option.
+inline void require_noise_options(const NoiseOptions& noise) {
+    require(std::isfinite(noise.peak_photons_per_second) && noise.peak_photons_per_second >= 0,
+            "NoiseOptions peak_photons_per_second", "a non-negative flux", noise.peak_photons_per_second);
+    require(std::isfinite(noise.exposure_s) && noise.exposure_s > 0, "NoiseOptions exposure_s",
+            "a positive exposure time in seconds", noise.exposure_s);
+    require(std::isfinite(noise.read_noise_e) && noise.read_noise_e >= 0, "NoiseOptions read_noise_e",
+            "a non-negative read noise", noise.read_noise_e);
+    require(std::isfinite(noise.background_e_per_s) && noise.background_e_per_s >= 0,
+            "NoiseOptions background_e_per_s", "a non-negative background", noise.background_e_per_s);
+    // bounds that keep every count, and every count divided by the peak's, a finite double
+    const double peak = noise.peak_photons_per_second * noise.exposure_s;
+    require(noise.peak_photons_per_second == 0 || (peak >= 1e-6 && peak <= 1e30), "NoiseOptions exposure_s",
+            "an exposure giving 1e-6 to 1e30 photons in the PSF peak (flux × exposure)", noise.exposure_s);
+    require(noise.read_noise_e <= 1e9, "NoiseOptions read_noise_e", "at most 1e9 electrons rms", noise.read_noise_e);
+    require(noise.background_e_per_s * noise.exposure_s <= 1e30, "NoiseOptions background_e_per_s",
+            "a background of at most 1e30 electrons per exposure", noise.background_e_per_s);
+    require(noise.peak_photons_per_second > 0 || (noise.read_noise_e == 0 && noise.background_e_per_s == 0),
+            "NoiseOptions peak_photons_per_second",
+            "a positive flux when read noise or background is set (images are normalised by it)");
+}
+
+/// `intensity` (normalised) as a camera counts it: photons for `noise.peak_photons_per_second` at the off-axis peak,
+/// background and read noise, drawn from a generator seeded by (seed, `image_index`, `channel`), then normalised
+/// back, the background subtracted. `light` scales the peak's photons (a channel's share of the band).
+inline Image noisy_image(Image intensity, const NoiseOptions& noise, long image_index, int channel = 0, double light = 1.0) {
+    if (noise.peak_photons_per_second == 0) return intensity;
+    const double scale = noise.peak_photons_per_second * noise.exposure_s * light;
+    const double background = noise.background_e_per_s * noise.exposure_s;
+    const auto index = static_cast<std::uint64_t>(image_index);
+    std::vector<std::uint32_t> seed_words{static_cast<std::uint32_t>(noise.seed), static_cast<std::uint32_t>(noise.seed >> 32),
+                                          static_cast<std::uint32_t>(index), static_cast<std::uint32_t>(index >> 32)};
+    if (channel > 0) seed_words.push_back(static_cast<std::uint32_t>(channel));  // channel 0 draws what a one-camera image draws
+    std::seed_seq seeds(seed_words.begin(), seed_words.end());
+    std::mt19937_64 engine(seeds);
+    std::normal_distribution<double> read(0.0, 1.0);
+    for (Eigen::Index i = 0; i < intensity.size(); ++i) {
+        const double mean = intensity(i) * scale + background;
+        // Above 1e6 counts the Poisson law is Gaussian (its skewness 1/√mean is below 1e-3), and
+        // std::poisson_distribution's sampler slows down without bound as the mean grows.
+        double counts = 0.0;
+        if (mean > 1e6) counts = std::max(0.0, mean + std::sqrt(mean) * read(engine));
+        else if (mean > 0) counts = static_cast<double>(std::poisson_distribution<long long>(mean)(engine));
+        if (noise.read_noise_e > 0) counts += noise.read_noise_e * read(engine);
+        intensity(i) = (counts - background) / scale;
+    }
+    return intensity;
+}
+
+}  // namespace detail
+
 /// Images of the true optical system in normalised intensity. `true_field` gives the simulation's truth, for
 /// the perfect estimator and for error metrics.
 template <Coronagraph C>
@@ -33,24 +87,7 @@ class SimulatedInstrument {
 public:
     explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {})
         : truth_(std::move(truth)), noise_(noise) {
-        detail::require(std::isfinite(noise.peak_photons_per_second) && noise.peak_photons_per_second >= 0,
-                        "NoiseOptions peak_photons_per_second", "a non-negative flux", noise.peak_photons_per_second);
-        detail::require(std::isfinite(noise.exposure_s) && noise.exposure_s > 0, "NoiseOptions exposure_s",
-                        "a positive exposure time in seconds", noise.exposure_s);
-        detail::require(std::isfinite(noise.read_noise_e) && noise.read_noise_e >= 0, "NoiseOptions read_noise_e",
-                        "a non-negative read noise", noise.read_noise_e);
-        detail::require(std::isfinite(noise.background_e_per_s) && noise.background_e_per_s >= 0,
-                        "NoiseOptions background_e_per_s", "a non-negative background", noise.background_e_per_s);
-        // bounds that keep every count, and every count divided by the peak's, a finite double
-        const double peak = noise.peak_photons_per_second * noise.exposure_s;
-        detail::require(noise.peak_photons_per_second == 0 || (peak >= 1e-6 && peak <= 1e30), "NoiseOptions exposure_s",
-                        "an exposure giving 1e-6 to 1e30 photons in the PSF peak (flux × exposure)", noise.exposure_s);
-        detail::require(noise.read_noise_e <= 1e9, "NoiseOptions read_noise_e", "at most 1e9 electrons rms", noise.read_noise_e);
-        detail::require(noise.background_e_per_s * noise.exposure_s <= 1e30, "NoiseOptions background_e_per_s",
-                        "a background of at most 1e30 electrons per exposure", noise.background_e_per_s);
-        detail::require(noise.peak_photons_per_second > 0 || (noise.read_noise_e == 0 && noise.background_e_per_s == 0),
-                        "NoiseOptions peak_photons_per_second",
-                        "a positive flux when read noise or background is set (images are normalised by it)");
+        detail::require_noise_options(noise);
     }
 
     [[nodiscard]] const FocalGrid& focal_grid() const { return truth_.focal_grid(); }
@@ -67,25 +104,7 @@ public:
     /// A normalised-intensity image for DM `command`, with noise if configured.
     [[nodiscard]] Image image(const Vector& command) {
         ++images_;
-        Image intensity = truth_.normalized_intensity(command);
-        if (noise_.peak_photons_per_second == 0) return intensity;
-        const double scale = noise_.peak_photons_per_second * noise_.exposure_s;
-        const double background = noise_.background_e_per_s * noise_.exposure_s;
-        std::seed_seq seeds{static_cast<std::uint32_t>(noise_.seed), static_cast<std::uint32_t>(noise_.seed >> 32),
-                            static_cast<std::uint32_t>(images_), static_cast<std::uint32_t>(static_cast<std::uint64_t>(images_) >> 32)};
-        std::mt19937_64 engine(seeds);
-        std::normal_distribution<double> read(0.0, 1.0);
-        for (Eigen::Index i = 0; i < intensity.size(); ++i) {
-            const double mean = intensity(i) * scale + background;
-            // Above 1e6 counts the Poisson law is Gaussian (its skewness 1/√mean is below 1e-3), and
-            // std::poisson_distribution's sampler slows down without bound as the mean grows.
-            double counts = 0.0;
-            if (mean > 1e6) counts = std::max(0.0, mean + std::sqrt(mean) * read(engine));
-            else if (mean > 0) counts = static_cast<double>(std::poisson_distribution<long long>(mean)(engine));
-            if (noise_.read_noise_e > 0) counts += noise_.read_noise_e * read(engine);
-            intensity(i) = (counts - background) / scale;
-        }
-        return intensity;
+        return detail::noisy_image(truth_.normalized_intensity(command), noise_, images_);
     }
     /// The true normalised detector field for `command` (simulation only).
     [[nodiscard]] Field true_field(const Vector& command) const { return truth_.detector_field(command); }

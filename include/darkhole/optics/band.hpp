@@ -1,0 +1,106 @@
+#pragma once
+// A band of wavelengths: the sub-bands a controller works in, the wavelengths a simulation integrates in each, and
+// the source spectrum's weights. A one-wavelength band is monochromatic light, the model's original case.
+
+#include <cmath>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "darkhole/core/error.hpp"
+
+namespace darkhole {
+
+/// A wavelength of a band and its weight in the source's spectrum (photons in the slice of the band it stands for).
+struct SpectralSample {
+    double wavelength_m = 0.0;
+    double weight = 1.0;
+};
+
+/// A sub-band: the wavelength the controller models it at, and the wavelengths (with weights) it integrates.
+struct SubBand {
+    double center_m = 0.0;
+    std::vector<SpectralSample> samples;
+
+    /// The sub-band's share of the band's light (its samples' weights summed).
+    [[nodiscard]] double weight() const {
+        double w = 0;
+        for (const SpectralSample& s : samples) w += s.weight;
+        return w;
+    }
+};
+
+/// Sub-bands in order of wavelength, with sample weights normalised so that the whole band sums to 1.
+/// Immutable after construction.
+class Band {
+public:
+    /// Light of one wavelength.
+    static Band monochromatic(double wavelength_m) { return Band({{wavelength_m, {{wavelength_m, 1.0}}}}); }
+
+    /// [center·(1 − width/2), center·(1 + width/2)] split into `sub_bands` equal slices, each sampled at the centres
+    /// of `samples_per_sub_band` equal slices (the midpoint rule), weighted by `spectrum(λ)` (a flat spectrum if
+    /// empty: equal photons per unit wavelength). A sub-band is modelled at its middle wavelength.
+    static Band uniform(double center_m, double fractional_width, int sub_bands = 1, int samples_per_sub_band = 1,
+                        const std::function<double(double wavelength_m)>& spectrum = {}) {
+        detail::require(std::isfinite(center_m) && center_m > 0, "Band center_m", "a positive wavelength in metres", center_m);
+        detail::require(std::isfinite(fractional_width) && fractional_width >= 0 && fractional_width < 1.5, "Band fractional_width",
+                        "a width in [0, 1.5) of the centre wavelength", fractional_width);
+        detail::require(sub_bands >= 1 && sub_bands <= 1000, "Band sub_bands", "1 to 1000 sub-bands", sub_bands);
+        detail::require(samples_per_sub_band >= 1 && samples_per_sub_band <= 1000, "Band samples_per_sub_band",
+                        "1 to 1000 wavelengths per sub-band", samples_per_sub_band);
+        const double first = center_m * (1 - fractional_width / 2), width = center_m * fractional_width / sub_bands;
+        std::vector<SubBand> out;
+        for (int b = 0; b < sub_bands; ++b) {
+            SubBand sub{first + (b + 0.5) * width, {}};
+            for (int s = 0; s < samples_per_sub_band; ++s) {
+                const double wavelength = first + b * width + (s + 0.5) * width / samples_per_sub_band;
+                sub.samples.push_back({wavelength, spectrum ? spectrum(wavelength) : 1.0});
+            }
+            out.push_back(std::move(sub));
+        }
+        return Band(std::move(out));
+    }
+
+    /// Sub-bands as given; the weights are normalised to sum to 1 over the band.
+    explicit Band(std::vector<SubBand> sub_bands) : sub_bands_(std::move(sub_bands)) {
+        detail::require(!sub_bands_.empty(), "Band sub_bands", "at least one sub-band");
+        double total = 0, previous = 0;
+        for (std::size_t b = 0; b < sub_bands_.size(); ++b) {
+            const SubBand& sub = sub_bands_[b];
+            const std::string name = "Band sub-band " + std::to_string(b);
+            detail::require(std::isfinite(sub.center_m) && sub.center_m > 0, name + " center_m", "a positive wavelength in metres", sub.center_m);
+            detail::require(!sub.samples.empty(), name + " samples", "at least one wavelength");
+            for (const SpectralSample& s : sub.samples) {
+                detail::require(std::isfinite(s.wavelength_m) && s.wavelength_m > previous, name + " wavelength_m",
+                                "positive wavelengths in increasing order over the band", s.wavelength_m);
+                detail::require(std::isfinite(s.weight) && s.weight >= 0 && s.weight <= 1e300, name + " weight",
+                                "a non-negative finite weight", s.weight);
+                previous = s.wavelength_m;
+                total += s.weight;
+            }
+            detail::require(sub.weight() > 0, name + " weights", "some light in every sub-band (a positive weight)");
+        }
+        for (SubBand& sub : sub_bands_)
+            for (SpectralSample& s : sub.samples) s.weight /= total;
+    }
+
+    [[nodiscard]] const std::vector<SubBand>& sub_bands() const { return sub_bands_; }
+    /// The weighted mean wavelength of the band.
+    [[nodiscard]] double mean_wavelength_m() const {
+        double mean = 0;
+        for (const SubBand& sub : sub_bands_)
+            for (const SpectralSample& s : sub.samples) mean += s.weight * s.wavelength_m;
+        return mean;
+    }
+    /// Wavelengths in the whole band.
+    [[nodiscard]] std::size_t sample_count() const {
+        std::size_t n = 0;
+        for (const SubBand& sub : sub_bands_) n += sub.samples.size();
+        return n;
+    }
+
+private:
+    std::vector<SubBand> sub_bands_;
+};
+
+}  // namespace darkhole

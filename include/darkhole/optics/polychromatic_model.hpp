@@ -1,0 +1,86 @@
+#pragma once
+// The optical model over a band: one monochromatic `OpticalModel` per wavelength, all derived from one reference
+// model (the same physical bench), grouped by the sub-bands the controller works in.
+
+#include <cstddef>
+#include <vector>
+
+#include "darkhole/optics/band.hpp"
+#include "darkhole/optics/optical_model.hpp"
+
+namespace darkhole {
+
+/// A bench seen over a band. Every wavelength's model comes from the reference by `OpticalModel::at_wavelength`;
+/// images are normalised per wavelength by its own off-axis peak and summed with the spectrum's weights. Each
+/// sub-band also has one model at its centre wavelength: what a controller or an estimator linearises.
+/// A one-wavelength band at the reference's wavelength is exactly the reference model. Immutable after construction.
+template <ChromaticCoronagraph C>
+class PolychromaticModel {
+public:
+    /// `reference` (optics, DM and aberrations given at its own wavelength) over `band`.
+    PolychromaticModel(const OpticalModel<C>& reference, Band band) : reference_(reference), band_(std::move(band)) {
+        for (const SubBand& sub : band_.sub_bands()) {
+            centres_.push_back(model_at(sub.center_m));
+            std::vector<OpticalModel<C>> models;
+            for (const SpectralSample& s : sub.samples) models.push_back(model_at(s.wavelength_m));
+            samples_.push_back(std::move(models));
+        }
+    }
+
+    [[nodiscard]] const Band& band() const { return band_; }
+    [[nodiscard]] const OpticalModel<C>& reference() const { return reference_; }
+    [[nodiscard]] std::size_t sub_band_count() const { return centres_.size(); }
+    /// The detector's pixels, sampled as at the reference wavelength (the same pixels at every wavelength).
+    [[nodiscard]] const FocalGrid& focal_grid() const { return reference_.focal_grid(); }
+    [[nodiscard]] const DeformableMirror& dm() const { return reference_.dm(); }
+    [[nodiscard]] Vector flat_command() const { return reference_.flat_command(); }
+
+    /// The model of sub-band `b` at its centre wavelength.
+    [[nodiscard]] const OpticalModel<C>& sub_band_model(std::size_t b) const { return centres_.at(checked(b)); }
+    /// The models of every wavelength of sub-band `b`, in the order of its samples.
+    [[nodiscard]] const std::vector<OpticalModel<C>>& sample_models(std::size_t b) const { return samples_.at(checked(b)); }
+
+    /// The normalised image of sub-band `b`: its wavelengths' images weighted by the spectrum within it.
+    [[nodiscard]] Image sub_band_intensity(const Vector& command, std::size_t b) const {
+        const SubBand& sub = band_.sub_bands()[checked(b)];
+        const double total = sub.weight();
+        Image sum = Image::Zero(focal_grid().rows(), focal_grid().cols());
+        for (std::size_t s = 0; s < sub.samples.size(); ++s)
+            sum += (sub.samples[s].weight / total) * samples_[b][s].normalized_intensity(command);
+        return sum;
+    }
+    /// Every sub-band's normalised image, in order.
+    [[nodiscard]] std::vector<Image> sub_band_intensities(const Vector& command) const {
+        std::vector<Image> out;
+        for (std::size_t b = 0; b < sub_band_count(); ++b) out.push_back(sub_band_intensity(command, b));
+        return out;
+    }
+    /// The broadband normalised image: every wavelength's image weighted by the spectrum.
+    [[nodiscard]] Image normalized_intensity(const Vector& command) const {
+        Image sum = Image::Zero(focal_grid().rows(), focal_grid().cols());
+        for (std::size_t b = 0; b < sub_band_count(); ++b) sum += band_.sub_bands()[b].weight() * sub_band_intensity(command, b);
+        return sum;
+    }
+
+    /// The same bench over the same band with other aberrations, given at the reference wavelength.
+    [[nodiscard]] PolychromaticModel with_aberrations(Aberrations aberrations) const {
+        return {reference_.with_aberrations(std::move(aberrations)), band_};
+    }
+
+private:
+    [[nodiscard]] OpticalModel<C> model_at(double wavelength_m) const {
+        // the reference's own wavelength is the reference itself, to the last bit
+        return wavelength_m == reference_.wavelength_m() ? reference_ : reference_.at_wavelength(wavelength_m);
+    }
+    [[nodiscard]] std::size_t checked(std::size_t b) const {
+        detail::require(b < centres_.size(), "PolychromaticModel sub-band", "an index below the band's " + std::to_string(centres_.size()) + " sub-bands", b);
+        return b;
+    }
+
+    OpticalModel<C> reference_;
+    Band band_;
+    std::vector<OpticalModel<C>> centres_;
+    std::vector<std::vector<OpticalModel<C>>> samples_;
+};
+
+}  // namespace darkhole
