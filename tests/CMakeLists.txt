@@ -17,6 +17,7 @@ add_executable(darkhole_tests
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
+  control/test_band_control.cpp
   estimation/test_pairwise.cpp
   estimation/test_model_calibration.cpp
   sim/test_simulated_instrument.cpp

@@ -3,9 +3,9 @@
 // field estimate an estimator hands to a controller.
 
 #include <concepts>
+#include <vector>
 
 #include "darkhole/core/grid.hpp"
-#include <vector>
 
 namespace darkhole {
 
@@ -19,6 +19,14 @@ template <class I>
 concept Instrument = requires(I& inst, const Vector& command) {
     { inst.image(command) } -> std::convertible_to<Image>;
     { inst.focal_grid() } -> std::convertible_to<FocalGrid>;
+};
+
+/// An instrument that takes one image per sub-band of a band in each exposure (dual-band imaging, an IFS).
+///
+/// Valid expression: `inst.images(command)`, the sub-bands' normalised images in the order of the band's sub-bands.
+template <class I>
+concept SubBandInstrument = Instrument<I> && requires(I& inst, const Vector& command) {
+    { inst.images(command) } -> std::convertible_to<std::vector<Image>>;
 };
 
 /// An instrument that also knows its true focal-plane field (a simulation).

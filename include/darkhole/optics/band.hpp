@@ -103,4 +103,21 @@ private:
     std::vector<SubBand> sub_bands_;
 };
 
+/// The weights of a band's sub-bands in control: `weights` if given (one per sub-band, non-negative, some
+/// positive), else each sub-band's share of the band's light; normalised to sum to 1.
+inline std::vector<double> sub_band_weights(const Band& band, std::vector<double> weights = {}) {
+    const std::size_t n = band.sub_bands().size();
+    if (weights.empty())
+        for (const SubBand& sub : band.sub_bands()) weights.push_back(sub.weight());
+    detail::require_count(weights.size(), n, "sub-band weights", "weights (one per sub-band)");
+    double total = 0;
+    for (const double w : weights) {
+        detail::require(std::isfinite(w) && w >= 0 && w <= 1e300, "sub-band weights", "non-negative finite weights", w);
+        total += w;
+    }
+    detail::require(total > 0, "sub-band weights", "at least one positive weight");
+    for (double& w : weights) w /= total;
+    return weights;
+}
+
 }  // namespace darkhole

@@ -1,0 +1,137 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "darkhole/darkhole.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+TEST_CASE("EFC over a band minimises the weighted sum over sub-bands: the normal equations solved independently") {
+    const auto bench = test::small_sphere();
+    const auto reference = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench));
+    const PolychromaticModel<LyotCoronagraph> model(reference, Band::uniform(sphere::wavelength_m, 0.1, 2));
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    const std::vector<double> weights = sub_band_weights(model.band(), {3.0, 1.0});
+    CHECK(weights == std::vector<double>{0.75, 0.25});
+    const Jacobian g = band_jacobian(model, dark_hole, model.flat_command(), weights);
+    const Eigen::Index n = dark_hole.count();
+    REQUIRE(g.matrix.rows() == 2 * n);
+    // each block is its sub-band's own Jacobian times √w
+    const auto& m1 = model.sub_band_model(1);
+    const Jacobian g1 = jacobian(m1, dark_hole.on(m1.focal_grid()), model.flat_command());
+    CHECK((g.matrix.bottomRows(n) - std::sqrt(0.25) * g1.matrix).cwiseAbs().maxCoeff() == 0.0);
+
+    // fields of the two sub-bands, each weighted as its rows are
+    std::vector<ComplexVector> fields;
+    FieldEstimate estimate{ComplexVector(2 * n), Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(2 * n, true)};
+    for (std::size_t b = 0; b < 2; ++b) {
+        const auto& m = model.sub_band_model(b);
+        const Field f = m.detector_field(model.flat_command());
+        ComplexVector e(n);
+        const auto pixels = dark_hole.indices();
+        for (Eigen::Index p = 0; p < n; ++p) e(p) = f(pixels[static_cast<std::size_t>(p)]);
+        fields.push_back(e);
+        estimate.field.segment(static_cast<Eigen::Index>(b) * n, n) = std::sqrt(weights[b]) * e;
+    }
+    const double alpha = 1e-2;
+    Efc<Tikhonov> efc(g, {alpha}, {.gain = 1.0});
+    const Vector step = efc.step(estimate);
+
+    // Σ_b w_b‖E_b + G_b·Δa‖² + (α·s_max)²‖Δa‖² over real Δa: (Σ w_b Re(G_bᴴG_b) + (α·s_max)²)·Δa = −Σ w_b Re(G_bᴴE_b)
+    Eigen::MatrixXd normal = Eigen::MatrixXd::Zero(g.matrix.cols(), g.matrix.cols());
+    Vector rhs = Vector::Zero(g.matrix.cols());
+    for (std::size_t b = 0; b < 2; ++b) {
+        const auto& m = model.sub_band_model(b);
+        const Jacobian gb = jacobian(m, dark_hole.on(m.focal_grid()), model.flat_command());
+        normal += weights[b] * (gb.matrix.adjoint() * gb.matrix).real();
+        rhs -= weights[b] * (gb.matrix.adjoint() * fields[b]).real();
+    }
+    const double s_max = std::sqrt(Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(normal, Eigen::EigenvaluesOnly).eigenvalues().maxCoeff());
+    normal.diagonal().array() += std::pow(alpha * s_max, 2);
+    const Vector expected = normal.ldlt().solve(rhs);
+    MESSAGE("step ", step.norm(), " m against ", expected.norm(), " m from the normal equations");
+    CHECK((step - expected).norm() <= 1e-8 * expected.norm());
+}
+
+TEST_CASE("over a 10 % band the band's step beats the centre wavelength's on the band's objective, and its loop digs") {
+    // The controller's model knows the aberrations: what is compared is the band, not the calibration.
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 3));
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    const Band band = Band::uniform(sphere::wavelength_m, 0.1, 3, 3);
+    const PolychromaticModel<LyotCoronagraph> truth(model, band);
+    const std::vector<double> weights = sub_band_weights(band);
+    const Eigen::Index n = dark_hole.count();
+    const auto pixels = dark_hole.indices();
+
+    // One step from the true sub-band fields. With the same absolute Tikhonov weight λ², the band's step minimises
+    // J(Δa) = Σ_b w_b‖E_b + G_b·Δa‖² + λ²‖Δa‖², so no other step, the centre wavelength's included, does better.
+    const Vector flat = model.flat_command();
+    std::vector<Jacobian> g;
+    std::vector<ComplexVector> fields;
+    FieldEstimate stacked{ComplexVector(3 * n), Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(3 * n, true)};
+    for (std::size_t b = 0; b < 3; ++b) {
+        const auto& m = truth.sub_band_model(b);
+        g.push_back(jacobian(m, dark_hole.on(m.focal_grid()), flat));
+        const Field f = m.detector_field(flat);
+        ComplexVector e(n);
+        for (Eigen::Index p = 0; p < n; ++p) e(p) = f(pixels[static_cast<std::size_t>(p)]);
+        stacked.field.segment(static_cast<Eigen::Index>(b) * n, n) = std::sqrt(weights[b]) * e;
+        fields.push_back(std::move(e));
+    }
+    Efc<Tikhonov> band_efc(stack_sub_bands(g, weights), {1e-2}, {.gain = 1.0});
+    const double lambda = 1e-2 * band_efc.singular_values()(0);
+    Efc<Tikhonov> centre_efc(g[1], {1e-2}, {.gain = 1.0});
+    // Tikhonov's α is relative to the largest singular value: give the centre the same absolute λ
+    centre_efc.set_regularization(Tikhonov{lambda / centre_efc.singular_values()(0)});
+    const Vector band_step = band_efc.step(stacked);
+    const Vector centre_step = centre_efc.step({fields[1], Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(n, true)});
+    const auto objective = [&](const Vector& step) {
+        double j = lambda * lambda * step.squaredNorm();
+        for (std::size_t b = 0; b < 3; ++b) j += weights[b] * (fields[b] + g[b].matrix * step.cast<Complex>()).squaredNorm();
+        return j;
+    };
+    MESSAGE("band objective: ", objective(band_step), " for the band's step, ", objective(centre_step), " for the centre's, ",
+            objective(Vector::Zero(band_step.size())), " for none");
+    CHECK(objective(band_step) < objective(centre_step));
+    CHECK(objective(band_step) < objective(0.9 * band_step));
+    CHECK(objective(band_step) < objective(1.1 * band_step));
+
+    // The loop: three sub-band images per exposure, three estimates, one step over the band.
+    BroadbandInstrument<LyotCoronagraph> ifs(truth, BandCamera::per_sub_band);
+    const std::vector<Vector> probes = probes_on_ring(model.dm(), 6, 12, 60e-9);
+    BandPairwiseEstimator band_estimator(truth, dark_hole, probes);
+    Efc<Tikhonov> loop_efc(band_jacobian(truth, dark_hole, flat, band_estimator.weights()), {1e-2}, {.gain = 0.8});
+    loop_efc.use_pixels(band_estimator.usable());
+    const auto records = run_dark_hole_loop(ifs, band_estimator, loop_efc, flat, LoopOptions<Tikhonov>{.iterations = 6});
+    MESSAGE("broadband dark-hole mean over the band's loop: ", records.front().mean_normalized_intensity, " to ",
+            records.back().mean_normalized_intensity);
+    CHECK(records.back().mean_normalized_intensity < 1e-2 * records.front().mean_normalized_intensity);
+    CHECK(ifs.images_taken() == 1 + 6 * (2 * 6 + 1));  // every exposure gives all three sub-band images at once
+}
+
+TEST_CASE("band control and estimation refuse bad input with a message naming the argument") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const PolychromaticModel<LyotCoronagraph> poly(model, Band::uniform(sphere::wavelength_m, 0.1, 2));
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    CHECK_THROWS_WITH_AS(sub_band_weights(poly.band(), {1.0}), doctest::Contains("sub-band weights"), Error);
+    CHECK_THROWS_WITH_AS(sub_band_weights(poly.band(), {0.0, 0.0}), doctest::Contains("at least one positive weight"), Error);
+    CHECK_THROWS_WITH_AS(sub_band_weights(poly.band(), {-1.0, 2.0}), doctest::Contains("non-negative"), Error);
+    CHECK_THROWS_WITH_AS(band_jacobian(poly, dark_hole, model.flat_command(), {1.0}), doctest::Contains("band_jacobian weights"), Error);
+    CHECK_THROWS_WITH_AS(stack_sub_bands({}, {}), doctest::Contains("stack_sub_bands jacobians"), Error);
+    const Jacobian j = jacobian(model, dark_hole, model.flat_command());
+    Jacobian moved = j;
+    moved.command(3) = 1e-9;
+    CHECK_THROWS_WITH_AS(stack_sub_bands({j, moved}, {0.5, 0.5}), doctest::Contains("same DM command"), Error);
+    const std::vector<Vector> probes = probes_on_ring(model.dm(), 4, 12, 50e-9);
+    CHECK_THROWS_WITH_AS(BandPairwiseEstimator(poly, dark_hole, probes, {.adaptive = {.enabled = true}}),
+                         doctest::Contains("BandPairwiseEstimator options"), Error);
+    CHECK_THROWS_WITH_AS(BandPairwiseEstimator(poly, dark_hole.on(FocalGrid(2.0, 64)), probes), doctest::Contains("BandPairwiseEstimator dark_hole"),
+                         Error);
+    const BandPairwiseEstimator estimator(poly, dark_hole, probes);
+    const Image blank = Image::Zero(64, 64);
+    CHECK_THROWS_WITH_AS((void)estimator.estimate_from(std::vector<std::vector<Image>>(8, {blank})),
+                         doctest::Contains("BandPairwiseEstimator exposure"), Error);
+}
