@@ -57,8 +57,8 @@ if(DARKHOLE_BUILD_TESTS)
   endforeach()
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
   # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the
-  # checkpoint keeps matters; the calibrations, 20 L-BFGS iterations each, also make every iteration long enough to be
-  # killed in its middle).
+  # checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 16 images each, also make every iteration long
+  # enough to be killed in its middle).
   add_executable(kill_and_resume darkhole/tests/kill_and_resume.cpp)
   target_link_libraries(kill_and_resume PRIVATE darkhole::io)
   add_test(NAME darkhole_kill_and_resume
@@ -66,8 +66,11 @@ if(DARKHOLE_BUILD_TESTS)
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
             --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=6 --set control.modes=300
             --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
-            --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=20
-            --set calibration.every=1)
+            --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=5
+            --set calibration.every=1 --set calibration.exposures=16)
+  # The longest test under the sanitizers (about 3 minutes): CTest starts it first, so that it does not run alone at
+  # the end of a clean CI run, which has no timings of earlier runs to order the tests by.
+  set_tests_properties(darkhole_kill_and_resume PROPERTIES COST 10000)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.
   add_executable(fuzz_config darkhole/tests/fuzz_config.cpp)
   target_link_libraries(fuzz_config PRIVATE darkhole::darkhole darkhole::io nlohmann_json::nlohmann_json tomlplusplus::tomlplusplus)
