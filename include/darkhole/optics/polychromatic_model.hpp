@@ -10,6 +10,17 @@
 
 namespace darkhole {
 
+/// The band's image from one image per sub-band (in the band's order): each weighted by its sub-band's light.
+inline Image weighted_by_sub_band(const Band& band, const std::vector<Image>& per_sub_band) {
+    detail::require_count(per_sub_band.size(), band.sub_bands().size(), "weighted_by_sub_band images", "images (one per sub-band)");
+    Image sum = Image::Zero(per_sub_band.front().rows(), per_sub_band.front().cols());
+    for (std::size_t b = 0; b < per_sub_band.size(); ++b) {
+        detail::require_shape(per_sub_band[b], sum.rows(), sum.cols(), "weighted_by_sub_band image");
+        sum += band.sub_bands()[b].weight() * per_sub_band[b];
+    }
+    return sum;
+}
+
 /// A bench seen over a band. Every wavelength's model comes from the reference by `OpticalModel::at_wavelength`;
 /// images are normalised per wavelength by its own off-axis peak and summed with the spectrum's weights. Each
 /// sub-band also has one model at its centre wavelength: what a controller or an estimator linearises.
@@ -57,9 +68,7 @@ public:
     }
     /// The broadband normalised image: every wavelength's image weighted by the spectrum.
     [[nodiscard]] Image normalized_intensity(const Vector& command) const {
-        Image sum = Image::Zero(focal_grid().rows(), focal_grid().cols());
-        for (std::size_t b = 0; b < sub_band_count(); ++b) sum += band_.sub_bands()[b].weight() * sub_band_intensity(command, b);
-        return sum;
+        return weighted_by_sub_band(band_, sub_band_intensities(command));
     }
 
     /// The same bench over the same band with other aberrations, given at the reference wavelength.

@@ -57,9 +57,7 @@ public:
     [[nodiscard]] Image image(const Vector& command) {
         std::vector<Image> per_camera = images(command);
         if (camera_ == BandCamera::broadband) return std::move(per_camera.front());
-        Image sum = Image::Zero(focal_grid().rows(), focal_grid().cols());
-        for (std::size_t b = 0; b < per_camera.size(); ++b) sum += truth_.band().sub_bands()[b].weight() * per_camera[b];
-        return sum;
+        return weighted_by_sub_band(truth_.band(), per_camera);
     }
     /// The true normalised field of sub-band `b` at its centre wavelength (simulation only).
     [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const { return truth_.sub_band_model(b).detector_field(command); }
