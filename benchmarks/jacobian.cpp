@@ -152,6 +152,18 @@ void loop_iteration(benchmark::State& state) {
     state.counters["propagations"] = 5;
 }
 
+// The Jacobian over a 10 % band of n sub-bands (each sub-band's own plan and columns, then the stacking), next to
+// n times `jacobian_fast/2` in the same run.
+void band_jacobian_fast(benchmark::State& state) {
+    const auto& c = sphere_case();
+    const int n = static_cast<int>(state.range(0));
+    const PolychromaticModel<LyotCoronagraph> band(c.model, Band::uniform(sphere::wavelength_m, 0.10, n));
+    const std::vector<double> weights = sub_band_weights(band.band());
+    set_threads(2);
+    for (auto _ : state) benchmark::DoNotOptimize(band_jacobian(band, c.dark_hole, c.model.flat_command(), weights).matrix.data());
+    state.counters["sub_bands"] = n;
+}
+
 // A detector shifted by (0.3, −0.2) px and turned by 0.5°: the model's Jacobian over the registration's model
 // region, resampled at the detector's dark-hole pixels, next to jacobian_fast on the model's own pixels.
 struct RegisteredCase {
@@ -213,6 +225,7 @@ BENCHMARK(registration_resample)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3
 BENCHMARK(registration_resample_sparse)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_fast)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_reference)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(band_jacobian_fast)->Arg(3)->Arg(5)->Arg(7)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK(jacobian_fast_rate)->Arg(2)->Unit(benchmark::kSecond)->Iterations(2)->UseRealTime();
 BENCHMARK(jacobian_plan)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(jacobian_relinearize)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();

@@ -50,6 +50,9 @@ public:
                 for (const char* reference : {"1", "2"})
                     line(std::string("jacobian_reference/") + reference + " / " + run + threads, seconds(std::string("jacobian_reference/") + reference),
                          seconds(std::string(run) + threads), "x");
+        for (const int n : {3, 5, 7})
+            line("band_jacobian_fast/" + std::to_string(n) + " / (" + std::to_string(n) + " x jacobian_fast/2)",
+                 seconds("band_jacobian_fast/" + std::to_string(n)), n * seconds("jacobian_fast/2"), "x");
         line("jacobian_registered/2 / jacobian_fast/2", seconds("jacobian_registered/2"), seconds("jacobian_fast/2"), "x");
         line("registration_resample_sparse/2 / registration_resample/2", seconds("registration_resample_sparse/2"),
              seconds("registration_resample/2"), "x");

@@ -34,6 +34,12 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;1"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # Over a 10 % band with broadband probing: one camera, the probe model summed over two sub-bands.
+  add_test(NAME example_sphere_dark_hole_band
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_band
+            "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
+            "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
   add_test(NAME example_sphere_dark_hole_through_files
@@ -55,6 +61,12 @@ if(DARKHOLE_BUILD_TESTS)
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
+  # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key).
+  add_test(NAME darkhole_run_band
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band
+            "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2;--set;calibration.enabled=false"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
   # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the
   # checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 16 images each, also make every iteration long

@@ -51,6 +51,11 @@ struct CalibrationSettings {
 /// How the loop is run.
 struct ControlSettings {
     std::string estimator = "pairwise";
+    /// Over a band: "per_subband" (a camera per sub-band, pair-wise estimation in each) or "broadband" (one camera,
+    /// the probe model summed over the band).
+    std::string estimator_mode = "per_subband";
+    /// Sub-bands the controller works in (1 in monochromatic light).
+    int subbands = 1;
     PairwiseOptions pairwise = {};
     std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
     bool relax_and_bump = false;
@@ -67,6 +72,9 @@ struct Experiment {
     PupilGrid pupil_grid;
     FocalGrid detector;
     double wavelength_m;
+    /// The band's width as a fraction of `wavelength_m` (0: monochromatic), and the wavelengths simulated over it.
+    double fractional_bandwidth = 0.0;
+    int wavelengths = 1;
     double diameter_m;
     Image pupil, apodizer, lyot_stop;
     OpaqueDisk fpm;
@@ -88,6 +96,12 @@ struct Experiment {
                 wavelength_m};
     }
     [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
+    /// Light over a band ([optics] bandwidth_nm above 0).
+    [[nodiscard]] bool broadband() const { return fractional_bandwidth > 0; }
+    /// The simulated band: `control.subbands` sub-bands holding `wavelengths` wavelengths, a flat spectrum.
+    [[nodiscard]] Band band() const {
+        return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
+    }
     /// The basis the calibration fits the aberrations on.
     [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<LyotCoronagraph>& model) const {
         const std::string& b = control.calibration.basis;
@@ -120,12 +134,24 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                           "probes", "estimator", "control", "calibration", "noise"});
     json model, all;
 
-    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels"});
+    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "wavelengths"});
     const double wavelength_m = optics.number("wavelength_nm", sphere::wavelength_m * 1e9, positive, "a positive wavelength in nm") * 1e-9;
+    const double bandwidth_nm = optics.number("bandwidth_nm", 0.0, [wavelength_m](double v) { return v >= 0 && v <= 0.5 * wavelength_m * 1e9; },
+                                              "a band width in nm from 0 (monochromatic) to half the wavelength");
+    // [control] subbands is read here: the band (and so the Jacobian's key) depends on it
+    const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every",
+                                         "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands"});
+    const int subbands = static_cast<int>(ctl_s.integer("subbands", 1, [bandwidth_nm](auto v) { return v >= 1 && v <= 100 && (v == 1 || bandwidth_nm > 0); },
+                                                        "1 to 100 sub-bands (more than 1 only with [optics] bandwidth_nm above 0)"));
+    const int wavelengths = static_cast<int>(optics.integer("wavelengths", bandwidth_nm > 0 ? 2 * subbands + 1 : 1,
+                                                            [&](auto v) { return bandwidth_nm > 0 ? v >= subbands && v <= 1000 : v == 1; },
+                                                            bandwidth_nm > 0 ? "at least one simulated wavelength per sub-band ([control] subbands), at most 1000"
+                                                                             : "1 in monochromatic light (bandwidth_nm = 0)"));
     const double diameter_m = optics.number("diameter_m", sphere::diameter_m, positive, "a positive pupil diameter in m");
     const int pupil_pixels = static_cast<int>(optics.integer("pupil_pixels", 256, [](auto v) { return v >= 32 && v <= 4096; },
                                                              "an integer number of pixels across the pupil in [32, 4096]"));
     model["optics"] = {{"wavelength_m", wavelength_m}, {"diameter_m", diameter_m}, {"pupil_pixels", pupil_pixels}};
+    if (bandwidth_nm > 0) model["band"] = {{"bandwidth_nm", bandwidth_nm}, {"subbands", subbands}, {"weights", "light of a flat spectrum"}};
     const PupilGrid grid(pupil_pixels, diameter_m);
 
     const Section pupil_s(cfg, "pupil", {"kind", "file"});
@@ -289,8 +315,14 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     adaptive.min_scale = pr_s.number("adaptive_min_scale", adaptive.min_scale, [](double v) { return v > 0 && v <= 1; },
                                      "a fraction of the probe height in (0, 1]");
     pr.update({{"adaptive", adaptive.enabled}, {"adaptive_reference", adaptive.reference}, {"adaptive_min_scale", adaptive.min_scale}});
-    const Section est_s(cfg, "estimator", {"kind", "max_condition", "follow_dm", "saturation", "bad_pixel_map", "outlier_factor"});
+    const Section est_s(cfg, "estimator", {"kind", "mode", "max_condition", "follow_dm", "saturation", "bad_pixel_map", "outlier_factor"});
     control.estimator = est_s.choice("kind", "pairwise", {"pairwise", "perfect"});
+    control.subbands = subbands;
+    control.estimator_mode = est_s.choice("mode", "per_subband", {"per_subband", "broadband"});
+    if (control.estimator_mode == "broadband" && (bandwidth_nm == 0 || control.estimator == "perfect"))
+        est_s.fail("mode", "\"per_subband\" unless [optics] bandwidth_nm is above 0 and kind = \"pairwise\"", "\"broadband\"");
+    if (bandwidth_nm > 0 && adaptive.enabled)
+        pr_s.fail("adaptive", "false with [optics] bandwidth_nm above 0 (adaptive probes are monochromatic)", "true");
     control.pairwise.max_condition = est_s.number("max_condition", 20.0, [](double v) { return v > 1; }, "a condition number above 1");
     control.pairwise.follow_dm = est_s.boolean("follow_dm", false);
     control.pairwise.saturation = est_s.number("saturation", std::numeric_limits<double>::infinity(), positive,
@@ -307,8 +339,6 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         est["bad_pixels"] = control.pairwise.bad_pixels.count();
     }
 
-    const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every",
-                                         "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm"});
     const std::string reg = ctl_s.choice("regularization", "truncated_svd", {"truncated_svd", "tikhonov"});
     const int modes = static_cast<int>(ctl_s.integer("modes", sphere::modes_half_dark_hole, [](auto v) { return v >= 1; }, "a positive mode count"));
     const double alpha = ctl_s.number("tikhonov", 1e-2, positive, "a positive Tikhonov parameter relative to the largest singular value");
@@ -338,6 +368,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                              "fit_amplitude", "iterations", "exposures"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
+    if (cal.enabled && bandwidth_nm > 0)
+        cal_s.fail("enabled", "false with [optics] bandwidth_nm above 0 (the calibration fits one wavelength's images)", "true");
     cal.after = static_cast<int>(cal_s.integer("after", 1, [](auto v) { return v >= 1 && v <= 100000; }, "an iteration in [1, 100000]"));
     cal.every = static_cast<int>(cal_s.integer("every", 3, [](auto v) { return v >= 0 && v <= 100000; }, "a period in [0, 100000] (0: once)"));
     cal.basis = cal_s.choice("basis", "fine", {"fine", "dm", "pixels"});
@@ -365,8 +397,11 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     all["model"] = model;
     all["aberrations"] = ab;
     all["probes"] = pr;
+    est["mode"] = control.estimator_mode;
     all["estimator"] = est;
-    all["control"] = {{"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
+    all["band"] = {{"center_nm", wavelength_m * 1e9}, {"bandwidth_nm", bandwidth_nm}, {"fractional_width", bandwidth_nm * 1e-9 / wavelength_m},
+                   {"wavelengths", wavelengths}, {"subbands", subbands}, {"spectrum", "flat (equal photons per unit wavelength)"}};
+    all["control"] = {{"subbands", subbands}, {"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
                       {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
                       {"relinearize_every", control.relinearize_every}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
@@ -381,7 +416,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     const std::string hash = hex(fnv1a(cfg.text()));
     all["configuration_hash"] = hash;
 
-    return Experiment{grid, detector, wavelength_m, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
+    return Experiment{grid, detector, wavelength_m, bandwidth_nm * 1e-9 / wavelength_m, wavelengths, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
                       std::move(probes), control, noise, std::move(model), std::move(all), hash};
 }
 

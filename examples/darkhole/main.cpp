@@ -111,7 +111,10 @@ void write_jacobian(const fs::path& path, const Jacobian& j, const Experiment& x
 Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph>& model, const Options& o, Reporter& report,
                          double& seconds, bool& reused) {
     const fs::path cached = cache_folder(o) / ("jacobian-" + x.jacobian_key() + ".fits");
-    Jacobian j = detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command());
+    const Band band = x.band();
+    const std::vector<double> weights = sub_band_weights(band);
+    // over a band: the sub-bands' Jacobians stacked (see band_jacobian), the dark hole's rows once per sub-band
+    Jacobian j = stack_sub_bands(std::vector<Jacobian>(weights.size(), detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command())), weights);
     std::error_code ec;
     const auto t0 = clock_type::now();
     if (!o.no_cache && fs::is_regular_file(cached, ec)) {
@@ -128,12 +131,15 @@ Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph
         }
         report.line("Jacobian: cached file %s does not match this model; recomputing", cached.c_str());
     }
-    j = jacobian(model, x.dark_hole, model.flat_command(),
-                 [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
+    if (x.broadband())
+        j = band_jacobian(PolychromaticModel<LyotCoronagraph>(model, band), x.dark_hole, model.flat_command(), weights);
+    else
+        j = jacobian(model, x.dark_hole, model.flat_command(),
+                     [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
     seconds = seconds_since(t0);
     reused = false;
-    report.line("Jacobian: %ld dark-hole pixels x %ld actuators computed in %.2f s", static_cast<long>(j.matrix.rows()),
-                static_cast<long>(j.matrix.cols()), seconds);
+    report.line("Jacobian: %ld dark-hole pixels%s x %ld actuators computed in %.2f s", static_cast<long>(j.matrix.rows()),
+                x.broadband() ? (" (" + std::to_string(weights.size()) + " sub-bands)").c_str() : "", static_cast<long>(j.matrix.cols()), seconds);
     if (!o.no_cache) {
         fs::create_directories(cached.parent_path(), ec);
         try {
@@ -197,10 +203,13 @@ json calibration_against_truth(const Aberrations& calibrated, const Experiment& 
             {"log_amplitude_relative_error", amplitude.relative_error}};
 }
 
-template <class Estimator, class R>
-json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
-              const OpticalModel<LyotCoronagraph>& truth, SimulatedInstrument<LyotCoronagraph>& instrument, Estimator& estimator,
-              Efc<R>& controller, ModelCalibration<LyotCoronagraph>* calibration, const fs::path& out) {
+/// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
+/// `PolychromaticModel` over a band), `relinearize` the controller's Jacobian at a DM command.
+template <class Estimator, class R, class Truth, class I>
+json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model, const Truth& truth,
+              I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<LyotCoronagraph>* calibration, const fs::path& out,
+              std::function<Jacobian(const Vector&)> relinearize) {
+    constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<LyotCoronagraph>>;
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
                            .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
     const fs::path checkpoint_file = out / "checkpoint.fits";
@@ -223,8 +232,7 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
             report.line("no checkpoint in %s: starting from the beginning", out.c_str());
         }
     }
-    // one plan for every re-linearisation, of the calibrated model when there is one
-    options.jacobian = relinearization(calibration ? calibration->model() : model, x.dark_hole);
+    options.jacobian = std::move(relinearize);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_after = x.control.calibration.after;
@@ -241,12 +249,21 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         log_stream.open(log->temporary());
     }
     json iterations = json::array();
-    std::vector<Image> images, surfaces_nm, estimated;
+    std::vector<Image> images, surfaces_nm, estimated, last_sub_bands;
     std::vector<ContrastCurve> curves;
     Vector previous = model.flat_command();
     double previous_mean = 0;
+    const std::vector<double> weights = sub_band_weights(x.band());
     const auto observer = [&](const IterationRecord& r) {
-        const Image true_image = truth.normalized_intensity(r.command);
+        Image true_image;
+        json sub_band_means = json::array();
+        if constexpr (over_band) {
+            last_sub_bands = truth.sub_band_intensities(r.command);
+            true_image = weighted_by_sub_band(truth.band(), last_sub_bands);
+            for (const Image& sub : last_sub_bands) sub_band_means.push_back(mean_normalized_intensity(sub, x.dark_hole));
+        } else {
+            true_image = truth.normalized_intensity(r.command);
+        }
         const double mean = mean_normalized_intensity(true_image, x.dark_hole);
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity}, {"valid_pixel_fraction", r.valid_fraction},
@@ -254,17 +271,32 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
                    {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
         if (r.calibrated) it.update({{"calibration_cost", r.calibration_cost}, {"calibration_iterations", r.calibration_iterations}});
+        if constexpr (over_band) it["sub_band_mean_normalized_intensity"] = sub_band_means;
         char calibration_text[64] = "";
         if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
         char error_text[64] = "";
         if (r.iteration > 0) {
-            const EstimationError error = estimation_error(r.estimate, truth.detector_field(previous), x.dark_hole);
-            it["estimation_relative_error"] = error.relative;
-            it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
-            std::snprintf(error_text, sizeof error_text, "  estimate error %5.1f %%", 100 * error.relative);
-            const auto [re, im] = on_detector(r.estimate, x.dark_hole);
-            estimated.push_back(re);
-            estimated.push_back(im);
+            // each sub-band's estimate (unweighted) against its true field at its centre; one sub-band in one wavelength
+            const Eigen::Index n = x.dark_hole.count();
+            json errors = json::array();
+            double worst = 0;
+            for (std::size_t b = 0; b < weights.size(); ++b) {
+                const auto at = static_cast<Eigen::Index>(b) * n;
+                const FieldEstimate sub{r.estimate.field.segment(at, n) / std::sqrt(weights[b]), r.estimate.valid.segment(at, n)};
+                Field true_field;
+                if constexpr (over_band) true_field = truth.sub_band_model(b).detector_field(previous);
+                else true_field = truth.detector_field(previous);
+                const EstimationError error = estimation_error(sub, true_field, x.dark_hole);
+                if (b == 0) it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
+                errors.push_back(error.relative);
+                worst = std::max(worst, error.relative);
+                const auto [re, im] = on_detector(sub, x.dark_hole);
+                estimated.push_back(re);
+                estimated.push_back(im);
+            }
+            it["estimation_relative_error"] = worst;
+            if constexpr (over_band) it["sub_band_estimation_relative_error"] = errors;
+            std::snprintf(error_text, sizeof error_text, "  estimate error %5.1f %%%s", 100 * worst, over_band ? " (worst sub-band)" : "");
             report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last)  valid %5.1f %%%s  %.2f s%s%s", r.iteration,
                         mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, error_text, r.seconds,
                         r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
@@ -304,7 +336,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     if (!estimated.empty())
         write_fits(out / "estimated_fields.fits", estimated,
                    with(focal, {{"BUNIT", std::string("normalized field"), "sqrt of normalised intensity"},
-                                {"CUBEAXIS", std::string("real, imaginary of iteration 1, then 2, ..."), "NaN: not estimated"}}));
+                                {"CUBEAXIS", std::string(over_band ? "real, imaginary of each sub-band of iteration 1, then 2, ..."
+                                                                   : "real, imaginary of iteration 1, then 2, ..."), "NaN: not estimated"}}));
 
     // Contrast curves: rows are the separation in λ/D, in mas, then the 1σ contrast of each iteration.
     const double mas = x.angular_scale().mas_per_lambda_d();
@@ -334,6 +367,22 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                 {ImagePanel{images.front(), initial_plot}, ImagePanel{images.back(), final_plot}, plot}, 2100, 640);
 
     json result;
+    if constexpr (over_band) {
+        // the last iteration in each sub-band: a FITS cube, an image each, their contrast curves next to the band's
+        write_fits(out / "final_image_subbands.fits", last_sub_bands, with(focal, {{"CUBEAXIS", std::string("sub-band, shortest first"), ""}}));
+        CurvePlot per_sub_band{.title = "1σ contrast per sub-band after the last iteration", .x_label = "separation [λ/D at the centre wavelength]",
+                               .y_label = "1σ normalised intensity"};
+        for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
+            char label[64];
+            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, truth.band().sub_bands()[b].center_m * 1e9);
+            plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
+                       focal_plot(x, std::string("After correction, ") + label));
+            const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
+            per_sub_band.curves.push_back({label, curve.separation_lambda_d, curve.sigma, false});
+        }
+        per_sub_band.curves.push_back({"whole band", separation, curves.back().sigma, true});
+        plot_curves(out / "contrast_curves_subbands.png", per_sub_band);
+    }
     if (calibration) {
         const Aberrations& calibrated = calibration->model().aberrations();
         write_calibrated_maps(out, calibrated, x);
@@ -382,9 +431,11 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
                     static_cast<long>(calibration->basis().size()), x.control.calibration.basis.c_str(), x.control.calibration.exposures);
     }
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
+    // one plan for every re-linearisation, of the calibrated model when there is one
+    auto relinearize = relinearization(calibration ? calibration->model() : model, x.dark_hole);
     if (x.control.estimator == "perfect") {
         PerfectEstimator estimator(x.dark_hole);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg));
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
     }
     PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
     controller.use_pixels(estimator.usable());
@@ -392,9 +443,46 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
                 static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
     const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out);
+    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
     result["flagged_pixels"] = estimator.flagged_count();
     return result;
+}
+
+/// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
+/// at its centre, the sub-bands' Jacobians stacked.
+template <class R>
+json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
+                   Jacobian g) {
+    const Band band = x.band();
+    const PolychromaticModel<LyotCoronagraph> truth(model.with_aberrations(x.truth_aberrations), band), believed(model, band);
+    const bool broadband_probes = x.control.estimator_mode == "broadband";
+    BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
+    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
+    const std::vector<double> weights = sub_band_weights(band);
+    auto relinearize = [&believed, &x, weights](const Vector& command) { return band_jacobian(believed, x.dark_hole, command, weights); };
+    report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
+                x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
+    if (x.control.estimator == "perfect") {
+        BandPerfectEstimator estimator(x.dark_hole, weights);
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, nullptr, open_output(o, cfg), std::move(relinearize));
+    }
+    const auto run = [&](auto& estimator, const PairwiseEstimator<LyotCoronagraph>& shown) {
+        controller.use_pixels(estimator.usable());
+        const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
+        report.line("pair-wise probing: %zu probes, %ld of %ld sub-band pixels flagged as ill-conditioned", x.probes.size(),
+                    static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
+        const fs::path out = open_output(o, cfg);
+        write_invertibility(out, shown.inverse_smallest_singular_value(), x);
+        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, nullptr, out, std::move(relinearize));
+        result["flagged_pixels"] = flagged;
+        return result;
+    };
+    if (broadband_probes) {
+        BroadbandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+        return run(estimator, estimator.broadband());
+    }
+    BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+    return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
 }
 
 /// A configuration read, checked and built: what every subcommand starts from.
@@ -416,9 +504,11 @@ int run(const Options& o) {
     double jacobian_seconds = 0;
     bool reused = false;
     Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
-    json result = std::holds_alternative<TruncatedSvd>(x.control.regularization)
-                      ? run_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
-                      : run_with<Tikhonov>(x, cfg, o, report, model, std::move(g));
+    const bool svd = std::holds_alternative<TruncatedSvd>(x.control.regularization);
+    json result = x.broadband() ? (svd ? run_band_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
+                                       : run_band_with<Tikhonov>(x, cfg, o, report, model, std::move(g)))
+                                : (svd ? run_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
+                                       : run_with<Tikhonov>(x, cfg, o, report, model, std::move(g)));
     const fs::path out = output_folder(o);
     result["configuration"] = x.description;
     result["jacobian_seconds"] = jacobian_seconds;

@@ -47,32 +47,68 @@ struct Settings {
     std::string side = "bottom";
     bool calibrate = false, adaptive_probes = false;
     std::optional<int> calibrate_every, calibration_iterations;
+    double bandwidth = 0;  // fraction of the centre wavelength; 0: monochromatic
+    std::optional<int> wavelengths;
+    int subbands = 1;
+    bool broadband_probes = false;
 };
 
-/// Whichever instrument the loop talks to, the simulated bench in this process or a bench behind files, behind
-/// one type: the loop and its estimators are compiled once.
+/// Whichever instrument the loop talks to, the simulated bench in this process (in one wavelength or over a band)
+/// or a bench behind files, behind one type: the loop and its estimators are compiled once.
 class AnyInstrument {
 public:
     template <Instrument I>
     explicit AnyInstrument(I& instrument)
         : image_([&instrument](const Vector& a) { return Image(instrument.image(a)); }),
           images_taken_([&instrument] { return instrument.images_taken(); }), grid_(instrument.focal_grid()) {
-        if constexpr (FieldInstrument<I>) true_field_ = [&instrument](const Vector& a) { return Field(instrument.true_field(a)); };
+        if constexpr (FieldInstrument<I>) {
+            true_field_ = [&instrument](const Vector& a) { return Field(instrument.true_field(a)); };
+            true_sub_band_images_ = [&instrument](const Vector& a) { return std::vector<Image>{Image(instrument.true_field(a).abs2())}; };
+        }
+        if constexpr (SubBandInstrument<I>) images_ = [&instrument](const Vector& a) { return instrument.images(a); };
+        if constexpr (requires { instrument.truth().band(); }) {  // a simulated band
+            band_ = instrument.truth().band();
+            true_sub_band_images_ = [&instrument](const Vector& a) { return instrument.truth().sub_band_intensities(a); };
+            true_sub_band_field_ = [&instrument](const Vector& a, std::size_t b) { return instrument.true_field(a, b); };
+        }
     }
     Image image(const Vector& command) { return image_(command); }
+    /// One exposure's images, one per camera (a band's sub-band cameras).
+    std::vector<Image> images(const Vector& command) {
+        detail::require(static_cast<bool>(images_), "per-sub-band estimation", "a camera per sub-band");
+        return images_(command);
+    }
     [[nodiscard]] FocalGrid focal_grid() const { return grid_; }
     [[nodiscard]] long images_taken() const { return images_taken_(); }
     /// A simulation knows its field; a bench behind files does not.
-    [[nodiscard]] bool knows_field() const { return static_cast<bool>(true_field_); }
+    [[nodiscard]] bool knows_field() const { return static_cast<bool>(true_sub_band_images_); }
     [[nodiscard]] Field true_field(const Vector& command) const {
-        detail::require(knows_field(), "--estimator perfect", "the simulated bench (a bench behind files keeps its field to itself)");
+        detail::require(static_cast<bool>(true_field_), "--estimator perfect", "the simulated bench in one wavelength (a bench behind files keeps its field to itself)");
         return true_field_(command);
+    }
+    /// The simulated band (one wavelength unless the bench is simulated over a band).
+    [[nodiscard]] const std::optional<Band>& band() const { return band_; }
+    /// The true, noiseless image of every sub-band (one image in one wavelength).
+    [[nodiscard]] std::vector<Image> true_sub_band_images(const Vector& command) const { return true_sub_band_images_(command); }
+    /// The true, noiseless image of the whole band.
+    [[nodiscard]] Image true_image(const Vector& command) const {
+        std::vector<Image> sub_bands = true_sub_band_images(command);
+        return band_ ? weighted_by_sub_band(*band_, sub_bands) : std::move(sub_bands.front());
+    }
+    /// The true field of sub-band `b` at its centre wavelength.
+    [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const {
+        detail::require(static_cast<bool>(true_sub_band_field_), "--estimator perfect", "the simulated bench over a band");
+        return true_sub_band_field_(command, b);
     }
 
 private:
     std::function<Image(const Vector&)> image_;
+    std::function<std::vector<Image>(const Vector&)> images_;
     std::function<long()> images_taken_;
     std::function<Field(const Vector&)> true_field_;
+    std::function<std::vector<Image>(const Vector&)> true_sub_band_images_;
+    std::function<Field(const Vector&, std::size_t)> true_sub_band_field_;
+    std::optional<Band> band_;
     FocalGrid grid_;
 };
 
@@ -112,6 +148,10 @@ Plan make_plan(const Settings& s) {
     if (s.calibrate_every) p.calibrate_every = *s.calibrate_every;
     if (s.max_rising) p.max_rising = *s.max_rising;
     if (deep) p.regularization = Tikhonov{1e-2};
+    // Over a band the relaxed steps of the schedule run away (measured at 3.2 %: best 5.3e-8 with it, 2.1e-8 with a
+    // fixed 1e-2); the wider the band, the more weight the modes that trade one sub-band against another need
+    // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
+    if (deep && s.bandwidth > 0) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
     if (s.relinearize_every) p.relinearize_every = *s.relinearize_every;
@@ -174,7 +214,9 @@ SpotMeasurement centre_star(AnyInstrument& instrument, const DeformableMirror& d
 template <class Controller, class Estimator>
 json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const Detector& detector,
               std::function<Jacobian(const Vector&)> relinearize, AnyInstrument& instrument, Estimator& estimator,
-              Controller& controller, double jacobian_seconds, ModelCalibration<LyotCoronagraph>* calibration) {
+              Controller& controller, double jacobian_seconds, ModelCalibration<LyotCoronagraph>* calibration,
+              const std::vector<double>& sub_band_weights = {},
+              const std::function<void(const Vector& final_command, json& result)>& finish = {}) {
     using R = typename Controller::regularization_type;
     const Region& dark_hole = detector.dark_hole;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
@@ -190,21 +232,56 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
 
     // A simulation is judged by its true images; a bench behind files only by the images it returns.
     const bool truth = instrument.knows_field();
+    const std::optional<Band>& band = instrument.band();
     json iterations = json::array();
     std::vector<Image> images;
+    std::vector<std::vector<Image>> sub_band_images;  // per iteration, over a band
     std::vector<ContrastCurve> curves;
     Vector previous = model.flat_command();
     double previous_mean = 0;
     const auto observer = [&](const IterationRecord& r) {
-        const Image image = truth ? Image(instrument.true_field(r.command).abs2()) : r.image;
+        Image image = r.image;
+        json sub_band_means = json::array();
+        if (truth) {
+            std::vector<Image> sub_bands = instrument.true_sub_band_images(r.command);
+            image = band ? weighted_by_sub_band(*band, sub_bands) : std::move(sub_bands.front());
+            if (band) {
+                for (const Image& sub : sub_bands) sub_band_means.push_back(mean_normalized_intensity(sub, dark_hole));
+                sub_band_images.push_back(std::move(sub_bands));
+            }
+        }
         const double mean = mean_normalized_intensity(image, dark_hole);
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
                    {"measured_mean_normalized_intensity", r.mean_normalized_intensity},
                    {"valid_pixel_fraction", r.valid_fraction}, {"clipped_actuators", r.clipped_actuators},
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
                    {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
+        if (band) it["sub_band_mean_normalized_intensity"] = sub_band_means;
         std::string error_text = "";
-        if (r.iteration > 0 && truth) {
+        if (r.iteration > 0 && truth && band) {
+            // each sub-band's estimate against its true field at its centre wavelength
+            const Eigen::Index n = dark_hole.count();
+            json errors = json::array();
+            double worst = 0;
+            for (std::size_t b = 0; b < sub_band_weights.size(); ++b) {
+                const auto at = static_cast<Eigen::Index>(b) * n;
+                const FieldEstimate sub{r.estimate.field.segment(at, n) / std::sqrt(sub_band_weights[b]), r.estimate.valid.segment(at, n)};
+                const EstimationError error = estimation_error(sub, instrument.true_field(previous, b), dark_hole);
+                errors.push_back(error.relative);
+                worst = std::max(worst, error.relative);
+            }
+            it["sub_band_estimation_relative_error"] = errors;
+            char buffer[64];
+            std::snprintf(buffer, sizeof buffer, "  estimate error %5.1f %% (worst sub-band)", 100 * worst);
+            error_text = buffer;
+            if (sub_band_means.size() > 1) {
+                error_text += "  sub-bands";
+                for (const auto& m : sub_band_means) {
+                    std::snprintf(buffer, sizeof buffer, " %.2e", m.get<double>());
+                    error_text += buffer;
+                }
+            }
+        } else if (r.iteration > 0 && truth) {
             const EstimationError error = estimation_error(r.estimate, instrument.true_field(previous), dark_hole);
             it["estimation_relative_error"] = error.relative;
             it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
@@ -266,6 +343,27 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     plot_curves(dir / "contrast_curves.png", plot);
 
     json result;
+    if (band && !sub_band_images.empty()) {
+        // the last iteration in each sub-band: its image and its contrast curve next to the band's
+        CurvePlot per_sub_band{.title = "1σ contrast per sub-band after " + std::to_string(plan.iterations) + " iterations",
+                               .x_label = "separation [λ/D at the centre wavelength]", .y_label = "1σ normalised intensity"};
+        json files = json::array();
+        for (std::size_t b = 0; b < sub_band_images.back().size(); ++b) {
+            const Image& image = sub_band_images.back()[b];
+            const double nm = band->sub_bands()[b].center_m * 1e9;
+            char label[64];
+            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, nm);
+            const std::string name = "final_image_subband_" + std::to_string(b + 1);
+            write_focal(dir, name, std::string("After correction, ") + label, image, dark_hole.grid(), dark_hole, s);
+            files.push_back(name + ".png");
+            const ContrastCurve curve = contrast_curve(image, dark_hole);
+            per_sub_band.curves.push_back({label, curve.separation_lambda_d, curve.sigma, false});
+        }
+        per_sub_band.curves.push_back({"whole band", curves.back().separation_lambda_d, curves.back().sigma, true});
+        plot_curves(dir / "contrast_curves_subbands.png", per_sub_band);
+        files.push_back("contrast_curves_subbands.png");
+        result["sub_band_files"] = files;
+    }
     if (calibration) {
         const Aberrations& calibrated = calibration->model().aberrations();
         const double nm = model.wavelength_m() / (2 * pi) * 1e9;
@@ -281,6 +379,7 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     result["images_taken"] = instrument.images_taken();
     result["final_mean_normalized_intensity"] = iterations.back()["mean_normalized_intensity"];
     result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
+    if (finish) finish(final_command, result);
     return result;
 }
 
@@ -333,13 +432,73 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds, calibrating);
 }
 
+/// The loop over a band: the controller's model per sub-band at its centre, the sub-bands' Jacobians stacked and
+/// weighted by their light, and pair-wise estimation per sub-band (a camera per sub-band) or over the whole band
+/// (`--broadband-probes`, one camera), or the true sub-band fields.
+template <class R>
+json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const OpticalModel<LyotCoronagraph>& truth,
+                   const Region& dark_hole, AnyInstrument& instrument, json& config) {
+    const Band& band = *instrument.band();
+    const PolychromaticModel<LyotCoronagraph> believed(s.jacobian_model == "truth" ? truth : model, band);
+    const std::vector<double> weights = sub_band_weights(band);
+    const auto t0 = std::chrono::steady_clock::now();
+    Jacobian g = band_jacobian(believed, dark_hole, model.flat_command(), weights);
+    const double jacobian_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::printf("Jacobian: %zu sub-bands x %ld dark-hole pixels x %ld actuators in %.2f s\n", weights.size(),
+                static_cast<long>(dark_hole.count()), static_cast<long>(g.matrix.cols()), jacobian_seconds);
+    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+    auto relinearize = [&believed, &dark_hole, &weights](const Vector& command) { return band_jacobian(believed, dark_hole, command, weights); };
+    // Is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths.
+    const auto sampling_check = [&](const Vector& final_command, json& result) {
+        const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
+        const PolychromaticModel<LyotCoronagraph> fine(truth, Band::with_wavelengths(sphere::wavelength_m, s.bandwidth, s.subbands, finer));
+        const double simulated = mean_normalized_intensity(instrument.true_image(final_command), dark_hole);
+        const double finely = mean_normalized_intensity(fine.normalized_intensity(final_command), dark_hole);
+        const double change = std::abs(finely / simulated - 1);
+        result["wavelength_sampling_check"] = {{"wavelengths", band.sample_count()}, {"final_mean", simulated},
+                                               {"finer_wavelengths", finer}, {"finer_final_mean", finely}, {"relative_change", change}};
+        std::printf("band sampling: the final dark hole's mean is %.3e with %zu wavelengths, %.3e with %d (%.1f %% apart)%s\n", simulated,
+                    band.sample_count(), finely, finer, 100 * change, change > 0.05 ? "; more --wavelengths would be closer to the band" : "");
+    };
+    if (s.estimator == "perfect") {
+        BandPerfectEstimator estimator(dark_hole, weights);
+        return run_loop(s, plan, model, Detector{dark_hole, std::nullopt, std::nullopt}, relinearize, instrument, estimator, controller,
+                        jacobian_seconds, nullptr, weights, sampling_check);
+    }
+    auto probes = make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm);
+    const PairwiseOptions options{.follow_dm = plan.follow_dm};
+    const auto run = [&](auto& estimator, const PairwiseEstimator<LyotCoronagraph>& shown) {
+        controller.use_pixels(estimator.usable());
+        const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
+        config["flagged_pixels"] = flagged;
+        std::printf("pair-wise probing %s: %d probes of %.0f nm, %ld of %ld sub-band pixels flagged as ill-conditioned\n",
+                    s.broadband_probes ? "over the whole band" : "per sub-band", plan.probes, plan.probe_nm, static_cast<long>(flagged),
+                    static_cast<long>(estimator.usable().size()));
+        const Image invertibility = shown.inverse_smallest_singular_value();
+        write_fits(s.out / "invertibility.fits", invertibility, focal_header(dark_hole.grid(), s));
+        plot_image(s.out / "invertibility.png", invertibility,
+                   {.title = s.broadband_probes ? "PW invertibility over the band" : "PW invertibility in the middle sub-band",
+                    .colorbar_label = "1 / smallest singular value of M (normalised field units)",
+                    .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(dark_hole.grid()), .outline = dark_hole});
+        return run_loop(s, plan, model, Detector{dark_hole, std::nullopt, std::nullopt}, relinearize, instrument, estimator, controller,
+                        jacobian_seconds, nullptr, weights, sampling_check);
+    };
+    if (s.broadband_probes) {
+        BroadbandPairwiseEstimator estimator(believed, dark_hole, std::move(probes), options);
+        return run(estimator, estimator.broadband());
+    }
+    BandPairwiseEstimator estimator(believed, dark_hole, std::move(probes), options);
+    return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
     Settings s;
     CLI::App app{"PW + EFC dark hole on the SPHERE model (Potier et al. 2020): writes images, DM surface, "
                  "invertibility map, contrast curves and summary.json"};
-    app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 8 ring probes of 100 nm, Tikhonov 1e-2 schedule, gain 0.8, 15 iterations")
+    app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 8 ring probes of 100 nm, Tikhonov 1e-2 schedule (over a band: "
+                   "fixed, 1e-2 below 5 % and 3e-2 above), gain 0.8, 15 iterations")
         ->check(CLI::IsMember({"paper", "deep"}))->capture_default_str();
     app.add_option("--pupil", s.pupil, "internal (circular, calibration source) or vlt (on-sky pupil)")
         ->check(CLI::IsMember({"internal", "vlt"}))->capture_default_str();
@@ -381,6 +540,19 @@ int main(int argc, char** argv) {
     app.add_option("--max-rising", s.max_rising,
                    "after this many rising iterations in a row return to the best command and halve the gain (default 2; deep preset 3; 0: off)")
         ->check(CLI::Range(0, 1000));
+    app.add_option("--bandwidth", s.bandwidth,
+                   "simulated light over a band of this fraction of 1667 nm, centred on it (0: monochromatic; H3 is 0.032)")
+        ->check(CLI::Range(0.0, 0.5))->capture_default_str();
+    app.add_option("--wavelengths", s.wavelengths,
+                   "with --bandwidth: wavelengths the simulation integrates over the band (default 2 per sub-band + 1)")
+        ->check(CLI::Range(1, 1000));
+    app.add_option("--subbands", s.subbands,
+                   "with --bandwidth: sub-bands the controller works in, each modelled at its centre (1: the monochromatic "
+                   "controller at 1667 nm on broadband light)")
+        ->check(CLI::Range(1, 100))->capture_default_str();
+    app.add_flag("--broadband-probes", s.broadband_probes,
+                 "with --bandwidth: one camera over the whole band, each probe image broadband, the probe model summed over "
+                 "the sub-bands (default: a camera per sub-band, pair-wise estimation in each)");
     app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
     app.add_option("--out", s.out, "output folder")->capture_default_str();
     app.add_option("--bench", s.bench,
@@ -416,6 +588,19 @@ int main(int argc, char** argv) {
         }
         detail::require(s.estimator == "pairwise" || !(misplaced || s.centre), "--estimator perfect",
                         "a detector where the model expects it (no --offset, --rotation or --centre)");
+        const bool broadband = s.bandwidth > 0;
+        if (broadband) {
+            detail::require(!files && !misplaced && !s.centre, "--bandwidth",
+                            "the simulated bench on the model's own detector (no --bench files, --offset, --rotation or --centre)");
+            detail::require(!s.calibrate, "--calibrate", "monochromatic light (the calibration fits one wavelength's images; no --bandwidth)");
+            detail::require(!s.adaptive_probes, "--adaptive-probes", "monochromatic light (no --bandwidth)");
+            detail::require(!s.wavelengths || *s.wavelengths >= s.subbands, "--wavelengths",
+                            "at least one simulated wavelength per sub-band (--subbands " + std::to_string(s.subbands) + ")", s.wavelengths.value_or(0));
+            detail::require(!(s.broadband_probes && s.estimator == "perfect"), "--broadband-probes", "--estimator pairwise");
+        } else {
+            detail::require(s.subbands == 1 && s.wavelengths.value_or(1) == 1 && !s.broadband_probes, "--subbands/--wavelengths/--broadband-probes",
+                            "--bandwidth above 0 (in monochromatic light there is one wavelength and one sub-band)");
+        }
         fs::create_directories(s.out);
         const auto source = s.pupil == "vlt" ? sphere::Source::on_sky : sphere::Source::internal;
         const sphere::Bench bench = sphere::bench({.source = source, .pupil_pixels = s.pupil_pixels});
@@ -431,8 +616,14 @@ int main(int argc, char** argv) {
         std::optional<FileExchangeInstrument> remote;
         std::optional<SimulatedInstrument<PlacedDetector<LyotCoronagraph>>> placed;
         std::optional<SimulatedInstrument<LyotCoronagraph>> local;
+        std::optional<BroadbandInstrument<LyotCoronagraph>> over_band;
         std::optional<AnyInstrument> instrument;
-        if (files) {
+        if (broadband) {
+            const int wavelengths = s.wavelengths.value_or(2 * s.subbands + 1);
+            over_band.emplace(PolychromaticModel<LyotCoronagraph>(truth, Band::with_wavelengths(sphere::wavelength_m, s.bandwidth, s.subbands, wavelengths)),
+                              s.broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, noise);
+            instrument.emplace(*over_band);
+        } else if (files) {
             remote.emplace(s.outbox, s.inbox, bench.detector, FileExchangeOptions{.timeout_s = s.timeout});
             instrument.emplace(*remote);
         } else if (misplaced) {
@@ -479,17 +670,34 @@ int main(int argc, char** argv) {
                        {"bench", s.bench}, {"remove_tip_tilt", s.remove_tip_tilt},
                        {"true_detector_placement", files ? json("the bench's own") : json{{"offset_px", {s.offset_x, s.offset_y}}, {"rotation_deg", s.rotation_deg}}},
                        {"centring", centring}};
+        if (broadband) {
+            json sub_bands = json::array();
+            for (const SubBand& sub : instrument->band()->sub_bands()) {
+                json wavelengths = json::array();
+                for (const SpectralSample& sample : sub.samples) wavelengths.push_back(sample.wavelength_m);
+                sub_bands.push_back({{"center_m", sub.center_m}, {"light_fraction", sub.weight()}, {"wavelengths_m", wavelengths}});
+            }
+            config["band"] = {{"center_m", sphere::wavelength_m}, {"fractional_width", s.bandwidth},
+                              {"bandwidth_nm", s.bandwidth * sphere::wavelength_m * 1e9}, {"spectrum", "flat (equal photons per unit wavelength)"},
+                              {"wavelengths", instrument->band()->sample_count()}, {"subbands", s.subbands},
+                              {"estimator_mode", s.estimator == "perfect" ? "perfect" : s.broadband_probes ? "broadband" : "per_subband"},
+                              {"sub_bands", sub_bands}};
+        } else {
+            config["band"] = {{"center_m", sphere::wavelength_m}, {"fractional_width", 0.0}, {"wavelengths", 1}, {"subbands", 1}};
+        }
         std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s, %s bench\n", s.pupil.c_str(), s.dark_hole.c_str(),
                     static_cast<long>(dark_hole.count()), s.estimator.c_str(), s.preset.c_str(), s.bench.c_str());
         json result;
         if (std::holds_alternative<TruncatedSvd>(plan.regularization)) {
             config["regularization"] = {{"kind", "truncated_svd"}, {"modes", std::get<TruncatedSvd>(plan.regularization).modes}};
-            result = run_with<TruncatedSvd>(s, plan, model, truth, *detector, *instrument, config);
+            result = broadband ? run_band_with<TruncatedSvd>(s, plan, model, truth, dark_hole, *instrument, config)
+                               : run_with<TruncatedSvd>(s, plan, model, truth, *detector, *instrument, config);
         } else {
             config["regularization"] = {{"kind", "tikhonov"}, {"alpha", std::get<Tikhonov>(plan.regularization).alpha},
                                         {"alpha_scale", "relative to the largest singular value"},
                                         {"schedule", plan.schedule ? "halved per iteration down to alpha/4, bumped back every 5th iteration" : "fixed"}};
-            result = run_with<Tikhonov>(s, plan, model, truth, *detector, *instrument, config);
+            result = broadband ? run_band_with<Tikhonov>(s, plan, model, truth, dark_hole, *instrument, config)
+                               : run_with<Tikhonov>(s, plan, model, truth, *detector, *instrument, config);
         }
         if (remote) remote->stop_bench();
         result["configuration"] = config;

@@ -109,6 +109,98 @@ TEST_CASE("over a 10 % band the band's step beats the centre wavelength's on the
             records.back().mean_normalized_intensity);
     CHECK(records.back().mean_normalized_intensity < 1e-2 * records.front().mean_normalized_intensity);
     CHECK(ifs.images_taken() == 1 + 6 * (2 * 6 + 1));  // every exposure gives all three sub-band images at once
+    for (const IterationRecord& r : records) CHECK(r.valid_fraction <= 1.0);  // of the sub-bands' pixels, not of 3× the dark hole
+}
+
+namespace band_probing_test {
+
+/// The dark hole's pixels of a detector field.
+ComplexVector at(const Field& f, const std::vector<Eigen::Index>& pixels) {
+    ComplexVector v(static_cast<Eigen::Index>(pixels.size()));
+    for (std::size_t p = 0; p < pixels.size(); ++p) v(static_cast<Eigen::Index>(p)) = f(pixels[p]);
+    return v;
+}
+
+}  // namespace band_probing_test
+
+TEST_CASE("broadband probing: over one model it is the pair-wise estimator bit for bit; over a band it inverts the band's own sum exactly") {
+    using band_probing_test::at;
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    const auto pixels = dark_hole.indices();
+    const Eigen::Index n = dark_hole.count();
+    const std::vector<Vector> probes = probes_on_ring(model.dm(), 4, 12, 50e-9);
+    const auto aberrated = model.with_aberrations(sphere::paper_aberrations(bench, 2));
+
+    // one model of weight 1: the same probe fields and the same estimate, to the last bit
+    const PairwiseEstimator<LyotCoronagraph> mono(model, dark_hole, probes), one({model}, {1.0}, dark_hole, probes);
+    CHECK((mono.probe_fields() - one.probe_fields()).cwiseAbs().maxCoeff() == 0.0);
+    std::vector<Image> images;
+    for (const Vector& p : probes)
+        for (const double sign : {1.0, -1.0}) images.push_back(aberrated.normalized_intensity(sign * p));
+    const FieldEstimate a = mono.estimate_from(images), b = one.estimate_from(images);
+    CHECK((a.field - b.field).cwiseAbs().maxCoeff() == 0.0);
+    CHECK((a.valid == b.valid).all());
+    // a one-sub-band band is the same again
+    const PolychromaticModel<LyotCoronagraph> narrow(model, Band::monochromatic(sphere::wavelength_m));
+    const BroadbandPairwiseEstimator<LyotCoronagraph> narrow_estimator(narrow, dark_hole, probes);
+    CHECK((narrow_estimator.estimate_from(images).field - a.field).cwiseAbs().maxCoeff() == 0.0);
+
+    // Over a 20 % band of 3 sub-bands, images made by hand: a field E the same at every wavelength, plus each
+    // sub-band model's own probe response E_b(±ψ) − E_b(0), summed with the sub-bands' light. Then
+    // I⁺ − I⁻ = Σ_b w_b·4·Re[(E + Q_b)·conj(P_b)] holds exactly, and the estimator must return E.
+    const PolychromaticModel<LyotCoronagraph> poly(model, Band::uniform(sphere::wavelength_m, 0.2, 3));
+    const BroadbandPairwiseEstimator<LyotCoronagraph> broadband(poly, dark_hole, probes);
+    const ComplexVector field = at(aberrated.detector_field(model.flat_command()), pixels);
+    std::vector<Image> band_images;
+    for (const Vector& p : probes)
+        for (const double sign : {1.0, -1.0}) {
+            Image image = Image::Zero(bench.detector.rows(), bench.detector.cols());
+            for (std::size_t s = 0; s < 3; ++s) {
+                const auto& m = poly.sub_band_model(s);
+                const ComplexVector response = at(m.detector_field(sign * p), pixels) - at(m.detector_field(model.flat_command()), pixels);
+                for (Eigen::Index q = 0; q < n; ++q)
+                    image(pixels[static_cast<std::size_t>(q)]) += poly.band().sub_bands()[s].weight() * std::norm(field(q) + response(q));
+            }
+            band_images.push_back(image);
+        }
+    const FieldEstimate e = broadband.estimate_from(band_images);
+    REQUIRE(e.field.size() == 3 * n);
+    const std::vector<double>& w = broadband.weights();
+    double error = 0, norm = 0;
+    for (std::size_t s = 0; s < 3; ++s)
+        for (Eigen::Index q = 0; q < n; ++q)
+            if (e.valid(static_cast<Eigen::Index>(s) * n + q)) {
+                error += std::norm(e.field(static_cast<Eigen::Index>(s) * n + q) / std::sqrt(w[s]) - field(q));
+                norm += std::norm(field(q));
+            }
+    MESSAGE("broadband probing over 20 %: relative error ", std::sqrt(error / norm), " on ", e.valid_count(), " of ", 3 * n, " values");
+    CHECK(e.valid_count() > 0.9 * 3 * n);
+    CHECK(std::sqrt(error / norm) < 1e-9);
+    // the monochromatic estimator at the centre, on the same images, does not (its probe model is one wavelength's)
+    const FieldEstimate centre = PairwiseEstimator<LyotCoronagraph>(poly.sub_band_model(1), dark_hole, probes).estimate_from(band_images);
+    CHECK(estimation_error(centre, aberrated.detector_field(model.flat_command()), dark_hole).relative > 1e-4);
+}
+
+TEST_CASE("the band's perfect estimator: each sub-band's true field at its centre, weighted by √w") {
+    using band_probing_test::at;
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench));
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    const PolychromaticModel<LyotCoronagraph> poly(model, Band::uniform(sphere::wavelength_m, 0.1, 2, 2));
+    BroadbandInstrument<LyotCoronagraph> camera(poly, BandCamera::broadband);
+    const std::vector<double> weights = sub_band_weights(poly.band(), {1.0, 3.0});
+    const BandPerfectEstimator perfect(dark_hole, weights);
+    const Vector command = Vector::Constant(model.dm().actuator_count(), 2e-9);
+    const FieldEstimate e = perfect.estimate(camera, command);
+    const Eigen::Index n = dark_hole.count();
+    for (std::size_t b = 0; b < 2; ++b) {
+        const ComplexVector truth = at(poly.sub_band_model(b).detector_field(command), dark_hole.indices());
+        // two propagations of the same field: equal to the rounding of their threads' sums
+        CHECK((e.field.segment(static_cast<Eigen::Index>(b) * n, n) - std::sqrt(weights[b]) * truth).norm() <= 1e-12 * std::sqrt(weights[b]) * truth.norm());
+    }
+    CHECK(camera.images_taken() == 0);  // it reads the simulation, takes no image
 }
 
 TEST_CASE("band control and estimation refuse bad input with a message naming the argument") {
@@ -130,6 +222,15 @@ TEST_CASE("band control and estimation refuse bad input with a message naming th
                          doctest::Contains("BandPairwiseEstimator options"), Error);
     CHECK_THROWS_WITH_AS(BandPairwiseEstimator(poly, dark_hole.on(FocalGrid(2.0, 64)), probes), doctest::Contains("BandPairwiseEstimator dark_hole"),
                          Error);
+    CHECK_THROWS_WITH_AS(BroadbandPairwiseEstimator(poly, dark_hole, probes, {.adaptive = {.enabled = true}}),
+                         doctest::Contains("BroadbandPairwiseEstimator options"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator<LyotCoronagraph>({model, model}, {0.5, 0.6}, dark_hole, probes), doctest::Contains("summing to 1"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator<LyotCoronagraph>({model, model}, {1.0}, dark_hole, probes), doctest::Contains("PairwiseEstimator weights"), Error);
+    CHECK_THROWS_WITH_AS(PairwiseEstimator<LyotCoronagraph>({}, {}, dark_hole, probes), doctest::Contains("at least one model"), Error);
+    BroadbandPairwiseEstimator<LyotCoronagraph> broadband(poly, dark_hole, probes);
+    PairwiseEstimator<LyotCoronagraph> band_models = broadband.broadband();
+    CHECK_THROWS_WITH_AS(band_models.set_model_aberrations({}), doctest::Contains("set_model_aberrations"), Error);
+    CHECK_THROWS_WITH_AS(BandPerfectEstimator(dark_hole, {}), doctest::Contains("BandPerfectEstimator weights"), Error);
     const BandPairwiseEstimator estimator(poly, dark_hole, probes);
     const Image blank = Image::Zero(64, 64);
     CHECK_THROWS_WITH_AS((void)estimator.estimate_from(std::vector<std::vector<Image>>(8, {blank})),

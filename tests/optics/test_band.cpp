@@ -47,6 +47,40 @@ TEST_CASE("a band: sub-bands split its width, samples sit at the slices' middles
     CHECK(mono.sub_bands()[0].center_m == 1.667e-6);
 }
 
+TEST_CASE("a band sampled at N wavelengths over S sub-bands: the midpoint rule over the band, each wavelength in its sub-band") {
+    const double c = sphere::wavelength_m;
+    const Band band = Band::with_wavelengths(c, 0.1, 3, 7);
+    const double low = c * 0.95, width = c * 0.1;
+    REQUIRE(band.sub_bands().size() == 3);
+    CHECK(band.sample_count() == 7);
+    std::vector<std::size_t> counts;
+    int k = 0;
+    for (std::size_t b = 0; b < 3; ++b) {
+        const SubBand& sub = band.sub_bands()[b];
+        counts.push_back(sub.samples.size());
+        CHECK(sub.center_m == doctest::Approx(low + (b + 0.5) * width / 3).epsilon(1e-14));
+        for (const SpectralSample& s : sub.samples) {
+            CHECK(s.wavelength_m == doctest::Approx(low + (k + 0.5) * width / 7).epsilon(1e-14));
+            CHECK(s.weight == doctest::Approx(1.0 / 7).epsilon(1e-14));
+            // inside its sub-band
+            CHECK(s.wavelength_m > low + b * width / 3);
+            CHECK(s.wavelength_m < low + (b + 1) * width / 3);
+            ++k;
+        }
+    }
+    CHECK(counts == std::vector<std::size_t>{2, 3, 2});
+    CHECK(band.sub_bands()[1].weight() == doctest::Approx(3.0 / 7).epsilon(1e-14));
+    // N a multiple of S: the same wavelengths as S sub-bands of N/S each
+    const Band even = Band::with_wavelengths(c, 0.2, 2, 6), uniform = Band::uniform(c, 0.2, 2, 3);
+    for (std::size_t b = 0; b < 2; ++b)
+        for (std::size_t s = 0; s < 3; ++s)
+            CHECK(std::abs(even.sub_bands()[b].samples[s].wavelength_m / uniform.sub_bands()[b].samples[s].wavelength_m - 1) < 1e-14);
+    // one wavelength over no width: monochromatic light
+    CHECK(Band::with_wavelengths(c, 0.0, 1, 1).sub_bands().front().samples.front().wavelength_m == c);
+    CHECK_THROWS_WITH_AS(Band::with_wavelengths(c, 0.1, 3, 2), doctest::Contains("Band wavelengths"), Error);
+    CHECK_THROWS_WITH_AS(Band::with_wavelengths(c, 0.1, 0, 2), doctest::Contains("Band sub_bands"), Error);
+}
+
 TEST_CASE("at another wavelength the pixels stay on the sky: the off-axis PSF is the Airy pattern of that wavelength") {
     const PupilGrid grid(256, 8.0);
     const DeformableMirror dm(grid, {.actuators_across = 3, .pitch = 0.5});

@@ -60,6 +60,16 @@ expect_failure(calibration_enabled_type "[calibration]\nenabled = \"yes\"\n"
                "calibration_enabled_type.toml:2: calibration.enabled: expected true or false, got a string")
 expect_failure(adaptive_scale "[probes]\nadaptive = true\nadaptive_min_scale = 1.5\n"
                "adaptive_scale.toml:3: probes.adaptive_min_scale: expected a fraction of the probe height in \\(0, 1\\], got 1.5")
+expect_failure(band_with_calibration "[optics]\nbandwidth_nm = 54\n[calibration]\nenabled = true\n"
+               "band_with_calibration.toml:4: calibration.enabled: expected false with \\[optics\\] bandwidth_nm above 0")
+expect_failure(subbands_without_band "[control]\nsubbands = 3\n"
+               "subbands_without_band.toml:2: control.subbands: expected 1 to 100 sub-bands \\(more than 1 only with \\[optics\\] bandwidth_nm above 0\\), got 3")
+expect_failure(too_few_wavelengths "[optics]\nbandwidth_nm = 100\nwavelengths = 2\n[control]\nsubbands = 3\n"
+               "too_few_wavelengths.toml:3: optics.wavelengths: expected at least one simulated wavelength per sub-band")
+expect_failure(broadband_mono "[estimator]\nmode = \"broadband\"\n"
+               "broadband_mono.toml:2: estimator.mode: expected \"per_subband\" unless \\[optics\\] bandwidth_nm is above 0")
+expect_failure(band_too_wide "[optics]\nbandwidth_nm = 2000\n"
+               "band_too_wide.toml:2: optics.bandwidth_nm: expected a band width in nm from 0")
 # Found only once the Jacobian exists: still no output folder (the cache may hold the Jacobian).
 file(WRITE ${WORK}/too_many_modes.toml "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nmodes = 100000\n")
 execute_process(COMMAND ${PROGRAM} run ${WORK}/too_many_modes.toml --out ${WORK}/out_modes --no-cache

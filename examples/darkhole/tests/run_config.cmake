@@ -1,11 +1,12 @@
 # Runs a shipped configuration through `darkhole run` at reduced size (2 iterations), checks its outputs open with
 # cfitsio and carry the documented keywords, then checks the Jacobian cache: the same model is reused, a changed
-# model is recomputed. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK.
+# model is recomputed. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, and EXTRA (further arguments of every run, e.g. a band's
+# --set overrides).
 file(REMOVE_RECURSE ${WORK})
 set(out ${WORK}/out)
 set(cache ${WORK}/cache)
 set(small --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=2 --set control.modes=300
-          --cache-dir ${cache})
+          --cache-dir ${cache} ${EXTRA})
 
 function(run_darkhole result_var)
   execute_process(COMMAND ${PROGRAM} ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE stdout ERROR_VARIABLE stderr)
@@ -48,6 +49,16 @@ if(calibrating)
   endforeach()
   string(JSON phase_error GET "${summary}" calibration against_truth phase_relative_error)
   message(STATUS "calibrated phase against the truth, 3-15 cycles: ${phase_error} relative error")
+endif()
+string(JSON subbands GET "${summary}" configuration band subbands)
+if(subbands GREATER 1)
+  # over a band: every sub-band's final image and contrast curve, and its mean in every iteration's record
+  list(APPEND focal final_image_subbands.fits)
+  list(APPEND pngs final_image_subband_1.png final_image_subband_${subbands}.png contrast_curves_subbands.png)
+  string(JSON means LENGTH "${summary}" iterations 2 sub_band_mean_normalized_intensity)
+  if(NOT means EQUAL subbands)
+    message(FATAL_ERROR "iteration 2 records ${means} sub-band means, expected ${subbands}")
+  endif()
 endif()
 foreach(f IN LISTS focal pngs other)
   if(NOT EXISTS ${out}/${f})

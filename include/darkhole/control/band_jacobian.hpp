@@ -6,47 +6,84 @@
 #include <vector>
 
 #include "darkhole/control/jacobian.hpp"
+#include "darkhole/core/parallel.hpp"
 #include "darkhole/optics/polychromatic_model.hpp"
 
 namespace darkhole {
+
+namespace detail {
+
+/// Checks that `j` can stack under `first` (same actuators, same command).
+inline void require_stackable(const Jacobian& j, const Jacobian& first) {
+    require(j.actuators == first.actuators && j.actuator_count == first.actuator_count, "stack_sub_bands jacobians",
+            "Jacobians over the same active actuators");
+    require(j.command.size() == first.command.size() && j.command == first.command, "stack_sub_bands jacobians",
+            "Jacobians around the same DM command");
+}
+
+/// A Jacobian of `rows` rows shaped as `first` (its columns and command; no pixels yet), backed by large pages: a
+/// band's stacked matrix is several hundred MiB, and first-touching it page by page costs more than filling it.
+inline Jacobian stacked_like(const Jacobian& first, Eigen::Index rows) {
+    Jacobian out{Eigen::MatrixXcd(rows, first.matrix.cols()), first.actuators, first.actuator_count, {}, first.command};
+    advise_huge_pages(out.matrix.data(), static_cast<std::size_t>(out.matrix.size()) * sizeof(Complex));
+    return out;
+}
+
+/// Writes √w·`j` into rows [at, at + rows of j) of `out` and appends its pixels, column by column across the threads.
+inline void put_sub_band(Jacobian& out, Eigen::Index at, const Jacobian& j, double weight) {
+    const Complex scale(std::sqrt(weight), 0.0);
+    const Eigen::Index rows = j.matrix.rows();
+#pragma omp parallel for schedule(static)
+    for (Eigen::Index k = 0; k < j.matrix.cols(); ++k) out.matrix.col(k).segment(at, rows) = scale * j.matrix.col(k);
+    out.pixels.insert(out.pixels.end(), j.pixels.begin(), j.pixels.end());
+}
+
+}  // namespace detail
 
 /// Jacobians of one DM command, one per sub-band, stacked: rows of sub-band 0 times √w₀, then sub-band 1's, ...
 /// (`pixels` repeats the dark hole's once per sub-band). Each must have the same actuators.
 inline Jacobian stack_sub_bands(const std::vector<Jacobian>& per_sub_band, const std::vector<double>& weights) {
     detail::require(!per_sub_band.empty(), "stack_sub_bands jacobians", "at least one Jacobian");
     detail::require_count(weights.size(), per_sub_band.size(), "stack_sub_bands weights", "weights (one per Jacobian)");
-    const Jacobian& first = per_sub_band.front();
     Eigen::Index rows = 0;
     for (const Jacobian& j : per_sub_band) {
-        detail::require(j.actuators == first.actuators && j.actuator_count == first.actuator_count, "stack_sub_bands jacobians",
-                        "Jacobians over the same active actuators");
-        detail::require(j.command.size() == first.command.size() && j.command == first.command, "stack_sub_bands jacobians",
-                        "Jacobians around the same DM command");
+        detail::require_stackable(j, per_sub_band.front());
         rows += j.matrix.rows();
     }
-    Jacobian out{Eigen::MatrixXcd(rows, first.matrix.cols()), first.actuators, first.actuator_count, {}, first.command};
+    Jacobian out = detail::stacked_like(per_sub_band.front(), rows);
     Eigen::Index at = 0;
     for (std::size_t b = 0; b < per_sub_band.size(); ++b) {
-        const Jacobian& j = per_sub_band[b];
-        out.matrix.middleRows(at, j.matrix.rows()) = std::sqrt(weights[b]) * j.matrix;
-        out.pixels.insert(out.pixels.end(), j.pixels.begin(), j.pixels.end());
-        at += j.matrix.rows();
+        detail::put_sub_band(out, at, per_sub_band[b], weights[b]);
+        at += per_sub_band[b].matrix.rows();
     }
     return out;
 }
 
 /// The Jacobian over a band around `command`: each sub-band's model at its centre wavelength (the dark hole's pixels
-/// on its own sampling), through the fast plan, stacked with `weights` (see `sub_band_weights`).
+/// on its own sampling), through the fast plan, stacked with `weights` (see `sub_band_weights`) as `stack_sub_bands`
+/// does, one sub-band at a time (one sub-band's matrix in memory besides the stack).
 template <ChromaticCoronagraph C>
 Jacobian band_jacobian(const PolychromaticModel<C>& model, const Region& dark_hole, const Vector& command,
                        const std::vector<double>& weights) {
     detail::require_count(weights.size(), model.sub_band_count(), "band_jacobian weights", "weights (one per sub-band)");
-    std::vector<Jacobian> per_sub_band;
-    for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
+    const auto jacobian_of = [&](std::size_t b) {
         const OpticalModel<C>& m = model.sub_band_model(b);
-        per_sub_band.push_back(jacobian(m, dark_hole.on(m.focal_grid()), command));
+        return jacobian(m, dark_hole.on(m.focal_grid()), command);
+    };
+    Jacobian first = jacobian_of(0);
+    if (model.sub_band_count() == 1) {  // one sub-band: its own matrix, moved rather than copied
+        if (weights.front() != 1.0) first.matrix *= std::sqrt(weights.front());
+        return first;
     }
-    return stack_sub_bands(per_sub_band, weights);
+    Jacobian out = detail::stacked_like(first, static_cast<Eigen::Index>(model.sub_band_count()) * first.matrix.rows());
+    detail::put_sub_band(out, 0, first, weights[0]);
+    first.matrix.resize(0, 0);
+    for (std::size_t b = 1; b < model.sub_band_count(); ++b) {
+        const Jacobian j = jacobian_of(b);
+        detail::require_stackable(j, out);
+        detail::put_sub_band(out, static_cast<Eigen::Index>(b) * j.matrix.rows(), j, weights[b]);
+    }
+    return out;
 }
 
 }  // namespace darkhole

@@ -1,7 +1,8 @@
 #pragma once
-// Pair-wise probing over a band: one estimator per sub-band, each with its sub-band's own model and probe fields,
-// fed by the sub-band images of the same exposures; the estimates stacked by sub-band, weighted as the band's
-// Jacobian is (see `stack_sub_bands`), for one EFC step over the band.
+// Pair-wise probing over a band, for one EFC step over it (estimates stacked by sub-band and weighted as the band's
+// Jacobian is, see `stack_sub_bands`): per sub-band (one estimator per sub-band with its own model and probe fields,
+// fed by the sub-band images of the same exposures), or broadband (one image per probe over the whole band, the
+// probe model integrated over the band).
 
 #include <cmath>
 #include <vector>
@@ -86,6 +87,113 @@ private:
     std::vector<double> weights_;
     bool follow_dm_;
     std::vector<PairwiseEstimator<C>> estimators_;
+};
+
+/// Broadband probing: one image per probe over the whole band (one camera), one field estimated with the probe
+/// model summed over the sub-bands by their light (see the band constructor of `PairwiseEstimator`), and that field
+/// given to every sub-band. The estimate's values run sub-band by sub-band, each sub-band's times √w_b.
+template <ChromaticCoronagraph C>
+class BroadbandPairwiseEstimator {
+public:
+    /// `probes` are DM commands; `weights` (control) as in `sub_band_weights`.
+    BroadbandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
+                               PairwiseOptions options = {}, std::vector<double> weights = {})
+        : dark_hole_(dark_hole), weights_(sub_band_weights(model.band(), std::move(weights))),
+          estimator_(centre_models(model), light(model.band()), dark_hole.on(model.sub_band_model(0).focal_grid()), std::move(probes),
+                     checked(options)) {
+        detail::require(dark_hole.grid() == model.focal_grid(), "BroadbandPairwiseEstimator dark_hole", "a region on the band's detector grid");
+    }
+
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    [[nodiscard]] const std::vector<double>& weights() const { return weights_; }
+    [[nodiscard]] std::size_t sub_band_count() const { return weights_.size(); }
+    /// The one estimator of the band's field, over the dark hole's pixels.
+    [[nodiscard]] const PairwiseEstimator<C>& broadband() const { return estimator_; }
+    [[nodiscard]] const std::vector<Vector>& probes() const { return estimator_.probes(); }
+    /// Pixels whose estimate can be used, repeated sub-band by sub-band (the rows of the band's Jacobian).
+    [[nodiscard]] Eigen::Array<bool, Eigen::Dynamic, 1> usable() const { return repeated(estimator_.usable()); }
+    [[nodiscard]] const Vector& linearization_command() const { return estimator_.linearization_command(); }
+    /// Recomputes the band's probe fields around `command`.
+    void relinearize(const Vector& command) { estimator_.relinearize(command); }
+
+    /// Estimates from whole-band images taken in the order +ψ₁, −ψ₁, +ψ₂, …
+    [[nodiscard]] FieldEstimate estimate_from(std::vector<Image> images) const { return stacked(estimator_.estimate_from(std::move(images))); }
+    /// Takes the 2k probe images around `command` from `instrument` (one whole-band image each) and estimates.
+    template <Instrument I>
+    [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) {
+        return stacked(estimator_.estimate(instrument, command));
+    }
+
+private:
+    static std::vector<OpticalModel<C>> centre_models(const PolychromaticModel<C>& model) {
+        std::vector<OpticalModel<C>> out;
+        for (std::size_t b = 0; b < model.sub_band_count(); ++b) out.push_back(model.sub_band_model(b));
+        return out;
+    }
+    static std::vector<double> light(const Band& band) {
+        std::vector<double> out;
+        for (const SubBand& sub : band.sub_bands()) out.push_back(sub.weight());
+        return out;
+    }
+    static PairwiseOptions checked(PairwiseOptions options) {
+        detail::require(!options.adaptive.enabled, "BroadbandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
+        return options;
+    }
+    template <class A>
+    [[nodiscard]] A repeated(const A& per_pixel) const {
+        const Eigen::Index n = per_pixel.size();
+        A out(static_cast<Eigen::Index>(weights_.size()) * n);
+        for (std::size_t b = 0; b < weights_.size(); ++b) out.segment(static_cast<Eigen::Index>(b) * n, n) = per_pixel;
+        return out;
+    }
+    [[nodiscard]] FieldEstimate stacked(FieldEstimate e) const {
+        const Eigen::Index n = e.field.size();
+        ComplexVector field(static_cast<Eigen::Index>(weights_.size()) * n);
+        for (std::size_t b = 0; b < weights_.size(); ++b) field.segment(static_cast<Eigen::Index>(b) * n, n) = std::sqrt(weights_[b]) * e.field;
+        e.field = std::move(field);
+        e.valid = repeated(e.valid);
+        return e;
+    }
+
+    Region dark_hole_;
+    std::vector<double> weights_;
+    PairwiseEstimator<C> estimator_;
+};
+
+/// The simulation's true field in every sub-band (at its centre wavelength) as the estimate, stacked and weighted as
+/// the band's estimators' are: separates estimation error from control error over a band.
+class BandPerfectEstimator {
+public:
+    /// `weights` as in `sub_band_weights` (one per sub-band of the instrument's band).
+    BandPerfectEstimator(const Region& dark_hole, std::vector<double> weights)
+        : dark_hole_(dark_hole), pixels_(dark_hole.indices()), weights_(std::move(weights)) {
+        detail::require(!weights_.empty(), "BandPerfectEstimator weights", "one weight per sub-band");
+    }
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+
+    /// Reads the true field of every sub-band from the simulation (`instrument.true_field(command, b)`).
+    template <class I>
+        requires requires(const I& inst, const Vector& a, std::size_t b) {
+            { inst.true_field(a, b) } -> std::convertible_to<Field>;
+        }
+    [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) const {
+        const auto n = static_cast<Eigen::Index>(pixels_.size());
+        FieldEstimate e;
+        e.field.resize(static_cast<Eigen::Index>(weights_.size()) * n);
+        e.valid = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(e.field.size(), true);
+        for (std::size_t b = 0; b < weights_.size(); ++b) {
+            const Field field = instrument.true_field(command, b);
+            detail::require_shape(field, dark_hole_.grid().rows(), dark_hole_.grid().cols(), "BandPerfectEstimator true field");
+            for (Eigen::Index p = 0; p < n; ++p)
+                e.field(static_cast<Eigen::Index>(b) * n + p) = std::sqrt(weights_[b]) * field(pixels_[static_cast<std::size_t>(p)]);
+        }
+        return e;
+    }
+
+private:
+    Region dark_hole_;
+    std::vector<Eigen::Index> pixels_;
+    std::vector<double> weights_;
 };
 
 }  // namespace darkhole

@@ -219,7 +219,8 @@ private:
 /// Q_m = (E(a + ψ) + E(a − ψ))/2 − E(a), so I⁺ − I⁻ = 4·Re[(E + Q_m)·conj(P_m)]; the model's Q_m term is
 /// removed from each difference before the inversion;
 /// each estimate is then a per-pixel product of the 2×k matrices with the k difference images. Holds its own
-/// copy of the model.
+/// copy of the model. Over a band of models (broadband probing) P_m, Q_m's term and |P_m|² are the band's weighted
+/// sums, with the field taken to be the same at a pixel across the band.
 template <Coronagraph C>
 class PairwiseEstimator {
 public:
@@ -231,23 +232,47 @@ public:
     PairwiseEstimator(const OpticalModel<C>& model, const Registration& registration, std::vector<Vector> probes,
                       PairwiseOptions options = {})
         : PairwiseEstimator(model, registration.dark_hole(), registration, std::move(probes), options) {}
+    /// Broadband probing: one field from images that integrate the light of `models` (one per wavelength or
+    /// sub-band, on the dark hole's detector pixels) with the shares `weights` (non-negative, summing to 1). The
+    /// probe model is the weighted sum of each model's, so I⁺ − I⁻ = 4·Re[Σ_b w_b·(E + Q_mb)·conj(P_mb)] holds for
+    /// a field E that is the same at a pixel across the band (Potier et al. 2022 probed SPHERE on sky this way).
+    PairwiseEstimator(std::vector<OpticalModel<C>> models, std::vector<double> weights, const Region& dark_hole,
+                      std::vector<Vector> probes, PairwiseOptions options = {})
+        : PairwiseEstimator(std::move(models), std::move(weights), dark_hole, std::nullopt, std::move(probes), options) {}
 
 private:
     PairwiseEstimator(const OpticalModel<C>& model, const Region& dark_hole, std::optional<Registration> registration,
                       std::vector<Vector> probes, PairwiseOptions options)
-        : model_(model), dark_hole_(dark_hole), pixels_(dark_hole.indices()), registration_(std::move(registration)),
-          probes_(std::move(probes)), options_(options) {
-        const AdaptiveProbes& ad = options.adaptive;
-        detail::require(std::isfinite(ad.reference) && ad.reference > 0, "AdaptiveProbes reference", "a positive normalised intensity",
-                        ad.reference);
-        detail::require(std::isfinite(ad.min_scale) && std::isfinite(ad.max_scale) && ad.min_scale > 0 && ad.min_scale <= ad.max_scale,
-                        "AdaptiveProbes min_scale/max_scale", "scales with 0 < min_scale <= max_scale", ad.min_scale, ", ", ad.max_scale);
+        : PairwiseEstimator(std::vector<OpticalModel<C>>{model}, {1.0}, dark_hole, std::move(registration), std::move(probes), options) {}
+    PairwiseEstimator(std::vector<OpticalModel<C>> models, std::vector<double> weights, const Region& dark_hole,
+                      std::optional<Registration> registration, std::vector<Vector> probes, PairwiseOptions options)
+        : models_(std::move(models)), weights_(std::move(weights)), dark_hole_(dark_hole), pixels_(dark_hole.indices()),
+          registration_(std::move(registration)), probes_(std::move(probes)), options_(options) {
+        detail::require(!models_.empty(), "PairwiseEstimator models", "at least one model");
+        detail::require_count(weights_.size(), models_.size(), "PairwiseEstimator weights", "weights (one per model)");
+        double total = 0;
+        for (const double w : weights_) {
+            detail::require(std::isfinite(w) && w >= 0, "PairwiseEstimator weights", "non-negative finite weights", w);
+            total += w;
+        }
+        detail::require(std::abs(total - 1) < 1e-9, "PairwiseEstimator weights", "weights summing to 1", total);
+        const OpticalModel<C>& model = models_.front();
         if (registration_)
             detail::require(registration_->model_region().grid() == model.focal_grid(), "PairwiseEstimator registration",
                             "a registration of the model's focal grid");
         else
             detail::require(dark_hole.grid() == model.focal_grid(), "PairwiseEstimator dark_hole",
                             "a region on the model's detector grid");
+        for (const OpticalModel<C>& m : models_) {
+            detail::require(registration_ || (m.focal_grid().rows() == dark_hole.grid().rows() && m.focal_grid().cols() == dark_hole.grid().cols()),
+                            "PairwiseEstimator models", "models on the dark hole's detector pixels");
+            detail::require(m.dm().actuator_count() == model.dm().actuator_count(), "PairwiseEstimator models", "models of the same DM");
+        }
+        const AdaptiveProbes& ad = options.adaptive;
+        detail::require(std::isfinite(ad.reference) && ad.reference > 0, "AdaptiveProbes reference", "a positive normalised intensity",
+                        ad.reference);
+        detail::require(std::isfinite(ad.min_scale) && std::isfinite(ad.max_scale) && ad.min_scale > 0 && ad.min_scale <= ad.max_scale,
+                        "AdaptiveProbes min_scale/max_scale", "scales with 0 < min_scale <= max_scale", ad.min_scale, ", ", ad.max_scale);
         detail::require(!dark_hole.empty(), "PairwiseEstimator dark_hole", "a region with at least one pixel");
         detail::require(probes_.size() >= 2, "PairwiseEstimator probes", "at least 2 probes", probes_.size());
         for (const auto& p : probes_) {
@@ -271,12 +296,14 @@ public:
     [[nodiscard]] const std::vector<Vector>& probes() const { return probes_; }
     /// The factor the given probes are scaled by (1 unless adaptive).
     [[nodiscard]] double probe_scale() const { return probe_scale_; }
-    /// The model the probe fields come from.
-    [[nodiscard]] const OpticalModel<C>& model() const { return model_; }
+    /// The model the probe fields come from (the band's first, with broadband probing).
+    [[nodiscard]] const OpticalModel<C>& model() const { return models_.front(); }
 
     /// Believes in other aberrations (a calibration's): the probe fields are recomputed around the same DM state.
     void set_model_aberrations(Aberrations aberrations) {
-        model_ = model_.with_aberrations(std::move(aberrations));
+        // aberrations are given at one wavelength; a band's models hold them each at its own
+        detail::require(models_.size() == 1, "PairwiseEstimator::set_model_aberrations", "a one-model estimator (not broadband probing)");
+        models_.front() = models_.front().with_aberrations(std::move(aberrations));
         relinearize(linearized_at_);
     }
 
@@ -316,18 +343,24 @@ public:
         require_command(command);
         const auto k = static_cast<Eigen::Index>(probes_.size());
         const auto n = static_cast<Eigen::Index>(pixels_.size());
-        probe_fields_.resize(n, k);
-        bias_.resize(n, k);
-        expected_.resize(n, k);
-        const ComplexVector centre = at_dark_hole(model_.detector_field(command));
-        for (Eigen::Index m = 0; m < k; ++m) {
-            const ComplexVector plus = at_dark_hole(model_.detector_field(command + probes_[static_cast<std::size_t>(m)]));
-            const ComplexVector minus = at_dark_hole(model_.detector_field(command - probes_[static_cast<std::size_t>(m)]));
-            for (Eigen::Index p = 0; p < n; ++p) {
-                const Complex odd = 0.5 * (plus(p) - minus(p)), even = 0.5 * (plus(p) + minus(p)) - centre(p);
-                probe_fields_(p, m) = odd;
-                bias_(p, m) = 4.0 * (even * std::conj(odd)).real();
-                expected_(p, m) = std::norm(odd) + std::norm(even);
+        probe_fields_.setZero(n, k);
+        bias_.setZero(n, k);
+        expected_.setZero(n, k);
+        probe_intensity_.setZero(n, k);
+        for (std::size_t b = 0; b < models_.size(); ++b) {
+            const OpticalModel<C>& model = models_[b];
+            const double w = weights_[b];
+            const ComplexVector centre = at_dark_hole(model.detector_field(command));
+            for (Eigen::Index m = 0; m < k; ++m) {
+                const ComplexVector plus = at_dark_hole(model.detector_field(command + probes_[static_cast<std::size_t>(m)]));
+                const ComplexVector minus = at_dark_hole(model.detector_field(command - probes_[static_cast<std::size_t>(m)]));
+                for (Eigen::Index p = 0; p < n; ++p) {
+                    const Complex odd = 0.5 * (plus(p) - minus(p)), even = 0.5 * (plus(p) + minus(p)) - centre(p);
+                    probe_fields_(p, m) += w * odd;
+                    bias_(p, m) += w * (4.0 * (even * std::conj(odd)).real());
+                    expected_(p, m) += w * (std::norm(odd) + std::norm(even));
+                    probe_intensity_(p, m) += w * std::norm(odd);
+                }
             }
         }
         inversion_ = PairwiseInversion(probe_fields_, options_.max_condition);
@@ -359,7 +392,7 @@ public:
                 const double a = plus(pixels_[static_cast<std::size_t>(p)]), b = minus(pixels_[static_cast<std::size_t>(p)]);
                 if (!good(a) || !good(b)) bad(p) = true;
                 differences(p, m) = a - b - bias_(p, m);  // a bad pixel's row is zeroed below
-                if (outliers) implied(p, m) = 0.5 * (a + b) - std::norm(probe_fields_(p, m));
+                if (outliers) implied(p, m) = 0.5 * (a + b) - probe_intensity_(p, m);
             }
         }
         if (outliers)
@@ -407,11 +440,12 @@ private:
         return v;
     }
     void require_command(const Vector& command) const {
-        detail::require_count<Eigen::Index>(command.size(), model_.dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
+        detail::require_count<Eigen::Index>(command.size(), model().dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
         detail::require(command.allFinite(), "PairwiseEstimator command", "finite heights");
     }
 
-    OpticalModel<C> model_;
+    std::vector<OpticalModel<C>> models_;
+    std::vector<double> weights_;
     Region dark_hole_;
     std::vector<Eigen::Index> pixels_;
     std::optional<Registration> registration_;
@@ -423,6 +457,7 @@ private:
     Eigen::MatrixXcd probe_fields_;
     Eigen::MatrixXd bias_;
     Eigen::MatrixXd expected_;  // |P_m|² + |Q_m|² per pixel and probe, the scale of the outlier test
+    Eigen::MatrixXd probe_intensity_;  // |P_m|² (over a band, its weighted sum)
     PairwiseInversion inversion_;
     Vector linearized_at_;
 };

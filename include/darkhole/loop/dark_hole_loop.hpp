@@ -257,7 +257,9 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         r.step_scale = c.step_scale;
         r.valid_pixels = r.estimate.valid_count();
         r.bad_pixels = r.estimate.bad_pixels;
-        r.valid_fraction = static_cast<double>(r.valid_pixels) / static_cast<double>(dark_hole.count());
+        // over a band the estimate holds the dark hole once per sub-band
+        r.valid_fraction = static_cast<double>(r.valid_pixels) /
+                           static_cast<double>(r.estimate.valid.size() > 0 ? r.estimate.valid.size() : dark_hole.count());
 
         r.command = command;
         r.image = instrument.image(command);

@@ -61,6 +61,28 @@ public:
         return Band(std::move(out));
     }
 
+    /// [center·(1 − width/2), center·(1 + width/2)] split into `sub_bands` equal sub-bands and sampled at the centres
+    /// of `wavelengths` equal slices (the midpoint rule over the whole band), each wavelength in the sub-band it falls
+    /// in, weighted by `spectrum(λ)` (flat if empty). Needs `wavelengths` ≥ `sub_bands`, so that every sub-band holds
+    /// one; when `wavelengths` is not a multiple of `sub_bands` the sub-bands hold unequal counts and their light
+    /// (their weights) follows the samples they hold.
+    static Band with_wavelengths(double center_m, double fractional_width, int sub_bands, int wavelengths,
+                                 const std::function<double(double wavelength_m)>& spectrum = {}) {
+        detail::require(sub_bands >= 1 && sub_bands <= 1000, "Band sub_bands", "1 to 1000 sub-bands", sub_bands);
+        detail::require(wavelengths >= sub_bands && wavelengths <= 100000, "Band wavelengths",
+                        "at least one wavelength per sub-band (" + std::to_string(sub_bands) + ") and at most 100000", wavelengths);
+        const Band slices = uniform(center_m, fractional_width, 1, wavelengths, spectrum);
+        std::vector<SubBand> out;
+        const double first = center_m * (1 - fractional_width / 2), width = center_m * fractional_width / sub_bands;
+        for (int b = 0; b < sub_bands; ++b) out.push_back({first + (b + 0.5) * width, {}});
+        for (const SpectralSample& sample : slices.sub_bands().front().samples) {
+            // slice k's centre is at (k + ½)/N of the band: sub-band ⌊(k + ½)·S/N⌋, in integers so no edge is rounded away
+            const auto k = static_cast<long>(&sample - slices.sub_bands().front().samples.data());
+            out[static_cast<std::size_t>((2 * k + 1) * sub_bands / (2L * wavelengths))].samples.push_back(sample);
+        }
+        return Band(std::move(out));
+    }
+
     /// Sub-bands as given; the weights are normalised to sum to 1 over the band.
     explicit Band(std::vector<SubBand> sub_bands) : sub_bands_(std::move(sub_bands)) {
         detail::require(!sub_bands_.empty(), "Band sub_bands", "at least one sub-band");
