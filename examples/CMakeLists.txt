@@ -40,6 +40,20 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
             "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # Band flags that do not fit together: a clean error naming the flag, and no output folder.
+  foreach(case "subbands_without_band|--subbands;3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
+                "band_and_calibration|--bandwidth;0.1;--calibrate|--calibrate: expected monochromatic light"
+                "too_few_wavelengths|--bandwidth;0.1;--subbands;4;--wavelengths;3|--wavelengths: expected at least one simulated wavelength per sub-band"
+                "band_through_files|--bandwidth;0.1;--bench;files;--outbox;a;--inbox;b|--bandwidth: expected the simulated bench")
+    string(REPLACE "|" ";" fields "${case}")
+    list(GET fields 0 name)
+    list(GET fields -1 regex)
+    list(SUBLIST fields 1 -1 args)
+    list(REMOVE_AT args -1)
+    add_test(NAME example_sphere_dark_hole_refuses_${name}
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_refuses_${name}
+              "-DARGS=${args}" "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.cmake)
+  endforeach()
   # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
   add_test(NAME example_sphere_dark_hole_through_files

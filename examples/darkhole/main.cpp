@@ -113,8 +113,13 @@ Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph
     const fs::path cached = cache_folder(o) / ("jacobian-" + x.jacobian_key() + ".fits");
     const Band band = x.band();
     const std::vector<double> weights = sub_band_weights(band);
-    // over a band: the sub-bands' Jacobians stacked (see band_jacobian), the dark hole's rows once per sub-band
-    Jacobian j = stack_sub_bands(std::vector<Jacobian>(weights.size(), detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command())), weights);
+    // over a band the sub-bands' Jacobians are stacked (see band_jacobian): the dark hole's rows once per sub-band
+    Jacobian j = detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command());
+    if (weights.size() > 1) {
+        const std::vector<Eigen::Index> pixels = j.pixels;
+        for (std::size_t b = 1; b < weights.size(); ++b) j.pixels.insert(j.pixels.end(), pixels.begin(), pixels.end());
+        j.matrix.resize(static_cast<Eigen::Index>(j.pixels.size()), j.matrix.cols());
+    }
     std::error_code ec;
     const auto t0 = clock_type::now();
     if (!o.no_cache && fs::is_regular_file(cached, ec)) {
