@@ -464,7 +464,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
     const std::vector<double> weights = sub_band_weights(band);
-    auto relinearize = [&believed, &x, weights](const Vector& command) { return band_jacobian(believed, x.dark_hole, command, weights); };
+    auto relinearize = band_relinearization(believed, x.dark_hole, weights);  // one plan per sub-band for every re-linearisation
     report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
                 x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
     if (x.control.estimator == "perfect") {

@@ -447,7 +447,7 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
     std::printf("Jacobian: %zu sub-bands x %ld dark-hole pixels x %ld actuators in %.2f s\n", weights.size(),
                 static_cast<long>(dark_hole.count()), static_cast<long>(g.matrix.cols()), jacobian_seconds);
     Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
-    auto relinearize = [&believed, &dark_hole, &weights](const Vector& command) { return band_jacobian(believed, dark_hole, command, weights); };
+    auto relinearize = band_relinearization(believed, dark_hole, weights);  // one plan per sub-band for every re-linearisation
     // Is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths.
     const auto sampling_check = [&](const Vector& final_command, json& result) {
         const int finer = 2 * static_cast<int>(band.sample_count()) + 1;

@@ -21,6 +21,14 @@ TEST_CASE("EFC over a band minimises the weighted sum over sub-bands: the normal
     const auto& m1 = model.sub_band_model(1);
     const Jacobian g1 = jacobian(m1, dark_hole.on(m1.focal_grid()), model.flat_command());
     CHECK((g.matrix.bottomRows(n) - std::sqrt(0.25) * g1.matrix).cwiseAbs().maxCoeff() == 0.0);
+    // the loop's hook keeps a plan per sub-band: the same Jacobian around another command, to the rounding of the threads
+    const Vector moved = Vector::Constant(model.dm().actuator_count(), 3e-9);
+    const auto relinearize = band_relinearization(model, dark_hole, weights);
+    const Jacobian direct = band_jacobian(model, dark_hole, moved, weights), planned = relinearize(moved);
+    CHECK(planned.pixels == direct.pixels);
+    CHECK(planned.command == moved);
+    CHECK((planned.matrix - direct.matrix).norm() <= 1e-12 * direct.matrix.norm());
+    CHECK((relinearize(moved).matrix - planned.matrix).norm() <= 1e-12 * direct.matrix.norm());  // the kept plans, called again
 
     // fields of the two sub-bands, each weighted as its rows are
     std::vector<ComplexVector> fields;
@@ -213,6 +221,7 @@ TEST_CASE("band control and estimation refuse bad input with a message naming th
     CHECK_THROWS_WITH_AS(sub_band_weights(poly.band(), {-1.0, 2.0}), doctest::Contains("non-negative"), Error);
     CHECK_THROWS_WITH_AS(band_jacobian(poly, dark_hole, model.flat_command(), {1.0}), doctest::Contains("band_jacobian weights"), Error);
     CHECK_THROWS_WITH_AS(stack_sub_bands({}, {}), doctest::Contains("stack_sub_bands jacobians"), Error);
+    CHECK_THROWS_WITH_AS(band_relinearization(poly, dark_hole, {1.0}), doctest::Contains("band_relinearization weights"), Error);
     const Jacobian j = jacobian(model, dark_hole, model.flat_command());
     Jacobian moved = j;
     moved.command(3) = 1e-9;

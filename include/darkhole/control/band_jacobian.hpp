@@ -3,6 +3,7 @@
 // weighted sum over sub-bands Σ_b w_b·‖E_b + G_b·Δa‖² (with the controller's regularisation).
 
 #include <cmath>
+#include <functional>
 #include <vector>
 
 #include "darkhole/control/jacobian.hpp"
@@ -59,31 +60,57 @@ inline Jacobian stack_sub_bands(const std::vector<Jacobian>& per_sub_band, const
     return out;
 }
 
+namespace detail {
+
+/// The sub-bands' Jacobians from `jacobian_of(b)`, stacked with `weights` into one matrix one sub-band at a time (one
+/// sub-band's matrix in memory besides the stack).
+template <class F>
+Jacobian stacked_over_sub_bands(std::size_t count, const std::vector<double>& weights, F&& jacobian_of) {
+    Jacobian first = jacobian_of(std::size_t{0});
+    if (count == 1) {  // one sub-band: its own matrix, moved rather than copied
+        if (weights.front() != 1.0) first.matrix *= std::sqrt(weights.front());
+        return first;
+    }
+    Jacobian out = stacked_like(first, static_cast<Eigen::Index>(count) * first.matrix.rows());
+    put_sub_band(out, 0, first, weights[0]);
+    first.matrix.resize(0, 0);
+    for (std::size_t b = 1; b < count; ++b) {
+        const Jacobian j = jacobian_of(b);
+        require_stackable(j, out);
+        put_sub_band(out, static_cast<Eigen::Index>(b) * j.matrix.rows(), j, weights[b]);
+    }
+    return out;
+}
+
+}  // namespace detail
+
 /// The Jacobian over a band around `command`: each sub-band's model at its centre wavelength (the dark hole's pixels
 /// on its own sampling), through the fast plan, stacked with `weights` (see `sub_band_weights`) as `stack_sub_bands`
-/// does, one sub-band at a time (one sub-band's matrix in memory besides the stack).
+/// does, one sub-band at a time.
 template <ChromaticCoronagraph C>
 Jacobian band_jacobian(const PolychromaticModel<C>& model, const Region& dark_hole, const Vector& command,
                        const std::vector<double>& weights) {
     detail::require_count(weights.size(), model.sub_band_count(), "band_jacobian weights", "weights (one per sub-band)");
-    const auto jacobian_of = [&](std::size_t b) {
+    return detail::stacked_over_sub_bands(model.sub_band_count(), weights, [&](std::size_t b) {
         const OpticalModel<C>& m = model.sub_band_model(b);
         return jacobian(m, dark_hole.on(m.focal_grid()), command);
+    });
+}
+
+/// A hook for `LoopOptions::jacobian` over a band: `band_jacobian` around each command it is given, every sub-band's
+/// Jacobian from a `JacobianPlan` kept from the first call (see `relinearization`). `model` must outlive the hook.
+template <ChromaticCoronagraph C>
+std::function<Jacobian(const Vector&)> band_relinearization(const PolychromaticModel<C>& model, const Region& dark_hole,
+                                                            std::vector<double> weights) {
+    detail::require_count(weights.size(), model.sub_band_count(), "band_relinearization weights", "weights (one per sub-band)");
+    std::vector<std::function<Jacobian(const Vector&)>> per_sub_band;
+    for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
+        const OpticalModel<C>& m = model.sub_band_model(b);
+        per_sub_band.push_back(relinearization(m, dark_hole.on(m.focal_grid())));
+    }
+    return [per_sub_band, weights = std::move(weights)](const Vector& command) {
+        return detail::stacked_over_sub_bands(per_sub_band.size(), weights, [&](std::size_t b) { return per_sub_band[b](command); });
     };
-    Jacobian first = jacobian_of(0);
-    if (model.sub_band_count() == 1) {  // one sub-band: its own matrix, moved rather than copied
-        if (weights.front() != 1.0) first.matrix *= std::sqrt(weights.front());
-        return first;
-    }
-    Jacobian out = detail::stacked_like(first, static_cast<Eigen::Index>(model.sub_band_count()) * first.matrix.rows());
-    detail::put_sub_band(out, 0, first, weights[0]);
-    first.matrix.resize(0, 0);
-    for (std::size_t b = 1; b < model.sub_band_count(); ++b) {
-        const Jacobian j = jacobian_of(b);
-        detail::require_stackable(j, out);
-        detail::put_sub_band(out, static_cast<Eigen::Index>(b) * j.matrix.rows(), j, weights[b]);
-    }
-    return out;
 }
 
 }  // namespace darkhole
