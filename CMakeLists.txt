@@ -26,13 +26,17 @@ if(NOT DARKHOLE_HAS_LBFGSPP)
   message(FATAL_ERROR "darkhole needs LBFGS++ (LBFGS.h; Debian: apt-get install liblbfgspp-dev)")
 endif()
 
+# FFTW (Debian: libfftw3-dev) carries the angular-spectrum propagation between a pupil and an out-of-pupil DM.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(FFTW3 REQUIRED IMPORTED_TARGET GLOBAL fftw3)
+
 add_library(darkhole INTERFACE)
 add_library(darkhole::darkhole ALIAS darkhole)
 target_compile_features(darkhole INTERFACE cxx_std_20)
 target_include_directories(darkhole INTERFACE
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_link_libraries(darkhole INTERFACE Eigen3::Eigen)
+target_link_libraries(darkhole INTERFACE Eigen3::Eigen PkgConfig::FFTW3)
 option(DARKHOLE_WITH_OPENMP "Run darkhole's kernels and Eigen's products on several threads (OpenMP)" ON)
 if(DARKHOLE_WITH_OPENMP)
   find_package(OpenMP REQUIRED)
@@ -42,7 +46,6 @@ endif()
 set(darkhole_targets darkhole)
 if(DARKHOLE_WITH_IO)
   find_package(PNG REQUIRED)
-  find_package(PkgConfig REQUIRED)
   pkg_check_modules(CFITSIO REQUIRED IMPORTED_TARGET GLOBAL cfitsio)
   add_library(darkhole_io INTERFACE)
   add_library(darkhole::io ALIAS darkhole_io)

@@ -75,6 +75,11 @@ if(DARKHOLE_BUILD_TESTS)
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
+  # Two DMs, the second 0.3 m out of the pupil ([[dm]] tables): both surfaces are written.
+  add_test(NAME darkhole_run_sphere_internal_full_two_dms
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_full_two_dms.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_two_dms
+            "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key).
   add_test(NAME darkhole_run_band
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>

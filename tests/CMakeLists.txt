@@ -14,10 +14,12 @@ add_executable(darkhole_tests
   optics/test_threads.cpp
   optics/test_registration.cpp
   optics/test_band.cpp
+  optics/test_fresnel.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
   control/test_band_control.cpp
+  control/test_two_dms.cpp
   estimation/test_pairwise.cpp
   estimation/test_model_calibration.cpp
   sim/test_simulated_instrument.cpp
@@ -28,7 +30,7 @@ add_executable(darkhole_tests
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 11)
+set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 13)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)

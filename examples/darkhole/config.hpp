@@ -57,14 +57,27 @@ public:
         return out.str();
     }
 
-    /// Throws unless every top-level key is one of `sections` (each a table).
-    void require_sections(std::initializer_list<std::string_view> sections) const {
+    /// Throws unless every top-level key is one of `sections` (each a table; those in `arrays` may also be an array
+    /// of tables, [[name]]).
+    void require_sections(std::initializer_list<std::string_view> sections, std::initializer_list<std::string_view> arrays = {}) const {
         for (auto&& [key, node] : table_) {
             const std::string name(key.str());
             if (std::find(sections.begin(), sections.end(), name) == sections.end())
                 detail::fail<ConfigError>(where(node, name), "one of the sections " + join(sections), "an unknown key");
-            if (!node.is_table()) detail::fail<ConfigError>(where(node, name), "a table [" + name + "]", type_name(node));
+            const bool array = std::find(arrays.begin(), arrays.end(), name) != arrays.end();
+            if (array && node.is_array_of_tables() && !node.as_array()->empty()) continue;
+            if (!node.is_table())
+                detail::fail<ConfigError>(where(node, name), array ? "a table [" + name + "] or tables [[" + name + "]]" : "a table [" + name + "]",
+                                          type_name(node));
         }
+    }
+    /// The tables of section `name`: one for [name], each of [[name]], none if absent.
+    [[nodiscard]] std::vector<const toml::table*> tables(const std::string& name) const {
+        if (const toml::table* t = table_[name].as_table()) return {t};
+        std::vector<const toml::table*> out;
+        if (const toml::array* a = table_[name].as_array())
+            for (const toml::node& n : *a) out.push_back(n.as_table());
+        return out;
     }
 
     /// "file:line: key" for error messages.
@@ -128,8 +141,11 @@ class Section {
 public:
     /// The section `name` (absent: every key takes its default); a key not in `keys` is an error.
     Section(const ConfigFile& file, std::string name, std::initializer_list<std::string_view> keys)
+        : Section(file, name, file.table()[name].as_table(), keys) {}
+    /// The table `table` of the file, named `name` in messages (e.g. "dm[2]" for the second [[dm]]).
+    Section(const ConfigFile& file, std::string name, const toml::table* table, std::initializer_list<std::string_view> keys)
         : file_(file), name_(std::move(name)) {
-        if (const toml::table* t = file.table()[name_].as_table()) {
+        if (const toml::table* t = table) {
             table_ = t;
             for (auto&& [key, node] : *t) {
                 const std::string k(key.str());

@@ -90,10 +90,21 @@ struct Experiment {
     json description;
     /// Digest of the configuration text with overrides: CFGHASH in every FITS file.
     std::string config_hash;
+    /// Every DM ([dm] or each [[dm]], in the order the light meets them; `dm` is the first), its distance from the
+    /// pupil plane, and the pupil's diameter on them.
+    std::vector<DmGeometry> dms = {};
+    std::vector<double> dm_distances_m = {};
+    double beam_diameter_m = 0.0;
+    /// The DM the probes are applied with (0-based).
+    std::size_t probe_dm = 0;
 
     [[nodiscard]] OpticalModel<LyotCoronagraph> model() const {
-        return {LyotCoronagraph(pupil_grid, detector, fpm, lyot_stop), pupil * apodizer, DeformableMirror(pupil_grid, dm),
-                wavelength_m};
+        LyotCoronagraph coronagraph(pupil_grid, detector, fpm, lyot_stop);
+        if (dms.size() <= 1 && (dm_distances_m.empty() || dm_distances_m.front() == 0.0))
+            return {std::move(coronagraph), pupil * apodizer, DeformableMirror(pupil_grid, dm), wavelength_m};
+        std::vector<PlacedDm> placed;
+        for (std::size_t i = 0; i < dms.size(); ++i) placed.push_back({DeformableMirror(pupil_grid, dms[i]), dm_distances_m[i]});
+        return {std::move(coronagraph), pupil, apodizer, std::move(placed), beam_diameter_m, wavelength_m};
     }
     [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
     /// Light over a band ([optics] bandwidth_nm above 0).
@@ -131,10 +142,11 @@ inline Image pupil_map(const Section& s, const PupilGrid& grid, const std::strin
 inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
-                          "probes", "estimator", "control", "calibration", "noise"});
+                          "probes", "estimator", "control", "calibration", "noise"},
+                         {"dm"});
     json model, all;
 
-    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "wavelengths"});
+    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "wavelengths", "beam_diameter_m"});
     const double wavelength_m = optics.number("wavelength_nm", sphere::wavelength_m * 1e9, positive, "a positive wavelength in nm") * 1e-9;
     const double bandwidth_nm = optics.number("bandwidth_nm", 0.0, [wavelength_m](double v) { return v >= 0 && v <= 0.5 * wavelength_m * 1e9; },
                                               "a band width in nm from 0 (monochromatic) to half the wavelength");
@@ -152,7 +164,67 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                                              "an integer number of pixels across the pupil in [32, 4096]"));
     model["optics"] = {{"wavelength_m", wavelength_m}, {"diameter_m", diameter_m}, {"pupil_pixels", pupil_pixels}};
     if (bandwidth_nm > 0) model["band"] = {{"bandwidth_nm", bandwidth_nm}, {"subbands", subbands}, {"weights", "light of a flat spectrum"}};
-    const PupilGrid grid(pupil_pixels, diameter_m);
+    // [dm], or one [[dm]] per DM in the order the light meets them; the first is the one in the pupil the Lyot
+    // stop's patches follow
+    std::vector<const toml::table*> dm_tables = cfg.tables("dm");
+    if (dm_tables.empty()) dm_tables.push_back(nullptr);
+    std::vector<DmGeometry> dms;
+    std::vector<double> distances;
+    std::vector<DmControlOptions> dm_control;
+    for (std::size_t i = 0; i < dm_tables.size(); ++i) {
+        const std::string name = dm_tables.size() == 1 ? "dm" : "dm[" + std::to_string(i + 1) + "]";
+        const Section dm_s(cfg, name, dm_tables[i], {"actuators_across", "pitch", "coupling", "support_radius", "active_margin", "dead_actuators",
+                                                     "distance_m", "efc_weight", "stroke_limit_nm", "step_limit_nm"});
+        DmGeometry g;
+        g.actuators_across = static_cast<int>(dm_s.integer("actuators_across", g.actuators_across, [](auto v) { return v >= 2 && v <= 200; },
+                                                           "an integer number of actuators across in [2, 200]"));
+        g.pitch = dm_s.number("pitch", g.pitch, positive, "a positive actuator pitch in units of D");
+        g.coupling = dm_s.number("coupling", g.coupling, [](double v) { return v > 0 && v < 1; }, "an inter-actuator coupling in (0, 1)");
+        g.support_radius = dm_s.number("support_radius", g.support_radius, [](double v) { return v >= 1; }, "a support of at least 1 pitch");
+        g.active_margin = dm_s.number("active_margin", g.active_margin, non_negative, "a non-negative margin in pitches");
+        const int across = g.actuators_across;
+        const auto dead = dm_s.pairs("dead_actuators", {}, [across](auto r, auto c) { return r >= 0 && r < across && c >= 0 && c < across; },
+                                     "[row, column] pairs on the actuator grid");
+        json dead_json = json::array();
+        for (auto [row, col] : dead) {
+            g.dead.push_back({row * across + col, 0.0});
+            dead_json.push_back({row, col});
+        }
+        const double distance = dm_s.number("distance_m", 0.0, [](double v) { return std::abs(v) <= 100; }, "a distance from the pupil plane in m, at most 100");
+        DmControlOptions c;
+        c.weight = dm_s.number("efc_weight", 1.0, positive, "a positive weight");
+        c.stroke_limit_m = dm_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke limit in nm (0: [control]'s)") * 1e-9;
+        c.step_limit_m = dm_s.number("step_limit_nm", 0.0, non_negative, "a non-negative step limit in nm (0: [control]'s)") * 1e-9;
+        json d = {{"actuators_across", across}, {"pitch", g.pitch}, {"coupling", g.coupling}, {"support_radius", g.support_radius},
+                  {"active_margin", g.active_margin}, {"dead_actuators", dead_json}};
+        if (dm_tables.size() == 1 && distance == 0.0) {
+            model["dm"] = d;  // one DM in the pupil: described (and its Jacobian keyed) as before there were several
+        } else {
+            d["distance_m"] = distance;
+            model["dm"].push_back(d);
+            all["dm_control"].push_back({{"efc_weight", c.weight}, {"stroke_limit_nm", c.stroke_limit_m * 1e9}, {"step_limit_nm", c.step_limit_m * 1e9}});
+        }
+        dms.push_back(std::move(g));
+        distances.push_back(distance);
+        dm_control.push_back(c);
+    }
+    const bool out_of_pupil = std::any_of(distances.begin(), distances.end(), [](double z) { return z != 0.0; });
+    const double beam_diameter_m = optics.number("beam_diameter_m", 0.0, [out_of_pupil](double v) { return out_of_pupil ? v > 0 && v <= 10 : v >= 0 && v <= 10; },
+                                                 out_of_pupil ? "a positive beam diameter on the DMs in m (a DM has distance_m other than 0)"
+                                                              : "a beam diameter on the DMs in m, at most 10");
+    if (out_of_pupil && beam_diameter_m == 0.0)
+        optics.fail("beam_diameter_m", "a positive beam diameter on the DMs in m (a DM has distance_m other than 0)", "none");
+    // a DM out of the pupil spreads light past the pupil's edge: the array keeps it, for the longest wavelength
+    int grid_pixels = pupil_pixels;
+    for (double z : distances)
+        if (z != 0.0)
+            grid_pixels = std::max(grid_pixels, pupil_pixels + 2 * FresnelPropagator::margin_pixels(beam_diameter_m / pupil_pixels,
+                                                                                                     wavelength_m + 0.5 * bandwidth_nm * 1e-9, z));
+    if (grid_pixels > 8192) optics.fail("beam_diameter_m", "a beam and DM distances whose propagation fits in 8192 pixels", std::to_string(grid_pixels));
+    if (out_of_pupil) model["optics"].update({{"beam_diameter_m", beam_diameter_m}, {"pupil_grid_pixels", grid_pixels}});
+    const DmGeometry& dm = dms.front();
+    const int n = dm.actuators_across;
+    const PupilGrid grid(pupil_pixels, diameter_m, grid_pixels);
 
     const Section pupil_s(cfg, "pupil", {"kind", "file"});
     const std::string pupil_kind = pupil_s.choice("kind", "circular", {"circular", "vlt", "fits"});
@@ -184,25 +256,6 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         const Image design_pupil = design == "vlt" ? vlt_pupil(grid) : design == "circular" ? circular_aperture(grid) : pupil;
         apodizer = aplc_apodizer(design_pupil, grid, fpm, {.iterations = iterations}).transmission;
     }
-
-    const Section dm_s(cfg, "dm", {"actuators_across", "pitch", "coupling", "support_radius", "active_margin", "dead_actuators"});
-    DmGeometry dm;
-    dm.actuators_across = static_cast<int>(dm_s.integer("actuators_across", dm.actuators_across, [](auto v) { return v >= 2 && v <= 200; },
-                                                        "an integer number of actuators across in [2, 200]"));
-    dm.pitch = dm_s.number("pitch", dm.pitch, positive, "a positive actuator pitch in units of D");
-    dm.coupling = dm_s.number("coupling", dm.coupling, [](double v) { return v > 0 && v < 1; }, "an inter-actuator coupling in (0, 1)");
-    dm.support_radius = dm_s.number("support_radius", dm.support_radius, [](double v) { return v >= 1; }, "a support of at least 1 pitch");
-    dm.active_margin = dm_s.number("active_margin", dm.active_margin, non_negative, "a non-negative margin in pitches");
-    const int n = dm.actuators_across;
-    const auto dead = dm_s.pairs("dead_actuators", {}, [n](auto r, auto c) { return r >= 0 && r < n && c >= 0 && c < n; },
-                                 "[row, column] pairs on the actuator grid");
-    json dead_json = json::array();
-    for (auto [row, col] : dead) {
-        dm.dead.push_back({row * n + col, 0.0});
-        dead_json.push_back({row, col});
-    }
-    model["dm"] = {{"actuators_across", n}, {"pitch", dm.pitch}, {"coupling", dm.coupling}, {"support_radius", dm.support_radius},
-                   {"active_margin", dm.active_margin}, {"dead_actuators", dead_json}};
 
     const Section stop_s(cfg, "lyot_stop", {"outer_diameter", "obstruction_diameter", "spider_width", "dead_actuator_patches",
                                             "patch_diameter", "file"});
@@ -284,12 +337,15 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     }
 
     const Section pr_s(cfg, "probes", {"layout", "count", "height_nm", "ring_radius", "actuators", "adaptive", "adaptive_reference",
-                                       "adaptive_min_scale"});
+                                       "adaptive_min_scale", "dm"});
+    const auto probe_dm = static_cast<std::size_t>(pr_s.integer("dm", 1, [&](auto v) { return v >= 1 && v <= static_cast<std::int64_t>(dms.size()); },
+                                                                "the number of a DM of [[dm]] (from 1)") - 1);
     const std::string layout = pr_s.choice("layout", "below_obstruction", {"below_obstruction", "ring", "actuators"});
     const int count = static_cast<int>(pr_s.integer("count", 2, [](auto v) { return v >= 2 && v <= 64; }, "a probe count in [2, 64]"));
     const double height_nm = pr_s.number("height_nm", sphere::probe_height_m * 1e9, positive, "a positive probe height in nm");
     const double ring_radius = pr_s.number("ring_radius", 14.0, positive, "a positive ring radius in pitches");
-    const DeformableMirror mirror(grid, dm);
+    const DeformableMirror mirror(grid, dms[probe_dm]);
+    const int probe_n = dms[probe_dm].actuators_across;
     std::vector<Vector> probes;
     json pr = {{"layout", layout}, {"height_nm", height_nm}};
     if (layout == "below_obstruction") {
@@ -299,13 +355,27 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         probes = probes_on_ring(mirror, count, ring_radius, height_nm * 1e-9);
         pr.update({{"count", count}, {"ring_radius", ring_radius}});
     } else {
-        const auto at = pr_s.pairs("actuators", {}, [n](auto r, auto c) { return r >= 0 && r < n && c >= 0 && c < n; },
+        const auto at = pr_s.pairs("actuators", {}, [probe_n](auto r, auto c) { return r >= 0 && r < probe_n && c >= 0 && c < probe_n; },
                                    "[row, column] pairs on the actuator grid");
         if (at.size() < 2) pr_s.fail("actuators", "at least 2 [row, column] pairs for layout = \"actuators\"", std::to_string(at.size()));
         std::vector<int> indices;
-        for (auto [r, c] : at) indices.push_back(r * n + c);
+        for (auto [r, c] : at) indices.push_back(r * probe_n + c);
         probes = actuator_pokes(mirror, indices, height_nm * 1e-9);
         pr["actuators"] = at;
+    }
+    if (dms.size() > 1) {
+        // the probes are commands of every DM: the probing DM's heights in its place, the others flat
+        int offset = 0, total = 0;
+        for (std::size_t i = 0; i < dms.size(); ++i) {
+            if (i < probe_dm) offset += dms[i].actuators_across * dms[i].actuators_across;
+            total += dms[i].actuators_across * dms[i].actuators_across;
+        }
+        for (Vector& p : probes) {
+            Vector full = Vector::Zero(total);
+            full.segment(offset, p.size()) = p;
+            p = std::move(full);
+        }
+        pr["dm"] = probe_dm + 1;
     }
 
     ControlSettings control;
@@ -351,6 +421,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.efc.gain = ctl_s.number("gain", sphere::loop_gain, [](double v) { return v > 0 && v <= 2; }, "a loop gain in (0, 2]");
     control.efc.stroke_limit_m = ctl_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke in nm (0: none)") * 1e-9;
     control.efc.step_limit_m = ctl_s.number("step_limit_nm", 0.0, non_negative, "a non-negative step in nm (0: none)") * 1e-9;
+    if (dms.size() > 1) control.efc.dms = dm_control;
     control.max_rise_factor = ctl_s.number("max_rise_factor", 0.0, [](double v) { return v == 0 || v > 1; }, "a factor above 1 (0: off)");
     control.iterations = static_cast<int>(ctl_s.integer("iterations", 10, [](auto v) { return v >= 0 && v <= 100000; }, "a non-negative iteration count"));
     control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
@@ -368,6 +439,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                              "fit_amplitude", "iterations", "exposures"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
+    if (cal.enabled && out_of_pupil) cal_s.fail("enabled", "false with a DM out of the pupil (the calibration assumes every DM in the pupil plane)", "true");
     if (cal.enabled && bandwidth_nm > 0)
         cal_s.fail("enabled", "false with [optics] bandwidth_nm above 0 (the calibration fits one wavelength's images)", "true");
     cal.after = static_cast<int>(cal_s.integer("after", 1, [](auto v) { return v >= 1 && v <= 100000; }, "an iteration in [1, 100000]"));
@@ -416,8 +488,13 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     const std::string hash = hex(fnv1a(cfg.text()));
     all["configuration_hash"] = hash;
 
-    return Experiment{grid, detector, wavelength_m, bandwidth_nm * 1e-9 / wavelength_m, wavelengths, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
-                      std::move(probes), control, noise, std::move(model), std::move(all), hash};
+    Experiment x{grid, detector, wavelength_m, bandwidth_nm * 1e-9 / wavelength_m, wavelengths, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
+                 std::move(probes), control, noise, std::move(model), std::move(all), hash};
+    x.dms = std::move(dms);
+    x.dm_distances_m = std::move(distances);
+    x.beam_diameter_m = beam_diameter_m;
+    x.probe_dm = probe_dm;
+    return x;
 }
 
 }  // namespace darkhole::program

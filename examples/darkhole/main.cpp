@@ -114,7 +114,7 @@ Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph
     const Band band = x.band();
     const std::vector<double> weights = sub_band_weights(band);
     // over a band the sub-bands' Jacobians are stacked (see band_jacobian): the dark hole's rows once per sub-band
-    Jacobian j = detail::empty_jacobian(model.dm(), x.dark_hole, model.flat_command());
+    Jacobian j = detail::empty_jacobian(model, x.dark_hole, model.flat_command());
     if (weights.size() > 1) {
         const std::vector<Eigen::Index> pixels = j.pixels;
         for (std::size_t b = 1; b < weights.size(); ++b) j.pixels.insert(j.pixels.end(), pixels.begin(), pixels.end());
@@ -254,7 +254,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         log_stream.open(log->temporary());
     }
     json iterations = json::array();
-    std::vector<Image> images, surfaces_nm, estimated, last_sub_bands;
+    std::vector<Image> images, estimated, last_sub_bands;
+    std::vector<std::vector<Image>> surfaces_nm;  // per DM, per iteration
     std::vector<ContrastCurve> curves;
     Vector previous = model.flat_command();
     double previous_mean = 0;
@@ -312,7 +313,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         previous = r.command;
         previous_mean = mean;
         images.push_back(true_image);
-        surfaces_nm.push_back(model.dm().surface(r.command) * 1e9);
+        surfaces_nm.resize(model.dm_count());
+        for (std::size_t d = 0; d < model.dm_count(); ++d) surfaces_nm[d].push_back(model.dm(d).surface(model.dm_command(r.command, d)) * 1e9);
         curves.push_back(contrast_curve(true_image, x.dark_hole));
         iterations.push_back(std::move(it));
     };
@@ -334,10 +336,17 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     const FitsHeader dm_header = {{"BUNIT", std::string("nm"), "DM surface height"}, {"WAVELEN", x.wavelength_m, "wavelength [m]"},
                                   {"PIXSCLD", x.pupil_grid.pixel_size(), "pupil sampling [D per pixel]"},
                                   {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
-    write_fits(out / "dm_surfaces.fits", surfaces_nm, with(dm_header, {{"CUBEAXIS", std::string("iteration (0 = flat)"), ""}}));
-    plot_image(out / "dm_surface.png", surfaces_nm.back(),
-               {.title = "DM surface after correction", .colorbar_label = "surface [nm]", .log_scale = false,
-                .axes = PlotAxes::of(x.pupil_grid)});
+    for (std::size_t d = 0; d < surfaces_nm.size(); ++d) {
+        // DM 1's files keep their one-DM names; DM 2's are dm2_surfaces.fits and dm2_surface.png
+        const std::string tag = d == 0 ? "dm" : "dm" + std::to_string(d + 1);
+        write_fits(out / (tag + "_surfaces.fits"), surfaces_nm[d],
+                   with(dm_header, {{"CUBEAXIS", std::string("iteration (0 = flat)"), ""}, {"DMDIST", model.dm_distance_m(d), "distance from the pupil [m]"}}));
+        const std::string title = surfaces_nm.size() == 1 ? "DM surface after correction"
+                                                          : "DM " + std::to_string(d + 1) + " surface after correction (" +
+                                                                std::to_string(std::lround(model.dm_distance_m(d) * 1e3)) + " mm from the pupil)";
+        plot_image(out / (tag + "_surface.png"), surfaces_nm[d].back(),
+                   {.title = title, .colorbar_label = "surface [nm]", .log_scale = false, .axes = PlotAxes::of(x.pupil_grid)});
+    }
     if (!estimated.empty())
         write_fits(out / "estimated_fields.fits", estimated,
                    with(focal, {{"BUNIT", std::string("normalized field"), "sqrt of normalised intensity"},
@@ -504,7 +513,7 @@ int run(const Options& o) {
     Setup setup(o);  // every check of the configuration before anything is written
     auto& [report, cfg, x, model] = setup;
     report.line("darkhole run %s: %ld dark-hole pixels, %zu actuators, %s estimation, %d iterations", o.config.c_str(),
-                static_cast<long>(x.dark_hole.count()), model.dm().active_actuators().size(), x.control.estimator.c_str(),
+                static_cast<long>(x.dark_hole.count()), model.active_actuators().size(), x.control.estimator.c_str(),
                 x.control.iterations);
     double jacobian_seconds = 0;
     bool reused = false;
@@ -534,7 +543,8 @@ int run(const Options& o) {
                     c["log_amplitude_true_rms"].get<double>(), 100 * c["log_amplitude_relative_error"].get<double>());
     }
     report.line("pictures in %s: summary.png (before, after, contrast), initial_image.png, final_image.png, contrast_curves.png, "
-                "dm_surface.png%s; data as FITS%s, summary.json", out.c_str(), x.control.estimator == "pairwise" ? ", invertibility.png" : "",
+                "dm_surface.png%s%s; data as FITS%s, summary.json", out.c_str(), model.dm_count() > 1 ? ", dm2_surface.png" : "",
+                x.control.estimator == "pairwise" ? ", invertibility.png" : "",
                 x.control.calibration.enabled ? " (calibrated_phase_nm.fits, calibrated_log_amplitude.fits)" : "");
     return 0;
 }
@@ -559,7 +569,7 @@ int probes_command(const Options& o) {
     const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
     std::vector<Image> probe_surfaces;
-    for (const auto& p : x.probes) probe_surfaces.push_back(model.dm().surface(p) * 1e9);
+    for (const auto& p : x.probes) probe_surfaces.push_back(model.dm(x.probe_dm).surface(model.dm_command(p, x.probe_dm)) * 1e9);
     write_fits(out / "probes.fits", probe_surfaces, {{"BUNIT", std::string("nm"), "DM surface of each probe"},
                                                      {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}});
     report.line("%zu probes: %ld of %ld dark-hole pixels flagged as ill-conditioned (condition number above %g); "

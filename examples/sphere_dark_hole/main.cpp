@@ -51,6 +51,9 @@ struct Settings {
     std::optional<int> wavelengths;
     int subbands = 1;
     bool broadband_probes = false;
+    int dms = 1;
+    double dm2_distance_m = sphere::second_dm_distance_m, beam_diameter_m = sphere::second_dm_beam_diameter_m, dm2_weight = 1.0;
+    int probe_dm = 1;
 };
 
 /// Whichever instrument the loop talks to, the simulated bench in this process (in one wavelength or over a band)
@@ -152,6 +155,10 @@ Plan make_plan(const Settings& s) {
     // fixed 1e-2); the wider the band, the more weight the modes that trade one sub-band against another need
     // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
     if (deep && s.bandwidth > 0) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
+    // Two DMs correct amplitude with strokes that pull the two DMs' phases against each other, and the linearisation
+    // around the flat DMs soon stops holding (measured, full dark hole, 20 iterations: best 1.7e-6 never
+    // re-linearised, 2.4e-8 every 2nd iteration, 4.3e-8 every one).
+    if (deep && s.dms == 2) p.relinearize_every = 2;
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
     if (s.relinearize_every) p.relinearize_every = *s.relinearize_every;
@@ -176,6 +183,21 @@ std::vector<Vector> make_probes(const DeformableMirror& dm, const std::string& l
     std::vector<int> chosen(extra.begin(), extra.begin() + (count - 2));
     for (auto& p : actuator_pokes(dm, chosen, nm * 1e-9)) probes.push_back(std::move(p));
     return probes;
+}
+
+/// The plan's probes on DM `--probe-dm` of `model`, as commands of the whole model (the other DMs flat).
+std::vector<Vector> model_probes(const OpticalModel<LyotCoronagraph>& model, const Plan& plan, const Settings& s) {
+    const auto dm = static_cast<std::size_t>(s.probe_dm - 1);
+    std::vector<Vector> probes;
+    for (const Vector& p : make_probes(model.dm(dm), plan.probe_layout, plan.probes, plan.probe_nm)) probes.push_back(model.command_for_dm(p, dm));
+    return probes;
+}
+
+/// EFC's options: the plan's gain, and with two DMs each DM's weight.
+EfcOptions efc_options(const Plan& plan, const Settings& s) {
+    EfcOptions options{.gain = plan.gain};
+    if (s.dms == 2) options.dms = {{.weight = 1.0}, {.weight = s.dm2_weight}};
+    return options;
 }
 
 FitsHeader focal_header(const FocalGrid& detector, const Settings& s) {
@@ -319,11 +341,16 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     cube_header.push_back({"CUBEAXIS", std::string("iteration (0 = before correction)"), ""});
     write_fits(dir / "images.fits", images, cube_header);
     const Vector& final_command = records.back().command;
-    const Image surface_nm = model.dm().surface(final_command) * 1e9;
-    write_fits(dir / "dm_surface.fits", surface_nm, {{"BUNIT", std::string("nm"), "DM surface height"}});
-    plot_image(dir / "dm_surface.png", surface_nm,
-               {.title = "DM surface after correction", .colorbar_label = "surface [nm]", .log_scale = false,
-                .axes = PlotAxes::of(model.pupil_grid())});
+    for (std::size_t d = 0; d < model.dm_count(); ++d) {
+        const Image surface_nm = model.dm(d).surface(model.dm_command(final_command, d)) * 1e9;
+        const std::string name = d == 0 ? "dm_surface" : "dm" + std::to_string(d + 1) + "_surface";
+        char title[96];
+        if (model.dm_count() == 1) std::snprintf(title, sizeof title, "DM surface after correction");
+        else std::snprintf(title, sizeof title, "DM %zu surface after correction (%.0f mm from the pupil)", d + 1, model.dm_distance_m(d) * 1e3);
+        write_fits(dir / (name + ".fits"), surface_nm, {{"BUNIT", std::string("nm"), "DM surface height"}});
+        plot_image(dir / (name + ".png"), surface_nm,
+                   {.title = title, .colorbar_label = "surface [nm]", .log_scale = false, .axes = PlotAxes::of(model.pupil_grid())});
+    }
 
     const double mas = sphere::angular_scale().mas_per_lambda_d();
     {
@@ -394,7 +421,7 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const double jacobian_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::printf("Jacobian: %ld dark-hole pixels x %ld actuators in %.2f s%s\n", static_cast<long>(g.matrix.rows()),
                 static_cast<long>(g.matrix.cols()), jacobian_seconds, detector.registration ? " (registered on the detector)" : "");
-    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), efc_options(plan, s));
     // A calibration learns the true aberrations from the images, so the controller's model follows it.
     std::optional<ModelCalibration<LyotCoronagraph>> calibration;
     if (s.calibrate) {
@@ -416,7 +443,7 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
         PerfectEstimator estimator(dark_hole);
         return run_loop(s, plan, model, detector, std::move(relinearize), instrument, estimator, controller, jacobian_seconds, calibrating);
     }
-    auto probes = make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm);
+    auto probes = model_probes(model, plan, s);
     const PairwiseOptions options{.follow_dm = plan.follow_dm, .adaptive = {.enabled = s.adaptive_probes}};
     PairwiseEstimator estimator = detector.registration ? PairwiseEstimator(model, *detector.registration, std::move(probes), options)
                                                         : PairwiseEstimator(model, dark_hole, std::move(probes), options);
@@ -446,7 +473,7 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
     const double jacobian_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::printf("Jacobian: %zu sub-bands x %ld dark-hole pixels x %ld actuators in %.2f s\n", weights.size(),
                 static_cast<long>(dark_hole.count()), static_cast<long>(g.matrix.cols()), jacobian_seconds);
-    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), {.gain = plan.gain});
+    Efc<R> controller(std::move(g), std::get<R>(plan.regularization), efc_options(plan, s));
     auto relinearize = band_relinearization(believed, dark_hole, weights);  // one plan per sub-band for every re-linearisation
     // Is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths.
     const auto sampling_check = [&](const Vector& final_command, json& result) {
@@ -465,7 +492,7 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
         return run_loop(s, plan, model, Detector{dark_hole, std::nullopt, std::nullopt}, relinearize, instrument, estimator, controller,
                         jacobian_seconds, nullptr, weights, sampling_check);
     }
-    auto probes = make_probes(model.dm(), plan.probe_layout, plan.probes, plan.probe_nm);
+    auto probes = model_probes(model, plan, s);
     const PairwiseOptions options{.follow_dm = plan.follow_dm};
     const auto run = [&](auto& estimator, const PairwiseEstimator<LyotCoronagraph>& shown) {
         controller.use_pixels(estimator.usable());
@@ -553,6 +580,17 @@ int main(int argc, char** argv) {
     app.add_flag("--broadband-probes", s.broadband_probes,
                  "with --bandwidth: one camera over the whole band, each probe image broadband, the probe model summed over "
                  "the sub-bands (default: a camera per sub-band, pair-wise estimation in each)");
+    app.add_option("--dms", s.dms,
+                   "1: the HODM in the pupil; 2: and a second 41x41 DM out of the pupil (--dm2-distance-m), which corrects "
+                   "amplitude too, so a full dark hole can go deep")
+        ->check(CLI::Range(1, 2))->capture_default_str();
+    app.add_option("--dm2-distance-m", s.dm2_distance_m, "with --dms 2: the second DM's distance from the pupil plane [m]")
+        ->check(CLI::Range(-10.0, 10.0))->capture_default_str();
+    app.add_option("--beam-diameter-m", s.beam_diameter_m, "with --dms 2: the pupil's diameter on the DMs [m]")
+        ->check(CLI::Range(0.001, 1.0))->capture_default_str();
+    app.add_option("--dm2-weight", s.dm2_weight, "with --dms 2: the second DM's weight in EFC (its Jacobian columns scaled by it)")
+        ->check(CLI::PositiveNumber)->capture_default_str();
+    app.add_option("--probe-dm", s.probe_dm, "the DM the probes are applied with (2 needs --dms 2)")->check(CLI::Range(1, 2))->capture_default_str();
     app.add_option("--pupil-pixels", s.pupil_pixels, "pixels across the pupil")->check(CLI::Range(64, 1024))->capture_default_str();
     app.add_option("--out", s.out, "output folder")->capture_default_str();
     app.add_option("--bench", s.bench,
@@ -601,10 +639,26 @@ int main(int argc, char** argv) {
             detail::require(s.subbands == 1 && s.wavelengths.value_or(1) == 1 && !s.broadband_probes, "--subbands/--wavelengths/--broadband-probes",
                             "--bandwidth above 0 (in monochromatic light there is one wavelength and one sub-band)");
         }
+        detail::require(s.probe_dm <= s.dms, "--probe-dm", "a DM the bench has (--dms " + std::to_string(s.dms) + ")", s.probe_dm);
+        if (s.dms == 2) {
+            detail::require(!files && !misplaced && !s.centre, "--dms 2",
+                            "the simulated bench on the model's own detector (no --bench files, --offset, --rotation or --centre: "
+                            "satellite spots and the file exchange drive one DM)");
+            detail::require(!s.calibrate, "--calibrate", "--dms 1 (the calibration's gradient assumes every DM in the pupil)");
+            detail::require(s.dm2_distance_m != 0, "--dm2-distance-m", "a distance other than 0 with --dms 2 (0 is a second pupil DM)");
+        } else {
+            detail::require(s.dm2_distance_m == sphere::second_dm_distance_m && s.beam_diameter_m == sphere::second_dm_beam_diameter_m &&
+                                s.dm2_weight == 1.0,
+                            "--dm2-distance-m/--beam-diameter-m/--dm2-weight", "--dms 2");
+        }
         fs::create_directories(s.out);
         const auto source = s.pupil == "vlt" ? sphere::Source::on_sky : sphere::Source::internal;
-        const sphere::Bench bench = sphere::bench({.source = source, .pupil_pixels = s.pupil_pixels});
-        const auto model = bench.aplc_model();
+        // an out-of-pupil DM spreads light past the pupil's edge: the grid keeps it, for the longest wavelength simulated
+        const int grid_pixels = s.dms == 2 ? sphere::pupil_grid_for_second_dm(s.pupil_pixels, s.dm2_distance_m, s.beam_diameter_m,
+                                                                                sphere::wavelength_m * (1 + 0.5 * s.bandwidth))
+                                           : 0;
+        const sphere::Bench bench = sphere::bench({.source = source, .pupil_pixels = s.pupil_pixels, .pupil_grid_pixels = grid_pixels});
+        const auto model = s.dms == 2 ? bench.two_dm_model(s.dm2_distance_m, s.beam_diameter_m) : bench.aplc_model();
         Aberrations aberrations = sphere::paper_aberrations(bench, s.seed);
         if (s.remove_tip_tilt) aberrations.phase = without_tip_tilt(bench.pupil_grid, bench.pupil, aberrations.phase);
         const auto truth = model.with_aberrations(aberrations);
@@ -670,6 +724,13 @@ int main(int argc, char** argv) {
                        {"bench", s.bench}, {"remove_tip_tilt", s.remove_tip_tilt},
                        {"true_detector_placement", files ? json("the bench's own") : json{{"offset_px", {s.offset_x, s.offset_y}}, {"rotation_deg", s.rotation_deg}}},
                        {"centring", centring}};
+        config["dms"] = json::array();
+        for (std::size_t d = 0; d < model.dm_count(); ++d)
+            config["dms"].push_back({{"actuators_across", model.dm(d).actuators_across()}, {"active_actuators", model.dm(d).active_actuators().size()},
+                                     {"distance_m", model.dm_distance_m(d)}, {"efc_weight", d == 0 ? 1.0 : s.dm2_weight},
+                                     {"surface_file", d == 0 ? "dm_surface.png" : "dm" + std::to_string(d + 1) + "_surface.png"}});
+        config["probe_dm"] = s.probe_dm;
+        if (s.dms == 2) config["beam_diameter_m"] = s.beam_diameter_m, config["pupil_grid_pixels"] = bench.pupil_grid.size();
         if (broadband) {
             json sub_bands = json::array();
             for (const SubBand& sub : instrument->band()->sub_bands()) {
@@ -687,6 +748,9 @@ int main(int argc, char** argv) {
         }
         std::printf("SPHERE %s source, %s dark hole (%ld pixels), %s estimation, preset %s, %s bench\n", s.pupil.c_str(), s.dark_hole.c_str(),
                     static_cast<long>(dark_hole.count()), s.estimator.c_str(), s.preset.c_str(), s.bench.c_str());
+        if (s.dms == 2)
+            std::printf("two DMs: the HODM in the pupil and a 41x41 DM %.0f mm from it on a %.0f mm beam (pupil grid %d pixels for %d across)\n",
+                        s.dm2_distance_m * 1e3, s.beam_diameter_m * 1e3, bench.pupil_grid.size(), s.pupil_pixels);
         json result;
         if (std::holds_alternative<TruncatedSvd>(plan.regularization)) {
             config["regularization"] = {{"kind", "truncated_svd"}, {"modes", std::get<TruncatedSvd>(plan.regularization).modes}};
@@ -706,8 +770,8 @@ int main(int argc, char** argv) {
         std::printf("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all\n",
                     result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
                     result["total_seconds"].get<double>());
-        std::printf("results in %s: summary.json, initial_image.png, final_image.png, contrast_curves.png, dm_surface.png%s\n",
-                    s.out.c_str(), s.estimator == "pairwise" ? ", invertibility.png (and FITS files)" : " (and FITS files)");
+        std::printf("results in %s: summary.json, initial_image.png, final_image.png, contrast_curves.png, dm_surface.png%s%s\n",
+                    s.out.c_str(), s.dms == 2 ? ", dm2_surface.png" : "", s.estimator == "pairwise" ? ", invertibility.png (and FITS files)" : " (and FITS files)");
     } catch (const darkhole::Error& e) {
         std::fprintf(stderr, "sphere_dark_hole: %s\n", e.what());
         return 1;

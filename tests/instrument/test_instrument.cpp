@@ -269,8 +269,10 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
     SimulatedInstrument local(file_bench::truth(b, settings), file_bench::noise(settings));
     const auto in_process = run(local);
     REQUIRE(through_files.size() == in_process.size());
+    // Two binaries: with -march=native the compiler may fuse multiply-adds differently in each, so the same image
+    // can differ in its last bits (the file exchange itself is lossless: FITS doubles).
     for (std::size_t i = 0; i < in_process.size(); ++i) {
-        CHECK(through_files[i].mean_normalized_intensity == in_process[i].mean_normalized_intensity);
+        CHECK(through_files[i].mean_normalized_intensity == doctest::Approx(in_process[i].mean_normalized_intensity).epsilon(1e-12));
         CHECK((through_files[i].command.array() == in_process[i].command.array()).all());
     }
     MESSAGE("through files: ", through_files.front().mean_normalized_intensity, " -> ", through_files.back().mean_normalized_intensity,

@@ -1,7 +1,7 @@
 # Runs a shipped configuration through `darkhole run` at reduced size (2 iterations), checks its outputs open with
 # cfitsio and carry the documented keywords, then checks the Jacobian cache: the same model is reused, a changed
 # model is recomputed. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, and EXTRA (further arguments of every run, e.g. a band's
-# --set overrides).
+# --set overrides) and EXPECT_EXTRA (further files the run must write).
 file(REMOVE_RECURSE ${WORK})
 set(out ${WORK}/out)
 set(cache ${WORK}/cache)
@@ -26,7 +26,7 @@ endif()
 
 set(focal initial_image.fits final_image.fits images.fits estimated_fields.fits contrast_curves.fits)
 set(pngs initial_image.png final_image.png contrast_curves.png dm_surface.png summary.png)
-set(other summary.json config.toml contrast_curves.csv iterations.jsonl dm_surfaces.fits)
+set(other summary.json config.toml contrast_curves.csv iterations.jsonl dm_surfaces.fits ${EXPECT_EXTRA})
 file(READ ${out}/summary.json summary)
 string(JSON estimator GET "${summary}" configuration estimator kind)
 if(estimator STREQUAL "pairwise")

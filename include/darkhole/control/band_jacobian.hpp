@@ -25,7 +25,7 @@ inline void require_stackable(const Jacobian& j, const Jacobian& first) {
 /// A Jacobian of `rows` rows shaped as `first` (its columns and command; no pixels yet), backed by large pages: a
 /// band's stacked matrix is several hundred MiB, and first-touching it page by page costs more than filling it.
 inline Jacobian stacked_like(const Jacobian& first, Eigen::Index rows) {
-    Jacobian out{Eigen::MatrixXcd(rows, first.matrix.cols()), first.actuators, first.actuator_count, {}, first.command};
+    Jacobian out{Eigen::MatrixXcd(rows, first.matrix.cols()), first.actuators, first.actuator_count, {}, first.command, first.dm_columns};
     advise_huge_pages(out.matrix.data(), static_cast<std::size_t>(out.matrix.size()) * sizeof(Complex));
     return out;
 }

@@ -5,6 +5,8 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <concepts>
+#include <string>
+#include <vector>
 
 #include "darkhole/control/jacobian.hpp"
 #include "darkhole/core/concepts.hpp"
@@ -42,6 +44,17 @@ concept Regularization = std::copy_constructible<R> && requires(const R& r, cons
     { r.weights(s, rank) } -> std::convertible_to<Vector>;
 };
 
+/// What a controller driving several DMs sets per DM (in the Jacobian's DM order).
+struct DmControlOptions {
+    /// Scales the DM's Jacobian columns before the decomposition (FALCO's DM weights): the regularisation then
+    /// acts on this DM's heights divided by the weight, so a larger weight lets the DM move more.
+    double weight = 1.0;
+    /// Largest |height| (m) an active actuator of this DM may reach; 0 = `EfcOptions::stroke_limit_m`.
+    double stroke_limit_m = 0.0;
+    /// Largest change (m) of an actuator of this DM in one step; 0 = `EfcOptions::step_limit_m`.
+    double step_limit_m = 0.0;
+};
+
 /// Gain and stroke limit of an EFC controller.
 struct EfcOptions {
     double gain = 0.5;
@@ -52,6 +65,9 @@ struct EfcOptions {
     double step_limit_m = 0.0;
     /// Singular values below this fraction of the largest count as zero (the rank).
     double rank_threshold = 1e-7;
+    /// Per-DM weights and limits, one per DM of the Jacobian (`Jacobian::dm_columns`); empty: weight 1 and the
+    /// limits above for every DM.
+    std::vector<DmControlOptions> dms = {};
 };
 
 /// One EFC step: the new command and what happened on the way.
@@ -108,6 +124,13 @@ public:
                         "a non-negative limit in metres", options.step_limit_m);
         detail::require(options.rank_threshold > 0 && options.rank_threshold < 1, "EfcOptions rank_threshold",
                         "a fraction in (0, 1)", options.rank_threshold);
+        for (const DmControlOptions& d : options.dms) {
+            detail::require(std::isfinite(d.weight) && d.weight > 0, "DmControlOptions weight", "a positive weight", d.weight);
+            detail::require(std::isfinite(d.stroke_limit_m) && d.stroke_limit_m >= 0, "DmControlOptions stroke_limit_m",
+                            "a non-negative limit in metres", d.stroke_limit_m);
+            detail::require(std::isfinite(d.step_limit_m) && d.step_limit_m >= 0, "DmControlOptions step_limit_m",
+                            "a non-negative limit in metres", d.step_limit_m);
+        }
         set_jacobian(std::move(jacobian));
     }
 
@@ -118,8 +141,16 @@ public:
         detail::require(static_cast<std::size_t>(jacobian.matrix.rows()) == jacobian.pixels.size() &&
                             static_cast<std::size_t>(jacobian.matrix.cols()) == jacobian.actuators.size(),
                         "Efc jacobian", "a matrix of dark-hole pixels × active actuators");
+        detail::require(!jacobian.dm_columns.empty() && jacobian.dm_columns.front() == 0 &&
+                            std::is_sorted(jacobian.dm_columns.begin(), jacobian.dm_columns.end()) &&
+                            jacobian.dm_columns.back() <= jacobian.matrix.cols(),
+                        "Efc jacobian", "dm_columns: ascending first columns of each DM, from 0");
+        detail::require(options_.dms.empty() || options_.dms.size() == jacobian.dm_columns.size(), "EfcOptions dms",
+                        "none or one entry per DM of the Jacobian (" + std::to_string(jacobian.dm_columns.size()) + ")",
+                        options_.dms.size());
         if (usable_.size() != jacobian.matrix.rows()) usable_ = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(jacobian.matrix.rows(), true);
         jacobian_ = std::move(jacobian);
+        set_column_options();
         decompose(usable_);
         regularization_weights_ = regularization_.weights(singular_values_, rank_);
     }
@@ -174,23 +205,30 @@ public:
         detail::for_blocks(modes_.rows(), [&](Eigen::Index first, Eigen::Index count) {
             delta.segment(first, count).noalias() = modes_.middleRows(first, count) * weighted;
         });
+        if (column_weights_.size() > 0) delta.array() *= column_weights_.array();
         return -options_.gain * delta;
     }
 
-    /// The new command: `command` plus the step on the active actuators, the step scaled to the step limit and
-    /// the heights clipped at the stroke limit.
+    /// The new command: `command` plus the step on the active actuators, the step scaled (as a whole) to the
+    /// step limits and the heights clipped at the stroke limits, each DM's own if set.
     [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
         detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, "Efc command", "heights (one per actuator)");
         detail::require(command.allFinite(), "Efc command", "finite heights");
         const Vector delta = step(estimate);
         Correction c{command, 0, usable_.count()};
-        const double largest = delta.size() > 0 ? delta.cwiseAbs().maxCoeff() : 0.0;
-        if (options_.step_limit_m > 0 && largest > options_.step_limit_m) c.step_scale = options_.step_limit_m / largest;
+        for (std::size_t d = 0; d < jacobian_.dm_columns.size(); ++d) {
+            const Eigen::Index first = jacobian_.dm_columns[d];
+            const Eigen::Index end = d + 1 < jacobian_.dm_columns.size() ? jacobian_.dm_columns[d + 1] : delta.size();
+            const double limit = options_.dms.empty() || options_.dms[d].step_limit_m == 0 ? options_.step_limit_m : options_.dms[d].step_limit_m;
+            const double largest = end > first ? delta.segment(first, end - first).cwiseAbs().maxCoeff() : 0.0;
+            if (limit > 0 && largest > limit) c.step_scale = std::min(c.step_scale, limit / largest);
+        }
         for (std::size_t i = 0; i < jacobian_.actuators.size(); ++i) {
             double& a = c.command(jacobian_.actuators[i]);
             a += c.step_scale * delta(static_cast<Eigen::Index>(i));
-            if (options_.stroke_limit_m > 0 && std::abs(a) > options_.stroke_limit_m) {
-                a = std::copysign(options_.stroke_limit_m, a);
+            const double limit = stroke_limits_(static_cast<Eigen::Index>(i));
+            if (limit > 0 && std::abs(a) > limit) {
+                a = std::copysign(limit, a);
                 ++c.clipped;
             }
         }
@@ -198,6 +236,21 @@ public:
     }
 
 private:
+    /// Each column's weight (empty when all are 1) and stroke limit, from its DM's options.
+    void set_column_options() {
+        const Eigen::Index na = jacobian_.matrix.cols();
+        stroke_limits_ = Vector::Constant(na, options_.stroke_limit_m);
+        column_weights_.resize(0);
+        if (options_.dms.empty()) return;
+        column_weights_ = Vector::Ones(na);
+        for (std::size_t d = 0; d < options_.dms.size(); ++d) {
+            const Eigen::Index first = jacobian_.dm_columns[d];
+            const Eigen::Index end = d + 1 < jacobian_.dm_columns.size() ? jacobian_.dm_columns[d + 1] : na;
+            column_weights_.segment(first, end - first).setConstant(options_.dms[d].weight);
+            if (options_.dms[d].stroke_limit_m > 0) stroke_limits_.segment(first, end - first).setConstant(options_.dms[d].stroke_limit_m);
+        }
+    }
+
     void decompose(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
         usable_ = usable;
         real_rows_ = usable.count();
@@ -210,6 +263,7 @@ private:
                 stacked_.row(real_rows_ + at) = jacobian_.matrix.row(p).imag();
                 ++at;
             }
+        if (column_weights_.size() > 0) stacked_ *= column_weights_.asDiagonal();
         Eigen::MatrixXd gram = Eigen::MatrixXd::Zero(na, na);
         gram.selfadjointView<Eigen::Lower>().rankUpdate(stacked_.transpose());
         const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen(gram.selfadjointView<Eigen::Lower>());
@@ -232,6 +286,8 @@ private:
     Eigen::MatrixXd modes_;
     Vector singular_values_;
     Vector regularization_weights_;
+    Vector column_weights_;
+    Vector stroke_limits_;
     Eigen::Index rank_ = 0;
     int decompositions_ = 0;
 };

@@ -20,14 +20,18 @@
 namespace darkhole {
 
 /// A Jacobian with the bookkeeping to use it: rows follow `Region::indices()` of the dark hole, columns the
-/// DM's active actuators (`actuators`), entries in normalised field per metre of surface.
+/// active actuators (`actuators`, command indices: DM 0's, then DM 1's, ...), entries in normalised field per
+/// metre of surface.
 struct Jacobian {
     Eigen::MatrixXcd matrix;
     std::vector<int> actuators;
+    /// The length of a command (every actuator of every DM).
     int actuator_count = 0;
     std::vector<Eigen::Index> pixels;
     /// The DM command it was linearised around.
     Vector command;
+    /// The first column of each DM's columns, in DM order (one DM: {0}).
+    std::vector<Eigen::Index> dm_columns = {0};
 };
 
 /// Told how many of the Jacobian's columns are done, of how many; called from one thread at a time.
@@ -52,7 +56,7 @@ template <Coronagraph C>
 void require_jacobian_inputs(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
     require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
     require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
-    require_count<Eigen::Index>(command.size(), model.dm().actuator_count(), "jacobian command", "heights (one per actuator)");
+    require_count<Eigen::Index>(command.size(), model.actuator_count(), "jacobian command", "heights (one per actuator)");
 }
 
 inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_hole, const Vector& command) {
@@ -66,23 +70,68 @@ inline Jacobian empty_jacobian(const DeformableMirror& dm, const Region& dark_ho
     return j;
 }
 
+/// An unfilled Jacobian with the columns of every DM of `model`.
+template <Coronagraph C>
+Jacobian empty_jacobian(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
+    Jacobian j = empty_jacobian(model.dm(), dark_hole, command);
+    if (model.dm_count() == 1) return j;
+    j.actuators = model.active_actuators();
+    j.actuator_count = model.actuator_count();
+    j.dm_columns.clear();
+    Eigen::Index column = 0;
+    for (std::size_t i = 0; i < model.dm_count(); ++i) {
+        j.dm_columns.push_back(column);
+        column += static_cast<Eigen::Index>(model.dm(i).active_actuators().size());
+    }
+    j.matrix.resize(static_cast<Eigen::Index>(j.pixels.size()), static_cast<Eigen::Index>(j.actuators.size()));
+    advise_huge_pages(j.matrix.data(), static_cast<std::size_t>(j.matrix.size()) * sizeof(Complex));
+    return j;
+}
+
+/// The change of the field entering the coronagraph per metre on the Jacobian's column `k` (divided by i·4π/λ)
+/// as a patch: the influence times the entrance field for DMs in the pupil, `actuator_patch` otherwise.
+template <Coronagraph C>
+struct ColumnFields {
+    const OpticalModel<C>& model;
+    const Jacobian& j;
+    Field entrance;
+    std::optional<DmPlaneFields> through;
+
+    ColumnFields(const OpticalModel<C>& m, const Jacobian& jacobian, const Vector& command) : model(m), j(jacobian) {
+        if (model.dms_in_pupil()) entrance = model.entrance_field(command);
+        else through = model.dm_plane_fields(command);
+    }
+    [[nodiscard]] FieldPatch operator()(Eigen::Index k) const {
+        const int index = j.actuators[static_cast<std::size_t>(k)];
+        if (through) return model.actuator_patch(*through, index);
+        std::size_t d = 0;
+        while (d + 1 < model.dm_count() && index >= model.command_offset(d + 1)) ++d;
+        const auto& patch = model.dm(d).influence(index - model.command_offset(d));
+        return {patch.row0, patch.col0,
+                entrance.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) * patch.values};
+    }
+};
+
 }  // namespace detail
 
-/// Reference Jacobian: one full propagation of the perturbed entrance field per actuator. Any coronagraph;
-/// slow, kept to check `jacobian` against.
+/// Reference Jacobian: one full propagation of the perturbed entrance field per actuator (through the planes of
+/// out-of-pupil DMs on the whole grid). Any coronagraph; slow, kept to check `jacobian` against.
 template <Coronagraph C>
 Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
     detail::require_jacobian_inputs(model, dark_hole, command);
-    const DeformableMirror& dm = model.dm();
-    Jacobian j = detail::empty_jacobian(dm, dark_hole, command);
-    const Field w = model.entrance_field(command);
+    Jacobian j = detail::empty_jacobian(model, dark_hole, command);
     const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
     const int n = model.pupil_grid().size();
+    const detail::ColumnFields<C> columns(model, j, command);
     for (std::size_t k = 0; k < j.actuators.size(); ++k) {
-        const auto& patch = dm.influence(j.actuators[k]);
-        Field x = Field::Zero(n, n);
-        x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) =
-            w.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) * patch.values;
+        Field x;
+        if (columns.through) {
+            x = model.actuator_field(*columns.through, j.actuators[k]);  // propagated over the whole grid
+        } else {
+            const FieldPatch patch = columns(static_cast<Eigen::Index>(k));
+            x = Field::Zero(n, n);
+            x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) = patch.values;
+        }
         const Field e = model.coronagraph().detector_field(x);
         for (std::size_t p = 0; p < j.pixels.size(); ++p)
             j.matrix(static_cast<Eigen::Index>(p), static_cast<Eigen::Index>(k)) = factor * e(j.pixels[p]);
@@ -175,9 +224,8 @@ public:
             if (progress) progress(j.matrix.cols(), j.matrix.cols());
             return j;
         } else {
-            const DeformableMirror& dm = model.dm();
-            Jacobian j = detail::empty_jacobian(dm, dark_hole_, command);
-            const Field w = model.entrance_field(command);
+            Jacobian j = detail::empty_jacobian(model, dark_hole_, command);
+            const detail::ColumnFields<C> column_field(model, j, command);
             const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
             const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
             const Eigen::Index coefficients = lyot ? vy_h_.rows() * vx_c_.cols() : 0;
@@ -194,9 +242,9 @@ public:
                 for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
                     const Eigen::Index first = batch_index * batch, count = std::min(batch, actuators - first);
                     for (Eigen::Index b = 0; b < count; ++b) {
-                        const auto& patch = dm.influence(j.actuators[static_cast<std::size_t>(first + b)]);
+                        const FieldPatch patch = column_field(first + b);
                         const Eigen::Index rows = patch.values.rows(), cols = patch.values.cols();
-                        x = (w.block(patch.row0, patch.col0, rows, cols) * patch.values).matrix();
+                        x = patch.values.matrix();
                         stopped = (x.array() * coronagraph_.lyot_stop().block(patch.row0, patch.col0, rows, cols)).matrix();
                         half.noalias() = stopped * dx_.middleCols(patch.col0, cols).transpose();
                         box.noalias() = dy_.middleCols(patch.row0, rows) * half;

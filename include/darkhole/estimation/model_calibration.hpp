@@ -327,6 +327,8 @@ private:
         : base_(model), believed_(model), basis_(std::move(basis)), options_(std::move(options)), pixels_(std::move(pixels)),
           support_((model.entrance_amplitude() > 0).template cast<double>()) {
         const auto& o = options_;
+        // the fit's gradient runs through the DM phase in the pupil; a DM out of it needs the propagations' adjoints
+        detail::require(model.dms_in_pupil(), "ModelCalibration model", "a model whose DMs are all in the pupil plane");
         detail::require(basis_.grid() == model.pupil_grid(), "ModelCalibration basis", "a basis on the model's pupil grid");
         // bounds that keep the prior's precision, (unit / rms)², a finite positive double
         detail::require(o.phase_rms_rad >= 1e-6 && o.phase_rms_rad <= 1e6, "CalibrationOptions phase_rms_rad",
@@ -379,7 +381,7 @@ private:
         const bool bad_map = options_.bad_pixels.size() > 0;
         for (const Exposure& e : exposures) {
             detail::require_shape(e.image, grid.rows(), grid.cols(), "ModelCalibration exposure image");
-            detail::require_count<Eigen::Index>(e.command.size(), base_.dm().actuator_count(), "ModelCalibration exposure command",
+            detail::require_count<Eigen::Index>(e.command.size(), base_.actuator_count(), "ModelCalibration exposure command",
                                                 "heights (one per actuator)");
             detail::require(e.command.allFinite(), "ModelCalibration exposure command", "finite heights");
         }

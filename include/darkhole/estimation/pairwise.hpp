@@ -266,7 +266,7 @@ private:
         for (const OpticalModel<C>& m : models_) {
             detail::require(registration_ || (m.focal_grid().rows() == dark_hole.grid().rows() && m.focal_grid().cols() == dark_hole.grid().cols()),
                             "PairwiseEstimator models", "models on the dark hole's detector pixels");
-            detail::require(m.dm().actuator_count() == model.dm().actuator_count(), "PairwiseEstimator models", "models of the same DM");
+            detail::require(m.actuator_count() == model.actuator_count(), "PairwiseEstimator models", "models of the same DM");
         }
         const AdaptiveProbes& ad = options.adaptive;
         detail::require(std::isfinite(ad.reference) && ad.reference > 0, "AdaptiveProbes reference", "a positive normalised intensity",
@@ -276,7 +276,7 @@ private:
         detail::require(!dark_hole.empty(), "PairwiseEstimator dark_hole", "a region with at least one pixel");
         detail::require(probes_.size() >= 2, "PairwiseEstimator probes", "at least 2 probes", probes_.size());
         for (const auto& p : probes_) {
-            detail::require_count<Eigen::Index>(p.size(), model.dm().actuator_count(), "PairwiseEstimator probe", "heights (one per actuator)");
+            detail::require_count<Eigen::Index>(p.size(), model.actuator_count(), "PairwiseEstimator probe", "heights (one per actuator)");
             detail::require(p.allFinite(), "PairwiseEstimator probe", "finite heights");
             detail::require(p.cwiseAbs().maxCoeff() > 0, "PairwiseEstimator probe", "a probe that moves the DM (not all zero)");
         }
@@ -440,7 +440,7 @@ private:
         return v;
     }
     void require_command(const Vector& command) const {
-        detail::require_count<Eigen::Index>(command.size(), model().dm().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
+        detail::require_count<Eigen::Index>(command.size(), model().actuator_count(), "PairwiseEstimator command", "heights (one per actuator)");
         detail::require(command.allFinite(), "PairwiseEstimator command", "finite heights");
     }
 

@@ -1,52 +1,125 @@
 #pragma once
-// The optical model of a coronagraph bench: entrance field A·exp(α + iβ)·exp(iφ) through a coronagraph policy
-// to the detector, normalised by the peak of the off-axis PSF.
+// The optical model of a coronagraph bench: entrance field A·exp(α + iβ) through one or more DMs (in the pupil
+// or out of it, with Fresnel propagation between them) and a coronagraph policy to the detector, normalised by the
+// peak of the off-axis PSF.
 
+#include <memory>
+#include <string>
 #include <utility>
+#include <vector>
 
 #include "darkhole/dm/deformable_mirror.hpp"
 #include "darkhole/optics/aberrations.hpp"
 #include "darkhole/optics/coronagraph.hpp"
+#include "darkhole/optics/fresnel.hpp"
 
 namespace darkhole {
 
-/// A coronagraph, its entrance amplitude A (pupil × apodizer), a DM and aberrations at one wavelength.
+/// A DM and its distance (m) from the entrance pupil plane along the beam: 0 in the pupil; the sign tells on
+/// which side of the pupil's conjugate it sits.
+struct PlacedDm {
+    DeformableMirror dm;
+    double distance_m = 0.0;
+};
+
+/// A patch of a field on the pupil grid: `values` cover rows [row0, row0 + values.rows()) and columns
+/// [col0, col0 + values.cols()).
+struct FieldPatch {
+    int row0 = 0;
+    int col0 = 0;
+    Field values;
+};
+
+/// The light through the DMs for one command: `after[i]` the field just after DM i, in DM i's plane, and
+/// `phase_factor[i]` = exp(iφ_i) its phase factor. What the Jacobian of an out-of-pupil DM linearises around.
+struct DmPlaneFields {
+    std::vector<Field> after;
+    std::vector<Field> phase_factor;
+};
+
+/// A coronagraph, the pupil, an apodizer, DMs and aberrations at one wavelength. The light meets, in order: the
+/// entrance pupil with its aberrations A_pupil·exp(α + iβ); each DM in the order given, propagated from plane to
+/// plane (`FresnelPropagator`), its phase exp(iφ) with φ = 4π/λ·surface; the propagation back to the pupil
+/// plane; the apodizer; the coronagraph. A command is the DMs' commands concatenated in that order (DM 0's
+/// actuators first). With every DM in the pupil the planes coincide and the order does not matter.
 /// Detector fields are normalised so that |E|² is the normalised intensity: image / peak of the off-axis PSF
 /// (same pupil, apodizer and Lyot stop, no focal-plane mask), the peak taken on the optical axis.
 /// Immutable after construction, so it can be shared between threads for reading.
 template <Coronagraph C>
 class OpticalModel {
 public:
+    /// One DM in the pupil plane, `entrance_amplitude` the pupil times the apodizer.
     OpticalModel(C coronagraph, const Image& entrance_amplitude, DeformableMirror dm, double wavelength_m,
                  Aberrations aberrations = {})
+        : OpticalModel(std::move(coronagraph), entrance_amplitude, Image(), {PlacedDm{std::move(dm), 0.0}}, 0.0,
+                       wavelength_m, std::move(aberrations), "OpticalModel entrance_amplitude") {}
+
+    /// DMs `dms` in the order the light meets them, between the pupil and the apodizer (an empty apodizer: none).
+    /// `beam_diameter_m` is the pupil's diameter on the DMs, needed (positive) once a DM is out of the pupil;
+    /// `pupil_argument` is how errors about the pupil name it.
+    OpticalModel(C coronagraph, const Image& pupil, const Image& apodizer, std::vector<PlacedDm> dms,
+                 double beam_diameter_m, double wavelength_m, Aberrations aberrations = {},
+                 std::string_view pupil_argument = "OpticalModel pupil")
         : coronagraph_(std::move(coronagraph)),
-          amplitude_(transmission_map(entrance_amplitude, coronagraph_.pupil_grid(), "OpticalModel entrance_amplitude")),
-          dm_(std::move(dm)), wavelength_m_(wavelength_m) {
+          pupil_(transmission_map(pupil, coronagraph_.pupil_grid(), pupil_argument)),
+          dms_(std::move(dms)), beam_diameter_m_(beam_diameter_m), wavelength_m_(wavelength_m) {
         detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "OpticalModel wavelength_m",
                         "a positive wavelength in metres", wavelength_m);
-        detail::require(dm_.grid() == coronagraph_.pupil_grid(), "OpticalModel dm",
-                        "a DM on the coronagraph's pupil grid");
+        if (apodizer.size() > 0) apodizer_ = transmission_map(apodizer, coronagraph_.pupil_grid(), "OpticalModel apodizer");
+        amplitude_ = apodizer_.size() > 0 ? Image(pupil_ * apodizer_) : pupil_;
+        set_dms();
         set_aberrations(std::move(aberrations));
         // The off-axis PSF peaks on the axis for a real, centred amplitude; the MFT to the axis is a plain sum.
         const FocalGrid& focal = coronagraph_.focal_grid();
         const double scale = coronagraph_.pupil_grid().pixel_size() * focal.pixel_size();
         const double peak_field = scale * (amplitude_ * coronagraph_.lyot_stop()).sum();
-        detail::require(peak_field > 0, "OpticalModel entrance_amplitude",
+        detail::require(peak_field > 0, pupil_argument,
                         "an amplitude that passes the Lyot stop (zero off-axis peak)");
         field_scale_ = 1.0 / peak_field;
     }
 
     [[nodiscard]] const C& coronagraph() const { return coronagraph_; }
-    [[nodiscard]] const DeformableMirror& dm() const { return dm_; }
+    /// The first DM the light meets (the only one of a one-DM model).
+    [[nodiscard]] const DeformableMirror& dm() const { return dms_.front().dm; }
+    /// DM `i`, in the order the light meets them.
+    [[nodiscard]] const DeformableMirror& dm(std::size_t i) const { return dms_.at(checked_dm(i)).dm; }
+    [[nodiscard]] std::size_t dm_count() const { return dms_.size(); }
+    /// DM `i`'s distance from the pupil plane (m).
+    [[nodiscard]] double dm_distance_m(std::size_t i) const { return dms_.at(checked_dm(i)).distance_m; }
+    /// The pupil's diameter on the DMs (m); 0 if never given (every DM in the pupil).
+    [[nodiscard]] double beam_diameter_m() const { return beam_diameter_m_; }
+    /// True when every DM sits in the pupil plane (no propagation between them).
+    [[nodiscard]] bool dms_in_pupil() const { return in_pupil_; }
+    /// Where DM `i`'s heights start in a command.
+    [[nodiscard]] int command_offset(std::size_t i) const { return offsets_.at(checked_dm(i)); }
+    /// The length of a command: all actuators of all DMs.
+    [[nodiscard]] int actuator_count() const { return offsets_.back(); }
+    /// Command indices of the actuators that follow their command, DM by DM, ascending.
+    [[nodiscard]] const std::vector<int>& active_actuators() const { return active_; }
+    /// DM `i`'s part of `command`.
+    [[nodiscard]] Vector dm_command(const Vector& command, std::size_t i) const {
+        require_command(command, "OpticalModel::dm_command command");
+        return command.segment(command_offset(i), dm(i).actuator_count());
+    }
+    /// `dm_command` for DM `i` placed in an otherwise flat command of this model.
+    [[nodiscard]] Vector command_for_dm(const Vector& dm_command, std::size_t i) const {
+        detail::require_count<Eigen::Index>(dm_command.size(), dm(i).actuator_count(), "OpticalModel::command_for_dm dm_command",
+                                            "heights (one per actuator of the DM)");
+        Vector full = flat_command();
+        full.segment(command_offset(i), dm_command.size()) = dm_command;
+        return full;
+    }
+
     [[nodiscard]] const PupilGrid& pupil_grid() const { return coronagraph_.pupil_grid(); }
     [[nodiscard]] const FocalGrid& focal_grid() const { return coronagraph_.focal_grid(); }
+    /// The pupil times the apodizer.
     [[nodiscard]] const Image& entrance_amplitude() const { return amplitude_; }
     [[nodiscard]] const Aberrations& aberrations() const { return aberrations_; }
     [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
     /// Multiplies a raw detector field into normalised units (1 / field at the off-axis peak).
     [[nodiscard]] double field_scale() const { return field_scale_; }
-    /// A command of all zeros (the DM at rest).
-    [[nodiscard]] Vector flat_command() const { return Vector::Zero(dm_.actuator_count()); }
+    /// A command of all zeros (the DMs at rest).
+    [[nodiscard]] Vector flat_command() const { return Vector::Zero(actuator_count()); }
 
     /// This model with other aberrations: the simulated "truth" shares everything else with the model.
     [[nodiscard]] OpticalModel with_aberrations(Aberrations aberrations) const {
@@ -55,30 +128,118 @@ public:
         return copy;
     }
 
-    /// The same bench at `wavelength_m`: pupil, apodizer, stops, masks and DM are physical and stay; what is sampled
-    /// in λ/D follows (see `ChromaticCoronagraph`); the aberration phase, an optical path, scales as this wavelength
-    /// over the new one, and the log-amplitude stays. The normalisation is the new wavelength's own off-axis peak.
+    /// The same bench at `wavelength_m`: pupil, apodizer, stops, masks, DMs and their distances are physical and
+    /// stay; what is sampled in λ/D follows (see `ChromaticCoronagraph`); the aberration phase, an optical path,
+    /// scales as this wavelength over the new one, and the log-amplitude stays. The normalisation is the new
+    /// wavelength's own off-axis peak.
     [[nodiscard]] OpticalModel at_wavelength(double wavelength_m) const
         requires ChromaticCoronagraph<C>
     {
         detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "OpticalModel::at_wavelength wavelength_m",
                         "a positive wavelength in metres", wavelength_m);
         const double ratio = wavelength_m / wavelength_m_;
-        return {coronagraph_.at_wavelength_ratio(ratio), amplitude_, dm_, wavelength_m,
+        return {coronagraph_.at_wavelength_ratio(ratio), pupil_, apodizer_, dms_, beam_diameter_m_, wavelength_m,
                 {.log_amplitude = aberrations_.log_amplitude, .phase = aberrations_.phase / ratio}};
     }
 
-    /// DM phase φ = 4π/λ · surface (reflection doubles the surface).
+    /// DM phase φ = 4π/λ · surface (reflection doubles the surface), every DM's summed: only for DMs in the pupil.
     [[nodiscard]] Image dm_phase(const Vector& command) const {
-        return dm_.surface(command) * (4.0 * pi / wavelength_m_);
+        detail::require(in_pupil_, "OpticalModel::dm_phase", "a model whose DMs are all in the pupil (else use dm_phase(command, i))");
+        if (dms_.size() == 1) return dm().surface(command) * (4.0 * pi / wavelength_m_);
+        Image phi = Image::Zero(pupil_grid().size(), pupil_grid().size());
+        for (std::size_t i = 0; i < dms_.size(); ++i) phi += dm_phase(command, i);
+        return phi;
     }
-    /// The aberrated entrance field without the DM: A·exp(α + iβ).
+    /// DM `i`'s phase, in its own plane.
+    [[nodiscard]] Image dm_phase(const Vector& command, std::size_t i) const {
+        return dm(i).surface(dm_command(command, i)) * (4.0 * pi / wavelength_m_);
+    }
+    /// The aberrated entrance field without the DMs, A·exp(α + iβ) (A the pupil times the apodizer when every DM
+    /// is in the pupil, the pupil alone otherwise).
     [[nodiscard]] const Field& aberrated_field() const { return aberrated_; }
-    /// The entrance field with the DM: A·exp(α + iβ)·exp(iφ).
+    /// The field entering the coronagraph with the DMs at `command`.
     [[nodiscard]] Field entrance_field(const Vector& command) const {
-        const Image phi = dm_phase(command);
-        return aberrated_ * (Complex(0.0, 1.0) * phi.cast<Complex>()).exp();
+        if (in_pupil_) {
+            const Image phi = dm_phase(command);
+            return aberrated_ * (Complex(0.0, 1.0) * phi.cast<Complex>()).exp();
+        }
+        const DmPlaneFields through = dm_plane_fields(command);
+        return after_dms(through.after.back(), dms_.size(), through);
     }
+    /// The field after each DM and each DM's phase factor, for `command`.
+    [[nodiscard]] DmPlaneFields dm_plane_fields(const Vector& command) const {
+        require_command(command, "OpticalModel::dm_plane_fields command");
+        DmPlaneFields out;
+        Field u = aberrated_;
+        for (std::size_t i = 0; i < dms_.size(); ++i) {
+            if (to_plane_[i]) u = (*to_plane_[i])(u);
+            out.phase_factor.push_back((Complex(0.0, 1.0) * dm_phase(command, i).template cast<Complex>()).exp());
+            u *= out.phase_factor.back();
+            out.after.push_back(u);
+        }
+        return out;
+    }
+    /// The change of the field entering the coronagraph per metre of surface on actuator `index` (a command
+    /// index), divided by i·4π/λ, on the whole pupil grid: DM i's influence times the field after DM i, carried
+    /// through the later DMs and propagations. The reference for `actuator_patch`.
+    [[nodiscard]] Field actuator_field(const DmPlaneFields& through, int index) const {
+        const auto [i, local] = locate(index);
+        const InfluencePatch& patch = dms_[i].dm.influence(local);
+        const int n = pupil_grid().size();
+        Field x = Field::Zero(n, n);
+        x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) =
+            through.after[i].block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) * patch.values;
+        return after_dms(x, i + 1, through);
+    }
+    /// `actuator_field` where it is not zero: an influence function spreads over z by at most the propagations'
+    /// lateral walk, so the change lives in a box around the actuator of `box_size()` pixels, propagated with
+    /// FFTs of that size (what the fast Jacobian of an out-of-pupil DM does per actuator). In the pupil it is
+    /// exactly the influence patch times the field.
+    [[nodiscard]] FieldPatch actuator_patch(const DmPlaneFields& through, int index) const {
+        const auto [i, local] = locate(index);
+        const InfluencePatch& patch = dms_[i].dm.influence(local);
+        const Eigen::Index rows = patch.values.rows(), cols = patch.values.cols();
+        if (rows == 0 || cols == 0) return {patch.row0, patch.col0, Field()};
+        const Field x = through.after[i].block(patch.row0, patch.col0, rows, cols) * patch.values;
+        bool propagates = false;
+        for (std::size_t j = i + 1; j <= dms_.size(); ++j) propagates = propagates || to_plane_[j];
+        if (!propagates) {
+            FieldPatch out{patch.row0, patch.col0, x};
+            for (std::size_t j = i + 1; j < dms_.size(); ++j) out.values *= through.phase_factor[j].block(patch.row0, patch.col0, rows, cols);
+            if (apodize_after_dms()) out.values *= apodizer_.block(patch.row0, patch.col0, rows, cols);
+            return out;
+        }
+        // the box, centred on the patch, spans [r0, r0 + m) × [c0, c0 + m) of the (unbounded) pupil plane
+        const int m = box_size_, n = pupil_grid().size();
+        const int r0 = patch.row0 + static_cast<int>(rows) / 2 - m / 2, c0 = patch.col0 + static_cast<int>(cols) / 2 - m / 2;
+        const int rr0 = std::max(r0, 0), rr1 = std::min(r0 + m, n), cc0 = std::max(c0, 0), cc1 = std::min(c0 + m, n);
+        Field box = Field::Zero(m, m);
+        box.block(patch.row0 - r0, patch.col0 - c0, rows, cols) = x;
+        const auto on_grid = [&](const Field& map) { return map.block(rr0, cc0, rr1 - rr0, cc1 - cc0); };
+        const auto crop = [&] {  // light outside the grid is lost, as in the full propagation
+            Field kept = box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0);
+            box.setZero();
+            box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0) = kept;
+        };
+        const auto propagate = [&](std::size_t step) {
+            box_fft_->forward(box);
+            box *= *box_transfer_[step];
+            box_fft_->backward(box);
+            box /= static_cast<double>(m) * m;
+            crop();
+        };
+        for (std::size_t j = i + 1; j < dms_.size(); ++j) {
+            if (to_plane_[j]) propagate(j);
+            box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0) *= on_grid(through.phase_factor[j]);
+        }
+        if (to_plane_.back()) propagate(dms_.size());
+        FieldPatch out{rr0, cc0, box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0)};
+        if (apodize_after_dms()) out.values *= on_grid(apodizer_);
+        return out;
+    }
+    /// The side of the boxes `actuator_patch` propagates in (0 with every DM in the pupil).
+    [[nodiscard]] int box_size() const { return box_size_; }
+
     /// The normalised coronagraphic field on the detector for `command`.
     [[nodiscard]] Field detector_field(const Vector& command) const {
         return coronagraph_.detector_field(entrance_field(command)) * field_scale_;
@@ -87,7 +248,7 @@ public:
     [[nodiscard]] Image normalized_intensity(const Vector& command) const {
         return detector_field(command).abs2();
     }
-    /// The normalised off-axis PSF (no focal-plane mask, no aberrations, DM at rest): 1 on the axis.
+    /// The normalised off-axis PSF (no focal-plane mask, no aberrations, DMs at rest): 1 on the axis.
     [[nodiscard]] Image off_axis_psf() const {
         return (coronagraph_.off_axis_field(amplitude_.cast<Complex>()) * field_scale_).abs2();
     }
@@ -99,6 +260,79 @@ public:
     }
 
 private:
+    [[nodiscard]] std::size_t checked_dm(std::size_t i) const {
+        detail::require(i < dms_.size(), "OpticalModel DM index", "an index below the model's " + std::to_string(dms_.size()) + " DMs", i);
+        return i;
+    }
+    void require_command(const Vector& command, std::string_view argument) const {
+        detail::require_count<Eigen::Index>(command.size(), actuator_count(), argument, "heights (one per actuator of every DM)");
+    }
+    /// With a DM out of the pupil the apodizer comes after the DMs; in the pupil it is folded into the entrance field.
+    [[nodiscard]] bool apodize_after_dms() const { return !in_pupil_ && apodizer_.size() > 0; }
+    /// The DM and its actuator for command index `index`.
+    [[nodiscard]] std::pair<std::size_t, int> locate(int index) const {
+        detail::require(index >= 0 && index < actuator_count(), "OpticalModel actuator index", "a command index in [0, actuator_count)", index);
+        std::size_t i = 0;
+        while (index >= offsets_[i + 1]) ++i;
+        return {i, index - offsets_[i]};
+    }
+    /// A field just after DM `first − 1` (or anywhere before DM `first`) carried through DMs first.. and back to the
+    /// pupil plane, then through the apodizer.
+    [[nodiscard]] Field after_dms(Field u, std::size_t first, const DmPlaneFields& through) const {
+        for (std::size_t j = first; j < dms_.size(); ++j) {
+            if (to_plane_[j]) u = (*to_plane_[j])(u);
+            u *= through.phase_factor[j];
+        }
+        if (to_plane_.back()) u = (*to_plane_.back())(u);
+        if (apodize_after_dms()) u *= apodizer_;
+        return u;
+    }
+
+    void set_dms() {
+        detail::require(!dms_.empty(), "OpticalModel dms", "at least one DM");
+        offsets_ = {0};
+        in_pupil_ = true;
+        for (std::size_t i = 0; i < dms_.size(); ++i) {
+            const PlacedDm& d = dms_[i];
+            detail::require(d.dm.grid() == coronagraph_.pupil_grid(), "OpticalModel dm", "a DM on the coronagraph's pupil grid");
+            detail::require(std::isfinite(d.distance_m), "OpticalModel dm distance_m", "a finite distance in metres", d.distance_m);
+            in_pupil_ = in_pupil_ && d.distance_m == 0.0;
+            for (int k : d.dm.active_actuators()) active_.push_back(offsets_.back() + k);
+            offsets_.push_back(offsets_.back() + d.dm.actuator_count());
+        }
+        if (in_pupil_) {
+            to_plane_.assign(dms_.size() + 1, nullptr);
+            return;
+        }
+        detail::require(std::isfinite(beam_diameter_m_) && beam_diameter_m_ > 0, "OpticalModel beam_diameter_m",
+                        "a positive beam diameter on the DMs (m) when a DM is out of the pupil", beam_diameter_m_);
+        // one propagation into each DM's plane from the previous one, and one back to the pupil plane
+        double at = 0.0;
+        int walk = 0, largest_patch = 0;
+        const auto step = [&](double to) -> std::shared_ptr<const FresnelPropagator> {
+            const double z = to - at;
+            at = to;
+            if (z == 0.0) return nullptr;
+            auto p = std::make_shared<const FresnelPropagator>(pupil_grid(), beam_diameter_m_, wavelength_m_, z);
+            walk += p->margin();
+            return p;
+        };
+        for (const PlacedDm& d : dms_) {
+            to_plane_.push_back(step(d.distance_m));
+            for (int k = 0; k < d.dm.actuator_count(); ++k) {
+                const auto& v = d.dm.influence(k).values;
+                largest_patch = std::max(largest_patch, static_cast<int>(std::max(v.rows(), v.cols())));
+            }
+        }
+        to_plane_.push_back(step(0.0));
+        box_size_ = fast_fft_size(largest_patch + 2 * walk + 2);
+        detail::require(box_size_ <= PupilGrid::max_pixels, "OpticalModel dm distance_m", "distances whose propagation boxes fit in memory");
+        box_fft_ = std::make_shared<const Fft2>(box_size_);
+        for (const auto& p : to_plane_)
+            box_transfer_.push_back(p ? std::make_shared<const Field>(fresnel_transfer_function(box_size_, p->pixel_m(), wavelength_m_, p->z_m()))
+                                      : nullptr);
+    }
+
     void set_aberrations(Aberrations aberrations) {
         const int n = pupil_grid().size();
         for (Image* map : {&aberrations.log_amplitude, &aberrations.phase}) {
@@ -107,14 +341,26 @@ private:
             detail::require_finite(*map, "Aberrations map");
         }
         aberrations_ = std::move(aberrations);
-        aberrated_ = amplitude_.cast<Complex>() *
+        // with every DM in the pupil the apodizer commutes with them and is folded in here
+        const Image& before = in_pupil_ ? amplitude_ : pupil_;
+        aberrated_ = before.cast<Complex>() *
                      (aberrations_.log_amplitude.cast<Complex>() + Complex(0.0, 1.0) * aberrations_.phase.cast<Complex>()).exp();
     }
 
     C coronagraph_;
+    Image pupil_;
+    Image apodizer_;
     Image amplitude_;
-    DeformableMirror dm_;
+    std::vector<PlacedDm> dms_;
+    double beam_diameter_m_;
     double wavelength_m_;
+    std::vector<int> offsets_;
+    std::vector<int> active_;
+    bool in_pupil_ = true;
+    std::vector<std::shared_ptr<const FresnelPropagator>> to_plane_;
+    int box_size_ = 0;
+    std::shared_ptr<const Fft2> box_fft_;
+    std::vector<std::shared_ptr<const Field>> box_transfer_;
     Aberrations aberrations_;
     Field aberrated_;
     double field_scale_ = 1.0;

@@ -22,6 +22,13 @@ inline constexpr double probe_height_m = 400e-9;
 inline constexpr double loop_gain = 0.5;
 inline constexpr int modes_half_dark_hole = 700;
 inline constexpr int modes_full_dark_hole = 800;
+// A SPHERE+-like second DM (not SPHERE's own optics): a 41 × 41 DM like the HODM, out of the pupil, on a beam of
+// 40 mm. Out of the pupil by z, a DM's phase at spatial frequency f (cycles per metre on the DM) turns into
+// amplitude in the pupil as sin(πλz·f²) (the Talbot effect), so with the pupil DM it corrects amplitude on both
+// sides of the star. With D = 40 mm the dark hole's outer edge, 15.5 cycles per pupil, converts 0.79·z per metre:
+// z = 0.3 m gives 0.23 rad there and 0.004 rad at 2 cycles per pupil.
+inline constexpr double second_dm_beam_diameter_m = 0.040;
+inline constexpr double second_dm_distance_m = 0.3;
 
 /// λ/D ↔ mas at H3 on the 8 m pupil (≈ 43 mas per λ/D).
 inline AngularScale angular_scale() { return {wavelength_m, diameter_m}; }
@@ -51,7 +58,17 @@ struct BenchOptions {
     /// One power iteration gives the 58 % off-axis throughput the paper quotes for APO1-ALC2.
     int apodizer_iterations = 1;
     bool dead_actuators = true;
+    /// Array side of the pupil grid (0: `pupil_pixels`): a DM out of the pupil spreads light beyond the pupil's
+    /// edge, which the model keeps only inside the array (see `pupil_grid_for_second_dm`).
+    int pupil_grid_pixels = 0;
 };
+
+/// The pupil-grid side that keeps what a DM `distance_m` from the pupil spreads beyond the pupil's edge: the pupil
+/// plus the propagation's lateral walk (`FresnelPropagator::margin_pixels`) on each side at `longest_wavelength_m`.
+inline int pupil_grid_for_second_dm(int pupil_pixels, double distance_m, double beam_diameter_m, double longest_wavelength_m) {
+    const int walk = FresnelPropagator::margin_pixels(beam_diameter_m / pupil_pixels, longest_wavelength_m, distance_m);
+    return pupil_pixels + 2 * walk;
+}
 
 /// All the pieces of the SPHERE bench.
 struct Bench {
@@ -69,11 +86,22 @@ struct Bench {
         return {LyotCoronagraph(pupil_grid, detector, fpm, lyot_stop), pupil * apodizer,
                 DeformableMirror(pupil_grid, dm), wavelength_m};
     }
+    /// The APLC model with two DMs: the HODM in the pupil (DM 1, the command's first 41 × 41 heights) and a second
+    /// 41 × 41 DM of the same geometry without dead actuators `distance_m` after it (DM 2), the pupil `beam_diameter_m`
+    /// wide on both; the apodizer follows them, in the pupil plane before the mask.
+    [[nodiscard]] OpticalModel<LyotCoronagraph> two_dm_model(double distance_m = second_dm_distance_m,
+                                                             double beam_diameter_m = second_dm_beam_diameter_m) const {
+        DmGeometry second = dm;
+        second.dead.clear();
+        return {LyotCoronagraph(pupil_grid, detector, fpm, lyot_stop), pupil, apodizer,
+                {PlacedDm{DeformableMirror(pupil_grid, dm), 0.0}, PlacedDm{DeformableMirror(pupil_grid, second), distance_m}},
+                beam_diameter_m, wavelength_m};
+    }
 };
 
 /// The SPHERE bench: VLT-designed APLC apodizer, ALC2, the stop with its six dead-actuator patches, HODM.
 inline Bench bench(const BenchOptions& options = {}) {
-    const PupilGrid grid(options.pupil_pixels, diameter_m);
+    const PupilGrid grid(options.pupil_pixels, diameter_m, options.pupil_grid_pixels);
     const Image vlt = vlt_pupil(grid);
     const OpaqueDisk fpm(fpm_radius_lambda_d());
     // The apodizer is a physical plate designed for the telescope pupil; the internal source sees it too.
@@ -96,10 +124,21 @@ inline Bench bench(const BenchOptions& options = {}) {
                  dm};
 }
 
-/// The paper's simulated aberrations: 70 nm rms phase and 8 % rms amplitude, power-law PSDs, seeded.
+/// The paper's simulated aberrations: 70 nm rms phase and 8 % rms amplitude, power-law PSDs, seeded. On a grid
+/// wider than the pupil (`BenchOptions::pupil_grid_pixels`) the screens are drawn on the pupil-sized grid and
+/// placed at its centre, so the same seed gives the same aberrations whatever room the array leaves around it.
 inline Aberrations paper_aberrations(const Bench& bench, std::uint64_t seed = 1) {
-    return {.log_amplitude = amplitude_aberration(bench.pupil_grid, bench.pupil, amplitude_rms, {.seed = seed + 1}),
-            .phase = phase_aberration(bench.pupil_grid, bench.pupil, ncpa_rms_m, wavelength_m, {.seed = seed})};
+    const PupilGrid& grid = bench.pupil_grid;
+    const int across = grid.pixels_across(), at = (grid.size() - across) / 2;
+    const PupilGrid drawn(across, grid.diameter_m());
+    const Image pupil = bench.pupil.block(at, at, across, across);
+    const auto placed = [&](const Image& map) {
+        Image out = Image::Zero(grid.size(), grid.size());
+        out.block(at, at, across, across) = map;
+        return out;
+    };
+    return {.log_amplitude = placed(amplitude_aberration(drawn, pupil, amplitude_rms, {.seed = seed + 1})),
+            .phase = placed(phase_aberration(drawn, pupil, ncpa_rms_m, wavelength_m, {.seed = seed}))};
 }
 
 }  // namespace darkhole::sphere

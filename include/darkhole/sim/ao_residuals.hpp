@@ -289,7 +289,7 @@ std::vector<Image> long_exposures(const OpticalModel<C>& model, const std::vecto
     detail::require(residuals.grid() == model.pupil_grid(), "long_exposures residuals", "screens on the model's pupil grid");
     std::vector<Field> entrance;
     for (const Vector& command : commands) {
-        detail::require_count<Eigen::Index>(command.size(), model.dm().actuator_count(), "long_exposures command", "heights (one per actuator)");
+        detail::require_count<Eigen::Index>(command.size(), model.actuator_count(), "long_exposures command", "heights (one per actuator)");
         detail::require(command.allFinite(), "long_exposures command", "finite heights");
         entrance.push_back(model.entrance_field(command));
     }
