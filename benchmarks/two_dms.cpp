@@ -1,7 +1,7 @@
-// Two DMs on the SPHERE bench (the HODM in the pupil, a second 41×41 DM 0.3 m after it on a 40 mm beam, the pupil
-// grid widened to 278 pixels for what the propagation spreads): the two-DM Jacobian next to the one-DM Jacobian on
-// the same grid, both around shaped DMs (as a re-linearising loop sees them); the propagation between the DMs
-// next to the FFT pair it is made of.
+// Two DMs on the SPHERE bench (the HODM in the pupil, a second 41×41 DM 0.6 m after it on a 40 mm beam, the pupil
+// grid widened to 300 pixels for what the propagation spreads): the two-DM Jacobian next to the one-DM Jacobian on
+// the same grid, around flat DMs (the first Jacobian: the pupil DM's columns need no propagation then) and around
+// shaped DMs (what a re-linearising loop asks for); the propagation between the DMs next to the FFT pair it is made of.
 
 #include <benchmark/benchmark.h>
 
@@ -32,12 +32,14 @@ const TwoDmCase& two_dm_case() {
 void jacobian_dms(benchmark::State& state) {
     const auto& c = two_dm_case();
     const auto& model = state.range(0) == 1 ? c.one : c.two;
-    const Vector around = TwoDmCase::shaped(model);
+    const Vector around = state.range(1) ? TwoDmCase::shaped(model) : model.flat_command();
     const JacobianPlan<LyotCoronagraph> plan(model, c.dark_hole);
     for (auto _ : state) benchmark::DoNotOptimize(plan(model, around).matrix.data());
     state.counters["dms"] = static_cast<double>(model.dm_count());
+    state.counters["shaped"] = static_cast<double>(state.range(1));
     state.counters["actuators"] = static_cast<double>(model.active_actuators().size());
-    state.counters["box_pixels"] = static_cast<double>(model.box_size());
+    state.counters["box_dm1"] = static_cast<double>(model.box_size(0));
+    state.counters["box_dm2"] = static_cast<double>(model.box_size(model.dm_count() - 1));
 }
 
 void propagation_between_dms(benchmark::State& state) {
@@ -65,6 +67,6 @@ void fft_pair(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(jacobian_dms)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
+BENCHMARK(jacobian_dms)->Args({1, 0})->Args({2, 0})->Args({1, 1})->Args({2, 1})->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();
 BENCHMARK(propagation_between_dms)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(fft_pair)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -40,6 +40,12 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
             "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # Two DMs, the second 0.3 m out of the pupil: both surfaces.
+  add_test(NAME example_sphere_dark_hole_two_dms
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_two_dms
+            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--dark-hole;full;--probe-dm;2"
+            "-DEXPECT=summary.json;dm_surface.png;dm2_surface.png;dm2_surface.fits;final_image.png"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
   foreach(case "subbands_without_band|--subbands;3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
                 "band_and_calibration|--bandwidth;0.1;--calibrate|--calibrate: expected monochromatic light"

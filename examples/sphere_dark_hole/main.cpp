@@ -155,10 +155,11 @@ Plan make_plan(const Settings& s) {
     // fixed 1e-2); the wider the band, the more weight the modes that trade one sub-band against another need
     // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
     if (deep && s.bandwidth > 0) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
-    // Two DMs correct amplitude with strokes that pull the two DMs' phases against each other, and the linearisation
-    // around the flat DMs soon stops holding (measured, full dark hole, 20 iterations: best 1.7e-6 never
-    // re-linearised, 2.4e-8 every 2nd iteration, 4.3e-8 every one).
-    if (deep && s.dms == 2) p.relinearize_every = 2;
+    // Two DMs correct amplitude on both sides of the star with strokes that pull the two DMs' phases against each
+    // other, and the linearisation around the flat DMs soon stops holding (measured, full dark hole, second DM at
+    // 0.3 m, 20 iterations: best 1.7e-6 never re-linearised, 2.4e-8 every 2nd iteration, 4.3e-8 every one). A half
+    // dark hole needs no such strokes and goes deeper without (3.5e-9 never, 9.7e-9 every 2nd).
+    if (deep && s.dms == 2 && s.dark_hole == "full") p.relinearize_every = 2;
     if (s.iterations) p.iterations = *s.iterations;
     if (s.probes) p.probes = *s.probes;
     if (s.relinearize_every) p.relinearize_every = *s.relinearize_every;

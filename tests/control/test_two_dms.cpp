@@ -128,7 +128,8 @@ TEST_CASE("an out-of-pupil actuator's response propagated in its box equals the 
     const auto bench = two_dm_test::bench();
     const auto model = bench.two_dm_model(two_dm_test::distance_m, two_dm_test::beam_m).with_aberrations(sphere::paper_aberrations(bench, 4));
     const DmPlaneFields through = model.dm_plane_fields(two_dm_test::shaped(model));
-    CHECK(model.box_size() < model.pupil_grid().size());
+    CHECK(model.box_size(1) < model.box_size(0));  // DM 2's light meets one propagation, DM 1's two
+    CHECK(model.box_size(0) < model.pupil_grid().size());
     for (int k : {model.active_actuators()[40], model.active_actuators()[600], model.active_actuators()[1500], model.active_actuators()[2600]}) {
         const Field full = model.actuator_field(through, k);
         const FieldPatch patch = model.actuator_patch(through, k);

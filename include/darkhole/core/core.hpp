@@ -1,7 +1,8 @@
 #pragma once
-// Room `core`: array aliases, errors, grids and the matrix Fourier transform.
+// Room `core`: array aliases, errors, grids, the matrix Fourier transform and the FFT.
 #include "darkhole/core/concepts.hpp"
 #include "darkhole/core/error.hpp"
+#include "darkhole/core/fft.hpp"
 #include "darkhole/core/grid.hpp"
 #include "darkhole/core/mft.hpp"
 #include "darkhole/core/parallel.hpp"

@@ -35,6 +35,8 @@ struct FieldPatch {
 struct DmPlaneFields {
     std::vector<Field> after;
     std::vector<Field> phase_factor;
+    /// Whether DM i is flat (its phase factor 1 everywhere).
+    std::vector<bool> flat;
 };
 
 /// A coronagraph, the pupil, an apodizer, DMs and aberrations at one wavelength. The light meets, in order: the
@@ -173,7 +175,9 @@ public:
         Field u = aberrated_;
         for (std::size_t i = 0; i < dms_.size(); ++i) {
             if (to_plane_[i]) u = (*to_plane_[i])(u);
-            out.phase_factor.push_back((Complex(0.0, 1.0) * dm_phase(command, i).template cast<Complex>()).exp());
+            const Image phi = dm_phase(command, i);
+            out.flat.push_back((phi == 0.0).all());
+            out.phase_factor.push_back((Complex(0.0, 1.0) * phi.template cast<Complex>()).exp());
             u *= out.phase_factor.back();
             out.after.push_back(u);
         }
@@ -192,7 +196,7 @@ public:
         return after_dms(x, i + 1, through);
     }
     /// `actuator_field` where it is not zero: an influence function spreads over z by at most the propagations'
-    /// lateral walk, so the change lives in a box around the actuator of `box_size()` pixels, propagated with
+    /// lateral walk, so the change lives in a box around the actuator of `box_size(i)` pixels, propagated with
     /// FFTs of that size (what the fast Jacobian of an out-of-pupil DM does per actuator). In the pupil it is
     /// exactly the influence patch times the field.
     [[nodiscard]] FieldPatch actuator_patch(const DmPlaneFields& through, int index) const {
@@ -201,16 +205,20 @@ public:
         const Eigen::Index rows = patch.values.rows(), cols = patch.values.cols();
         if (rows == 0 || cols == 0) return {patch.row0, patch.col0, Field()};
         const Field x = through.after[i].block(patch.row0, patch.col0, rows, cols) * patch.values;
-        bool propagates = false;
+        // From a DM in the pupil through flat DMs back to the pupil the propagations cancel (P₋z·P_z = 1, up to the
+        // little light the array loses at its edge): the column is the patch, as for a DM in the pupil.
+        bool propagates = false, later_flat = true;
         for (std::size_t j = i + 1; j <= dms_.size(); ++j) propagates = propagates || to_plane_[j];
-        if (!propagates) {
+        for (std::size_t j = i + 1; j < dms_.size(); ++j) later_flat = later_flat && through.flat[j];
+        if (!propagates || (dms_[i].distance_m == 0.0 && later_flat)) {
             FieldPatch out{patch.row0, patch.col0, x};
             for (std::size_t j = i + 1; j < dms_.size(); ++j) out.values *= through.phase_factor[j].block(patch.row0, patch.col0, rows, cols);
             if (apodize_after_dms()) out.values *= apodizer_.block(patch.row0, patch.col0, rows, cols);
             return out;
         }
         // the box, centred on the patch, spans [r0, r0 + m) × [c0, c0 + m) of the (unbounded) pupil plane
-        const int m = box_size_, n = pupil_grid().size();
+        const PropagationBox& pbox = boxes_[i];
+        const int m = pbox.size, n = pupil_grid().size();
         const int r0 = patch.row0 + static_cast<int>(rows) / 2 - m / 2, c0 = patch.col0 + static_cast<int>(cols) / 2 - m / 2;
         const int rr0 = std::max(r0, 0), rr1 = std::min(r0 + m, n), cc0 = std::max(c0, 0), cc1 = std::min(c0 + m, n);
         Field box = Field::Zero(m, m);
@@ -222,9 +230,9 @@ public:
             box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0) = kept;
         };
         const auto propagate = [&](std::size_t step) {
-            box_fft_->forward(box);
-            box *= *box_transfer_[step];
-            box_fft_->backward(box);
+            pbox.fft->forward(box);
+            box *= *pbox.transfer[step];
+            pbox.fft->backward(box);
             box /= static_cast<double>(m) * m;
             crop();
         };
@@ -237,8 +245,8 @@ public:
         if (apodize_after_dms()) out.values *= on_grid(apodizer_);
         return out;
     }
-    /// The side of the boxes `actuator_patch` propagates in (0 with every DM in the pupil).
-    [[nodiscard]] int box_size() const { return box_size_; }
+    /// The side of the boxes `actuator_patch` propagates DM `i`'s actuators in (0 with every DM in the pupil).
+    [[nodiscard]] int box_size(std::size_t i) const { return boxes_.empty() ? 0 : boxes_.at(checked_dm(i)).size; }
 
     /// The normalised coronagraphic field on the detector for `command`.
     [[nodiscard]] Field detector_field(const Vector& command) const {
@@ -308,29 +316,32 @@ private:
                         "a positive beam diameter on the DMs (m) when a DM is out of the pupil", beam_diameter_m_);
         // one propagation into each DM's plane from the previous one, and one back to the pupil plane
         double at = 0.0;
-        int walk = 0, largest_patch = 0;
         const auto step = [&](double to) -> std::shared_ptr<const FresnelPropagator> {
             const double z = to - at;
             at = to;
             if (z == 0.0) return nullptr;
-            auto p = std::make_shared<const FresnelPropagator>(pupil_grid(), beam_diameter_m_, wavelength_m_, z);
-            walk += p->margin();
-            return p;
+            return std::make_shared<const FresnelPropagator>(pupil_grid(), beam_diameter_m_, wavelength_m_, z);
         };
-        for (const PlacedDm& d : dms_) {
-            to_plane_.push_back(step(d.distance_m));
-            for (int k = 0; k < d.dm.actuator_count(); ++k) {
-                const auto& v = d.dm.influence(k).values;
+        for (const PlacedDm& d : dms_) to_plane_.push_back(step(d.distance_m));
+        to_plane_.push_back(step(0.0));
+        // DM i's actuators go through the propagations after it: its boxes hold the patch and all their walks
+        for (std::size_t i = 0; i < dms_.size(); ++i) {
+            int walk = 0, largest_patch = 0;
+            for (std::size_t j = i + 1; j < to_plane_.size(); ++j)
+                if (to_plane_[j]) walk += to_plane_[j]->margin();
+            for (int k = 0; k < dms_[i].dm.actuator_count(); ++k) {
+                const auto& v = dms_[i].dm.influence(k).values;
                 largest_patch = std::max(largest_patch, static_cast<int>(std::max(v.rows(), v.cols())));
             }
+            PropagationBox box;
+            box.size = fast_fft_size(largest_patch + 2 * walk + 2);
+            detail::require(box.size <= PupilGrid::max_pixels, "OpticalModel dm distance_m", "distances whose propagation boxes fit in memory");
+            box.fft = std::make_shared<const Fft2>(box.size);
+            for (const auto& p : to_plane_)
+                box.transfer.push_back(p ? std::make_shared<const Field>(fresnel_transfer_function(box.size, p->pixel_m(), wavelength_m_, p->z_m()))
+                                         : nullptr);
+            boxes_.push_back(std::move(box));
         }
-        to_plane_.push_back(step(0.0));
-        box_size_ = fast_fft_size(largest_patch + 2 * walk + 2);
-        detail::require(box_size_ <= PupilGrid::max_pixels, "OpticalModel dm distance_m", "distances whose propagation boxes fit in memory");
-        box_fft_ = std::make_shared<const Fft2>(box_size_);
-        for (const auto& p : to_plane_)
-            box_transfer_.push_back(p ? std::make_shared<const Field>(fresnel_transfer_function(box_size_, p->pixel_m(), wavelength_m_, p->z_m()))
-                                      : nullptr);
     }
 
     void set_aberrations(Aberrations aberrations) {
@@ -358,9 +369,13 @@ private:
     std::vector<int> active_;
     bool in_pupil_ = true;
     std::vector<std::shared_ptr<const FresnelPropagator>> to_plane_;
-    int box_size_ = 0;
-    std::shared_ptr<const Fft2> box_fft_;
-    std::vector<std::shared_ptr<const Field>> box_transfer_;
+    /// Where an out-of-pupil Jacobian column is propagated: a box, its FFT and every step's transfer function.
+    struct PropagationBox {
+        int size = 0;
+        std::shared_ptr<const Fft2> fft;
+        std::vector<std::shared_ptr<const Field>> transfer;
+    };
+    std::vector<PropagationBox> boxes_;  // one per DM (none with every DM in the pupil)
     Aberrations aberrations_;
     Field aberrated_;
     double field_scale_ = 1.0;

@@ -23,12 +23,14 @@ inline constexpr double loop_gain = 0.5;
 inline constexpr int modes_half_dark_hole = 700;
 inline constexpr int modes_full_dark_hole = 800;
 // A SPHERE+-like second DM (not SPHERE's own optics): a 41 × 41 DM like the HODM, out of the pupil, on a beam of
-// 40 mm. Out of the pupil by z, a DM's phase at spatial frequency f (cycles per metre on the DM) turns into
-// amplitude in the pupil as sin(πλz·f²) (the Talbot effect), so with the pupil DM it corrects amplitude on both
-// sides of the star. With D = 40 mm the dark hole's outer edge, 15.5 cycles per pupil, converts 0.79·z per metre:
-// z = 0.3 m gives 0.23 rad there and 0.004 rad at 2 cycles per pupil.
+// 40 mm. Out of the pupil by z, a DM's phase at spatial frequency f (cycles per metre on the DM) comes back to the
+// pupil as amplitude in proportion to sin(πλz·f²) (the Talbot effect), so with the pupil DM it corrects amplitude
+// on both sides of the star. With D = 40 mm that is 0.79·z rad per metre at the dark hole's outer edge (15.5
+// cycles per pupil) and 0.030·z at its inner edge (3 cycles): the inner dark hole wants z large. 0.6 m converts
+// 0.47 rad at the edge and 0.018 at 3 cycles; measured (full dark hole, deep preset, 20 iterations): 6.0e-7 at
+// 0.15 m, 2.4e-8 at 0.3 m, 5.9e-9 at 0.6 m, 5.3e-9 at 1 m, where the array must widen by 36 pixels a side.
 inline constexpr double second_dm_beam_diameter_m = 0.040;
-inline constexpr double second_dm_distance_m = 0.3;
+inline constexpr double second_dm_distance_m = 0.6;
 
 /// λ/D ↔ mas at H3 on the 8 m pupil (≈ 43 mas per λ/D).
 inline AngularScale angular_scale() { return {wavelength_m, diameter_m}; }
