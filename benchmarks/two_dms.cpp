@@ -1,5 +1,5 @@
 // Two DMs on the SPHERE bench (the HODM in the pupil, a second 41×41 DM 0.6 m after it on a 40 mm beam, the pupil
-// grid widened to 300 pixels for what the propagation spreads): the two-DM Jacobian next to the one-DM Jacobian on
+// grid widened to 298 pixels for what the propagation spreads): the two-DM Jacobian next to the one-DM Jacobian on
 // the same grid, around flat DMs (the first Jacobian: the pupil DM's columns need no propagation then) and around
 // shaped DMs (what a re-linearising loop asks for); the propagation between the DMs next to the FFT pair it is made of.
 
