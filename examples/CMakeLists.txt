@@ -40,10 +40,11 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
             "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  # Two DMs, the second 0.3 m out of the pupil: both surfaces.
+  # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
+  # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
   add_test(NAME example_sphere_dark_hole_two_dms
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_two_dms
-            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--dark-hole;full;--probe-dm;2"
+            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--dark-hole;full;--probe-dm;2;--preset;deep"
             "-DEXPECT=summary.json;dm_surface.png;dm2_surface.png;dm2_surface.fits;final_image.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
