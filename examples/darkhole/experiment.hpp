@@ -90,7 +90,7 @@ struct Experiment {
     json description;
     /// Digest of the configuration text with overrides: CFGHASH in every FITS file.
     std::string config_hash;
-    /// Every DM ([dm] or each [[dm]], in the order the light meets them; `dm` is the first), its distance from the
+    /// Every DM ([dm] or each [[dm]], in command order; `dm` is the first), its distance from the
     /// pupil plane, and the pupil's diameter on them.
     std::vector<DmGeometry> dms = {};
     std::vector<double> dm_distances_m = {};
@@ -164,8 +164,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                                              "an integer number of pixels across the pupil in [32, 4096]"));
     model["optics"] = {{"wavelength_m", wavelength_m}, {"diameter_m", diameter_m}, {"pupil_pixels", pupil_pixels}};
     if (bandwidth_nm > 0) model["band"] = {{"bandwidth_nm", bandwidth_nm}, {"subbands", subbands}, {"weights", "light of a flat spectrum"}};
-    // [dm], or one [[dm]] per DM in the order the light meets them; the first is the one in the pupil the Lyot
-    // stop's patches follow
+    // [dm], or one [[dm]] per DM in command order (the light meets them in the order of their distances); the first
+    // is the one in the pupil the Lyot stop's patches follow
     std::vector<const toml::table*> dm_tables = cfg.tables("dm");
     if (dm_tables.empty()) dm_tables.push_back(nullptr);
     std::vector<DmGeometry> dms;

@@ -585,7 +585,9 @@ int main(int argc, char** argv) {
                    "1: the HODM in the pupil; 2: and a second 41x41 DM out of the pupil (--dm2-distance-m), which corrects "
                    "amplitude too, so a full dark hole can go deep")
         ->check(CLI::Range(1, 2))->capture_default_str();
-    app.add_option("--dm2-distance-m", s.dm2_distance_m, "with --dms 2: the second DM's distance from the pupil plane [m]")
+    app.add_option("--dm2-distance-m", s.dm2_distance_m,
+                   "with --dms 2: the second DM's distance from the pupil plane [m]; negative: before the pupil, so the light "
+                   "meets it before the HODM")
         ->check(CLI::Range(-10.0, 10.0))->capture_default_str();
     app.add_option("--beam-diameter-m", s.beam_diameter_m, "with --dms 2: the pupil's diameter on the DMs [m]")
         ->check(CLI::Range(0.001, 1.0))->capture_default_str();

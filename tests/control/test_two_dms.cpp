@@ -92,51 +92,94 @@ TEST_CASE("two DMs: phase-only mirrors and the propagations between them keep th
     CHECK((amplitude - bench.pupil).abs().maxCoeff() > 1e-3);
 }
 
+TEST_CASE("the light meets the DMs in the order of their planes, whatever the command's order") {
+    const auto bench = two_dm_test::bench();
+    const LyotCoronagraph coronagraph(bench.pupil_grid, bench.detector, bench.fpm, bench.lyot_stop);
+    DmGeometry second = bench.dm;
+    second.dead.clear();
+    const auto model = [&](bool hodm_first) {
+        std::vector<PlacedDm> dms{{DeformableMirror(bench.pupil_grid, bench.dm), 0.0}, {DeformableMirror(bench.pupil_grid, second), -two_dm_test::distance_m}};
+        if (!hodm_first) std::swap(dms[0], dms[1]);
+        return OpticalModel<LyotCoronagraph>(coronagraph, bench.pupil, bench.apodizer, dms, two_dm_test::beam_m, sphere::wavelength_m,
+                                             sphere::paper_aberrations(bench, 4));
+    };
+    const auto a = model(true), b = model(false);
+    CHECK(a.light_order() == std::vector<std::size_t>{1, 0});
+    CHECK(b.light_order() == std::vector<std::size_t>{0, 1});
+    const Vector c = two_dm_test::shaped(a);
+    Vector swapped(c.size());
+    const Eigen::Index n = a.dm(0).actuator_count();
+    swapped << c.tail(n), c.head(n);
+    const Field ea = a.detector_field(c), eb = b.detector_field(swapped);
+    CHECK((ea - eb).abs().maxCoeff() <= 1e-12 * ea.abs().maxCoeff());
+    // the side matters: the second DM as far after the pupil (met after the HODM) gives another field
+    const auto after = OpticalModel<LyotCoronagraph>(coronagraph, bench.pupil, bench.apodizer,
+                                                     {PlacedDm{DeformableMirror(bench.pupil_grid, bench.dm), 0.0},
+                                                      PlacedDm{DeformableMirror(bench.pupil_grid, second), two_dm_test::distance_m}},
+                                                     two_dm_test::beam_m, sphere::wavelength_m, sphere::paper_aberrations(bench, 4));
+    CHECK((after.detector_field(c) - ea).abs().maxCoeff() > 1e-3 * ea.abs().maxCoeff());
+}
+
 TEST_CASE("two-DM Jacobian agrees with central finite differences of the non-linear model") {
     const auto bench = two_dm_test::bench();
-    const auto model = bench.two_dm_model(two_dm_test::distance_m, two_dm_test::beam_m).with_aberrations(sphere::paper_aberrations(bench, 4));
     const Region dh = test::small_half_dark_hole(bench.detector);
-    REQUIRE(model.dm_count() == 2);
-    for (const Vector& around : {model.flat_command(), two_dm_test::shaped(model)}) {
-        const Jacobian g = jacobian(model, dh, around);
-        REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.active_actuators().size()));
-        const double step = 1e-10;
-        double worst = 0, error2 = 0, norm2 = 0;
-        int on_second = 0;
-        for (std::size_t k = 0; k < g.actuators.size(); k += 61) {
-            Vector plus = around, minus = around;
-            plus(g.actuators[k]) += step;
-            minus(g.actuators[k]) -= step;
-            const Field diff = (model.detector_field(plus) - model.detector_field(minus)) / (2 * step);
-            Eigen::VectorXcd fd(dh.count());
-            for (std::size_t p = 0; p < g.pixels.size(); ++p) fd(static_cast<Eigen::Index>(p)) = diff(g.pixels[p]);
-            worst = std::max(worst, two_dm_test::relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
-            error2 += (g.matrix.col(static_cast<Eigen::Index>(k)) - fd).squaredNorm();
-            norm2 += fd.squaredNorm();
-            on_second += static_cast<Eigen::Index>(k) >= g.dm_columns[1];
+    // the second DM after the pupil (the HODM's columns propagate to it and back) and before it (they do not)
+    for (const double z : {two_dm_test::distance_m, -two_dm_test::distance_m}) {
+        const auto model = bench.two_dm_model(z, two_dm_test::beam_m).with_aberrations(sphere::paper_aberrations(bench, 4));
+        REQUIRE(model.dm_count() == 2);
+        CHECK(model.light_order() == (z > 0 ? std::vector<std::size_t>{0, 1} : std::vector<std::size_t>{1, 0}));
+        // (before the pupil, around shaped DMs only: around flat ones no column takes another path)
+        const std::vector<Vector> states = z > 0 ? std::vector<Vector>{model.flat_command(), two_dm_test::shaped(model)}
+                                                 : std::vector<Vector>{two_dm_test::shaped(model)};
+        for (const Vector& around : states) {
+            const Jacobian g = jacobian(model, dh, around);
+            REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.active_actuators().size()));
+            const double step = 1e-10;
+            double worst = 0, error2 = 0, norm2 = 0;
+            int on_second = 0;
+            for (std::size_t k = 0; k < g.actuators.size(); k += 61) {
+                Vector plus = around, minus = around;
+                plus(g.actuators[k]) += step;
+                minus(g.actuators[k]) -= step;
+                const Field diff = (model.detector_field(plus) - model.detector_field(minus)) / (2 * step);
+                Eigen::VectorXcd fd(dh.count());
+                for (std::size_t p = 0; p < g.pixels.size(); ++p) fd(static_cast<Eigen::Index>(p)) = diff(g.pixels[p]);
+                worst = std::max(worst, two_dm_test::relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
+                error2 += (g.matrix.col(static_cast<Eigen::Index>(k)) - fd).squaredNorm();
+                norm2 += fd.squaredNorm();
+                on_second += static_cast<Eigen::Index>(k) >= g.dm_columns[1];
+            }
+            // Over the columns together: the columns of actuators at the pupil's edge are weak (1 % of a typical
+            // column's norm), and there the boxes' wrap-around reaches 2 % of the column.
+            MESSAGE("two DMs, z = ", z, " m: rms relative difference to central finite differences ", std::sqrt(error2 / norm2), ", worst column ", worst);
+            CHECK(on_second > 5);
+            CHECK(std::sqrt(error2 / norm2) < 0.01);
+            CHECK(worst < 0.05);
         }
-        // Over the columns together: the columns of actuators at the pupil's edge are weak (1 % of a typical
-        // column's norm), and there the boxes' wrap-around reaches 2 % of the column.
-        MESSAGE("two DMs: rms relative difference to central finite differences ", std::sqrt(error2 / norm2), ", worst column ", worst);
-        CHECK(on_second > 5);
-        CHECK(std::sqrt(error2 / norm2) < 0.01);
-        CHECK(worst < 0.05);
     }
 }
 
 TEST_CASE("an out-of-pupil actuator's response propagated in its box equals the whole-grid propagation") {
     const auto bench = two_dm_test::bench();
-    const auto model = bench.two_dm_model(two_dm_test::distance_m, two_dm_test::beam_m).with_aberrations(sphere::paper_aberrations(bench, 4));
-    const DmPlaneFields through = model.dm_plane_fields(two_dm_test::shaped(model));
-    CHECK(model.box_size(1) < model.box_size(0));  // DM 2's light meets one propagation, DM 1's two
-    CHECK(model.box_size(0) < model.pupil_grid().size());
-    for (int k : {model.active_actuators()[40], model.active_actuators()[600], model.active_actuators()[1500], model.active_actuators()[2600]}) {
-        const Field full = model.actuator_field(through, k);
-        const FieldPatch patch = model.actuator_patch(through, k);
-        Field placed = Field::Zero(full.rows(), full.cols());
-        placed.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) = patch.values;
-        CAPTURE(k);
-        CHECK(std::sqrt((placed - full).abs2().sum() / full.abs2().sum()) < 5e-3);
+    for (const double z : {two_dm_test::distance_m, -two_dm_test::distance_m}) {
+        const auto model = bench.two_dm_model(z, two_dm_test::beam_m).with_aberrations(sphere::paper_aberrations(bench, 4));
+        const DmPlaneFields through = model.dm_plane_fields(two_dm_test::shaped(model));
+        CAPTURE(z);
+        if (z > 0) {
+            CHECK(model.box_size(1) < model.box_size(0));  // DM 2's light meets one propagation, DM 1's two
+            CHECK(model.box_size(0) < model.pupil_grid().size());
+        } else {
+            CHECK(model.box_size(0) == 0);  // DM 2 comes first: the HODM's light meets no propagation
+            CHECK(model.box_size(1) < model.pupil_grid().size());
+        }
+        for (int k : {model.active_actuators()[40], model.active_actuators()[600], model.active_actuators()[1500], model.active_actuators()[2600]}) {
+            const Field full = model.actuator_field(through, k);
+            const FieldPatch patch = model.actuator_patch(through, k);
+            Field placed = Field::Zero(full.rows(), full.cols());
+            placed.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) = patch.values;
+            CAPTURE(k);
+            CHECK(std::sqrt((placed - full).abs2().sum() / full.abs2().sum()) < 5e-3);
+        }
     }
 }
 
@@ -173,7 +216,7 @@ TEST_CASE("EFC with per-DM weights solves the weighted Tikhonov problem, and per
     const double small = 0.2 * expected.tail(4).cwiseAbs().maxCoeff();
     Efc<Tikhonov> clipped(g, {alpha}, {.gain = 1.0, .dms = {{.weight = 1.0}, {.weight = weight, .stroke_limit_m = small}}});
     const Correction c = clipped.correct(estimate, Vector::Zero(10));
-    CHECK(c.command.tail(4).cwiseAbs().maxCoeff() == doctest::Approx(small));
+    CHECK(c.command.tail(4).cwiseAbs().maxCoeff() == doctest::Approx(small).scale(0));
     CHECK((c.command.head(6) - expected.head(6)).norm() < 1e-10 * expected.norm());
     Efc<Tikhonov> stepped(g, {alpha}, {.gain = 1.0, .dms = {{.weight = 1.0, .step_limit_m = small}, {.weight = weight}}});
     const Correction d = stepped.correct(estimate, Vector::Zero(10));

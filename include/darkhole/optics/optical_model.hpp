@@ -3,7 +3,9 @@
 // or out of it, with Fresnel propagation between them) and a coronagraph policy to the detector, normalised by the
 // peak of the off-axis PSF.
 
+#include <algorithm>
 #include <memory>
+#include <numeric>
 #include <string>
 #include <utility>
 #include <vector>
@@ -15,8 +17,8 @@
 
 namespace darkhole {
 
-/// A DM and its distance (m) from the entrance pupil plane along the beam: 0 in the pupil; the sign tells on
-/// which side of the pupil's conjugate it sits.
+/// A DM and the distance (m) of its plane from the entrance pupil plane along the beam: 0 in the pupil,
+/// negative before it (the light meets the DM before the pupil plane), positive after it.
 struct PlacedDm {
     DeformableMirror dm;
     double distance_m = 0.0;
@@ -30,8 +32,8 @@ struct FieldPatch {
     Field values;
 };
 
-/// The light through the DMs for one command: `after[i]` the field just after DM i, in DM i's plane, and
-/// `phase_factor[i]` = exp(iφ_i) its phase factor. What the Jacobian of an out-of-pupil DM linearises around.
+/// The light through the DMs for one command: `after[i]` the field just after DM i (command order), in DM i's
+/// plane, and `phase_factor[i]` = exp(iφ_i) its phase factor. What the Jacobian of an out-of-pupil DM linearises around.
 struct DmPlaneFields {
     std::vector<Field> after;
     std::vector<Field> phase_factor;
@@ -40,10 +42,11 @@ struct DmPlaneFields {
 };
 
 /// A coronagraph, the pupil, an apodizer, DMs and aberrations at one wavelength. The light meets, in order: the
-/// entrance pupil with its aberrations A_pupil·exp(α + iβ); each DM in the order given, propagated from plane to
-/// plane (`FresnelPropagator`), its phase exp(iφ) with φ = 4π/λ·surface; the propagation back to the pupil
-/// plane; the apodizer; the coronagraph. A command is the DMs' commands concatenated in that order (DM 0's
-/// actuators first). With every DM in the pupil the planes coincide and the order does not matter.
+/// entrance pupil with its aberrations A_pupil·exp(α + iβ); each DM in the order of their planes along the beam
+/// (ascending distance from the pupil; DMs in one plane in the order given), propagated from plane to plane
+/// (`FresnelPropagator`), its phase exp(iφ) with φ = 4π/λ·surface; the propagation back to the pupil plane; the
+/// apodizer; the coronagraph. A command is the DMs' commands concatenated in the order given (DM 0's actuators
+/// first), whatever order the light meets them in (`light_order`).
 /// Detector fields are normalised so that |E|² is the normalised intensity: image / peak of the off-axis PSF
 /// (same pupil, apodizer and Lyot stop, no focal-plane mask), the peak taken on the optical axis.
 /// Immutable after construction, so it can be shared between threads for reading.
@@ -56,7 +59,7 @@ public:
         : OpticalModel(std::move(coronagraph), entrance_amplitude, Image(), {PlacedDm{std::move(dm), 0.0}}, 0.0,
                        wavelength_m, std::move(aberrations), "OpticalModel entrance_amplitude") {}
 
-    /// DMs `dms` in the order the light meets them, between the pupil and the apodizer (an empty apodizer: none).
+    /// DMs `dms` in command order, between the pupil and the apodizer (an empty apodizer: none).
     /// `beam_diameter_m` is the pupil's diameter on the DMs, needed (positive) once a DM is out of the pupil;
     /// `pupil_argument` is how errors about the pupil name it.
     OpticalModel(C coronagraph, const Image& pupil, const Image& apodizer, std::vector<PlacedDm> dms,
@@ -81,11 +84,13 @@ public:
     }
 
     [[nodiscard]] const C& coronagraph() const { return coronagraph_; }
-    /// The first DM the light meets (the only one of a one-DM model).
+    /// DM 0, the first of the command (the only one of a one-DM model).
     [[nodiscard]] const DeformableMirror& dm() const { return dms_.front().dm; }
-    /// DM `i`, in the order the light meets them.
+    /// DM `i`, in command order.
     [[nodiscard]] const DeformableMirror& dm(std::size_t i) const { return dms_.at(checked_dm(i)).dm; }
     [[nodiscard]] std::size_t dm_count() const { return dms_.size(); }
+    /// The DMs (command indices) in the order the light meets them.
+    [[nodiscard]] const std::vector<std::size_t>& light_order() const { return light_; }
     /// DM `i`'s distance from the pupil plane (m).
     [[nodiscard]] double dm_distance_m(std::size_t i) const { return dms_.at(checked_dm(i)).distance_m; }
     /// The pupil's diameter on the DMs (m); 0 if never given (every DM in the pupil).
@@ -166,26 +171,28 @@ public:
             return aberrated_ * (Complex(0.0, 1.0) * phi.cast<Complex>()).exp();
         }
         const DmPlaneFields through = dm_plane_fields(command);
-        return after_dms(through.after.back(), dms_.size(), through);
+        return after_dms(through.after[light_.back()], dms_.size(), through);
     }
     /// The field after each DM and each DM's phase factor, for `command`.
     [[nodiscard]] DmPlaneFields dm_plane_fields(const Vector& command) const {
         require_command(command, "OpticalModel::dm_plane_fields command");
-        DmPlaneFields out;
+        const std::size_t n = dms_.size();
+        DmPlaneFields out{std::vector<Field>(n), std::vector<Field>(n), std::vector<bool>(n)};
         Field u = aberrated_;
-        for (std::size_t i = 0; i < dms_.size(); ++i) {
-            if (to_plane_[i]) u = (*to_plane_[i])(u);
+        for (std::size_t k = 0; k < n; ++k) {
+            const std::size_t i = light_[k];
+            if (to_plane_[k]) u = (*to_plane_[k])(u);
             const Image phi = dm_phase(command, i);
-            out.flat.push_back((phi == 0.0).all());
-            out.phase_factor.push_back((Complex(0.0, 1.0) * phi.template cast<Complex>()).exp());
-            u *= out.phase_factor.back();
-            out.after.push_back(u);
+            out.flat[i] = (phi == 0.0).all();
+            out.phase_factor[i] = (Complex(0.0, 1.0) * phi.template cast<Complex>()).exp();
+            u *= out.phase_factor[i];
+            out.after[i] = u;
         }
         return out;
     }
     /// The change of the field entering the coronagraph per metre of surface on actuator `index` (a command
     /// index), divided by i·4π/λ, on the whole pupil grid: DM i's influence times the field after DM i, carried
-    /// through the later DMs and propagations. The reference for `actuator_patch`.
+    /// through the DMs the light meets later and the propagations. The reference for `actuator_patch`.
     [[nodiscard]] Field actuator_field(const DmPlaneFields& through, int index) const {
         const auto [i, local] = locate(index);
         const InfluencePatch& patch = dms_[i].dm.influence(local);
@@ -193,7 +200,7 @@ public:
         Field x = Field::Zero(n, n);
         x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) =
             through.after[i].block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) * patch.values;
-        return after_dms(x, i + 1, through);
+        return after_dms(x, position_[i] + 1, through);
     }
     /// `actuator_field` where it is not zero: an influence function spreads over z by at most the propagations'
     /// lateral walk, so the change lives in a box around the actuator of `box_size(i)` pixels, propagated with
@@ -207,12 +214,13 @@ public:
         const Field x = through.after[i].block(patch.row0, patch.col0, rows, cols) * patch.values;
         // From a DM in the pupil through flat DMs back to the pupil the propagations cancel (P₋z·P_z = 1, up to the
         // little light the array loses at its edge): the column is the patch, as for a DM in the pupil.
+        const std::size_t at = position_[i];
         bool propagates = false, later_flat = true;
-        for (std::size_t j = i + 1; j <= dms_.size(); ++j) propagates = propagates || to_plane_[j];
-        for (std::size_t j = i + 1; j < dms_.size(); ++j) later_flat = later_flat && through.flat[j];
+        for (std::size_t k = at + 1; k <= dms_.size(); ++k) propagates = propagates || to_plane_[k];
+        for (std::size_t k = at + 1; k < dms_.size(); ++k) later_flat = later_flat && through.flat[light_[k]];
         if (!propagates || (dms_[i].distance_m == 0.0 && later_flat)) {
             FieldPatch out{patch.row0, patch.col0, x};
-            for (std::size_t j = i + 1; j < dms_.size(); ++j) out.values *= through.phase_factor[j].block(patch.row0, patch.col0, rows, cols);
+            for (std::size_t k = at + 1; k < dms_.size(); ++k) out.values *= through.phase_factor[light_[k]].block(patch.row0, patch.col0, rows, cols);
             if (apodize_after_dms()) out.values *= apodizer_.block(patch.row0, patch.col0, rows, cols);
             return out;
         }
@@ -236,16 +244,17 @@ public:
             box /= static_cast<double>(m) * m;
             crop();
         };
-        for (std::size_t j = i + 1; j < dms_.size(); ++j) {
-            if (to_plane_[j]) propagate(j);
-            box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0) *= on_grid(through.phase_factor[j]);
+        for (std::size_t k = at + 1; k < dms_.size(); ++k) {
+            if (to_plane_[k]) propagate(k);
+            box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0) *= on_grid(through.phase_factor[light_[k]]);
         }
         if (to_plane_.back()) propagate(dms_.size());
         FieldPatch out{rr0, cc0, box.block(rr0 - r0, cc0 - c0, rr1 - rr0, cc1 - cc0)};
         if (apodize_after_dms()) out.values *= on_grid(apodizer_);
         return out;
     }
-    /// The side of the boxes `actuator_patch` propagates DM `i`'s actuators in (0 with every DM in the pupil).
+    /// The side of the boxes `actuator_patch` propagates DM `i`'s actuators in (0 when the light meets no
+    /// propagation after DM `i`).
     [[nodiscard]] int box_size(std::size_t i) const { return boxes_.empty() ? 0 : boxes_.at(checked_dm(i)).size; }
 
     /// The normalised coronagraphic field on the detector for `command`.
@@ -284,12 +293,12 @@ private:
         while (index >= offsets_[i + 1]) ++i;
         return {i, index - offsets_[i]};
     }
-    /// A field just after DM `first − 1` (or anywhere before DM `first`) carried through DMs first.. and back to the
-    /// pupil plane, then through the apodizer.
+    /// A field just after the DM the light meets at position `first − 1` carried through the DMs at positions
+    /// first.. and back to the pupil plane, then through the apodizer.
     [[nodiscard]] Field after_dms(Field u, std::size_t first, const DmPlaneFields& through) const {
-        for (std::size_t j = first; j < dms_.size(); ++j) {
-            if (to_plane_[j]) u = (*to_plane_[j])(u);
-            u *= through.phase_factor[j];
+        for (std::size_t k = first; k < dms_.size(); ++k) {
+            if (to_plane_[k]) u = (*to_plane_[k])(u);
+            u *= through.phase_factor[light_[k]];
         }
         if (to_plane_.back()) u = (*to_plane_.back())(u);
         if (apodize_after_dms()) u *= apodizer_;
@@ -308,6 +317,11 @@ private:
             for (int k : d.dm.active_actuators()) active_.push_back(offsets_.back() + k);
             offsets_.push_back(offsets_.back() + d.dm.actuator_count());
         }
+        light_.resize(dms_.size());
+        std::iota(light_.begin(), light_.end(), std::size_t{0});
+        std::stable_sort(light_.begin(), light_.end(), [&](std::size_t a, std::size_t b) { return dms_[a].distance_m < dms_[b].distance_m; });
+        position_.resize(dms_.size());
+        for (std::size_t k = 0; k < light_.size(); ++k) position_[light_[k]] = k;
         if (in_pupil_) {
             to_plane_.assign(dms_.size() + 1, nullptr);
             return;
@@ -322,18 +336,22 @@ private:
             if (z == 0.0) return nullptr;
             return std::make_shared<const FresnelPropagator>(pupil_grid(), beam_diameter_m_, wavelength_m_, z);
         };
-        for (const PlacedDm& d : dms_) to_plane_.push_back(step(d.distance_m));
+        for (std::size_t i : light_) to_plane_.push_back(step(dms_[i].distance_m));
         to_plane_.push_back(step(0.0));
         // DM i's actuators go through the propagations after it: its boxes hold the patch and all their walks
         for (std::size_t i = 0; i < dms_.size(); ++i) {
             int walk = 0, largest_patch = 0;
-            for (std::size_t j = i + 1; j < to_plane_.size(); ++j)
-                if (to_plane_[j]) walk += to_plane_[j]->margin();
+            for (std::size_t k = position_[i] + 1; k < to_plane_.size(); ++k)
+                if (to_plane_[k]) walk += to_plane_[k]->margin();
             for (int k = 0; k < dms_[i].dm.actuator_count(); ++k) {
                 const auto& v = dms_[i].dm.influence(k).values;
                 largest_patch = std::max(largest_patch, static_cast<int>(std::max(v.rows(), v.cols())));
             }
             PropagationBox box;
+            if (walk == 0) {  // no propagation after this DM: its columns are patches
+                boxes_.push_back(std::move(box));
+                continue;
+            }
             box.size = fast_fft_size(largest_patch + 2 * walk + 2);
             detail::require(box.size <= PupilGrid::max_pixels, "OpticalModel dm distance_m", "distances whose propagation boxes fit in memory");
             box.fft = std::make_shared<const Fft2>(box.size);
@@ -367,8 +385,10 @@ private:
     double wavelength_m_;
     std::vector<int> offsets_;
     std::vector<int> active_;
+    std::vector<std::size_t> light_;     // command index of the DM the light meets k-th
+    std::vector<std::size_t> position_;  // where the light meets DM i
     bool in_pupil_ = true;
-    std::vector<std::shared_ptr<const FresnelPropagator>> to_plane_;
+    std::vector<std::shared_ptr<const FresnelPropagator>> to_plane_;  // into the plane of the DM met k-th; last: to the pupil
     /// Where an out-of-pupil Jacobian column is propagated: a box, its FFT and every step's transfer function.
     struct PropagationBox {
         int size = 0;

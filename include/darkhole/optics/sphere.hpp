@@ -28,7 +28,10 @@ inline constexpr int modes_full_dark_hole = 800;
 // on both sides of the star. With D = 40 mm that is 0.79·z rad per metre at the dark hole's outer edge (15.5
 // cycles per pupil) and 0.030·z at its inner edge (3 cycles): the inner dark hole wants z large. 0.6 m converts
 // 0.47 rad at the edge and 0.018 at 3 cycles; measured (full dark hole, deep preset, 20 iterations): 6.0e-7 at
-// 0.15 m, 2.4e-8 at 0.3 m, 5.9e-9 at 0.6 m, 5.3e-9 at 1 m, where the array must widen by 36 pixels a side.
+// 0.15 m, 2.4e-8 at 0.3 m, 5.9e-9 at 0.6 m, 5.3e-9 at 1 m, where the array must widen by 36 pixels a side. After
+// the pupil rather than before it (−0.6 m, met before the HODM, as on benches whose out-of-pupil DM comes first):
+// every Jacobian column is then cheap (no HODM column goes to the second DM and back), but the same run stops at
+// 7.3e-8 (6.6e-8 with the perfect estimator after 14 iterations), so the default stays after the pupil.
 inline constexpr double second_dm_beam_diameter_m = 0.040;
 inline constexpr double second_dm_distance_m = 0.6;
 
@@ -89,8 +92,8 @@ struct Bench {
                 DeformableMirror(pupil_grid, dm), wavelength_m};
     }
     /// The APLC model with two DMs: the HODM in the pupil (DM 1, the command's first 41 × 41 heights) and a second
-    /// 41 × 41 DM of the same geometry without dead actuators `distance_m` after it (DM 2), the pupil `beam_diameter_m`
-    /// wide on both; the apodizer follows them, in the pupil plane before the mask.
+    /// 41 × 41 DM of the same geometry without dead actuators `distance_m` from it (DM 2; negative: before the pupil,
+    /// met first), the pupil `beam_diameter_m` wide on both; the apodizer follows them, in the pupil plane before the mask.
     [[nodiscard]] OpticalModel<LyotCoronagraph> two_dm_model(double distance_m = second_dm_distance_m,
                                                              double beam_diameter_m = second_dm_beam_diameter_m) const {
         DmGeometry second = dm;
