@@ -22,7 +22,9 @@ target_link_libraries(darkhole_program PRIVATE darkhole::darkhole darkhole::io C
                       tomlplusplus::tomlplusplus)
 install(TARGETS darkhole_program RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
-# The examples run, at reduced sampling, as part of the test suite; their outputs are checked by check_outputs.cmake.
+# The examples run, at reduced sampling, as part of the test suite; their outputs are checked by check_outputs.cmake,
+# and the dark hole must dig: DEEPER_BY is the factor the final mean must lie below the first image's, about 2/3 of
+# what the run measured on 2026-12-18 (given beside each).
 if(DARKHOLE_BUILD_TESTS)
   add_test(NAME example_coronagraph_images
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:coronagraph_images> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_coronagraph_images
@@ -33,12 +35,14 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole
             "-DARGS=--pupil-pixels;96;--iterations;1"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=2  # measured 2.8
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Over a 10 % band with broadband probing: one camera, the probe model summed over two sub-bands.
   add_test(NAME example_sphere_dark_hole_band
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_band
             "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
             "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=1.6  # measured 2.4
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
   # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
@@ -46,6 +50,7 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_two_dms
             "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--dark-hole;full;--probe-dm;2;--preset;deep"
             "-DEXPECT=summary.json;dm_surface.png;dm2_surface.png;dm2_surface.fits;final_image.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=5  # measured 8.0
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
   foreach(case "subbands_without_band|--subbands;3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
@@ -76,22 +81,31 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
-  foreach(config sphere_internal_half sphere_internal_full sphere_vlt_half)
+  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6)
+  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8)
+    string(REPLACE "|" ";" fields "${case}")
+    list(GET fields 0 config)
+    list(GET fields 1 deeper_by)
     add_test(NAME darkhole_run_${config}
       COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
+              -DDEEPER_BY=${deeper_by}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
-  # Two DMs, the second 0.3 m out of the pupil ([[dm]] tables): both surfaces are written.
+  # Two DMs, the second 0.6 m out of the pupil ([[dm]] tables): both surfaces are written. One run: the cache and
+  # the probes subcommand are the one-DM configurations' to test, and each run's 2748-actuator decomposition costs
+  # about 20 s under the sanitizers.
   add_test(NAME darkhole_run_sphere_internal_full_two_dms
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_full_two_dms.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_two_dms
-            "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
+            "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -DDEEPER_BY=7 -DFIRST_RUN_ONLY=ON  # measured 11.6
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key).
   add_test(NAME darkhole_run_band
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band
             "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2;--set;calibration.enabled=false"
+            -DDEEPER_BY=5  # measured 8.5
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
   # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the

@@ -1,4 +1,6 @@
-# Runs PROGRAM with ARGS and --out OUT, then checks that every file of EXPECT exists in OUT and is not empty.
+# Runs PROGRAM with ARGS and --out OUT, then checks that every file of EXPECT exists in OUT and is not empty, and,
+# with DEEPER_BY (and CHECKER, the fits_tool), that summary.json's final mean normalised intensity is at least that
+# factor below its initial one.
 file(REMOVE_RECURSE ${OUT})
 execute_process(COMMAND ${PROGRAM} ${ARGS} --out ${OUT} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
 if(NOT rc EQUAL 0)
@@ -13,6 +15,10 @@ foreach(f IN LISTS EXPECT)
     message(FATAL_ERROR "empty output ${OUT}/${f}")
   endif()
 endforeach()
+if(DEFINED DEEPER_BY)
+  include(${CMAKE_CURRENT_LIST_DIR}/check_deeper.cmake)
+  check_deeper(${OUT}/summary.json ${CHECKER} ${DEEPER_BY} "${out}")
+endif()
 file(GLOB leftovers ${OUT}/.*tmp* ${OUT}/*/.*tmp* ${OUT}/*.tmp)
 if(leftovers)
   message(FATAL_ERROR "temporary files left behind: ${leftovers}")

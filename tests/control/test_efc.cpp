@@ -60,9 +60,15 @@ TEST_CASE("truncated SVD and Tikhonov steps equal direct dense least-squares sol
         const Eigen::MatrixXd normal = a.transpose() * a + alpha * alpha * Eigen::MatrixXd::Identity(15, 15);
         const Vector expected = -normal.ldlt().solve(a.transpose() * x);
         CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-10 * expected.norm());
-        // a new α costs no new decomposition
+        // a new α costs no new decomposition, and the step follows the new filter factors s / (s² + α²) on the
+        // same singular vectors: solved apart, by the normal equations with α = 0.01·s_max
         efc.set_regularization({0.01});
         CHECK(efc.decompositions() == 1);
+        const double alpha2 = 0.01 * svd.singularValues()(0);
+        const Vector expected2 =
+            -(a.transpose() * a + alpha2 * alpha2 * Eigen::MatrixXd::Identity(15, 15)).ldlt().solve(a.transpose() * x);
+        CHECK((efc.step(all_valid(e)) - expected2).norm() < 1e-10 * expected2.norm());
+        CHECK((expected2 - expected).norm() > 1e-3 * expected.norm());  // the two α give different steps
     }
     SUBCASE("excluded pixels are left out of the least-squares problem") {
         Efc<TruncatedSvd> efc(g, {15}, {.gain = 1.0});

@@ -29,7 +29,9 @@ void check_against_finite_differences(const OpticalModel<C>& model, const Region
         worst = std::max(worst, relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
     }
     MESSAGE("largest rms relative difference to central finite differences: ", worst);
-    CHECK(worst < 0.01);
+    // measured 4.2e-8 (flat and shaped DM): the only check of the Jacobian's scale i·4π/λ·field_scale against the
+    // non-linear model, so it must see a factor 1.0001
+    CHECK(worst < 1e-6);
 }
 }  // namespace
 

@@ -26,16 +26,16 @@ TEST_CASE("a poke: unit height on its actuator, the coupling value on its neighb
     Vector command = Vector::Zero(dm.actuator_count());
     command(dm.index(5, 5)) = 1e-8;
     const Image s = dm.surface(command);
-    CHECK(s(80, 80) == doctest::Approx(1e-8).epsilon(1e-12));
-    CHECK(s(80, 96) == doctest::Approx(0.2e-8).epsilon(1e-12));  // one pitch = 16 pixels to the right
-    CHECK(s(96, 80) == doctest::Approx(0.2e-8).epsilon(1e-12));  // and up
-    CHECK(s.maxCoeff() == doctest::Approx(1e-8).epsilon(1e-12));
+    CHECK(s(80, 80) == doctest::Approx(1e-8).epsilon(1e-12).scale(0));
+    CHECK(s(80, 96) == doctest::Approx(0.2e-8).epsilon(1e-12).scale(0));  // one pitch = 16 pixels to the right
+    CHECK(s(96, 80) == doctest::Approx(0.2e-8).epsilon(1e-12).scale(0));  // and up
+    CHECK(s.maxCoeff() == doctest::Approx(1e-8).epsilon(1e-12).scale(0));
     // Gaussian h(r) = coupling^((r/pitch)²) inside the 3-pitch support, nothing beyond it.
     const Image x = g.x(), y = g.y();
     for (Eigen::Index i = 0; i < s.size(); ++i) {
         const double r2 = (x(i) * x(i) + y(i) * y(i)) / (0.1 * 0.1);
         if (r2 <= 9.0)
-            CHECK(s(i) == doctest::Approx(1e-8 * std::pow(0.2, r2)).epsilon(1e-12));
+            CHECK(s(i) == doctest::Approx(1e-8 * std::pow(0.2, r2)).epsilon(1e-12).scale(0));
         else
             CHECK(s(i) == 0.0);
     }
@@ -56,7 +56,7 @@ TEST_CASE("surface is linear in the command and dead actuators hold their height
     Vector only_dead = Vector::Zero(dm.actuator_count());
     only_dead(40) = 1.0;  // ignored: the actuator is dead
     CHECK((dm.surface(only_dead) - rest).abs().maxCoeff() == 0.0);
-    CHECK(rest.maxCoeff() == doctest::Approx(5e-9).epsilon(0.05));
+    CHECK(rest.maxCoeff() == doctest::Approx(5e-9).epsilon(0.05).scale(0));
     const Vector active = dm.restrict(a);
     CHECK(dm.expand(active).size() == dm.actuator_count());
     CHECK(dm.restrict(dm.expand(active)) == active);

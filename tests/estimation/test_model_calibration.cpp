@@ -133,7 +133,7 @@ TEST_CASE("calibration cost: the analytic gradient matches central differences, 
         (void)calibration.cost(exposures, at, &gradient);
         const double h = 1e-5;
         const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
-        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5));
+        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
     }
 }
 
@@ -286,8 +286,8 @@ TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and 
     REQUIRE(expected > 0.05);
     REQUIRE(expected < 1.0);
     CHECK(adaptive.probe_scale() == doctest::Approx(expected));
-    CHECK(adaptive.probes()[0].cwiseAbs().maxCoeff() == doctest::Approx(expected * 20e-9));
-    CHECK(adaptive.probe_fields().cwiseAbs2().mean() == doctest::Approx(target).epsilon(0.01));
+    CHECK(adaptive.probes()[0].cwiseAbs().maxCoeff() == doctest::Approx(expected * 20e-9).scale(0));
+    CHECK(adaptive.probe_fields().cwiseAbs2().mean() == doctest::Approx(target).epsilon(0.01).scale(0));
     adaptive.follow_intensity(1e-20);
     CHECK(adaptive.probe_scale() == 0.05);
     adaptive.follow_intensity(1.0);

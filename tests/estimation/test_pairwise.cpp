@@ -24,10 +24,66 @@ TEST_CASE("pair-wise estimate equals the true field when the model is the truth 
     const FieldEstimate e = estimator.estimate(instrument, command);
     const double error = estimation_error(e, instrument.true_field(command), dh).relative;
     MESSAGE("relative error ", error, ", ", e.valid_count(), " of ", dh.count(), " pixels usable");
-    CHECK(error < 1e-4);
+    // measured 5.7e-14: 1 nm probes leave the even part at ~1e-9 of the field, and model = truth
+    CHECK(error < 1e-10);
     CHECK(e.valid_count() > 0.9 * static_cast<double>(dh.count()));
     CHECK(e.images.size() == 6);
     CHECK(instrument.images_taken() == 6);
+}
+
+TEST_CASE("around a shaped DM: relinearize and follow_dm make the estimate exact again") {
+    const auto bench = test::small_sphere();
+    const auto truth = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 2));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(truth);
+    const auto probes = probes_below_obstruction(truth.dm(), 0.20, 1e-9, 3);
+    Vector shaped = truth.flat_command();  // tens of nm, as after a few iterations: the probe fields change
+    for (int k : truth.active_actuators()) shaped(k) = 30e-9 * std::sin(0.23 * k);
+    const Field field = instrument.true_field(shaped);
+    PairwiseEstimator stale(truth, dh, probes);  // linearised at the flat DM
+    const double stale_error = estimation_error(stale.estimate(instrument, shaped), field, dh).relative;
+    PairwiseEstimator relinearized(truth, dh, probes);
+    relinearized.relinearize(shaped);
+    CHECK(relinearized.linearization_command() == shaped);
+    const double relinearized_error = estimation_error(relinearized.estimate(instrument, shaped), field, dh).relative;
+    PairwiseEstimator following(truth, dh, probes, {.follow_dm = true});
+    const double following_error = estimation_error(following.estimate(instrument, shaped), field, dh).relative;
+    CHECK(following.linearization_command() == shaped);
+    MESSAGE("estimate error around a shaped DM: linearised at the flat DM ", stale_error, ", re-linearised ", relinearized_error,
+            ", following the DM ", following_error);
+    CHECK(stale_error > 1e-3);  // the probe fields at the flat DM are wrong here
+    CHECK(relinearized_error < 1e-10);
+    CHECK(following_error < 1e-10);
+}
+
+TEST_CASE("probes_below_obstruction: pokes in the column through the centre, on the first rows whose influence clears the obstruction") {
+    const auto bench = test::small_sphere();
+    const DeformableMirror dm(bench.pupil_grid, bench.dm);
+    const double pitch = dm.geometry().pitch;
+    for (const double obstruction : {0.0, 0.14, 0.20, 0.30}) {
+        const auto probes = probes_below_obstruction(dm, obstruction, 2e-9, 3);
+        REQUIRE(probes.size() == 3);
+        double previous_y = 0;
+        for (std::size_t m = 0; m < probes.size(); ++m) {
+            Eigen::Index poked = 0;
+            const double height = probes[m].maxCoeff(&poked);
+            CAPTURE(obstruction);
+            CAPTURE(m);
+            CHECK(height == 2e-9);
+            CHECK((probes[m].array() != 0).count() == 1);
+            const double x = dm.actuator_x(static_cast<int>(poked)), y = dm.actuator_y(static_cast<int>(poked));
+            CHECK(std::abs(x) < 0.5 * pitch);  // the column through the centre
+            CHECK(y < 0);                      // below it
+            if (m == 0) {
+                // half a pitch of influence clears the obstruction's radius, one row closer would not
+                CHECK(std::abs(y) - 0.5 * pitch >= 0.5 * obstruction - 1e-12);
+                CHECK(std::abs(y) - 1.5 * pitch < 0.5 * obstruction);
+            } else {
+                CHECK(y == doctest::Approx(previous_y - pitch));  // the next row out, vertical neighbours
+            }
+            previous_y = y;
+        }
+    }
 }
 
 TEST_CASE("large probes: the even part of the probe field is removed, so the estimate stays exact") {
@@ -47,20 +103,35 @@ TEST_CASE("two vertical pokes leave an ill-conditioned band that is flagged, not
     PairwiseEstimator estimator(model, dh, probes_below_obstruction(model.dm(), 0.20, 1e-9), {.max_condition = 20});
     const auto pixels = dh.indices();
     const Image y = bench.detector.y();
-    const Image inverse = estimator.inverse_smallest_singular_value();
-    Eigen::Index flagged_near_axis = 0, flagged = 0;
+    // M's condition number per pixel, computed apart from the estimator: the probe fields as the odd part of the
+    // model's field, (E(+p) − E(−p))/2, M's rows [Re P_m, Im P_m], its singular values from Eigen's SVD
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 1e-9);
+    std::vector<Field> odd;
+    for (const Vector& probe : probes) odd.push_back(0.5 * (model.detector_field(probe) - model.detector_field(-probe)));
+    Eigen::Index flagged_near_axis = 0, flagged = 0, disagree = 0;
     double worst_kept = 0, best_flagged = INFINITY;
     for (std::size_t p = 0; p < pixels.size(); ++p) {
+        Eigen::MatrixXd m(static_cast<Eigen::Index>(probes.size()), 2);
+        for (std::size_t k = 0; k < probes.size(); ++k)
+            m.row(static_cast<Eigen::Index>(k)) << odd[k](pixels[p]).real(), odd[k](pixels[p]).imag();
+        const Eigen::Vector2d s = Eigen::JacobiSVD<Eigen::MatrixXd>(m).singularValues();
+        const double condition = s(0) / s(1);
         const bool usable = estimator.usable()(static_cast<Eigen::Index>(p));
         if (!usable) ++flagged, flagged_near_axis += std::abs(y(pixels[p])) < 1.5;
-        (usable ? worst_kept : best_flagged) =
-            usable ? std::max(worst_kept, inverse(pixels[p])) : std::min(best_flagged, inverse(pixels[p]));
+        (usable ? worst_kept : best_flagged) = usable ? std::max(worst_kept, condition) : std::min(best_flagged, condition);
+        disagree += usable != (condition <= 20.0) && std::abs(condition / 20.0 - 1.0) > 1e-3;  // (pixels at the threshold may fall either way)
     }
-    MESSAGE(flagged, " flagged, ", flagged_near_axis, " of them within 1.5 λ/D of the horizontal axis");
+    MESSAGE(flagged, " flagged, ", flagged_near_axis, " of them within 1.5 λ/D of the horizontal axis; condition numbers: ",
+            "largest kept ", worst_kept, ", smallest flagged ", best_flagged);
     CHECK(flagged == estimator.flagged_count());
     CHECK(flagged > 0);
     CHECK(flagged_near_axis > flagged / 2);  // the paper's horizontal bar
-    // a flagged estimate is marked invalid, and the flag matches M's condition number
+    // the flag follows M's condition number: every pixel kept is conditioned at most max_condition, every pixel
+    // flagged worse
+    CHECK(disagree == 0);
+    CHECK(worst_kept <= 20.0 * (1 + 1e-3));
+    CHECK(best_flagged >= 20.0 * (1 - 1e-3));
+    // a flagged estimate is marked invalid
     SimulatedInstrument instrument(model);
     const FieldEstimate e = estimator.estimate(instrument, model.flat_command());
     CHECK(e.valid_count() == static_cast<Eigen::Index>(pixels.size()) - flagged);
@@ -101,7 +172,7 @@ TEST_CASE("ring probes: live, distinct pokes on the requested ring") {
     for (const auto& p : probes) {
         CHECK((p.array() != 0).count() == 1);
         int index = 0;
-        CHECK(p.cwiseAbs().maxCoeff(&index) == doctest::Approx(100e-9));
+        CHECK(p.cwiseAbs().maxCoeff(&index) == doctest::Approx(100e-9).scale(0));
         CHECK_FALSE(dm.is_dead(index));
         const double radius = std::hypot(index % dm.actuators_across() - centre, index / dm.actuators_across() - centre);
         CHECK(radius == doctest::Approx(14.0).epsilon(0.05));

@@ -128,7 +128,7 @@ TEST_CASE("a command map carries the loop's heights to a bench that takes other 
     SlopeBench loop_device{behind_loop, device.reconstructor, offset};
     MappedInstrument loop_mapped(loop_device, map);
     const auto plain = run(direct_loop), through = run(loop_mapped);
-    CHECK(through.back().mean_normalized_intensity == doctest::Approx(plain.back().mean_normalized_intensity).epsilon(1e-6));
+    CHECK(through.back().mean_normalized_intensity == doctest::Approx(plain.back().mean_normalized_intensity).epsilon(1e-6).scale(0));
     CHECK(through.back().mean_normalized_intensity < 0.5 * through.front().mean_normalized_intensity);
 }
 
@@ -147,10 +147,39 @@ TEST_CASE("command maps refuse matrices and heights that do not fit") {
     CHECK_THROWS_WITH_AS(read_command_map(dir / "cube.fits", 3), doctest::Contains("one 2-D matrix"), FileError);
 }
 
-TEST_CASE("the file exchange times out clearly, refuses foreign images and stops on request") {
-    const auto dir = test::scratch("file_exchange");
+namespace {
+namespace exchange_test {
+/// A fresh folder with an empty outbox and inbox.
+std::filesystem::path folders(const std::string& name) {
+    const auto dir = test::scratch(name);
     std::filesystem::create_directories(dir / "outbox");
     std::filesystem::create_directories(dir / "inbox");
+    return dir;
+}
+}  // namespace exchange_test
+}  // namespace
+
+TEST_CASE("a resumed file exchange goes on numbering after the images it had taken") {
+    const auto dir = exchange_test::folders("file_exchange_resume");
+    const FocalGrid detector(3.5, 16);
+    FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5});
+    instrument.resume_after(7);
+    CHECK(instrument.images_taken() == 7);
+    const Image frame = Image::Constant(16, 16, 2.5e-6);
+    send_image(dir / "inbox", 8, frame);  // the bench's answer to the 8th command
+    const Vector command = Vector::LinSpaced(9, -1e-9, 1e-9);
+    const Image got = instrument.image(command);
+    CHECK((got == frame).all());
+    CHECK(instrument.images_taken() == 8);
+    const auto sent = wait_for_command(dir / "outbox", 8, 1.0);
+    REQUIRE(sent.has_value());
+    CHECK((*sent - command).cwiseAbs().maxCoeff() < 1e-21);
+    CHECK_FALSE(std::filesystem::exists(dir / "outbox" / exchange::command_name(1)));
+    CHECK_THROWS_WITH_AS(instrument.resume_after(-1), doctest::Contains("FileExchangeInstrument::resume_after images"), Error);
+}
+
+TEST_CASE("the file exchange times out clearly, refuses foreign images and stops on request") {
+    const auto dir = exchange_test::folders("file_exchange");
     const FocalGrid detector(3.5, 16);
     FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 0.05});
     CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("is the bench running"), FileError);
@@ -272,7 +301,7 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
     // Two binaries: with -march=native the compiler may fuse multiply-adds differently in each, so the same image
     // can differ in its last bits (the file exchange itself is lossless: FITS doubles).
     for (std::size_t i = 0; i < in_process.size(); ++i) {
-        CHECK(through_files[i].mean_normalized_intensity == doctest::Approx(in_process[i].mean_normalized_intensity).epsilon(1e-12));
+        CHECK(through_files[i].mean_normalized_intensity == doctest::Approx(in_process[i].mean_normalized_intensity).epsilon(1e-6).scale(0));
         CHECK((through_files[i].command.array() == in_process[i].command.array()).all());
     }
     MESSAGE("through files: ", through_files.front().mean_normalized_intensity, " -> ", through_files.back().mean_normalized_intensity,

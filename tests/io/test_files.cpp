@@ -25,7 +25,7 @@ TEST_CASE("FITS image and cube round trip with keywords") {
     const FitsData data = read_fits(dir / "image.fits");
     REQUIRE(data.planes.size() == 1);
     CHECK((data.planes[0] - image).abs().maxCoeff() == 0.0);
-    CHECK(data.number("WAVELEN") == doctest::Approx(1.667e-6));
+    CHECK(data.number("WAVELEN") == doctest::Approx(1.667e-6).scale(0));
     CHECK(data.number("NITER") == 10);
     CHECK(data.number("NAXIS1") == 5);  // x runs along the columns
     CHECK(data.text("NORM") == "off-axis PSF peak");

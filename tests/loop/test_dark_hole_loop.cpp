@@ -64,6 +64,24 @@ TEST_CASE("the loop takes 2k + 1 images per iteration, re-linearises on schedule
     CHECK((truth.normalized_intensity(records[4].command) - records[4].image).abs().maxCoeff() < 1e-12 * records[4].image.maxCoeff());
 }
 
+TEST_CASE("RelaxAndBump: α₀, halved each iteration down to its floor, back to α₀ every bump_every iterations") {
+    // the schedule written out by hand from the rule, iterations 1 to 11
+    const RelaxAndBump schedule{.alpha0 = 1e-2, .floor = 0.25, .bump_every = 5};
+    const std::vector<double> expected = {1e-2, 5e-3, 2.5e-3, 2.5e-3, 1e-2, 1e-2, 5e-3, 2.5e-3, 2.5e-3, 1e-2, 1e-2};
+    for (std::size_t k = 0; k < expected.size(); ++k) {
+        const auto t = schedule(static_cast<int>(k) + 1);
+        REQUIRE(t.has_value());
+        CAPTURE(k + 1);
+        CHECK(t->alpha == doctest::Approx(expected[k]).epsilon(1e-15));
+    }
+    const RelaxAndBump deep{.alpha0 = 3e-2, .floor = 0.1, .bump_every = 6};  // halvings reach 3e-2/8 before the floor
+    const std::vector<double> deep_expected = {3e-2, 1.5e-2, 7.5e-3, 3.75e-3, 3e-3, 3e-2};
+    for (std::size_t k = 0; k < deep_expected.size(); ++k) CHECK(deep(static_cast<int>(k) + 1)->alpha == doctest::Approx(deep_expected[k]).epsilon(1e-15));
+    CHECK_THROWS_WITH_AS((void)RelaxAndBump{.alpha0 = 0.0}(1), doctest::Contains("RelaxAndBump alpha0"), Error);
+    CHECK_THROWS_WITH_AS((void)RelaxAndBump{.floor = 1.5}(1), doctest::Contains("RelaxAndBump floor"), Error);
+    CHECK_THROWS_WITH_AS((void)RelaxAndBump{.bump_every = 0}(1), doctest::Contains("RelaxAndBump bump_every"), Error);
+}
+
 TEST_CASE("the loop rejects inconsistent options") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

@@ -10,9 +10,13 @@ TEST_CASE("contrast curve: azimuthal mean and standard deviation per annulus") {
     const FocalGrid grid(4.0, 80);
     const Region region = half_annulus(grid, 2.0, 9.0, Side::right);
     const Image r = grid.radius(), x = grid.x();
-    // intensity 10^-(r) plus a ±δ pattern alternating with the column: known mean and spread per ring
+    // intensity 10^-(r) times a ±30 % pattern alternating with the column, so that the spread per ring is not only
+    // the radial slope
     Image image(grid.rows(), grid.cols());
-    for (Eigen::Index i = 0; i < image.size(); ++i) image(i) = std::pow(10.0, -r(i));
+    for (Eigen::Index i = 0; i < image.size(); ++i) {
+        const double sign = (i / image.rows()) % 2 == 0 ? 1.0 : -1.0;  // column-major: i / rows is the column
+        image(i) = std::pow(10.0, -r(i)) * (1.0 + 0.3 * sign);
+    }
     const ContrastCurve curve = contrast_curve(image, region, 1.0);
     REQUIRE(!curve.sigma.empty());
     const auto pixels = region.indices();
@@ -35,7 +39,7 @@ TEST_CASE("contrast curve: azimuthal mean and standard deviation per annulus") {
     CHECK(curve.separation_mas(43.0).front() == doctest::Approx(2.5 * 43.0));
     const Image flat = Image::Constant(grid.rows(), grid.cols(), 3e-8);
     for (double s : contrast_curve(flat, region).sigma) CHECK(s < 1e-20);
-    CHECK(mean_normalized_intensity(flat, region) == doctest::Approx(3e-8));
+    CHECK(mean_normalized_intensity(flat, region) == doctest::Approx(3e-8).scale(0));
 }
 
 TEST_CASE("metrics reject mismatched images") {

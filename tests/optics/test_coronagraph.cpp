@@ -1,5 +1,6 @@
 #include "darkhole/darkhole.hpp"
 #include "test_support.hpp"
+#include "sphere_fixture.hpp"
 
 using namespace darkhole;
 
@@ -62,7 +63,7 @@ TEST_CASE("Lyot coronagraph in Babinet form equals a brute-force full-FFT propag
     CHECK(babinet.maxCoeff() > 1e-4);  // the comparison is not between two empty images
 }
 
-TEST_CASE("APLC apodizer digs 3–15 λ/D at least 100× below the same Lyot coronagraph without it") {
+TEST_CASE("APLC apodizer digs 3–15 λ/D 1e8× below the same Lyot coronagraph without it") {
     const PupilGrid grid(192, 8.0);
     const Image pupil = circular_aperture(grid);
     const FocalGrid detector(3.5, 112);
@@ -75,7 +76,7 @@ TEST_CASE("APLC apodizer digs 3–15 λ/D at least 100× below the same Lyot cor
     const double without = mean_3_15(classical), with = mean_3_15(aplc);
     MESSAGE("mean normalised intensity 3-15 λ/D: Lyot ", without, ", APLC ", with, " (ratio ", without / with,
             "); APLC off-axis throughput ", aplc.off_axis_throughput(pupil), ", eigenvalue ", apodizer.eigenvalue);
-    CHECK(without / with >= 100.0);
+    CHECK(without / with >= 1e8);  // measured 7.8e8
 }
 
 TEST_CASE("optical model rejects inputs that do not fit") {
@@ -98,4 +99,21 @@ TEST_CASE("optical model rejects inputs that do not fit") {
     CHECK_THROWS_WITH_AS(LyotCoronagraph(grid, detector, OpaqueDisk(2.0), Image::Ones(31, 32)), doctest::Contains("lyot_stop"), Error);
     CHECK_THROWS_WITH_AS(PerfectCoronagraph(grid, detector, Image::Zero(32, 32)), doctest::Contains("reference_amplitude"), Error);
     CHECK_THROWS_WITH_AS(psf.detector_field(Field::Zero(8, 8)), doctest::Contains("entrance field"), Error);
+}
+
+TEST_CASE("SPHERE preset: the numbers the paper derives from its optics") {
+    // from the paper's own figures, not through the preset's AngularScale: λ/D = 1667 nm / 8 m in mas
+    const double lambda_d_mas = 1667e-9 / 8.0 * (180.0 / pi) * 3600e3;  // 42.98 mas
+    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(92.5 / lambda_d_mas).epsilon(1e-12));
+    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(2.15).epsilon(0.005));  // ALC2, "≈ 2.15 λ/D"
+    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(lambda_d_mas / 12.25).epsilon(1e-12));
+    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(3.5).epsilon(0.01));  // IRDIS at H3, "≈ 3.5"
+    const auto bench = test::small_sphere();
+    const DeformableMirror hodm(bench.pupil_grid, bench.dm);
+    CHECK(hodm.actuators_across() == 41);
+    CHECK(hodm.actuators_in_pupil().size() == 1377);
+    CHECK(bench.dm.dead.size() >= 6);  // "at least 6 dead", each covered by a Lyot-stop patch
+    CHECK(hodm.active_actuators().size() == 1377 - bench.dm.dead.size());
+    CHECK(bench.fpm.radius_lambda_d() == doctest::Approx(sphere::fpm_radius_lambda_d()));
+    CHECK(bench.detector.pixels_per_lambda_d() == doctest::Approx(sphere::detector_pixels_per_lambda_d()));
 }

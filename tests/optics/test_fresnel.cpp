@@ -71,7 +71,7 @@ TEST_CASE("Fresnel propagation states its padding and refuses one that would ali
     const FresnelPropagator p(grid, 0.04, 1.667e-6, 0.3);
     CHECK(p.margin() == 3);
     CHECK(p.padded_size() >= 134);
-    CHECK(p.pixel_m() == doctest::Approx(0.3125e-3));
+    CHECK(p.pixel_m() == doctest::Approx(0.3125e-3).scale(0));
     CHECK(FresnelPropagator(grid, 0.04, 1.667e-6, 0.3, 134).padded_size() == 134);
     CHECK_THROWS_WITH_AS(FresnelPropagator(grid, 0.04, 1.667e-6, 0.3, 133), doctest::Contains("FresnelPropagator padded_size"), Error);
     CHECK_THROWS_WITH_AS(FresnelPropagator(grid, 0.04, 1.667e-6, 1e5), doctest::Contains("FresnelPropagator z_m"), Error);

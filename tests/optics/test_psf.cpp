@@ -52,7 +52,7 @@ TEST_CASE("circular-pupil PSF: Airy dark ring, bright ring and encircled energy"
     CHECK(std::abs(dark / dark_expected - 1) < 1e-3);
     CHECK(std::abs(bright / bright_expected - 1) < 1e-3);
     CHECK(std::abs(near_bright(bright) / airy(bright_expected) - 1) < 1e-3);
-    CHECK(airy(bright_expected) == doctest::Approx(0.0175).epsilon(2e-3));
+    CHECK(airy(bright_expected) == doctest::Approx(0.0175).epsilon(2e-3).scale(0));
 
     // Encircled energy inside the first dark ring: 1 − J0²(x) − J1²(x) at x = π·1.2197 ≈ 0.838.
     const double x0 = pi * dark_expected;
@@ -77,4 +77,35 @@ TEST_CASE("off-axis PSF is normalised to 1 on the optical axis") {
     const Image psf = model.off_axis_psf();
     CHECK(psf(16, 16) == doctest::Approx(1.0).epsilon(1e-12));
     CHECK(psf.maxCoeff() == doctest::Approx(1.0).epsilon(1e-12));
+}
+
+TEST_CASE("a sinusoidal DM surface of height h makes two satellite spots of (2πh/λ)² each: the phase is 4π/λ·surface") {
+    // Reflection doubles the surface: phase amplitude φ₀ = 4πh/λ, and exp(iφ₀cos 2πkx) ≈ 1 + i(φ₀/2)(e^{2πikx} +
+    // e^{−2πikx}) puts (φ₀/2)² = (2πh/λ)² of the peak at ±k λ/D. h is measured on the DM's own surface (the
+    // actuators' sinusoid filtered by the influence functions), not taken from the command.
+    const PupilGrid grid(128, 8.0);
+    const Image pupil = circular_aperture(grid);
+    const DeformableMirror dm(grid, DmGeometry{});
+    const FocalGrid detector(4.0, 129);  // a pixel on the axis (64, 64); k λ/D lands on pixel 64 ± 4k
+    const double wavelength = 1.6e-6;
+    const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, detector), pupil, dm, wavelength);
+    const int k = 6;
+    Vector command = model.flat_command();
+    for (int a = 0; a < dm.actuator_count(); ++a) command(a) = 2e-9 * std::cos(2 * pi * k * dm.actuator_x(a));
+    // the surface's cosine amplitude over the pupil, by least squares (cos and sin together)
+    const Image surface = dm.surface(command), x = grid.x();
+    const Image c = (2 * pi * k * x).cos(), s = (2 * pi * k * x).sin();
+    Eigen::Matrix2d normal;
+    normal << (c * c * pupil).sum(), (c * s * pupil).sum(), (c * s * pupil).sum(), (s * s * pupil).sum();
+    const Eigen::Vector2d fit = normal.ldlt().solve(Eigen::Vector2d((surface * c * pupil).sum(), (surface * s * pupil).sum()));
+    const double h = std::hypot(fit(0), fit(1));
+    REQUIRE(h > 0.5e-9);  // the influence functions pass most of a 6-cycle sinusoid
+    const double expected = std::pow(2 * pi * h / wavelength, 2);
+    // the spots' field is the change the command makes (the flat PSF's own wings at 6 λ/D left out)
+    const Field change = model.detector_field(command) - model.detector_field(model.flat_command());
+    for (const int column : {64 - 4 * k, 64 + 4 * k}) {
+        const double spot = std::norm(change(64, column));
+        MESSAGE("satellite spot at column ", column, ": ", spot, " of the peak, (2πh/λ)² = ", expected, " (h = ", h * 1e9, " nm)");
+        CHECK(std::abs(spot / expected - 1.0) < 0.02);  // measured 0.990 (the influence-filtered edge of the sinusoid)
+    }
 }

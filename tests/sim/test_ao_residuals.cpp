@@ -39,7 +39,7 @@ TEST_CASE("fitting-error variance equals the analytic integral of the von Kárm�
     const double f_max = 1000.0;  // the integral beyond f_max is (fc/f_max)^(5/3) ≈ 5e-5 of it
     const double numeric = psd_variance([&](double x, double y) { return psd.fitting(x, y); }, f_max, 8000);
     MESSAGE("fitting variance: numeric ", numeric, " rad², analytic ", analytic, " rad²");
-    CHECK(numeric == doctest::Approx(analytic).epsilon(0.05));
+    CHECK(numeric == doctest::Approx(analytic).epsilon(0.05).scale(0));
 
     // The square region of a Fried-geometry Shack–Hartmann, Kolmogorov limit (L0 → ∞).
     atmosphere.outer_scale_m = 1e9;
@@ -47,7 +47,7 @@ TEST_CASE("fitting-error variance equals the analytic integral of the von Kárm�
     const double numeric_square = psd_variance([&](double x, double y) { return square.fitting(x, y); }, f_max, 8000);
     const double analytic_square = kolmogorov_between_squares(square.r0_m(), fc, f_max);
     MESSAGE("square region: numeric ", numeric_square, " rad², analytic ", analytic_square, " rad²");
-    CHECK(numeric_square == doctest::Approx(analytic_square).epsilon(0.05));
+    CHECK(numeric_square == doctest::Approx(analytic_square).epsilon(0.05).scale(0));
 }
 
 TEST_CASE("phase screens have the variance and the PSD they are drawn from") {
@@ -68,7 +68,7 @@ TEST_CASE("phase screens have the variance and the PSD they are drawn from") {
     }
     measured /= screens;
     MESSAGE("fitting error of the screens: ", measured, " rad², analytic ", analytic, " rad²");
-    CHECK(measured == doctest::Approx(analytic).epsilon(0.05));
+    CHECK(measured == doctest::Approx(analytic).epsilon(0.05).scale(0));
 
     // The whole residual: the periodogram of Hann-windowed screens, averaged over screens and over rings, against
     // the model PSD averaged over the same rings, across the controlled band.
@@ -116,7 +116,7 @@ TEST_CASE("the loop's rejection follows the integrator's analytic limits") {
     const AoSystem& ao = psd.ao();
     // Far below the bandwidth |1/(1 + H)|² → (2πν/(g·F))²; far above, at ν = F/2 (z = −1), H = g·(−1)^(−d)/2.
     const double nu = 0.1;
-    CHECK(psd.rejection(nu) == doctest::Approx(std::pow(2 * pi * nu / (ao.gain * ao.loop_frequency_hz), 2)).epsilon(1e-3));
+    CHECK(psd.rejection(nu) == doctest::Approx(std::pow(2 * pi * nu / (ao.gain * ao.loop_frequency_hz), 2)).epsilon(1e-3).scale(0));
     const double h_nyquist = ao.gain * std::cos(pi * ao.delay_frames) / 2;  // real for an integer delay
     CHECK(psd.rejection(0.5 * ao.loop_frequency_hz) == doctest::Approx(1.0 / std::pow(1.0 + h_nyquist, 2)).epsilon(1e-9));
     CHECK(psd.rejection(0.0) == 0.0);
@@ -134,31 +134,52 @@ TEST_CASE("AO residual terms: controlled band, aliasing only for a Shack–Hartm
     AoSystem half = sphere::saxo();
     half.aliasing_factor = 0.05;
     const AoResidualPsd half_aliasing(sphere::paper_atmosphere(), half, 8.0, 1667e-9);
-    CHECK(half_aliasing.aliasing(0.5 * fc, 0.2) == doctest::Approx(0.5 * saxo.aliasing(0.5 * fc, 0.2)));
+    CHECK(half_aliasing.aliasing(0.5 * fc, 0.2) == doctest::Approx(0.5 * saxo.aliasing(0.5 * fc, 0.2)).scale(0));
     // Standard air at 633 nm: n − 1 = 2.7653e-4 (Ciddor 1996, Table 1).
-    CHECK(air_refractivity(633e-9) == doctest::Approx(2.7653e-4).epsilon(2e-4));
+    CHECK(air_refractivity(633e-9) == doctest::Approx(2.7653e-4).epsilon(2e-4).scale(0));
     // r0 scales as λ^(6/5): 0.85" at 500 nm is 0.119 m, 0.504 m at 1667 nm.
     CHECK(saxo.r0_m() == doctest::Approx(0.98 * 500e-9 / (0.85 * pi / 648000) * std::pow(1667.0 / 500.0, 1.2)));
 }
 
 TEST_CASE("the long-exposure halo behind a perfect coronagraph equals the AO residual PSD") {
     const PupilGrid grid(64, 8.0);
-    const FocalGrid detector(2.0, 64);  // ±16 λ/D
+    const FocalGrid detector(2.0, 65);  // ±16 λ/D, a pixel on the axis
     const Image pupil = circular_aperture(grid);
-    const OpticalModel<PerfectCoronagraph> model(PerfectCoronagraph(grid, detector, pupil), pupil,
-                                                 DeformableMirror(grid, DmGeometry{.actuators_across = 8, .pitch = 1.0 / 7}), 1667e-9);
-    // 0.5" seeing keeps the phase small (≈ 0.03 rad² at H): the halo is then Φ(α/λ)/A.
+    const DeformableMirror dm(grid, DmGeometry{.actuators_across = 8, .pitch = 1.0 / 7});
+    const OpticalModel<PerfectCoronagraph> model(PerfectCoronagraph(grid, detector, pupil), pupil, dm, 1667e-9);
+    // 0.5" seeing keeps the phase small (0.015 rad² at H): first order in the phase holds.
     const AoResidualPsd psd(Atmosphere{.seeing_arcsec = 0.5, .outer_scale_m = 25.0}, sphere::saxo(), 8.0, 1667e-9);
     const PhaseScreens screens(grid, psd, 7);
     set_threads(2);  // the suite runs one thread per test; the comparison below needs two
     const auto images = long_exposures(model, {model.flat_command()}, screens, 400);
     const Image halo = ao_halo(model, psd);
+    // First order, computed apart: the screens hold phase power S(f) = Φ(f/D)·(du/D)² on a lattice of du = 1/2 cycle
+    // per D out to ±32 (f = 0 left out); each frequency's field behind the perfect coronagraph is the pupil's
+    // normalised amplitude PSF K shifted to f, minus its projection on the pupil, K(α − f) − K(−f)·K(α).
+    const FocalGrid wide(2.0, 193);  // K at every α − f needed: ±48 λ/D
+    const Field k = OpticalModel<NoCoronagraph>(NoCoronagraph(grid, wide), pupil, dm, 1667e-9).detector_field(Vector::Zero(dm.actuator_count()));
+    const int c = 96, half = 32;
+    Image lattice = Image::Zero(detector.rows(), detector.cols());
+    for (int fc = -64; fc <= 64; ++fc)
+        for (int fr = -64; fr <= 64; ++fr) {
+            if (fc == 0 && fr == 0) continue;
+            const double power = psd(0.5 * fc / 8.0, 0.5 * fr / 8.0) * std::pow(0.5 / 8.0, 2);
+            const Complex projection = k(c - fr, c - fc);
+            for (int col = 0; col < detector.cols(); ++col)
+                for (int row = 0; row < detector.rows(); ++row)
+                    lattice(row, col) += power * std::norm(k(c + row - half - fr, c + col - half - fc) - projection * k(c + row - half, c + col - half));
+        }
     const Image r = detector.radius();
     for (double ring = 3; ring < 14; ring += 2) {
         const auto in_ring = (r >= ring && r < ring + 2).cast<double>();
-        const double measured = (images[0] * in_ring).sum(), predicted = (halo * in_ring).sum();
-        MESSAGE(ring, "–", ring + 2, " λ/D: long exposure / PSD halo = ", measured / predicted);
-        CHECK(measured / predicted == doctest::Approx(1.0).epsilon(0.15));
+        const double measured = (images[0] * in_ring).sum(), predicted = (lattice * in_ring).sum(), psd_only = (halo * in_ring).sum();
+        MESSAGE(ring, "–", ring + 2, " λ/D: long exposure / first-order halo = ", measured / predicted, ", / ao_halo = ", measured / psd_only);
+        // measured 0.981–1.009 (400 screens; e^(−σ²) = 0.985 is the next order)
+        CHECK(measured / predicted == doctest::Approx(1.0).epsilon(0.03));
+        // ao_halo is Φ alone, without the PSF's wings that carry the bright inner residual outwards nor the
+        // coronagraph's projection: it reads low here by a bias measured at 5–12 %
+        CHECK(measured / psd_only > 1.0);
+        CHECK(measured / psd_only < 1.15);
     }
     // the same screens on one thread give the same image, bit for bit
     set_threads(1);

@@ -4,6 +4,8 @@
 //   fits_tool junk FILE                write bytes that are not FITS
 //   fits_tool screen FILE PIXELS RMS POWER SEED
 //                                      write a random screen on a PIXELS-wide pupil, rms RMS over the disk, PSD ∝ f^-POWER
+//   fits_tool deeper INITIAL FINAL FACTOR
+//                                      exit 0 if INITIAL / FINAL ≥ FACTOR (two mean intensities from a summary), else 1
 #include <cstdio>
 #include <fstream>
 #include <string>
@@ -14,7 +16,7 @@
 
 int main(int argc, char** argv) {
     if (argc < 3) {
-        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED\n");
+        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED | deeper INITIAL FINAL FACTOR\n");
         return 2;
     }
     const std::string mode = argv[1];
@@ -39,6 +41,13 @@ int main(int argc, char** argv) {
             const darkhole::ScreenOptions options{.power_law = std::stod(argv[5]), .seed = std::stoull(argv[6])};
             darkhole::write_fits(argv[2], darkhole::power_law_screen(grid, darkhole::circular_aperture(grid), std::stod(argv[4]), options));
             return 0;
+        }
+        if (mode == "deeper" && argc == 5) {
+            const double initial = std::stod(argv[2]), final = std::stod(argv[3]), factor = std::stod(argv[4]);
+            const bool deeper = final > 0 && initial / final >= factor;
+            std::fprintf(deeper ? stdout : stderr, "mean normalised intensity %.3e -> %.3e: %.1fx deeper (%s %.1fx)\n", initial, final,
+                         initial / final, deeper ? "at least" : "expected at least", factor);
+            return deeper ? 0 : 1;
         }
         if (mode == "junk") {
             std::ofstream(argv[2]) << "SIMPLE? not really a FITS file\n";

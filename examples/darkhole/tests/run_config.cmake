@@ -1,7 +1,8 @@
 # Runs a shipped configuration through `darkhole run` at reduced size (2 iterations), checks its outputs open with
 # cfitsio and carry the documented keywords, then checks the Jacobian cache: the same model is reused, a changed
 # model is recomputed. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, and EXTRA (further arguments of every run, e.g. a band's
-# --set overrides) and EXPECT_EXTRA (further files the run must write).
+# --set overrides), EXPECT_EXTRA (further files the run must write), DEEPER_BY (the factor the first run's final
+# mean normalised intensity must lie below its initial one) and FIRST_RUN_ONLY (skip the cache and probes runs).
 file(REMOVE_RECURSE ${WORK})
 set(out ${WORK}/out)
 set(cache ${WORK}/cache)
@@ -24,10 +25,14 @@ if(NOT first MATCHES "iteration  2  mean normalised intensity")
   message(FATAL_ERROR "no progress line for iteration 2:\n${first}")
 endif()
 
+file(READ ${out}/summary.json summary)
+if(DEFINED DEEPER_BY)
+  include(${CMAKE_CURRENT_LIST_DIR}/../../check_deeper.cmake)
+  check_deeper(${out}/summary.json ${FITS_TOOL} ${DEEPER_BY} "${first}")
+endif()
 set(focal initial_image.fits final_image.fits images.fits estimated_fields.fits contrast_curves.fits)
 set(pngs initial_image.png final_image.png contrast_curves.png dm_surface.png summary.png)
 set(other summary.json config.toml contrast_curves.csv iterations.jsonl dm_surfaces.fits ${EXPECT_EXTRA})
-file(READ ${out}/summary.json summary)
 string(JSON estimator GET "${summary}" configuration estimator kind)
 if(estimator STREQUAL "pairwise")
   list(APPEND focal invertibility.fits)
@@ -93,6 +98,10 @@ if(leftovers)
   message(FATAL_ERROR "temporary files left behind: ${leftovers}")
 endif()
 
+if(FIRST_RUN_ONLY)
+  message(STATUS "${first}")
+  return()
+endif()
 # The same model again: the Jacobian comes from the cache, and the run says so.
 run_darkhole(second jacobian ${CONFIG} --out ${WORK}/jacobian ${small})
 if(NOT second MATCHES "reused the cached")

@@ -146,8 +146,9 @@ void calibrate_with(LoopOptions<R>& options, ModelCalibration<C>& calibration) {
 }
 
 /// A Tikhonov schedule in the manner of FALCO's "beta bumping": α₀ on the first iteration, halved on each next
-/// one down to `floor`·α₀, and bumped back to α₀ every `bump_every` iterations, so weakly sensed modes are
-/// reached without running away. Use as `LoopOptions<Tikhonov>::regularization`.
+/// one down to `floor`·α₀, and bumped back to α₀ on every multiple of `bump_every`, the halving starting again from
+/// α₀ on the iteration after it (so with `bump_every` 5: α₀, α₀/2, α₀/4, …, α₀ at 5, α₀ at 6, α₀/2 at 7), so weakly
+/// sensed modes are reached without running away. Use as `LoopOptions<Tikhonov>::regularization`.
 struct RelaxAndBump {
     double alpha0 = 1e-2;
     double floor = 0.25;

@@ -319,7 +319,9 @@ std::vector<Image> long_exposures(const OpticalModel<C>& model, const std::vecto
 }
 
 /// The AO halo an AO residual PSD makes on `model`'s detector in the small-phase regime: Φ(α/λ) times
-/// Σ(P·L)²·dA / (Σ P·L·dA)² (P the entrance amplitude, L the Lyot stop), in normalised intensity.
+/// Σ(P·L)²·dA / (Σ P·L·dA)² (P the entrance amplitude, L the Lyot stop), in normalised intensity. Φ alone, not
+/// convolved with the telescope's PSF: where Φ falls steeply away from the star the PSF's wings carry light
+/// outwards, and behind SAXO with 0.5" seeing this reads 5–12 % below the long exposure at 3–15 λ/D.
 template <Coronagraph C>
 Image ao_halo(const OpticalModel<C>& model, const std::function<double(double, double)>& psd) {
     const PupilGrid& grid = model.pupil_grid();
