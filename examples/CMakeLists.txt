@@ -78,6 +78,8 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky
             "-DARGS=--pupil-pixels;96;--iterations;1;--screens;4"
             "-DEXPECT=summary.json;contrast_curves.csv;contrast_curves.png;saxo_uncorrected.fits;saxo_corrected.png;saxo_plus_uncorrected.png;saxo_plus_corrected.fits"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=6  # measured 10.1 (the internal-source correction)
+            "-DINITIAL_KEY=correction;mean_before" "-DFINAL_KEY=correction;mean_after"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)

@@ -1,6 +1,6 @@
 # Runs PROGRAM with ARGS and --out OUT, then checks that every file of EXPECT exists in OUT and is not empty, and,
 # with DEEPER_BY (and CHECKER, the fits_tool), that summary.json's final mean normalised intensity is at least that
-# factor below its initial one.
+# factor below its initial one (INITIAL_KEY and FINAL_KEY: other JSON paths, as lists).
 file(REMOVE_RECURSE ${OUT})
 execute_process(COMMAND ${PROGRAM} ${ARGS} --out ${OUT} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
 if(NOT rc EQUAL 0)
@@ -17,7 +17,11 @@ foreach(f IN LISTS EXPECT)
 endforeach()
 if(DEFINED DEEPER_BY)
   include(${CMAKE_CURRENT_LIST_DIR}/check_deeper.cmake)
-  check_deeper(${OUT}/summary.json ${CHECKER} ${DEEPER_BY} "${out}")
+  if(NOT DEFINED INITIAL_KEY)
+    set(INITIAL_KEY initial_mean_normalized_intensity)
+    set(FINAL_KEY final_mean_normalized_intensity)
+  endif()
+  check_deeper(${OUT}/summary.json ${CHECKER} ${DEEPER_BY} "${out}" "${INITIAL_KEY}" "${FINAL_KEY}")
 endif()
 file(GLOB leftovers ${OUT}/.*tmp* ${OUT}/*/.*tmp* ${OUT}/*.tmp)
 if(leftovers)

@@ -34,7 +34,8 @@ TEST_CASE("a poke: unit height on its actuator, the coupling value on its neighb
     const Image x = g.x(), y = g.y();
     for (Eigen::Index i = 0; i < s.size(); ++i) {
         const double r2 = (x(i) * x(i) + y(i) * y(i)) / (0.1 * 0.1);
-        if (r2 <= 9.0)
+        if (std::abs(r2 - 9.0) < 1e-9) continue;  // on the support's edge, which side of the cut is rounding's
+        if (r2 < 9.0)
             CHECK(s(i) == doctest::Approx(1e-8 * std::pow(0.2, r2)).epsilon(1e-12).scale(0));
         else
             CHECK(s(i) == 0.0);
