@@ -4,30 +4,18 @@
 #include <random>
 
 #include "darkhole/control/jacobian.hpp"
+#include "jacobian_check.hpp"
 #include "sphere_fixture.hpp"
 
 using namespace darkhole;
 
 namespace {
-/// rms |a − b| / rms |b| over a column.
-double relative_rms(const Eigen::VectorXcd& a, const Eigen::VectorXcd& b) { return (a - b).norm() / b.norm(); }
-
 template <class C>
 void check_against_finite_differences(const OpticalModel<C>& model, const Region& dh, const Vector& around) {
     const Jacobian g = jacobian(model, dh, around);
     REQUIRE(g.matrix.rows() == dh.count());
     REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.dm().active_actuators().size()));
-    const double step = 1e-10;  // m: far inside the linear regime, far above round-off
-    double worst = 0;
-    for (std::size_t k = 0; k < g.actuators.size(); k += 97) {
-        Vector plus = around, minus = around;
-        plus(g.actuators[k]) += step;
-        minus(g.actuators[k]) -= step;
-        const Field diff = (model.detector_field(plus) - model.detector_field(minus)) / (2 * step);
-        Eigen::VectorXcd fd(dh.count());
-        for (std::size_t p = 0; p < g.pixels.size(); ++p) fd(static_cast<Eigen::Index>(p)) = diff(g.pixels[p]);
-        worst = std::max(worst, relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
-    }
+    const double worst = test::finite_difference_errors(model, g, 97).worst;
     MESSAGE("largest rms relative difference to central finite differences: ", worst);
     // measured 4.2e-8 (flat and shaped DM): the only check of the Jacobian's scale i·4π/λ·field_scale against the
     // non-linear model, so it must see a factor 1.0001

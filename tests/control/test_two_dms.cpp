@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "darkhole/darkhole.hpp"
+#include "jacobian_check.hpp"
 #include "sphere_fixture.hpp"
 
 using namespace darkhole;
@@ -25,8 +26,6 @@ Vector shaped(const OpticalModel<LyotCoronagraph>& model) {
     for (int k : model.active_actuators()) c(k) = 15e-9 * std::sin(0.37 * k) + 5e-9 * std::cos(0.11 * k);
     return c;
 }
-
-double relative_rms(const Eigen::VectorXcd& a, const Eigen::VectorXcd& b) { return (a - b).norm() / b.norm(); }
 
 }  // namespace two_dm_test
 }  // namespace
@@ -134,27 +133,13 @@ TEST_CASE("two-DM Jacobian agrees with central finite differences of the non-lin
         for (const Vector& around : states) {
             const Jacobian g = jacobian(model, dh, around);
             REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.active_actuators().size()));
-            const double step = 1e-10;
-            double worst = 0, error2 = 0, norm2 = 0;
-            int on_second = 0;
-            for (std::size_t k = 0; k < g.actuators.size(); k += 61) {
-                Vector plus = around, minus = around;
-                plus(g.actuators[k]) += step;
-                minus(g.actuators[k]) -= step;
-                const Field diff = (model.detector_field(plus) - model.detector_field(minus)) / (2 * step);
-                Eigen::VectorXcd fd(dh.count());
-                for (std::size_t p = 0; p < g.pixels.size(); ++p) fd(static_cast<Eigen::Index>(p)) = diff(g.pixels[p]);
-                worst = std::max(worst, two_dm_test::relative_rms(g.matrix.col(static_cast<Eigen::Index>(k)), fd));
-                error2 += (g.matrix.col(static_cast<Eigen::Index>(k)) - fd).squaredNorm();
-                norm2 += fd.squaredNorm();
-                on_second += static_cast<Eigen::Index>(k) >= g.dm_columns[1];
-            }
+            const test::FiniteDifferenceErrors fd = test::finite_difference_errors(model, g, 61);
             // Over the columns together: the columns of actuators at the pupil's edge are weak (1 % of a typical
             // column's norm), and there the boxes' wrap-around reaches 2 % of the column.
-            MESSAGE("two DMs, z = ", z, " m: rms relative difference to central finite differences ", std::sqrt(error2 / norm2), ", worst column ", worst);
-            CHECK(on_second > 5);
-            CHECK(std::sqrt(error2 / norm2) < 0.01);
-            CHECK(worst < 0.05);
+            MESSAGE("two DMs, z = ", z, " m: rms relative difference to central finite differences ", fd.joint, ", worst column ", fd.worst);
+            CHECK(fd.on_later_dms > 5);
+            CHECK(fd.joint < 0.01);
+            CHECK(fd.worst < 0.05);
         }
     }
 }
