@@ -234,6 +234,32 @@ public:
         return out;
     }
 
+    /// Rows of `width` numbers [[a, b, …], …] (integers accepted), each row satisfying `ok`.
+    template <class Ok>
+    [[nodiscard]] std::vector<std::vector<double>> number_rows(const std::string& key, std::size_t width, Ok ok, std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return {};
+        const toml::array* a = n->as_array();
+        if (!a) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        std::vector<std::vector<double>> out;
+        for (const toml::node& item : *a) {
+            const toml::array* row = item.as_array();
+            if (!row || row->size() != width) detail::fail<ConfigError>(where(item, key), expected, "an entry that is not " + std::to_string(width) + " numbers");
+            std::vector<double> values;
+            for (const toml::node& v : *row) {
+                if (!v.is_number()) detail::fail<ConfigError>(where(v, key), expected, ConfigFile::type_name(v));
+                values.push_back(v.is_integer() ? static_cast<double>(v.as_integer()->get()) : v.as_floating_point()->get());
+            }
+            if (!std::all_of(values.begin(), values.end(), [](double v) { return std::isfinite(v); }) || !ok(values)) {
+                std::ostringstream got;
+                for (std::size_t i = 0; i < values.size(); ++i) got << (i ? ", " : "[") << values[i];
+                detail::fail<ConfigError>(where(item, key), expected, got.str() + "]");
+            }
+            out.push_back(std::move(values));
+        }
+        return out;
+    }
+
     /// Throws a `ConfigError` for `key` of this section.
     [[noreturn]] void fail(const std::string& key, std::string_view expected, const std::string& got) const {
         const toml::node* n = node(key);

@@ -60,6 +60,8 @@ struct ControlSettings {
     std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
     bool relax_and_bump = false;
     EfcOptions efc = {};
+    /// Rings of the dark hole (in λ/D at the centre wavelength) whose intensity counts more in the EFC cost.
+    std::vector<RadialWeight> spatial_weights = {};
     int iterations = 10;
     int relinearize_every = 0;
     int max_rising = 2;
@@ -152,7 +154,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                               "a band width in nm from 0 (monochromatic) to half the wavelength");
     // [control] subbands is read here: the band (and so the Jacobian's key) depends on it
     const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every",
-                                         "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands"});
+                                         "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands",
+                                         "spatial_weights"});
     const int subbands = static_cast<int>(ctl_s.integer("subbands", 1, [bandwidth_nm](auto v) { return v >= 1 && v <= 100 && (v == 1 || bandwidth_nm > 0); },
                                                         "1 to 100 sub-bands (more than 1 only with [optics] bandwidth_nm above 0)"));
     const int wavelengths = static_cast<int>(optics.integer("wavelengths", bandwidth_nm > 0 ? 2 * subbands + 1 : 1,
@@ -422,6 +425,10 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.efc.stroke_limit_m = ctl_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke in nm (0: none)") * 1e-9;
     control.efc.step_limit_m = ctl_s.number("step_limit_nm", 0.0, non_negative, "a non-negative step in nm (0: none)") * 1e-9;
     if (dms.size() > 1) control.efc.dms = dm_control;
+    const auto rings = ctl_s.number_rows("spatial_weights", 3, [](const std::vector<double>& r) { return r[0] >= 0 && r[1] > r[0] && r[2] > 0; },
+                                         "[inner λ/D, outer λ/D, weight] rows with 0 <= inner < outer and a positive weight");
+    json rings_json = json::array();
+    for (const auto& r : rings) control.spatial_weights.push_back({r[0], r[1], r[2]}), rings_json.push_back(r);
     control.max_rise_factor = ctl_s.number("max_rise_factor", 0.0, [](double v) { return v == 0 || v > 1; }, "a factor above 1 (0: off)");
     control.iterations = static_cast<int>(ctl_s.integer("iterations", 10, [](auto v) { return v >= 0 && v <= 100000; }, "a non-negative iteration count"));
     control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
@@ -477,7 +484,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                       {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
                       {"relinearize_every", control.relinearize_every}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
-                      {"step_limit_nm", control.efc.step_limit_m * 1e9}};
+                      {"step_limit_nm", control.efc.step_limit_m * 1e9},
+                      {"spatial_weights", rings_json}};
     all["calibration"] = {{"enabled", cal.enabled}, {"after", cal.after}, {"every", cal.every}, {"basis", cal.basis},
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},

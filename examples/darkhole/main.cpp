@@ -435,7 +435,9 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
               Jacobian g) {
     const auto truth = model.with_aberrations(x.truth_aberrations);
     SimulatedInstrument instrument(truth, x.noise);
-    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
+    EfcOptions efc = x.control.efc;
+    if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
+    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
     std::optional<ModelCalibration<LyotCoronagraph>> calibration;
     if (x.control.calibration.enabled) {
         calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
@@ -471,7 +473,9 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     const PolychromaticModel<LyotCoronagraph> truth(model.with_aberrations(x.truth_aberrations), band), believed(model, band);
     const bool broadband_probes = x.control.estimator_mode == "broadband";
     BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
-    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), x.control.efc);
+    EfcOptions efc = x.control.efc;
+    if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
+    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
     const std::vector<double> weights = sub_band_weights(band);
     auto relinearize = band_relinearization(believed, x.dark_hole, weights);  // one plan per sub-band for every re-linearisation
     report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),

@@ -30,6 +30,19 @@ TEST_CASE("EFC over a band minimises the weighted sum over sub-bands: the normal
     CHECK((planned.matrix - direct.matrix).norm() <= 1e-12 * direct.matrix.norm());
     CHECK((relinearize(moved).matrix - planned.matrix).norm() <= 1e-12 * direct.matrix.norm());  // the kept plans, called again
 
+    // rings given in λ/D at the reference wavelength pick the same detector pixels in every sub-band, whose own
+    // λ/D differs by 10 %: each block of the band's row weights is the reference grid's weights
+    const std::vector<RadialWeight> rings = {{0.0, 4.0, 3.0}, {6.0, 7.0, 2.0}};
+    const Vector row_weights = band_radial_weights(model, dark_hole, rings);
+    REQUIRE(row_weights.size() == 2 * n);
+    const Vector on_reference = radial_weights(dark_hole, rings);
+    CHECK(row_weights.head(n) == on_reference);
+    CHECK(row_weights.tail(n) == on_reference);
+    CHECK((on_reference.array() == 3.0).count() > 0);
+    CHECK((on_reference.array() == 2.0).count() > 0);
+    // on a sub-band's own sampling without the rescaling, the outer ring would hold other pixels
+    CHECK(radial_weights(dark_hole.on(m1.focal_grid()), rings) != on_reference);
+
     // fields of the two sub-bands, each weighted as its rows are
     std::vector<ComplexVector> fields;
     FieldEstimate estimate{ComplexVector(2 * n), Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(2 * n, true)};

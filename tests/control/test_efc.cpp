@@ -145,3 +145,77 @@ TEST_CASE("EFC rejects what it cannot use") {
     bad.matrix(0, 0) = Complex(std::nan(""), 0);
     CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(bad, {4}), doctest::Contains("finite"), Error);
 }
+
+TEST_CASE("pixel weights: the step minimises Σ w·|E + G·Δa|², solved independently by the weighted normal equations") {
+    const Jacobian g = random_jacobian(40, 15, 11);
+    const ComplexVector e = ComplexVector::Random(40);
+    Vector w = Vector::Ones(40);
+    w.head(8).setConstant(9.0);  // an inner ring, say, counted nine times
+    w(20) = 0.25;
+    // the weighted problem written out: rows of [Re G; Im G] and of [Re E; Im E] carry their pixel's weight
+    const Eigen::MatrixXd a = stacked(g.matrix);
+    const Vector x = stacked(e);
+    const Vector w2 = w.replicate(2, 1);
+    const Eigen::MatrixXd awa = a.transpose() * w2.asDiagonal() * a;
+    const Vector awx = a.transpose() * w2.asDiagonal() * x;
+
+    SUBCASE("all modes: the weighted least-squares solution") {
+        Efc<TruncatedSvd> efc(g, {15}, {.gain = 1.0, .pixel_weights = w});
+        const Vector expected = -awa.ldlt().solve(awx);
+        CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-9 * expected.norm());
+        // unweighted, the step is another one
+        Efc<TruncatedSvd> plain(g, {15}, {.gain = 1.0});
+        CHECK((plain.step(all_valid(e)) - expected).norm() > 1e-2 * expected.norm());
+    }
+    SUBCASE("Tikhonov: α relative to the largest singular value of the weighted matrix") {
+        Efc<Tikhonov> efc(g, {0.2}, {.gain = 0.5, .pixel_weights = w});
+        const Eigen::JacobiSVD<Eigen::MatrixXd> svd(w2.cwiseSqrt().asDiagonal() * a);
+        const double alpha = 0.2 * svd.singularValues()(0);
+        const Vector expected = -0.5 * (awa + alpha * alpha * Eigen::MatrixXd::Identity(15, 15)).ldlt().solve(awx);
+        CHECK((efc.step(all_valid(e)) - expected).norm() < 1e-9 * expected.norm());
+    }
+    SUBCASE("flagged pixels leave the problem with their weights") {
+        Efc<TruncatedSvd> efc(g, {15}, {.gain = 1.0, .pixel_weights = w});
+        FieldEstimate partial = all_valid(e);
+        partial.valid.segment(4, 6) = false;
+        Vector kept = w2;
+        for (Eigen::Index p = 4; p < 10; ++p) kept(p) = kept(40 + p) = 0.0;
+        const Vector expected = -(a.transpose() * kept.asDiagonal() * a).ldlt().solve(a.transpose() * kept.asDiagonal() * x);
+        CHECK((efc.step(partial) - expected).norm() < 1e-9 * expected.norm());
+    }
+    SUBCASE("weights of 1 are no weights, bit for bit") {
+        Efc<TruncatedSvd> ones(g, {9}, {.gain = 0.7, .pixel_weights = Vector::Ones(40)});
+        Efc<TruncatedSvd> none(g, {9}, {.gain = 0.7});
+        CHECK((ones.step(all_valid(e)) - none.step(all_valid(e))).cwiseAbs().maxCoeff() == 0.0);
+    }
+    SUBCASE("bad weights are refused by name") {
+        CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {5}, {.pixel_weights = Vector::Ones(39)}),
+                             doctest::Contains("EfcOptions pixel_weights: expected none or one weight per Jacobian row (40), got 39"), Error);
+        Vector bad = w;
+        bad(3) = 0.0;
+        CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {5}, {.pixel_weights = bad}), doctest::Contains("positive, finite weights"), Error);
+        bad(3) = std::nan("");
+        CHECK_THROWS_WITH_AS(Efc<TruncatedSvd>(g, {5}, {.pixel_weights = bad}), doctest::Contains("pixel_weights"), Error);
+    }
+}
+
+TEST_CASE("radial weights: each pixel gets the product of the rings around the star that hold it") {
+    const FocalGrid grid(3.5, 64);
+    const Region dh = half_dark_hole(grid);
+    const std::vector<Eigen::Index> pixels = dh.indices();
+    const Vector w = radial_weights(dh, {{0.0, 4.0, 3.0}, {3.5, 6.0, 2.0}});
+    REQUIRE(w.size() == static_cast<Eigen::Index>(pixels.size()));
+    // the radius computed here from the pixel's column-major position and the grid's centred coordinates
+    const double centre = (64 - 1) / 2.0;
+    int counts[4] = {0, 0, 0, 0};
+    for (std::size_t p = 0; p < pixels.size(); ++p) {
+        const double col = static_cast<double>(pixels[p] / 64), row = static_cast<double>(pixels[p] % 64);
+        const double r = std::hypot(col - centre, row - centre) / 3.5;
+        const double expected = (r < 4.0 ? 3.0 : 1.0) * (r >= 3.5 && r < 6.0 ? 2.0 : 1.0);
+        CHECK(w(static_cast<Eigen::Index>(p)) == doctest::Approx(expected).scale(0));
+        counts[expected == 3.0 ? 0 : expected == 6.0 ? 1 : expected == 2.0 ? 2 : 3]++;
+    }
+    for (int c : counts) CHECK(c > 0);  // every case occurs in this dark hole
+    CHECK_THROWS_WITH_AS((void)radial_weights(dh, {{4.0, 3.0, 2.0}}), doctest::Contains("RadialWeight radii"), Error);
+    CHECK_THROWS_WITH_AS((void)radial_weights(dh, {{0.0, 3.0, -1.0}}), doctest::Contains("RadialWeight weight: expected a positive weight"), Error);
+}

@@ -6,6 +6,7 @@
 #include <functional>
 #include <vector>
 
+#include "darkhole/control/efc.hpp"
 #include "darkhole/control/jacobian.hpp"
 #include "darkhole/core/parallel.hpp"
 #include "darkhole/optics/polychromatic_model.hpp"
@@ -95,6 +96,26 @@ Jacobian band_jacobian(const PolychromaticModel<C>& model, const Region& dark_ho
         const OpticalModel<C>& m = model.sub_band_model(b);
         return jacobian(m, dark_hole.on(m.focal_grid()), command);
     });
+}
+
+/// `radial_weights` for the rows of `band_jacobian`: each sub-band's dark-hole pixels on its own sampling, the
+/// rings given in λ/D at the reference wavelength (a pixel r λ₀/D from the star is r·λ₀/λ from it in λ/D).
+template <ChromaticCoronagraph C>
+Vector band_radial_weights(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<RadialWeight>& rings) {
+    std::vector<Vector> parts;
+    Eigen::Index rows = 0;
+    for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
+        const OpticalModel<C>& m = model.sub_band_model(b);
+        const double scale = model.reference().wavelength_m() / m.wavelength_m();
+        std::vector<RadialWeight> scaled = rings;
+        for (RadialWeight& r : scaled) r.inner_lambda_d *= scale, r.outer_lambda_d *= scale;
+        parts.push_back(radial_weights(dark_hole.on(m.focal_grid()), scaled));
+        rows += parts.back().size();
+    }
+    Vector out(rows);
+    Eigen::Index at = 0;
+    for (const Vector& p : parts) out.segment(at, p.size()) = p, at += p.size();
+    return out;
 }
 
 /// A hook for `LoopOptions::jacobian` over a band: `band_jacobian` around each command it is given, every sub-band's

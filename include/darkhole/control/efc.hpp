@@ -4,6 +4,7 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <cmath>
 #include <concepts>
 #include <string>
 #include <vector>
@@ -68,7 +69,37 @@ struct EfcOptions {
     /// Per-DM weights and limits, one per DM of the Jacobian (`Jacobian::dm_columns`); empty: weight 1 and the
     /// limits above for every DM.
     std::vector<DmControlOptions> dms = {};
+    /// Intensity weight of each Jacobian row in the cost Σ w·|E + G·Δa|² (FALCO's spatial weights; e.g.
+    /// `radial_weights` to favour the inner edge); empty: every row 1. Rows of G and of the estimate are
+    /// scaled by √w before the decomposition.
+    Vector pixel_weights = {};
 };
+
+/// A ring of the dark hole, from `inner_lambda_d` (included) to `outer_lambda_d` (excluded) from the star, whose
+/// pixels' intensity counts `weight` times in the EFC cost.
+struct RadialWeight {
+    double inner_lambda_d = 0.0;
+    double outer_lambda_d = 0.0;
+    double weight = 1.0;
+};
+
+/// One intensity weight per pixel of `dark_hole` (in the order of `dark_hole.indices()`, the Jacobian's rows):
+/// the product of the weights of the rings holding the pixel, 1 outside every ring.
+inline Vector radial_weights(const Region& dark_hole, const std::vector<RadialWeight>& rings) {
+    for (const RadialWeight& r : rings) {
+        detail::require(std::isfinite(r.inner_lambda_d) && r.inner_lambda_d >= 0 && std::isfinite(r.outer_lambda_d) &&
+                            r.outer_lambda_d > r.inner_lambda_d,
+                        "RadialWeight radii", "0 <= inner_lambda_d < outer_lambda_d", r.inner_lambda_d, " and ", r.outer_lambda_d);
+        detail::require(std::isfinite(r.weight) && r.weight > 0, "RadialWeight weight", "a positive weight", r.weight);
+    }
+    const Image radius = dark_hole.grid().radius();
+    const std::vector<Eigen::Index> pixels = dark_hole.indices();
+    Vector w = Vector::Ones(static_cast<Eigen::Index>(pixels.size()));
+    for (std::size_t p = 0; p < pixels.size(); ++p)
+        for (const RadialWeight& r : rings)
+            if (radius(pixels[p]) >= r.inner_lambda_d && radius(pixels[p]) < r.outer_lambda_d) w(static_cast<Eigen::Index>(p)) *= r.weight;
+    return w;
+}
 
 /// One EFC step: the new command and what happened on the way.
 struct Correction {
@@ -148,6 +179,10 @@ public:
         detail::require(options_.dms.empty() || options_.dms.size() == jacobian.dm_columns.size(), "EfcOptions dms",
                         "none or one entry per DM of the Jacobian (" + std::to_string(jacobian.dm_columns.size()) + ")",
                         options_.dms.size());
+        detail::require(options_.pixel_weights.size() == 0 || options_.pixel_weights.size() == jacobian.matrix.rows(), "EfcOptions pixel_weights",
+                        "none or one weight per Jacobian row (" + std::to_string(jacobian.matrix.rows()) + ")", options_.pixel_weights.size());
+        detail::require(options_.pixel_weights.allFinite() && (options_.pixel_weights.array() > 0).all(), "EfcOptions pixel_weights",
+                        "positive, finite weights");
         if (usable_.size() != jacobian.matrix.rows()) usable_ = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(jacobian.matrix.rows(), true);
         jacobian_ = std::move(jacobian);
         set_column_options();
@@ -195,8 +230,9 @@ public:
             if (usable_(p)) {
                 detail::require(std::isfinite(estimate.field(p).real()) && std::isfinite(estimate.field(p).imag()),
                                 "Efc estimate", "finite field values on usable pixels");
-                x(at) = estimate.field(p).real();
-                x(real_rows_ + at) = estimate.field(p).imag();
+                const double scale = row_scale(p);
+                x(at) = scale * estimate.field(p).real();
+                x(real_rows_ + at) = scale * estimate.field(p).imag();
                 ++at;
             }
         const Vector projected = detail::parallel_transposed_product(modes_, detail::parallel_transposed_product(stacked_, x));
@@ -236,6 +272,11 @@ public:
     }
 
 private:
+    /// √(intensity weight) of Jacobian row `p`.
+    [[nodiscard]] double row_scale(Eigen::Index p) const {
+        return options_.pixel_weights.size() > 0 ? std::sqrt(options_.pixel_weights(p)) : 1.0;
+    }
+
     /// Each column's weight (empty when all are 1) and stroke limit, from its DM's options.
     void set_column_options() {
         const Eigen::Index na = jacobian_.matrix.cols();
@@ -259,8 +300,9 @@ private:
         Eigen::Index at = 0;
         for (Eigen::Index p = 0; p < jacobian_.matrix.rows(); ++p)
             if (usable(p)) {
-                stacked_.row(at) = jacobian_.matrix.row(p).real();
-                stacked_.row(real_rows_ + at) = jacobian_.matrix.row(p).imag();
+                const double scale = row_scale(p);
+                stacked_.row(at) = scale * jacobian_.matrix.row(p).real();
+                stacked_.row(real_rows_ + at) = scale * jacobian_.matrix.row(p).imag();
                 ++at;
             }
         if (column_weights_.size() > 0) stacked_ *= column_weights_.asDiagonal();
