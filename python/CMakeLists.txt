@@ -1,0 +1,46 @@
+# The Python extension `darkhole` (pybind11): built into ${CMAKE_BINARY_DIR}/python/darkhole, so that
+# PYTHONPATH=${CMAKE_BINARY_DIR}/python imports it; `cmake --install` puts it in the system Python's dist-packages.
+# Debian's numpy, pytest and pybind11 are the system interpreter's, so the extension is built for it.
+if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(Python3_EXECUTABLE /usr/bin/python3)
+endif()
+find_package(Python3 COMPONENTS Interpreter Development.Module)
+find_package(pybind11 CONFIG)
+if(NOT Python3_FOUND OR NOT pybind11_FOUND)
+  message(WARNING "darkhole: Python 3 development files or pybind11 not found; the Python bindings are not built "
+                  "(scripts/install-deps.sh installs python3-dev and pybind11-dev)")
+  return()
+endif()
+
+set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
+pybind11_add_module(darkhole_python MODULE NO_EXTRAS src/module.cpp src/bind_optics.cpp src/bind_control.cpp)
+set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir})
+target_link_libraries(darkhole_python PRIVATE darkhole::io)
+add_custom_command(TARGET darkhole_python POST_BUILD
+                   COMMAND ${CMAKE_COMMAND} -E copy_if_different ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/__init__.py ${package_dir}/__init__.py)
+
+# where the system's Python finds packages under the install prefix: lib/python3.X/site-packages, which Debian's
+# interpreter reads as lib/python3.X/dist-packages (under /usr/local by default)
+execute_process(COMMAND ${Python3_EXECUTABLE} -c
+                  "import sysconfig; p = sysconfig.get_path('platlib', 'posix_prefix', vars={'base': '', 'platbase': ''}).lstrip('/'); print(p.replace('site-packages', 'dist-packages') if 'dist-packages' in sysconfig.get_path('platlib') else p)"
+                OUTPUT_VARIABLE python_site OUTPUT_STRIP_TRAILING_WHITESPACE)
+set(DARKHOLE_PYTHON_INSTALL_DIR ${python_site} CACHE STRING "where `cmake --install` puts the darkhole package, relative to the prefix")
+install(TARGETS darkhole_python LIBRARY DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
+install(FILES darkhole/__init__.py DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
+
+if(DARKHOLE_BUILD_TESTS)
+  # The sanitized build loads the extension into an unsanitized interpreter: the sanitizer runtime must be loaded
+  # first, and the interpreter's own allocations are not ours to report.
+  set(test_env PYTHONPATH=${CMAKE_BINARY_DIR}/python)
+  if(TARGET sphere_dark_hole)
+    list(APPEND test_env DARKHOLE_SPHERE_DARK_HOLE=$<TARGET_FILE:sphere_dark_hole>)
+  endif()
+  if(DARKHOLE_SANITIZE)
+    # libstdc++ right after the runtime: else ASan's __cxa_throw interceptor finds no real one to call
+    execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libasan.so OUTPUT_VARIABLE asan OUTPUT_STRIP_TRAILING_WHITESPACE)
+    execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libstdc++.so OUTPUT_VARIABLE libstdcxx OUTPUT_STRIP_TRAILING_WHITESPACE)
+    list(APPEND test_env "LD_PRELOAD=${asan} ${libstdcxx}" ASAN_OPTIONS=detect_leaks=0:exitcode=86)
+  endif()
+  add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+  set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}")
+endif()

@@ -1,0 +1,17 @@
+"""darkhole: pair-wise probing and electric field conjugation for coronagraph dark holes.
+
+The estimator, the controller and the loop are the C++ library's (header-only, templated), compiled into
+``darkhole._darkhole``. Arrays cross the boundary as numpy arrays: images and fields are 2-D ``float64`` /
+``complex128`` arrays with row = y and column = x, commands 1-D ``float64`` arrays of heights in metres.
+Inputs are copied (and checked: a wrong dtype, shape or a NaN raises :class:`darkhole.Error`, a
+``ValueError``); results are new arrays, except the attributes of records, Jacobians and estimates, which
+are read-only views into the object that holds them.
+
+Any object with ``image(command)`` and ``focal_grid()`` is an instrument: :func:`run_dark_hole_loop` calls it
+from the C++ loop, so a laboratory's own camera and DM code drives the loop unchanged.
+"""
+
+from ._darkhole import *  # noqa: F401,F403
+from ._darkhole import Error, sphere  # noqa: F401
+
+__all__ = [name for name in dir() if not name.startswith("_")]

@@ -1,0 +1,249 @@
+// Probes, estimators, the Jacobian, EFC and the loop. The loop runs without the GIL; a Python instrument,
+// observer or Jacobian function is called with it held, and its exceptions reach the caller unchanged.
+
+#include "convert.hpp"
+
+#include <variant>
+
+namespace darkhole::python {
+
+namespace {
+
+/// EFC with either regularisation, chosen at run time.
+struct AnyEfc {
+    std::variant<Efc<TruncatedSvd>, Efc<Tikhonov>> efc;
+};
+
+AnyEfc make_efc(const Jacobian& g, const py::object& regularization, double gain, double stroke_limit_m, double step_limit_m,
+                const py::object& pixel_weights) {
+    EfcOptions options{.gain = gain, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
+    if (!pixel_weights.is_none()) options.pixel_weights = to_vector(pixel_weights, "Efc pixel_weights", g.matrix.rows());
+    if (py::isinstance<TruncatedSvd>(regularization)) return {Efc<TruncatedSvd>(g, regularization.cast<TruncatedSvd>(), options)};
+    if (py::isinstance<Tikhonov>(regularization)) return {Efc<Tikhonov>(g, regularization.cast<Tikhonov>(), options)};
+    detail::fail("Efc regularization", "a TruncatedSvd or a Tikhonov");
+}
+
+/// Calls `f(estimator)` with the C++ estimator behind `obj`.
+template <class F>
+decltype(auto) with_estimator(const py::object& obj, F&& f) {
+    if (py::isinstance<Pairwise>(obj)) return f(obj.cast<Pairwise&>());
+    if (py::isinstance<PerfectEstimator>(obj)) return f(obj.cast<PerfectEstimator&>());
+    detail::fail("estimator", "a PairwiseEstimator or a PerfectEstimator");
+}
+
+FieldEstimate estimate_with(const py::object& estimator, const py::object& instrument, const py::object& command) {
+    AnyInstrument inst(instrument);
+    return with_estimator(estimator, [&](auto& e) {
+        const Vector c = to_vector(command, "estimate command");
+        py::gil_scoped_release release;
+        return FieldEstimate(e.estimate(inst, c));
+    });
+}
+
+/// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
+template <class R>
+LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
+                            double gain_backoff, const py::object& checkpoint) {
+    LoopOptions<R> o{.iterations = iterations, .relinearize_every = relinearize_every};
+    o.max_rising_iterations = max_rising;
+    o.max_rise_factor = max_rise_factor;
+    o.gain_backoff = gain_backoff;
+    if (!jacobian_function.is_none()) {
+        if (py::isinstance<JacobianPlan<LyotCoronagraph>>(jacobian_function))
+            detail::fail("run_dark_hole_loop jacobian", "a function of the command (e.g. lambda c: plan(model, c))");
+        auto f = std::make_shared<py::object>(jacobian_function);
+        o.jacobian = [f](const Vector& command) {
+            py::gil_scoped_acquire gil;
+            const py::object g = (*f)(to_numpy(command));
+            if (!py::isinstance<Jacobian>(g)) detail::fail("run_dark_hole_loop jacobian(command)", "a darkhole.Jacobian");
+            return g.template cast<Jacobian>();
+        };
+    }
+    if (!checkpoint.is_none()) {
+        const std::filesystem::path path = checkpoint.cast<std::filesystem::path>();
+        o.checkpoint = [path](const LoopCheckpoint& state) { write_checkpoint(path, state); };
+    }
+    return o;
+}
+
+std::vector<IterationRecord> run_loop(const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
+                                      const std::optional<std::filesystem::path>& resume_from, int iterations, int relinearize_every,
+                                      const py::object& jacobian_function, int max_rising, double max_rise_factor, double gain_backoff,
+                                      const py::object& checkpoint, const py::object& observer) {
+    AnyInstrument inst(instrument);
+    std::optional<Vector> start;
+    if (!resume_from) start = to_vector(command, "run_dark_hole_loop command");
+    std::function<void(const IterationRecord&)> observe = [](const IterationRecord&) {};
+    if (!observer.is_none()) {
+        auto f = std::make_shared<py::object>(observer);
+        observe = [f](const IterationRecord& r) {
+            py::gil_scoped_acquire gil;
+            (*f)(py::cast(r, py::return_value_policy::copy));  // a copy: the observer may keep it
+        };
+    }
+    return with_estimator(estimator, [&](auto& e) {
+        return std::visit([&](auto& efc) {
+            using R = typename std::decay_t<decltype(efc)>::regularization_type;
+            const LoopOptions<R> options =
+                loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint);
+            std::optional<LoopCheckpoint> state;
+            if (resume_from) state = read_checkpoint(*resume_from).state;
+            py::gil_scoped_release release;
+            if (state) return resume_dark_hole_loop(inst, e, efc, std::move(*state), options, observe);
+            return run_dark_hole_loop(inst, e, efc, *start, options, observe);
+        }, controller.efc);
+    });
+}
+
+}  // namespace
+
+void bind_control(py::module_& m) {
+    m.def("probes_below_obstruction", [](const DeformableMirror& dm, double obstruction_diameter, double height_m, int count) {
+        return probes_below_obstruction(dm, obstruction_diameter, height_m, count);
+    }, py::arg("dm"), py::arg("obstruction_diameter"), py::arg("height_m"), py::arg("count") = 2,
+          "The paper's probes: pokes of neighbouring actuators just below the Lyot stop's central obstruction (a list of commands).");
+
+    py::class_<FieldEstimate>(m, "FieldEstimate", "A dark-hole field estimate: one complex value per dark-hole pixel and whether it is usable.")
+        .def_readonly("field", &FieldEstimate::field)
+        .def_readonly("valid", &FieldEstimate::valid)
+        .def_readonly("bad_pixels", &FieldEstimate::bad_pixels)
+        .def_readonly("images", &FieldEstimate::images)
+        .def_readonly("commands", &FieldEstimate::commands);
+
+    py::class_<PairwiseOptions>(m, "PairwiseOptions", "Settings of pair-wise probing.")
+        .def(py::init([](double max_condition, bool follow_dm, double outlier_factor) {
+            PairwiseOptions o;
+            o.max_condition = max_condition;
+            o.follow_dm = follow_dm;
+            o.outlier_factor = outlier_factor;
+            return o;
+        }), py::arg("max_condition") = 20.0, py::arg("follow_dm") = false, py::arg("outlier_factor") = 0.0)
+        .def_readwrite("max_condition", &PairwiseOptions::max_condition)
+        .def_readwrite("follow_dm", &PairwiseOptions::follow_dm)
+        .def_readwrite("outlier_factor", &PairwiseOptions::outlier_factor);
+
+    py::class_<Pairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
+        .def(py::init([](const Model& model, const Region& dark_hole, const std::vector<py::object>& probes, const PairwiseOptions& options) {
+            std::vector<Vector> p;
+            for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
+            py::gil_scoped_release release;
+            return Pairwise(model, dark_hole, std::move(p), options);
+        }), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
+        .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"), "takes the ± probe images from the instrument and estimates")
+        .def("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)", py::return_value_policy::reference_internal)
+        .def("flagged_count", &Pairwise::flagged_count)
+        .def("relinearize", [](Pairwise& p, const py::object& command) { p.relinearize(to_vector(command, "PairwiseEstimator.relinearize command")); },
+             py::arg("command"))
+        .def("dark_hole", &Pairwise::dark_hole, py::return_value_policy::reference_internal)
+        .def_property_readonly("probes", &Pairwise::probes);
+
+    py::class_<PerfectEstimator>(m, "PerfectEstimator", "The simulation's true field (a diagnostic): the instrument must give true_field(command).")
+        .def(py::init<const Region&>(), py::arg("dark_hole"))
+        .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"))
+        .def("dark_hole", &PerfectEstimator::dark_hole, py::return_value_policy::reference_internal);
+
+    py::class_<Jacobian>(m, "Jacobian", "d(field at the dark-hole pixels)/d(actuator height), complex, pixels × active actuators.")
+        .def_readonly("matrix", &Jacobian::matrix, "a read-only view")
+        .def_readonly("actuators", &Jacobian::actuators)
+        .def_readonly("actuator_count", &Jacobian::actuator_count)
+        .def_readonly("pixels", &Jacobian::pixels)
+        .def_readonly("command", &Jacobian::command)
+        .def_readonly("dm_columns", &Jacobian::dm_columns);
+    m.def("jacobian", [](const Model& model, const Region& dark_hole, const py::object& command) {
+        const Vector c = to_vector(command, "jacobian command", model.actuator_count());
+        py::gil_scoped_release release;
+        return jacobian(model, dark_hole, c);
+    }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), "The Jacobian around a command, through the fast plan, on all cores.");
+    py::class_<JacobianPlan<LyotCoronagraph>>(m, "JacobianPlan", "What every Jacobian of a coronagraph shares; call it for each DM state or aberrations.")
+        .def(py::init([](const Model& model, const Region& dark_hole) {
+            py::gil_scoped_release release;
+            return JacobianPlan<LyotCoronagraph>(model, dark_hole);
+        }), py::arg("model"), py::arg("dark_hole"))
+        .def("__call__", [](const JacobianPlan<LyotCoronagraph>& plan, const Model& model, const py::object& command) {
+            const Vector c = to_vector(command, "JacobianPlan command", model.actuator_count());
+            py::gil_scoped_release release;
+            return plan(model, c);
+        }, py::arg("model"), py::arg("command"));
+
+    py::class_<TruncatedSvd>(m, "TruncatedSvd", "Regularisation by keeping the `modes` largest singular values.")
+        .def(py::init([](int modes) { return TruncatedSvd{modes}; }), py::arg("modes") = 700)
+        .def_readwrite("modes", &TruncatedSvd::modes);
+    py::class_<Tikhonov>(m, "Tikhonov", "Tikhonov regularisation, alpha relative to the largest singular value.")
+        .def(py::init([](double alpha) { return Tikhonov{alpha}; }), py::arg("alpha") = 1e-3)
+        .def_readwrite("alpha", &Tikhonov::alpha);
+
+    py::class_<Correction>(m, "Correction", "One EFC step's new command, and what happened on the way.")
+        .def_readonly("command", &Correction::command)
+        .def_readonly("clipped", &Correction::clipped)
+        .def_readonly("pixels_used", &Correction::pixels_used)
+        .def_readonly("step_scale", &Correction::step_scale);
+
+    py::class_<AnyEfc>(m, "Efc", "Electric field conjugation with truncated-SVD or Tikhonov regularisation.")
+        .def(py::init(&make_efc), py::arg("jacobian"), py::arg("regularization"), py::arg("gain") = 0.5, py::arg("stroke_limit_m") = 0.0,
+             py::arg("step_limit_m") = 0.0, py::arg("pixel_weights") = py::none(),
+             "pixel_weights: one intensity weight per Jacobian row (FALCO's spatial weights), or None")
+        .def("correct", [](AnyEfc& k, const FieldEstimate& e, const py::object& command) {
+            const Vector c = to_vector(command, "Efc.correct command");
+            return std::visit([&](auto& efc) { return efc.correct(e, c); }, k.efc);
+        }, py::arg("estimate"), py::arg("command"))
+        .def("step", [](AnyEfc& k, const FieldEstimate& e) { return std::visit([&](auto& efc) { return Vector(efc.step(e)); }, k.efc); },
+             py::arg("estimate"))
+        .def("set_jacobian", [](AnyEfc& k, const Jacobian& g) {
+            py::gil_scoped_release release;
+            std::visit([&](auto& efc) { efc.set_jacobian(g); }, k.efc);
+        }, py::arg("jacobian"))
+        .def("set_gain", [](AnyEfc& k, double gain) { std::visit([&](auto& efc) { efc.set_gain(gain); }, k.efc); }, py::arg("gain"))
+        .def_property_readonly("singular_values", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.singular_values(); }, k.efc); })
+        .def_property_readonly("rank", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.rank(); }, k.efc); })
+        .def_property_readonly("gain", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options().gain; }, k.efc); });
+
+    py::class_<IterationRecord>(m, "IterationRecord", "What one loop iteration did and measured (iteration 0: the starting image).")
+        .def_readonly("iteration", &IterationRecord::iteration)
+        .def_readonly("mean_normalized_intensity", &IterationRecord::mean_normalized_intensity)
+        .def_readonly("valid_pixels", &IterationRecord::valid_pixels)
+        .def_readonly("valid_fraction", &IterationRecord::valid_fraction)
+        .def_readonly("bad_pixels", &IterationRecord::bad_pixels)
+        .def_readonly("clipped_actuators", &IterationRecord::clipped_actuators)
+        .def_readonly("step_scale", &IterationRecord::step_scale)
+        .def_readonly("relinearized", &IterationRecord::relinearized)
+        .def_readonly("reverted", &IterationRecord::reverted)
+        .def_readonly("command", &IterationRecord::command, "the command after the step (a read-only view)")
+        .def_readonly("image", &IterationRecord::image, "the image after the step (a read-only view)")
+        .def_readonly("estimate", &IterationRecord::estimate)
+        .def_readonly("seconds", &IterationRecord::seconds)
+        .def("__repr__", [](const IterationRecord& r) {
+            return "IterationRecord(iteration=" + std::to_string(r.iteration) + ", mean_normalized_intensity=" +
+                   std::string(py::str(py::float_(r.mean_normalized_intensity))) + ")";
+        });
+
+    m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
+                                   int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
+                                   double gain_backoff, const py::object& checkpoint, const py::object& observer) {
+        return run_loop(instrument, estimator, controller, command, std::nullopt, iterations, relinearize_every, jacobian_function, max_rising,
+                        max_rise_factor, gain_backoff, checkpoint, observer);
+    }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("command"), py::kw_only(), py::arg("iterations") = 10,
+          py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
+          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(),
+          R"(Runs PW + EFC from `command` for `iterations` iterations; returns the records of iterations 0 … iterations.
+
+instrument: a SimulatedInstrument or any object with image(command) -> 2-D float64 array and focal_grid() -> FocalGrid.
+jacobian: a function command -> Jacobian, needed when relinearize_every > 0. checkpoint: a FITS path rewritten
+(atomically) after every iteration, for resume_dark_hole_loop. observer: called with each IterationRecord.)");
+    m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller,
+                                      const std::filesystem::path& from, int iterations, int relinearize_every, const py::object& jacobian_function,
+                                      int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer) {
+        return run_loop(instrument, estimator, controller, py::none(), from, iterations, relinearize_every, jacobian_function, max_rising,
+                        max_rise_factor, gain_backoff, checkpoint, observer);
+    }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("checkpoint_file"), py::kw_only(), py::arg("iterations") = 10,
+          py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
+          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(),
+          "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all.");
+
+    m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {
+        const EstimationError err = estimation_error(e, to_field(truth, "estimation_error truth", region.grid().rows(), region.grid().cols()), region);
+        return py::dict(py::arg("relative") = err.relative, py::arg("relative_after_global_gain") = err.relative_after_global_gain,
+                        py::arg("global_gain") = err.global_gain);
+    }, py::arg("estimate"), py::arg("truth"), py::arg("region"), "Relative error of an estimate against the true detector field.");
+}
+
+}  // namespace darkhole::python

@@ -1,0 +1,245 @@
+// Grids, masks and regions, aberrations, the DM, the SPHERE preset, the optical model, the simulated
+// instrument, the metrics and FITS files.
+
+#include "convert.hpp"
+
+namespace darkhole::python {
+
+namespace {
+
+Side side_named(const std::string& side) {
+    if (side == "bottom") return Side::bottom;
+    if (side == "top") return Side::top;
+    if (side == "left") return Side::left;
+    if (side == "right") return Side::right;
+    detail::fail("side", "one of \"bottom\", \"top\", \"left\", \"right\"", "\"", side, "\"");
+}
+
+Aberrations make_aberrations(const py::object& log_amplitude, const py::object& phase) {
+    Aberrations a;
+    if (!log_amplitude.is_none()) a.log_amplitude = to_image(log_amplitude, "Aberrations log_amplitude");
+    if (!phase.is_none()) a.phase = to_image(phase, "Aberrations phase");
+    return a;
+}
+
+FitsHeader header_from(const py::dict& keywords) {
+    FitsHeader header;
+    for (const auto& [key, value] : keywords) {
+        const std::string k = py::str(key);
+        if (py::isinstance<py::bool_>(value)) header.push_back({k, value.cast<bool>()});
+        else if (py::isinstance<py::int_>(value)) header.push_back({k, value.cast<long>()});
+        else if (py::isinstance<py::float_>(value)) header.push_back({k, value.cast<double>()});
+        else if (py::isinstance<py::str>(value)) header.push_back({k, value.cast<std::string>()});
+        else detail::fail("write_fits header " + k, "a bool, int, float or str value");
+    }
+    return header;
+}
+
+}  // namespace
+
+void bind_optics(py::module_& m) {
+    py::class_<PupilGrid>(m, "PupilGrid", "A pupil-plane grid: `pixels_across` samples across the pupil of `diameter_m`, in an array of `size`.")
+        .def(py::init<int, double, int>(), py::arg("pixels_across"), py::arg("diameter_m"), py::arg("size") = 0)
+        .def_property_readonly("pixels_across", &PupilGrid::pixels_across)
+        .def_property_readonly("size", &PupilGrid::size)
+        .def_property_readonly("diameter_m", &PupilGrid::diameter_m)
+        .def_property_readonly("pixel_size", &PupilGrid::pixel_size, "sample spacing in pupil diameters")
+        .def("x", &PupilGrid::x, "x coordinate of every sample, in pupil diameters (a new array)")
+        .def("y", &PupilGrid::y, "y coordinate of every sample, in pupil diameters (a new array)")
+        .def("__repr__", [](const PupilGrid& g) {
+            return "PupilGrid(pixels_across=" + std::to_string(g.pixels_across()) + ", size=" + std::to_string(g.size()) + ")";
+        });
+
+    py::class_<FocalGrid>(m, "FocalGrid", "A focal-plane grid in λ/D: rows × cols pixels at pixels_per_lambda_d, centred at (center_x, center_y).")
+        .def(py::init<double, int, int, double, double>(), py::arg("pixels_per_lambda_d"), py::arg("rows"), py::arg("cols"),
+             py::arg("center_x") = 0.0, py::arg("center_y") = 0.0)
+        .def(py::init<double, int>(), py::arg("pixels_per_lambda_d"), py::arg("size"))
+        .def_property_readonly("rows", &FocalGrid::rows)
+        .def_property_readonly("cols", &FocalGrid::cols)
+        .def_property_readonly("pixels_per_lambda_d", &FocalGrid::pixels_per_lambda_d)
+        .def_property_readonly("center_x", &FocalGrid::center_x)
+        .def_property_readonly("center_y", &FocalGrid::center_y)
+        .def("x", &FocalGrid::x, "x (column) coordinate of every pixel in λ/D (a new array)")
+        .def("y", &FocalGrid::y, "y (row) coordinate of every pixel in λ/D (a new array)")
+        .def("radius", &FocalGrid::radius, "distance of every pixel from the star in λ/D (a new array)")
+        .def(py::self == py::self)
+        .def("__repr__", [](const FocalGrid& g) {
+            return "FocalGrid(pixels_per_lambda_d=" + std::to_string(g.pixels_per_lambda_d()) + ", rows=" + std::to_string(g.rows()) +
+                   ", cols=" + std::to_string(g.cols()) + ")";
+        });
+
+    py::class_<Region>(m, "Region", "A set of pixels of a focal grid (the dark hole): a bool map, row = y, column = x.")
+        .def(py::init([](const FocalGrid& grid, const py::object& map) { return Region(grid, to_bool_map(map, "Region map", grid.rows(), grid.cols())); }),
+             py::arg("grid"), py::arg("map"))
+        .def_property_readonly("grid", &Region::grid)
+        .def_property_readonly("map", &Region::map, "the membership map (a read-only view)")
+        .def("count", &Region::count)
+        .def("indices", &Region::indices, "column-major linear indices of the pixels: the order of every vector over the region")
+        .def("on", &Region::on, py::arg("grid"), "the same pixels on another grid of the same shape");
+
+    m.def("half_dark_hole", [](const FocalGrid& grid, const std::string& side, double inner_edge, double depth, double width) {
+        return half_dark_hole(grid, side_named(side), inner_edge, depth, width);
+    }, py::arg("grid"), py::arg("side") = "bottom", py::arg("inner_edge") = 2.85, py::arg("depth") = 13.0, py::arg("width") = 31.0,
+          "The paper's half dark hole: a depth × width λ/D rectangle on one side of the star, inner_edge λ/D from it.");
+    m.def("full_dark_hole", &full_dark_hole, py::arg("grid"), py::arg("side") = 31.0, "A square of side λ/D centred on the star.");
+    m.def("annulus", &annulus, py::arg("grid"), py::arg("inner"), py::arg("outer"), "Pixels from inner (included) to outer λ/D from the star.");
+
+    m.def("circular_aperture", &circular_aperture, py::arg("grid"), py::arg("diameter") = 1.0, py::arg("center_x") = 0.0,
+          py::arg("center_y") = 0.0, "A circular pupil (diameter in pupil diameters), anti-aliased at its edge.");
+    m.def("vlt_pupil", [](const PupilGrid& grid) { return vlt_pupil(grid); }, py::arg("grid"),
+          "The VLT's UT pupil: 14 % central obstruction and four spiders.");
+    m.def("lyot_stop", [](const PupilGrid& grid, double outer, double obstruction, double spider_width) {
+        return lyot_stop(grid, {.outer_diameter = outer, .obstruction_diameter = obstruction, .spider_width = spider_width});
+    }, py::arg("grid"), py::arg("outer_diameter") = 0.96, py::arg("obstruction_diameter") = 0.20, py::arg("spider_width") = 0.025,
+          "A Lyot stop: undersized outer edge, central obstruction and spiders along the VLT's, in pupil diameters.");
+    m.def("aplc_apodizer", [](const py::object& pupil, const PupilGrid& grid, double fpm_radius_lambda_d, int iterations) {
+        const Image p = to_image(pupil, "aplc_apodizer pupil", grid.size(), grid.size());
+        py::gil_scoped_release release;
+        return aplc_apodizer(p, grid, OpaqueDisk(fpm_radius_lambda_d), {.iterations = iterations}).transmission;
+    }, py::arg("pupil"), py::arg("grid"), py::arg("fpm_radius_lambda_d"), py::arg("iterations") = 1,
+          "An APLC apodizer for an opaque mask of that radius (power iterations of the prolate problem).");
+
+    py::class_<Aberrations>(m, "Aberrations", "Entrance-pupil log-amplitude α and phase β (radians at the model's wavelength); empty maps are none.")
+        .def(py::init(&make_aberrations), py::arg("log_amplitude") = py::none(), py::arg("phase") = py::none())
+        .def_readonly("log_amplitude", &Aberrations::log_amplitude)
+        .def_readonly("phase", &Aberrations::phase);
+
+    py::class_<DeformableMirror>(m, "DeformableMirror", "A DM: actuators on a square grid, Gaussian influence functions.")
+        .def_property_readonly("actuator_count", &DeformableMirror::actuator_count)
+        .def_property_readonly("actuators_across", &DeformableMirror::actuators_across)
+        .def_property_readonly("active_actuators", &DeformableMirror::active_actuators)
+        .def("surface", [](const DeformableMirror& dm, const py::object& command) {
+            return dm.surface(to_vector(command, "DeformableMirror.surface command", dm.actuator_count()));
+        }, py::arg("command"), "the surface height (m) on the pupil grid for a command of heights (m)");
+
+    py::class_<DmGeometry>(m, "DmGeometry", "A DM's actuator grid: actuators across, pitch (pupil diameters), Gaussian coupling, dead actuators.")
+        .def(py::init([](int across, double pitch, double coupling, double support_radius, double active_margin, const std::vector<int>& dead) {
+            DmGeometry g{.actuators_across = across, .pitch = pitch, .coupling = coupling, .support_radius = support_radius, .active_margin = active_margin};
+            for (int index : dead) g.dead.push_back({index, 0.0});
+            return g;
+        }), py::arg("actuators_across") = 41, py::arg("pitch") = 1.0 / 40.0, py::arg("coupling") = 0.3, py::arg("support_radius") = 3.0,
+             py::arg("active_margin") = 1.05, py::arg("dead") = std::vector<int>{})
+        .def_readonly("actuators_across", &DmGeometry::actuators_across)
+        .def_readonly("pitch", &DmGeometry::pitch)
+        .def_readonly("coupling", &DmGeometry::coupling);
+
+    py::class_<Model>(m, "OpticalModel", "A coronagraph bench (here the Lyot/APLC policy) with its DMs: the model the estimator and the controller use.")
+        .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& entrance_amplitude, const py::object& lyot,
+                         double fpm_radius_lambda_d, const DmGeometry& dm, double wavelength_m) {
+            const Image amplitude = to_image(entrance_amplitude, "OpticalModel entrance_amplitude", pupil_grid.size(), pupil_grid.size());
+            const Image stop = to_image(lyot, "OpticalModel lyot_stop", pupil_grid.size(), pupil_grid.size());
+            py::gil_scoped_release release;
+            return Model(LyotCoronagraph(pupil_grid, detector, OpaqueDisk(fpm_radius_lambda_d), stop), amplitude, DeformableMirror(pupil_grid, dm),
+                         wavelength_m);
+        }), py::arg("pupil_grid"), py::arg("detector"), py::arg("entrance_amplitude"), py::arg("lyot_stop"), py::arg("fpm_radius_lambda_d"),
+             py::arg("dm") = DmGeometry{}, py::arg("wavelength_m") = sphere::wavelength_m,
+             "A Lyot/APLC bench from maps: entrance amplitude (pupil × apodizer) and Lyot stop on the pupil grid, an opaque mask of that radius, a DM in the pupil.")
+        .def_property_readonly("actuator_count", &Model::actuator_count)
+        .def_property_readonly("wavelength_m", &Model::wavelength_m)
+        .def_property_readonly("dm_count", &Model::dm_count)
+        .def("dm", [](const Model& model, std::size_t i) -> const DeformableMirror& { return model.dm(i); }, py::arg("i") = 0,
+             py::return_value_policy::reference_internal)
+        .def("focal_grid", &Model::focal_grid, py::return_value_policy::reference_internal)
+        .def("pupil_grid", &Model::pupil_grid, py::return_value_policy::reference_internal)
+        .def("flat_command", &Model::flat_command, "a command of zeros (every actuator of every DM)")
+        .def("aberrations", &Model::aberrations, py::return_value_policy::reference_internal)
+        .def("with_aberrations", &Model::with_aberrations, py::arg("aberrations"), "the same bench with other aberrations")
+        .def("normalized_intensity", [](const Model& model, const py::object& command) {
+            const Vector c = to_vector(command, "OpticalModel.normalized_intensity command", model.actuator_count());
+            py::gil_scoped_release release;
+            return model.normalized_intensity(c);
+        }, py::arg("command"), "the image in units of the off-axis PSF's peak (a new array)")
+        .def("detector_field", [](const Model& model, const py::object& command) {
+            const Vector c = to_vector(command, "OpticalModel.detector_field command", model.actuator_count());
+            py::gil_scoped_release release;
+            return model.detector_field(c);
+        }, py::arg("command"), "the complex field on the detector, normalised like the image (a new array)")
+        .def("dm_phase", [](const Model& model, const py::object& command) {
+            return model.dm_phase(to_vector(command, "OpticalModel.dm_phase command", model.actuator_count()));
+        }, py::arg("command"))
+        .def("off_axis_psf", &Model::off_axis_psf);
+
+    py::class_<NoiseOptions>(m, "NoiseOptions", "Photon, read and background noise of a simulated camera (0 photons: noiseless).")
+        .def(py::init([](double photons, double exposure, double read, double background, std::uint64_t seed) {
+            return NoiseOptions{photons, exposure, read, background, seed};
+        }), py::arg("peak_photons_per_second") = 0.0, py::arg("exposure_s") = 0.83, py::arg("read_noise_e") = 0.0,
+             py::arg("background_e_per_s") = 0.0, py::arg("seed") = 1)
+        .def_readwrite("peak_photons_per_second", &NoiseOptions::peak_photons_per_second)
+        .def_readwrite("exposure_s", &NoiseOptions::exposure_s)
+        .def_readwrite("read_noise_e", &NoiseOptions::read_noise_e)
+        .def_readwrite("background_e_per_s", &NoiseOptions::background_e_per_s)
+        .def_readwrite("seed", &NoiseOptions::seed);
+
+    py::class_<Simulated>(m, "SimulatedInstrument", "The true bench in simulation: images of `truth` with noise.")
+        .def(py::init<Model, NoiseOptions>(), py::arg("truth"), py::arg("noise") = NoiseOptions{})
+        .def("image", [](Simulated& s, const py::object& command) {
+            const Vector c = to_vector(command, "SimulatedInstrument.image command", s.truth().actuator_count());
+            py::gil_scoped_release release;
+            return s.image(c);
+        }, py::arg("command"), "applies the command and takes an image (normalised intensity, a new array)")
+        .def("true_field", [](const Simulated& s, const py::object& command) {
+            const Vector c = to_vector(command, "SimulatedInstrument.true_field command", s.truth().actuator_count());
+            py::gil_scoped_release release;
+            return s.true_field(c);
+        }, py::arg("command"))
+        .def("focal_grid", &Simulated::focal_grid, py::return_value_policy::reference_internal)
+        .def_property_readonly("truth", &Simulated::truth, py::return_value_policy::reference_internal)
+        .def_property_readonly("images_taken", &Simulated::images_taken);
+
+    py::module_ sphere_m = m.def_submodule("sphere", "VLT/SPHERE's numbers (Potier et al. 2020) and a bench built from them.");
+    sphere_m.attr("wavelength_m") = sphere::wavelength_m;
+    sphere_m.attr("diameter_m") = sphere::diameter_m;
+    sphere_m.attr("probe_height_m") = sphere::probe_height_m;
+    sphere_m.attr("loop_gain") = sphere::loop_gain;
+    sphere_m.attr("modes_half_dark_hole") = sphere::modes_half_dark_hole;
+    sphere_m.attr("modes_full_dark_hole") = sphere::modes_full_dark_hole;
+    sphere_m.attr("exposure_s") = sphere::exposure_s;
+    sphere_m.attr("fpm_radius_lambda_d") = sphere::fpm_radius_lambda_d();
+    py::class_<sphere::Bench>(sphere_m, "Bench", "The SPHERE bench's sampled parts: grids, pupil, apodizer, Lyot stop, FPM, DM.")
+        .def_readonly("pupil_grid", &sphere::Bench::pupil_grid)
+        .def_readonly("detector", &sphere::Bench::detector)
+        .def_readonly("pupil", &sphere::Bench::pupil)
+        .def_readonly("apodizer", &sphere::Bench::apodizer)
+        .def_readonly("lyot_stop", &sphere::Bench::lyot_stop)
+        .def("aplc_model", &sphere::Bench::aplc_model, "the APLC model with the HODM in the pupil, no aberrations");
+    sphere_m.def("bench", [](const std::string& source, int pupil_pixels, int detector_pixels, int apodizer_iterations, bool dead_actuators) {
+        if (source != "internal" && source != "on_sky") detail::fail("sphere.bench source", "\"internal\" or \"on_sky\"", "\"", source, "\"");
+        py::gil_scoped_release release;
+        return sphere::bench({.source = source == "internal" ? sphere::Source::internal : sphere::Source::on_sky,
+                              .pupil_pixels = pupil_pixels,
+                              .detector_pixels = detector_pixels,
+                              .apodizer_iterations = apodizer_iterations,
+                              .dead_actuators = dead_actuators});
+    }, py::arg("source") = "internal", py::arg("pupil_pixels") = 256, py::arg("detector_pixels") = 128, py::arg("apodizer_iterations") = 1,
+                  py::arg("dead_actuators") = true, "The SPHERE bench: internal source (circular pupil) or on sky (the VLT pupil).");
+    sphere_m.def("paper_aberrations", &sphere::paper_aberrations, py::arg("bench"), py::arg("seed") = 1,
+                 "The paper's 70 nm rms phase and 8 % amplitude aberrations, drawn with `seed`.");
+
+    py::class_<ContrastCurve>(m, "ContrastCurve", "Per annulus of separation: mean and azimuthal standard deviation (the 1σ contrast).")
+        .def_readonly("separation_lambda_d", &ContrastCurve::separation_lambda_d)
+        .def_readonly("mean", &ContrastCurve::mean)
+        .def_readonly("sigma", &ContrastCurve::sigma)
+        .def_readonly("pixels", &ContrastCurve::pixels)
+        .def("separation_mas", &ContrastCurve::separation_mas, py::arg("mas_per_lambda_d"));
+    m.def("mean_normalized_intensity", [](const py::object& image, const Region& region) {
+        return mean_normalized_intensity(to_image(image, "mean_normalized_intensity image", region.grid().rows(), region.grid().cols()), region);
+    }, py::arg("image"), py::arg("region"));
+    m.def("contrast_curve", [](const py::object& image, const Region& region, double width, int min_pixels) {
+        return contrast_curve(to_image(image, "contrast_curve image", region.grid().rows(), region.grid().cols()), region, width, min_pixels);
+    }, py::arg("image"), py::arg("region"), py::arg("width_lambda_d") = 1.0, py::arg("min_pixels") = 4);
+
+    m.def("read_fits_image", [](const std::filesystem::path& path) { return read_fits_image(path); }, py::arg("path"),
+          "The first image of a FITS file (row = y, column = x).");
+    m.def("write_fits", [](const std::filesystem::path& path, const py::object& image, const py::dict& header) {
+        if (py::isinstance<py::list>(image) || py::isinstance<py::tuple>(image)) {
+            std::vector<Image> planes;
+            for (const py::handle& plane : image) planes.push_back(to_image(plane, "write_fits image"));
+            write_fits(path, planes, header_from(header));
+        } else {
+            write_fits(path, to_image(image, "write_fits image"), header_from(header));
+        }
+    }, py::arg("path"), py::arg("image"), py::arg("header") = py::dict(),
+          "Writes an image (or a list of planes, a cube) with header keywords, atomically: no half-written file.");
+}
+
+}  // namespace darkhole::python

@@ -1,0 +1,12 @@
+// The `darkhole._darkhole` extension: the library's estimator, controller and loop for Python (numpy at the boundary).
+
+#include "convert.hpp"
+
+PYBIND11_MODULE(_darkhole, m) {
+    namespace py = pybind11;
+    m.doc() = "darkhole: pair-wise probing and electric field conjugation for coronagraph dark holes (C++ underneath).";
+    // darkhole::Error (and FileError) surface as darkhole.Error, a ValueError, with the library's message
+    py::register_exception<darkhole::Error>(m, "Error", PyExc_ValueError);
+    darkhole::python::bind_optics(m);
+    darkhole::python::bind_control(m);
+}

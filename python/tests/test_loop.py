@@ -1,0 +1,138 @@
+"""The loop from Python: the issue's snippet as written, the same records as the C++ program, Python instruments."""
+
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+import darkhole as dh
+
+
+def test_the_snippet_as_written_digs():
+    bench = dh.sphere.bench()
+    model = bench.aplc_model()
+    truth = dh.SimulatedInstrument(model.with_aberrations(dh.sphere.paper_aberrations(bench)))
+    hole = dh.half_dark_hole(bench.detector)
+    estimator = dh.PairwiseEstimator(model, hole, dh.probes_below_obstruction(model.dm(), 0.20, 400e-9))
+    controller = dh.Efc(dh.jacobian(model, hole, model.flat_command()), dh.TruncatedSvd(modes=700), gain=0.5)
+    records = dh.run_dark_hole_loop(truth, estimator, controller, model.flat_command(), iterations=3)
+    means = [r.mean_normalized_intensity for r in records]
+    print(means)
+    assert [r.iteration for r in records] == [0, 1, 2, 3]
+    assert all(later < earlier for earlier, later in zip(means, means[1:]))
+
+
+def test_python_and_cpp_give_the_same_records(tmp_path):
+    program = os.environ.get("DARKHOLE_SPHERE_DARK_HOLE")
+    if program is None:
+        pytest.skip("DARKHOLE_SPHERE_DARK_HOLE (the sphere_dark_hole program) is not set")
+    bench = dh.sphere.bench(pupil_pixels=128)
+    model = bench.aplc_model()
+    truth = dh.SimulatedInstrument(model.with_aberrations(dh.sphere.paper_aberrations(bench)))
+    hole = dh.half_dark_hole(bench.detector)
+    estimator = dh.PairwiseEstimator(model, hole, dh.probes_below_obstruction(model.dm(), 0.20, 400e-9))
+    controller = dh.Efc(dh.jacobian(model, hole, model.flat_command()), dh.TruncatedSvd(modes=700), gain=0.5)
+    records = dh.run_dark_hole_loop(truth, estimator, controller, model.flat_command(), iterations=3, max_rising_iterations=2)
+    subprocess.run([program, "--iterations", "3", "--pupil-pixels", "128", "--out", str(tmp_path / "cpp")], check=True,
+                   stdout=subprocess.DEVNULL)
+    summary = json.loads((tmp_path / "cpp" / "summary.json").read_text())
+    cpp = [it["mean_normalized_intensity"] for it in summary["iterations"]]
+    python = [r.mean_normalized_intensity for r in records]
+    assert len(cpp) == len(python) == 4
+    for a, b in zip(python, cpp):
+        assert abs(a - b) <= 1e-12 * abs(b), (python, cpp)
+    # at 128 pixels the paper's settings run away at iteration 2 and the guard reverts at 3: in both
+    assert [it.get("reverted", False) for it in summary["iterations"]] == [r.reverted for r in records]
+
+
+class NoisyCamera:
+    """A laboratory-style instrument in plain numpy: wraps a simulated bench and adds its own Gaussian noise."""
+
+    def __init__(self, truth_model, sigma, seed=3, fail_at=None):
+        self.inner = dh.SimulatedInstrument(truth_model)
+        self.grid = truth_model.focal_grid()
+        self.rng = np.random.default_rng(seed)
+        self.sigma = sigma
+        self.images = 0
+        self.fail_at = fail_at
+
+    def focal_grid(self):
+        return self.grid
+
+    def image(self, command):
+        self.images += 1
+        if self.fail_at is not None and self.images == self.fail_at:
+            raise RuntimeError("camera lost its connection")
+        clean = self.inner.image(command)
+        return clean + self.rng.normal(0.0, self.sigma, clean.shape)
+
+
+def test_a_numpy_instrument_drives_the_loop(tiny):
+    camera = NoisyCamera(tiny["truth_model"], sigma=1e-9)
+    estimator = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"])
+    controller = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha=1e-2), gain=0.5)
+    seen = []
+    records = dh.run_dark_hole_loop(camera, estimator, controller, tiny["model"].flat_command(), iterations=3,
+                                    observer=lambda r: seen.append(r.iteration))
+    assert seen == [0, 1, 2, 3]
+    # 1 image to start, then per iteration 4 probe images and the corrected image
+    assert camera.images == 1 + 3 * 5
+    print([r.mean_normalized_intensity for r in records])
+    assert records[-1].mean_normalized_intensity < 0.2 * records[0].mean_normalized_intensity  # measured 0.08
+    # the records' arrays are read-only views of the images the loop saw
+    assert records[-1].image.shape == (48, 48)
+    assert not records[-1].image.flags.writeable
+
+
+def test_an_exception_in_the_instrument_reaches_the_caller_and_leaves_no_half_written_checkpoint(tiny, tmp_path):
+    checkpoint = tmp_path / "checkpoint.fits"
+    estimator = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"])
+    controller = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha=1e-2), gain=0.5)
+    # image 8: the second iteration's third probe image, after the first iteration's checkpoint was written
+    camera = NoisyCamera(tiny["truth_model"], sigma=0.0, fail_at=8)
+    with pytest.raises(RuntimeError, match="camera lost its connection"):
+        dh.run_dark_hole_loop(camera, estimator, controller, tiny["model"].flat_command(), iterations=3, checkpoint=str(checkpoint))
+    # what is on disk is the whole checkpoint of iteration 1, nothing else: it resumes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.fits"]
+    camera = NoisyCamera(tiny["truth_model"], sigma=0.0)
+    resumed = dh.resume_dark_hole_loop(camera, estimator, controller, str(checkpoint), iterations=3)
+    assert [r.iteration for r in resumed] == [0, 1, 2, 3]
+    assert camera.images == 2 * 5
+
+
+def test_the_perfect_estimator_needs_a_true_field(tiny):
+    estimator = dh.PerfectEstimator(tiny["hole"])
+    truth = dh.SimulatedInstrument(tiny["truth_model"])
+    command = np.full(tiny["model"].actuator_count, 1e-9)
+    estimate = estimator.estimate(truth, command)
+    field = truth.true_field(command)
+    rows = tiny["detector"].rows
+    expected = np.array([field[p % rows, p // rows] for p in tiny["hole"].indices()])
+    assert np.array_equal(estimate.field, expected)
+    with pytest.raises(dh.Error, match="true_field"):
+        estimator.estimate(NoisyCamera(tiny["truth_model"], 0.0), command)
+
+
+def test_what_python_callbacks_are_given_is_theirs_to_keep(tiny):
+    kept_commands, kept_records = [], []
+
+    class Logging(NoisyCamera):
+        def image(self, command):
+            kept_commands.append(command)
+            return super().image(command)
+
+    camera = Logging(tiny["truth_model"], sigma=0.0)
+    estimator = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"])
+    controller = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha=1e-2), gain=0.5)
+    records = dh.run_dark_hole_loop(camera, estimator, controller, tiny["model"].flat_command(), iterations=2,
+                                    observer=kept_records.append)
+    # long after the loop has moved on, the kept arrays and records still hold what they were given
+    assert [r.iteration for r in kept_records] == [0, 1, 2]
+    for kept, returned in zip(kept_records, records):
+        assert np.array_equal(kept.command, returned.command) and np.array_equal(kept.image, returned.image)
+    assert np.array_equal(kept_commands[0], np.zeros(tiny["model"].actuator_count))
+    assert np.array_equal(kept_commands[-1], records[-1].command)
+    plus = kept_commands[1] - kept_commands[0]  # the first probe image's command: flat + the first probe
+    assert np.array_equal(plus, tiny["probes"][0])
