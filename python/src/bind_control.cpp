@@ -41,9 +41,19 @@ FieldEstimate estimate_with(const py::object& estimator, const py::object& instr
 }
 
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
+using Calibration = ModelCalibration<LyotCoronagraph>;
+
+/// When and from how many images the loop calibrates its model.
+struct CalibrationSchedule {
+    py::object calibration = py::none();
+    int after = 1;
+    int every = 0;
+    std::size_t exposures = 64;
+};
+
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
-                            double gain_backoff, const py::object& checkpoint) {
+                            double gain_backoff, const py::object& checkpoint, const CalibrationSchedule& schedule) {
     LoopOptions<R> o{.iterations = iterations, .relinearize_every = relinearize_every};
     o.max_rising_iterations = max_rising;
     o.max_rise_factor = max_rise_factor;
@@ -63,13 +73,20 @@ LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::obj
         const std::filesystem::path path = checkpoint.cast<std::filesystem::path>();
         o.checkpoint = [path](const LoopCheckpoint& state) { write_checkpoint(path, state); };
     }
+    if (!schedule.calibration.is_none()) {
+        if (!py::isinstance<Calibration>(schedule.calibration)) detail::fail("run_dark_hole_loop calibration", "a darkhole.ModelCalibration");
+        calibrate_with(o, schedule.calibration.cast<Calibration&>());
+        o.calibrate_after = schedule.after;
+        o.calibrate_every = schedule.every;
+        o.calibration_exposures = schedule.exposures;
+    }
     return o;
 }
 
 std::vector<IterationRecord> run_loop(const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
                                       const std::optional<std::filesystem::path>& resume_from, int iterations, int relinearize_every,
                                       const py::object& jacobian_function, int max_rising, double max_rise_factor, double gain_backoff,
-                                      const py::object& checkpoint, const py::object& observer) {
+                                      const py::object& checkpoint, const py::object& observer, const CalibrationSchedule& schedule) {
     AnyInstrument inst(instrument);
     std::optional<Vector> start;
     if (!resume_from) start = to_vector(command, "run_dark_hole_loop command");
@@ -85,7 +102,7 @@ std::vector<IterationRecord> run_loop(const py::object& instrument, const py::ob
         return std::visit([&](auto& efc) {
             using R = typename std::decay_t<decltype(efc)>::regularization_type;
             const LoopOptions<R> options =
-                loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint);
+                loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint, schedule);
             std::optional<LoopCheckpoint> state;
             if (resume_from) state = read_checkpoint(*resume_from).state;
             py::gil_scoped_release release;
@@ -207,6 +224,10 @@ void bind_control(py::module_& m) {
         .def_readonly("step_scale", &IterationRecord::step_scale)
         .def_readonly("relinearized", &IterationRecord::relinearized)
         .def_readonly("reverted", &IterationRecord::reverted)
+        .def_readonly("calibrated", &IterationRecord::calibrated)
+        .def_readonly("calibration_cost", &IterationRecord::calibration_cost)
+        .def_readonly("seconds_calibration", &IterationRecord::seconds_calibration)
+        .def_readonly("probe_scale", &IterationRecord::probe_scale)
         .def_readonly("command", &IterationRecord::command, "the command after the step (a read-only view)")
         .def_readonly("image", &IterationRecord::image, "the image after the step (a read-only view)")
         .def_readonly("estimate", &IterationRecord::estimate)
@@ -218,26 +239,68 @@ void bind_control(py::module_& m) {
 
     m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
                                    int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
-                                   double gain_backoff, const py::object& checkpoint, const py::object& observer) {
+                                   double gain_backoff, const py::object& checkpoint, const py::object& observer, const py::object& calibration,
+                                   int calibrate_after, int calibrate_every, std::size_t calibration_exposures) {
         return run_loop(instrument, estimator, controller, command, std::nullopt, iterations, relinearize_every, jacobian_function, max_rising,
-                        max_rise_factor, gain_backoff, checkpoint, observer);
+                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("command"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
-          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(),
+          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
+          py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
           R"(Runs PW + EFC from `command` for `iterations` iterations; returns the records of iterations 0 … iterations.
 
 instrument: a SimulatedInstrument or any object with image(command) -> 2-D float64 array and focal_grid() -> FocalGrid.
-jacobian: a function command -> Jacobian, needed when relinearize_every > 0. checkpoint: a FITS path rewritten
-(atomically) after every iteration, for resume_dark_hole_loop. observer: called with each IterationRecord.)");
+jacobian: a function command -> Jacobian, needed when relinearize_every > 0 or with a calibration (then of the
+calibration's model: lambda c: plan(calibration.model(), c)). checkpoint: a FITS path rewritten (atomically) after
+every iteration, for resume_dark_hole_loop. observer: called with each IterationRecord (a copy, to keep).
+calibration: a ModelCalibration fitted to the loop's latest `calibration_exposures` images after iteration
+`calibrate_after` and then every `calibrate_every` (0: once); the estimator and the Jacobian then follow its model.)");
     m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller,
                                       const std::filesystem::path& from, int iterations, int relinearize_every, const py::object& jacobian_function,
-                                      int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer) {
+                                      int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer,
+                                      const py::object& calibration, int calibrate_after, int calibrate_every, std::size_t calibration_exposures) {
         return run_loop(instrument, estimator, controller, py::none(), from, iterations, relinearize_every, jacobian_function, max_rising,
-                        max_rise_factor, gain_backoff, checkpoint, observer);
+                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("checkpoint_file"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
-          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(),
-          "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all.");
+          py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
+          py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
+          "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all (the same options as run_dark_hole_loop).");
+
+    py::class_<Calibration>(m, "ModelCalibration",
+                            "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
+        .def(py::init([](const Model& model, const std::string& basis, int refinement, double phase_rms_rad, double log_amplitude_rms,
+                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e) {
+            CalibrationOptions o{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
+                                 .peak_photons = peak_photons, .read_noise_e = read_noise_e, .max_iterations = max_iterations};
+            const Image support = (model.entrance_amplitude() > 0).cast<double>();
+            if (basis == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
+            if (basis == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
+            if (basis == "pixels") {
+                o.prior = CalibrationOptions::Prior::power_law;
+                return Calibration(model, CalibrationBasis::pixels(model.pupil_grid(), support), o);
+            }
+            detail::fail("ModelCalibration basis", "\"fine\", \"dm\" or \"pixels\"", "\"", basis, "\"");
+        }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("phase_rms_rad") = 0.5,
+             py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true, py::arg("max_iterations") = 100,
+             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0,
+             "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels")
+        .def("model", &Calibration::model, py::return_value_policy::reference_internal, "the model with the calibrated aberrations")
+        .def_property_readonly("coefficients", &Calibration::coefficients)
+        .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures) {
+            std::vector<Exposure> e;
+            const FocalGrid& grid = c.image_grid();
+            for (const auto& [command, image] : exposures)
+                e.push_back({to_vector(command, "ModelCalibration.calibrate command", c.model().actuator_count()),
+                             to_image(image, "ModelCalibration.calibrate image", grid.rows(), grid.cols())});
+            CalibrationReport r;
+            {
+                py::gil_scoped_release release;
+                r = c.calibrate(e);
+            }
+            return py::dict(py::arg("initial_cost") = r.initial_cost, py::arg("final_cost") = r.final_cost, py::arg("iterations") = r.iterations,
+                            py::arg("evaluations") = r.evaluations, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
+        }, py::arg("exposures"), "fits to [(command, image), …]; returns what the fit did");
 
     m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {
         const EstimationError err = estimation_error(e, to_field(truth, "estimation_error truth", region.grid().rows(), region.grid().cols()), region);

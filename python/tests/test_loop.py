@@ -136,3 +136,37 @@ def test_what_python_callbacks_are_given_is_theirs_to_keep(tiny):
     assert np.array_equal(kept_commands[-1], records[-1].command)
     plus = kept_commands[1] - kept_commands[0]  # the first probe image's command: flat + the first probe
     assert np.array_equal(plus, tiny["probes"][0])
+
+
+def test_the_loop_learns_the_instrument_from_its_own_images(tiny):
+    # the controller's model knows nothing of the aberrations; calibrating after iterations 1 and 2 teaches it
+    # (measured: estimate error 10-12 % without, 0.2-0.4 % after the first calibration)
+    model, truth_model = tiny["model"], tiny["truth_model"]
+    flat = model.flat_command()
+    plan = dh.JacobianPlan(model, tiny["hole"])
+    truth_field = dh.SimulatedInstrument(truth_model).true_field
+
+    def run(calibrate):
+        calibration = dh.ModelCalibration(model, max_iterations=40) if calibrate else None
+        believed = lambda: calibration.model() if calibration else model  # noqa: E731
+        estimator = dh.PairwiseEstimator(model, tiny["hole"], tiny["probes"], dh.PairwiseOptions(follow_dm=True))
+        controller = dh.Efc(dh.jacobian(model, tiny["hole"], flat), dh.Tikhonov(alpha=1e-2), gain=0.5)
+        records = dh.run_dark_hole_loop(dh.SimulatedInstrument(truth_model), estimator, controller, flat, iterations=3,
+                                        jacobian=lambda c: plan(believed(), c), calibration=calibration, calibrate_after=1,
+                                        calibrate_every=1)
+        errors = [dh.estimation_error(r.estimate, truth_field(records[k - 1].command), tiny["hole"])["relative"]
+                  for k, r in enumerate(records) if k > 0]
+        return records, errors, calibration
+
+    plain, plain_errors, _ = run(False)
+    learned, learned_errors, calibration = run(True)
+    print("errors without", plain_errors, "with", learned_errors)
+    assert [r.calibrated for r in learned] == [False, True, True, False]
+    assert not any(r.calibrated for r in plain)
+    # after the first calibration the estimate is better than the ideal model's, and the model's aberrations approach
+    # the truth's (phase in the pupil, against the ideal model's zero)
+    assert max(learned_errors[1:]) < 0.5 * min(plain_errors[1:])
+    true_phase = truth_model.aberrations().phase
+    fitted = calibration.model().aberrations().phase
+    inside = dh.circular_aperture(model.pupil_grid(), 0.9) > 0.5
+    assert np.sqrt(np.mean((fitted - true_phase)[inside] ** 2)) < 0.5 * np.sqrt(np.mean(true_phase[inside] ** 2))
