@@ -25,7 +25,8 @@ execute_process(COMMAND ${Python3_EXECUTABLE} -c
                   "import sysconfig; p = sysconfig.get_path('platlib', 'posix_prefix', vars={'base': '', 'platbase': ''}).lstrip('/'); print(p.replace('site-packages', 'dist-packages') if 'dist-packages' in sysconfig.get_path('platlib') else p)"
                 OUTPUT_VARIABLE python_site OUTPUT_STRIP_TRAILING_WHITESPACE)
 set(DARKHOLE_PYTHON_INSTALL_DIR ${python_site} CACHE STRING "where `cmake --install` puts the darkhole package, relative to the prefix")
-install(TARGETS darkhole_python LIBRARY DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
+# OPTIONAL: installing the headers alone (the extension not built) is not an error
+install(TARGETS darkhole_python LIBRARY DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole OPTIONAL)
 install(FILES darkhole/__init__.py DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
 
 if(DARKHOLE_BUILD_TESTS)
@@ -42,5 +43,6 @@ if(DARKHOLE_BUILD_TESTS)
     list(APPEND test_env "LD_PRELOAD=${asan} ${libstdcxx}" ASAN_OPTIONS=detect_leaks=0:exitcode=86)
   endif()
   add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests)
-  set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}")
+  # started first: it is one of the longest tests and would otherwise run alone at the end
+  set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}" COST 10000)
 endif()

@@ -28,14 +28,15 @@ def test_python_and_cpp_give_the_same_records(tmp_path):
     program = os.environ.get("DARKHOLE_SPHERE_DARK_HOLE")
     if program is None:
         pytest.skip("DARKHOLE_SPHERE_DARK_HOLE (the sphere_dark_hole program) is not set")
-    bench = dh.sphere.bench(pupil_pixels=128)
+    # 64 pupil pixels: the same code at a quarter of the cost of 128 (this test runs under the sanitizers too)
+    bench = dh.sphere.bench(pupil_pixels=64)
     model = bench.aplc_model()
     truth = dh.SimulatedInstrument(model.with_aberrations(dh.sphere.paper_aberrations(bench)))
     hole = dh.half_dark_hole(bench.detector)
     estimator = dh.PairwiseEstimator(model, hole, dh.probes_below_obstruction(model.dm(), 0.20, 400e-9))
     controller = dh.Efc(dh.jacobian(model, hole, model.flat_command()), dh.TruncatedSvd(modes=700), gain=0.5)
     records = dh.run_dark_hole_loop(truth, estimator, controller, model.flat_command(), iterations=3, max_rising_iterations=2)
-    subprocess.run([program, "--iterations", "3", "--pupil-pixels", "128", "--out", str(tmp_path / "cpp")], check=True,
+    subprocess.run([program, "--iterations", "3", "--pupil-pixels", "64", "--out", str(tmp_path / "cpp")], check=True,
                    stdout=subprocess.DEVNULL)
     summary = json.loads((tmp_path / "cpp" / "summary.json").read_text())
     cpp = [it["mean_normalized_intensity"] for it in summary["iterations"]]
@@ -43,7 +44,8 @@ def test_python_and_cpp_give_the_same_records(tmp_path):
     assert len(cpp) == len(python) == 4
     for a, b in zip(python, cpp):
         assert abs(a - b) <= 1e-12 * abs(b), (python, cpp)
-    # at 128 pixels the paper's settings run away at iteration 2 and the guard reverts at 3: in both
+    # at 64 pixels iteration 3 rises and the guard returns to the best command (a guarded loop never ends above
+    # its best): in both
     assert [it.get("reverted", False) for it in summary["iterations"]] == [r.reverted for r in records]
 
 

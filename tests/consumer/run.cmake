@@ -10,7 +10,7 @@ endfunction()
 set(consumer ${CMAKE_CURRENT_LIST_DIR})
 if(MODE STREQUAL "find_package")
   run(${CMAKE_COMMAND} -S ${SOURCE_DIR} -B ${WORK_DIR}/lib -DDARKHOLE_BUILD_TESTS=OFF
-      -DDARKHOLE_BUILD_EXAMPLES=OFF -DDARKHOLE_BUILD_BENCHMARKS=OFF -DCMAKE_INSTALL_PREFIX=${WORK_DIR}/prefix)
+      -DDARKHOLE_BUILD_EXAMPLES=OFF -DDARKHOLE_BUILD_BENCHMARKS=OFF -DDARKHOLE_BUILD_PYTHON=OFF -DCMAKE_INSTALL_PREFIX=${WORK_DIR}/prefix)
   run(${CMAKE_COMMAND} --install ${WORK_DIR}/lib)
   if(NOT EXISTS ${WORK_DIR}/prefix/share/cmake/darkhole/darkholeConfigVersion.cmake)
     message(FATAL_ERROR "install did not write darkholeConfigVersion.cmake")

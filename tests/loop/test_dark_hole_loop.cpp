@@ -64,6 +64,35 @@ TEST_CASE("the loop takes 2k + 1 images per iteration, re-linearises on schedule
     CHECK((truth.normalized_intensity(records[4].command) - records[4].image).abs().maxCoeff() < 1e-12 * records[4].image.maxCoeff());
 }
 
+TEST_CASE("a calibration and a re-linearisation on the same command compute one Jacobian, not two") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 6));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const Jacobian g = jacobian(model, dh, model.flat_command());
+    std::vector<Vector> linearized_at;
+    int calibrations = 0;
+    LoopOptions<Tikhonov> options{.iterations = 4, .relinearize_every = 1,
+                                  .jacobian = [&](const Vector& c) { linearized_at.push_back(c); return g; }};
+    // a calibration that learns nothing: what counts here is when the loop asks for Jacobians
+    options.calibrate = [&](const std::vector<Exposure>&) { ++calibrations; return CalibrationReport{.aberrations = model.aberrations()}; };
+    options.calibrate_every = 2;  // after iterations 1 and 3; re-linearisations due before iterations 2, 3 and 4
+    SimulatedInstrument instrument(truth);
+    PerfectEstimator estimator(dh);
+    Efc<Tikhonov> efc(g, {3e-2});
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options);
+    CHECK(calibrations == 2);
+    // after iteration 1's calibration, iteration 2 is already linearised; iteration 3 is re-linearised around its
+    // own command, and iteration 3's calibration leaves iteration 4 nothing to do
+    REQUIRE(linearized_at.size() == 3);
+    CHECK(linearized_at[0] == records[1].command);
+    CHECK(linearized_at[1] == records[2].command);
+    CHECK(linearized_at[2] == records[3].command);
+    for (int it = 2; it <= 4; ++it) CHECK(records[static_cast<std::size_t>(it)].relinearized);
+    CHECK(records[1].calibrated);
+    CHECK(records[3].calibrated);
+}
+
 TEST_CASE("RelaxAndBump: α₀, halved each iteration down to its floor, back to α₀ every bump_every iterations") {
     // the schedule written out by hand from the rule, iterations 1 to 11
     const RelaxAndBump schedule{.alpha0 = 1e-2, .floor = 0.25, .bump_every = 5};

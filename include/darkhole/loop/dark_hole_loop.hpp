@@ -47,6 +47,8 @@ struct IterationRecord {
     Eigen::Index clipped_actuators = 0;
     /// The factor the controller scaled its step by to respect the per-iteration step limit (1: not limited).
     double step_scale = 1.0;
+    /// The Jacobian (and a re-linearisable estimator) were linearised around this iteration's command on the
+    /// `relinearize_every` schedule: here, or by the calibration that ended the previous iteration.
     bool relinearized = false;
     /// A model calibration ran after this iteration's image (the iterations after it use the calibrated model).
     bool calibrated = false;
@@ -102,7 +104,8 @@ template <class R>
 struct LoopOptions {
     int iterations = 10;
     /// Re-linearise the Jacobian (and the estimator, if it can) around the current command every this many
-    /// iterations; 0 never. Needs `jacobian`.
+    /// iterations, unless the last one linearised (or the calibration after it) was around this command; 0 never.
+    /// Needs `jacobian`.
     int relinearize_every = 0;
     std::function<Jacobian(const Vector& command)> jacobian = {};
     /// Regularisation for an iteration (1-based); an empty optional keeps the current one. Must depend on the
@@ -232,9 +235,12 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         Vector& command = state.command;
         const auto start = clock::now();
         if (options.relinearize_every > 0 && it > 1 && (it - 1) % options.relinearize_every == 0) {
-            controller.set_jacobian(options.jacobian(command));
-            if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
-            state.jacobian_command = command;
+            // a calibration that ended the last iteration has linearised both around this command already
+            if (!(state.jacobian_command && *state.jacobian_command == command)) {
+                controller.set_jacobian(options.jacobian(command));
+                if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
+                state.jacobian_command = command;
+            }
             r.relinearized = true;
         }
         if (options.regularization)
