@@ -40,7 +40,6 @@ FieldEstimate estimate_with(const py::object& estimator, const py::object& instr
     });
 }
 
-/// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 using Calibration = ModelCalibration<LyotCoronagraph>;
 
 /// When and from how many images the loop calibrates its model.
@@ -51,6 +50,7 @@ struct CalibrationSchedule {
     std::size_t exposures = 64;
 };
 
+/// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
                             double gain_backoff, const py::object& checkpoint, const CalibrationSchedule& schedule) {
