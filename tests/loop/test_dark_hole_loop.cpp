@@ -75,7 +75,12 @@ TEST_CASE("a calibration and a re-linearisation on the same command compute one 
     LoopOptions<Tikhonov> options{.iterations = 4, .relinearize_every = 1,
                                   .jacobian = [&](const Vector& c) { linearized_at.push_back(c); return g; }};
     // a calibration that learns nothing: what counts here is when the loop asks for Jacobians
-    options.calibrate = [&](const std::vector<Exposure>&) { ++calibrations; return CalibrationReport{.aberrations = model.aberrations()}; };
+    options.calibrate = [&](const std::vector<Exposure>&) {
+        ++calibrations;
+        CalibrationReport report;
+        report.aberrations = model.aberrations();
+        return report;
+    };
     options.calibrate_every = 2;  // after iterations 1 and 3; re-linearisations due before iterations 2, 3 and 4
     SimulatedInstrument instrument(truth);
     PerfectEstimator estimator(dh);
