@@ -44,6 +44,13 @@ if(DARKHOLE_BUILD_TESTS)
             "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
             -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=1.6  # measured 2.4
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # Over a 10 % band with a camera per sub-band, calibrating after iteration 1: one set of maps through both sub-bands.
+  add_test(NAME example_sphere_dark_hole_band_calibrated
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_band_calibrated
+            "-DARGS=--pupil-pixels;96;--iterations;2;--bandwidth;0.1;--subbands;2;--wavelengths;3;--calibrate;--calibration-iterations;10"
+            "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subband_2.fits"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 5.2
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
   # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
   add_test(NAME example_sphere_dark_hole_two_dms
@@ -54,7 +61,7 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
   foreach(case "subbands_without_band|--subbands;3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
-                "band_and_calibration|--bandwidth;0.1;--calibrate|--calibrate: expected monochromatic light"
+                "band_calibration_broadband|--bandwidth;0.1;--calibrate;--broadband-probes|--calibrate: expected a camera per sub-band"
                 "too_few_wavelengths|--bandwidth;0.1;--subbands;4;--wavelengths;3|--wavelengths: expected at least one simulated wavelength per sub-band"
                 "band_through_files|--bandwidth;0.1;--bench;files;--outbox;a;--inbox;b|--bandwidth: expected the simulated bench")
     string(REPLACE "|" ";" fields "${case}")
@@ -102,11 +109,12 @@ if(DARKHOLE_BUILD_TESTS)
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_full_two_dms.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_two_dms
             "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -DDEEPER_BY=7 -DFIRST_RUN_ONLY=ON  # measured 11.6
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
-  # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key).
+  # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key),
+  # and the configuration's calibration fitting both cameras' images.
   add_test(NAME darkhole_run_band
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band
-            "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2;--set;calibration.enabled=false"
+            "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2"
             -DDEEPER_BY=5  # measured 8.5
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,

@@ -447,8 +447,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && out_of_pupil) cal_s.fail("enabled", "false with a DM out of the pupil (the calibration assumes every DM in the pupil plane)", "true");
-    if (cal.enabled && bandwidth_nm > 0)
-        cal_s.fail("enabled", "false with [optics] bandwidth_nm above 0 (the calibration fits one wavelength's images)", "true");
+    if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
+        cal_s.fail("enabled", "false with [estimator] mode = \"broadband\" (over a band the calibration fits each sub-band camera's images)", "true");
     cal.after = static_cast<int>(cal_s.integer("after", 1, [](auto v) { return v >= 1 && v <= 100000; }, "an iteration in [1, 100000]"));
     cal.every = static_cast<int>(cal_s.integer("every", 3, [](auto v) { return v >= 0 && v <= 100000; }, "a period in [0, 100000] (0: once)"));
     cal.basis = cal_s.choice("basis", "fine", {"fine", "dm", "pixels"});

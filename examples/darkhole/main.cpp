@@ -428,6 +428,14 @@ fs::path open_output(const Options& o, const ConfigFile& cfg) {
     return out;
 }
 
+/// Says when and on what the loop calibrates its model.
+void report_calibration(Reporter& report, const Experiment& x, const ModelCalibration<LyotCoronagraph>& calibration) {
+    const CalibrationSettings& c = x.control.calibration;
+    report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images%s", c.after,
+                c.every > 0 ? (" then every " + std::to_string(c.every)).c_str() : "", static_cast<long>(calibration.basis().size()),
+                c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "");
+}
+
 /// Builds the controller and the estimator (which check their settings against the Jacobian and the model), and
 /// only then opens the output folder and runs the loop.
 template <class R>
@@ -441,10 +449,7 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
     std::optional<ModelCalibration<LyotCoronagraph>> calibration;
     if (x.control.calibration.enabled) {
         calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
-        report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images",
-                    x.control.calibration.after,
-                    x.control.calibration.every > 0 ? (" then every " + std::to_string(x.control.calibration.every)).c_str() : "",
-                    static_cast<long>(calibration->basis().size()), x.control.calibration.basis.c_str(), x.control.calibration.exposures);
+        report_calibration(report, x, *calibration);
     }
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
     // one plan for every re-linearisation, of the calibrated model when there is one
@@ -477,12 +482,20 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
     const std::vector<double> weights = sub_band_weights(band);
-    auto relinearize = band_relinearization(believed, x.dark_hole, weights);  // one plan per sub-band for every re-linearisation
+    // one set of maps fitted through every sub-band's model to the sub-band cameras' images
+    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    if (x.control.calibration.enabled) {
+        calibration.emplace(believed, x.calibration_basis(model), x.control.calibration.options);
+        report_calibration(report, x, *calibration);
+    }
+    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
+    // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
+    auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, x.dark_hole, weights);
     report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
                 x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
     if (x.control.estimator == "perfect") {
         BandPerfectEstimator estimator(x.dark_hole, weights);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, nullptr, open_output(o, cfg), std::move(relinearize));
+        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
     }
     const auto run = [&](auto& estimator, const PairwiseEstimator<LyotCoronagraph>& shown) {
         controller.use_pixels(estimator.usable());
@@ -491,7 +504,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
                     static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
         const fs::path out = open_output(o, cfg);
         write_invertibility(out, shown.inverse_smallest_singular_value(), x);
-        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, nullptr, out, std::move(relinearize));
+        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
         result["flagged_pixels"] = flagged;
         return result;
     };

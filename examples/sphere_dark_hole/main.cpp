@@ -69,6 +69,8 @@ public:
             true_sub_band_images_ = [&instrument](const Vector& a) { return std::vector<Image>{Image(instrument.true_field(a).abs2())}; };
         }
         if constexpr (SubBandInstrument<I>) images_ = [&instrument](const Vector& a) { return instrument.images(a); };
+        if constexpr (requires { instrument.last_sub_band_images(); })
+            last_sub_band_images_ = [&instrument] { return std::vector<Image>(instrument.last_sub_band_images()); };
         if constexpr (requires { instrument.truth().band(); }) {  // a simulated band
             band_ = instrument.truth().band();
             true_sub_band_images_ = [&instrument](const Vector& a) { return instrument.truth().sub_band_intensities(a); };
@@ -81,6 +83,8 @@ public:
         detail::require(static_cast<bool>(images_), "per-sub-band estimation", "a camera per sub-band");
         return images_(command);
     }
+    /// A camera per sub-band: the sub-band images of the last `image` (empty otherwise).
+    [[nodiscard]] std::vector<Image> last_sub_band_images() const { return last_sub_band_images_ ? last_sub_band_images_() : std::vector<Image>{}; }
     [[nodiscard]] FocalGrid focal_grid() const { return grid_; }
     [[nodiscard]] long images_taken() const { return images_taken_(); }
     /// A simulation knows its field; a bench behind files does not.
@@ -107,6 +111,7 @@ public:
 private:
     std::function<Image(const Vector&)> image_;
     std::function<std::vector<Image>(const Vector&)> images_;
+    std::function<std::vector<Image>()> last_sub_band_images_;
     std::function<long()> images_taken_;
     std::function<Field(const Vector&)> true_field_;
     std::function<std::vector<Image>(const Vector&)> true_sub_band_images_;
@@ -154,7 +159,8 @@ Plan make_plan(const Settings& s) {
     // Over a band the relaxed steps of the schedule run away (measured at 3.2 %: best 5.3e-8 with it, 2.1e-8 with a
     // fixed 1e-2); the wider the band, the more weight the modes that trade one sub-band against another need
     // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
-    if (deep && s.bandwidth > 0) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
+    // A calibrated model keeps the schedule's relaxed steps true (measured at 3.2 %: a fixed 1e-2 stalls at 2.3e-8).
+    if (deep && s.bandwidth > 0 && !s.calibrate) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
     // Two DMs correct amplitude on both sides of the star with strokes that pull the two DMs' phases against each
     // other, and the linearisation around the flat DMs soon stops holding (measured, full dark hole, second DM at
     // 0.3 m, 20 iterations: best 1.7e-6 never re-linearised, 2.4e-8 every 2nd iteration, 4.3e-8 every one). A half
@@ -411,6 +417,14 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     return result;
 }
 
+/// The calibration's noise weights (the photons of one exposure) and search length, from the flags.
+CalibrationOptions calibration_options(const Settings& s) {
+    CalibrationOptions options;
+    if (s.photons > 0) options.peak_photons = s.photons * s.exposure, options.read_noise_e = s.read_noise;
+    if (s.calibration_iterations) options.max_iterations = *s.calibration_iterations;
+    return options;
+}
+
 template <class R>
 json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const OpticalModel<LyotCoronagraph>& truth,
               const Detector& detector, AnyInstrument& instrument, json& config) {
@@ -426,9 +440,7 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     // A calibration learns the true aberrations from the images, so the controller's model follows it.
     std::optional<ModelCalibration<LyotCoronagraph>> calibration;
     if (s.calibrate) {
-        CalibrationOptions options;
-        if (s.photons > 0) options.peak_photons = s.photons * s.exposure, options.read_noise_e = s.read_noise;
-        if (s.calibration_iterations) options.max_iterations = *s.calibration_iterations;
+        const CalibrationOptions options = calibration_options(s);
         CalibrationBasis basis = CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude());
         if (detector.whole) calibration.emplace(model, std::move(basis), *detector.whole, options);
         else calibration.emplace(model, std::move(basis), options);
@@ -475,7 +487,18 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
     std::printf("Jacobian: %zu sub-bands x %ld dark-hole pixels x %ld actuators in %.2f s\n", weights.size(),
                 static_cast<long>(dark_hole.count()), static_cast<long>(g.matrix.cols()), jacobian_seconds);
     Efc<R> controller(std::move(g), std::get<R>(plan.regularization), efc_options(plan, s));
-    auto relinearize = band_relinearization(believed, dark_hole, weights);  // one plan per sub-band for every re-linearisation
+    // A calibration fits one set of maps through every sub-band's model to the sub-band cameras' images.
+    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    if (s.calibrate) {
+        calibration.emplace(believed, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), calibration_options(s));
+        config["calibration"] = {{"basis_functions", calibration->basis().size()}, {"every", plan.calibrate_every},
+                                 {"optimiser_iterations", calibration->options().max_iterations},
+                                 {"weights_peak_photons", calibration->options().peak_photons}, {"cameras", calibration->camera_count()},
+                                 {"sub_band_model", "centre wavelength"}};
+    }
+    // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
+    auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, dark_hole, weights);
+    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
     // Is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths.
     const auto sampling_check = [&](const Vector& final_command, json& result) {
         const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
@@ -491,7 +514,7 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
     if (s.estimator == "perfect") {
         BandPerfectEstimator estimator(dark_hole, weights);
         return run_loop(s, plan, model, Detector{dark_hole, std::nullopt, std::nullopt}, relinearize, instrument, estimator, controller,
-                        jacobian_seconds, nullptr, weights, sampling_check);
+                        jacobian_seconds, calibrating, weights, sampling_check);
     }
     auto probes = model_probes(model, plan, s);
     const PairwiseOptions options{.follow_dm = plan.follow_dm};
@@ -509,7 +532,7 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
                     .colorbar_label = "1 / smallest singular value of M (normalised field units)",
                     .min = invertibility.maxCoeff() * 1e-3, .axes = PlotAxes::of(dark_hole.grid()), .outline = dark_hole});
         return run_loop(s, plan, model, Detector{dark_hole, std::nullopt, std::nullopt}, relinearize, instrument, estimator, controller,
-                        jacobian_seconds, nullptr, weights, sampling_check);
+                        jacobian_seconds, calibrating, weights, sampling_check);
     };
     if (s.broadband_probes) {
         BroadbandPairwiseEstimator estimator(believed, dark_hole, std::move(probes), options);
@@ -633,7 +656,8 @@ int main(int argc, char** argv) {
         if (broadband) {
             detail::require(!files && !misplaced && !s.centre, "--bandwidth",
                             "the simulated bench on the model's own detector (no --bench files, --offset, --rotation or --centre)");
-            detail::require(!s.calibrate, "--calibrate", "monochromatic light (the calibration fits one wavelength's images; no --bandwidth)");
+            detail::require(!(s.calibrate && s.broadband_probes), "--calibrate",
+                            "a camera per sub-band over a band (no --broadband-probes: the calibration fits each sub-band's images)");
             detail::require(!s.adaptive_probes, "--adaptive-probes", "monochromatic light (no --bandwidth)");
             detail::require(!s.wavelengths || *s.wavelengths >= s.subbands, "--wavelengths",
                             "at least one simulated wavelength per sub-band (--subbands " + std::to_string(s.subbands) + ")", s.wavelengths.value_or(0));

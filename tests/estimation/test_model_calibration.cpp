@@ -269,6 +269,157 @@ TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that 
     std::filesystem::remove_all(dir);
 }
 
+namespace {
+
+/// Exposures of `truth` over its band as a camera per sub-band takes them: the flat DM and each probe.
+std::vector<Exposure> band_exposures(const PolychromaticModel<LyotCoronagraph>& truth, const std::vector<Vector>& commands) {
+    std::vector<Exposure> out;
+    for (const Vector& a : commands) {
+        std::vector<Image> sub_bands = truth.sub_band_intensities(a);
+        out.push_back({a, weighted_by_sub_band(truth.band(), sub_bands), std::move(sub_bands)});
+    }
+    return out;
+}
+
+}  // namespace
+
+TEST_CASE("calibration over a band: the gradient through each wavelength's phase scale matches central differences") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Aberrations true_maps = sphere::paper_aberrations(bench, 3);
+    const Band band = Band::with_wavelengths(model.wavelength_m(), 0.2, 2, 4);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band), truth(model.with_aberrations(true_maps), band);
+    std::vector<Vector> commands{model.flat_command()};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) commands.push_back(p);
+    const std::vector<Exposure> exposures = band_exposures(truth, commands);
+    std::mt19937 engine(11);
+    std::normal_distribution<double> normal;
+    for (const SubBandFit fit : {SubBandFit::centre, SubBandFit::wavelengths}) {
+        const ModelCalibration calibration(ideal, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {}, std::nullopt, fit);
+        CHECK(calibration.camera_count() == 2);
+        const Eigen::Index n = calibration.coefficients().size();
+        Vector at(n), direction(n);
+        for (Eigen::Index i = 0; i < n; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
+        Vector gradient;
+        (void)calibration.cost(exposures, at, &gradient);
+        const double h = 1e-5;
+        const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
+        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+        // with every wavelength modelled, the true maps fit the images exactly: at them the cost is the white prior's
+        // alone, ½·(Σβ²/σ_β² + Σα²/σ_α²) per data point (one pixel-basis coefficient per pupil pixel, of unit rms)
+        if (fit == SubBandFit::wavelengths) {
+            const Image& support = model.entrance_amplitude();
+            const ModelCalibration exact(ideal, CalibrationBasis::pixels(bench.pupil_grid, support), {}, std::nullopt, fit);
+            std::vector<double> beta, alpha;
+            for (Eigen::Index c = 0; c < support.cols(); ++c)
+                for (Eigen::Index r = 0; r < support.rows(); ++r)
+                    if (support(r, c) > 0) beta.push_back(true_maps.phase(r, c)), alpha.push_back(true_maps.log_amplitude(r, c));
+            Vector coefficients(static_cast<Eigen::Index>(2 * beta.size()));
+            double prior = 0;
+            for (std::size_t j = 0; j < beta.size(); ++j) {
+                coefficients(static_cast<Eigen::Index>(j)) = beta[j];
+                coefficients(static_cast<Eigen::Index>(beta.size() + j)) = alpha[j];
+                prior += 0.5 * (beta[j] * beta[j] / (0.5 * 0.5) + alpha[j] * alpha[j] / (0.15 * 0.15));
+            }
+            const double data_points = static_cast<double>(exposures.size() * 2) * 64 * 64;
+            CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / data_points).epsilon(1e-9));
+        }
+    }
+}
+
+TEST_CASE("calibration over a band: one wavelength is the monochromatic calibration bit for bit") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 6));
+    const PolychromaticModel<LyotCoronagraph> mono_band(model, Band::monochromatic(model.wavelength_m()));
+    std::vector<Exposure> exposures;
+    for (const Vector& a : {model.flat_command(), Vector(probes_below_obstruction(model.dm(), 0.20, 100e-9).front())}) {
+        const Image image = truth.normalized_intensity(a);
+        exposures.push_back({a, image, {image}});
+    }
+    const CalibrationBasis basis = CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude());
+    ModelCalibration mono(model, basis, {.max_iterations = 5}), band(mono_band, basis, {.max_iterations = 5});
+    Vector at = Vector::Constant(mono.coefficients().size(), 0.01), g_mono, g_band;
+    CHECK(mono.cost(exposures, at, &g_mono) == band.cost(exposures, at, &g_band));
+    CHECK(g_mono == g_band);
+    const CalibrationReport a = mono.calibrate(exposures), b = band.calibrate(exposures);
+    CHECK(a.coefficients == b.coefficients);
+    CHECK((band.band_model().sub_band_model(0).aberrations().phase == mono.model().aberrations().phase).all());
+}
+
+TEST_CASE("calibration over a band recovers the maps at the reference wavelength from sub-band images") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Image& pupil = bench.pupil;
+    const Aberrations true_maps{.log_amplitude = random_sinusoids(bench.pupil_grid, pupil, 1.0, 8.0, 0.05, 31),
+                                .phase = random_sinusoids(bench.pupil_grid, pupil, 1.0, 8.0, 0.25, 32)};
+    // a 20 % band whose three sub-bands' phases differ by 20 % from each other: one set of maps fits all three only
+    // if each sub-band sees them scaled by λ₀/λ
+    const Band band = Band::with_wavelengths(model.wavelength_m(), 0.2, 3, 3);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band), truth(model.with_aberrations(true_maps), band);
+    std::vector<Vector> commands{model.flat_command()};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 400e-9))
+        for (const double sign : {1.0, -1.0}) commands.push_back(sign * p);
+    const std::vector<Exposure> exposures = band_exposures(truth, commands);
+    ModelCalibration calibration(ideal, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 150});
+    const CalibrationReport report = calibration.calibrate(exposures);
+    CHECK(report.data_points == 5 * 3 * 64 * 64);
+    CHECK(report.final_cost < 1e-3 * report.initial_cost);
+    const MapComparison phase = compare_in_band(report.aberrations.phase, true_maps.phase, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
+    const MapComparison amplitude =
+        compare_in_band(report.aberrations.log_amplitude, true_maps.log_amplitude, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
+    CAPTURE(phase.relative_error);
+    CAPTURE(amplitude.relative_error);
+    CHECK(phase.relative_error < 0.25);
+    CHECK(amplitude.relative_error < 0.25);
+    // the believed band follows: each sub-band's model holds the maps as `at_wavelength` scales them
+    for (std::size_t b = 0; b < 3; ++b) {
+        const auto expected = calibration.model().at_wavelength(band.sub_bands()[b].center_m);
+        CHECK((calibration.band_model().sub_band_model(b).aberrations().phase - expected.aberrations().phase).abs().maxCoeff() <= 1e-15);
+    }
+    // exposures without their sub-band images are refused by name
+    std::vector<Exposure> broadband = exposures;
+    for (Exposure& e : broadband) e.sub_band_images.clear();
+    CHECK_THROWS_WITH_AS(calibration.calibrate(broadband), doctest::Contains("sub_band_images"), Error);
+}
+
+TEST_CASE("a calibrating loop over a band keeps each exposure's sub-band images, through its checkpoint, and calibrates every sub-band's model") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Band band = Band::with_wavelengths(model.wavelength_m(), 0.1, 2, 4);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band), truth(model.with_aberrations(sphere::paper_aberrations(bench, 7)), band);
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const std::vector<double> weights = sub_band_weights(band);
+    BroadbandInstrument instrument(truth, BandCamera::per_sub_band);
+    BandPairwiseEstimator estimator(ideal, dh, probes_below_obstruction(model.dm(), 0.20, 200e-9), {.follow_dm = true});
+    Efc<Tikhonov> controller(band_jacobian(ideal, dh, model.flat_command(), weights), {3e-2});
+    ModelCalibration calibration(ideal, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 20});
+    LoopOptions<Tikhonov> options{.iterations = 2, .jacobian = band_relinearization(calibration.band_model(), dh, weights)};
+    calibrate_with(options, calibration);
+    const std::filesystem::path dir = test::scratch("band_calibration");
+    options.checkpoint = [&](const LoopCheckpoint& state) {
+        if (state.iteration() == 1) write_checkpoint(dir / "at_1.fits", state);
+    };
+    const auto records = run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options);
+    CHECK(records[1].calibrated);
+    const CheckpointFile file = read_checkpoint(dir / "at_1.fits");
+    REQUIRE(file.state.exposures.size() == 6);  // the first image, 4 probe images, the corrected image
+    for (const Exposure& e : file.state.exposures) {
+        REQUIRE(e.sub_band_images.size() == 2);
+        // each exposure's image is its sub-band images weighted by their light, as the instrument sums them
+        CHECK((weighted_by_sub_band(band, e.sub_band_images) - e.image).abs().maxCoeff() <= 1e-15 * e.image.abs().maxCoeff());
+    }
+    // the probe images are the instrument's sub-band images of the probe commands (noiseless)
+    const Exposure& probe = file.state.exposures[1];
+    CHECK((probe.sub_band_images[1] - truth.sub_band_intensity(probe.command, 1)).abs().maxCoeff() <= 1e-15);
+    // the estimator's sub-band models hold the calibrated maps, each at its sub-band's centre
+    for (std::size_t b = 0; b < 2; ++b)
+        CHECK((estimator.sub_band(b).model().aberrations().phase - calibration.band_model().sub_band_model(b).aberrations().phase).abs().maxCoeff() <=
+              1e-15);
+    CHECK(calibration.model().aberrations().phase.abs().maxCoeff() > 0);
+    std::filesystem::remove_all(dir);
+}
+
 TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and stay put when off") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

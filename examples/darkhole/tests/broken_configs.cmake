@@ -69,8 +69,8 @@ expect_failure(calibration_enabled_type "[calibration]\nenabled = \"yes\"\n"
                "calibration_enabled_type.toml:2: calibration.enabled: expected true or false, got a string")
 expect_failure(adaptive_scale "[probes]\nadaptive = true\nadaptive_min_scale = 1.5\n"
                "adaptive_scale.toml:3: probes.adaptive_min_scale: expected a fraction of the probe height in \\(0, 1\\], got 1.5")
-expect_failure(band_with_calibration "[optics]\nbandwidth_nm = 54\n[calibration]\nenabled = true\n"
-               "band_with_calibration.toml:4: calibration.enabled: expected false with \\[optics\\] bandwidth_nm above 0")
+expect_failure(band_with_calibration "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[calibration]\nenabled = true\n"
+               "band_with_calibration.toml:6: calibration.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

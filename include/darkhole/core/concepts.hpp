@@ -39,6 +39,9 @@ concept FieldInstrument = Instrument<I> && requires(const I& inst, const Vector&
 struct Exposure {
     Vector command;
     Image image;
+    /// With a camera per sub-band, each sub-band camera's image of the same exposure, in the band's order (`image`
+    /// is then their light-weighted sum); empty with one camera.
+    std::vector<Image> sub_band_images = {};
 };
 
 /// An estimate of the normalised focal-plane field over the pixels of a dark hole (`Region::indices()` order).
@@ -50,6 +53,8 @@ struct FieldEstimate {
     std::vector<Image> images = {};
     /// The DM command each image was taken with (same order; empty if the estimator does not say).
     std::vector<Vector> commands = {};
+    /// With a camera per sub-band, each image's sub-band images (same order; empty otherwise).
+    std::vector<std::vector<Image>> sub_band_images = {};
     /// Dark-hole pixels left out because an image was bad there (non-finite, saturated, or in the bad-pixel map).
     Eigen::Index bad_pixels = 0;
 

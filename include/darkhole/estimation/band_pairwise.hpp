@@ -20,13 +20,14 @@ public:
     /// `probes` are DM commands (the same for every sub-band); `weights` as in `sub_band_weights`.
     BandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
                           PairwiseOptions options = {}, std::vector<double> weights = {})
-        : dark_hole_(dark_hole), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
+        : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
         detail::require(dark_hole.grid() == model.focal_grid(), "BandPairwiseEstimator dark_hole", "a region on the band's detector grid");
         // one probe height for the whole band: each sub-band's own rule would give each its own probes
         detail::require(!options.adaptive.enabled, "BandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
         for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
             const OpticalModel<C>& m = model.sub_band_model(b);
             estimators_.emplace_back(m, dark_hole.on(m.focal_grid()), probes, options);
+            wavelength_ratios_.push_back(m.wavelength_m() / model.reference().wavelength_m());
         }
     }
 
@@ -48,6 +49,12 @@ public:
     /// Recomputes every sub-band's probe fields around `command`.
     void relinearize(const Vector& command) {
         for (PairwiseEstimator<C>& e : estimators_) e.relinearize(command);
+    }
+    /// Gives every sub-band's model other aberrations, given at the band's reference wavelength (a calibration's),
+    /// each seen at its sub-band's centre as `OpticalModel::at_wavelength` sees them, and recomputes the probe fields.
+    void set_model_aberrations(const Aberrations& aberrations) {
+        for (std::size_t b = 0; b < estimators_.size(); ++b)
+            estimators_[b].set_model_aberrations({.log_amplitude = aberrations.log_amplitude, .phase = aberrations.phase / wavelength_ratios_[b]});
     }
 
     /// Estimates every sub-band's field from sub-band images taken in the order +ψ₁, −ψ₁, +ψ₂, … (each element one
@@ -72,21 +79,32 @@ public:
         return out;
     }
 
-    /// Takes the 2k probe exposures around `command` from `instrument` (one image per sub-band each) and estimates.
+    /// Takes the 2k probe exposures around `command` from `instrument` (one image per sub-band each) and estimates;
+    /// the estimate keeps the exposures (their commands, their sub-band images, and those weighted by the band's light).
     template <SubBandInstrument I>
     [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) {
         if (follow_dm_ && command != linearization_command()) relinearize(command);
         std::vector<std::vector<Image>> exposures;
+        std::vector<Vector> commands;
         for (const Vector& probe : probes())
-            for (const double sign : {1.0, -1.0}) exposures.push_back(instrument.images(command + sign * probe));
-        return estimate_from(exposures);
+            for (const double sign : {1.0, -1.0}) {
+                commands.push_back(command + sign * probe);
+                exposures.push_back(instrument.images(commands.back()));
+            }
+        FieldEstimate out = estimate_from(exposures);
+        for (const std::vector<Image>& exposure : exposures) out.images.push_back(weighted_by_sub_band(band_, exposure));
+        out.commands = std::move(commands);
+        out.sub_band_images = std::move(exposures);
+        return out;
     }
 
 private:
     Region dark_hole_;
+    Band band_;
     std::vector<double> weights_;
     bool follow_dm_;
     std::vector<PairwiseEstimator<C>> estimators_;
+    std::vector<double> wavelength_ratios_;  // each sub-band's centre over the reference wavelength
 };
 
 /// Broadband probing: one image per probe over the whole band (one camera), one field estimated with the probe

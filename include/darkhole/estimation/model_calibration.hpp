@@ -10,6 +10,10 @@
 // Gaussian prior on the coefficients of α and β on a smooth basis, minimised by L-BFGS (LBFGS++) with the analytic
 // gradient: the adjoint of the coronagraph (its MFTs and its Babinet term) brings the image residuals back to the
 // entrance pupil. Each evaluation costs one propagation and one adjoint propagation per exposure.
+//
+// Over a band the exposures hold one image per sub-band camera, and one set of maps, given at the reference
+// wavelength, is fitted through every sub-band's model: the log-amplitude is the same at every wavelength, the
+// phase of an optical path error scales as λ₀/λ, so each camera weighs the same maps with its own phase scale.
 
 #include <LBFGS.h>
 
@@ -22,12 +26,14 @@
 #include <optional>
 #include <string>
 #include <utility>
+#include <variant>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
 #include "darkhole/dm/deformable_mirror.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/polychromatic_model.hpp"
 #include "darkhole/optics/registration.hpp"
 
 namespace darkhole {
@@ -214,7 +220,31 @@ private:
 
 inline Region whole_grid(const FocalGrid& grid) { return {grid, BoolMap::Constant(grid.rows(), grid.cols(), true)}; }
 
+/// One camera's image as a calibration models it: its wavelengths' images weighted by the spectrum within it.
+template <class C>
+struct CalibrationCamera {
+    std::vector<OpticalModel<C>> models;  // one per wavelength
+    std::vector<double> weights;          // the spectrum within the camera, summing to 1
+    std::vector<double> phase_scales;     // λ₀/λ: a phase given at the reference wavelength, at each one
+    double light = 1.0;                   // the camera's share of the light (of the photons, for the noise weights)
+};
+
+/// A band's model, for the coronagraphs that have one (`std::monostate` for the others).
+template <class C>
+struct BandModelOf {
+    using type = std::monostate;
+};
+template <ChromaticCoronagraph C>
+struct BandModelOf<C> {
+    using type = PolychromaticModel<C>;
+};
+
 }  // namespace detail
+
+/// How a calibration over a band models each sub-band camera: by its sub-band's centre wavelength (what the
+/// controller and the estimator linearise), or by every wavelength of the band's model in it (the spectrum within
+/// the sub-band; one propagation per wavelength per exposure).
+enum class SubBandFit { centre, wavelengths };
 
 /// Calibrates the aberrations of an optical model from exposures. The model's own aberrations are the prior mean;
 /// the fit adds α and β on `basis`, and keeps its coefficients, so that the next calibration (on more exposures)
@@ -241,9 +271,53 @@ public:
         detail::require(registration.model_region().grid() == model.focal_grid(), "ModelCalibration registration",
                         "a registration of the model's focal grid");
     }
+    /// Exposures over `band`'s detector grid from a camera per sub-band (`Exposure::sub_band_images`, in the band's
+    /// order); the maps are fitted at the band's reference wavelength, `options.phase_rms_rad` too, and
+    /// `options.peak_photons` is the whole band's (a sub-band camera receives its share). A one-wavelength band
+    /// with a single image per exposure is the monochromatic calibration of its reference model.
+    ModelCalibration(const PolychromaticModel<C>& band, CalibrationBasis basis, CalibrationOptions options = {},
+                     const std::optional<Region>& fit_region = std::nullopt, SubBandFit fit = SubBandFit::centre)
+        requires ChromaticCoronagraph<C>
+        : ModelCalibration(band.reference(), std::move(basis), std::move(options),
+                           detail::CalibrationPixels(fit_region ? *fit_region : detail::whole_grid(band.focal_grid())), true) {
+        if (fit_region) {
+            detail::require(fit_region->grid() == band.focal_grid(), "ModelCalibration fit_region", "a region on the band's detector grid");
+            detail::require(!fit_region->empty(), "ModelCalibration fit_region", "a region with at least one pixel");
+        }
+        cameras_.clear();
+        const double reference = band.reference().wavelength_m();
+        for (std::size_t b = 0; b < band.sub_band_count(); ++b) {
+            const SubBand& sub = band.band().sub_bands()[b];
+            detail::CalibrationCamera<C> camera;
+            camera.light = sub.weight();
+            if (fit == SubBandFit::centre) {
+                camera.models.push_back(band.sub_band_model(b));
+                camera.weights.push_back(1.0);
+                camera.phase_scales.push_back(reference / sub.center_m);
+            } else {
+                for (std::size_t k = 0; k < sub.samples.size(); ++k) {
+                    camera.models.push_back(band.sample_models(b)[k]);
+                    camera.weights.push_back(sub.samples[k].weight / sub.weight());
+                    camera.phase_scales.push_back(reference / sub.samples[k].wavelength_m);
+                }
+            }
+            cameras_.push_back(std::move(camera));
+        }
+        believed_band_.emplace(band);
+    }
 
-    /// The believed model: the original with the calibrated aberrations.
+    /// The believed model: the original with the calibrated aberrations (over a band: its reference wavelength's).
     [[nodiscard]] const OpticalModel<C>& model() const { return believed_; }
+    /// Over a band, the believed band: every wavelength's model with the calibrated aberrations. A stable reference
+    /// that follows every calibration, as `model()` is.
+    [[nodiscard]] const PolychromaticModel<C>& band_model() const
+        requires ChromaticCoronagraph<C>
+    {
+        detail::require(believed_band_.has_value(), "ModelCalibration::band_model", "a calibration over a band");
+        return *believed_band_;
+    }
+    /// The cameras the exposures' images come from: 1, or one per sub-band of a band.
+    [[nodiscard]] std::size_t camera_count() const { return cameras_.size(); }
     [[nodiscard]] const CalibrationBasis& basis() const { return basis_; }
     [[nodiscard]] const CalibrationOptions& options() const { return options_; }
     /// The grid the exposures' images must be on.
@@ -262,6 +336,8 @@ public:
         require_coefficients(coefficients);
         coefficients_ = coefficients;
         believed_ = base_.with_aberrations(aberrations_for(coefficients_));
+        if constexpr (ChromaticCoronagraph<C>)
+            if (believed_band_) believed_band_->set_aberrations(believed_.aberrations());
     }
 
     /// The cost per data point at `coefficients` for `exposures`, and its gradient if `gradient` is given.
@@ -361,93 +437,148 @@ private:
             gradient_precision_ = {pairs / g2 / (o.phase_rms_rad * o.phase_rms_rad), pairs / g2 / (o.log_amplitude_rms * o.log_amplitude_rms)};
         }
         coefficients_ = Vector::Zero(2 * n);
+        cameras_.push_back({.models = {model}, .weights = {1.0}, .phase_scales = {1.0}, .light = 1.0});
     }
 
-    /// The exposures' DM phasors exp(iφ), measured intensities and weights at the data pixels.
+    /// The exposures' DM phasors exp(iφ) at every camera wavelength (exposure by exposure, the cameras' wavelengths
+    /// in order), and the measured intensities and weights at the data pixels (a column per exposure and camera).
     struct Data {
         std::vector<Field> dm_phasor;
-        Eigen::MatrixXd measured, weight;  // data pixels × exposures
+        Eigen::MatrixXd measured, weight;  // data pixels × (exposures · cameras)
         double count = 0;                  // data points with a non-zero weight
     };
+
+    [[nodiscard]] std::size_t wavelength_count() const {
+        std::size_t n = 0;
+        for (const auto& camera : cameras_) n += camera.models.size();
+        return n;
+    }
+
+    /// Camera `c`'s image of exposure `e`.
+    [[nodiscard]] const Image& camera_image(const Exposure& e, std::size_t c) const {
+        if (!believed_band_) return e.image;
+        detail::require_count(e.sub_band_images.size(), cameras_.size(), "ModelCalibration exposure sub_band_images",
+                              "images (one per sub-band camera of the band)");
+        return e.sub_band_images[c];
+    }
 
     Data prepare(const std::vector<Exposure>& exposures) const {
         detail::require(!exposures.empty(), "ModelCalibration exposures", "at least one exposure");
         const FocalGrid& grid = pixels_.image_grid();
         const auto n = static_cast<Eigen::Index>(exposures.size());
+        const auto cameras = static_cast<Eigen::Index>(cameras_.size());
+        const auto wavelengths = static_cast<Eigen::Index>(wavelength_count());
         Data d;
-        d.measured.resize(pixels_.count(), n);
-        d.weight.resize(pixels_.count(), n);
-        const double photons = options_.peak_photons, read2 = options_.read_noise_e * options_.read_noise_e;
+        d.measured.resize(pixels_.count(), n * cameras);
+        d.weight.resize(pixels_.count(), n * cameras);
+        const double read2 = options_.read_noise_e * options_.read_noise_e;
         const bool bad_map = options_.bad_pixels.size() > 0;
         for (const Exposure& e : exposures) {
-            detail::require_shape(e.image, grid.rows(), grid.cols(), "ModelCalibration exposure image");
+            for (std::size_t c = 0; c < cameras_.size(); ++c)
+                detail::require_shape(camera_image(e, c), grid.rows(), grid.cols(), "ModelCalibration exposure image");
             detail::require_count<Eigen::Index>(e.command.size(), base_.actuator_count(), "ModelCalibration exposure command",
                                                 "heights (one per actuator)");
             detail::require(e.command.allFinite(), "ModelCalibration exposure command", "finite heights");
         }
-        d.dm_phasor.resize(exposures.size());
+        std::vector<double> scales;
+        for (const auto& camera : cameras_) scales.insert(scales.end(), camera.phase_scales.begin(), camera.phase_scales.end());
+        d.dm_phasor.resize(static_cast<std::size_t>(n * wavelengths));
 #pragma omp parallel for schedule(dynamic)
-        for (Eigen::Index k = 0; k < n; ++k)
-            d.dm_phasor[static_cast<std::size_t>(k)] =
-                (Complex(0, 1) * base_.dm_phase(exposures[static_cast<std::size_t>(k)].command).template cast<Complex>()).exp();
         for (Eigen::Index k = 0; k < n; ++k) {
-            const Exposure& e = exposures[static_cast<std::size_t>(k)];
-            for (Eigen::Index p = 0; p < pixels_.count(); ++p) {
-                const Eigen::Index pixel = pixels_.pixels()[static_cast<std::size_t>(p)];
-                const double v = e.image(pixel);
-                const bool ok = std::abs(v) <= std::numeric_limits<double>::max() && v < options_.saturation && !(bad_map && options_.bad_pixels(pixel));
-                d.measured(p, k) = ok ? v : 0.0;
-                d.weight(p, k) = ok ? photons * photons / (std::max(v, 0.0) * photons + read2 + 1.0) : 0.0;
-                d.count += ok ? 1.0 : 0.0;
-            }
+            const Image phi = base_.dm_phase(exposures[static_cast<std::size_t>(k)].command);
+            for (Eigen::Index l = 0; l < wavelengths; ++l)
+                d.dm_phasor[static_cast<std::size_t>(k * wavelengths + l)] =
+                    (Complex(0, scales[static_cast<std::size_t>(l)]) * phi.template cast<Complex>()).exp();
         }
+        for (Eigen::Index k = 0; k < n; ++k)
+            for (Eigen::Index c = 0; c < cameras; ++c) {
+                const Image& image = camera_image(exposures[static_cast<std::size_t>(k)], static_cast<std::size_t>(c));
+                const double photons = options_.peak_photons * cameras_[static_cast<std::size_t>(c)].light;
+                const Eigen::Index column = k * cameras + c;
+                for (Eigen::Index p = 0; p < pixels_.count(); ++p) {
+                    const Eigen::Index pixel = pixels_.pixels()[static_cast<std::size_t>(p)];
+                    const double v = image(pixel);
+                    const bool ok =
+                        std::abs(v) <= std::numeric_limits<double>::max() && v < options_.saturation && !(bad_map && options_.bad_pixels(pixel));
+                    d.measured(p, column) = ok ? v : 0.0;
+                    d.weight(p, column) = ok ? photons * photons / (std::max(v, 0.0) * photons + read2 + 1.0) : 0.0;
+                    d.count += ok ? 1.0 : 0.0;
+                }
+            }
         detail::require(d.count > 0, "ModelCalibration exposures", "images with some usable pixels in the fit region");
         return d;
     }
 
-    /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W = A·exp(α + iβ) and the images
-    /// I = |s·C[W·exp(iφ_k)]|², dJ = 2·Re Σ conj(Γ)·dW for Γ = Σ_k s·exp(−iφ_k)·C*[w·(I − D)·E_k], and
-    /// dW = W·(dα + i·dβ).
+    /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W_λ = A·exp(α + i·s_λ·β) (s_λ = λ₀/λ),
+    /// a camera's image I = Σ_λ v_λ·|σ_λ·C_λ[W_λ·exp(i·s_λ·φ_k)]|² (v_λ its spectrum), dJ = 2·Re Σ_λ conj(Γ_λ)·dW_λ for
+    /// Γ_λ = Σ_k σ_λ·exp(−i·s_λ·φ_k)·C_λ*[v_λ·w·(I − D)·E_λk], and dW_λ = W_λ·(dα + i·s_λ·dβ).
     double evaluate(const Data& data, const Vector& c, Vector& gradient) const {
         const Eigen::Index nb = basis_.size();
         const Aberrations ab = aberrations_for(c);
-        const Field w = base_.entrance_amplitude().template cast<Complex>() *
-                        (ab.log_amplitude.template cast<Complex>() + Complex(0, 1) * ab.phase.template cast<Complex>()).exp();
-        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size());
+        const auto cameras = static_cast<Eigen::Index>(cameras_.size());
+        const auto wavelengths = static_cast<Eigen::Index>(wavelength_count());
+        std::vector<Field> w;  // the entrance field at every camera wavelength
+        for (const auto& camera : cameras_)
+            for (const double scale : camera.phase_scales)
+                w.push_back(base_.entrance_amplitude().template cast<Complex>() *
+                            (ab.log_amplitude.template cast<Complex>() + Complex(0, scale) * ab.phase.template cast<Complex>()).exp());
+        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size()) / wavelengths;
         const FocalGrid& focal = base_.focal_grid();
-        const C& coronagraph = base_.coronagraph();
-        const double s = base_.field_scale();
         const int n = base_.pupil_grid().size();
-        // One exposure per thread (its two propagations are small products that one core runs best), in blocks whose
+        // One exposure per thread (its propagations are small products that one core runs best), in blocks whose
         // results are summed in exposure order: the same sums, to the last bit, on any number of threads.
         constexpr Eigen::Index block = 8;
-        std::vector<Field> back_block(static_cast<std::size_t>(std::min(block, exposures)));
-        std::vector<double> misfit_block(back_block.size());
+        const auto slots = static_cast<std::size_t>(std::min(block, exposures));
+        std::vector<std::vector<Field>> back_block(slots, std::vector<Field>(static_cast<std::size_t>(wavelengths)));
+        std::vector<double> misfit_block(slots);
         double misfit = 0;
-        Field back = Field::Zero(n, n);
+        std::vector<Field> back(static_cast<std::size_t>(wavelengths), Field::Zero(n, n));
         for (Eigen::Index first = 0; first < exposures; first += block) {
             const Eigen::Index count = std::min(block, exposures - first);
 #pragma omp parallel for schedule(dynamic)
             for (Eigen::Index b = 0; b < count; ++b) {
                 const Eigen::Index k = first + b;
-                const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k)];
-                const ComplexVector e = pixels_.sample(coronagraph.detector_field(w * phasor)) * s;
-                const Eigen::ArrayXd residual = e.array().abs2() - data.measured.col(k).array();
-                const Eigen::ArrayXd wr = data.weight.col(k).array() * residual;
-                misfit_block[static_cast<std::size_t>(b)] = 0.5 * (wr * residual).sum();
-                const ComplexVector g = (wr.template cast<Complex>() * e.array()).matrix() * s;
-                back_block[static_cast<std::size_t>(b)] =
-                    coronagraph.detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols())) * phasor.conjugate();
+                auto& backs = back_block[static_cast<std::size_t>(b)];
+                double m = 0;
+                std::size_t l = 0;  // the wavelength's index over every camera
+                std::vector<ComplexVector> e;
+                for (Eigen::Index cam = 0; cam < cameras; ++cam) {
+                    const auto& camera = cameras_[static_cast<std::size_t>(cam)];
+                    const std::size_t l0 = l;
+                    e.resize(camera.models.size());
+                    Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
+                    for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
+                        const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l];
+                        e[s] = pixels_.sample(camera.models[s].coronagraph().detector_field(w[l] * phasor)) * camera.models[s].field_scale();
+                        intensity += camera.weights[s] * e[s].array().abs2();
+                    }
+                    const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
+                    const Eigen::ArrayXd wr = data.weight.col(k * cameras + cam).array() * residual;
+                    m += 0.5 * (wr * residual).sum();
+                    l = l0;
+                    for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
+                        const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l];
+                        const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * camera.models[s].field_scale();
+                        backs[l] = camera.models[s].coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols())) *
+                                   phasor.conjugate();
+                    }
+                }
+                misfit_block[static_cast<std::size_t>(b)] = m;
             }
             for (Eigen::Index b = 0; b < count; ++b) {
-                back += back_block[static_cast<std::size_t>(b)];
+                for (std::size_t l = 0; l < back.size(); ++l) back[l] += back_block[static_cast<std::size_t>(b)][l];
                 misfit += misfit_block[static_cast<std::size_t>(b)];
             }
         }
-        const Field gw = back.conjugate() * w;
-        gradient.resize(c.size());
-        gradient.head(nb) = basis_.project(-2.0 * gw.imag());
-        gradient.tail(nb) = options_.fit_log_amplitude ? basis_.project(2.0 * gw.real()) : Vector::Zero(nb);
+        gradient = Vector::Zero(c.size());
+        std::size_t l = 0;
+        for (const auto& camera : cameras_)
+            for (const double scale : camera.phase_scales) {
+                const Field gw = back[l].conjugate() * w[l];
+                gradient.head(nb) += basis_.project(-2.0 * scale * gw.imag());
+                if (options_.fit_log_amplitude) gradient.tail(nb) += basis_.project(2.0 * gw.real());
+                ++l;
+            }
         const Vector pc = prior_precision_.cwiseProduct(c);
         double prior = 0.5 * c.dot(pc);
         gradient += pc;
@@ -498,6 +629,9 @@ private:
     Vector prior_precision_;
     std::array<double, 2> gradient_precision_ = {0, 0};
     Vector coefficients_;
+    std::vector<detail::CalibrationCamera<C>> cameras_;
+    // over a band: the band's model with the calibrated aberrations
+    std::optional<typename detail::BandModelOf<C>::type> believed_band_;
 };
 
 }  // namespace darkhole

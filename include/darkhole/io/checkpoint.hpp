@@ -6,7 +6,8 @@
 // (1 × actuators), RECORDS (one row per iteration, columns as `record_columns`), COMMANDS (iterations ×
 // actuators), IMAGES (one plane per iteration), FIELD (planes: real part, imaginary part, valid flag; one row per
 // iteration, row 0 empty); a calibrating loop adds CALIB (1 × coefficients), EXPCMD (exposures × actuators) and
-// EXPIMG (one plane per exposure). Doubles are stored as IEEE doubles, so a checkpoint reads back bit for bit.
+// EXPIMG (one plane per exposure), and with a camera per sub-band EXPSUB (the exposures' sub-band images, exposure by
+// exposure, SUBBANDS planes each). Doubles are stored as IEEE doubles, so a checkpoint reads back bit for bit.
 
 #include <array>
 #include <cmath>
@@ -54,9 +55,12 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
         }
     }
     const double nan = std::numeric_limits<double>::quiet_NaN();
+    const std::size_t sub_bands = state.exposures.empty() ? 0 : state.exposures.front().sub_band_images.size();
     for (const auto& e : state.exposures) {
         detail::require_count(e.command.size(), n, "write_checkpoint exposure command", "heights (as many as the command)");
         detail::require_shape(e.image, first.rows(), first.cols(), "write_checkpoint exposure image");
+        detail::require_count(e.sub_band_images.size(), sub_bands, "write_checkpoint exposure sub_band_images", "images (as many in every exposure)");
+        for (const Image& image : e.sub_band_images) detail::require_shape(image, first.rows(), first.cols(), "write_checkpoint exposure sub-band image");
     }
     Image state_row(1, 7);
     state_row << state.best_mean, state.rising, state.gain, static_cast<double>(state.images_taken),
@@ -101,6 +105,13 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
         }
         ext.push_back({"EXPCMD", {exposure_commands}, {{"CONTENT", std::string("commands of the kept exposures"), "oldest first"}}});
         ext.push_back({"EXPIMG", exposure_images, {{"CONTENT", std::string("images of the kept exposures"), "oldest first"}}});
+        if (sub_bands > 0) {
+            std::vector<Image> sub_band_images;
+            for (const auto& e : state.exposures) sub_band_images.insert(sub_band_images.end(), e.sub_band_images.begin(), e.sub_band_images.end());
+            ext.push_back({"EXPSUB", sub_band_images,
+                           {{"SUBBANDS", static_cast<long>(sub_bands), "sub-band images per exposure"},
+                            {"CONTENT", std::string("sub-band images of the kept exposures"), "exposure by exposure"}}});
+        }
     }
     header.push_back({"CHECKPNT", std::string("darkhole loop"), "written after every iteration"});
     header.push_back({"ITERATIO", static_cast<long>(state.iteration()), "last completed iteration"});
@@ -168,8 +179,20 @@ inline CheckpointFile read_checkpoint(const std::filesystem::path& path) {
         if (commands_kept.planes.size() != 1 || commands_kept.planes[0].rows() != exposures || commands_kept.planes[0].cols() != n ||
             static_cast<Eigen::Index>(images_kept.planes.size()) != exposures)
             detail::fail<FileError>(path.string(), "extensions EXPCMD and EXPIMG with " + std::to_string(exposures) + " exposures");
-        for (Eigen::Index i = 0; i < exposures; ++i)
-            state.exposures.push_back({commands_kept.planes[0].row(i).transpose().matrix(), images_kept.planes[static_cast<std::size_t>(i)]});
+        const FitsData* sub_bands_kept = file.has("EXPSUB") ? &file.at("EXPSUB", path) : nullptr;
+        std::size_t sub_bands = 0;
+        if (sub_bands_kept) {
+            const double count = sub_bands_kept->number("SUBBANDS");
+            if (!(count >= 1 && count <= 1e4 && count == std::floor(count) &&
+                  sub_bands_kept->planes.size() == static_cast<std::size_t>(count) * static_cast<std::size_t>(exposures)))
+                detail::fail<FileError>(path.string(), "extension EXPSUB with SUBBANDS planes for each of the " + std::to_string(exposures) + " exposures");
+            sub_bands = static_cast<std::size_t>(count);
+        }
+        for (Eigen::Index i = 0; i < exposures; ++i) {
+            Exposure e{commands_kept.planes[0].row(i).transpose().matrix(), images_kept.planes[static_cast<std::size_t>(i)]};
+            for (std::size_t b = 0; b < sub_bands; ++b) e.sub_band_images.push_back(sub_bands_kept->planes[static_cast<std::size_t>(i) * sub_bands + b]);
+            state.exposures.push_back(std::move(e));
+        }
     }
     for (Eigen::Index i = 0; i < r; ++i) {
         IterationRecord rec;

@@ -122,7 +122,8 @@ struct LoopOptions {
     /// Called after every iteration (0 included) with the loop's whole state, e.g. to write it to a file.
     std::function<void(const LoopCheckpoint&)> checkpoint = {};
     /// Model calibration (none if empty; see `calibrate_with`): fits the believed model to the exposures the loop
-    /// keeps (every image it takes, with its command: the latest `calibration_exposures` of them) and returns what
+    /// keeps (every image it takes, with its command and, from a camera per sub-band, its sub-band images: the latest
+    /// `calibration_exposures` of them) and returns what
     /// it found. It runs after iteration `calibrate_after`, then every `calibrate_every` iterations (0: once), but not
     /// after the last; the loop then gives the calibrated aberrations to the estimator (`set_model_aberrations`),
     /// re-linearises the estimator and, through `jacobian` (which must read the calibrated model), the controller
@@ -201,13 +202,25 @@ bool calibrates_after(const LoopOptions<R>& options, int iteration) {
     return options.calibrate_every > 0 && (iteration - options.calibrate_after) % options.calibrate_every == 0;
 }
 
-/// Keeps an image and its command for the loop's calibrations, dropping the oldest beyond the limit.
+/// Keeps an image and its command (and its sub-band images, if a camera per sub-band took it) for the loop's
+/// calibrations, dropping the oldest beyond the limit.
 template <class R>
-void keep_exposure(LoopCheckpoint& state, const LoopOptions<R>& options, const Vector& command, const Image& image) {
+void keep_exposure(LoopCheckpoint& state, const LoopOptions<R>& options, const Vector& command, const Image& image,
+                   std::vector<Image> sub_band_images = {}) {
     if (!options.calibrate) return;
-    state.exposures.push_back({command, image});
+    state.exposures.push_back({command, image, std::move(sub_band_images)});
     if (state.exposures.size() > options.calibration_exposures)
         state.exposures.erase(state.exposures.begin(), state.exposures.end() - static_cast<std::ptrdiff_t>(options.calibration_exposures));
+}
+
+/// The sub-band images of the instrument's last image, if it has a camera per sub-band and says them
+/// (`last_sub_band_images()`); empty otherwise.
+template <class I>
+std::vector<Image> last_sub_band_images(const I& instrument) {
+    if constexpr (requires { { instrument.last_sub_band_images() } -> std::convertible_to<std::vector<Image>>; })
+        return instrument.last_sub_band_images();
+    else
+        return {};
 }
 
 /// Hands the loop's state to `options.checkpoint`, if set, with the state the estimator, controller and
@@ -252,9 +265,12 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         const auto t_estimate = clock::now();
         r.estimate = estimator.estimate(instrument, command);
         r.seconds_estimation = seconds_since(t_estimate);
-        if (r.estimate.commands.size() == r.estimate.images.size())
+        if (r.estimate.commands.size() == r.estimate.images.size()) {
+            const bool sub_bands = r.estimate.sub_band_images.size() == r.estimate.images.size();
             for (std::size_t i = 0; i < r.estimate.images.size(); ++i)
-                keep_exposure(state, options, r.estimate.commands[i], r.estimate.images[i]);
+                keep_exposure(state, options, r.estimate.commands[i], r.estimate.images[i],
+                              sub_bands ? r.estimate.sub_band_images[i] : std::vector<Image>{});
+        }
 
         const auto t_control = clock::now();
         Correction c = controller.correct(r.estimate, command);
@@ -270,7 +286,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
 
         r.command = command;
         r.image = instrument.image(command);
-        keep_exposure(state, options, command, r.image);
+        keep_exposure(state, options, command, r.image, options.calibrate ? last_sub_band_images(instrument) : std::vector<Image>{});
         r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
         const bool guarded = options.max_rising_iterations > 0 || options.max_rise_factor > 0;
         const bool jumped = options.max_rise_factor > 0 && !(r.mean_normalized_intensity <= options.max_rise_factor * state.best_mean);
@@ -286,7 +302,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             r.reverted = true;
             r.command = command;
             r.image = instrument.image(command);
-            keep_exposure(state, options, command, r.image);
+            keep_exposure(state, options, command, r.image, options.calibrate ? last_sub_band_images(instrument) : std::vector<Image>{});
             r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
             state.rising = 0;
         }
@@ -334,7 +350,8 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     initial.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     state.best_mean = initial.mean_normalized_intensity;
     state.best_command = command;
-    detail::keep_exposure(state, options, command, initial.image);
+    detail::keep_exposure(state, options, command, initial.image,
+                          options.calibrate ? detail::last_sub_band_images(instrument) : std::vector<Image>{});
     state.command = std::move(command);
     state.records.push_back(std::move(initial));
     detail::save_checkpoint(state, options, instrument, estimator, controller);

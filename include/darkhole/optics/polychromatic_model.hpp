@@ -24,7 +24,8 @@ inline Image weighted_by_sub_band(const Band& band, const std::vector<Image>& pe
 /// A bench seen over a band. Every wavelength's model comes from the reference by `OpticalModel::at_wavelength`;
 /// images are normalised per wavelength by its own off-axis peak and summed with the spectrum's weights. Each
 /// sub-band also has one model at its centre wavelength: what a controller or an estimator linearises.
-/// A one-wavelength band at the reference's wavelength is exactly the reference model. Immutable after construction.
+/// A one-wavelength band at the reference's wavelength is exactly the reference model. Only `set_aberrations`
+/// changes it, in place.
 template <ChromaticCoronagraph C>
 class PolychromaticModel {
 public:
@@ -74,6 +75,15 @@ public:
     /// The same bench over the same band with other aberrations, given at the reference wavelength.
     [[nodiscard]] PolychromaticModel with_aberrations(Aberrations aberrations) const {
         return {reference_.with_aberrations(std::move(aberrations)), band_};
+    }
+    /// Gives every wavelength's model other aberrations (given at the reference wavelength) in place: each model
+    /// keeps its address, so what holds `sub_band_model(b)` (a Jacobian hook, a calibration's believed band) sees them.
+    void set_aberrations(const Aberrations& aberrations) {
+        reference_ = reference_.with_aberrations(aberrations);
+        for (std::size_t b = 0; b < centres_.size(); ++b) {
+            centres_[b] = model_at(centres_[b].wavelength_m());
+            for (auto& m : samples_[b]) m = model_at(m.wavelength_m());
+        }
     }
 
 private:

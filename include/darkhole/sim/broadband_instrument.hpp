@@ -57,8 +57,13 @@ public:
     [[nodiscard]] Image image(const Vector& command) {
         std::vector<Image> per_camera = images(command);
         if (camera_ == BandCamera::broadband) return std::move(per_camera.front());
-        return weighted_by_sub_band(truth_.band(), per_camera);
+        Image band = weighted_by_sub_band(truth_.band(), per_camera);
+        last_sub_band_images_ = std::move(per_camera);
+        return band;
     }
+    /// With a camera per sub-band, the sub-band images `image` last summed (what a model calibration fits); empty
+    /// with one camera or before the first image.
+    [[nodiscard]] const std::vector<Image>& last_sub_band_images() const { return last_sub_band_images_; }
     /// The true normalised field of sub-band `b` at its centre wavelength (simulation only).
     [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const { return truth_.sub_band_model(b).detector_field(command); }
 
@@ -67,6 +72,7 @@ private:
     BandCamera camera_;
     NoiseOptions noise_;
     long images_ = 0;
+    std::vector<Image> last_sub_band_images_;
 };
 
 }  // namespace darkhole
