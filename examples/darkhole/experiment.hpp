@@ -446,7 +446,6 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                                              "fit_amplitude", "iterations", "exposures"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
-    if (cal.enabled && out_of_pupil) cal_s.fail("enabled", "false with a DM out of the pupil (the calibration assumes every DM in the pupil plane)", "true");
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
         cal_s.fail("enabled", "false with [estimator] mode = \"broadband\" (over a band the calibration fits each sub-band camera's images)", "true");
     cal.after = static_cast<int>(cal_s.integer("after", 1, [](auto v) { return v >= 1 && v <= 100000; }, "an iteration in [1, 100000]"));

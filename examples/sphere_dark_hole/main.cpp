@@ -671,7 +671,6 @@ int main(int argc, char** argv) {
             detail::require(!files && !misplaced && !s.centre, "--dms 2",
                             "the simulated bench on the model's own detector (no --bench files, --offset, --rotation or --centre: "
                             "satellite spots and the file exchange drive one DM)");
-            detail::require(!s.calibrate, "--calibrate", "--dms 1 (the calibration's gradient assumes every DM in the pupil)");
             detail::require(s.dm2_distance_m != 0, "--dm2-distance-m", "a distance other than 0 with --dms 2 (0 is a second pupil DM)");
         } else {
             detail::require(s.dm2_distance_m == sphere::second_dm_distance_m && s.beam_diameter_m == sphere::second_dm_beam_diameter_m &&

@@ -281,6 +281,23 @@ std::vector<Exposure> band_exposures(const PolychromaticModel<LyotCoronagraph>& 
     return out;
 }
 
+/// The coefficients of `maps` on `CalibrationBasis::pixels(grid, support)` (β's then α's) and the default white
+/// prior at them, ½·(Σβ²/σ_β² + Σα²/σ_α²) with σ_β = 0.5 rad and σ_α = 0.15 (a pixel function has unit rms).
+std::pair<Vector, double> pixel_coefficients(const Image& support, const Aberrations& maps) {
+    std::vector<double> beta, alpha;
+    for (Eigen::Index c = 0; c < support.cols(); ++c)
+        for (Eigen::Index r = 0; r < support.rows(); ++r)
+            if (support(r, c) > 0) beta.push_back(maps.phase(r, c)), alpha.push_back(maps.log_amplitude(r, c));
+    Vector coefficients(static_cast<Eigen::Index>(2 * beta.size()));
+    double prior = 0;
+    for (std::size_t j = 0; j < beta.size(); ++j) {
+        coefficients(static_cast<Eigen::Index>(j)) = beta[j];
+        coefficients(static_cast<Eigen::Index>(beta.size() + j)) = alpha[j];
+        prior += 0.5 * (beta[j] * beta[j] / (0.5 * 0.5) + alpha[j] * alpha[j] / (0.15 * 0.15));
+    }
+    return {coefficients, prior};
+}
+
 }  // namespace
 
 TEST_CASE("calibration over a band: the gradient through each wavelength's phase scale matches central differences") {
@@ -310,17 +327,7 @@ TEST_CASE("calibration over a band: the gradient through each wavelength's phase
         if (fit == SubBandFit::wavelengths) {
             const Image& support = model.entrance_amplitude();
             const ModelCalibration exact(ideal, CalibrationBasis::pixels(bench.pupil_grid, support), {}, std::nullopt, fit);
-            std::vector<double> beta, alpha;
-            for (Eigen::Index c = 0; c < support.cols(); ++c)
-                for (Eigen::Index r = 0; r < support.rows(); ++r)
-                    if (support(r, c) > 0) beta.push_back(true_maps.phase(r, c)), alpha.push_back(true_maps.log_amplitude(r, c));
-            Vector coefficients(static_cast<Eigen::Index>(2 * beta.size()));
-            double prior = 0;
-            for (std::size_t j = 0; j < beta.size(); ++j) {
-                coefficients(static_cast<Eigen::Index>(j)) = beta[j];
-                coefficients(static_cast<Eigen::Index>(beta.size() + j)) = alpha[j];
-                prior += 0.5 * (beta[j] * beta[j] / (0.5 * 0.5) + alpha[j] * alpha[j] / (0.15 * 0.15));
-            }
+            const auto [coefficients, prior] = pixel_coefficients(support, true_maps);
             const double data_points = static_cast<double>(exposures.size() * 2) * 64 * 64;
             CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / data_points).epsilon(1e-9));
         }
@@ -418,6 +425,48 @@ TEST_CASE("a calibrating loop over a band keeps each exposure's sub-band images,
               1e-15);
     CHECK(calibration.model().aberrations().phase.abs().maxCoeff() > 0);
     std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("calibration with a DM out of the pupil: the propagations' adjoints, the gradient, and the truth's images fitted exactly") {
+    constexpr double distance_m = 0.6, beam_m = 0.04;
+    const auto bench = sphere::bench({.pupil_pixels = 96, .detector_pixels = 64,
+                                      .pupil_grid_pixels = sphere::pupil_grid_for_second_dm(96, distance_m, beam_m, sphere::wavelength_m)});
+    const auto model = bench.two_dm_model(distance_m, beam_m);
+    REQUIRE(!model.dms_in_pupil());
+    const int n = bench.pupil_grid.size();
+    // <P u, v> = <u, P* v> for a Fresnel step, and for the whole way through the DMs' planes
+    const FresnelPropagator step(bench.pupil_grid, beam_m, sphere::wavelength_m, distance_m);
+    const Field u = test::random_field(n, n, 41), v = test::random_field(n, n, 42);
+    const Complex lhs = inner(step(u), v), rhs = inner(u, step.adjoint(v));
+    CHECK(std::abs(lhs - rhs) <= 1e-12 * std::abs(lhs));
+    Vector command = model.flat_command();
+    for (int k : model.active_actuators()) command(k) = 15e-9 * std::sin(0.37 * k) + 5e-9 * std::cos(0.11 * k);
+    const DmPlaneFields through = model.dm_plane_fields(command);
+    const Complex lhs_dms = inner(model.through_dms(u, through.phase_factor), v), rhs_dms = inner(u, model.through_dms_adjoint(v, through.phase_factor));
+    CHECK(std::abs(lhs_dms - rhs_dms) <= 1e-12 * std::abs(lhs_dms));
+    CHECK((model.through_dms(model.aberrated_field(), through.phase_factor) - model.entrance_field(command)).abs().maxCoeff() == 0.0);
+
+    const Aberrations true_maps = sphere::paper_aberrations(bench, 8);
+    const auto truth = model.with_aberrations(true_maps);
+    std::vector<Exposure> exposures;
+    for (const double scale : {0.0, 1.0, -1.0}) exposures.push_back({scale * command, truth.normalized_intensity(scale * command)});
+    const Image& support = model.amplitude_before_dms();
+    const ModelCalibration fine(model, CalibrationBasis::finer_than(model.dm(), support));
+    std::mt19937 engine(13);
+    std::normal_distribution<double> normal;
+    const Eigen::Index m = fine.coefficients().size();
+    Vector at(m), direction(m);
+    for (Eigen::Index i = 0; i < m; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
+    Vector gradient;
+    (void)fine.cost(exposures, at, &gradient);
+    const double h = 1e-5;
+    const double numeric = (fine.cost(exposures, at + h * direction) - fine.cost(exposures, at - h * direction)) / (2 * h);
+    CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+    // on a basis of pupil pixels the true maps are a point of it, where the images' misfit vanishes: the cost is the
+    // white prior's alone
+    const ModelCalibration exact(model, CalibrationBasis::pixels(bench.pupil_grid, support));
+    const auto [coefficients, prior] = pixel_coefficients(support, true_maps);
+    CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / (3.0 * 64 * 64)).epsilon(1e-9));
 }
 
 TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and stay put when off") {

@@ -45,8 +45,6 @@ expect_failure(probe_dm_missing "[probes]\ndm = 2\n"
                "probe_dm_missing.toml:2: probes.dm: expected the number of a DM of \\[\\[dm\\]\\] \\(from 1\\), got 2")
 expect_failure(dm_unknown_key "[[dm]]\n[[dm]]\ndistanse_m = 0.3\n"
                "dm_unknown_key.toml:3: dm\\[2\\].distanse_m: expected one of the keys")
-expect_failure(calibration_out_of_pupil "[optics]\nbeam_diameter_m = 0.04\n[[dm]]\n[[dm]]\ndistance_m = 0.3\n[calibration]\nenabled = true\n"
-               "calibration.enabled: expected false with a DM out of the pupil")
 expect_failure(missing_fits "[pupil]\nkind = \"fits\"\nfile = \"nowhere.fits\"\n"
                "missing_fits.toml:3: pupil.file: expected an existing file, got .*nowhere.fits")
 expect_failure(fits_needed "[apodizer]\nkind = \"fits\"\n"

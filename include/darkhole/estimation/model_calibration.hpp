@@ -401,10 +401,8 @@ public:
 private:
     ModelCalibration(const OpticalModel<C>& model, CalibrationBasis basis, CalibrationOptions options, detail::CalibrationPixels pixels, bool)
         : base_(model), believed_(model), basis_(std::move(basis)), options_(std::move(options)), pixels_(std::move(pixels)),
-          support_((model.entrance_amplitude() > 0).template cast<double>()) {
+          support_((model.amplitude_before_dms() > 0).template cast<double>()) {
         const auto& o = options_;
-        // the fit's gradient runs through the DM phase in the pupil; a DM out of it needs the propagations' adjoints
-        detail::require(model.dms_in_pupil(), "ModelCalibration model", "a model whose DMs are all in the pupil plane");
         detail::require(basis_.grid() == model.pupil_grid(), "ModelCalibration basis", "a basis on the model's pupil grid");
         // bounds that keep the prior's precision, (unit / rms)², a finite positive double
         detail::require(o.phase_rms_rad >= 1e-6 && o.phase_rms_rad <= 1e6, "CalibrationOptions phase_rms_rad",
@@ -441,12 +439,16 @@ private:
     }
 
     /// The exposures' DM phasors exp(iφ) at every camera wavelength (exposure by exposure, the cameras' wavelengths
-    /// in order), and the measured intensities and weights at the data pixels (a column per exposure and camera).
+    /// in order; with every DM in the pupil one phasor of all DMs, else one per DM), and the measured intensities
+    /// and weights at the data pixels (a column per exposure and camera).
     struct Data {
         std::vector<Field> dm_phasor;
         Eigen::MatrixXd measured, weight;  // data pixels × (exposures · cameras)
         double count = 0;                  // data points with a non-zero weight
     };
+
+    /// Phasors per exposure and wavelength: one of all DMs in the pupil, else one per DM.
+    [[nodiscard]] std::size_t phasors_per_wavelength() const { return base_.dms_in_pupil() ? 1 : base_.dm_count(); }
 
     [[nodiscard]] std::size_t wavelength_count() const {
         std::size_t n = 0;
@@ -482,14 +484,17 @@ private:
         }
         std::vector<double> scales;
         for (const auto& camera : cameras_) scales.insert(scales.end(), camera.phase_scales.begin(), camera.phase_scales.end());
-        d.dm_phasor.resize(static_cast<std::size_t>(n * wavelengths));
+        const auto factors = static_cast<Eigen::Index>(phasors_per_wavelength());
+        d.dm_phasor.resize(static_cast<std::size_t>(n * wavelengths * factors));
 #pragma omp parallel for schedule(dynamic)
-        for (Eigen::Index k = 0; k < n; ++k) {
-            const Image phi = base_.dm_phase(exposures[static_cast<std::size_t>(k)].command);
-            for (Eigen::Index l = 0; l < wavelengths; ++l)
-                d.dm_phasor[static_cast<std::size_t>(k * wavelengths + l)] =
-                    (Complex(0, scales[static_cast<std::size_t>(l)]) * phi.template cast<Complex>()).exp();
-        }
+        for (Eigen::Index k = 0; k < n; ++k)
+            for (Eigen::Index f = 0; f < factors; ++f) {
+                const Vector& command = exposures[static_cast<std::size_t>(k)].command;
+                const Image phi = base_.dms_in_pupil() ? base_.dm_phase(command) : base_.dm_phase(command, static_cast<std::size_t>(f));
+                for (Eigen::Index l = 0; l < wavelengths; ++l)
+                    d.dm_phasor[static_cast<std::size_t>((k * wavelengths + l) * factors + f)] =
+                        (Complex(0, scales[static_cast<std::size_t>(l)]) * phi.template cast<Complex>()).exp();
+            }
         for (Eigen::Index k = 0; k < n; ++k)
             for (Eigen::Index c = 0; c < cameras; ++c) {
                 const Image& image = camera_image(exposures[static_cast<std::size_t>(k)], static_cast<std::size_t>(c));
@@ -509,9 +514,11 @@ private:
         return d;
     }
 
-    /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W_λ = A·exp(α + i·s_λ·β) (s_λ = λ₀/λ),
-    /// a camera's image I = Σ_λ v_λ·|σ_λ·C_λ[W_λ·exp(i·s_λ·φ_k)]|² (v_λ its spectrum), dJ = 2·Re Σ_λ conj(Γ_λ)·dW_λ for
-    /// Γ_λ = Σ_k σ_λ·exp(−i·s_λ·φ_k)·C_λ*[v_λ·w·(I − D)·E_λk], and dW_λ = W_λ·(dα + i·s_λ·dβ).
+    /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W_λ = A·exp(α + i·s_λ·β) (s_λ = λ₀/λ)
+    /// and T_λk the DMs of exposure k at λ (a linear map: the product by exp(i·s_λ·φ_k) in the pupil, the
+    /// propagations through the DMs' planes otherwise), a camera's image I = Σ_λ v_λ·|σ_λ·C_λ[T_λk W_λ]|² (v_λ its
+    /// spectrum), dJ = 2·Re Σ_λ conj(Γ_λ)·dW_λ for Γ_λ = Σ_k σ_λ·T_λk*·C_λ*[v_λ·w·(I − D)·E_λk], and
+    /// dW_λ = W_λ·(dα + i·s_λ·dβ).
     double evaluate(const Data& data, const Vector& c, Vector& gradient) const {
         const Eigen::Index nb = basis_.size();
         const Aberrations ab = aberrations_for(c);
@@ -520,9 +527,16 @@ private:
         std::vector<Field> w;  // the entrance field at every camera wavelength
         for (const auto& camera : cameras_)
             for (const double scale : camera.phase_scales)
-                w.push_back(base_.entrance_amplitude().template cast<Complex>() *
+                w.push_back(base_.amplitude_before_dms().template cast<Complex>() *
                             (ab.log_amplitude.template cast<Complex>() + Complex(0, scale) * ab.phase.template cast<Complex>()).exp());
-        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size()) / wavelengths;
+        const std::size_t factors = phasors_per_wavelength();
+        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size() / factors) / wavelengths;
+        // the field entering the coronagraph, and the adjoint back to the pupil plane before the DMs: the phasor's
+        // product in the pupil, the propagations to each DM's plane and back otherwise
+        const auto phasors = [&](Eigen::Index k, std::size_t l) {
+            const auto first = data.dm_phasor.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(k * wavelengths) + l) * factors);
+            return std::vector<Field>(first, first + static_cast<std::ptrdiff_t>(factors));
+        };
         const FocalGrid& focal = base_.focal_grid();
         const int n = base_.pupil_grid().size();
         // One exposure per thread (its propagations are small products that one core runs best), in blocks whose
@@ -548,8 +562,11 @@ private:
                     e.resize(camera.models.size());
                     Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
                     for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
-                        const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l];
-                        e[s] = pixels_.sample(camera.models[s].coronagraph().detector_field(w[l] * phasor)) * camera.models[s].field_scale();
+                        const OpticalModel<C>& m = camera.models[s];
+                        const Field entrance = factors == 1 && m.dms_in_pupil()
+                                                   ? Field(w[l] * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l])
+                                                   : m.through_dms(w[l], phasors(k, l));
+                        e[s] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
                         intensity += camera.weights[s] * e[s].array().abs2();
                     }
                     const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
@@ -557,10 +574,12 @@ private:
                     m += 0.5 * (wr * residual).sum();
                     l = l0;
                     for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
-                        const Field& phasor = data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l];
-                        const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * camera.models[s].field_scale();
-                        backs[l] = camera.models[s].coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols())) *
-                                   phasor.conjugate();
+                        const OpticalModel<C>& m = camera.models[s];
+                        const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
+                        const Field back = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
+                        backs[l] = factors == 1 && m.dms_in_pupil()
+                                       ? Field(back * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
+                                       : m.through_dms_adjoint(back, phasors(k, l));
                     }
                 }
                 misfit_block[static_cast<std::size_t>(b)] = m;

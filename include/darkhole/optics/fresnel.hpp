@@ -96,6 +96,18 @@ public:
         fft_->backward(padded);
         return padded.block(at, at, size_, size_) / (static_cast<double>(padded_) * padded_);
     }
+    /// The adjoint of the propagation: the same padding and crop with the conjugate transfer function (the
+    /// propagation back over −z).
+    [[nodiscard]] Field adjoint(const Field& u) const {
+        detail::require_shape(u, size_, size_, "FresnelPropagator::adjoint field");
+        const int at = (padded_ - size_) / 2;
+        Field padded = Field::Zero(padded_, padded_);
+        padded.block(at, at, size_, size_) = u;
+        fft_->forward(padded);
+        padded *= transfer_->conjugate();
+        fft_->backward(padded);
+        return padded.block(at, at, size_, size_) / (static_cast<double>(padded_) * padded_);
+    }
 
 private:
     int size_;

@@ -121,6 +121,9 @@ public:
     [[nodiscard]] const FocalGrid& focal_grid() const { return coronagraph_.focal_grid(); }
     /// The pupil times the apodizer.
     [[nodiscard]] const Image& entrance_amplitude() const { return amplitude_; }
+    /// The amplitude of the field before the DMs: the pupil times the apodizer when every DM is in the pupil (it
+    /// commutes with them), the pupil alone otherwise (the apodizer comes after the DMs).
+    [[nodiscard]] const Image& amplitude_before_dms() const { return in_pupil_ ? amplitude_ : pupil_; }
     [[nodiscard]] const Aberrations& aberrations() const { return aberrations_; }
     [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
     /// Multiplies a raw detector field into normalised units (1 / field at the off-axis peak).
@@ -172,6 +175,30 @@ public:
         }
         const DmPlaneFields through = dm_plane_fields(command);
         return after_dms(through.after[light_.back()], dms_.size(), through);
+    }
+    /// A field `u` in the pupil plane before the DMs, carried through every DM (`phase_factor[i]` = exp(iφ_i), in
+    /// command order) and back to the pupil plane, then through the apodizer if it comes after them: the entrance
+    /// field is `through_dms(aberrated_field(), dm_plane_fields(command).phase_factor)`.
+    [[nodiscard]] Field through_dms(Field u, const std::vector<Field>& phase_factor) const {
+        detail::require_count(phase_factor.size(), dms_.size(), "OpticalModel::through_dms phase_factor", "phase factors (one per DM)");
+        for (std::size_t k = 0; k < dms_.size(); ++k) {
+            if (to_plane_[k]) u = (*to_plane_[k])(u);
+            u *= phase_factor[light_[k]];
+        }
+        if (to_plane_.back()) u = (*to_plane_.back())(u);
+        if (apodize_after_dms()) u *= apodizer_;
+        return u;
+    }
+    /// The adjoint of `through_dms` in its field, for the same phase factors.
+    [[nodiscard]] Field through_dms_adjoint(Field g, const std::vector<Field>& phase_factor) const {
+        detail::require_count(phase_factor.size(), dms_.size(), "OpticalModel::through_dms_adjoint phase_factor", "phase factors (one per DM)");
+        if (apodize_after_dms()) g *= apodizer_;
+        if (to_plane_.back()) g = to_plane_.back()->adjoint(g);
+        for (std::size_t k = dms_.size(); k-- > 0;) {
+            g *= phase_factor[light_[k]].conjugate();
+            if (to_plane_[k]) g = to_plane_[k]->adjoint(g);
+        }
+        return g;
     }
     /// The field after each DM and each DM's phase factor, for `command`.
     [[nodiscard]] DmPlaneFields dm_plane_fields(const Vector& command) const {
