@@ -44,6 +44,21 @@ std::vector<Exposure> loop_exposures(SimulatedInstrument<LyotCoronagraph>& instr
     return exposures;
 }
 
+/// Checks a calibration's analytic gradient against central differences of its cost, along a random direction at a
+/// random point near the ideal model (coefficients of about 0.02).
+void check_gradient(const ModelCalibration<LyotCoronagraph>& calibration, const std::vector<Exposure>& exposures, unsigned seed) {
+    std::mt19937 engine(seed);
+    std::normal_distribution<double> normal;
+    const Eigen::Index n = calibration.coefficients().size();
+    Vector at(n), direction(n);
+    for (Eigen::Index i = 0; i < n; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
+    Vector gradient;
+    (void)calibration.cost(exposures, at, &gradient);
+    const double h = 1e-5;
+    const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
+    CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+}
+
 }  // namespace
 
 TEST_CASE("coronagraph adjoints: <C e, d> = <e, C* d> for every policy, and the low-rank Babinet term equals the full kernels") {
@@ -117,8 +132,6 @@ TEST_CASE("calibration cost: the analytic gradient matches central differences, 
     const auto probes = probes_below_obstruction(model.dm(), 0.20, 100e-9);
     std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
     for (const auto& p : probes) exposures.push_back({p, truth.normalized_intensity(p)});
-    std::mt19937 engine(9);
-    std::normal_distribution<double> normal;
     for (const bool pixels : {false, true}) {
         CAPTURE(pixels);
         CalibrationOptions options{.prior = pixels ? CalibrationOptions::Prior::power_law : CalibrationOptions::Prior::white};
@@ -126,14 +139,7 @@ TEST_CASE("calibration cost: the analytic gradient matches central differences, 
                                            pixels ? CalibrationBasis::pixels(bench.pupil_grid, model.entrance_amplitude())
                                                   : CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
                                            options);
-        const Eigen::Index n = calibration.coefficients().size();
-        Vector at(n), direction(n);
-        for (Eigen::Index i = 0; i < n; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
-        Vector gradient;
-        (void)calibration.cost(exposures, at, &gradient);
-        const double h = 1e-5;
-        const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
-        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+        check_gradient(calibration, exposures, pixels ? 10 : 9);
     }
 }
 
@@ -309,19 +315,10 @@ TEST_CASE("calibration over a band: the gradient through each wavelength's phase
     std::vector<Vector> commands{model.flat_command()};
     for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) commands.push_back(p);
     const std::vector<Exposure> exposures = band_exposures(truth, commands);
-    std::mt19937 engine(11);
-    std::normal_distribution<double> normal;
     for (const SubBandFit fit : {SubBandFit::centre, SubBandFit::wavelengths}) {
         const ModelCalibration calibration(ideal, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {}, std::nullopt, fit);
         CHECK(calibration.camera_count() == 2);
-        const Eigen::Index n = calibration.coefficients().size();
-        Vector at(n), direction(n);
-        for (Eigen::Index i = 0; i < n; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
-        Vector gradient;
-        (void)calibration.cost(exposures, at, &gradient);
-        const double h = 1e-5;
-        const double numeric = (calibration.cost(exposures, at + h * direction) - calibration.cost(exposures, at - h * direction)) / (2 * h);
-        CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+        check_gradient(calibration, exposures, fit == SubBandFit::centre ? 11 : 12);
         // with every wavelength modelled, the true maps fit the images exactly: at them the cost is the white prior's
         // alone, ½·(Σβ²/σ_β² + Σα²/σ_α²) per data point (one pixel-basis coefficient per pupil pixel, of unit rms)
         if (fit == SubBandFit::wavelengths) {
@@ -451,17 +448,7 @@ TEST_CASE("calibration with a DM out of the pupil: the propagations' adjoints, t
     std::vector<Exposure> exposures;
     for (const double scale : {0.0, 1.0, -1.0}) exposures.push_back({scale * command, truth.normalized_intensity(scale * command)});
     const Image& support = model.amplitude_before_dms();
-    const ModelCalibration fine(model, CalibrationBasis::finer_than(model.dm(), support));
-    std::mt19937 engine(13);
-    std::normal_distribution<double> normal;
-    const Eigen::Index m = fine.coefficients().size();
-    Vector at(m), direction(m);
-    for (Eigen::Index i = 0; i < m; ++i) at(i) = 0.02 * normal(engine), direction(i) = normal(engine);
-    Vector gradient;
-    (void)fine.cost(exposures, at, &gradient);
-    const double h = 1e-5;
-    const double numeric = (fine.cost(exposures, at + h * direction) - fine.cost(exposures, at - h * direction)) / (2 * h);
-    CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
+    check_gradient(ModelCalibration(model, CalibrationBasis::finer_than(model.dm(), support)), exposures, 13);
     // on a basis of pupil pixels the true maps are a point of it, where the images' misfit vanishes: the cost is the
     // white prior's alone
     const ModelCalibration exact(model, CalibrationBasis::pixels(bench.pupil_grid, support));
