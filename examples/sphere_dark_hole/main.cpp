@@ -159,8 +159,14 @@ Plan make_plan(const Settings& s) {
     // Over a band the relaxed steps of the schedule run away (measured at 3.2 %: best 5.3e-8 with it, 2.1e-8 with a
     // fixed 1e-2); the wider the band, the more weight the modes that trade one sub-band against another need
     // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
-    // A calibrated model keeps the schedule's relaxed steps true (measured at 3.2 %: a fixed 1e-2 stalls at 2.3e-8).
+    // A calibrated model keeps the schedule's relaxed steps true below 5 % (measured at 3.2 %: best 1.03e-8, where a
+    // fixed 1e-2 stalls at 2.3e-8); wider, they still run away (20 %: 5.1e-6 at iteration 3), and a fixed 1e-2 with a
+    // calibration every 2nd iteration (each one fits 5 or more cameras' images) gives 6.4e-8 at 10 %.
     if (deep && s.bandwidth > 0 && !s.calibrate) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
+    if (deep && s.bandwidth >= 0.05 && s.calibrate) {
+        p.regularization = Tikhonov{1e-2}, p.schedule = false;
+        if (!s.calibrate_every) p.calibrate_every = 2;
+    }
     // Two DMs correct amplitude on both sides of the star with strokes that pull the two DMs' phases against each
     // other, and the linearisation around the flat DMs soon stops holding (measured, full dark hole, second DM at
     // 0.3 m, 20 iterations: best 1.7e-6 never re-linearised, 2.4e-8 every 2nd iteration, 4.3e-8 every one). A half
@@ -560,7 +566,7 @@ int main(int argc, char** argv) {
     app.add_flag("--calibrate", s.calibrate,
                  "learn the instrument: fit the model's aberrations to the loop's own images after iteration 1 and then every "
                  "--calibrate-every iterations, and re-linearise the estimator and the Jacobian on the calibrated model");
-    app.add_option("--calibrate-every", s.calibrate_every, "with --calibrate: iterations between calibrations (default 3; deep preset 1; 0: once)")
+    app.add_option("--calibrate-every", s.calibrate_every, "with --calibrate: iterations between calibrations (default 3; deep preset 1, over a band of 5 % or more 2; 0: once)")
         ->check(CLI::Range(0, 1000));
     app.add_option("--calibration-iterations", s.calibration_iterations, "with --calibrate: L-BFGS iterations per calibration at most (default 100)")
         ->check(CLI::Range(1, 100000));
