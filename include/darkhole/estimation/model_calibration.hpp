@@ -553,7 +553,7 @@ private:
             for (Eigen::Index b = 0; b < count; ++b) {
                 const Eigen::Index k = first + b;
                 auto& backs = back_block[static_cast<std::size_t>(b)];
-                double m = 0;
+                double exposure_misfit = 0;
                 std::size_t l = 0;  // the wavelength's index over every camera
                 std::vector<ComplexVector> e;
                 for (Eigen::Index cam = 0; cam < cameras; ++cam) {
@@ -571,18 +571,18 @@ private:
                     }
                     const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
                     const Eigen::ArrayXd wr = data.weight.col(k * cameras + cam).array() * residual;
-                    m += 0.5 * (wr * residual).sum();
+                    exposure_misfit += 0.5 * (wr * residual).sum();
                     l = l0;
                     for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
                         const OpticalModel<C>& m = camera.models[s];
                         const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
-                        const Field back = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
+                        const Field entrance = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
                         backs[l] = factors == 1 && m.dms_in_pupil()
-                                       ? Field(back * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
-                                       : m.through_dms_adjoint(back, phasors(k, l));
+                                       ? Field(entrance * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
+                                       : m.through_dms_adjoint(entrance, phasors(k, l));
                     }
                 }
-                misfit_block[static_cast<std::size_t>(b)] = m;
+                misfit_block[static_cast<std::size_t>(b)] = exposure_misfit;
             }
             for (Eigen::Index b = 0; b < count; ++b) {
                 for (std::size_t l = 0; l < back.size(); ++l) back[l] += back_block[static_cast<std::size_t>(b)][l];

@@ -63,7 +63,8 @@ struct IterationRecord {
     Vector command;
     Image image;
     /// The estimate of the field before this iteration's correction (empty for iteration 0). A checkpoint
-    /// keeps its field and flags, not its probe images.
+    /// keeps its field and flags, not its probe images; the record keeps no sub-band images (a calibrating loop's
+    /// exposures hold them).
     FieldEstimate estimate;
     double seconds_linearization = 0.0;
     double seconds_estimation = 0.0;
@@ -269,8 +270,9 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             const bool sub_bands = r.estimate.sub_band_images.size() == r.estimate.images.size();
             for (std::size_t i = 0; i < r.estimate.images.size(); ++i)
                 keep_exposure(state, options, r.estimate.commands[i], r.estimate.images[i],
-                              sub_bands ? r.estimate.sub_band_images[i] : std::vector<Image>{});
+                              sub_bands ? std::move(r.estimate.sub_band_images[i]) : std::vector<Image>{});
         }
+        r.estimate.sub_band_images.clear();
 
         const auto t_control = clock::now();
         Correction c = controller.correct(r.estimate, command);
