@@ -226,6 +226,8 @@ TEST_CASE("two DMs: bad input gets clear errors") {
     CHECK_THROWS_WITH_AS(model.dm_phase(model.flat_command()), doctest::Contains("OpticalModel::dm_phase"), Error);
     CHECK_THROWS_WITH_AS((void)model.dm(2), doctest::Contains("OpticalModel DM index"), Error);
     CHECK_THROWS_WITH_AS(model.entrance_field(Vector::Zero(41 * 41)), doctest::Contains("one per actuator of every DM"), Error);
-    CHECK_THROWS_WITH_AS(ModelCalibration<LyotCoronagraph>(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude())),
-                         doctest::Contains("ModelCalibration model"), Error);
+    const std::vector<Field> one_factor{model.dm_plane_fields(model.flat_command()).phase_factor.front()};
+    CHECK_THROWS_WITH_AS(model.through_dms(model.aberrated_field(), one_factor), doctest::Contains("OpticalModel::through_dms phase_factor"), Error);
+    CHECK_THROWS_WITH_AS(model.through_dms_adjoint(model.aberrated_field(), one_factor),
+                         doctest::Contains("OpticalModel::through_dms_adjoint phase_factor"), Error);
 }
