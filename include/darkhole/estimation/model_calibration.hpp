@@ -24,6 +24,7 @@
 #include <cmath>
 #include <limits>
 #include <optional>
+#include <span>
 #include <string>
 #include <utility>
 #include <variant>
@@ -534,8 +535,7 @@ private:
         // the field entering the coronagraph, and the adjoint back to the pupil plane before the DMs: the phasor's
         // product in the pupil, the propagations to each DM's plane and back otherwise
         const auto phasors = [&](Eigen::Index k, std::size_t l) {
-            const auto first = data.dm_phasor.begin() + static_cast<std::ptrdiff_t>((static_cast<std::size_t>(k * wavelengths) + l) * factors);
-            return std::vector<Field>(first, first + static_cast<std::ptrdiff_t>(factors));
+            return std::span<const Field>(data.dm_phasor).subspan((static_cast<std::size_t>(k * wavelengths) + l) * factors, factors);
         };
         const FocalGrid& focal = base_.focal_grid();
         const int n = base_.pupil_grid().size();

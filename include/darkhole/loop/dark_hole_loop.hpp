@@ -224,6 +224,13 @@ std::vector<Image> last_sub_band_images(const I& instrument) {
         return {};
 }
 
+/// `keep_exposure` for an image the loop took itself, with the instrument's sub-band images of it.
+template <class R, class I>
+void keep_instrument_image(LoopCheckpoint& state, const LoopOptions<R>& options, const I& instrument, const Vector& command,
+                           const Image& image) {
+    if (options.calibrate) keep_exposure(state, options, command, image, last_sub_band_images(instrument));
+}
+
 /// Hands the loop's state to `options.checkpoint`, if set, with the state the estimator, controller and
 /// instrument keep.
 template <class R, class I, class E, class K>
@@ -288,7 +295,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
 
         r.command = command;
         r.image = instrument.image(command);
-        keep_exposure(state, options, command, r.image, options.calibrate ? last_sub_band_images(instrument) : std::vector<Image>{});
+        keep_instrument_image(state, options, instrument, command, r.image);
         r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
         const bool guarded = options.max_rising_iterations > 0 || options.max_rise_factor > 0;
         const bool jumped = options.max_rise_factor > 0 && !(r.mean_normalized_intensity <= options.max_rise_factor * state.best_mean);
@@ -304,7 +311,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             r.reverted = true;
             r.command = command;
             r.image = instrument.image(command);
-            keep_exposure(state, options, command, r.image, options.calibrate ? last_sub_band_images(instrument) : std::vector<Image>{});
+            keep_instrument_image(state, options, instrument, command, r.image);
             r.mean_normalized_intensity = mean_normalized_intensity(r.image, dark_hole);
             state.rising = 0;
         }
@@ -352,8 +359,7 @@ std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& 
     initial.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     state.best_mean = initial.mean_normalized_intensity;
     state.best_command = command;
-    detail::keep_exposure(state, options, command, initial.image,
-                          options.calibrate ? detail::last_sub_band_images(instrument) : std::vector<Image>{});
+    detail::keep_instrument_image(state, options, instrument, command, initial.image);
     state.command = std::move(command);
     state.records.push_back(std::move(initial));
     detail::save_checkpoint(state, options, instrument, estimator, controller);

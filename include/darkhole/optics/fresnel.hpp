@@ -86,30 +86,24 @@ public:
     [[nodiscard]] int padded_size() const { return padded_; }
 
     /// The field `u` (on the pupil grid) after the propagation, cropped to the grid.
-    [[nodiscard]] Field operator()(const Field& u) const {
-        detail::require_shape(u, size_, size_, "FresnelPropagator field");
-        const int at = (padded_ - size_) / 2;
-        Field padded = Field::Zero(padded_, padded_);
-        padded.block(at, at, size_, size_) = u;
-        fft_->forward(padded);
-        padded *= *transfer_;
-        fft_->backward(padded);
-        return padded.block(at, at, size_, size_) / (static_cast<double>(padded_) * padded_);
-    }
+    [[nodiscard]] Field operator()(const Field& u) const { return apply(u, false, "FresnelPropagator field"); }
     /// The adjoint of the propagation: the same padding and crop with the conjugate transfer function (the
     /// propagation back over −z).
-    [[nodiscard]] Field adjoint(const Field& u) const {
-        detail::require_shape(u, size_, size_, "FresnelPropagator::adjoint field");
+    [[nodiscard]] Field adjoint(const Field& u) const { return apply(u, true, "FresnelPropagator::adjoint field"); }
+
+private:
+    [[nodiscard]] Field apply(const Field& u, bool conjugate, const char* what) const {
+        detail::require_shape(u, size_, size_, what);
         const int at = (padded_ - size_) / 2;
         Field padded = Field::Zero(padded_, padded_);
         padded.block(at, at, size_, size_) = u;
         fft_->forward(padded);
-        padded *= transfer_->conjugate();
+        if (conjugate) padded *= transfer_->conjugate();
+        else padded *= *transfer_;
         fft_->backward(padded);
         return padded.block(at, at, size_, size_) / (static_cast<double>(padded_) * padded_);
     }
 
-private:
     int size_;
     double z_m_;
     double pixel_m_ = 0;

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <memory>
 #include <numeric>
+#include <span>
 #include <string>
 #include <utility>
 #include <vector>
@@ -179,18 +180,12 @@ public:
     /// A field `u` in the pupil plane before the DMs, carried through every DM (`phase_factor[i]` = exp(iφ_i), in
     /// command order) and back to the pupil plane, then through the apodizer if it comes after them: the entrance
     /// field is `through_dms(aberrated_field(), dm_plane_fields(command).phase_factor)`.
-    [[nodiscard]] Field through_dms(Field u, const std::vector<Field>& phase_factor) const {
+    [[nodiscard]] Field through_dms(Field u, std::span<const Field> phase_factor) const {
         detail::require_count(phase_factor.size(), dms_.size(), "OpticalModel::through_dms phase_factor", "phase factors (one per DM)");
-        for (std::size_t k = 0; k < dms_.size(); ++k) {
-            if (to_plane_[k]) u = (*to_plane_[k])(u);
-            u *= phase_factor[light_[k]];
-        }
-        if (to_plane_.back()) u = (*to_plane_.back())(u);
-        if (apodize_after_dms()) u *= apodizer_;
-        return u;
+        return carry_through(std::move(u), 0, phase_factor);
     }
     /// The adjoint of `through_dms` in its field, for the same phase factors.
-    [[nodiscard]] Field through_dms_adjoint(Field g, const std::vector<Field>& phase_factor) const {
+    [[nodiscard]] Field through_dms_adjoint(Field g, std::span<const Field> phase_factor) const {
         detail::require_count(phase_factor.size(), dms_.size(), "OpticalModel::through_dms_adjoint phase_factor", "phase factors (one per DM)");
         if (apodize_after_dms()) g *= apodizer_;
         if (to_plane_.back()) g = to_plane_.back()->adjoint(g);
@@ -323,9 +318,13 @@ private:
     /// A field just after the DM the light meets at position `first − 1` carried through the DMs at positions
     /// first.. and back to the pupil plane, then through the apodizer.
     [[nodiscard]] Field after_dms(Field u, std::size_t first, const DmPlaneFields& through) const {
+        return carry_through(std::move(u), first, through.phase_factor);
+    }
+    /// `after_dms` with the DMs' phase factors in command order.
+    [[nodiscard]] Field carry_through(Field u, std::size_t first, std::span<const Field> phase_factor) const {
         for (std::size_t k = first; k < dms_.size(); ++k) {
             if (to_plane_[k]) u = (*to_plane_[k])(u);
-            u *= through.phase_factor[light_[k]];
+            u *= phase_factor[light_[k]];
         }
         if (to_plane_.back()) u = (*to_plane_.back())(u);
         if (apodize_after_dms()) u *= apodizer_;
