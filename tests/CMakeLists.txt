@@ -15,6 +15,7 @@ add_executable(darkhole_tests
   optics/test_registration.cpp
   optics/test_band.cpp
   optics/test_fresnel.cpp
+  optics/test_phase_masks.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
@@ -30,7 +31,7 @@ add_executable(darkhole_tests
 target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 13)
+set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 14)
 target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)

@@ -114,27 +114,40 @@ struct ColumnFields {
 
 }  // namespace detail
 
-/// Reference Jacobian: one full propagation of the perturbed entrance field per actuator (through the planes of
-/// out-of-pupil DMs on the whole grid). Any coronagraph; slow, kept to check `jacobian` against.
+/// The Jacobian by one full propagation of the perturbed entrance field per actuator (through the planes of
+/// out-of-pupil DMs on the whole grid), the actuators shared among threads. Any coronagraph: the general path of
+/// `JacobianPlan` for policies without a structure of their own, and the reference the fast paths are checked
+/// against. `progress`, if given, hears of each finished column.
 template <Coronagraph C>
-Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
+Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command,
+                                 const JacobianProgress& progress = {}) {
     detail::require_jacobian_inputs(model, dark_hole, command);
     Jacobian j = detail::empty_jacobian(model, dark_hole, command);
     const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
     const int n = model.pupil_grid().size();
     const detail::ColumnFields<C> columns(model, j, command);
-    for (std::size_t k = 0; k < j.actuators.size(); ++k) {
+    const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
+    std::atomic<Eigen::Index> done{0};
+#pragma omp parallel
+    {
         Field x;
-        if (columns.through) {
-            x = model.actuator_field(*columns.through, j.actuators[k]);  // propagated over the whole grid
-        } else {
-            const FieldPatch patch = columns(static_cast<Eigen::Index>(k));
-            x = Field::Zero(n, n);
-            x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) = patch.values;
+#pragma omp for schedule(dynamic)
+        for (Eigen::Index k = 0; k < actuators; ++k) {
+            if (columns.through) {
+                x = model.actuator_field(*columns.through, j.actuators[static_cast<std::size_t>(k)]);  // the whole grid
+            } else {
+                const FieldPatch patch = columns(k);
+                x = Field::Zero(n, n);
+                x.block(patch.row0, patch.col0, patch.values.rows(), patch.values.cols()) = patch.values;
+            }
+            const Field e = model.coronagraph().detector_field(x);
+            for (std::size_t p = 0; p < j.pixels.size(); ++p) j.matrix(static_cast<Eigen::Index>(p), k) = factor * e(j.pixels[p]);
+            ++done;
+            if (progress) {
+#pragma omp critical(darkhole_jacobian_progress)
+                progress(done.load(), actuators);
+            }
         }
-        const Field e = model.coronagraph().detector_field(x);
-        for (std::size_t p = 0; p < j.pixels.size(); ++p)
-            j.matrix(static_cast<Eigen::Index>(p), static_cast<Eigen::Index>(k)) = factor * e(j.pixels[p]);
     }
     return j;
 }
@@ -181,7 +194,8 @@ inline bool same_map(const Image& a, const Image& b) {
 /// the dark-hole images of F's columns. Per actuator that is R multiply-adds per dark-hole pixel, in matrix
 /// products over batches of actuators, where a propagation costs about n²·(2m + detector size).
 /// Other coronagraph policies use their own exact forms (the perfect one is a projection, none is the direct
-/// term), and any further policy falls back to propagation. Immutable after construction: share it freely.
+/// term), and any further policy (the phase masks, a user's own) takes the general path, one propagation per
+/// actuator over threads (`jacobian_by_propagation`). Immutable after construction: share it freely.
 template <Coronagraph C>
 class JacobianPlan {
     static constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
@@ -220,9 +234,7 @@ public:
         require_model(model);
         detail::require_jacobian_inputs(model, dark_hole_, command);
         if constexpr (!(lyot || perfect || none)) {
-            Jacobian j = jacobian_by_propagation(model, dark_hole_, command);
-            if (progress) progress(j.matrix.cols(), j.matrix.cols());
-            return j;
+            return jacobian_by_propagation(model, dark_hole_, command, progress);
         } else {
             Jacobian j = detail::empty_jacobian(model, dark_hole_, command);
             const detail::ColumnFields<C> column_field(model, j, command);

@@ -1,7 +1,12 @@
 #pragma once
-// Focal-plane masks: the opaque disk of a Lyot coronagraph (SPHERE ALC2: 185 mas diameter).
+// Focal-plane masks: the opaque disk of a Lyot coronagraph (SPHERE ALC2: 185 mas diameter), and the phase masks
+// of the vortex and four-quadrant coronagraphs.
 
 #include <cmath>
+#include <complex>
+#include <concepts>
+#include <cstdlib>
+#include <string>
 
 #include "darkhole/masks/shapes.hpp"
 
@@ -54,5 +59,64 @@ private:
     double radius_lambda_d_;
     double pixels_per_lambda_d_;
 };
+
+/// A focal-plane mask that changes only the phase, defined at every point of the plane (units of λ/D).
+///
+/// Valid expressions, for `const M m`, a position (`u`, `v`) in λ/D and a wavelength ratio `r`:
+/// - `m.transmission(u, v)`: the complex transmission there (modulus 1);
+/// - `m.angular_order()`: how many times the phase winds or jumps around the axis (the vortex's |charge|, 2 for
+///   four quadrants), which sets how finely the sampling near the axis must follow it;
+/// - `m.at_wavelength_ratio(r)`: the mask seen at r times the wavelength.
+template <class M>
+concept FocalPlanePhaseMask = requires(const M& m, double u, double v, double r) {
+    { m.transmission(u, v) } -> std::convertible_to<Complex>;
+    { m.angular_order() } -> std::convertible_to<int>;
+    { m.at_wavelength_ratio(r) } -> std::convertible_to<M>;
+};
+
+/// Vortex phase mask of topological `charge` l: transmission exp(i·l·θ), θ the position angle from +x towards +y.
+/// An even charge removes all the light of a uniform circular pupil from inside its image in the Lyot plane
+/// (Mawet et al. 2005). Ideal and achromatic: the same charge at every wavelength.
+class VortexMask {
+public:
+    /// The largest |charge| accepted: beyond it the mask's phase cannot be followed on any sensible grid.
+    static constexpr int max_charge = 64;
+
+    explicit VortexMask(int charge) : charge_(charge) {
+        detail::require(charge != 0 && std::abs(charge) <= max_charge, "VortexMask charge",
+                        "a non-zero topological charge within ±" + std::to_string(max_charge), charge);
+    }
+    [[nodiscard]] int charge() const { return charge_; }
+    [[nodiscard]] int angular_order() const { return std::abs(charge_); }
+    [[nodiscard]] Complex transmission(double u, double v) const {
+        return std::polar(1.0, static_cast<double>(charge_) * std::atan2(v, u));
+    }
+    /// The same mask: an ideal vortex has the same charge at every wavelength.
+    [[nodiscard]] VortexMask at_wavelength_ratio(double ratio) const {
+        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "VortexMask::at_wavelength_ratio ratio",
+                        "a wavelength ratio in [0.1, 10]", ratio);
+        return *this;
+    }
+
+private:
+    int charge_;
+};
+
+/// Four-quadrant phase mask (Rouan et al. 2000): a phase of π in the quadrants where x·y < 0, 0 in the others.
+/// Ideal and achromatic: the π step at every wavelength.
+class FourQuadrantMask {
+public:
+    [[nodiscard]] static int angular_order() { return 2; }
+    [[nodiscard]] static Complex transmission(double u, double v) { return u * v < 0 ? Complex(-1.0) : Complex(1.0); }
+    /// The same mask: the ideal π step at every wavelength.
+    [[nodiscard]] FourQuadrantMask at_wavelength_ratio(double ratio) const {
+        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "FourQuadrantMask::at_wavelength_ratio ratio",
+                        "a wavelength ratio in [0.1, 10]", ratio);
+        return *this;
+    }
+};
+
+static_assert(FocalPlanePhaseMask<VortexMask>);
+static_assert(FocalPlanePhaseMask<FourQuadrantMask>);
 
 }  // namespace darkhole

@@ -50,7 +50,8 @@ double detector_band_limit(const OpticalModel<C>& model) {
     const PupilGrid& grid = model.pupil_grid();
     const Eigen::ArrayXd x = grid.axis().coordinates();
     const Image& stop = model.coronagraph().lyot_stop();
-    const bool diffracts = std::is_same_v<C, LyotCoronagraph>;  // the mask spreads light across the whole Lyot plane
+    // a focal-plane mask spreads light across the whole Lyot plane; the reference policies leave it where it was
+    const bool diffracts = !(std::is_same_v<C, NoCoronagraph> || std::is_same_v<C, PerfectCoronagraph>);
     double band = 0;
     for (Eigen::Index c = 0; c < stop.cols(); ++c)
         for (Eigen::Index r = 0; r < stop.rows(); ++r)
