@@ -10,6 +10,10 @@ target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io C
 add_executable(sphere_on_sky sphere_on_sky/main.cpp)
 target_link_libraries(sphere_on_sky PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
 
+# A laboratory bench assembled in user code: clear pupil, vortex / four-quadrant / its own coronagraph, Kilo-DM.
+add_executable(custom_bench custom_bench/main.cpp)
+target_link_libraries(custom_bench PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
+
 # A simulated bench behind the file exchange (the loop's side is darkhole/io/file_exchange.hpp).
 add_executable(file_bench_simulator file_bench_simulator/main.cpp)
 target_link_libraries(file_bench_simulator PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11)
