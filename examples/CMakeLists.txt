@@ -55,6 +55,31 @@ if(DARKHOLE_BUILD_TESTS)
             "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subband_2.fits"
             -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 5.2
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # The bench built in user code: a vortex, then the example's own sampled-mask policy, through the same loop.
+  add_test(NAME example_custom_bench
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_bench
+            "-DARGS=--pupil-pixels;64;--iterations;3"
+            "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;contrast_curves.csv;contrast_curves.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=300  # measured 1460
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_test(NAME example_custom_bench_own_policy
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_bench_own_policy
+            "-DARGS=--pupil-pixels;64;--iterations;2;--coronagraph;custom"
+            "-DEXPECT=summary.json;custom_mask.fits;final_image.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10  # measured 40
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  foreach(case "charge_without_vortex|--coronagraph;fqpm;--charge;4|--charge: expected only with --coronagraph vortex"
+                "charge_zero|--charge;0|VortexMask charge: expected a non-zero topological charge"
+                "mask_not_fits|--coronagraph;custom;--custom-mask;${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
+    string(REPLACE "|" ";" fields "${case}")
+    list(GET fields 0 name)
+    list(GET fields -1 regex)
+    list(SUBLIST fields 1 -1 args)
+    list(REMOVE_AT args -1)
+    add_test(NAME example_custom_bench_refuses_${name}
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_refuses_${name}
+              "-DARGS=${args}" "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.cmake)
+  endforeach()
   # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
   # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
   add_test(NAME example_sphere_dark_hole_two_dms
@@ -94,8 +119,8 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
-  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6)
-  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8)
+  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6, 214)
+  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8 lab_vortex_half|70)
     string(REPLACE "|" ";" fields "${case}")
     list(GET fields 0 config)
     list(GET fields 1 deeper_by)

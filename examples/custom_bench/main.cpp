@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -240,22 +241,28 @@ int main(int argc, char** argv) {
             throw darkhole::Error("darkhole: --charge: expected only with --coronagraph vortex, got --coronagraph " + s.coronagraph);
         if (s.coronagraph != "custom" && !s.custom_mask.empty())
             throw darkhole::Error("darkhole: --custom-mask: expected only with --coronagraph custom, got --coronagraph " + s.coronagraph);
-        fs::create_directories(s.out);
         const Bench b = make_bench(s);
+        // the optics are built (a user's mask file read) before anything is written: bad input leaves no output folder
+        std::optional<darkhole::VortexCoronagraph> vortex;
+        std::optional<darkhole::FourQuadrantCoronagraph> quadrants;
+        std::optional<SampledMaskCoronagraph> own;
+        if (s.coronagraph == "vortex") vortex.emplace(b.grid, b.camera, darkhole::VortexMask(s.charge), b.lyot_stop);
+        if (s.coronagraph == "fqpm") quadrants.emplace(b.grid, b.camera, darkhole::FourQuadrantMask{}, b.lyot_stop);
+        if (!s.custom_mask.empty()) own.emplace(b.grid, b.camera, s.custom_mask, b.lyot_stop);
+        fs::create_directories(s.out);
         json result;
-        if (s.coronagraph == "vortex") {
-            result = run(s, b, darkhole::VortexCoronagraph(b.grid, b.camera, darkhole::VortexMask(s.charge), b.lyot_stop),
-                         "vortex, charge " + std::to_string(s.charge));
-        } else if (s.coronagraph == "fqpm") {
-            result = run(s, b, darkhole::FourQuadrantCoronagraph(b.grid, b.camera, darkhole::FourQuadrantMask{}, b.lyot_stop),
-                         "four-quadrant phase mask");
+        if (vortex) {
+            result = run(s, b, *vortex, "vortex, charge " + std::to_string(s.charge));
+        } else if (quadrants) {
+            result = run(s, b, *quadrants, "four-quadrant phase mask");
         } else {
             fs::path mask = s.custom_mask;
-            if (mask.empty()) {
+            if (!own) {
                 mask = s.out / "custom_mask.fits";
                 write_phase_dot(mask);
+                own.emplace(b.grid, b.camera, mask, b.lyot_stop);
             }
-            result = run(s, b, SampledMaskCoronagraph(b.grid, b.camera, mask, b.lyot_stop), "sampled mask " + mask.filename().string());
+            result = run(s, b, *own, "sampled mask " + mask.filename().string());
             result["custom_mask"] = mask.string();
         }
         darkhole::write_text_file(s.out / "summary.json", result.dump(2) + "\n");

@@ -99,9 +99,24 @@ struct Experiment {
     double beam_diameter_m = 0.0;
     /// The DM the probes are applied with (0-based).
     std::size_t probe_dm = 0;
+    /// [fpm] kind: "opaque_disk" (the Lyot coronagraph, `fpm`), or a phase mask ("vortex", "four_quadrant").
+    std::string fpm_kind = "opaque_disk";
+    int vortex_charge = 2;
 
-    [[nodiscard]] OpticalModel<LyotCoronagraph> model() const {
-        LyotCoronagraph coronagraph(pupil_grid, detector, fpm, lyot_stop);
+    /// The coronagraph of [fpm]: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for
+    /// both phase masks.
+    template <class C>
+    [[nodiscard]] C coronagraph() const {
+        if constexpr (std::is_same_v<C, LyotCoronagraph>) {
+            return {pupil_grid, detector, fpm, lyot_stop};
+        } else {
+            const AnyPhaseMask mask = fpm_kind == "vortex" ? AnyPhaseMask(VortexMask(vortex_charge)) : AnyPhaseMask(FourQuadrantMask{});
+            return {pupil_grid, detector, mask, lyot_stop};
+        }
+    }
+    template <class C>
+    [[nodiscard]] OpticalModel<C> model() const {
+        C coronagraph = this->coronagraph<C>();
         if (dms.size() <= 1 && (dm_distances_m.empty() || dm_distances_m.front() == 0.0))
             return {std::move(coronagraph), pupil * apodizer, DeformableMirror(pupil_grid, dm), wavelength_m};
         std::vector<PlacedDm> placed;
@@ -116,7 +131,8 @@ struct Experiment {
         return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
     }
     /// The basis the calibration fits the aberrations on.
-    [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<LyotCoronagraph>& model) const {
+    template <class C>
+    [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<C>& model) const {
         const std::string& b = control.calibration.basis;
         if (b == "dm") return CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
         if (b == "pixels") return CalibrationBasis::pixels(pupil_grid, model.entrance_amplitude());
@@ -234,14 +250,27 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     model["pupil"] = {{"kind", pupil_kind}};
     const Image pupil = pupil_map(pupil_s, grid, pupil_kind, model["pupil"]);
 
-    const Section fpm_s(cfg, "fpm", {"radius_lambda_d", "pixels_per_lambda_d"});
+    const Section fpm_s(cfg, "fpm", {"kind", "radius_lambda_d", "pixels_per_lambda_d", "charge"});
+    const std::string fpm_kind = fpm_s.choice("kind", "opaque_disk", {"opaque_disk", "vortex", "four_quadrant"});
+    const bool disk = fpm_kind == "opaque_disk";
+    for (const char* key : {"radius_lambda_d", "pixels_per_lambda_d"})
+        if (!disk && fpm_s.has(key)) fpm_s.fail(key, "this key only with kind = \"opaque_disk\"", "kind = \"" + fpm_kind + "\"");
+    if (fpm_kind != "vortex" && fpm_s.has("charge")) fpm_s.fail("charge", "a charge only with kind = \"vortex\"", "kind = \"" + fpm_kind + "\"");
     const OpaqueDisk fpm(fpm_s.number("radius_lambda_d", sphere::fpm_radius_lambda_d(), positive, "a positive radius in λ/D"),
                          fpm_s.number("pixels_per_lambda_d", OpaqueDisk::default_pixels_per_lambda_d, [](double v) { return v >= 1; },
                                       "a mask sampling of at least 1 pixel per λ/D"));
-    model["fpm"] = {{"radius_lambda_d", fpm.radius_lambda_d()}, {"pixels_per_lambda_d", fpm.pixels_per_lambda_d()}};
+    const int charge = static_cast<int>(fpm_s.integer("charge", 2, [](auto v) { return v != 0 && std::abs(v) <= VortexMask::max_charge; },
+                                                      "a non-zero topological charge within ±64"));
+    if (disk) model["fpm"] = {{"kind", fpm_kind}, {"radius_lambda_d", fpm.radius_lambda_d()}, {"pixels_per_lambda_d", fpm.pixels_per_lambda_d()}};
+    else if (fpm_kind == "vortex") model["fpm"] = {{"kind", fpm_kind}, {"charge", charge}};
+    else model["fpm"] = {{"kind", fpm_kind}};
 
     const Section apo_s(cfg, "apodizer", {"kind", "design_pupil", "iterations", "file"});
-    const std::string apo_kind = apo_s.choice("kind", "aplc", {"aplc", "none", "fits"});
+    // an APLC apodizer is designed for the opaque disk: behind a phase mask the default is none
+    const std::string apo_kind = apo_s.choice("kind", disk ? "aplc" : "none", {"aplc", "none", "fits"});
+    if (apo_kind == "aplc" && !disk)
+        apo_s.fail("kind", "\"none\" or \"fits\" with a phase mask (an APLC apodizer is designed for [fpm] kind = \"opaque_disk\")",
+                   "\"aplc\" with [fpm] kind = \"" + fpm_kind + "\"");
     model["apodizer"] = {{"kind", apo_kind}};
     Image apodizer;
     if (apo_kind == "none") {
@@ -497,6 +526,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
 
     Experiment x{grid, detector, wavelength_m, bandwidth_nm * 1e-9 / wavelength_m, wavelengths, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
                  std::move(probes), control, noise, std::move(model), std::move(all), hash};
+    x.fpm_kind = fpm_kind;
+    x.vortex_charge = charge;
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);
     x.beam_diameter_m = beam_diameter_m;

@@ -108,7 +108,8 @@ void write_jacobian(const fs::path& path, const Jacobian& j, const Experiment& x
 
 /// The model's Jacobian around the flat DM: from the cache if a file with its key is there, else computed
 /// (with a progress bar) and stored.
-Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph>& model, const Options& o, Reporter& report,
+template <class C>
+Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<C>& model, const Options& o, Reporter& report,
                          double& seconds, bool& reused) {
     const fs::path cached = cache_folder(o) / ("jacobian-" + x.jacobian_key() + ".fits");
     const Band band = x.band();
@@ -137,7 +138,7 @@ Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<LyotCoronagraph
         report.line("Jacobian: cached file %s does not match this model; recomputing", cached.c_str());
     }
     if (x.broadband())
-        j = band_jacobian(PolychromaticModel<LyotCoronagraph>(model, band), x.dark_hole, model.flat_command(), weights);
+        j = band_jacobian(PolychromaticModel<C>(model, band), x.dark_hole, model.flat_command(), weights);
     else
         j = jacobian(model, x.dark_hole, model.flat_command(),
                      [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
@@ -210,11 +211,11 @@ json calibration_against_truth(const Aberrations& calibrated, const Experiment& 
 
 /// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
 /// `PolychromaticModel` over a band), `relinearize` the controller's Jacobian at a DM command.
-template <class Estimator, class R, class Truth, class I>
-json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model, const Truth& truth,
-              I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<LyotCoronagraph>* calibration, const fs::path& out,
+template <class C, class Estimator, class R, class Truth, class I>
+json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<C>& model, const Truth& truth,
+              I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
               std::function<Jacobian(const Vector&)> relinearize) {
-    constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<LyotCoronagraph>>;
+    constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<C>>;
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
                            .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
     const fs::path checkpoint_file = out / "checkpoint.fits";
@@ -429,7 +430,8 @@ fs::path open_output(const Options& o, const ConfigFile& cfg) {
 }
 
 /// Says when and on what the loop calibrates its model.
-void report_calibration(Reporter& report, const Experiment& x, const ModelCalibration<LyotCoronagraph>& calibration) {
+template <class C>
+void report_calibration(Reporter& report, const Experiment& x, const ModelCalibration<C>& calibration) {
     const CalibrationSettings& c = x.control.calibration;
     report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images%s", c.after,
                 c.every > 0 ? (" then every " + std::to_string(c.every)).c_str() : "", static_cast<long>(calibration.basis().size()),
@@ -438,20 +440,20 @@ void report_calibration(Reporter& report, const Experiment& x, const ModelCalibr
 
 /// Builds the controller and the estimator (which check their settings against the Jacobian and the model), and
 /// only then opens the output folder and runs the loop.
-template <class R>
-json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
+template <class R, class C>
+json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
               Jacobian g) {
     const auto truth = model.with_aberrations(x.truth_aberrations);
     SimulatedInstrument instrument(truth, x.noise);
     EfcOptions efc = x.control.efc;
     if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
-    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    std::optional<ModelCalibration<C>> calibration;
     if (x.control.calibration.enabled) {
         calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
         report_calibration(report, x, *calibration);
     }
-    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
+    ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
     // one plan for every re-linearisation, of the calibrated model when there is one
     auto relinearize = relinearization(calibration ? calibration->model() : model, x.dark_hole);
     if (x.control.estimator == "perfect") {
@@ -471,11 +473,11 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
 
 /// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
 /// at its centre, the sub-bands' Jacobians stacked.
-template <class R>
-json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<LyotCoronagraph>& model,
+template <class R, class C>
+json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
                    Jacobian g) {
     const Band band = x.band();
-    const PolychromaticModel<LyotCoronagraph> truth(model.with_aberrations(x.truth_aberrations), band), believed(model, band);
+    const PolychromaticModel<C> truth(model.with_aberrations(x.truth_aberrations), band), believed(model, band);
     const bool broadband_probes = x.control.estimator_mode == "broadband";
     BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
     EfcOptions efc = x.control.efc;
@@ -483,12 +485,12 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
     const std::vector<double> weights = sub_band_weights(band);
     // one set of maps fitted through every sub-band's model to the sub-band cameras' images
-    std::optional<ModelCalibration<LyotCoronagraph>> calibration;
+    std::optional<ModelCalibration<C>> calibration;
     if (x.control.calibration.enabled) {
         calibration.emplace(believed, x.calibration_basis(model), x.control.calibration.options);
         report_calibration(report, x, *calibration);
     }
-    ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
+    ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
     // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
     auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, x.dark_hole, weights);
     report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
@@ -497,7 +499,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
         BandPerfectEstimator estimator(x.dark_hole, weights);
         return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
     }
-    const auto run = [&](auto& estimator, const PairwiseEstimator<LyotCoronagraph>& shown) {
+    const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
         controller.use_pixels(estimator.usable());
         const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
         report.line("pair-wise probing: %zu probes, %ld of %ld sub-band pixels flagged as ill-conditioned", x.probes.size(),
@@ -516,18 +518,36 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
 }
 
-/// A configuration read, checked and built: what every subcommand starts from.
+/// A configuration read and checked: what every subcommand starts from.
+struct Loaded {
+    Reporter report;
+    ConfigFile cfg;
+    Experiment x;
+    explicit Loaded(const Options& o) : report(o.quiet), cfg(o.config, o.overrides), x(load_experiment(cfg)) {}
+};
+
+/// A loaded configuration with its model, for the coronagraph policy `C` its [fpm] names.
+template <class C>
 struct Setup {
     Reporter report;
     ConfigFile cfg;
     Experiment x;
-    OpticalModel<LyotCoronagraph> model;
-    explicit Setup(const Options& o) : report(o.quiet), cfg(o.config, o.overrides), x(load_experiment(cfg)), model(x.model()) {}
+    OpticalModel<C> model;
+    explicit Setup(Loaded&& l)
+        : report(std::move(l.report)), cfg(std::move(l.cfg)), x(std::move(l.x)), model(x.template model<C>()) {}
 };
 
-int run(const Options& o) {
-    const auto start = clock_type::now();
-    Setup setup(o);  // every check of the configuration before anything is written
+/// Runs `command` on the configuration's setup with the policy its [fpm] kind names: the Lyot coronagraph for the
+/// opaque disk, one phase-mask policy for the vortex and the four quadrants.
+template <class Command>
+int with_setup(const Options& o, Command command) {
+    Loaded loaded(o);  // every check of the configuration before anything is written
+    if (loaded.x.fpm_kind == "opaque_disk") return command(Setup<LyotCoronagraph>(std::move(loaded)));
+    return command(Setup<PhaseMaskCoronagraph<AnyPhaseMask>>(std::move(loaded)));
+}
+
+template <class C>
+int run(const Options& o, Setup<C> setup, clock_type::time_point start) {
     auto& [report, cfg, x, model] = setup;
     report.line("darkhole run %s: %ld dark-hole pixels, %zu actuators, %s estimation, %d iterations", o.config.c_str(),
                 static_cast<long>(x.dark_hole.count()), model.active_actuators().size(), x.control.estimator.c_str(),
@@ -566,8 +586,8 @@ int run(const Options& o) {
     return 0;
 }
 
-int jacobian_command(const Options& o) {
-    Setup setup(o);
+template <class C>
+int jacobian_command(const Options& o, Setup<C> setup) {
     auto& [report, cfg, x, model] = setup;
     double seconds = 0;
     bool reused = false;
@@ -579,8 +599,8 @@ int jacobian_command(const Options& o) {
     return 0;
 }
 
-int probes_command(const Options& o) {
-    Setup setup(o);
+template <class C>
+int probes_command(const Options& o, Setup<C> setup) {
     auto& [report, cfg, x, model] = setup;
     const PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
     const fs::path out = open_output(o, cfg);
@@ -629,9 +649,10 @@ int main(int argc, char** argv) {
     CLI11_PARSE(app, argc, argv);
     try {
         if (o.threads > 0) set_threads(o.threads);
-        if (run_app->parsed()) return run(o);
-        if (jac_app->parsed()) return jacobian_command(o);
-        return probes_command(o);
+        const auto start = clock_type::now();
+        if (run_app->parsed()) return with_setup(o, [&](auto setup) { return run(o, std::move(setup), start); });
+        if (jac_app->parsed()) return with_setup(o, [&](auto setup) { return jacobian_command(o, std::move(setup)); });
+        return with_setup(o, [&](auto setup) { return probes_command(o, std::move(setup)); });
     } catch (const darkhole::Error& e) {
         std::fprintf(stderr, "%s\n", e.what());
         return 1;

@@ -69,6 +69,14 @@ expect_failure(adaptive_scale "[probes]\nadaptive = true\nadaptive_min_scale = 1
                "adaptive_scale.toml:3: probes.adaptive_min_scale: expected a fraction of the probe height in \\(0, 1\\], got 1.5")
 expect_failure(band_with_calibration "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[calibration]\nenabled = true\n"
                "band_with_calibration.toml:6: calibration.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
+expect_failure(charge_with_disk "[fpm]\nkind = \"opaque_disk\"\ncharge = 2\n"
+               "charge_with_disk.toml:3: fpm.charge: expected a charge only with kind = \"vortex\", got kind = \"opaque_disk\"")
+expect_failure(radius_with_vortex "[apodizer]\nkind = \"none\"\n[fpm]\nkind = \"vortex\"\nradius_lambda_d = 2\n"
+               "radius_with_vortex.toml:5: fpm.radius_lambda_d: expected this key only with kind = \"opaque_disk\"")
+expect_failure(aplc_with_vortex "[apodizer]\nkind = \"aplc\"\n[fpm]\nkind = \"vortex\"\n"
+               "aplc_with_vortex.toml:2: apodizer.kind: expected \"none\" or \"fits\" with a phase mask")
+expect_failure(zero_charge "[fpm]\nkind = \"vortex\"\ncharge = 0\n"
+               "zero_charge.toml:3: fpm.charge: expected a non-zero topological charge")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

@@ -102,8 +102,13 @@ int main(int argc, char** argv) {
         try {
             const ConfigFile cfg(file, overrides);
             const Experiment x = load_experiment(cfg);
-            const auto model = x.model();
-            (void)model.normalized_intensity(model.flat_command());
+            if (x.fpm_kind == "opaque_disk") {
+                const auto model = x.model<LyotCoronagraph>();
+                (void)model.normalized_intensity(model.flat_command());
+            } else {
+                const auto model = x.model<PhaseMaskCoronagraph<AnyPhaseMask>>();
+                (void)model.normalized_intensity(model.flat_command());
+            }
             ++accepted;
         } catch (const Error&) {
             ++rejected;

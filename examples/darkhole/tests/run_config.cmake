@@ -111,8 +111,8 @@ execute_process(COMMAND ${FITS_TOOL} check ${WORK}/jacobian/jacobian.fits JACKEY
 if(NOT rc EQUAL 0)
   message(FATAL_ERROR "jacobian.fits: ${err}")
 endif()
-# A changed model (a larger focal-plane mask) must not reuse it.
-run_darkhole(third jacobian ${CONFIG} --out ${WORK}/jacobian2 ${small} --set fpm.radius_lambda_d=2.5)
+# A changed model (a smaller Lyot stop) must not reuse it.
+run_darkhole(third jacobian ${CONFIG} --out ${WORK}/jacobian2 ${small} --set lyot_stop.outer_diameter=0.94)
 if(third MATCHES "reused" OR NOT third MATCHES "computed in")
   message(FATAL_ERROR "a changed model reused the cached Jacobian:\n${third}")
 endif()

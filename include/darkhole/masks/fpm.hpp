@@ -7,6 +7,7 @@
 #include <concepts>
 #include <cstdlib>
 #include <string>
+#include <variant>
 
 #include "darkhole/masks/shapes.hpp"
 
@@ -116,7 +117,31 @@ public:
     }
 };
 
+/// Either of the library's phase masks, chosen at run time (from a configuration file, say): one coronagraph type,
+/// so a program instantiates its templates once for both.
+class AnyPhaseMask {
+public:
+    AnyPhaseMask(VortexMask vortex) : mask_(vortex) {}  // NOLINT: implicit, as a variant's alternatives are
+    AnyPhaseMask(FourQuadrantMask quadrants) : mask_(quadrants) {}  // NOLINT
+
+    /// The vortex, if it is one.
+    [[nodiscard]] const VortexMask* vortex() const { return std::get_if<VortexMask>(&mask_); }
+    [[nodiscard]] Complex transmission(double u, double v) const {
+        return std::visit([&](const auto& m) { return m.transmission(u, v); }, mask_);
+    }
+    [[nodiscard]] int angular_order() const {
+        return std::visit([](const auto& m) { return m.angular_order(); }, mask_);
+    }
+    [[nodiscard]] AnyPhaseMask at_wavelength_ratio(double ratio) const {
+        return std::visit([&](const auto& m) { return AnyPhaseMask(m.at_wavelength_ratio(ratio)); }, mask_);
+    }
+
+private:
+    std::variant<VortexMask, FourQuadrantMask> mask_;
+};
+
 static_assert(FocalPlanePhaseMask<VortexMask>);
 static_assert(FocalPlanePhaseMask<FourQuadrantMask>);
+static_assert(FocalPlanePhaseMask<AnyPhaseMask>);
 
 }  // namespace darkhole
