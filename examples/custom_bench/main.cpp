@@ -81,11 +81,9 @@ static_assert(darkhole::Coronagraph<SampledMaskCoronagraph>);
 /// Writes a Roddier & Roddier (1997) phase dot: a π phase disk of 0.53 λ/D radius, grey at its edge, in the file
 /// format `SampledMaskCoronagraph` reads.
 void write_phase_dot(const fs::path& path) {
-    const double pixels_per_lambda_d = 16, radius = 0.53;
-    const darkhole::FocalGrid grid(pixels_per_lambda_d, 2 * static_cast<int>(std::ceil(radius * pixels_per_lambda_d + 1)) + 1);
-    const Image inside = darkhole::detail::sample_shape(grid.x_axis(), grid.y_axis(), [&](double x, double y) { return radius - std::hypot(x, y); });
-    darkhole::write_fits(path, Image(darkhole::pi * inside),
-                         {{"PIXPERLD", pixels_per_lambda_d, "mask samples per lambda/D"},
+    const darkhole::OpaqueDisk dot(0.53, 16.0);  // its grey-edged area on an odd grid centred on the axis
+    darkhole::write_fits(path, Image(darkhole::pi * dot.area()),
+                         {{"PIXPERLD", dot.pixels_per_lambda_d(), "mask samples per lambda/D"},
                           {"BUNIT", std::string("rad"), "phase of a Roddier & Roddier phase dot"}});
 }
 
@@ -139,10 +137,8 @@ void write_image(const fs::path& dir, const std::string& name, const std::string
 /// four-quadrant mask's boundaries lie.
 json annulus_means(const Image& image, const Bench& b) {
     const darkhole::Region ring = darkhole::annulus(b.camera, 3.0, 15.0);
-    const darkhole::Region off_axes = darkhole::detail::region_where(b.camera, "annulus off the axes", [](double x, double y) {
-        const double r = std::hypot(x, y);
-        return r >= 3 && r <= 15 && std::abs(x) >= 1 && std::abs(y) >= 1;
-    });
+    const darkhole::Region off_axes =
+        ring.minus(darkhole::rectangle(b.camera, -1, 1, -20, 20)).minus(darkhole::rectangle(b.camera, -20, 20, -1, 1));
     return {{"mean_normalized_intensity", darkhole::mean_normalized_intensity(image, ring)},
             {"mean_normalized_intensity_off_axes", darkhole::mean_normalized_intensity(image, off_axes)}};
 }
