@@ -30,6 +30,20 @@ install(TARGETS darkhole_program RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # and the dark hole must dig: DEEPER_BY is the factor the final mean must lie below the first image's, about 2/3 of
 # what the run measured on 2026-12-18 (given beside each).
 if(DARKHOLE_BUILD_TESTS)
+  # Flags that do not fit together: each case "name|arg,arg,...|regex" must end in a clean error (exit 1) whose
+  # message matches the regex, and leave no output folder (expect_failure.cmake).
+  function(add_refusal_tests target prefix)
+    foreach(case IN LISTS ARGN)
+      string(REPLACE "|" ";" fields "${case}")
+      list(GET fields 0 name)
+      list(GET fields 1 args)
+      list(GET fields 2 regex)
+      string(REPLACE "," ";" args "${args}")
+      add_test(NAME ${prefix}_${name}
+        COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:${target}> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_${prefix}_${name}
+                "-DARGS=${args}" "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.cmake)
+    endforeach()
+  endfunction()
   add_test(NAME example_coronagraph_images
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:coronagraph_images> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_coronagraph_images
             "-DARGS=--pupil-pixels;96"
@@ -68,18 +82,10 @@ if(DARKHOLE_BUILD_TESTS)
             "-DEXPECT=summary.json;custom_mask.fits;final_image.png"
             -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10  # measured 40
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  foreach(case "charge_without_vortex|--coronagraph;fqpm;--charge;4|--charge: expected only with --coronagraph vortex"
-                "charge_zero|--charge;0|VortexMask charge: expected a non-zero topological charge"
-                "mask_not_fits|--coronagraph;custom;--custom-mask;${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
-    string(REPLACE "|" ";" fields "${case}")
-    list(GET fields 0 name)
-    list(GET fields -1 regex)
-    list(SUBLIST fields 1 -1 args)
-    list(REMOVE_AT args -1)
-    add_test(NAME example_custom_bench_refuses_${name}
-      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_refuses_${name}
-              "-DARGS=${args}" "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.cmake)
-  endforeach()
+  add_refusal_tests(custom_bench example_custom_bench_refuses
+    "charge_without_vortex|--coronagraph,fqpm,--charge,4|--charge: expected only with --coronagraph vortex"
+    "charge_zero|--charge,0|VortexMask charge: expected a non-zero topological charge"
+    "mask_not_fits|--coronagraph,custom,--custom-mask,${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
   # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
   # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
   add_test(NAME example_sphere_dark_hole_two_dms
@@ -89,19 +95,11 @@ if(DARKHOLE_BUILD_TESTS)
             -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=5  # measured 8.0
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
-  foreach(case "subbands_without_band|--subbands;3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
-                "band_calibration_broadband|--bandwidth;0.1;--calibrate;--broadband-probes|--calibrate: expected a camera per sub-band"
-                "too_few_wavelengths|--bandwidth;0.1;--subbands;4;--wavelengths;3|--wavelengths: expected at least one simulated wavelength per sub-band"
-                "band_through_files|--bandwidth;0.1;--bench;files;--outbox;a;--inbox;b|--bandwidth: expected the simulated bench")
-    string(REPLACE "|" ";" fields "${case}")
-    list(GET fields 0 name)
-    list(GET fields -1 regex)
-    list(SUBLIST fields 1 -1 args)
-    list(REMOVE_AT args -1)
-    add_test(NAME example_sphere_dark_hole_refuses_${name}
-      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_refuses_${name}
-              "-DARGS=${args}" "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect_failure.cmake)
-  endforeach()
+  add_refusal_tests(sphere_dark_hole example_sphere_dark_hole_refuses
+    "subbands_without_band|--subbands,3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
+    "band_calibration_broadband|--bandwidth,0.1,--calibrate,--broadband-probes|--calibrate: expected a camera per sub-band"
+    "too_few_wavelengths|--bandwidth,0.1,--subbands,4,--wavelengths,3|--wavelengths: expected at least one simulated wavelength per sub-band"
+    "band_through_files|--bandwidth,0.1,--bench,files,--outbox,a,--inbox,b|--bandwidth: expected the simulated bench")
   # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
   add_test(NAME example_sphere_dark_hole_through_files

@@ -165,8 +165,9 @@ private:
 
 /// A coronagraph whose focal-plane mask is a phase mask (`VortexMask`, `FourQuadrantMask`, or a user's own
 /// `FocalPlanePhaseMask`), followed by a Lyot stop. The mask is applied over the whole focal plane by
-/// `detail::MultiScaleFocalMask`; with the defaults, a charge-2 vortex leaves < 1e-10 of the off-axis peak of a
-/// uniform disk inside a 95 % Lyot stop (tests/optics/test_phase_masks.cpp).
+/// `detail::MultiScaleFocalMask`. With the defaults, a clear circular pupil of 128 pixels behind a 95 % Lyot stop
+/// leaves 2.7e-10 of the off-axis peak from 3 to 15 λ/D through a charge-2 vortex, 1.5e-11 with 256 pixels: the
+/// pixelated edge, not the transform (tests/optics/test_phase_masks.cpp).
 template <FocalPlanePhaseMask Mask>
 class PhaseMaskCoronagraph : public detail::LyotPlaneImaging {
 public:
