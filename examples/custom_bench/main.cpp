@@ -238,19 +238,18 @@ int main(int argc, char** argv) {
         if (s.coronagraph != "custom" && !s.custom_mask.empty())
             throw darkhole::Error("darkhole: --custom-mask: expected only with --coronagraph custom, got --coronagraph " + s.coronagraph);
         const Bench b = make_bench(s);
-        // the optics are built (a user's mask file read) before anything is written: bad input leaves no output folder
-        std::optional<darkhole::VortexCoronagraph> vortex;
-        std::optional<darkhole::FourQuadrantCoronagraph> quadrants;
+        // the optics are built (a user's mask file read) before anything is written: bad input leaves no output folder.
+        // Both of the library's phase masks are one policy type (`AnyPhaseMask`), so the loop is compiled twice, not thrice.
+        using PhaseMask = darkhole::PhaseMaskCoronagraph<darkhole::AnyPhaseMask>;
+        std::optional<PhaseMask> phase_mask;
         std::optional<SampledMaskCoronagraph> own;
-        if (s.coronagraph == "vortex") vortex.emplace(b.grid, b.camera, darkhole::VortexMask(s.charge), b.lyot_stop);
-        if (s.coronagraph == "fqpm") quadrants.emplace(b.grid, b.camera, darkhole::FourQuadrantMask{}, b.lyot_stop);
+        if (s.coronagraph == "vortex") phase_mask.emplace(b.grid, b.camera, darkhole::VortexMask(s.charge), b.lyot_stop);
+        if (s.coronagraph == "fqpm") phase_mask.emplace(b.grid, b.camera, darkhole::FourQuadrantMask{}, b.lyot_stop);
         if (!s.custom_mask.empty()) own.emplace(b.grid, b.camera, s.custom_mask, b.lyot_stop);
         fs::create_directories(s.out);
         json result;
-        if (vortex) {
-            result = run(s, b, *vortex, "vortex, charge " + std::to_string(s.charge));
-        } else if (quadrants) {
-            result = run(s, b, *quadrants, "four-quadrant phase mask");
+        if (phase_mask) {
+            result = run(s, b, *phase_mask, s.coronagraph == "vortex" ? "vortex, charge " + std::to_string(s.charge) : "four-quadrant phase mask");
         } else {
             fs::path mask = s.custom_mask;
             if (!own) {
