@@ -117,8 +117,8 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
-  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6, 214)
-  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8 lab_vortex_half|70)
+  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6)
+  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8)
     string(REPLACE "|" ";" fields "${case}")
     list(GET fields 0 config)
     list(GET fields 1 deeper_by)
@@ -127,6 +127,21 @@ if(DARKHOLE_BUILD_TESTS)
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
               -DDEEPER_BY=${deeper_by}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
+  endforeach()
+  # The vortex bench: one run (the cache and the probes subcommand are the Lyot configurations' to test; each further
+  # run's vortex Jacobian costs about 15 s under the sanitizers).
+  add_test(NAME darkhole_run_lab_vortex_half
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/lab_vortex_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_lab_vortex_half
+            -DDEEPER_BY=70 -DFIRST_RUN_ONLY=ON  # measured 214
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
+  # A bench session through files: `darkhole simulate-bench` and `darkhole run` side by side give the records of the same
+  # experiment in process; a bench that goes away after 8 images stops the run cleanly, its checkpoint kept.
+  foreach(mode same timeout)
+    add_test(NAME darkhole_bench_session_${mode}
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
+              -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_bench_session_${mode} -DMODE=${mode} -DIMAGES=8
+              -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_bench_pair.cmake)
   endforeach()
   # Two DMs, the second 0.6 m out of the pupil ([[dm]] tables): both surfaces are written. One run: the cache and
   # the probes subcommand are the one-DM configurations' to test, and each run's 2748-actuator decomposition costs
@@ -172,4 +187,9 @@ if(DARKHOLE_BUILD_TESTS)
   add_test(NAME darkhole_broken_configs
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)
+  # The longest tests start first on a fresh clone (no cost data yet), so that neither core idles at the end: measured
+  # under the sanitizers 75, 78, 67, 57, 51 and 51 s.
+  set_tests_properties(darkhole_calibration_fits_truth example_sphere_dark_hole_two_dms example_sphere_dark_hole_band_calibrated
+                       darkhole_broken_configs darkhole_run_sphere_internal_full darkhole_run_sphere_internal_full_two_dms
+                       PROPERTIES COST 5000)
 endif()

@@ -208,6 +208,15 @@ public:
         if (!fs::is_regular_file(p, ec)) detail::fail<ConfigError>(where(*n, key), "an existing file", p.string());
         return p;
     }
+    /// A folder's path, relative to the configuration's folder (it need not exist yet); empty if the key is absent.
+    [[nodiscard]] std::optional<fs::path> folder(const std::string& key) const {
+        const toml::node* n = node(key);
+        if (!n) return std::nullopt;
+        if (!n->is_string() || n->as_string()->get().empty()) detail::fail<ConfigError>(where(*n, key), "a folder name", ConfigFile::type_name(*n));
+        fs::path p = n->as_string()->get();
+        if (p.is_relative()) p = file_.folder() / p;
+        return p;
+    }
     /// The file `key` names; an error if the key is absent (`why` says when it is needed).
     [[nodiscard]] fs::path required_file(const std::string& key, std::string_view why) const {
         auto p = file(key);

@@ -48,6 +48,24 @@ struct CalibrationSettings {
     std::size_t exposures = 64;
 };
 
+/// [instrument]: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).
+struct InstrumentSettings {
+    std::string kind = "simulated";
+    fs::path outbox, inbox;
+    double timeout_s = 60.0;
+    [[nodiscard]] bool files() const { return kind == "files"; }
+};
+
+/// [simulated_bench]: the bench `darkhole simulate-bench` plays on the far side of the folders: its true aberrations
+/// (generated), its noise, where its detector sits, and how many images it answers before it goes away (0: until
+/// told to stop).
+struct SimulatedBenchSettings {
+    Aberrations truth;
+    NoiseOptions noise;
+    double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
+    long images = 0;
+};
+
 /// How the loop is run.
 struct ControlSettings {
     std::string estimator = "pairwise";
@@ -102,6 +120,8 @@ struct Experiment {
     /// [fpm] kind: "opaque_disk" (the Lyot coronagraph, `fpm`), or a phase mask ("vortex", "four_quadrant").
     std::string fpm_kind = "opaque_disk";
     int vortex_charge = 2;
+    InstrumentSettings instrument;
+    SimulatedBenchSettings simulated_bench;
 
     /// The coronagraph of [fpm]: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for
     /// both phase masks.
@@ -154,15 +174,69 @@ inline Image pupil_map(const Section& s, const PupilGrid& grid, const std::strin
     return transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
 }
 
+/// Power-law aberration screens from a section's phase_rms_nm, amplitude_rms, power_law and seed (the phase's seed;
+/// the amplitude's is seed + 1), described into `d`.
+inline Aberrations generated_aberrations(const Section& s, const PupilGrid& grid, const Image& pupil, double wavelength_m, json& d) {
+    const double phase_nm = s.number("phase_rms_nm", sphere::ncpa_rms_m * 1e9, non_negative, "a non-negative rms in nm");
+    const double amplitude = s.number("amplitude_rms", sphere::amplitude_rms, [](double v) { return v >= 0 && v < 1; },
+                                      "an rms amplitude fraction in [0, 1)");
+    const double power = s.number("power_law", 2.0, [](double v) { return v >= 0 && v <= 6; }, "a PSD power-law index in [0, 6]");
+    const auto seed = static_cast<std::uint64_t>(s.integer("seed", 1, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    Aberrations truth;
+    if (phase_nm > 0) truth.phase = phase_aberration(grid, pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed});
+    if (amplitude > 0) truth.log_amplitude = amplitude_aberration(grid, pupil, amplitude, {.power_law = power, .seed = seed + 1});
+    d.update({{"phase_rms_nm", phase_nm}, {"amplitude_rms", amplitude}, {"power_law", power}, {"seed", seed}});
+    return truth;
+}
+
+/// Photon, read and background noise from a section's keys (`seed_key` names the noise's seed), described into `d`.
+inline NoiseOptions noise_options(const Section& s, const std::string& seed_key, json& d) {
+    NoiseOptions noise;
+    noise.peak_photons_per_second = s.number("photons_per_second", 0.0, non_negative, "a non-negative flux (0: no noise)");
+    noise.exposure_s = s.number("exposure_s", sphere::exposure_s, positive, "a positive exposure time in s");
+    noise.read_noise_e = s.number("read_noise_e", 0.0, non_negative, "a non-negative read noise in e- rms");
+    noise.background_e_per_s = s.number("background_e_per_s", 0.0, non_negative, "a non-negative background in e-/s/pixel");
+    noise.seed = static_cast<std::uint64_t>(s.integer(seed_key, 101, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    d.update({{"photons_per_second", noise.peak_photons_per_second}, {"exposure_s", noise.exposure_s},
+              {"read_noise_e", noise.read_noise_e}, {"background_e_per_s", noise.background_e_per_s}, {seed_key, noise.seed}});
+    return noise;
+}
+
 }  // namespace detail_experiment
 
 /// Reads and checks the whole configuration and builds the experiment.
 inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
-                          "probes", "estimator", "control", "calibration", "noise"},
+                          "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench"},
                          {"dm"});
     json model, all;
+
+    // [instrument] first: a bench behind files has no truth to describe
+    const Section inst_s(cfg, "instrument", {"kind", "outbox", "inbox", "timeout_s"});
+    InstrumentSettings instrument;
+    instrument.kind = inst_s.choice("kind", "simulated", {"simulated", "files"});
+    for (const char* key : {"outbox", "inbox", "timeout_s"})
+        if (!instrument.files() && inst_s.has(key)) inst_s.fail(key, "this key only with kind = \"files\"", "kind = \"simulated\"");
+    if (instrument.files()) {
+        for (const char* section : {"aberrations", "noise"})
+            if (const toml::node* node = cfg.table().get(section))
+                detail::fail<ConfigError>(cfg.where(*node, section), std::string("no [") + section + "] with [instrument] kind = \"files\" (it describes a "
+                                          "simulation's truth; the bench's images are the truth here, and darkhole simulate-bench reads its own "
+                                          "in [simulated_bench])", "a [" + std::string(section) + "] section");
+        const auto outbox = inst_s.folder("outbox"), inbox = inst_s.folder("inbox");
+        if (!outbox) inst_s.fail("outbox", "the folder the commands are written to, with kind = \"files\"", "nothing");
+        if (!inbox) inst_s.fail("inbox", "the folder the bench's images arrive in, with kind = \"files\"", "nothing");
+        instrument.outbox = *outbox;
+        instrument.inbox = *inbox;
+        instrument.timeout_s = inst_s.number("timeout_s", 60.0, [](double v) { return v > 0 && v <= 1e6; }, "a timeout in (0, 1e6] s");
+    } else if (const toml::node* node = cfg.table().get("simulated_bench")) {
+        detail::fail<ConfigError>(cfg.where(*node, "simulated_bench"), "[simulated_bench] only with [instrument] kind = \"files\"",
+                                  "kind = \"simulated\"");
+    }
+    all["instrument"] = {{"kind", instrument.kind}};
+    if (instrument.files())
+        all["instrument"].update({{"outbox", instrument.outbox.string()}, {"inbox", instrument.inbox.string()}, {"timeout_s", instrument.timeout_s}});
 
     const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "wavelengths", "beam_diameter_m"});
     const double wavelength_m = optics.number("wavelength_nm", sphere::wavelength_m * 1e9, positive, "a positive wavelength in nm") * 1e-9;
@@ -340,18 +414,11 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
 
     // The simulated instrument's truth: not part of the model.
     const Section ab_s(cfg, "aberrations", {"kind", "phase_rms_nm", "amplitude_rms", "power_law", "seed", "phase_file", "log_amplitude_file"});
-    const std::string ab_kind = ab_s.choice("kind", "generated", {"generated", "fits", "none"});
+    const std::string ab_kind = ab_s.choice("kind", instrument.files() ? "none" : "generated", {"generated", "fits", "none"});
     Aberrations truth;
     json ab = {{"kind", ab_kind}};
     if (ab_kind == "generated") {
-        const double phase_nm = ab_s.number("phase_rms_nm", sphere::ncpa_rms_m * 1e9, non_negative, "a non-negative rms in nm");
-        const double amplitude = ab_s.number("amplitude_rms", sphere::amplitude_rms, [](double v) { return v >= 0 && v < 1; },
-                                             "an rms amplitude fraction in [0, 1)");
-        const double power = ab_s.number("power_law", 2.0, [](double v) { return v >= 0 && v <= 6; }, "a PSD power-law index in [0, 6]");
-        const auto seed = static_cast<std::uint64_t>(ab_s.integer("seed", 1, [](auto v) { return v >= 0; }, "a non-negative seed"));
-        if (phase_nm > 0) truth.phase = phase_aberration(grid, pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed});
-        if (amplitude > 0) truth.log_amplitude = amplitude_aberration(grid, pupil, amplitude, {.power_law = power, .seed = seed + 1});
-        ab.update({{"phase_rms_nm", phase_nm}, {"amplitude_rms", amplitude}, {"power_law", power}, {"seed", seed}});
+        truth = generated_aberrations(ab_s, grid, pupil, wavelength_m, ab);
     } else if (ab_kind == "fits") {
         if (const auto f = ab_s.file("phase_file")) {
             const Image nm = read_fits_image(*f, grid.size(), grid.size());
@@ -419,6 +486,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     pr.update({{"adaptive", adaptive.enabled}, {"adaptive_reference", adaptive.reference}, {"adaptive_min_scale", adaptive.min_scale}});
     const Section est_s(cfg, "estimator", {"kind", "mode", "max_condition", "follow_dm", "saturation", "bad_pixel_map", "outlier_factor"});
     control.estimator = est_s.choice("kind", "pairwise", {"pairwise", "perfect"});
+    if (instrument.files() && control.estimator == "perfect")
+        est_s.fail("kind", "\"pairwise\" with [instrument] kind = \"files\" (the perfect estimator reads a simulation's true field)", "\"perfect\"");
     control.subbands = subbands;
     control.estimator_mode = est_s.choice("mode", "per_subband", {"per_subband", "broadband"});
     if (control.estimator_mode == "broadband" && (bandwidth_nm == 0 || control.estimator == "perfect"))
@@ -464,12 +533,28 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
 
     const Section noise_s(cfg, "noise", {"photons_per_second", "exposure_s", "read_noise_e", "background_e_per_s", "seed"});
-    NoiseOptions noise;
-    noise.peak_photons_per_second = noise_s.number("photons_per_second", 0.0, non_negative, "a non-negative flux (0: no noise)");
-    noise.exposure_s = noise_s.number("exposure_s", sphere::exposure_s, positive, "a positive exposure time in s");
-    noise.read_noise_e = noise_s.number("read_noise_e", 0.0, non_negative, "a non-negative read noise in e- rms");
-    noise.background_e_per_s = noise_s.number("background_e_per_s", 0.0, non_negative, "a non-negative background in e-/s/pixel");
-    noise.seed = static_cast<std::uint64_t>(noise_s.integer("seed", 101, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    json noise_json;
+    const NoiseOptions noise = noise_options(noise_s, "seed", noise_json);
+
+    // the far side of a bench session's folders, for darkhole simulate-bench
+    SimulatedBenchSettings simulated;
+    json simulated_json;
+    if (instrument.files()) {
+        const Section sb_s(cfg, "simulated_bench", {"offset_x_px", "offset_y_px", "rotation_deg", "images", "phase_rms_nm", "amplitude_rms",
+                                                    "power_law", "seed", "photons_per_second", "exposure_s", "read_noise_e",
+                                                    "background_e_per_s", "noise_seed"});
+        simulated.truth = generated_aberrations(sb_s, grid, pupil, wavelength_m, simulated_json);
+        simulated.noise = noise_options(sb_s, "noise_seed", simulated_json);
+        const auto offset = [](double v) { return std::abs(v) <= 20; };
+        simulated.offset_x_px = sb_s.number("offset_x_px", 0.0, offset, "an offset within ±20 pixels");
+        simulated.offset_y_px = sb_s.number("offset_y_px", 0.0, offset, "an offset within ±20 pixels");
+        simulated.rotation_deg = sb_s.number("rotation_deg", 0.0, [](double v) { return std::abs(v) <= 10; }, "a rotation within ±10 degrees");
+        simulated.images = sb_s.integer("images", 0, [](auto v) { return v >= 0; }, "a non-negative count (0: until told to stop)");
+        simulated_json.update({{"offset_x_px", simulated.offset_x_px}, {"offset_y_px", simulated.offset_y_px},
+                               {"rotation_deg", simulated.rotation_deg}, {"images", simulated.images}});
+        if (bandwidth_nm > 0) optics.fail("bandwidth_nm", "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command)",
+                                          std::to_string(bandwidth_nm));
+    }
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures"});
@@ -518,8 +603,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e}};
-    all["noise"] = {{"photons_per_second", noise.peak_photons_per_second}, {"exposure_s", noise.exposure_s},
-                    {"read_noise_e", noise.read_noise_e}, {"background_e_per_s", noise.background_e_per_s}, {"seed", noise.seed}};
+    if (instrument.files()) all["simulated_bench"] = simulated_json;
+    else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();
     const std::string hash = hex(fnv1a(cfg.text()));
     all["configuration_hash"] = hash;
@@ -528,6 +613,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                  std::move(probes), control, noise, std::move(model), std::move(all), hash};
     x.fpm_kind = fpm_kind;
     x.vortex_charge = charge;
+    x.instrument = instrument;
+    x.simulated_bench = std::move(simulated);
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);
     x.beam_diameter_m = beam_diameter_m;

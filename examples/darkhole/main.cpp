@@ -30,6 +30,9 @@ struct Options {
     int threads = 0;
     bool resume = false;
     bool no_checkpoint = false;
+    /// simulate-bench: the folders it reads commands from and writes images to, and how long it waits for a command.
+    fs::path outbox, inbox;
+    double bench_timeout_s = 600.0;
 };
 
 using clock_type = std::chrono::steady_clock;
@@ -210,9 +213,10 @@ json calibration_against_truth(const Aberrations& calibrated, const Experiment& 
 }
 
 /// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
-/// `PolychromaticModel` over a band), `relinearize` the controller's Jacobian at a DM command.
+/// `PolychromaticModel` over a band; null for a bench behind files, judged by the images it returns), `relinearize`
+/// the controller's Jacobian at a DM command.
 template <class C, class Estimator, class R, class Truth, class I>
-json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<C>& model, const Truth& truth,
+json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<C>& model, const Truth* truth,
               I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
               std::function<Jacobian(const Vector&)> relinearize) {
     constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<C>>;
@@ -262,14 +266,14 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     double previous_mean = 0;
     const std::vector<double> weights = sub_band_weights(x.band());
     const auto observer = [&](const IterationRecord& r) {
-        Image true_image;
+        Image true_image = r.image;  // a bench's own image, or below the simulation's noiseless one
         json sub_band_means = json::array();
         if constexpr (over_band) {
-            last_sub_bands = truth.sub_band_intensities(r.command);
-            true_image = weighted_by_sub_band(truth.band(), last_sub_bands);
+            last_sub_bands = truth->sub_band_intensities(r.command);
+            true_image = weighted_by_sub_band(truth->band(), last_sub_bands);
             for (const Image& sub : last_sub_bands) sub_band_means.push_back(mean_normalized_intensity(sub, x.dark_hole));
-        } else {
-            true_image = truth.normalized_intensity(r.command);
+        } else if (truth) {
+            true_image = truth->normalized_intensity(r.command);
         }
         const double mean = mean_normalized_intensity(true_image, x.dark_hole);
         json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
@@ -282,7 +286,11 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         char calibration_text[64] = "";
         if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
         char error_text[64] = "";
-        if (r.iteration > 0) {
+        if (r.iteration > 0 && !truth) {
+            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last, measured)  valid %5.1f %%  %.2f s%s%s", r.iteration,
+                        mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, r.seconds,
+                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
+        } else if (r.iteration > 0) {
             // each sub-band's estimate (unweighted) against its true field at its centre; one sub-band in one wavelength
             const Eigen::Index n = x.dark_hole.count();
             json errors = json::array();
@@ -291,8 +299,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                 const auto at = static_cast<Eigen::Index>(b) * n;
                 const FieldEstimate sub{r.estimate.field.segment(at, n) / std::sqrt(weights[b]), r.estimate.valid.segment(at, n)};
                 Field true_field;
-                if constexpr (over_band) true_field = truth.sub_band_model(b).detector_field(previous);
-                else true_field = truth.detector_field(previous);
+                if constexpr (over_band) true_field = truth->sub_band_model(b).detector_field(previous);
+                else true_field = truth->detector_field(previous);
                 const EstimationError error = estimation_error(sub, true_field, x.dark_hole);
                 if (b == 0) it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
                 errors.push_back(error.relative);
@@ -389,7 +397,7 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                                .y_label = "1σ normalised intensity"};
         for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
             char label[64];
-            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, truth.band().sub_bands()[b].center_m * 1e9);
+            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, truth->band().sub_bands()[b].center_m * 1e9);
             plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
                        focal_plot(x, std::string("After correction, ") + label));
             const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
@@ -401,10 +409,11 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     if (calibration) {
         const Aberrations& calibrated = calibration->model().aberrations();
         write_calibrated_maps(out, calibrated, x);
-        result["calibration"] = {{"against_truth", calibration_against_truth(calibrated, x)},
-                                 {"files", {"calibrated_phase_nm.fits", "calibrated_log_amplitude.fits"}},
+        result["calibration"] = {{"files", {"calibrated_phase_nm.fits", "calibrated_log_amplitude.fits"}},
                                  {"basis_functions", calibration->basis().size()}};
+        if (truth) result["calibration"]["against_truth"] = calibration_against_truth(calibrated, x);
     }
+    result["intensities_from"] = truth ? "the simulation's noiseless images" : "the images the bench returned";
     result["iterations"] = iterations;
     result["decompositions"] = controller.decompositions();
     result["images_taken"] = instrument.images_taken();
@@ -438,13 +447,12 @@ void report_calibration(Reporter& report, const Experiment& x, const ModelCalibr
                 c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "");
 }
 
-/// Builds the controller and the estimator (which check their settings against the Jacobian and the model), and
-/// only then opens the output folder and runs the loop.
+/// Builds the controller, the instrument and the estimator (which check their settings against the Jacobian, the
+/// model and the folders), and only then opens the output folder and runs the loop: on the simulation in process, or
+/// on a bench behind the folders of [instrument] (told to stop once the loop is done).
 template <class R, class C>
 json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
               Jacobian g) {
-    const auto truth = model.with_aberrations(x.truth_aberrations);
-    SimulatedInstrument instrument(truth, x.noise);
     EfcOptions efc = x.control.efc;
     if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
     Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
@@ -456,19 +464,36 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
     ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
     // one plan for every re-linearisation, of the calibrated model when there is one
     auto relinearize = relinearization(calibration ? calibration->model() : model, x.dark_hole);
-    if (x.control.estimator == "perfect") {
-        PerfectEstimator estimator(x.dark_hole);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
+    const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
+        if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
+            if (x.control.estimator == "perfect") {
+                PerfectEstimator estimator(x.dark_hole);
+                return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
+            }
+        PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
+        controller.use_pixels(estimator.usable());
+        report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
+                    static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
+        const fs::path out = open_output(o, cfg);
+        write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
+        result["flagged_pixels"] = estimator.flagged_count();
+        return result;
+    };
+    if (x.instrument.files()) {
+        if (o.resume)
+            detail::fail<ConfigError>("--resume", "a simulated instrument (resuming a bench session behind files, which must re-send the "
+                                      "command the bench last saw, is not built yet)", "[instrument] kind = \"files\"");
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        report.line("bench behind files: commands to %s, images from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
+                    x.instrument.inbox.c_str(), x.instrument.timeout_s);
+        json result = go(instrument, nullptr);
+        instrument.stop_bench();
+        return result;
     }
-    PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
-    controller.use_pixels(estimator.usable());
-    report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
-                static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
-    const fs::path out = open_output(o, cfg);
-    write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-    json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
-    result["flagged_pixels"] = estimator.flagged_count();
-    return result;
+    const auto truth = model.with_aberrations(x.truth_aberrations);
+    SimulatedInstrument instrument(truth, x.noise);
+    return go(instrument, &truth);
 }
 
 /// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
@@ -497,7 +522,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
                 x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
     if (x.control.estimator == "perfect") {
         BandPerfectEstimator estimator(x.dark_hole, weights);
-        return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
+        return run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
     }
     const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
         controller.use_pixels(estimator.usable());
@@ -506,7 +531,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
                     static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
         const fs::path out = open_output(o, cfg);
         write_invertibility(out, shown.inverse_smallest_singular_value(), x);
-        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
+        json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
         result["flagged_pixels"] = flagged;
         return result;
     };
@@ -571,7 +596,7 @@ int run(const Options& o, Setup<C> setup, clock_type::time_point start) {
     report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all, peak memory %.0f MiB",
                 result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
                 result["total_seconds"].get<double>(), result["peak_memory_mib"].get<double>());
-    if (result.contains("calibration")) {
+    if (result.contains("calibration") && result["calibration"].contains("against_truth")) {
         const json& c = result["calibration"]["against_truth"];
         report.line("calibrated maps against the simulation's truth (%.0f-%.0f cycles per pupil, open Lyot stop): phase %.1f nm rms error for %.1f nm "
                     "(%.0f %%), log-amplitude %.4f for %.4f (%.0f %%)", c["band_cycles_per_pupil"][0].get<double>(), c["band_cycles_per_pupil"][1].get<double>(),
@@ -616,6 +641,51 @@ int probes_command(const Options& o, Setup<C> setup) {
     return 0;
 }
 
+/// The far side of a bench session's folders: a simulated bench with [simulated_bench]'s true aberrations, noise and
+/// detector placement, answering each command in the outbox with an image in the inbox until the loop tells it to
+/// stop, or until it has answered [simulated_bench] images (a bench that goes away).
+template <class C>
+int simulate_bench_command(const Options& o, Setup<C> setup) {
+    auto& [report, cfg, x, model] = setup;
+    if (!x.instrument.files())
+        detail::fail<ConfigError>(cfg.where("instrument.kind"), "\"files\" for simulate-bench (the bench side of a session behind files)", "\"simulated\"");
+    const SimulatedBenchSettings& sb = x.simulated_bench;
+    const auto truth = model.with_aberrations(sb.truth);
+    const bool misplaced = sb.offset_x_px != 0 || sb.offset_y_px != 0 || sb.rotation_deg != 0;
+    if (misplaced && model.dm_count() > 1)
+        detail::fail<ConfigError>(cfg.where("simulated_bench.offset_x_px"), "no detector offsets with several DMs (a placed detector takes one DM in the pupil)",
+                                  std::to_string(model.dm_count()) + " DMs");
+    for (const fs::path* dir : {&o.outbox, &o.inbox}) {
+        std::error_code ec;
+        if (!fs::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
+    }
+    long n = 0;
+    const auto serve = [&](auto& instrument) {
+        const Eigen::Index actuators = model.actuator_count();
+        while (sb.images == 0 || n < sb.images) {
+            const auto command = wait_for_command(o.outbox, n + 1, o.bench_timeout_s);
+            if (!command) return true;  // told to stop
+            detail::require_count<Eigen::Index>(command->size(), actuators, "command " + std::to_string(n + 1), "heights (one per actuator)");
+            send_image(o.inbox, ++n, instrument.image(*command));
+        }
+        return false;
+    };
+    report.line("simulated bench: commands from %s, images to %s%s", o.outbox.c_str(), o.inbox.c_str(),
+                misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "");
+    bool stopped = false;
+    if (misplaced) {
+        const DetectorPlacement placement =
+            DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
+        SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise);
+        stopped = serve(instrument);
+    } else {
+        SimulatedInstrument instrument(truth, sb.noise);
+        stopped = serve(instrument);
+    }
+    report.line(stopped ? "simulated bench: %ld images, stopped by the loop" : "simulated bench: %ld images, as many as [simulated_bench] images; going away", n);
+    return 0;
+}
+
 void add_common(CLI::App& command, Options& o) {
     command.add_option("config", o.config, "TOML configuration file (see examples/configs/)")->required();
     command.add_option("--out", o.out, "output folder (default: out/<configuration name>)");
@@ -646,12 +716,23 @@ int main(int argc, char** argv) {
     add_common(*jac_app, o);
     CLI::App* probes_app = app.add_subcommand("probes", "write the PW invertibility map and the probe surfaces of the configuration");
     add_common(*probes_app, o);
+    CLI::App* bench_app = app.add_subcommand("simulate-bench", "play the bench of a session behind files ([instrument] kind = \"files\"): "
+                                                               "answer each command with an image, with [simulated_bench]'s truth");
+    bench_app->add_option("config", o.config, "TOML configuration file of the bench session")->required();
+    bench_app->add_option("--set", o.overrides, "override a configuration key (TOML value); repeatable")
+        ->expected(1)
+        ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+    bench_app->add_option("--outbox", o.outbox, "the folder the loop writes its commands into")->required();
+    bench_app->add_option("--inbox", o.inbox, "the folder this bench writes its images into")->required();
+    bench_app->add_option("--timeout", o.bench_timeout_s, "seconds to wait for each command")->check(CLI::Range(0.001, 1e6))->capture_default_str();
+    bench_app->add_flag("--quiet", o.quiet, "print nothing but errors");
     CLI11_PARSE(app, argc, argv);
     try {
         if (o.threads > 0) set_threads(o.threads);
         const auto start = clock_type::now();
         if (run_app->parsed()) return with_setup(o, [&](auto setup) { return run(o, std::move(setup), start); });
         if (jac_app->parsed()) return with_setup(o, [&](auto setup) { return jacobian_command(o, std::move(setup)); });
+        if (bench_app->parsed()) return with_setup(o, [&](auto setup) { return simulate_bench_command(o, std::move(setup)); });
         return with_setup(o, [&](auto setup) { return probes_command(o, std::move(setup)); });
     } catch (const darkhole::Error& e) {
         std::fprintf(stderr, "%s\n", e.what());

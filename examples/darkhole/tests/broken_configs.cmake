@@ -77,6 +77,14 @@ expect_failure(aplc_with_vortex "[apodizer]\nkind = \"aplc\"\n[fpm]\nkind = \"vo
                "aplc_with_vortex.toml:2: apodizer.kind: expected \"none\" or \"fits\" with a phase mask")
 expect_failure(zero_charge "[fpm]\nkind = \"vortex\"\ncharge = 0\n"
                "zero_charge.toml:3: fpm.charge: expected a non-zero topological charge")
+expect_failure(files_with_aberrations "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[aberrations]\nphase_rms_nm = 10\n"
+               "files_with_aberrations.toml:5: aberrations: expected no \\[aberrations\\] with \\[instrument\\] kind = \"files\" \\(it describes a simulation's truth")
+expect_failure(files_without_outbox "[instrument]\nkind = \"files\"\ninbox = \"b\"\n"
+               "files_without_outbox.toml: instrument.outbox: expected the folder the commands are written to")
+expect_failure(simulated_bench_in_process "[simulated_bench]\noffset_x_px = 0.3\n"
+               "simulated_bench_in_process.toml:1: simulated_bench: expected \\[simulated_bench\\] only with \\[instrument\\] kind = \"files\"")
+expect_failure(files_over_band "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n"
+               "files_over_band.toml:2: optics.bandwidth_nm: expected 0 with \\[instrument\\] kind = \"files\"")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

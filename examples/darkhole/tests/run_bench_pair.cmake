@@ -1,0 +1,71 @@
+# Runs `darkhole simulate-bench` and `darkhole run` side by side on a bench-session configuration (execute_process
+# starts the commands of one call together), at reduced size. MODE=same: both must end cleanly, and the run's
+# records must equal those of the same experiment run in process (the configuration's [instrument] and
+# [simulated_bench] replaced by the same truth as [aberrations]): the exchange must change nothing. MODE=timeout: the
+# bench answers IMAGES images and goes away; the run must stop with exit 1 after timeout_s, naming the image it
+# waited for and the inbox, and leave the checkpoint of its last finished iteration. Inputs: PROGRAM, CONFIG, WORK,
+# MODE, IMAGES.
+file(REMOVE_RECURSE ${WORK})
+file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
+set(small --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
+set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3)
+set(bench_truth)
+set(in_process_truth)
+foreach(t IN LISTS truth)
+  list(APPEND bench_truth --set simulated_bench.${t})
+  list(APPEND in_process_truth --set aberrations.${t})
+endforeach()
+set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
+if(MODE STREQUAL "timeout")
+  list(APPEND bench_truth --set simulated_bench.images=${IMAGES})
+  list(APPEND folders --set instrument.timeout_s=3)
+endif()
+execute_process(
+  COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=96
+          --set detector.pixels=64 ${bench_truth}
+  COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders}
+  RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
+if(MODE STREQUAL "timeout")
+  if(NOT results STREQUAL "0;1")
+    message(FATAL_ERROR "exit codes ${results} (bench;loop), expected 0;1 (the bench went away, the loop stopped cleanly):\n${out}\n${err}")
+  endif()
+  math(EXPR next "${IMAGES} + 1")
+  if(NOT err MATCHES "image-0*${next}\\.fits" OR NOT err MATCHES "${WORK}/inbox")
+    message(FATAL_ERROR "the loop's error does not name image ${next} in ${WORK}/inbox:\n${err}")
+  endif()
+  if(NOT EXISTS ${WORK}/out/checkpoint.fits)
+    message(FATAL_ERROR "no checkpoint of the last finished iteration in ${WORK}/out:\n${out}")
+  endif()
+  message(STATUS "the loop stopped as it should:\n${err}")
+  return()
+endif()
+if(NOT results STREQUAL "0;0")
+  message(FATAL_ERROR "exit codes ${results} (bench;loop):\n${out}\n${err}")
+endif()
+# the same experiment in process: the configuration up to its [instrument] section, the same truth as [aberrations]
+file(READ ${CONFIG} text)
+string(FIND "${text}" "\n[instrument]" at)
+string(SUBSTRING "${text}" 0 ${at} text)
+file(WRITE ${WORK}/in_process.toml "${text}\n")
+execute_process(COMMAND ${PROGRAM} run ${WORK}/in_process.toml --out ${WORK}/in_process ${small} ${in_process_truth}
+                RESULT_VARIABLE rc OUTPUT_VARIABLE out2 ERROR_VARIABLE err2)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "the in-process run failed (${rc}):\n${out2}\n${err2}")
+endif()
+file(READ ${WORK}/out/summary.json through_files)
+file(READ ${WORK}/in_process/summary.json in_process)
+string(JSON iterations LENGTH "${through_files}" iterations)
+math(EXPR last "${iterations} - 1")
+foreach(i RANGE ${last})
+  string(JSON a GET "${through_files}" iterations ${i} measured_mean_normalized_intensity)
+  string(JSON b GET "${in_process}" iterations ${i} measured_mean_normalized_intensity)
+  execute_process(COMMAND awk "BEGIN { d = (${a} - ${b}) / ${b}; if (d < 0) d = -d; print (d < 1e-9) ? 1 : 0 }" OUTPUT_VARIABLE same OUTPUT_STRIP_TRAILING_WHITESPACE)
+  if(NOT same)
+    message(FATAL_ERROR "iteration ${i}: ${a} through files, ${b} in process\n${out}")
+  endif()
+endforeach()
+file(GLOB left ${WORK}/inbox/*)
+if(left)
+  message(FATAL_ERROR "images left in the inbox: ${left}")
+endif()
+message(STATUS "through files and in process alike over ${iterations} records\n${out}")
