@@ -136,10 +136,12 @@ if(DARKHOLE_BUILD_TESTS)
             -DDEEPER_BY=70 -DFIRST_RUN_ONLY=ON  # measured 214
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # A bench session through files: `darkhole simulate-bench` and `darkhole run` side by side give the records of the same
-  # experiment in process; a bench that goes away after 8 images stops the run cleanly, its checkpoint kept.
-  foreach(mode same timeout)
+  # experiment in process, with a command map too; a bench that goes away after 8 images stops the run cleanly, its
+  # checkpoint kept.
+  foreach(mode same map timeout)
     add_test(NAME darkhole_bench_session_${mode}
-      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+              -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
               -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_bench_session_${mode} -DMODE=${mode} -DIMAGES=8
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_bench_pair.cmake)
   endforeach()

@@ -8,10 +8,12 @@
 #include <cstdint>
 #include <fstream>
 #include <iterator>
+#include <optional>
 #include <variant>
 
 #include "config.hpp"
 #include "darkhole/darkhole.hpp"
+#include "darkhole/io/command_map_file.hpp"
 #include "darkhole/io/fits.hpp"
 
 namespace darkhole::program {
@@ -122,6 +124,8 @@ struct Experiment {
     int vortex_charge = 2;
     InstrumentSettings instrument;
     SimulatedBenchSettings simulated_bench;
+    /// [command_map]: heights to the bench's own commands, applied to every command written to the outbox.
+    std::optional<LinearCommandMap> command_map;
 
     /// The coronagraph of [fpm]: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for
     /// both phase masks.
@@ -208,7 +212,7 @@ inline NoiseOptions noise_options(const Section& s, const std::string& seed_key,
 inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
-                          "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench"},
+                          "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map"},
                          {"dm"});
     json model, all;
 
@@ -555,6 +559,24 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         if (bandwidth_nm > 0) optics.fail("bandwidth_nm", "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command)",
                                           std::to_string(bandwidth_nm));
     }
+    std::optional<LinearCommandMap> command_map;
+    if (const toml::node* node = cfg.table().get("command_map")) {
+        if (!instrument.files())
+            detail::fail<ConfigError>(cfg.where(*node, "command_map"), "[command_map] only with [instrument] kind = \"files\"", "kind = \"simulated\"");
+        const Section map_s(cfg, "command_map", {"file", "offset_file"});
+        Eigen::Index heights = 0;
+        for (const DmGeometry& g : dms) heights += static_cast<Eigen::Index>(g.actuators_across) * g.actuators_across;
+        const fs::path f = map_s.required_file("file", "(the matrix from heights to the bench's commands, outputs x heights)");
+        LinearCommandMap map = read_command_map(f, heights);
+        json m = {{"file", f.string()}, {"file_digest", file_digest(f)}, {"outputs", map.outputs()}, {"heights", heights}};
+        if (const auto o = map_s.file("offset_file")) {
+            const Image offset = read_fits_image(*o, 1, map.outputs());
+            map = LinearCommandMap(map.matrix(), offset.row(0).transpose().matrix());
+            m.update({{"offset_file", o->string()}, {"offset_file_digest", file_digest(*o)}});
+        }
+        command_map = std::move(map);
+        all["command_map"] = m;
+    }
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures"});
@@ -615,6 +637,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     x.vortex_charge = charge;
     x.instrument = instrument;
     x.simulated_bench = std::move(simulated);
+    x.command_map = std::move(command_map);
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);
     x.beam_diameter_m = beam_diameter_m;

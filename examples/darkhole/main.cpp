@@ -487,7 +487,15 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
         FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
         report.line("bench behind files: commands to %s, images from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
                     x.instrument.inbox.c_str(), x.instrument.timeout_s);
-        json result = go(instrument, nullptr);
+        json result;
+        if (x.command_map) {
+            MappedInstrument mapped(instrument, *x.command_map);
+            report.line("command map: %ld heights to %ld bench commands", static_cast<long>(x.command_map->heights()),
+                        static_cast<long>(x.command_map->outputs()));
+            result = go(mapped, nullptr);
+        } else {
+            result = go(instrument, nullptr);
+        }
         instrument.stop_bench();
         return result;
     }
@@ -659,14 +667,20 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
         std::error_code ec;
         if (!fs::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
     }
+    // with a command map the bench receives its own commands and takes them back to heights (least squares: exact
+    // for a map of full column rank)
+    std::optional<Eigen::ColPivHouseholderQR<Eigen::MatrixXd>> unmap;
+    if (x.command_map) unmap.emplace(x.command_map->matrix());
     long n = 0;
     const auto serve = [&](auto& instrument) {
-        const Eigen::Index actuators = model.actuator_count();
+        const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
         while (sb.images == 0 || n < sb.images) {
             const auto command = wait_for_command(o.outbox, n + 1, o.bench_timeout_s);
             if (!command) return true;  // told to stop
-            detail::require_count<Eigen::Index>(command->size(), actuators, "command " + std::to_string(n + 1), "heights (one per actuator)");
-            send_image(o.inbox, ++n, instrument.image(*command));
+            detail::require_count<Eigen::Index>(command->size(), expected, "command " + std::to_string(n + 1),
+                                                x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
+            const Vector heights = unmap ? Vector(unmap->solve(*command - x.command_map->offset())) : *command;
+            send_image(o.inbox, ++n, instrument.image(heights));
         }
         return false;
     };

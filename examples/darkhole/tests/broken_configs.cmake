@@ -85,6 +85,10 @@ expect_failure(simulated_bench_in_process "[simulated_bench]\noffset_x_px = 0.3\
                "simulated_bench_in_process.toml:1: simulated_bench: expected \\[simulated_bench\\] only with \\[instrument\\] kind = \"files\"")
 expect_failure(files_over_band "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n"
                "files_over_band.toml:2: optics.bandwidth_nm: expected 0 with \\[instrument\\] kind = \"files\"")
+expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"
+               "command_map_in_process.toml:1: command_map: expected \\[command_map\\] only with \\[instrument\\] kind = \"files\"")
+expect_failure(command_map_wrong_size "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[command_map]\nfile = \"small_pupil.fits\"\n"
+               "small_pupil.fits: expected a matrix with one column per actuator \\(NAXIS1 = 1681\\)")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

@@ -4,10 +4,14 @@
 //   fits_tool junk FILE                write bytes that are not FITS
 //   fits_tool screen FILE PIXELS RMS POWER SEED
 //                                      write a random screen on a PIXELS-wide pupil, rms RMS over the disk, PSD ∝ f^-POWER
+//   fits_tool command-map FILE OUTPUTS HEIGHTS SEED
+//                                      write a random OUTPUTS x HEIGHTS command map of full column rank (2 on the diagonal,
+//                                      uniform ±0.5 / sqrt(HEIGHTS) elsewhere): heights to a bench's own commands
 //   fits_tool deeper INITIAL FINAL FACTOR
 //                                      exit 0 if INITIAL / FINAL ≥ FACTOR (two mean intensities from a summary), else 1
 #include <cstdio>
 #include <fstream>
+#include <random>
 #include <string>
 
 #include "darkhole/io/fits.hpp"
@@ -16,7 +20,7 @@
 
 int main(int argc, char** argv) {
     if (argc < 3) {
-        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED | deeper INITIAL FINAL FACTOR\n");
+        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED | command-map FILE OUTPUTS HEIGHTS SEED | deeper INITIAL FINAL FACTOR\n");
         return 2;
     }
     const std::string mode = argv[1];
@@ -40,6 +44,16 @@ int main(int argc, char** argv) {
             const darkhole::PupilGrid grid(std::stoi(argv[3]), 8.0);
             const darkhole::ScreenOptions options{.power_law = std::stod(argv[5]), .seed = std::stoull(argv[6])};
             darkhole::write_fits(argv[2], darkhole::power_law_screen(grid, darkhole::circular_aperture(grid), std::stod(argv[4]), options));
+            return 0;
+        }
+        if (mode == "command-map" && argc == 6) {
+            const long outputs = std::stol(argv[3]), heights = std::stol(argv[4]);
+            std::mt19937_64 engine(std::stoull(argv[5]));
+            std::uniform_real_distribution<double> uniform(-0.5, 0.5);
+            darkhole::Image m(outputs, heights);
+            for (long c = 0; c < heights; ++c)
+                for (long r = 0; r < outputs; ++r) m(r, c) = (r == c ? 2.0 : 0.0) + uniform(engine) / std::sqrt(static_cast<double>(heights));
+            darkhole::write_fits(argv[2], m);
             return 0;
         }
         if (mode == "deeper" && argc == 5) {

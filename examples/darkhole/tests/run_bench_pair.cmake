@@ -1,10 +1,12 @@
 # Runs `darkhole simulate-bench` and `darkhole run` side by side on a bench-session configuration (execute_process
 # starts the commands of one call together), at reduced size. MODE=same: both must end cleanly, and the run's
 # records must equal those of the same experiment run in process (the configuration's [instrument] and
-# [simulated_bench] replaced by the same truth as [aberrations]): the exchange must change nothing. MODE=timeout: the
+# [simulated_bench] replaced by the same truth as [aberrations]): the exchange must change nothing. MODE=map: the same
+# with a command map of 1688 outputs for the 1681 heights (FITS_TOOL writes it), which the bench takes back to heights
+# and refuses commands of any other length: the records must still be the in-process ones. MODE=timeout: the
 # bench answers IMAGES images and goes away; the run must stop with exit 1 after timeout_s, naming the image it
-# waited for and the inbox, and leave the checkpoint of its last finished iteration. Inputs: PROGRAM, CONFIG, WORK,
-# MODE, IMAGES.
+# waited for and the inbox, and leave the checkpoint of its last finished iteration. Inputs: PROGRAM, FITS_TOOL, CONFIG,
+# WORK, MODE, IMAGES.
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
 set(small --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
@@ -19,6 +21,14 @@ set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"
 if(MODE STREQUAL "timeout")
   list(APPEND bench_truth --set simulated_bench.images=${IMAGES})
   list(APPEND folders --set instrument.timeout_s=3)
+endif()
+if(MODE STREQUAL "map")
+  execute_process(COMMAND ${FITS_TOOL} command-map ${WORK}/map.fits 1688 1681 7 RESULT_VARIABLE rc)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "could not write the command map")
+  endif()
+  list(APPEND bench_truth --set command_map.file=\"${WORK}/map.fits\")
+  list(APPEND folders --set command_map.file=\"${WORK}/map.fits\")
 endif()
 execute_process(
   COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=96

@@ -56,6 +56,18 @@ public:
     [[nodiscard]] Image image(const Vector& heights) { return device_.image(map_(heights)); }
     [[nodiscard]] FocalGrid focal_grid() const { return device_.focal_grid(); }
     [[nodiscard]] const LinearCommandMap& map() const { return map_; }
+    /// The device's image count, if it keeps one.
+    [[nodiscard]] long images_taken() const
+        requires requires(const D& d) { d.images_taken(); }
+    {
+        return device_.images_taken();
+    }
+    /// Continues the device's numbering after `images` images (a resumed run), if it numbers them.
+    void resume_after(long images)
+        requires requires(D& d) { d.resume_after(images); }
+    {
+        device_.resume_after(images);
+    }
 
 private:
     D& device_;
