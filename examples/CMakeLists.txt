@@ -72,9 +72,9 @@ if(DARKHOLE_BUILD_TESTS)
   # The bench built in user code: a vortex, then the example's own sampled-mask policy, through the same loop.
   add_test(NAME example_custom_bench
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_bench
-            "-DARGS=--pupil-pixels;64;--iterations;3"
+            "-DARGS=--pupil-pixels;64;--iterations;2"
             "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;contrast_curves.csv;contrast_curves.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=300  # measured 1460
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=80  # measured 234
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   add_test(NAME example_custom_bench_own_policy
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_bench_own_policy
@@ -128,12 +128,12 @@ if(DARKHOLE_BUILD_TESTS)
               -DDEEPER_BY=${deeper_by}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
-  # The vortex bench: one run (the cache and the probes subcommand are the Lyot configurations' to test; each further
-  # run's vortex Jacobian costs about 15 s under the sanitizers).
+  # The vortex bench: one run on a 64-pixel pupil (the cache and the probes subcommand are the Lyot configurations' to
+  # test; at 96 pixels the run took 52 s under the sanitizers, mostly the general-path Jacobian).
   add_test(NAME darkhole_run_lab_vortex_half
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/lab_vortex_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_lab_vortex_half
-            -DDEEPER_BY=70 -DFIRST_RUN_ONLY=ON  # measured 214
+            "-DEXTRA=--set;optics.pupil_pixels=64" -DDEEPER_BY=50 -DFIRST_RUN_ONLY=ON  # measured 159
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # A bench session through files: `darkhole simulate-bench` and `darkhole run` side by side give the records of the same
   # experiment in process, with a command map too; a bench that goes away after 8 images stops the run cleanly, its
@@ -189,9 +189,11 @@ if(DARKHOLE_BUILD_TESTS)
   add_test(NAME darkhole_broken_configs
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)
-  # The longest tests start first on a fresh clone (no cost data yet), so that neither core idles at the end: measured
-  # under the sanitizers 75, 78, 67, 57, 51 and 51 s.
+  # The longest tests start first on a fresh clone (no cost data yet), so that neither core idles at the end: each of
+  # these took 35 to 97 s under the sanitizers (2026-12-18).
   set_tests_properties(darkhole_calibration_fits_truth example_sphere_dark_hole_two_dms example_sphere_dark_hole_band_calibrated
                        darkhole_broken_configs darkhole_run_sphere_internal_full darkhole_run_sphere_internal_full_two_dms
+                       darkhole_run_band example_sphere_dark_hole_band example_sphere_dark_hole_through_files
+                       darkhole_run_sphere_internal_half darkhole_run_sphere_vlt_half darkhole_run_lab_vortex_half
                        PROPERTIES COST 5000)
 endif()

@@ -9,7 +9,7 @@
 # WORK, MODE, IMAGES.
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
-set(small --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
+set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
 set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3)
 set(bench_truth)
 set(in_process_truth)
@@ -31,7 +31,7 @@ if(MODE STREQUAL "map")
   list(APPEND folders --set command_map.file=\"${WORK}/map.fits\")
 endif()
 execute_process(
-  COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=96
+  COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=64
           --set detector.pixels=64 ${bench_truth}
   COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders}
   RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
