@@ -65,6 +65,15 @@ private:
     double diameter_m_;
 };
 
+namespace detail {
+
+/// Throws unless `ratio` is a wavelength ratio the optics can be rescaled by: finite, in [0.1, 10].
+inline void require_wavelength_ratio(double ratio, std::string_view argument) {
+    require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, argument, "a wavelength ratio in [0.1, 10]", ratio);
+}
+
+}  // namespace detail
+
 /// Focal-plane grid in units of λ/D: `rows` × `cols` pixels at `pixels_per_lambda_d`, its centre at
 /// (`center_x`, `center_y`) λ/D from the optical axis.
 class FocalGrid {
@@ -112,8 +121,7 @@ public:
     /// The same pixels at `ratio` times the wavelength this grid is sampled for: a pixel is a fixed angle, so it
     /// spans `ratio` times fewer λ/D (more pixels per λ/D), and the centre, in λ/D, moves in by `ratio`.
     [[nodiscard]] FocalGrid at_wavelength_ratio(double ratio) const {
-        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "FocalGrid::at_wavelength_ratio ratio",
-                        "a wavelength ratio in [0.1, 10]", ratio);
+        detail::require_wavelength_ratio(ratio, "FocalGrid::at_wavelength_ratio ratio");
         return FocalGrid(pixels_per_lambda_d_ * ratio, rows_, cols_, center_x_ / ratio, center_y_ / ratio);
     }
 

@@ -37,8 +37,7 @@ public:
     /// The same physical disk at `ratio` times the wavelength: its radius in λ/D shrinks by `ratio`; the mask plane
     /// keeps its sampling in λ/D.
     [[nodiscard]] OpaqueDisk at_wavelength_ratio(double ratio) const {
-        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "OpaqueDisk::at_wavelength_ratio ratio",
-                        "a wavelength ratio in [0.1, 10]", ratio);
+        detail::require_wavelength_ratio(ratio, "OpaqueDisk::at_wavelength_ratio ratio");
         return OpaqueDisk(radius_lambda_d_ / ratio, pixels_per_lambda_d_);
     }
 
@@ -94,8 +93,7 @@ public:
     }
     /// The same mask: an ideal vortex has the same charge at every wavelength.
     [[nodiscard]] VortexMask at_wavelength_ratio(double ratio) const {
-        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "VortexMask::at_wavelength_ratio ratio",
-                        "a wavelength ratio in [0.1, 10]", ratio);
+        detail::require_wavelength_ratio(ratio, "VortexMask::at_wavelength_ratio ratio");
         return *this;
     }
 
@@ -111,8 +109,7 @@ public:
     [[nodiscard]] static Complex transmission(double u, double v) { return u * v < 0 ? Complex(-1.0) : Complex(1.0); }
     /// The same mask: the ideal π step at every wavelength.
     [[nodiscard]] FourQuadrantMask at_wavelength_ratio(double ratio) const {
-        detail::require(std::isfinite(ratio) && ratio >= 0.1 && ratio <= 10, "FourQuadrantMask::at_wavelength_ratio ratio",
-                        "a wavelength ratio in [0.1, 10]", ratio);
+        detail::require_wavelength_ratio(ratio, "FourQuadrantMask::at_wavelength_ratio ratio");
         return *this;
     }
 };

@@ -74,8 +74,9 @@ public:
                 const double keep = options.levels > 0 ? 1.0 - radial_window(std::hypot(x, y), in1, out1) : 1.0;
                 fft_mask_(r, c) = keep * Complex(mask.transmission(x, y));
             }
-        ramp_.resize(n_);
-        for (int i = 0; i < n_; ++i) ramp_(i) = std::polar(1.0, -pi * i / fft_size_);
+        Eigen::VectorXcd ramp(n_);
+        for (int i = 0; i < n_; ++i) ramp(i) = std::polar(1.0, -pi * i / fft_size_);
+        ramp_ = (ramp * ramp.transpose()).array();
         double step = du0;
         for (int k = 1; k <= options.levels; ++k) {
             const auto [inner_k, outer_k] = window_of(step);
@@ -135,15 +136,14 @@ private:
 
     [[nodiscard]] Field run(const Field& e, bool adjoint) const {
         detail::require_shape(e, n_, n_, "phase-mask coronagraph field");
-        const auto ramp = (ramp_.matrix() * ramp_.matrix().transpose()).array();
         Field a = Field::Zero(fft_size_, fft_size_);
-        a.topLeftCorner(n_, n_) = e * ramp;
+        a.topLeftCorner(n_, n_) = e * ramp_;
         fft_.forward(a);
         if (adjoint) a *= fft_mask_.conjugate();
         else a *= fft_mask_;
         fft_.backward(a);
         const double norm = 1.0 / (static_cast<double>(fft_size_) * fft_size_);
-        Field out = a.topLeftCorner(n_, n_) * ramp.conjugate() * norm;
+        Field out = a.topLeftCorner(n_, n_) * ramp_.conjugate() * norm;
         for (const auto& level : levels_) {
             Field f = level.mft.forward(e);
             if (adjoint) f *= level.mask.conjugate();
@@ -156,7 +156,8 @@ private:
     int n_ = 0, fft_size_ = 0;
     Fft2 fft_{1};
     Field fft_mask_;
-    Eigen::ArrayXcd ramp_;
+    /// e^(−iπ·(r + c)/M) on the pupil array, before the FFT (its conjugate after).
+    Field ramp_;
     std::vector<Level> levels_;
     double finest_step_ = 0;
 };
