@@ -4,6 +4,7 @@
 #include <sys/wait.h>
 
 #include <cmath>
+#include <numeric>
 #include <random>
 
 #include "darkhole/instrument/instrument.hpp"
@@ -60,6 +61,59 @@ TEST_CASE("satellite spots find a sub-pixel offset of the star with photon noise
     const SpotMeasurement r = measure_satellite_spots(turned_spots, bench.detector, patterns);
     MESSAGE("rotation read from a pattern turned by 0.5°: ", r.rotation_rad * 180 / pi, "°");
     CHECK(r.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.1));
+}
+
+TEST_CASE("the spots' scatter tells the measurement's uncertainty: it covers the spread over noise draws and the true error") {
+    // Four patterns, 45° apart. Their scatter is noise plus what differs between directions (the actuator grid and
+    // the pupil's spiders are not round), so each measurement's standard error must (a) match the spread of the
+    // star's position over 12 noise draws within 2× where the noise dominates, (b) be no smaller than half that
+    // spread for the scale and rotation, and (c) cover the true error of each draw within 3 standard errors.
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 48);
+    const DeformableMirror dm(bench.pupil_grid, bench.dm);
+    std::vector<CosinePattern> patterns;
+    for (int k = 0; k < 4; ++k) patterns.push_back({.cycles = 6.0, .angle_rad = k * 0.25 * pi, .amplitude_m = 5e-9});
+    Vector pattern = Vector::Zero(dm.actuator_count());
+    for (const auto& p : patterns) pattern += cosine_command(dm, p);
+    const double dx = 0.3, dy = -0.2, cx = 0.5 * (bench.detector.cols() - 1) + dx, cy = 0.5 * (bench.detector.rows() - 1) + dy;
+    std::vector<double> xs, ys, reported_x, reported_y, scales, reported_scale, rotations, reported_rotation;
+    for (std::uint64_t seed = 1; seed <= 12; ++seed) {
+        SimulatedInstrument instrument(offset_truth(bench, dx, dy),
+                                       NoiseOptions{.peak_photons_per_second = 2e6, .exposure_s = 0.83, .read_noise_e = 5.0, .seed = seed});
+        const SpotMeasurement m = measure_satellite_spots(satellite_spot_image(instrument, Vector::Zero(dm.actuator_count()), pattern),
+                                                          bench.detector, patterns);
+        xs.push_back(m.centre.x), ys.push_back(m.centre.y), reported_x.push_back(m.centre_uncertainty.x), reported_y.push_back(m.centre_uncertainty.y);
+        scales.push_back(m.pixels_per_lambda_d), reported_scale.push_back(m.pixels_per_lambda_d_uncertainty);
+        rotations.push_back(m.rotation_rad), reported_rotation.push_back(m.rotation_uncertainty_rad);
+        CHECK(std::abs(m.centre.x - cx) < 3 * m.centre_uncertainty.x);
+        CHECK(std::abs(m.centre.y - cy) < 3 * m.centre_uncertainty.y);
+        CHECK(std::abs(m.pixels_per_lambda_d - bench.detector.pixels_per_lambda_d()) < 3 * m.pixels_per_lambda_d_uncertainty);
+        CHECK(std::abs(m.rotation_rad) < 3 * m.rotation_uncertainty_rad);
+    }
+    const auto spread = [](const std::vector<double>& v) {
+        const double mu = std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
+        double sum = 0;
+        for (double x : v) sum += (x - mu) * (x - mu);
+        return std::sqrt(sum / static_cast<double>(v.size() - 1));
+    };
+    const auto rms = [](const std::vector<double>& v) {
+        double sum = 0;
+        for (double x : v) sum += x * x;
+        return std::sqrt(sum / static_cast<double>(v.size()));
+    };
+    MESSAGE("star: spread (", spread(xs), ", ", spread(ys), ") px, reported (", rms(reported_x), ", ", rms(reported_y), ") px; scale: ",
+            spread(scales), " vs ", rms(reported_scale), " px per λ/D; rotation: ", spread(rotations), " vs ", rms(reported_rotation), " rad");
+    CHECK(spread(xs) > 1e-4);  // the noise is strong enough to be seen at all
+    const auto within_2x = [](double reported, double actual) { return reported > 0.5 * actual && reported < 2 * actual; };
+    CHECK(within_2x(rms(reported_x), spread(xs)));
+    CHECK(within_2x(rms(reported_y), spread(ys)));
+    CHECK(rms(reported_scale) > 0.5 * spread(scales));
+    CHECK(rms(reported_rotation) > 0.5 * spread(rotations));
+    // one pattern has no scatter: NaN, not a made-up zero
+    SimulatedInstrument quiet(offset_truth(bench, 0.0, 0.0));
+    const SpotMeasurement one = measure_satellite_spots(
+        satellite_spot_image(quiet, Vector::Zero(dm.actuator_count()), cosine_command(dm, patterns[0])), bench.detector, {patterns[0]});
+    CHECK(std::isnan(one.centre_uncertainty.x));
+    CHECK(std::isnan(one.rotation_uncertainty_rad));
 }
 
 TEST_CASE("satellite spots reject patterns and images they cannot use") {
@@ -171,11 +225,47 @@ TEST_CASE("a resumed file exchange goes on numbering after the images it had tak
     const Image got = instrument.image(command);
     CHECK((got == frame).all());
     CHECK(instrument.images_taken() == 8);
-    const auto sent = wait_for_command(dir / "outbox", 8, 1.0);
+    const auto sent = next_command(dir / "outbox", 0, 1.0);
     REQUIRE(sent.has_value());
-    CHECK((*sent - command).cwiseAbs().maxCoeff() < 1e-21);
+    CHECK(sent->number == 8);
+    CHECK((sent->values - command).cwiseAbs().maxCoeff() < 1e-21);
     CHECK_FALSE(std::filesystem::exists(dir / "outbox" / exchange::command_name(1)));
     CHECK_THROWS_WITH_AS(instrument.resume_after(-1), doctest::Contains("FileExchangeInstrument::resume_after images"), Error);
+}
+
+TEST_CASE("a loop started again on the same folders numbers above every command sent before, and the bench follows") {
+    const auto dir = exchange_test::folders("file_exchange_restart");
+    const FocalGrid detector(3.5, 16);
+    const Image frame = Image::Constant(16, 16, 1e-6);
+    {
+        FileExchangeInstrument first(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5});
+        send_image(dir / "inbox", 1, frame);
+        (void)first.image(Vector::Zero(9));
+        CHECK(next_command(dir / "outbox", 0, 1.0)->number == 1);
+        // a second loop on the same folders gives up on its command 2 (withdrawn), whose answer comes late
+        CHECK_THROWS_AS((void)FileExchangeInstrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 0.01}).image(Vector::Zero(9)), FileError);
+    }
+    CHECK_FALSE(std::filesystem::exists(dir / "outbox" / exchange::command_name(2)));
+    send_image(dir / "inbox", 2, frame);  // the late answer to command 2
+    write_fits(dir / "outbox" / exchange::command_name(2), Image::Zero(1, 9), {{"SEQUENCE", 2.0, ""}});  // as a killed loop leaves it
+    FileExchangeInstrument again(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5});
+    CHECK(again.sequence() == 2);
+    CHECK(again.images_taken() == 0);
+    // the stale answer and the unread command are gone
+    CHECK_FALSE(std::filesystem::exists(dir / "inbox" / exchange::image_name(2)));
+    CHECK_FALSE(std::filesystem::exists(dir / "outbox" / exchange::command_name(2)));
+    send_image(dir / "inbox", 3, frame);
+    (void)again.image(Vector::Constant(9, 1e-9));
+    CHECK(again.images_taken() == 1);
+    const auto sent = next_command(dir / "outbox", 1, 1.0);  // a bench that last answered 1 takes the lowest above it
+    REQUIRE(sent.has_value());
+    CHECK(sent->number == 3);
+    CHECK(sent->values(0) == 1e-9);
+    again.resume_after(7);  // a checkpoint's count above the folders' number: numbering goes on above it
+    CHECK(again.sequence() == 7);
+    CHECK(exchange::sequence_number("command-000012.fits", "command") == 12);
+    CHECK(exchange::sequence_number(".command-000012.fits.tmp-1-2", "command") == -1);
+    CHECK(exchange::sequence_number("command-12a.fits", "command") == -1);
 }
 
 TEST_CASE("the file exchange times out clearly, refuses foreign images and stops on request") {
@@ -183,18 +273,24 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
     const FocalGrid detector(3.5, 16);
     FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 0.05});
     CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("is the bench running"), FileError);
-    // the command went out, under its number, and the bench side reads it back
-    const auto sent = wait_for_command(dir / "outbox", 1, 1.0);
+    // the unanswered command is withdrawn, so no bench started later answers it
+    CHECK_FALSE(std::filesystem::exists(dir / "outbox" / exchange::command_name(1)));
+    // a command goes out under its number, and the bench side reads it back
+    write_fits(dir / "inbox" / exchange::image_name(2), Image::Zero(16, 16), {{"SEQUENCE", 2.0, ""}});
+    (void)instrument.image(Vector::Constant(9, 1e-9));
+    const auto sent = next_command(dir / "outbox", 0, 1.0);
     REQUIRE(sent.has_value());
-    CHECK(sent->size() == 9);
+    CHECK(sent->number == 2);
+    CHECK(sent->values.size() == 9);
     // an image of the wrong shape, then one with the wrong sequence number
-    send_image(dir / "inbox", 2, Image::Zero(8, 8));
+    send_image(dir / "inbox", 3, Image::Zero(8, 8));
     CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("image on the detector grid"), FileError);
-    write_fits(dir / "inbox" / exchange::image_name(3), Image::Zero(16, 16), {{"SEQUENCE", 7.0, ""}});
-    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("SEQUENCE = 3"), FileError);
+    write_fits(dir / "inbox" / exchange::image_name(4), Image::Zero(16, 16), {{"SEQUENCE", 7.0, ""}});
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("SEQUENCE = 4"), FileError);
     CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Constant(9, NAN)), doctest::Contains("command"), Error);
     instrument.stop_bench();
-    CHECK_FALSE(wait_for_command(dir / "outbox", 99, 1.0).has_value());
+    CHECK_FALSE(next_command(dir / "outbox", 4, 1.0).has_value());  // commands 3 and 4 were answered wrongly, then stop
+    CHECK_THROWS_WITH_AS(next_command(dir / "inbox", 3, 0.05), doctest::Contains("numbered above 3"), FileError);
     CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "missing", dir / "inbox", detector), doctest::Contains("existing folder"), FileError);
 }
 

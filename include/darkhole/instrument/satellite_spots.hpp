@@ -4,6 +4,8 @@
 // direction against the pattern's the rotation between DM and detector.
 
 #include <cmath>
+#include <limits>
+#include <numeric>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
@@ -56,6 +58,11 @@ struct SpotMeasurement {
     double rotation_rad = 0.0;
     /// The two spots of each pattern, in the order the patterns were given (+ direction first).
     std::vector<PixelPosition> spots;
+    /// Standard errors of the three from the patterns' scatter (each pattern measures all three on its own): the
+    /// sample deviation over √(patterns); NaN with a single pattern, which has no scatter to tell.
+    PixelPosition centre_uncertainty;
+    double pixels_per_lambda_d_uncertainty = 0.0;
+    double rotation_uncertainty_rad = 0.0;
 
     /// The detector's placement these numbers make, for `Registration`.
     [[nodiscard]] DetectorPlacement placement() const { return {centre, pixels_per_lambda_d, rotation_rad}; }
@@ -101,7 +108,7 @@ inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGr
     // Pixel of the optical axis on the assumed grid.
     const PixelPosition axis{0.5 * (grid.cols() - 1) - grid.center_x() * ppl, 0.5 * (grid.rows() - 1) - grid.center_y() * ppl};
     SpotMeasurement m;
-    double sx = 0, sy = 0, scale = 0, rotation = 0;
+    std::vector<double> xs, ys, scales, rotations;  // one of each per pattern
     for (const auto& pattern : patterns) {
         detail::require(std::isfinite(pattern.cycles) && pattern.cycles > 0, "CosinePattern cycles", "a positive frequency", pattern.cycles);
         const double r = pattern.cycles * ppl, ux = std::cos(pattern.angle_rad), uy = std::sin(pattern.angle_rad);
@@ -109,15 +116,28 @@ inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGr
         const PixelPosition minus = windowed_centroid(spots, {axis.x - r * ux, axis.y - r * uy}, 0.5 * ppl);
         m.spots.push_back(plus);
         m.spots.push_back(minus);
-        sx += 0.5 * (plus.x + minus.x), sy += 0.5 * (plus.y + minus.y);
+        xs.push_back(0.5 * (plus.x + minus.x));
+        ys.push_back(0.5 * (plus.y + minus.y));
         const double dx = plus.x - minus.x, dy = plus.y - minus.y;
-        scale += std::hypot(dx, dy) / (2 * pattern.cycles);
-        rotation += std::remainder(std::atan2(dy, dx) - pattern.angle_rad, 2 * pi);
+        scales.push_back(std::hypot(dx, dy) / (2 * pattern.cycles));
+        rotations.push_back(std::remainder(std::atan2(dy, dx) - pattern.angle_rad, 2 * pi));
     }
+    // mean and standard error of the mean
     const auto n = static_cast<double>(patterns.size());
-    m.centre = {sx / n, sy / n};
-    m.pixels_per_lambda_d = scale / n;
-    m.rotation_rad = rotation / n;
+    const auto mean = [n](const std::vector<double>& v) { return std::accumulate(v.begin(), v.end(), 0.0) / n; };
+    const auto standard_error = [&](const std::vector<double>& v) {
+        if (v.size() < 2) return std::numeric_limits<double>::quiet_NaN();
+        const double mu = mean(v);
+        double sum = 0;
+        for (double value : v) sum += (value - mu) * (value - mu);
+        return std::sqrt(sum / (n - 1) / n);
+    };
+    m.centre = {mean(xs), mean(ys)};
+    m.pixels_per_lambda_d = mean(scales);
+    m.rotation_rad = mean(rotations);
+    m.centre_uncertainty = {standard_error(xs), standard_error(ys)};
+    m.pixels_per_lambda_d_uncertainty = standard_error(scales);
+    m.rotation_uncertainty_rad = standard_error(rotations);
     return m;
 }
 

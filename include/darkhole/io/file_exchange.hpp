@@ -4,15 +4,22 @@
 // write `image-<n>.fits` (the detector image in normalised intensity, SEQUENCE = n) into the inbox. Both sides
 // write through a temporary name and rename, so a half-written file never carries a name the other side reads.
 // `stop` in the outbox tells the bench to finish.
+//
+// Numbers only rise. The loop keeps the last number it used in `sequence` in the outbox (written before the
+// command), so a loop started again on the same folders (a resumed run, or a run after a centring) numbers above
+// every command sent before; the bench answers the lowest-numbered command above the last it answered.
 
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <optional>
 #include <string>
 #include <thread>
+#include <utility>
 
 #include "darkhole/core/concepts.hpp"
+#include "darkhole/io/atomic_file.hpp"
 #include "darkhole/io/fits.hpp"
 
 namespace darkhole {
@@ -27,6 +34,14 @@ inline std::string sequence_name(const char* stem, long n) {
 inline std::string command_name(long n) { return sequence_name("command", n); }
 inline std::string image_name(long n) { return sequence_name("image", n); }
 inline constexpr const char* stop_name = "stop";
+inline constexpr const char* sequence_file = "sequence";
+/// The number of `name` if it is an exchange file of `stem` (`stem-<n>.fits`), else −1.
+inline long sequence_number(const std::string& name, const std::string& stem) {
+    if (!name.starts_with(stem + "-") || !name.ends_with(".fits")) return -1;
+    const std::string digits = name.substr(stem.size() + 1, name.size() - stem.size() - 6);
+    if (digits.empty() || digits.size() > 12 || digits.find_first_not_of("0123456789") != std::string::npos) return -1;
+    return std::stol(digits);
+}
 }  // namespace exchange
 
 namespace detail {
@@ -71,6 +86,8 @@ struct FileExchangeOptions {
 /// An `Instrument` whose images come from another process through two folders (see the header comment).
 class FileExchangeInstrument {
 public:
+    /// Numbering goes on above the outbox's `sequence` if a loop used these folders before; commands it left
+    /// unread and images it left untaken (numbers up to that) are removed, as nobody will read them now.
     FileExchangeInstrument(std::filesystem::path outbox, std::filesystem::path inbox, FocalGrid detector,
                            FileExchangeOptions options = {})
         : outbox_(std::move(outbox)), inbox_(std::move(inbox)), detector_(detector), options_(options) {
@@ -81,31 +98,59 @@ public:
                         "FileExchangeOptions timeout_s", "a timeout from 0 to 1e6 s", options_.timeout_s);
         detail::require(std::isfinite(options_.poll_interval_s) && options_.poll_interval_s > 0 && options_.poll_interval_s <= 10,
                         "FileExchangeOptions poll_interval_s", "an interval from 0 to 10 s", options_.poll_interval_s);
+        std::filesystem::remove(outbox_ / exchange::stop_name, ec);  // a stop left by a session before this one
+        const std::filesystem::path kept = outbox_ / exchange::sequence_file;
+        if (std::filesystem::exists(kept, ec)) {
+            std::ifstream in(kept);
+            long last = -1;
+            if (!(in >> last) || last < 0) detail::fail<FileError>(kept.string(), "the number of the last command sent (a non-negative integer)");
+            sequence_ = last;
+            for (const auto& [dir, stem] : {std::pair{&outbox_, "command"}, std::pair{&inbox_, "image"}})
+                for (const auto& entry : std::filesystem::directory_iterator(*dir, ec)) {
+                    const long n = exchange::sequence_number(entry.path().filename().string(), stem);
+                    if (n >= 0 && n <= last) std::filesystem::remove(entry.path(), ec);
+                }
+        }
     }
 
     [[nodiscard]] FocalGrid focal_grid() const { return detector_; }
-    [[nodiscard]] long images_taken() const { return sequence_; }
-    /// Continues the numbering after `images` images (a resumed run).
+    /// Images taken: by this instrument, after the count `resume_after` restored.
+    [[nodiscard]] long images_taken() const { return images_; }
+    /// The number of the last command sent through these folders.
+    [[nodiscard]] long sequence() const { return sequence_; }
+    /// Restores the image count of a resumed run (numbering goes on above both it and the folders' last number).
     void resume_after(long images) {
         detail::require(images >= 0, "FileExchangeInstrument::resume_after images", "a non-negative count", images);
-        sequence_ = images;
+        images_ = images;
+        sequence_ = std::max(sequence_, images);
     }
 
     /// Sends `command`, waits for the bench's image and returns it (the image file is removed once read).
     [[nodiscard]] Image image(const Vector& command) {
         detail::require(command.size() > 0 && command.allFinite(), "FileExchangeInstrument command", "finite heights");
         const long n = ++sequence_;
+        // the number first: a loop killed between the two still numbers above this command when started again
+        write_text_file(outbox_ / exchange::sequence_file, std::to_string(n) + "\n");
         const FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"},
                                    {"BUNIT", std::string("m"), "DM surface heights, one per actuator"}};
         write_fits(outbox_ / exchange::command_name(n), Image(command.transpose().array()), header);
         const std::filesystem::path path = inbox_ / exchange::image_name(n);
-        detail::wait_for_file(path, options_.timeout_s, options_.poll_interval_s,
-                              "the bench's image within " + std::to_string(options_.timeout_s) + " s (is the bench running?)");
-        return detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
-                   if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
-                       detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " +
-                                                                  std::to_string(detector_.cols()) + " image on the detector grid");
-               }).planes[0];
+        try {
+            detail::wait_for_file(path, options_.timeout_s, options_.poll_interval_s,
+                                  "the bench's image within " + std::to_string(options_.timeout_s) + " s (is the bench running?)");
+        } catch (const FileError&) {
+            // withdrawn if still unread: a bench started later must not answer a command its loop gave up on
+            std::error_code ec;
+            std::filesystem::remove(outbox_ / exchange::command_name(n), ec);
+            throw;
+        }
+        Image frame = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
+                          if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
+                              detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " +
+                                                                         std::to_string(detector_.cols()) + " image on the detector grid");
+                      }).planes[0];
+        ++images_;
+        return frame;
     }
 
     /// Tells the bench to finish (writes `stop` into the outbox).
@@ -115,22 +160,43 @@ private:
     std::filesystem::path outbox_, inbox_;
     FocalGrid detector_;
     FileExchangeOptions options_;
-    long sequence_ = 0;
+    long sequence_ = 0, images_ = 0;
 };
 
 static_assert(Instrument<FileExchangeInstrument>);
 
-/// The bench's side of the exchange: waits for command `n` in `outbox` (or `stop`), for at most `timeout_s`.
-/// Returns the command, or nothing once told to stop; the command file is removed once read.
-inline std::optional<Vector> wait_for_command(const std::filesystem::path& outbox, long n, double timeout_s, double poll_interval_s = 0.002) {
-    const std::filesystem::path path = outbox / exchange::command_name(n);
-    if (!detail::wait_for_file(path, timeout_s, poll_interval_s, "a command from the loop within " + std::to_string(timeout_s) + " s",
-                               outbox / exchange::stop_name))
-        return std::nullopt;
-    const FitsData data = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
-        if (planes.size() != 1 || planes[0].rows() != 1) detail::fail<FileError>(path.string(), "a 1 x actuators command image");
-    });
-    return Vector(data.planes[0].row(0).transpose().matrix());
+/// A command as the bench receives it: its number and the heights (or the bench's own commands).
+struct SequencedCommand {
+    long number = 0;
+    Vector values;
+};
+
+/// The bench's side of the exchange: waits for the lowest-numbered command above `after` in `outbox` (or `stop`),
+/// for at most `timeout_s`. Returns it, or nothing once told to stop; the command file is removed once read.
+inline std::optional<SequencedCommand> next_command(const std::filesystem::path& outbox, long after, double timeout_s,
+                                                    double poll_interval_s = 0.002) {
+    const auto start = std::chrono::steady_clock::now();
+    std::error_code ec;
+    for (;;) {
+        long n = -1;
+        for (const auto& entry : std::filesystem::directory_iterator(outbox, ec)) {
+            const long k = exchange::sequence_number(entry.path().filename().string(), "command");
+            if (k > after && (n < 0 || k < n)) n = k;
+        }
+        if (n >= 0) {
+            const std::filesystem::path path = outbox / exchange::command_name(n);
+            const FitsData data = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
+                if (planes.size() != 1 || planes[0].rows() != 1) detail::fail<FileError>(path.string(), "a 1 x actuators command image");
+            });
+            return SequencedCommand{n, Vector(data.planes[0].row(0).transpose().matrix())};
+        }
+        if (ec) detail::fail<FileError>(outbox.string(), "a readable folder for the exchange", ec.message());
+        if (std::filesystem::exists(outbox / exchange::stop_name, ec)) return std::nullopt;
+        if (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() > timeout_s)
+            detail::fail<FileError>((outbox / exchange::command_name(after + 1)).string(),
+                                    "a command from the loop (numbered above " + std::to_string(after) + ") within " + std::to_string(timeout_s) + " s");
+        std::this_thread::sleep_for(std::chrono::duration<double>(poll_interval_s));
+    }
 }
 
 /// The bench's answer to command `n`: the image, written atomically into `inbox`.
