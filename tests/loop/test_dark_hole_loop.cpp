@@ -356,6 +356,33 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     for (std::size_t i = 0; i < whole.size(); ++i) check_same_record(resumed[i], whole[i]);
     CHECK(whole.back().mean_normalized_intensity < 0.1 * whole.front().mean_normalized_intensity);
 
+    // told to, the resumed loop first sends the checkpoint's command again (a bench left with a probe on its DM),
+    // then goes on: one image more, and it is of the command the checkpoint holds
+    struct Recording {
+        SimulatedInstrument<LyotCoronagraph>& inner;
+        std::vector<Vector> sent = {};
+        Image image(const Vector& c) { return sent.push_back(c), inner.image(c); }
+        FocalGrid focal_grid() const { return inner.focal_grid(); }
+        long images_taken() const { return inner.images_taken(); }
+        void resume_after(long n) { inner.resume_after(n); }
+    };
+    int resent = 0;
+    auto resending = options;
+    resending.resent_command = [&](const Image& image) {
+        ++resent;
+        CHECK(image.rows() == bench.detector.rows());
+    };
+    SimulatedInstrument inner(truth, noise);
+    Recording recording{inner};
+    PairwiseEstimator estimator(model, dh, probes, {.saturation = 1e-2});
+    Efc<Tikhonov> efc(jacobian(model, dh, model.flat_command()), {3e-2}, {.gain = 0.7, .stroke_limit_m = 60e-9, .step_limit_m = 10e-9});
+    const auto again = resume_dark_hole_loop(recording, estimator, efc, file.state, resending);
+    CHECK(resent == 1);
+    REQUIRE_FALSE(recording.sent.empty());
+    CHECK(recording.sent.front() == file.state.command);
+    CHECK(again.size() == whole.size());
+    CHECK(inner.images_taken() == 1 + 5 * 7 + 1);
+
     // a checkpoint of more iterations than asked for, or records out of order, is refused
     auto fewer = options;
     fewer.iterations = 2;

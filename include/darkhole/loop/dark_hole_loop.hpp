@@ -136,6 +136,11 @@ struct LoopOptions {
     int calibrate_after = 1;
     int calibrate_every = 0;
     std::size_t calibration_exposures = 64;
+    /// When set, a resumed loop first sends the checkpoint's command once and hands its image here, before it
+    /// goes on: a bench the stopped run left with a probe on its DM gets the loop's command back. The image is
+    /// neither a record nor an exposure for the calibration (and, on a simulation, it draws noise a run that never
+    /// stopped did not).
+    std::function<void(const Image&)> resent_command = {};
 };
 
 /// Lets `options` calibrate through `calibration` (its `calibrate` and `restore_calibration` hooks); the controller's
@@ -405,6 +410,7 @@ std::vector<IterationRecord> resume_dark_hole_loop(I& instrument, E& estimator, 
         if (state.gain > 0) controller.set_gain(state.gain);
     if constexpr (requires { instrument.resume_after(state.images_taken); })
         if (state.images_taken >= 0) instrument.resume_after(state.images_taken);
+    if (options.resent_command) options.resent_command(instrument.image(state.command));
     if (options.regularization) {
         std::optional<typename K::regularization_type> current;
         for (int it = 1; it <= state.iteration(); ++it)
