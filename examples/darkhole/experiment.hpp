@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <fstream>
 #include <iterator>
+#include <functional>
 #include <optional>
 #include <variant>
 
@@ -68,6 +69,17 @@ struct SimulatedBenchSettings {
     long images = 0;
 };
 
+/// [centring]: satellite spots find the star on the detector, its sampling and rotation before the loop (or a
+/// `placement.json` an earlier centring wrote says them), and the model is registered on that placement.
+struct CentringSettings {
+    bool before_loop = false;
+    std::optional<fs::path> placement_file;
+    /// Cosines on the probing DM, all applied at once: ±cycles λ/D along each angle.
+    std::vector<CosinePattern> patterns;
+    /// The run registers its model on a placement (measured or read).
+    [[nodiscard]] bool registers() const { return before_loop || placement_file.has_value(); }
+};
+
 /// How the loop is run.
 struct ControlSettings {
     std::string estimator = "pairwise";
@@ -126,6 +138,29 @@ struct Experiment {
     SimulatedBenchSettings simulated_bench;
     /// [command_map]: heights to the bench's own commands, applied to every command written to the outbox.
     std::optional<LinearCommandMap> command_map;
+    CentringSettings centring;
+    /// The dark hole of [dark_hole] drawn on a detector grid (the model's, or the one a placement measured).
+    std::function<Region(const FocalGrid&)> draw_dark_hole;
+    /// Where the detector sits, once centred or read: `dark_hole` is then on its grid and `registration` resamples
+    /// the model there.
+    std::optional<DetectorPlacement> placement;
+    std::optional<Registration> registration;
+
+    /// The grid the images arrive on: the model's `detector`, or the placed one.
+    [[nodiscard]] FocalGrid image_grid() const { return registration ? registration->dark_hole().grid() : detector; }
+    /// Registers `model` on the detector `placement` describes: the dark hole is drawn again on its grid, and the
+    /// placement becomes part of what the Jacobian depends on.
+    template <class C>
+    void place_detector(const DetectorPlacement& p, const OpticalModel<C>& model) {
+        // the pixels of the dark hole the model's grid reaches (with the resampling's margin)
+        const FocalGrid placed = p.detector_grid(detector.rows(), detector.cols());
+        dark_hole = draw_dark_hole(placed) & Registration::coverable_region(model.focal_grid(), p, placed);
+        if (dark_hole.empty()) detail::fail<ConfigError>("[dark_hole]", "a dark hole with pixels on the placed detector that the model's grid covers", "an empty region");
+        registration = Registration::of(model, p, dark_hole);
+        placement = p;
+        model_description["placement"] = {{"star_px", {p.star.x, p.star.y}}, {"pixels_per_lambda_d", p.pixels_per_lambda_d},
+                                          {"rotation_rad", p.rotation_rad}};
+    }
 
     /// The coronagraph of [fpm]: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for
     /// both phase masks.
@@ -189,7 +224,11 @@ inline Aberrations generated_aberrations(const Section& s, const PupilGrid& grid
     Aberrations truth;
     if (phase_nm > 0) truth.phase = phase_aberration(grid, pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed});
     if (amplitude > 0) truth.log_amplitude = amplitude_aberration(grid, pupil, amplitude, {.power_law = power, .seed = seed + 1});
-    d.update({{"phase_rms_nm", phase_nm}, {"amplitude_rms", amplitude}, {"power_law", power}, {"seed", seed}});
+    // a tip-tilt loop holds the star on the mask (SPHERE's DTTS): without it, the screen's tilt moves the star off the
+    // mask and the satellite spots with it
+    const bool tip_tilt_removed = s.boolean("remove_tip_tilt", false);
+    if (tip_tilt_removed && phase_nm > 0) truth.phase = without_tip_tilt(grid, pupil, truth.phase);
+    d.update({{"phase_rms_nm", phase_nm}, {"amplitude_rms", amplitude}, {"power_law", power}, {"seed", seed}, {"remove_tip_tilt", tip_tilt_removed}});
     return truth;
 }
 
@@ -212,7 +251,8 @@ inline NoiseOptions noise_options(const Section& s, const std::string& seed_key,
 inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
-                          "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map"},
+                          "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map",
+                          "centring"},
                          {"dm"});
     json model, all;
 
@@ -408,16 +448,20 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     const double width = dh_s.number("width_lambda_d", 31.0, positive, "a positive size in λ/D");
     const double outer = dh_s.number("outer_lambda_d", 15.85, [inner](double v) { return v > inner; }, "an outer radius beyond the inner edge, in λ/D");
     const Side hdh_side = side == "right" ? Side::right : side == "left" ? Side::left : side == "top" ? Side::top : Side::bottom;
-    const Region dark_hole = shape == "half"  ? half_dark_hole(detector, hdh_side, inner, depth, width)
-                             : shape == "full" ? full_dark_hole(detector, width).minus(annulus(detector, 0.0, std::max(inner, 1e-9)))
-                                               : annulus(detector, inner, outer);
+    const auto draw_dark_hole = [=](const FocalGrid& g) {
+        return shape == "half"   ? half_dark_hole(g, hdh_side, inner, depth, width)
+               : shape == "full" ? full_dark_hole(g, width).minus(annulus(g, 0.0, std::max(inner, 1e-9)))
+                                 : annulus(g, inner, outer);
+    };
+    const Region dark_hole = draw_dark_hole(detector);
     if (dark_hole.empty()) dh_s.fail("shape", "a dark hole with at least one detector pixel", "an empty region");
     model["dark_hole"] = {{"shape", shape}, {"side", side}, {"inner_edge_lambda_d", inner}, {"depth_lambda_d", depth},
                           {"width_lambda_d", width}, {"outer_lambda_d", outer}};
     model["method"] = "darkhole 0.1 jacobian, flat DM";
 
     // The simulated instrument's truth: not part of the model.
-    const Section ab_s(cfg, "aberrations", {"kind", "phase_rms_nm", "amplitude_rms", "power_law", "seed", "phase_file", "log_amplitude_file"});
+    const Section ab_s(cfg, "aberrations", {"kind", "phase_rms_nm", "amplitude_rms", "power_law", "seed", "remove_tip_tilt", "phase_file",
+                                            "log_amplitude_file"});
     const std::string ab_kind = ab_s.choice("kind", instrument.files() ? "none" : "generated", {"generated", "fits", "none"});
     Aberrations truth;
     json ab = {{"kind", ab_kind}};
@@ -545,7 +589,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     json simulated_json;
     if (instrument.files()) {
         const Section sb_s(cfg, "simulated_bench", {"offset_x_px", "offset_y_px", "rotation_deg", "images", "phase_rms_nm", "amplitude_rms",
-                                                    "power_law", "seed", "photons_per_second", "exposure_s", "read_noise_e",
+                                                    "power_law", "seed", "remove_tip_tilt", "photons_per_second", "exposure_s", "read_noise_e",
                                                     "background_e_per_s", "noise_seed"});
         simulated.truth = generated_aberrations(sb_s, grid, pupil, wavelength_m, simulated_json);
         simulated.noise = noise_options(sb_s, "noise_seed", simulated_json);
@@ -577,6 +621,42 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         command_map = std::move(map);
         all["command_map"] = m;
     }
+
+    const Section cen_s(cfg, "centring", {"before_loop", "placement_file", "patterns"});
+    CentringSettings centring;
+    centring.before_loop = cen_s.boolean("before_loop", false);
+    centring.placement_file = cen_s.file("placement_file");
+    if (centring.before_loop && centring.placement_file)
+        cen_s.fail("placement_file", "either a placement file or before_loop = true, not both", "both");
+    {
+        const DmGeometry& probing = dms[probe_dm];
+        const double nyquist = 0.5 * probing.actuators_across;
+        // each spot, with the centroid's reach of 1.5 λ/D, must lie on the detector
+        const double reach = 0.5 * std::min(detector.rows(), detector.cols()) / detector.pixels_per_lambda_d() - 1.5;
+        const auto rows = cen_s.number_rows("patterns", 3, [&](const std::vector<double>& r) {
+            return r[0] > 0 && r[0] < nyquist && r[0] < reach && r[1] > 0 && r[1] <= 100 && std::abs(r[2]) <= 360; },
+            "[cycles per pupil, amplitude nm, angle degrees] rows: 0 < cycles < " + std::to_string(std::min(nyquist, reach)) +
+            " (the DM's Nyquist frequency and the detector's edge less 1.5 λ/D), 0 < amplitude <= 100 nm, |angle| <= 360°");
+        for (const auto& r : rows) centring.patterns.push_back({.cycles = r[0], .angle_rad = r[2] * pi / 180, .amplitude_m = r[1] * 1e-9});
+        if (centring.patterns.empty()) {
+            const double cycles = std::min(10.0, std::floor(std::min(nyquist, reach) - 1));
+            if (cycles < 2 && (centring.before_loop || centring.placement_file))
+                cen_s.fail("patterns", "a detector and a DM wide enough for satellite spots at 2 λ/D or more", "none fits");
+            for (double angle : {0.0, 90.0}) centring.patterns.push_back({.cycles = cycles, .angle_rad = angle * pi / 180, .amplitude_m = 10e-9});
+        }
+        if (centring.patterns.size() < 2) cen_s.fail("patterns", "at least 2 patterns (their scatter is the measurement's uncertainty)", "1");
+    }
+    if (centring.registers()) {
+        if (bandwidth_nm > 0) cen_s.fail(centring.before_loop ? "before_loop" : "placement_file",
+                                         "no centring over a band ([optics] bandwidth_nm = 0: the registration is monochromatic)", "a band");
+        if (control.estimator == "perfect")
+            cen_s.fail(centring.before_loop ? "before_loop" : "placement_file",
+                       "no centring with [estimator] kind = \"perfect\" (it reads the simulation's field on the model's own grid)", "\"perfect\"");
+    }
+    json cen = {{"before_loop", centring.before_loop}, {"patterns", json::array()}};
+    for (const auto& p : centring.patterns) cen["patterns"].push_back({p.cycles, p.amplitude_m * 1e9, p.angle_rad * 180 / pi});
+    if (centring.placement_file) cen.update({{"placement_file", centring.placement_file->string()}, {"placement_file_digest", file_digest(*centring.placement_file)}});
+    all["centring"] = cen;
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures"});
@@ -638,6 +718,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     x.instrument = instrument;
     x.simulated_bench = std::move(simulated);
     x.command_map = std::move(command_map);
+    x.centring = std::move(centring);
+    x.draw_dark_hole = draw_dark_hole;
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);
     x.beam_diameter_m = beam_diameter_m;

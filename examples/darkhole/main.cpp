@@ -81,7 +81,7 @@ private:
 
 /// Keywords every focal-plane FITS file carries.
 FitsHeader focal_header(const Experiment& x) {
-    const double lambda_d_per_pixel = x.detector.pixel_size();
+    const double lambda_d_per_pixel = x.image_grid().pixel_size();
     return {{"WAVELEN", x.wavelength_m, "wavelength [m]"},
             {"PIXSCLLD", lambda_d_per_pixel, "pixel scale [lambda/D per pixel]"},
             {"PIXSCALE", lambda_d_per_pixel * x.angular_scale().mas_per_lambda_d(), "pixel scale [mas per pixel]"},
@@ -142,6 +142,9 @@ Jacobian obtain_jacobian(const Experiment& x, const OpticalModel<C>& model, cons
     }
     if (x.broadband())
         j = band_jacobian(PolychromaticModel<C>(model, band), x.dark_hole, model.flat_command(), weights);
+    else if (x.registration)  // over the model pixels the detector's dark hole reads, resampled onto it
+        j = jacobian(model, *x.registration, model.flat_command(),
+                     [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
     else
         j = jacobian(model, x.dark_hole, model.flat_command(),
                      [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
@@ -178,12 +181,12 @@ void write_invertibility(const fs::path& out, const Image& map, const Experiment
     plot_image(out / "invertibility.png", map,
                {.title = "PW invertibility: 1 / smallest singular value of M",
                 .colorbar_label = "1 / smallest singular value of M (normalised field units)", .min = map.maxCoeff() * 1e-3,
-                .axes = PlotAxes::of(x.detector), .outline = x.dark_hole});
+                .axes = PlotAxes::of(x.image_grid()), .outline = x.dark_hole});
 }
 
 ImagePlot focal_plot(const Experiment& x, const std::string& title) {
     return {.title = title, .colorbar_label = "intensity / off-axis PSF peak", .min = 1e-11, .max = 1e-3,
-            .axes = PlotAxes::of(x.detector), .outline = x.dark_hole};
+            .axes = PlotAxes::of(x.image_grid()), .outline = x.dark_hole};
 }
 
 /// Writes the calibrated maps (phase in nm, log-amplitude) on the pupil grid, oriented as the input maps are read.
@@ -238,6 +241,14 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                              hash == file.keywords.end() ? std::string("none") : hash->second);
             report.line("resuming from %s after iteration %d", checkpoint_file.c_str(), file.state.iteration());
             resume_from = std::move(file.state);
+            if (!truth) {  // a bench: its DM may hold whatever the stopped run sent last
+                const double then = resume_from->records.back().mean_normalized_intensity;
+                const int at = resume_from->iteration();
+                options.resent_command = [&report, &x, then, at](const Image& image) {
+                    report.line("resumed: the checkpoint's command sent to the bench again; mean normalised intensity %.3e now, %.3e at "
+                                "iteration %d", mean_normalized_intensity(image, x.dark_hole), then, at);
+                };
+            }
         } else {
             report.line("no checkpoint in %s: starting from the beginning", out.c_str());
         }
@@ -447,43 +458,155 @@ void report_calibration(Reporter& report, const Experiment& x, const ModelCalibr
                 c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "");
 }
 
+/// A placement as placement.json holds it: the star's pixel (column, row from the first pixel's centre), the
+/// sampling, the rotation, each with its standard error from the spots' scatter.
+json placement_json(const SpotMeasurement& m, const Experiment& x) {
+    const FocalGrid& g = x.detector;
+    json spots = json::array();
+    for (const PixelPosition& p : m.spots) spots.push_back({p.x, p.y});
+    json patterns = json::array();
+    for (const CosinePattern& p : x.centring.patterns) patterns.push_back({{"cycles", p.cycles}, {"amplitude_nm", p.amplitude_m * 1e9}, {"angle_deg", p.angle_rad * 180 / pi}});
+    return {{"star_px", {m.centre.x, m.centre.y}},
+            {"star_px_uncertainty", {m.centre_uncertainty.x, m.centre_uncertainty.y}},
+            {"star_offset_from_array_centre_px", {m.centre.x - 0.5 * (g.cols() - 1), m.centre.y - 0.5 * (g.rows() - 1)}},
+            {"pixels_per_lambda_d", m.pixels_per_lambda_d},
+            {"pixels_per_lambda_d_uncertainty", m.pixels_per_lambda_d_uncertainty},
+            {"model_pixels_per_lambda_d", g.pixels_per_lambda_d()},
+            {"rotation_deg", m.rotation_rad * 180 / pi},
+            {"rotation_deg_uncertainty", m.rotation_uncertainty_rad * 180 / pi},
+            {"detector_pixels", {g.rows(), g.cols()}},
+            {"pixel_convention", "star_px is (column, row) from the centre of pixel (0, 0); rotation counter-clockwise, detector against DM"},
+            {"uncertainties", "standard errors of the mean over the patterns, from their scatter"},
+            {"patterns", patterns},
+            {"spots_px", spots}};
+}
+
+/// The placement in a placement.json, checked against the configuration's detector.
+DetectorPlacement read_placement(const fs::path& path, const Experiment& x) {
+    std::ifstream in(path);
+    if (!in) detail::fail<FileError>(path.string(), "a readable placement.json (darkhole centre writes one)");
+    json j;
+    try {
+        j = json::parse(in);
+    } catch (const json::exception& e) {
+        detail::fail<FileError>(path.string(), "a JSON placement (darkhole centre writes one)", e.what());
+    }
+    const auto number = [&](const json& v, const std::string& key) {
+        if (!v.is_number() || !std::isfinite(v.get<double>())) detail::fail<FileError>(path.string() + ": " + key, "a finite number");
+        return v.get<double>();
+    };
+    for (const char* key : {"star_px", "pixels_per_lambda_d", "rotation_deg", "detector_pixels"})
+        if (!j.contains(key)) detail::fail<FileError>(path.string(), std::string("a key \"") + key + "\" (darkhole centre writes one)");
+    if (!j["star_px"].is_array() || j["star_px"].size() != 2) detail::fail<FileError>(path.string() + ": star_px", "[column, row]");
+    const json& size = j["detector_pixels"];
+    if (!size.is_array() || size.size() != 2 || number(size[0], "detector_pixels") != static_cast<double>(x.detector.rows()) ||
+        number(size[1], "detector_pixels") != static_cast<double>(x.detector.cols()))
+        detail::fail<FileError>(path.string() + ": detector_pixels", "the [detector] size of this configuration, [" +
+                                std::to_string(x.detector.rows()) + ", " + std::to_string(x.detector.cols()) + "]", size.dump());
+    const DetectorPlacement p{{number(j["star_px"][0], "star_px"), number(j["star_px"][1], "star_px")},
+                              number(j["pixels_per_lambda_d"], "pixels_per_lambda_d"), number(j["rotation_deg"], "rotation_deg") * pi / 180};
+    p.validate();
+    return p;
+}
+
+/// Satellite spots of [centring]'s patterns on the probing DM, around the flat command, through `instrument`: the
+/// star's pixel, the sampling and the rotation. The spot image and placement.json go into `out`.
+template <class C, class I>
+json centre_on_spots(const Experiment& x, const OpticalModel<C>& model, I& instrument, const fs::path& out, Reporter& report,
+                     DetectorPlacement& placement) {
+    const DeformableMirror& dm = model.dm(x.probe_dm);
+    Vector heights = Vector::Zero(dm.actuator_count());
+    for (const CosinePattern& p : x.centring.patterns) heights += cosine_command(dm, p);
+    const Image spots = satellite_spot_image(instrument, model.flat_command(), model.command_for_dm(heights, x.probe_dm));
+    const SpotMeasurement m = measure_satellite_spots(spots, x.detector, x.centring.patterns);
+    write_fits(out / "satellite_spots.fits", spots, with(focal_header(x), {{"COMMENT", std::string("(I(+c) + I(-c))/2 - I(0), c the patterns"), ""}}));
+    plot_image(out / "satellite_spots.png", spots,
+               {.title = "Satellite spots: (I(+c) + I(-c))/2 - I(0)", .colorbar_label = "normalised intensity", .min = 1e-7, .max = 1e-3,
+                .axes = PlotAxes::of(x.detector)});
+    json j = placement_json(m, x);
+    write_text_file(out / "placement.json", j.dump(2) + "\n");
+    report.line("centring: star at (%+.3f ± %.3f, %+.3f ± %.3f) px from the array centre, %.4f ± %.4f px per λ/D (model %.4f), rotation "
+                "%+.3f ± %.3f°; placement.json in %s", j["star_offset_from_array_centre_px"][0].get<double>(), m.centre_uncertainty.x,
+                j["star_offset_from_array_centre_px"][1].get<double>(), m.centre_uncertainty.y, m.pixels_per_lambda_d,
+                m.pixels_per_lambda_d_uncertainty, x.detector.pixels_per_lambda_d(), m.rotation_rad * 180 / pi,
+                m.rotation_uncertainty_rad * 180 / pi, out.c_str());
+    placement = m.placement();
+    return j;
+}
+
+/// The placement the run registers on: [centring] placement_file (registered on in `Setup`), the output folder's
+/// placement.json when resuming (the centring of the run that was stopped), or satellite spots now. Returns it as
+/// placement.json holds it.
+template <class C, class I>
+json place_detector(Experiment& x, const OpticalModel<C>& model, I& instrument, const Options& o, const ConfigFile& cfg, Reporter& report) {
+    const fs::path kept = output_folder(o) / "placement.json";
+    std::error_code ec;
+    const bool resumed = !x.centring.placement_file && o.resume && fs::is_regular_file(kept, ec);
+    if (resumed) x.place_detector(read_placement(kept, x), model);
+    if (x.placement) {
+        const fs::path from = x.centring.placement_file ? *x.centring.placement_file : kept;
+        std::ifstream in(from);
+        json j = json::parse(in);
+        j["read_from"] = from.string();
+        const DetectorPlacement& p = *x.placement;
+        report.line("placement from %s: star at (%.3f, %.3f) px, %.4f px per λ/D, rotation %+.3f°", from.c_str(), p.star.x, p.star.y,
+                    p.pixels_per_lambda_d, p.rotation_rad * 180 / pi);
+        return j;
+    }
+    DetectorPlacement placement;
+    json j = centre_on_spots(x, model, instrument, open_output(o, cfg), report, placement);
+    x.place_detector(placement, model);
+    return j;
+}
+
 /// Builds the controller, the instrument and the estimator (which check their settings against the Jacobian, the
 /// model and the folders), and only then opens the output folder and runs the loop: on the simulation in process, or
 /// on a bench behind the folders of [instrument] (told to stop once the loop is done).
 template <class R, class C>
-json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
-              Jacobian g) {
-    EfcOptions efc = x.control.efc;
-    if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
-    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
-    std::optional<ModelCalibration<C>> calibration;
-    if (x.control.calibration.enabled) {
-        calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
-        report_calibration(report, x, *calibration);
-    }
-    ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
-    // one plan for every re-linearisation, of the calibrated model when there is one
-    auto relinearize = relinearization(calibration ? calibration->model() : model, x.dark_hole);
+json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
+              double& jacobian_seconds, bool& reused) {
     const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
+        Experiment x = nominal;  // the dark hole and the registration follow the placement, when there is one
+        json centring = nullptr;
+        if (x.centring.registers()) centring = place_detector(x, model, instrument, o, cfg, report);
+        Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
+        EfcOptions efc = x.control.efc;
+        if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
+        Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
+        std::optional<ModelCalibration<C>> calibration;
+        if (x.control.calibration.enabled) {
+            if (x.registration)  // every detector pixel the model's grid reaches
+                calibration.emplace(model, x.calibration_basis(model),
+                                    Registration::of(model, *x.placement, Registration::coverable_region(model.focal_grid(), *x.placement, x.image_grid())),
+                                    x.control.calibration.options);
+            else
+                calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
+            report_calibration(report, x, *calibration);
+        }
+        ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
+        // one plan for every re-linearisation, of the calibrated model when there is one
+        const OpticalModel<C>& linearized = calibration ? calibration->model() : model;
+        auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
+        json result;
         if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
             if (x.control.estimator == "perfect") {
                 PerfectEstimator estimator(x.dark_hole);
                 return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
             }
-        PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
+        PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
+                                                     : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
         controller.use_pixels(estimator.usable());
         report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
                     static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
         const fs::path out = open_output(o, cfg);
         write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-        json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
+        result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
         result["flagged_pixels"] = estimator.flagged_count();
+        if (!centring.is_null()) result["centring"] = centring;
         return result;
     };
-    if (x.instrument.files()) {
-        if (o.resume)
-            detail::fail<ConfigError>("--resume", "a simulated instrument (resuming a bench session behind files, which must re-send the "
-                                      "command the bench last saw, is not built yet)", "[instrument] kind = \"files\"");
+    if (nominal.instrument.files()) {
+        const Experiment& x = nominal;
         FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
         report.line("bench behind files: commands to %s, images from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
                     x.instrument.inbox.c_str(), x.instrument.timeout_s);
@@ -499,8 +622,8 @@ json run_with(const Experiment& x, const ConfigFile& cfg, const Options& o, Repo
         instrument.stop_bench();
         return result;
     }
-    const auto truth = model.with_aberrations(x.truth_aberrations);
-    SimulatedInstrument instrument(truth, x.noise);
+    const auto truth = model.with_aberrations(nominal.truth_aberrations);
+    SimulatedInstrument instrument(truth, nominal.noise);
     return go(instrument, &truth);
 }
 
@@ -566,8 +689,11 @@ struct Setup {
     ConfigFile cfg;
     Experiment x;
     OpticalModel<C> model;
+    /// With [centring] placement_file, the model is registered on it here, for every subcommand.
     explicit Setup(Loaded&& l)
-        : report(std::move(l.report)), cfg(std::move(l.cfg)), x(std::move(l.x)), model(x.template model<C>()) {}
+        : report(std::move(l.report)), cfg(std::move(l.cfg)), x(std::move(l.x)), model(x.template model<C>()) {
+        if (x.centring.placement_file) x.place_detector(read_placement(*x.centring.placement_file, x), model);
+    }
 };
 
 /// Runs `command` on the configuration's setup with the policy its [fpm] kind names: the Lyot coronagraph for the
@@ -587,12 +713,15 @@ int run(const Options& o, Setup<C> setup, clock_type::time_point start) {
                 x.control.iterations);
     double jacobian_seconds = 0;
     bool reused = false;
-    Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
     const bool svd = std::holds_alternative<TruncatedSvd>(x.control.regularization);
-    json result = x.broadband() ? (svd ? run_band_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
-                                       : run_band_with<Tikhonov>(x, cfg, o, report, model, std::move(g)))
-                                : (svd ? run_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g))
-                                       : run_with<Tikhonov>(x, cfg, o, report, model, std::move(g)));
+    json result;
+    if (x.broadband()) {
+        Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
+        result = svd ? run_band_with<TruncatedSvd>(x, cfg, o, report, model, std::move(g)) : run_band_with<Tikhonov>(x, cfg, o, report, model, std::move(g));
+    } else {  // the Jacobian once the detector is placed
+        result = svd ? run_with<TruncatedSvd>(x, cfg, o, report, model, jacobian_seconds, reused)
+                     : run_with<Tikhonov>(x, cfg, o, report, model, jacobian_seconds, reused);
+    }
     const fs::path out = output_folder(o);
     result["configuration"] = x.description;
     result["jacobian_seconds"] = jacobian_seconds;
@@ -635,7 +764,8 @@ int jacobian_command(const Options& o, Setup<C> setup) {
 template <class C>
 int probes_command(const Options& o, Setup<C> setup) {
     auto& [report, cfg, x, model] = setup;
-    const PairwiseEstimator estimator(model, x.dark_hole, x.probes, x.control.pairwise);
+    const PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
+                                                       : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
     const fs::path out = open_output(o, cfg);
     write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
     std::vector<Image> probe_surfaces;
@@ -646,6 +776,31 @@ int probes_command(const Options& o, Setup<C> setup) {
                 "invertibility map in %s, probe surfaces in %s", x.probes.size(), static_cast<long>(estimator.flagged_count()),
                 static_cast<long>(x.dark_hole.count()), x.control.pairwise.max_condition, (out / "invertibility.png").c_str(),
                 (out / "probes.fits").c_str());
+    return 0;
+}
+
+/// Centring alone: satellite spots through the configuration's instrument, placement.json and the spot image into the
+/// output folder. A bench behind files is not told to stop: `darkhole run` may follow on the same folders.
+template <class C>
+int centre_command(const Options& o, Setup<C> setup) {
+    auto& [report, cfg, x, model] = setup;
+    if (x.control.estimator == "perfect" || x.broadband())
+        detail::fail<ConfigError>(cfg.where("centring"), "a monochromatic pair-wise configuration to centre ([optics] bandwidth_nm = 0, "
+                                  "[estimator] kind = \"pairwise\")", x.broadband() ? "a band" : "the perfect estimator");
+    DetectorPlacement placement;
+    if (x.instrument.files()) {
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        const fs::path out = open_output(o, cfg);
+        if (x.command_map) {
+            MappedInstrument mapped(instrument, *x.command_map);
+            centre_on_spots(x, model, mapped, out, report, placement);
+        } else {
+            centre_on_spots(x, model, instrument, out, report, placement);
+        }
+        return 0;
+    }
+    SimulatedInstrument instrument(model.with_aberrations(x.truth_aberrations), x.noise);
+    centre_on_spots(x, model, instrument, open_output(o, cfg), report, placement);
     return 0;
 }
 
@@ -674,13 +829,16 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
     long n = 0;
     const auto serve = [&](auto& instrument) {
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
-        while (sb.images == 0 || n < sb.images) {
-            const auto command = wait_for_command(o.outbox, n + 1, o.bench_timeout_s);
+        std::error_code ec;
+        fs::remove(o.outbox / exchange::stop_name, ec);  // a stop left by a session before this one
+        for (long last = 0; sb.images == 0 || n < sb.images; ++n) {
+            const auto command = next_command(o.outbox, last, o.bench_timeout_s);
             if (!command) return true;  // told to stop
-            detail::require_count<Eigen::Index>(command->size(), expected, "command " + std::to_string(n + 1),
+            last = command->number;
+            detail::require_count<Eigen::Index>(command->values.size(), expected, "command " + std::to_string(last),
                                                 x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
-            const Vector heights = unmap ? Vector(unmap->solve(*command - x.command_map->offset())) : *command;
-            send_image(o.inbox, ++n, instrument.image(heights));
+            const Vector heights = unmap ? Vector(unmap->solve(command->values - x.command_map->offset())) : command->values;
+            send_image(o.inbox, last, instrument.image(heights));
         }
         return false;
     };
@@ -730,6 +888,9 @@ int main(int argc, char** argv) {
     add_common(*jac_app, o);
     CLI::App* probes_app = app.add_subcommand("probes", "write the PW invertibility map and the probe surfaces of the configuration");
     add_common(*probes_app, o);
+    CLI::App* centre_app = app.add_subcommand("centre", "find the star on the detector with [centring]'s satellite spots and write "
+                                                        "placement.json (for [centring] placement_file)");
+    add_common(*centre_app, o);
     CLI::App* bench_app = app.add_subcommand("simulate-bench", "play the bench of a session behind files ([instrument] kind = \"files\"): "
                                                                "answer each command with an image, with [simulated_bench]'s truth");
     bench_app->add_option("config", o.config, "TOML configuration file of the bench session")->required();
@@ -746,6 +907,7 @@ int main(int argc, char** argv) {
         const auto start = clock_type::now();
         if (run_app->parsed()) return with_setup(o, [&](auto setup) { return run(o, std::move(setup), start); });
         if (jac_app->parsed()) return with_setup(o, [&](auto setup) { return jacobian_command(o, std::move(setup)); });
+        if (centre_app->parsed()) return with_setup(o, [&](auto setup) { return centre_command(o, std::move(setup)); });
         if (bench_app->parsed()) return with_setup(o, [&](auto setup) { return simulate_bench_command(o, std::move(setup)); });
         return with_setup(o, [&](auto setup) { return probes_command(o, std::move(setup)); });
     } catch (const darkhole::Error& e) {

@@ -89,6 +89,16 @@ expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"
                "command_map_in_process.toml:1: command_map: expected \\[command_map\\] only with \\[instrument\\] kind = \"files\"")
 expect_failure(command_map_wrong_size "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[command_map]\nfile = \"small_pupil.fits\"\n"
                "small_pupil.fits: expected a matrix with one column per actuator \\(NAXIS1 = 1681\\)")
+expect_failure(centring_both "[centring]\nbefore_loop = true\nplacement_file = \"small_pupil.fits\"\n"
+               "centring_both.toml:3: centring.placement_file: expected either a placement file or before_loop = true, not both")
+expect_failure(centring_one_pattern "[centring]\nbefore_loop = true\npatterns = [[10, 10, 0]]\n"
+               "centring_one_pattern.toml:3: centring.patterns: expected at least 2 patterns \\(their scatter is the measurement's uncertainty\\)")
+expect_failure(centring_spots_off_detector "[centring]\nbefore_loop = true\npatterns = [[19, 10, 0], [10, 10, 90]]\n"
+               "centring_spots_off_detector.toml:3: centring.patterns: expected \\[cycles per pupil, amplitude nm, angle degrees\\] rows: 0 < cycles < 16.7")
+expect_failure(centring_over_band "[optics]\nbandwidth_nm = 54\n[centring]\nbefore_loop = true\n"
+               "centring_over_band.toml:4: centring.before_loop: expected no centring over a band")
+expect_failure(centring_junk_placement "[centring]\nplacement_file = \"junk.fits\"\n"
+               "junk.fits: expected a JSON placement")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

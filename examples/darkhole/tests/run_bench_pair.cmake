@@ -1,16 +1,21 @@
 # Runs `darkhole simulate-bench` and `darkhole run` side by side on a bench-session configuration (execute_process
-# starts the commands of one call together), at reduced size. MODE=same: both must end cleanly, and the run's
-# records must equal those of the same experiment run in process (the configuration's [instrument] and
-# [simulated_bench] replaced by the same truth as [aberrations]): the exchange must change nothing. MODE=map: the same
-# with a command map of 1688 outputs for the 1681 heights (FITS_TOOL writes it), which the bench takes back to heights
-# and refuses commands of any other length: the records must still be the in-process ones. MODE=timeout: the
-# bench answers IMAGES images and goes away; the run must stop with exit 1 after timeout_s, naming the image it
-# waited for and the inbox, and leave the checkpoint of its last finished iteration. Inputs: PROGRAM, FITS_TOOL, CONFIG,
-# WORK, MODE, IMAGES.
+# starts the commands of one call together), at reduced size; the bench's tip-tilt loop holds the star on the mask.
+# MODE=same: the detector where the model expects it and no centring; both must end cleanly, and the run's records
+# must equal those of the same experiment run in process (the configuration's [instrument] and what follows replaced
+# by the same truth as [aberrations]): the exchange must change nothing. MODE=map: the same with a command map of
+# 1688 outputs for the 1681 heights (FITS_TOOL writes it), which the bench takes back to heights and refuses
+# commands of any other length: the records must still be the in-process ones. MODE=timeout: the bench answers
+# IMAGES images and goes away; the run must stop with exit 1 after timeout_s, naming the image it waited for and the
+# inbox, and leave the checkpoint of its last finished iteration. MODE=resume: that, then a new bench and
+# `darkhole run --resume`: the checkpoint's command goes to the bench first (a noiseless bench gives back the
+# intensity recorded with it), and the records are the in-process ones. MODE=centre: the configuration's bench, its
+# detector shifted by (0.3, -0.2) px and turned by 0.5°; the run centres on satellite spots first: placement.json must
+# put the star within 0.05 px and the rotation within 0.05°, and the final intensity must be within 2x of the
+# in-process run's. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
 set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
-set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3)
+set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3 remove_tip_tilt=true)
 set(bench_truth)
 set(in_process_truth)
 foreach(t IN LISTS truth)
@@ -18,7 +23,13 @@ foreach(t IN LISTS truth)
   list(APPEND in_process_truth --set aberrations.${t})
 endforeach()
 set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
-if(MODE STREQUAL "timeout")
+if(MODE STREQUAL "centre")
+  list(APPEND small --set control.iterations=4)
+else()
+  list(APPEND bench_truth --set simulated_bench.offset_x_px=0 --set simulated_bench.offset_y_px=0 --set simulated_bench.rotation_deg=0)
+  list(APPEND folders --set centring.before_loop=false)
+endif()
+if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
   list(APPEND bench_truth --set simulated_bench.images=${IMAGES})
   list(APPEND folders --set instrument.timeout_s=3)
 endif()
@@ -35,7 +46,7 @@ execute_process(
           --set detector.pixels=64 ${bench_truth}
   COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders}
   RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
-if(MODE STREQUAL "timeout")
+if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
   if(NOT results STREQUAL "0;1")
     message(FATAL_ERROR "exit codes ${results} (bench;loop), expected 0;1 (the bench went away, the loop stopped cleanly):\n${out}\n${err}")
   endif()
@@ -47,10 +58,40 @@ if(MODE STREQUAL "timeout")
     message(FATAL_ERROR "no checkpoint of the last finished iteration in ${WORK}/out:\n${out}")
   endif()
   message(STATUS "the loop stopped as it should:\n${err}")
-  return()
+  if(MODE STREQUAL "timeout")
+    return()
+  endif()
+  # a new bench that stays, and the run resumed from its checkpoint
+  list(REMOVE_ITEM bench_truth --set simulated_bench.images=${IMAGES})
+  execute_process(
+    COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=64
+            --set detector.pixels=64 ${bench_truth}
+    COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders} --resume
+    RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(NOT results STREQUAL "0;0")
+    message(FATAL_ERROR "exit codes ${results} (bench;loop) of the resumed session:\n${out}\n${err}")
+  endif()
+  if(NOT out MATCHES "sent to the bench again; mean normalised intensity ([0-9.e+-]+) now, ([0-9.e+-]+) at iteration")
+    message(FATAL_ERROR "the resumed run did not send the checkpoint's command first:\n${out}")
+  endif()
+  if(NOT CMAKE_MATCH_1 STREQUAL CMAKE_MATCH_2)
+    message(FATAL_ERROR "the re-sent command's image (${CMAKE_MATCH_1}) is not the checkpoint's (${CMAKE_MATCH_2}):\n${out}")
+  endif()
 endif()
 if(NOT results STREQUAL "0;0")
   message(FATAL_ERROR "exit codes ${results} (bench;loop):\n${out}\n${err}")
+endif()
+if(MODE STREQUAL "centre")
+  file(READ ${WORK}/out/placement.json placement)
+  string(JSON dx GET "${placement}" star_offset_from_array_centre_px 0)
+  string(JSON dy GET "${placement}" star_offset_from_array_centre_px 1)
+  string(JSON rotation GET "${placement}" rotation_deg)
+  execute_process(COMMAND awk "BEGIN { d = sqrt((${dx} - 0.3)^2 + (${dy} + 0.2)^2); r = ${rotation} - 0.5; if (r < 0) r = -r; print (d < 0.05 && r < 0.05) ? 1 : 0 }"
+                  OUTPUT_VARIABLE close OUTPUT_STRIP_TRAILING_WHITESPACE)
+  if(NOT close)
+    message(FATAL_ERROR "centring found the star at (${dx}, ${dy}) px and the rotation ${rotation}°, for (0.3, -0.2) px and 0.5°")
+  endif()
+  message(STATUS "centring: star at (${dx}, ${dy}) px, rotation ${rotation}° (true: (0.3, -0.2) px, 0.5°)")
 endif()
 # the same experiment in process: the configuration up to its [instrument] section, the same truth as [aberrations]
 file(READ ${CONFIG} text)
@@ -64,6 +105,16 @@ if(NOT rc EQUAL 0)
 endif()
 file(READ ${WORK}/out/summary.json through_files)
 file(READ ${WORK}/in_process/summary.json in_process)
+if(MODE STREQUAL "centre")
+  string(JSON a GET "${through_files}" final_mean_normalized_intensity)
+  string(JSON b GET "${in_process}" final_mean_normalized_intensity)
+  execute_process(COMMAND awk "BEGIN { print (${a} < 2 * ${b}) ? 1 : 0 }" OUTPUT_VARIABLE deep OUTPUT_STRIP_TRAILING_WHITESPACE)
+  if(NOT deep)
+    message(FATAL_ERROR "registered on the measured placement the run ended at ${a}; in process, the detector where the model expects it, at ${b}")
+  endif()
+  message(STATUS "final mean normalised intensity ${a} centred and registered, ${b} in process\n${out}")
+  return()
+endif()
 string(JSON iterations LENGTH "${through_files}" iterations)
 math(EXPR last "${iterations} - 1")
 foreach(i RANGE ${last})
