@@ -67,6 +67,29 @@ struct SimulatedBenchSettings {
     NoiseOptions noise;
     double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
     long images = 0;
+    /// Images in detector counts instead of normalised intensity: (I · peak rate · flat + dark) · exposure, the
+    /// peak rate being `noise.peak_photons_per_second` (one count per photon), with bad pixels hot or dead; and the
+    /// frames a calibration needs, for `simulate-bench --frames`.
+    bool counts = false;
+    double flat_rms = 0.03, dark_counts_per_s = 20.0, nd_transmission = 1e-3, psf_exposure_s = 0.01;
+    long bad_pixels = 10;
+    std::uint64_t defects_seed = 5;
+    /// The off-axis PSF frame through the bench's aberrations (as a bench measures it: normalised intensity is then
+    /// relative to the aberrated peak), or without them (the simulation's own reference, for comparisons with it).
+    bool psf_through_aberrations = true;
+};
+
+/// [calibration_frames]: the bench's images arrive in counts and are calibrated to normalised intensity
+/// (`DetectorCalibration`): background rate, flat, bad pixels, and the off-axis PSF through a neutral density.
+struct CalibrationFrames {
+    Image background_rate, flat, bad_pixels, psf;
+    double psf_exposure_s = 0.0, nd_transmission = 0.0, exposure_s = 0.0;
+    /// The calibration, the off-axis peak rate measured from `psf` with the brightest-pixel fraction the model
+    /// predicts for where the star falls on the pixels.
+    [[nodiscard]] DetectorCalibration calibration(double peak_fraction) const {
+        return {background_rate, flat, bad_pixels,
+                DetectorCalibration::measure_peak(psf, psf_exposure_s, nd_transmission, peak_fraction, background_rate, flat, bad_pixels)};
+    }
 };
 
 /// [centring]: satellite spots find the star on the detector, its sampling and rotation before the loop (or a
@@ -139,6 +162,7 @@ struct Experiment {
     /// [command_map]: heights to the bench's own commands, applied to every command written to the outbox.
     std::optional<LinearCommandMap> command_map;
     CentringSettings centring;
+    std::optional<CalibrationFrames> frames;
     /// The dark hole of [dark_hole] drawn on a detector grid (the model's, or the one a placement measured).
     std::function<Region(const FocalGrid&)> draw_dark_hole;
     /// Where the detector sits, once centred or read: `dark_hole` is then on its grid and `registration` resamples
@@ -252,7 +276,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     using namespace detail_experiment;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
                           "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map",
-                          "centring"},
+                          "centring", "calibration_frames"},
                          {"dm"});
     json model, all;
 
@@ -590,7 +614,9 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     if (instrument.files()) {
         const Section sb_s(cfg, "simulated_bench", {"offset_x_px", "offset_y_px", "rotation_deg", "images", "phase_rms_nm", "amplitude_rms",
                                                     "power_law", "seed", "remove_tip_tilt", "photons_per_second", "exposure_s", "read_noise_e",
-                                                    "background_e_per_s", "noise_seed"});
+                                                    "background_e_per_s", "noise_seed", "counts", "flat_rms", "dark_counts_per_s",
+                                                    "bad_pixels", "defects_seed", "nd_transmission", "psf_exposure_s",
+                                                    "psf_through_aberrations"});
         simulated.truth = generated_aberrations(sb_s, grid, pupil, wavelength_m, simulated_json);
         simulated.noise = noise_options(sb_s, "noise_seed", simulated_json);
         const auto offset = [](double v) { return std::abs(v) <= 20; };
@@ -600,6 +626,23 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         simulated.images = sb_s.integer("images", 0, [](auto v) { return v >= 0; }, "a non-negative count (0: until told to stop)");
         simulated_json.update({{"offset_x_px", simulated.offset_x_px}, {"offset_y_px", simulated.offset_y_px},
                                {"rotation_deg", simulated.rotation_deg}, {"images", simulated.images}});
+        simulated.counts = sb_s.boolean("counts", false);
+        if (simulated.counts && simulated.noise.peak_photons_per_second == 0)
+            sb_s.fail("counts", "photons_per_second above 0 with counts = true (the off-axis peak rate the counts scale with)", "true");
+        simulated.flat_rms = sb_s.number("flat_rms", simulated.flat_rms, [](double v) { return v >= 0 && v < 0.3; }, "a flat's rms in [0, 0.3)");
+        simulated.dark_counts_per_s = sb_s.number("dark_counts_per_s", simulated.dark_counts_per_s, non_negative, "a non-negative rate in counts per second");
+        simulated.bad_pixels = sb_s.integer("bad_pixels", simulated.bad_pixels, [&](auto v) { return v >= 0 && v < pixels * pixels / 10; },
+                                            "a count of bad pixels below a tenth of the detector");
+        simulated.defects_seed = static_cast<std::uint64_t>(sb_s.integer("defects_seed", 5, [](auto v) { return v >= 0; }, "a non-negative seed"));
+        simulated.nd_transmission = sb_s.number("nd_transmission", simulated.nd_transmission, [](double v) { return v > 0 && v <= 1; },
+                                                "a neutral-density transmission in (0, 1]");
+        simulated.psf_exposure_s = sb_s.number("psf_exposure_s", simulated.psf_exposure_s, positive, "a positive exposure in s");
+        simulated.psf_through_aberrations = sb_s.boolean("psf_through_aberrations", true);
+        if (simulated.counts)
+            simulated_json.update({{"counts", true}, {"flat_rms", simulated.flat_rms}, {"dark_counts_per_s", simulated.dark_counts_per_s},
+                                   {"bad_pixels", simulated.bad_pixels}, {"defects_seed", simulated.defects_seed},
+                                   {"nd_transmission", simulated.nd_transmission}, {"psf_exposure_s", simulated.psf_exposure_s},
+                                   {"psf_through_aberrations", simulated.psf_through_aberrations}});
         if (bandwidth_nm > 0) optics.fail("bandwidth_nm", "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command)",
                                           std::to_string(bandwidth_nm));
     }
@@ -620,6 +663,48 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         }
         command_map = std::move(map);
         all["command_map"] = m;
+    }
+
+    std::optional<CalibrationFrames> frames;
+    if (const toml::node* node = cfg.table().get("calibration_frames")) {
+        if (!instrument.files())
+            detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "[calibration_frames] only with [instrument] kind = \"files\" "
+                                      "(a simulation's images are normalised already)", "kind = \"simulated\"");
+        const Section fr_s(cfg, "calibration_frames", {"background_file", "flat_file", "bad_pixel_file", "psf_file", "psf_exposure_s",
+                                                       "nd_transmission", "exposure_s"});
+        CalibrationFrames f;
+        json fj;
+        const auto frame = [&](const std::string& key, bool required) {
+            const auto path = required ? std::optional(fr_s.required_file(key, "(a frame on the [detector] grid)")) : fr_s.file(key);
+            if (!path) return Image();
+            FitsData data = read_fits(*path);
+            if (data.planes.size() != 1 || data.planes[0].rows() != detector.rows() || data.planes[0].cols() != detector.cols())
+                detail::fail<FileError>(path->string(), "one " + std::to_string(detector.rows()) + " x " + std::to_string(detector.cols()) +
+                                        " frame on the [detector] grid");
+            fj[key] = path->string();
+            fj[key + "_digest"] = file_digest(*path);
+            if (key == "psf_file") {  // its exposure and neutral density, when the file says them
+                if (data.keywords.count("EXPTIME")) f.psf_exposure_s = data.number("EXPTIME");
+                if (data.keywords.count("NDTRANS")) f.nd_transmission = data.number("NDTRANS");
+            }
+            return std::move(data.planes[0]);
+        };
+        f.background_rate = frame("background_file", true);
+        f.flat = frame("flat_file", false);
+        f.bad_pixels = frame("bad_pixel_file", false);
+        f.psf = frame("psf_file", true);
+        f.psf_exposure_s = fr_s.number("psf_exposure_s", f.psf_exposure_s, positive, "a positive exposure of the PSF frame in s (or EXPTIME in its file)");
+        f.nd_transmission = fr_s.number("nd_transmission", f.nd_transmission, [](double v) { return v > 0 && v <= 1; },
+                                        "the PSF frame's neutral-density transmission in (0, 1] (or NDTRANS in its file)");
+        f.exposure_s = fr_s.number("exposure_s", 0.0, positive, "the positive exposure in s of every image the bench sends");
+        if (f.psf_exposure_s <= 0) fr_s.fail("psf_exposure_s", "the PSF frame's exposure in s (here, or EXPTIME in its file)", "neither");
+        if (f.nd_transmission <= 0) fr_s.fail("nd_transmission", "the PSF frame's neutral-density transmission (here, or NDTRANS in its file)", "neither");
+        if (f.exposure_s <= 0) fr_s.fail("exposure_s", "the exposure in s of every image the bench sends", "nothing");
+        // every frame is checked now, before anything is written (the peak fraction comes with the model)
+        (void)f.calibration(1.0);
+        fj.update({{"psf_exposure_s", f.psf_exposure_s}, {"nd_transmission", f.nd_transmission}, {"exposure_s", f.exposure_s}});
+        all["calibration_frames"] = fj;
+        frames = std::move(f);
     }
 
     const Section cen_s(cfg, "centring", {"before_loop", "placement_file", "patterns"});
@@ -719,6 +804,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     x.simulated_bench = std::move(simulated);
     x.command_map = std::move(command_map);
     x.centring = std::move(centring);
+    x.frames = std::move(frames);
     x.draw_dark_hole = draw_dark_hole;
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);

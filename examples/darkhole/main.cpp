@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <random>
 
 #include "darkhole/io/io.hpp"
 #include "experiment.hpp"
@@ -33,6 +34,7 @@ struct Options {
     /// simulate-bench: the folders it reads commands from and writes images to, and how long it waits for a command.
     fs::path outbox, inbox;
     double bench_timeout_s = 600.0;
+    std::optional<fs::path> frames;
 };
 
 using clock_type = std::chrono::steady_clock;
@@ -559,16 +561,39 @@ json place_detector(Experiment& x, const OpticalModel<C>& model, I& instrument, 
     return j;
 }
 
+/// The off-axis PSF's brightest detector pixel as a fraction of its peak, for the model's optics on a detector placed
+/// by `p`: the Fourier sum of the entrance through the Lyot stop (no focal-plane mask) at the pixels around the star.
+template <class C>
+double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlacement& p) {
+    const PupilGrid& grid = model.pupil_grid();
+    const Eigen::ArrayXd axis = grid.axis().coordinates();
+    const Image w = model.entrance_amplitude() * model.coronagraph().lyot_stop();
+    const double c = std::cos(p.rotation_rad), s = std::sin(p.rotation_rad), total = w.sum();
+    double best = 0;
+    for (int dr = -1; dr <= 2; ++dr)
+        for (int dc = -1; dc <= 2; ++dc) {
+            const double du = (std::floor(p.star.x) + dc - p.star.x) / p.pixels_per_lambda_d;
+            const double dv = (std::floor(p.star.y) + dr - p.star.y) / p.pixels_per_lambda_d;
+            Complex sum = 0;
+            for (Eigen::Index col = 0; col < w.cols(); ++col)
+                for (Eigen::Index row = 0; row < w.rows(); ++row)
+                    if (w(row, col) != 0) {
+                        const double a = c * axis(col) - s * axis(row), b = s * axis(col) + c * axis(row);
+                        sum += w(row, col) * std::polar(1.0, -2 * pi * (du * a + dv * b));
+                    }
+            best = std::max(best, std::norm(sum) / (total * total));
+        }
+    return best;
+}
+
 /// Builds the controller, the instrument and the estimator (which check their settings against the Jacobian, the
 /// model and the folders), and only then opens the output folder and runs the loop: on the simulation in process, or
 /// on a bench behind the folders of [instrument] (told to stop once the loop is done).
 template <class R, class C>
 json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
               double& jacobian_seconds, bool& reused) {
-    const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
-        Experiment x = nominal;  // the dark hole and the registration follow the placement, when there is one
-        json centring = nullptr;
-        if (x.centring.registers()) centring = place_detector(x, model, instrument, o, cfg, report);
+    // the loop on `instrument`, once the detector is placed (`x`, `centring`)
+    const auto loop_on = [&](auto& instrument, const OpticalModel<C>* truth, Experiment& x, const json& centring) {
         Jacobian g = obtain_jacobian(x, model, o, report, jacobian_seconds, reused);
         EfcOptions efc = x.control.efc;
         if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
@@ -603,6 +628,34 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
         result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
         result["flagged_pixels"] = estimator.flagged_count();
         if (!centring.is_null()) result["centring"] = centring;
+        return result;
+    };
+    const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
+        Experiment x = nominal;  // the dark hole and the registration follow the placement, when there is one
+        json centring = nullptr;
+        if (!x.frames) {
+            if (x.centring.registers()) centring = place_detector(x, model, instrument, o, cfg, report);
+            return loop_on(instrument, truth, x, centring);
+        }
+        // images in counts: calibrated, with the off-axis peak's pixel fraction where the star falls (found by the
+        // centring, which itself takes calibrated images: a flat would bias the spots' centroids)
+        CountingCamera camera(instrument, x.frames->exposure_s);
+        const auto calibrated = [&](const Experiment& e) {
+            const double fraction = brightest_pixel_fraction(model, e.placement ? *e.placement : DetectorPlacement::of(e.detector));
+            return CalibratedInstrument(camera, e.frames->calibration(fraction));
+        };
+        if (x.centring.registers()) {
+            auto before = calibrated(x);
+            centring = place_detector(x, model, before, o, cfg, report);
+        }
+        auto calibrated_instrument = calibrated(x);
+        const DetectorCalibration& c = calibrated_instrument.calibration();
+        report.line("calibration frames: images in counts over %.3g s; off-axis peak %.4g counts per second (through ND %.3g for %.3g s), "
+                    "%ld bad pixels", x.frames->exposure_s, c.peak().counts_per_second, x.frames->nd_transmission, x.frames->psf_exposure_s,
+                    static_cast<long>((c.bad_pixels() != 0).count()));
+        json result = loop_on(calibrated_instrument, truth, x, centring);
+        result["calibration_frames"] = {{"peak_counts_per_second", c.peak().counts_per_second},
+                                        {"bad_pixels", (c.bad_pixels() != 0).count()}, {"exposure_s", x.frames->exposure_s}};
         return result;
     };
     if (nominal.instrument.files()) {
@@ -818,16 +871,63 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
     if (misplaced && model.dm_count() > 1)
         detail::fail<ConfigError>(cfg.where("simulated_bench.offset_x_px"), "no detector offsets with several DMs (a placed detector takes one DM in the pupil)",
                                   std::to_string(model.dm_count()) + " DMs");
+    const bool serving = !o.outbox.empty() || !o.inbox.empty();
+    if (serving && (o.outbox.empty() || o.inbox.empty()))
+        detail::fail<ConfigError>(o.outbox.empty() ? "--outbox" : "--inbox", "both --outbox and --inbox to serve images", "one of them");
+    if (!serving && !o.frames) detail::fail<ConfigError>("simulate-bench", "--outbox and --inbox (serve images), --frames (write calibration frames), or both", "none");
+    if (o.frames && !sb.counts)
+        detail::fail<ConfigError>(cfg.where("simulated_bench.counts"), "true with --frames (calibration frames are of a bench in counts)", "false");
     for (const fs::path* dir : {&o.outbox, &o.inbox}) {
         std::error_code ec;
-        if (!fs::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
+        if (serving && !fs::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
     }
     // with a command map the bench receives its own commands and takes them back to heights (least squares: exact
     // for a map of full column rank)
     std::optional<Eigen::ColPivHouseholderQR<Eigen::MatrixXd>> unmap;
     if (x.command_map) unmap.emplace(x.command_map->matrix());
+    // a detector in counts: a flat, a dark rate, bad pixels (hot and dead, alternately), one count per photon
+    const Eigen::Index rows = x.detector.rows(), cols = x.detector.cols();
+    Image flat = Image::Ones(rows, cols), dark = Image::Constant(rows, cols, sb.dark_counts_per_s), bad = Image::Zero(rows, cols);
+    if (sb.counts) {
+        std::mt19937_64 rng(sb.defects_seed);
+        std::normal_distribution<double> normal;
+        for (Eigen::Index i = 0; i < flat.size(); ++i) flat(i) = 1 + sb.flat_rms * normal(rng), dark(i) *= std::max(0.0, 1 + 0.1 * normal(rng));
+        std::uniform_int_distribution<Eigen::Index> pick(0, flat.size() - 1);
+        for (long k = 0; k < sb.bad_pixels;) {
+            const Eigen::Index i = pick(rng);
+            if (bad(i) == 0) bad(i) = k++ % 2 == 0 ? 1 : 2;  // 1: hot, 2: dead
+        }
+    }
+    const double rate = sb.noise.peak_photons_per_second;
+    const auto in_counts = [&](const Image& normalized, double exposure_s, double transmission) {
+        Image counts = (normalized * (rate * transmission) * flat + dark) * exposure_s;
+        for (Eigen::Index i = 0; i < counts.size(); ++i)
+            if (bad(i) != 0) counts(i) = bad(i) == 1 ? 6.5e4 : 0.0;
+        return counts;
+    };
     long n = 0;
     const auto serve = [&](auto& instrument) {
+        if (o.frames) {
+            // what the bench team measures: the dark rate with the source off, the flat, the bad pixels, and the off-axis
+            // PSF (the star off the mask) through the neutral density, where the star falls on this detector
+            fs::create_directories(*o.frames);
+            // the bench's own off-axis PSF, through its aberrations; or the unaberrated one the simulation's normalised
+            // intensity is relative to
+            const auto& bench = instrument.truth();
+            const Image psf = sb.psf_through_aberrations
+                                  ? Image((bench.coronagraph().off_axis_field(bench.entrance_field(bench.flat_command())) * bench.field_scale()).abs2())
+                                  : bench.off_axis_psf();
+            const FitsHeader common = {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+            write_fits(*o.frames / "background.fits", dark, with(common, {{"BUNIT", std::string("counts/s"), "dark rate, source off"}}));
+            write_fits(*o.frames / "flat.fits", flat, with(common, {{"BUNIT", std::string("relative response"), ""}}));
+            write_fits(*o.frames / "bad_pixels.fits", Image((bad != 0).cast<double>()), with(common, {{"BUNIT", std::string("1: bad"), ""}}));
+            write_fits(*o.frames / "off_axis_psf.fits", in_counts(psf, sb.psf_exposure_s, sb.nd_transmission),
+                       with(common, {{"BUNIT", std::string("counts"), "off-axis PSF, star off the mask"},
+                                     {"EXPTIME", sb.psf_exposure_s, "exposure [s]"}, {"NDTRANS", sb.nd_transmission, "neutral-density transmission"}}));
+            report.line("simulated bench: calibration frames in %s (background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits); the "
+                        "true off-axis PSF's brightest pixel is %.5f of the unaberrated peak", o.frames->c_str(), psf.maxCoeff());
+        }
+        if (!serving) return false;
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
         std::error_code ec;
         fs::remove(o.outbox / exchange::stop_name, ec);  // a stop left by a session before this one
@@ -838,12 +938,14 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
             detail::require_count<Eigen::Index>(command->values.size(), expected, "command " + std::to_string(last),
                                                 x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
             const Vector heights = unmap ? Vector(unmap->solve(command->values - x.command_map->offset())) : command->values;
-            send_image(o.inbox, last, instrument.image(heights));
+            const Image image = instrument.image(heights);
+            send_image(o.inbox, last, sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image);
         }
         return false;
     };
-    report.line("simulated bench: commands from %s, images to %s%s", o.outbox.c_str(), o.inbox.c_str(),
-                misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "");
+    if (serving)
+        report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
+                    misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
     bool stopped = false;
     if (misplaced) {
         const DetectorPlacement placement =
@@ -854,7 +956,8 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
         SimulatedInstrument instrument(truth, sb.noise);
         stopped = serve(instrument);
     }
-    report.line(stopped ? "simulated bench: %ld images, stopped by the loop" : "simulated bench: %ld images, as many as [simulated_bench] images; going away", n);
+    if (serving)
+        report.line(stopped ? "simulated bench: %ld images, stopped by the loop" : "simulated bench: %ld images, as many as [simulated_bench] images; going away", n);
     return 0;
 }
 
@@ -897,8 +1000,10 @@ int main(int argc, char** argv) {
     bench_app->add_option("--set", o.overrides, "override a configuration key (TOML value); repeatable")
         ->expected(1)
         ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
-    bench_app->add_option("--outbox", o.outbox, "the folder the loop writes its commands into")->required();
-    bench_app->add_option("--inbox", o.inbox, "the folder this bench writes its images into")->required();
+    bench_app->add_option("--outbox", o.outbox, "the folder the loop writes its commands into");
+    bench_app->add_option("--inbox", o.inbox, "the folder this bench writes its images into");
+    bench_app->add_option("--frames", o.frames, "first write the calibration frames of a bench in counts ([simulated_bench] counts = true) "
+                                                "into this folder: background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits");
     bench_app->add_option("--timeout", o.bench_timeout_s, "seconds to wait for each command")->check(CLI::Range(0.001, 1e6))->capture_default_str();
     bench_app->add_flag("--quiet", o.quiet, "print nothing but errors");
     CLI11_PARSE(app, argc, argv);

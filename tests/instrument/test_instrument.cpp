@@ -297,7 +297,7 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
 namespace {
 
 /// A camera in counts: the simulated normalised image times the off-axis peak rate and a flat, plus a background.
-struct CountingCamera {
+struct SimulatedCountingCamera {
     SimulatedInstrument<LyotCoronagraph>& inner;
     double peak_rate, exposure;
     Image flat, background;
@@ -331,9 +331,9 @@ TEST_CASE("calibration frames turn raw counts into normalised intensity, through
     CHECK(psf.maxCoeff() < 1.0);  // the fraction matters: the star sits between pixels
 
     SimulatedInstrument sim(truth), behind(truth);
-    CountingCamera camera{behind, peak_rate, 0.83, flat, background};
+    SimulatedCountingCamera camera{behind, peak_rate, 0.83, flat, background};
     CalibratedInstrument calibrated(camera, DetectorCalibration(background, flat, bad, peak));
-    static_assert(Instrument<CalibratedInstrument<CountingCamera>>);
+    static_assert(Instrument<CalibratedInstrument<SimulatedCountingCamera>>);
     const Image expected = sim.image(model.flat_command()), got = calibrated.image(model.flat_command());
     CHECK(std::isnan(got(10, 12)));
     CHECK(std::isnan(got(30, 31)));
@@ -341,6 +341,30 @@ TEST_CASE("calibration frames turn raw counts into normalised intensity, through
     for (Eigen::Index i = 0; i < got.size(); ++i)
         if (bad(i) == 0) worst = std::max(worst, std::abs(got(i) - expected(i)));
     CHECK(worst < 1e-12);
+
+    // a bench that sends its counts as images (behind files) goes behind a CountingCamera; the image count of the
+    // instrument underneath shows through both wrappers, as a loop's checkpoint needs it
+    struct CountsAsImages {
+        SimulatedCountingCamera& camera;
+        SimulatedInstrument<LyotCoronagraph>& counted;
+        Image image(const Vector& c) { return (void)counted.image(c), camera.raw_image(c); }
+        FocalGrid focal_grid() const { return camera.focal_grid(); }
+        long images_taken() const { return counted.images_taken(); }
+        void resume_after(long n) { counted.resume_after(n); }
+    };
+    SimulatedInstrument counter(truth);
+    CountsAsImages bench_in_counts{camera, counter};
+    CountingCamera counting(bench_in_counts, 0.83);
+    CalibratedInstrument through_files(counting, DetectorCalibration(background, flat, bad, peak));
+    const Image again = through_files.image(model.flat_command());
+    CHECK(through_files.images_taken() == 1);
+    through_files.resume_after(41);
+    CHECK(counter.images_taken() == 41);
+    double worst_again = 0;
+    for (Eigen::Index i = 0; i < again.size(); ++i)
+        if (bad(i) == 0) worst_again = std::max(worst_again, std::abs(again(i) - expected(i)));
+    CHECK(worst_again < 1e-12);
+    CHECK_THROWS_WITH_AS(CountingCamera(bench_in_counts, 0.0), doctest::Contains("CountingCamera exposure_s"), Error);
 }
 
 TEST_CASE("calibration frames refuse what cannot calibrate") {

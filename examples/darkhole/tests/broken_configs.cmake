@@ -4,6 +4,7 @@ file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK})
 execute_process(COMMAND ${FITS_TOOL} write ${WORK}/small_pupil.fits 10 10 RESULT_VARIABLE rc)
 execute_process(COMMAND ${FITS_TOOL} junk ${WORK}/junk.fits)
+execute_process(COMMAND ${FITS_TOOL} write ${WORK}/frame128.fits 128 128 RESULT_VARIABLE rc)
 set(count 0)
 
 function(expect_failure name content regex)
@@ -99,6 +100,14 @@ expect_failure(centring_over_band "[optics]\nbandwidth_nm = 54\n[centring]\nbefo
                "centring_over_band.toml:4: centring.before_loop: expected no centring over a band")
 expect_failure(centring_junk_placement "[centring]\nplacement_file = \"junk.fits\"\n"
                "junk.fits: expected a JSON placement")
+expect_failure(frames_in_process "[calibration_frames]\nbackground_file = \"small_pupil.fits\"\n"
+               "frames_in_process.toml:1: calibration_frames: expected \\[calibration_frames\\] only with \\[instrument\\] kind = \"files\"")
+expect_failure(frames_wrong_size "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"small_pupil.fits\"\n"
+               "small_pupil.fits: expected one 128 x 128 frame on the \\[detector\\] grid")
+expect_failure(frames_without_psf "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"frame128.fits\"\n"
+               "calibration_frames.psf_file: expected a FITS file name \\(a frame on the \\[detector\\] grid\\)")
+expect_failure(frames_without_exposure "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"frame128.fits\"\npsf_file = \"frame128.fits\"\nnd_transmission = 0.001\npsf_exposure_s = 0.01\n"
+               "calibration_frames.exposure_s: expected the exposure in s of every image the bench sends")
 expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.0], [4.0, 3.0, 2.0]]\n"
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"

@@ -11,7 +11,13 @@
 # intensity recorded with it), and the records are the in-process ones. MODE=centre: the configuration's bench, its
 # detector shifted by (0.3, -0.2) px and turned by 0.5°; the run centres on satellite spots first: placement.json must
 # put the star within 0.05 px and the rotation within 0.05°, and the final intensity must be within 2x of the
-# in-process run's. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
+# in-process run's. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
+# and dead pixels), its calibration frames written first by `simulate-bench --frames`; the run calibrates them
+# ([calibration_frames]). The PSF frame is of the unaberrated optics, the simulation's own reference (a bench's
+# frame through its aberrations makes normalised intensity relative to their lower peak, and the loop's path differs
+# by that factor): the records must be the in-process run's (the same noise draws) to 1 %, scaled by the measured
+# off-axis peak.
+# Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
 set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
@@ -32,6 +38,25 @@ endif()
 if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
   list(APPEND bench_truth --set simulated_bench.images=${IMAGES})
   list(APPEND folders --set instrument.timeout_s=3)
+endif()
+if(MODE STREQUAL "counts")
+  set(photons 1e9)
+  list(APPEND bench_truth --set simulated_bench.counts=true --set simulated_bench.photons_per_second=${photons}
+       --set simulated_bench.psf_through_aberrations=false)
+  list(APPEND in_process_truth --set noise.photons_per_second=${photons})
+  execute_process(COMMAND ${PROGRAM} simulate-bench ${CONFIG} --frames ${WORK}/frames --set optics.pupil_pixels=64 --set detector.pixels=64 ${bench_truth}
+                  RESULT_VARIABLE rc OUTPUT_VARIABLE frames_out ERROR_VARIABLE frames_err)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "simulate-bench --frames failed (${rc}):\n${frames_out}\n${frames_err}")
+  endif()
+  foreach(f background flat psf)
+    set(name ${f})
+    if(f STREQUAL "psf")
+      set(name off_axis_psf)
+    endif()
+    list(APPEND folders --set calibration_frames.${f}_file=\"${WORK}/frames/${name}.fits\")
+  endforeach()
+  list(APPEND folders --set calibration_frames.bad_pixel_file=\"${WORK}/frames/bad_pixels.fits\" --set calibration_frames.exposure_s=0.83)
 endif()
 if(MODE STREQUAL "map")
   execute_process(COMMAND ${FITS_TOOL} command-map ${WORK}/map.fits 1688 1681 7 RESULT_VARIABLE rc)
@@ -105,6 +130,24 @@ if(NOT rc EQUAL 0)
 endif()
 file(READ ${WORK}/out/summary.json through_files)
 file(READ ${WORK}/in_process/summary.json in_process)
+if(MODE STREQUAL "counts")
+  string(JSON peak GET "${through_files}" calibration_frames peak_counts_per_second)
+  string(JSON iterations LENGTH "${through_files}" iterations)
+  math(EXPR last "${iterations} - 1")
+  foreach(i RANGE ${last})
+    string(JSON a GET "${through_files}" iterations ${i} measured_mean_normalized_intensity)
+    string(JSON b GET "${in_process}" iterations ${i} measured_mean_normalized_intensity)
+    execute_process(COMMAND awk "BEGIN { d = (${a} * ${peak} / ${photons} - ${b}) / ${b}; if (d < 0) d = -d; printf \"%.4f\", d }"
+                    OUTPUT_VARIABLE d OUTPUT_STRIP_TRAILING_WHITESPACE)
+    execute_process(COMMAND awk "BEGIN { print (${d} < 0.01) ? 1 : 0 }" OUTPUT_VARIABLE same OUTPUT_STRIP_TRAILING_WHITESPACE)
+    message(STATUS "iteration ${i}: ${a} from counts (x ${peak} / ${photons} for the measured peak), ${b} normalised: ${d} apart")
+    if(NOT same)
+      message(FATAL_ERROR "iteration ${i}: ${a} from counts, ${b} from normalised images (peak ${peak} counts/s for ${photons})\n${out}")
+    endif()
+  endforeach()
+  message(STATUS "${frames_out}\n${out}")
+  return()
+endif()
 if(MODE STREQUAL "centre")
   string(JSON a GET "${through_files}" final_mean_normalized_intensity)
   string(JSON b GET "${in_process}" final_mean_normalized_intensity)

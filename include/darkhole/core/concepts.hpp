@@ -61,4 +61,30 @@ struct FieldEstimate {
     [[nodiscard]] Eigen::Index valid_count() const { return valid.count(); }
 };
 
+namespace detail {
+
+/// The image count of a wrapped device, for wrappers that keep none of their own (a loop's checkpoint records
+/// it, and a resumed loop restores it): present when the device has it.
+template <class D>
+class WrapsDevice {
+public:
+    [[nodiscard]] long images_taken() const
+        requires requires(const D& d) { d.images_taken(); }
+    {
+        return device_->images_taken();
+    }
+    /// Continues the device's count (and numbering) after `images` images, for a resumed run.
+    void resume_after(long images)
+        requires requires(D& d) { d.resume_after(images); }
+    {
+        device_->resume_after(images);
+    }
+
+protected:
+    explicit WrapsDevice(D& device) : device_(&device) {}
+    D* device_;
+};
+
+}  // namespace detail
+
 }  // namespace darkhole

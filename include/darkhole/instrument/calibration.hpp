@@ -91,16 +91,33 @@ concept RawCamera = requires(D& device, const Vector& command) {
 
 /// An `Instrument` over a raw camera: every frame goes through the calibration.
 template <RawCamera D>
-class CalibratedInstrument {
+class CalibratedInstrument : public detail::WrapsDevice<D> {
 public:
-    CalibratedInstrument(D& device, DetectorCalibration calibration) : device_(device), calibration_(std::move(calibration)) {}
-    [[nodiscard]] Image image(const Vector& command) { return calibration_.normalize(device_.raw_image(command), device_.exposure_s()); }
-    [[nodiscard]] FocalGrid focal_grid() const { return device_.focal_grid(); }
+    CalibratedInstrument(D& device, DetectorCalibration calibration) : detail::WrapsDevice<D>(device), calibration_(std::move(calibration)) {}
+    [[nodiscard]] Image image(const Vector& command) {
+        return calibration_.normalize(this->device_->raw_image(command), this->device_->exposure_s());
+    }
+    [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
     [[nodiscard]] const DetectorCalibration& calibration() const { return calibration_; }
 
 private:
-    D& device_;
     DetectorCalibration calibration_;
+};
+
+/// An `Instrument` whose images are raw counts over `exposure_s` (a bench behind files that sends its frames as they
+/// come off the detector), seen as a `RawCamera` to put behind a `CalibratedInstrument`.
+template <Instrument I>
+class CountingCamera : public detail::WrapsDevice<I> {
+public:
+    CountingCamera(I& device, double exposure_s) : detail::WrapsDevice<I>(device), exposure_s_(exposure_s) {
+        detail::require(std::isfinite(exposure_s) && exposure_s > 0, "CountingCamera exposure_s", "a positive exposure in seconds", exposure_s);
+    }
+    [[nodiscard]] Image raw_image(const Vector& command) { return this->device_->image(command); }
+    [[nodiscard]] double exposure_s() const { return exposure_s_; }
+    [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
+
+private:
+    double exposure_s_;
 };
 
 }  // namespace darkhole

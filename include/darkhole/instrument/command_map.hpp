@@ -49,28 +49,15 @@ concept MappedDevice = requires(D& device, const Vector& mapped) {
 
 /// An `Instrument` over a device that takes mapped commands: the loop's heights go through the map first.
 template <MappedDevice D>
-class MappedInstrument {
+class MappedInstrument : public detail::WrapsDevice<D> {
 public:
-    MappedInstrument(D& device, LinearCommandMap map) : device_(device), map_(std::move(map)) {}
+    MappedInstrument(D& device, LinearCommandMap map) : detail::WrapsDevice<D>(device), map_(std::move(map)) {}
 
-    [[nodiscard]] Image image(const Vector& heights) { return device_.image(map_(heights)); }
-    [[nodiscard]] FocalGrid focal_grid() const { return device_.focal_grid(); }
+    [[nodiscard]] Image image(const Vector& heights) { return this->device_->image(map_(heights)); }
+    [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
     [[nodiscard]] const LinearCommandMap& map() const { return map_; }
-    /// The device's image count, if it keeps one.
-    [[nodiscard]] long images_taken() const
-        requires requires(const D& d) { d.images_taken(); }
-    {
-        return device_.images_taken();
-    }
-    /// Continues the device's numbering after `images` images (a resumed run), if it numbers them.
-    void resume_after(long images)
-        requires requires(D& d) { d.resume_after(images); }
-    {
-        device_.resume_after(images);
-    }
 
 private:
-    D& device_;
     LinearCommandMap map_;
 };
 
