@@ -3,6 +3,7 @@
 #include <spawn.h>
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <cmath>
 #include <numeric>
 #include <random>
@@ -428,6 +429,10 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
             " in ", remote.images_taken(), " images; in process: ", in_process.back().mean_normalized_intensity);
     CHECK(through_files.back().mean_normalized_intensity < 0.5 * through_files.front().mean_normalized_intensity);
     CHECK(std::filesystem::is_empty(work / "inbox"));
-    CHECK(std::distance(std::filesystem::directory_iterator(work / "outbox"), std::filesystem::directory_iterator()) == 1);  // only `stop`
+    // only `stop` and the number of the last command are left
+    std::vector<std::string> left;
+    for (const auto& entry : std::filesystem::directory_iterator(work / "outbox")) left.push_back(entry.path().filename().string());
+    std::sort(left.begin(), left.end());
+    CHECK(left == std::vector<std::string>{exchange::sequence_file, exchange::stop_name});
 }
 #endif
