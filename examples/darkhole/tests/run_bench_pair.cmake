@@ -11,13 +11,16 @@
 # intensity recorded with it), and the records are the in-process ones. MODE=centre: the configuration's bench, its
 # detector shifted by (0.3, -0.2) px and turned by 0.5°; the run centres on satellite spots first: placement.json must
 # put the star within 0.05 px and the rotation within 0.05°, and the final intensity must be within 2x of the
-# in-process run's. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
+# in-process run's. MODE=placement: the same bench serves `darkhole centre` and then a run given its placement.json
+# ([centring] placement_file), one process after the other: the numbering goes on across them, and the same checks
+# hold. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
 # and dead pixels), its calibration frames written first by `simulate-bench --frames`; the run calibrates them
 # ([calibration_frames]). The PSF frame is of the unaberrated optics, the simulation's own reference (a bench's
 # frame through its aberrations makes normalised intensity relative to their lower peak, and the loop's path differs
 # by that factor): the records must be the in-process run's (the same noise draws) to 1 %, scaled by the measured
 # off-axis peak.
 # Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
+cmake_policy(SET CMP0054 NEW)  # quoted strings are strings
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
 set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
@@ -29,7 +32,7 @@ foreach(t IN LISTS truth)
   list(APPEND in_process_truth --set aberrations.${t})
 endforeach()
 set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
-if(MODE STREQUAL "centre")
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
   list(APPEND small --set control.iterations=4)
 else()
   list(APPEND bench_truth --set simulated_bench.offset_x_px=0 --set simulated_bench.offset_y_px=0 --set simulated_bench.rotation_deg=0)
@@ -66,10 +69,26 @@ if(MODE STREQUAL "map")
   list(APPEND bench_truth --set command_map.file=\"${WORK}/map.fits\")
   list(APPEND folders --set command_map.file=\"${WORK}/map.fits\")
 endif()
+set(loop ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders})
+set(placement_json ${WORK}/out/placement.json)
+if(MODE STREQUAL "placement")
+  # centre, then run on its placement: two processes in turn, each argument quoted for sh
+  set(placement_json ${WORK}/centre/placement.json)
+  set(script "")
+  foreach(arg IN ITEMS ${PROGRAM} centre ${CONFIG} --out ${WORK}/centre ${small} ${folders})
+    string(APPEND script " '${arg}'")
+  endforeach()
+  string(APPEND script " &&")
+  foreach(arg IN LISTS loop ITEMS --set centring.before_loop=false --set centring.placement_file=\"${placement_json}\")
+    string(APPEND script " '${arg}'")
+  endforeach()
+  file(WRITE ${WORK}/session.sh "${script}\n")
+  set(loop sh ${WORK}/session.sh)
+endif()
 execute_process(
   COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=64
           --set detector.pixels=64 ${bench_truth}
-  COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders}
+  COMMAND ${loop}
   RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
 if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
   if(NOT results STREQUAL "0;1")
@@ -106,11 +125,18 @@ endif()
 if(NOT results STREQUAL "0;0")
   message(FATAL_ERROR "exit codes ${results} (bench;loop):\n${out}\n${err}")
 endif()
-if(MODE STREQUAL "centre")
-  file(READ ${WORK}/out/placement.json placement)
-  string(JSON dx GET "${placement}" star_offset_from_array_centre_px 0)
-  string(JSON dy GET "${placement}" star_offset_from_array_centre_px 1)
-  string(JSON rotation GET "${placement}" rotation_deg)
+if(MODE STREQUAL "placement")
+  file(READ ${WORK}/out/summary.json summary)
+  string(JSON from GET "${summary}" centring read_from)
+  if(NOT from STREQUAL placement_json)
+    message(FATAL_ERROR "the run registered on ${from}, not on ${placement_json}:\n${out}")
+  endif()
+endif()
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
+  file(READ ${placement_json} placement_text)
+  string(JSON dx GET "${placement_text}" star_offset_from_array_centre_px 0)
+  string(JSON dy GET "${placement_text}" star_offset_from_array_centre_px 1)
+  string(JSON rotation GET "${placement_text}" rotation_deg)
   execute_process(COMMAND awk "BEGIN { d = sqrt((${dx} - 0.3)^2 + (${dy} + 0.2)^2); r = ${rotation} - 0.5; if (r < 0) r = -r; print (d < 0.05 && r < 0.05) ? 1 : 0 }"
                   OUTPUT_VARIABLE close OUTPUT_STRIP_TRAILING_WHITESPACE)
   if(NOT close)
@@ -148,7 +174,7 @@ if(MODE STREQUAL "counts")
   message(STATUS "${frames_out}\n${out}")
   return()
 endif()
-if(MODE STREQUAL "centre")
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
   string(JSON a GET "${through_files}" final_mean_normalized_intensity)
   string(JSON b GET "${in_process}" final_mean_normalized_intensity)
   execute_process(COMMAND awk "BEGIN { print (${a} < 2 * ${b}) ? 1 : 0 }" OUTPUT_VARIABLE deep OUTPUT_STRIP_TRAILING_WHITESPACE)
