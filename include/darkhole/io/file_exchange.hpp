@@ -1,9 +1,9 @@
 #pragma once
 // An instrument for any bench that can exchange files. For image n the loop writes the DM command as
 // `command-<n>.fits` (a 1 × actuators image, keyword SEQUENCE = n) into the outbox and waits for the bench to
-// write `image-<n>.fits` (the detector image in normalised intensity, SEQUENCE = n) into the inbox. Both sides
-// write through a temporary name and rename, so a half-written file never carries a name the other side reads.
-// `stop` in the outbox tells the bench to finish.
+// write `image-<n>.fits` (the detector image, SEQUENCE = n: normalised intensity, or counts for a `CountingCamera`)
+// into the inbox. Both sides write through a temporary name and rename, so a half-written file never carries a
+// name the other side reads. `stop` in the outbox tells the bench to finish.
 //
 // Numbers only rise. The loop keeps the last number it used in `sequence` in the outbox (written before the
 // command), so a loop started again on the same folders (a resumed run, or a run after a centring) numbers above
