@@ -586,9 +586,10 @@ double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlac
     return best;
 }
 
-/// Builds the controller, the instrument and the estimator (which check their settings against the Jacobian, the
-/// model and the folders), and only then opens the output folder and runs the loop: on the simulation in process, or
-/// on a bench behind the folders of [instrument] (told to stop once the loop is done).
+/// Builds the instrument (in counts behind [calibration_frames]), centres on it if [centring] says so, then the
+/// Jacobian, the controller and the estimator (which check their settings against the Jacobian, the model and the
+/// folders), and only then opens the output folder (a centring opened it already) and runs the loop: on the
+/// simulation in process, or on a bench behind the folders of [instrument] (told to stop once the loop is done).
 template <class R, class C>
 json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o, Reporter& report, const OpticalModel<C>& model,
               double& jacobian_seconds, bool& reused) {
