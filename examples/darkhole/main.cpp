@@ -562,28 +562,11 @@ json place_detector(Experiment& x, const OpticalModel<C>& model, I& instrument, 
 }
 
 /// The off-axis PSF's brightest detector pixel as a fraction of its peak, for the model's optics on a detector placed
-/// by `p`: the Fourier sum of the entrance through the Lyot stop (no focal-plane mask) at the pixels around the star.
+/// by `p`: the placed detector's exact transform, on the 4 x 4 pixels around the star only.
 template <class C>
 double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlacement& p) {
-    const PupilGrid& grid = model.pupil_grid();
-    const Eigen::ArrayXd axis = grid.axis().coordinates();
-    const Image w = model.entrance_amplitude() * model.coronagraph().lyot_stop();
-    const double c = std::cos(p.rotation_rad), s = std::sin(p.rotation_rad), total = w.sum();
-    double best = 0;
-    for (int dr = -1; dr <= 2; ++dr)
-        for (int dc = -1; dc <= 2; ++dc) {
-            const double du = (std::floor(p.star.x) + dc - p.star.x) / p.pixels_per_lambda_d;
-            const double dv = (std::floor(p.star.y) + dr - p.star.y) / p.pixels_per_lambda_d;
-            Complex sum = 0;
-            for (Eigen::Index col = 0; col < w.cols(); ++col)
-                for (Eigen::Index row = 0; row < w.rows(); ++row)
-                    if (w(row, col) != 0) {
-                        const double a = c * axis(col) - s * axis(row), b = s * axis(col) + c * axis(row);
-                        sum += w(row, col) * std::polar(1.0, -2 * pi * (du * a + dv * b));
-                    }
-            best = std::max(best, std::norm(sum) / (total * total));
-        }
-    return best;
+    const DetectorPlacement patch{{p.star.x - (std::floor(p.star.x) - 1), p.star.y - (std::floor(p.star.y) - 1)}, p.pixels_per_lambda_d, p.rotation_rad};
+    return on_placed_detector(model, patch, 4, 4).off_axis_psf().maxCoeff();
 }
 
 /// Builds the instrument (in counts behind [calibration_frames]), centres on it if [centring] says so, then the
@@ -906,7 +889,6 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
             if (bad(i) != 0) counts(i) = bad(i) == 1 ? 6.5e4 : 0.0;
         return counts;
     };
-    long n = 0;
     const auto serve = [&](auto& instrument) {
         if (o.frames) {
             // what the bench team measures: the dark rate with the source off, the flat, the bad pixels, and the off-axis
@@ -928,37 +910,32 @@ int simulate_bench_command(const Options& o, Setup<C> setup) {
             report.line("simulated bench: calibration frames in %s (background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits); the "
                         "true off-axis PSF's brightest pixel is %.5f of the unaberrated peak", o.frames->c_str(), psf.maxCoeff());
         }
-        if (!serving) return false;
+        if (!serving) return ServedImages{};
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
-        std::error_code ec;
-        fs::remove(o.outbox / exchange::stop_name, ec);  // a stop left by a session before this one
-        for (long last = 0; sb.images == 0 || n < sb.images; ++n) {
-            const auto command = next_command(o.outbox, last, o.bench_timeout_s);
-            if (!command) return true;  // told to stop
-            last = command->number;
-            detail::require_count<Eigen::Index>(command->values.size(), expected, "command " + std::to_string(last),
+        return serve_commands(o.outbox, o.inbox, o.bench_timeout_s, sb.images, [&](const SequencedCommand& command) {
+            detail::require_count<Eigen::Index>(command.values.size(), expected, "command " + std::to_string(command.number),
                                                 x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
-            const Vector heights = unmap ? Vector(unmap->solve(command->values - x.command_map->offset())) : command->values;
+            const Vector heights = unmap ? Vector(unmap->solve(command.values - x.command_map->offset())) : command.values;
             const Image image = instrument.image(heights);
-            send_image(o.inbox, last, sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image);
-        }
-        return false;
+            return sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image;
+        });
     };
     if (serving)
         report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
                     misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
-    bool stopped = false;
+    ServedImages served;
     if (misplaced) {
         const DetectorPlacement placement =
             DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
         SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise);
-        stopped = serve(instrument);
+        served = serve(instrument);
     } else {
         SimulatedInstrument instrument(truth, sb.noise);
-        stopped = serve(instrument);
+        served = serve(instrument);
     }
     if (serving)
-        report.line(stopped ? "simulated bench: %ld images, stopped by the loop" : "simulated bench: %ld images, as many as [simulated_bench] images; going away", n);
+        report.line(served.stopped ? "simulated bench: %ld images, stopped by the loop"
+                                   : "simulated bench: %ld images, as many as [simulated_bench] images; going away", served.images);
     return 0;
 }
 

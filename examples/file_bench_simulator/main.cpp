@@ -34,18 +34,14 @@ int main(int argc, char** argv) {
     app.add_flag("--remove-tip-tilt", s.remove_tip_tilt, "take tip and tilt out of the true phase (the star held on the mask)");
     CLI11_PARSE(app, argc, argv);
     try {
-        long images = 0, last = 0;
+        long images = 0;
         file_bench::with_instrument(s, [&](auto& instrument) {
             const Eigen::Index actuators = instrument.truth().dm().actuator_count();
-            std::error_code ec;
-            std::filesystem::remove(outbox / exchange::stop_name, ec);  // a stop left by a session before this one
-            while (auto command = next_command(outbox, last, timeout)) {
-                detail::require_count<Eigen::Index>(command->values.size(), actuators, "command " + std::to_string(command->number),
-                                                    "heights (one per actuator)");
-                send_image(inbox, command->number, instrument.image(command->values));
-                last = command->number;
-                ++images;
-            }
+            images = serve_commands(outbox, inbox, timeout, 0, [&](const SequencedCommand& command) {
+                         detail::require_count<Eigen::Index>(command.values.size(), actuators, "command " + std::to_string(command.number),
+                                                             "heights (one per actuator)");
+                         return instrument.image(command.values);
+                     }).images;
         });
         std::printf("file_bench_simulator: %ld images, stopped by the loop\n", images);
     } catch (const Error& e) {

@@ -31,6 +31,7 @@ foreach(t IN LISTS truth)
   list(APPEND bench_truth --set simulated_bench.${t})
   list(APPEND in_process_truth --set aberrations.${t})
 endforeach()
+set(bench ${PROGRAM} simulate-bench ${CONFIG} --set optics.pupil_pixels=64 --set detector.pixels=64)
 set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
 if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
   list(APPEND small --set control.iterations=4)
@@ -39,7 +40,7 @@ else()
   list(APPEND folders --set centring.before_loop=false)
 endif()
 if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
-  list(APPEND bench_truth --set simulated_bench.images=${IMAGES})
+  set(bench_goes_away --set simulated_bench.images=${IMAGES})
   list(APPEND folders --set instrument.timeout_s=3)
 endif()
 if(MODE STREQUAL "counts")
@@ -47,7 +48,7 @@ if(MODE STREQUAL "counts")
   list(APPEND bench_truth --set simulated_bench.counts=true --set simulated_bench.photons_per_second=${photons}
        --set simulated_bench.psf_through_aberrations=false)
   list(APPEND in_process_truth --set noise.photons_per_second=${photons})
-  execute_process(COMMAND ${PROGRAM} simulate-bench ${CONFIG} --frames ${WORK}/frames --set optics.pupil_pixels=64 --set detector.pixels=64 ${bench_truth}
+  execute_process(COMMAND ${bench} --frames ${WORK}/frames ${bench_truth}
                   RESULT_VARIABLE rc OUTPUT_VARIABLE frames_out ERROR_VARIABLE frames_err)
   if(NOT rc EQUAL 0)
     message(FATAL_ERROR "simulate-bench --frames failed (${rc}):\n${frames_out}\n${frames_err}")
@@ -86,8 +87,7 @@ if(MODE STREQUAL "placement")
   set(loop sh ${WORK}/session.sh)
 endif()
 execute_process(
-  COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=64
-          --set detector.pixels=64 ${bench_truth}
+  COMMAND ${bench} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 ${bench_truth} ${bench_goes_away}
   COMMAND ${loop}
   RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
 if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
@@ -106,10 +106,8 @@ if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
     return()
   endif()
   # a new bench that stays, and the run resumed from its checkpoint
-  list(REMOVE_ITEM bench_truth --set simulated_bench.images=${IMAGES})
   execute_process(
-    COMMAND ${PROGRAM} simulate-bench ${CONFIG} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 --set optics.pupil_pixels=64
-            --set detector.pixels=64 ${bench_truth}
+    COMMAND ${bench} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 300 ${bench_truth}
     COMMAND ${PROGRAM} run ${CONFIG} --out ${WORK}/out ${small} ${folders} --resume
     RESULTS_VARIABLE results OUTPUT_VARIABLE out ERROR_VARIABLE err)
   if(NOT results STREQUAL "0;0")

@@ -204,4 +204,28 @@ inline void send_image(const std::filesystem::path& inbox, long n, const Image& 
     write_fits(inbox / exchange::image_name(n), image, {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"}});
 }
 
+/// How a bench's serving ended: the images it sent, and whether the loop told it to stop.
+struct ServedImages {
+    long images = 0;
+    bool stopped = false;
+};
+
+/// The bench's side of a session: answers each command (the lowest-numbered above the last answered) with the image
+/// `answer(command)` returns, until the loop writes `stop`, or after `max_images` images (0: no limit). A stop an
+/// earlier session left is removed first.
+template <class Answer>
+ServedImages serve_commands(const std::filesystem::path& outbox, const std::filesystem::path& inbox, double timeout_s, long max_images,
+                            Answer&& answer) {
+    std::error_code ec;
+    std::filesystem::remove(outbox / exchange::stop_name, ec);
+    ServedImages served;
+    for (long last = 0; max_images == 0 || served.images < max_images; ++served.images) {
+        const auto command = next_command(outbox, last, timeout_s);
+        if (!command) return served.stopped = true, served;
+        last = command->number;
+        send_image(inbox, last, answer(*command));
+    }
+    return served;
+}
+
 }  // namespace darkhole
