@@ -305,12 +305,10 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
                         r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
         } else if (r.iteration > 0) {
             // each sub-band's estimate (unweighted) against its true field at its centre; one sub-band in one wavelength
-            const Eigen::Index n = x.dark_hole.count();
             json errors = json::array();
             double worst = 0;
             for (std::size_t b = 0; b < weights.size(); ++b) {
-                const auto at = static_cast<Eigen::Index>(b) * n;
-                const FieldEstimate sub{r.estimate.field.segment(at, n) / std::sqrt(weights[b]), r.estimate.valid.segment(at, n)};
+                const FieldEstimate sub = sub_band_estimate(r.estimate, b, weights);
                 Field true_field;
                 if constexpr (over_band) true_field = truth->sub_band_model(b).detector_field(previous);
                 else true_field = truth->detector_field(previous);

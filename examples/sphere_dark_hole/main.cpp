@@ -295,12 +295,10 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
         std::string error_text = "";
         if (r.iteration > 0 && truth && band) {
             // each sub-band's estimate against its true field at its centre wavelength
-            const Eigen::Index n = dark_hole.count();
             json errors = json::array();
             double worst = 0;
             for (std::size_t b = 0; b < sub_band_weights.size(); ++b) {
-                const auto at = static_cast<Eigen::Index>(b) * n;
-                const FieldEstimate sub{r.estimate.field.segment(at, n) / std::sqrt(sub_band_weights[b]), r.estimate.valid.segment(at, n)};
+                const FieldEstimate sub = sub_band_estimate(r.estimate, b, sub_band_weights);
                 const EstimationError error = estimation_error(sub, instrument.true_field(previous, b), dark_hole);
                 errors.push_back(error.relative);
                 worst = std::max(worst, error.relative);

@@ -222,6 +222,33 @@ TEST_CASE("the band's perfect estimator: each sub-band's true field at its centr
         CHECK((e.field.segment(static_cast<Eigen::Index>(b) * n, n) - std::sqrt(weights[b]) * truth).norm() <= 1e-12 * std::sqrt(weights[b]) * truth.norm());
     }
     CHECK(camera.images_taken() == 0);  // it reads the simulation, takes no image
+    // and `sub_band_estimate` takes each sub-band's own field back out of the stack
+    for (std::size_t b = 0; b < 2; ++b) {
+        const ComplexVector truth = at(poly.sub_band_model(b).detector_field(command), dark_hole.indices());
+        const FieldEstimate own = sub_band_estimate(e, b, weights);
+        REQUIRE(own.field.size() == n);
+        CHECK((own.field - truth).norm() <= 1e-12 * truth.norm());
+        CHECK(own.valid.all());
+    }
+}
+
+TEST_CASE("sub_band_estimate: one sub-band's values and flags out of a stacked estimate, or a clear error") {
+    FieldEstimate stacked;
+    stacked.field = ComplexVector(6);
+    stacked.field << Complex(1, 2), Complex(3, 4), Complex(5, 6), Complex(7, 8), Complex(9, 10), Complex(11, 12);
+    stacked.valid = Eigen::Array<bool, Eigen::Dynamic, 1>(6);
+    stacked.valid << true, false, true, true, true, false;
+    const std::vector<double> weights = {0.25, 0.25, 0.5};
+    const FieldEstimate middle = sub_band_estimate(stacked, 1, weights);
+    REQUIRE(middle.field.size() == 2);
+    CHECK(middle.field(0) == Complex(10, 12));  // (5 + 6i) / √0.25
+    CHECK(middle.field(1) == Complex(14, 16));
+    CHECK(middle.valid(0));
+    CHECK(middle.valid(1));
+    CHECK_FALSE(sub_band_estimate(stacked, 2, weights).valid(1));
+    CHECK_THROWS_WITH_AS(sub_band_estimate(stacked, 3, weights), doctest::Contains("sub_band_estimate sub-band"), Error);
+    CHECK_THROWS_WITH_AS(sub_band_estimate(stacked, 0, {0.0, 0.5, 0.5}), doctest::Contains("sub_band_estimate weights"), Error);
+    CHECK_THROWS_WITH_AS(sub_band_estimate(stacked, 0, {0.2, 0.2, 0.2, 0.4}), doctest::Contains("sub_band_estimate stacked"), Error);
 }
 
 TEST_CASE("band control and estimation refuse bad input with a message naming the argument") {

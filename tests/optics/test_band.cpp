@@ -58,7 +58,9 @@ TEST_CASE("a band sampled at N wavelengths over S sub-bands: the midpoint rule o
     for (std::size_t b = 0; b < 3; ++b) {
         const SubBand& sub = band.sub_bands()[b];
         counts.push_back(sub.samples.size());
-        CHECK(sub.center_m == doctest::Approx(low + (b + 0.5) * width / 3).epsilon(1e-14));
+        // modelled at its light's mean wavelength: slices 0-1, 2-4 and 5-6 of seven, flat spectrum
+        const double mean_slice[] = {0.5, 3.0, 5.5};
+        CHECK(sub.center_m == doctest::Approx(low + (mean_slice[b] + 0.5) * width / 7).epsilon(1e-14));
         for (const SpectralSample& s : sub.samples) {
             CHECK(s.wavelength_m == doctest::Approx(low + (k + 0.5) * width / 7).epsilon(1e-14));
             CHECK(s.weight == doctest::Approx(1.0 / 7).epsilon(1e-14));
@@ -75,6 +77,8 @@ TEST_CASE("a band sampled at N wavelengths over S sub-bands: the midpoint rule o
     for (std::size_t b = 0; b < 2; ++b)
         for (std::size_t s = 0; s < 3; ++s)
             CHECK(std::abs(even.sub_bands()[b].samples[s].wavelength_m / uniform.sub_bands()[b].samples[s].wavelength_m - 1) < 1e-14);
+    // and, its samples even about each middle, the same wavelengths modelled
+    for (std::size_t b = 0; b < 2; ++b) CHECK(std::abs(even.sub_bands()[b].center_m / uniform.sub_bands()[b].center_m - 1) < 1e-14);
     // one wavelength over no width: monochromatic light
     CHECK(Band::with_wavelengths(c, 0.0, 1, 1).sub_bands().front().samples.front().wavelength_m == c);
     CHECK_THROWS_WITH_AS(Band::with_wavelengths(c, 0.1, 3, 2), doctest::Contains("Band wavelengths"), Error);

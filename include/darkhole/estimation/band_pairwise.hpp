@@ -117,7 +117,7 @@ public:
     BroadbandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
                                PairwiseOptions options = {}, std::vector<double> weights = {})
         : dark_hole_(dark_hole), weights_(sub_band_weights(model.band(), std::move(weights))),
-          estimator_(centre_models(model), light(model.band()), dark_hole.on(model.sub_band_model(0).focal_grid()), std::move(probes),
+          estimator_(centre_models(model), sub_band_weights(model.band()), dark_hole.on(model.sub_band_model(0).focal_grid()), std::move(probes),
                      checked(options)) {
         detail::require(dark_hole.grid() == model.focal_grid(), "BroadbandPairwiseEstimator dark_hole", "a region on the band's detector grid");
     }
@@ -146,11 +146,6 @@ private:
     static std::vector<OpticalModel<C>> centre_models(const PolychromaticModel<C>& model) {
         std::vector<OpticalModel<C>> out;
         for (std::size_t b = 0; b < model.sub_band_count(); ++b) out.push_back(model.sub_band_model(b));
-        return out;
-    }
-    static std::vector<double> light(const Band& band) {
-        std::vector<double> out;
-        for (const SubBand& sub : band.sub_bands()) out.push_back(sub.weight());
         return out;
     }
     static PairwiseOptions checked(PairwiseOptions options) {
@@ -213,5 +208,18 @@ private:
     std::vector<Eigen::Index> pixels_;
     std::vector<double> weights_;
 };
+
+/// Sub-band `b`'s own field from an estimate stacked over `weights.size()` sub-bands (as the band's estimators give
+/// it, each sub-band's values times √w_b): its segment divided by √w_b, with its valid flags.
+inline FieldEstimate sub_band_estimate(const FieldEstimate& stacked, std::size_t b, const std::vector<double>& weights) {
+    detail::require(b < weights.size(), "sub_band_estimate sub-band", "an index below the " + std::to_string(weights.size()) + " weights", b);
+    detail::require(weights[b] > 0, "sub_band_estimate weights", "a positive weight for the sub-band asked for", weights[b]);
+    const auto count = static_cast<Eigen::Index>(weights.size());
+    detail::require(stacked.field.size() % count == 0 && stacked.valid.size() == stacked.field.size(), "sub_band_estimate stacked",
+                    "an estimate of the same number of values for each of the " + std::to_string(weights.size()) + " sub-bands",
+                    stacked.field.size());
+    const Eigen::Index n = stacked.field.size() / count, at = static_cast<Eigen::Index>(b) * n;
+    return {stacked.field.segment(at, n) / std::sqrt(weights[b]), stacked.valid.segment(at, n)};
+}
 
 }  // namespace darkhole

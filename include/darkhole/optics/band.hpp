@@ -65,7 +65,8 @@ public:
     /// of `wavelengths` equal slices (the midpoint rule over the whole band), each wavelength in the sub-band it falls
     /// in, weighted by `spectrum(λ)` (flat if empty). Needs `wavelengths` ≥ `sub_bands`, so that every sub-band holds
     /// one; when `wavelengths` is not a multiple of `sub_bands` the sub-bands hold unequal counts and their light
-    /// (their weights) follows the samples they hold.
+    /// (their weights) follows the samples they hold. A sub-band is modelled at its light's mean wavelength (its
+    /// camera's effective wavelength), which lies off its middle when its samples do not sit evenly about it.
     static Band with_wavelengths(double center_m, double fractional_width, int sub_bands, int wavelengths,
                                  const std::function<double(double wavelength_m)>& spectrum = {}) {
         detail::require(sub_bands >= 1 && sub_bands <= 1000, "Band sub_bands", "1 to 1000 sub-bands", sub_bands);
@@ -79,6 +80,14 @@ public:
             // slice k's centre is at (k + ½)/N of the band: sub-band ⌊(k + ½)·S/N⌋, in integers so no edge is rounded away
             const auto k = static_cast<long>(&sample - slices.sub_bands().front().samples.data());
             out[static_cast<std::size_t>((2 * k + 1) * sub_bands / (2L * wavelengths))].samples.push_back(sample);
+        }
+        for (SubBand& sub : out) {
+            double light = 0, moment = 0;
+            for (const SpectralSample& s : sub.samples) light += s.weight, moment += s.weight * s.wavelength_m;
+            if (light == 0) continue;  // the constructor names the sub-band without light
+            const double mean = sub.samples.size() == 1 ? sub.samples.front().wavelength_m : moment / light;
+            // samples even about the middle keep the middle itself, not a rounding of it
+            if (std::abs(mean - sub.center_m) > 1e-12 * sub.center_m) sub.center_m = mean;
         }
         return Band(std::move(out));
     }
