@@ -5,6 +5,7 @@
 // probe model integrated over the band).
 
 #include <cmath>
+#include <string>
 #include <vector>
 
 #include "darkhole/estimation/pairwise.hpp"
