@@ -602,7 +602,7 @@ int main(int argc, char** argv) {
                    "with --bandwidth: wavelengths the simulation integrates over the band (default 2 per sub-band + 1)")
         ->check(CLI::Range(1, 1000));
     app.add_option("--subbands", s.subbands,
-                   "with --bandwidth: sub-bands the controller works in, each modelled at its centre (1: the monochromatic "
+                   "with --bandwidth: sub-bands the controller works in, each modelled at its light's mean wavelength (1: the monochromatic "
                    "controller at 1667 nm on broadband light)")
         ->check(CLI::Range(1, 100))->capture_default_str();
     app.add_flag("--broadband-probes", s.broadband_probes,
