@@ -82,9 +82,10 @@ public:
             out[static_cast<std::size_t>((2 * k + 1) * sub_bands / (2L * wavelengths))].samples.push_back(sample);
         }
         for (SubBand& sub : out) {
-            double light = 0, moment = 0;
-            for (const SpectralSample& s : sub.samples) light += s.weight, moment += s.weight * s.wavelength_m;
+            const double light = sub.weight();
             if (light == 0) continue;  // the constructor names the sub-band without light
+            double moment = 0;
+            for (const SpectralSample& s : sub.samples) moment += s.weight * s.wavelength_m;
             const double mean = sub.samples.size() == 1 ? sub.samples.front().wavelength_m : moment / light;
             // samples even about the middle keep the middle itself, not a rounding of it
             if (std::abs(mean - sub.center_m) > 1e-12 * sub.center_m) sub.center_m = mean;
