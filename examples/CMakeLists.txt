@@ -86,13 +86,14 @@ if(DARKHOLE_BUILD_TESTS)
     "charge_without_vortex|--coronagraph,fqpm,--charge,4|--charge: expected only with --coronagraph vortex"
     "charge_zero|--charge,0|VortexMask charge: expected a non-zero topological charge"
     "mask_not_fits|--coronagraph,custom,--custom-mask,${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
-  # Two DMs, the second out of the pupil: both surfaces. The deep preset's ring probes flag no pixel, so the
-  # 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice.
+  # Two DMs, the second out of the pupil, probing with the second: both surfaces. The deep preset's ring probes flag
+  # no pixel, so the 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice; in the half
+  # dark hole it took 56 s in all, against 88 s in the full one, which darkhole_run_sphere_internal_full_two_dms digs.
   add_test(NAME example_sphere_dark_hole_two_dms
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_two_dms
-            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--dark-hole;full;--probe-dm;2;--preset;deep"
+            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--probe-dm;2;--preset;deep"
             "-DEXPECT=summary.json;dm_surface.png;dm2_surface.png;dm2_surface.fits;final_image.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=5  # measured 8.0
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=6  # measured 9.5 (2026-12-20)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # Band flags that do not fit together: a clean error naming the flag, and no output folder.
   add_refusal_tests(sphere_dark_hole example_sphere_dark_hole_refuses
@@ -164,18 +165,18 @@ if(DARKHOLE_BUILD_TESTS)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
   # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the
-  # checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 16 images each, also make every iteration long
-  # enough to be killed in its middle).
+  # checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 8 images each, also make every iteration long
+  # enough to be killed in its middle: about 5 s under the sanitizers on a 64-pixel pupil).
   add_executable(kill_and_resume darkhole/tests/kill_and_resume.cpp)
   target_link_libraries(kill_and_resume PRIVATE darkhole::io)
   add_test(NAME darkhole_kill_and_resume
     COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
-            --set optics.pupil_pixels=96 --set detector.pixels=64 --set control.iterations=6 --set control.modes=300
+            --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.iterations=5 --set control.modes=300
             --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
             --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=5
-            --set calibration.every=1 --set calibration.exposures=16)
-  # The longest test under the sanitizers (about 3 minutes): CTest starts it first, so that it does not run alone at
+            --set calibration.every=1 --set calibration.exposures=8)
+  # One of the longest tests under the sanitizers (75 s): CTest starts it first, so that it does not run alone at
   # the end of a clean CI run, which has no timings of earlier runs to order the tests by.
   set_tests_properties(darkhole_kill_and_resume PROPERTIES COST 10000)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.

@@ -14,7 +14,10 @@ endif()
 
 set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
 pybind11_add_module(darkhole_python MODULE NO_EXTRAS src/module.cpp src/bind_optics.cpp src/bind_control.cpp)
-set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir})
+# One unity batch: the three sources instantiate the same darkhole and Eigen templates, which a batch compiles once
+# (their file-local helpers have distinct names, so the files can share one translation unit).
+set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir}
+                      UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 target_link_libraries(darkhole_python PRIVATE darkhole::io)
 add_custom_command(TARGET darkhole_python POST_BUILD
                    COMMAND ${CMAKE_COMMAND} -E copy_if_different ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/__init__.py ${package_dir}/__init__.py)

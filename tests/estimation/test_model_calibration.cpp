@@ -256,7 +256,14 @@ TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that 
     const CheckpointFile file = read_checkpoint(dir / "at_2.fits");
     REQUIRE(file.state.calibration.has_value());
     CHECK(file.state.exposures.size() == 11);
-    const auto resumed = fresh_run([&](auto& i, auto& e, auto& k, auto options) { return resume_dark_hole_loop(i, e, k, file.state, options); });
+    const auto resumed = fresh_run([&](auto& i, auto& e, auto& k, auto options) {
+        // without the hook that restores it, a checkpoint's calibration is refused, not dropped; and the refusal
+        // leaves the objects as they were, so that the resumption below still matches the run that never stopped
+        auto without_restore = options;
+        without_restore.restore_calibration = {};
+        CHECK_THROWS_WITH_AS(resume_dark_hole_loop(i, e, k, file.state, without_restore), doctest::Contains("restore_calibration"), Error);
+        return resume_dark_hole_loop(i, e, k, file.state, options);
+    });
     REQUIRE(resumed.size() == whole.size());
     for (std::size_t i = 0; i < whole.size(); ++i) {
         CAPTURE(i);
@@ -266,12 +273,6 @@ TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that 
         CHECK(resumed[i].calibration_cost == whole[i].calibration_cost);
         CHECK(resumed[i].probe_scale == whole[i].probe_scale);
     }
-    // without the hook that restores it, a checkpoint's calibration is refused, not dropped
-    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k, auto options) {
-                             options.restore_calibration = {};
-                             return resume_dark_hole_loop(i, e, k, file.state, options);
-                         }),
-                         doctest::Contains("restore_calibration"), Error);
     std::filesystem::remove_all(dir);
 }
 

@@ -349,6 +349,14 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     CHECK(file.state.images_taken == 1 + 3 * 7);
     std::vector<int> seen;
     const auto resumed = fresh_run([&](auto& i, auto& e, auto& k) {
+        // a checkpoint of more iterations than asked for, or records out of order, is refused, and the refusal leaves
+        // the objects as they were: the resumption below still matches the run that never stopped
+        auto fewer = options;
+        fewer.iterations = 2;
+        CHECK_THROWS_WITH_AS(resume_dark_hole_loop(i, e, k, file.state, fewer), doctest::Contains("LoopCheckpoint records"), Error);
+        LoopCheckpoint shuffled = file.state;
+        std::swap(shuffled.records[1], shuffled.records[2]);
+        CHECK_THROWS_WITH_AS(resume_dark_hole_loop(i, e, k, shuffled, options), doctest::Contains("in order"), Error);
         return resume_dark_hole_loop(i, e, k, file.state, options, [&](const IterationRecord& r) { seen.push_back(r.iteration); });
     });
     CHECK(seen == std::vector<int>{0, 1, 2, 3, 4, 5});
@@ -382,15 +390,5 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     CHECK(recording.sent.front() == file.state.command);
     CHECK(again.size() == whole.size());
     CHECK(inner.images_taken() == 1 + 5 * 7 + 1);
-
-    // a checkpoint of more iterations than asked for, or records out of order, is refused
-    auto fewer = options;
-    fewer.iterations = 2;
-    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k) { return resume_dark_hole_loop(i, e, k, file.state, fewer); }),
-                         doctest::Contains("LoopCheckpoint records"), Error);
-    LoopCheckpoint shuffled = file.state;
-    std::swap(shuffled.records[1], shuffled.records[2]);
-    CHECK_THROWS_WITH_AS(fresh_run([&](auto& i, auto& e, auto& k) { return resume_dark_hole_loop(i, e, k, shuffled, options); }),
-                         doctest::Contains("in order"), Error);
     std::filesystem::remove_all(dir);
 }

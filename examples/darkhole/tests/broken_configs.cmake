@@ -11,8 +11,14 @@ function(expect_failure name content regex)
   set(config ${WORK}/${name}.toml)
   set(out ${WORK}/out_${name})
   file(WRITE ${config} "${content}")
+  # 64 pupil pixels unless the case is about them: the loader builds the pupil and designs the apodizer before it
+  # reads the later sections, which at the default 256 pixels took 0.85 s a call under the sanitizers (0.15 s at 64)
+  set(small)
+  if(NOT content MATCHES "pupil_pixels")
+    set(small --set optics.pupil_pixels=64)
+  endif()
   foreach(command run jacobian probes)
-    execute_process(COMMAND ${PROGRAM} ${command} ${config} --out ${out} --cache-dir ${WORK}/cache
+    execute_process(COMMAND ${PROGRAM} ${command} ${config} --out ${out} --cache-dir ${WORK}/cache ${small}
                     RESULT_VARIABLE rc OUTPUT_VARIABLE stdout ERROR_VARIABLE stderr)
     if(NOT rc EQUAL 1)  # 1: a clean error; anything else is a crash (or a sanitizer report)
       message(FATAL_ERROR "${name}: darkhole ${command} exited with ${rc}, not 1 (a clean error):\n${stdout}\n${stderr}")
