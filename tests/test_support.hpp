@@ -9,16 +9,27 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "darkhole/core/types.hpp"
 
 namespace darkhole::test {
 
-/// A fresh empty folder for one test.
+/// A fresh empty folder for one test, removed when the test process exits (its name carries the process id, so
+/// tests running side by side never share one).
 inline std::filesystem::path scratch(const std::string& name) {
+    struct Folders {
+        std::vector<std::filesystem::path> made;
+        ~Folders() {
+            std::error_code ignored;  // a folder a test removed itself, or cannot be removed: nothing to report at exit
+            for (const auto& dir : made) std::filesystem::remove_all(dir, ignored);
+        }
+    };
+    static Folders folders;
     const auto dir = std::filesystem::temp_directory_path() / ("darkhole_test_" + name + "_" + std::to_string(::getpid()));
     std::filesystem::remove_all(dir);
     std::filesystem::create_directories(dir);
+    folders.made.push_back(dir);
     return dir;
 }
 inline std::size_t files_in(const std::filesystem::path& dir) {
