@@ -100,7 +100,8 @@ if(DARKHOLE_BUILD_TESTS)
     "subbands_without_band|--subbands,3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
     "band_calibration_broadband|--bandwidth,0.1,--calibrate,--broadband-probes|--calibrate: expected a camera per sub-band"
     "too_few_wavelengths|--bandwidth,0.1,--subbands,4,--wavelengths,3|--wavelengths: expected at least one simulated wavelength per sub-band"
-    "band_through_files|--bandwidth,0.1,--bench,files,--outbox,a,--inbox,b|--bandwidth: expected the simulated bench")
+    "band_through_files|--bandwidth,0.1,--bench,files,--outbox,a,--inbox,b|--bandwidth: expected the simulated bench"
+    "calibration_sub_bands_monochromatic|--calibrate,--calibration-sub-bands,wavelengths|--calibration-sub-bands wavelengths: expected --calibrate over a band")
   # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
   add_test(NAME example_sphere_dark_hole_through_files

@@ -47,6 +47,7 @@ struct Settings {
     std::string side = "bottom";
     bool calibrate = false, adaptive_probes = false;
     std::optional<int> calibrate_every, calibration_iterations;
+    std::string calibration_sub_bands = "centre";  // how a calibration over a band models each sub-band camera
     double bandwidth = 0;  // fraction of the centre wavelength; 0: monochromatic
     std::optional<int> wavelengths;
     int subbands = 1;
@@ -494,11 +495,13 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
     // A calibration fits one set of maps through every sub-band's model to the sub-band cameras' images.
     std::optional<ModelCalibration<LyotCoronagraph>> calibration;
     if (s.calibrate) {
-        calibration.emplace(believed, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), calibration_options(s));
+        const bool every_wavelength = s.calibration_sub_bands == "wavelengths";
+        calibration.emplace(believed, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), calibration_options(s), std::nullopt,
+                            every_wavelength ? SubBandFit::wavelengths : SubBandFit::centre);
         config["calibration"] = {{"basis_functions", calibration->basis().size()}, {"every", plan.calibrate_every},
                                  {"optimiser_iterations", calibration->options().max_iterations},
                                  {"weights_peak_photons", calibration->options().peak_photons}, {"cameras", calibration->camera_count()},
-                                 {"sub_band_model", "centre wavelength"}};
+                                 {"sub_band_model", every_wavelength ? "every simulated wavelength in it" : "centre wavelength"}};
     }
     // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
     auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, dark_hole, weights);
@@ -568,6 +571,11 @@ int main(int argc, char** argv) {
         ->check(CLI::Range(0, 1000));
     app.add_option("--calibration-iterations", s.calibration_iterations, "with --calibrate: L-BFGS iterations per calibration at most (default 100)")
         ->check(CLI::Range(1, 100000));
+    app.add_option("--calibration-sub-bands", s.calibration_sub_bands,
+                   "with --calibrate over a band: centre (each sub-band camera modelled at its light's mean wavelength, as the controller sees it) or "
+                   "wavelengths (at every simulated wavelength in it, weighted by its light: the spectrum within the sub-band, at one "
+                   "propagation per wavelength)")
+        ->check(CLI::IsMember({"centre", "wavelengths"}))->capture_default_str();
     app.add_flag("--adaptive-probes", s.adaptive_probes,
                  "probe heights follow the dark hole: probe intensity about sqrt(mean x 1e-5), between 0.1 and 1 times the probe height");
     app.add_option("--estimator", s.estimator, "pairwise or perfect (the simulation's true field)")
@@ -670,6 +678,8 @@ int main(int argc, char** argv) {
             detail::require(s.subbands == 1 && s.wavelengths.value_or(1) == 1 && !s.broadband_probes, "--subbands/--wavelengths/--broadband-probes",
                             "--bandwidth above 0 (in monochromatic light there is one wavelength and one sub-band)");
         }
+        detail::require(s.calibration_sub_bands == "centre" || (broadband && s.calibrate), "--calibration-sub-bands wavelengths",
+                        "--calibrate over a band (--bandwidth above 0)");
         detail::require(s.probe_dm <= s.dms, "--probe-dm", "a DM the bench has (--dms " + std::to_string(s.dms) + ")", s.probe_dm);
         if (s.dms == 2) {
             detail::require(!files && !misplaced && !s.centre, "--dms 2",
