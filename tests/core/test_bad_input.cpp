@@ -333,7 +333,6 @@ TEST_CASE("random bytes and mutated FITS files (images, cubes, checkpoints) give
     writes.report("write_fits with random planes and keywords");
     CHECK(writes.rejected > 0);
     for (const auto& e : fs::directory_iterator(dir)) CHECK(e.path().filename().string().find(".tmp-") == std::string::npos);
-    fs::remove_all(dir);
 }
 
 TEST_CASE("the bad inputs the reliability issue lists are rejected with a message naming the argument") {

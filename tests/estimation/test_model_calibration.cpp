@@ -273,7 +273,6 @@ TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that 
         CHECK(resumed[i].calibration_cost == whole[i].calibration_cost);
         CHECK(resumed[i].probe_scale == whole[i].probe_scale);
     }
-    std::filesystem::remove_all(dir);
 }
 
 namespace {
@@ -422,7 +421,6 @@ TEST_CASE("a calibrating loop over a band keeps each exposure's sub-band images,
         CHECK((estimator.sub_band(b).model().aberrations().phase - calibration.band_model().sub_band_model(b).aberrations().phase).abs().maxCoeff() <=
               1e-15);
     CHECK(calibration.model().aberrations().phase.abs().maxCoeff() > 0);
-    std::filesystem::remove_all(dir);
 }
 
 TEST_CASE("calibration with a DM out of the pupil: the propagations' adjoints, the gradient, and the truth's images fitted exactly") {

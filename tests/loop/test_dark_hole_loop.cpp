@@ -390,5 +390,4 @@ TEST_CASE("a loop resumed from its checkpoint file ends with the same records an
     CHECK(recording.sent.front() == file.state.command);
     CHECK(again.size() == whole.size());
     CHECK(inner.images_taken() == 1 + 5 * 7 + 1);
-    std::filesystem::remove_all(dir);
 }
