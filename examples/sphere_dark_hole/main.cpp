@@ -34,6 +34,7 @@ struct Settings {
     std::optional<std::string> probe_layout;
     std::optional<int> iterations, modes, probes, relinearize_every;
     std::optional<double> tikhonov, gain, probe_nm;
+    int model_steps = 1;  // Gauss-Newton steps through the controller's model per correction
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
     std::uint64_t seed = 1;
     int pupil_pixels = 256;
@@ -247,9 +248,16 @@ SpotMeasurement centre_star(AnyInstrument& instrument, const DeformableMirror& d
     return m;
 }
 
+/// What the loop asks of the controller's model (the calibrated one when calibrating): Jacobians around a command,
+/// and its dark-hole field at a command in the Jacobian's rows (for `--model-steps`).
+struct ModelHooks {
+    std::function<Jacobian(const Vector&)> jacobian;
+    std::function<ComplexVector(const Vector&)> field;
+};
+
 template <class Controller, class Estimator>
 json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCoronagraph>& model, const Detector& detector,
-              std::function<Jacobian(const Vector&)> relinearize, AnyInstrument& instrument, Estimator& estimator,
+              ModelHooks hooks, AnyInstrument& instrument, Estimator& estimator,
               Controller& controller, double jacobian_seconds, ModelCalibration<LyotCoronagraph>* calibration,
               const std::vector<double>& sub_band_weights = {},
               const std::function<void(const Vector& final_command, json& result)>& finish = {}) {
@@ -257,7 +265,9 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const Region& dark_hole = detector.dark_hole;
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
                            .max_rising_iterations = plan.max_rising};
-    options.jacobian = std::move(relinearize);
+    options.jacobian = std::move(hooks.jacobian);
+    options.model_steps = s.model_steps;
+    if (s.model_steps > 1) options.model_field = std::move(hooks.field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_every = plan.calibrate_every;
@@ -454,7 +464,11 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     }
     const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
-    auto relinearize = detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole);
+    ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole),
+                           detector.registration ? std::function<ComplexVector(const Vector&)>([&linearized_model, &detector](const Vector& c) {
+                               return detector.registration->resample(linearized_model.detector_field(c));
+                           })
+                                                 : model_field(linearized_model, dark_hole)};
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
     if (s.estimator == "perfect") {
@@ -504,7 +518,8 @@ json run_band_with(const Settings& s, const Plan& plan, const OpticalModel<LyotC
                                  {"sub_band_model", every_wavelength ? "every simulated wavelength in it" : "centre wavelength"}};
     }
     // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
-    auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, dark_hole, weights);
+    const PolychromaticModel<LyotCoronagraph>& linearized_band = calibration ? calibration->band_model() : believed;
+    const ModelHooks relinearize{band_relinearization(linearized_band, dark_hole, weights), band_model_field(linearized_band, dark_hole, weights)};
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
     // Is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths.
     const auto sampling_check = [&](const Vector& final_command, json& result) {
@@ -587,6 +602,10 @@ int main(int argc, char** argv) {
     app.add_option("--modes", s.modes, "truncated-SVD modes kept (selects truncated SVD)")->check(CLI::Range(1, 100000));
     app.add_option("--tikhonov", s.tikhonov, "Tikhonov α relative to the largest singular value (selects Tikhonov)")
         ->check(CLI::PositiveNumber);
+    app.add_option("--model-steps", s.model_steps,
+                   "Gauss-Newton steps through the controller's model per correction, its Jacobian held (1: the linear EFC step; "
+                   "more follow the model's non-linear response, each halved until the model's cost falls)")
+        ->check(CLI::Range(1, 20))->capture_default_str();
     app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
     app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 16));
     app.add_option("--probe-layout", s.probe_layout,
@@ -753,7 +772,7 @@ int main(int argc, char** argv) {
         }
         const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
-                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain},
+                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain}, {"model_steps", s.model_steps},
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", plan.max_rising}, {"wavelength_m", sphere::wavelength_m},

@@ -1,5 +1,6 @@
 #include <doctest/doctest.h>
 
+#include <LBFGS.h>
 #include <random>
 
 #include "darkhole/darkhole.hpp"
@@ -218,4 +219,91 @@ TEST_CASE("radial weights: each pixel gets the product of the rings around the s
     for (int c : counts) CHECK(c > 0);  // every case occurs in this dark hole
     CHECK_THROWS_WITH_AS((void)radial_weights(dh, {{4.0, 3.0, 2.0}}), doctest::Contains("RadialWeight radii"), Error);
     CHECK_THROWS_WITH_AS((void)radial_weights(dh, {{0.0, 3.0, -1.0}}), doctest::Contains("RadialWeight weight: expected a positive weight"), Error);
+}
+
+TEST_CASE("EFC through a linear model: the first step is the EFC step and the next ones find nothing to add") {
+    const Jacobian g = random_jacobian(40, 15, 11);
+    const ComplexVector e = ComplexVector::Random(40), f0 = ComplexVector::Random(40);
+    const Vector c0 = Vector::Random(15);
+    int calls = 0;
+    const auto linear = [&](const Vector& c) -> ComplexVector {
+        ++calls;
+        return f0 + g.matrix * (c - c0).cast<Complex>();
+    };
+    SUBCASE("Tikhonov") {
+        Efc<Tikhonov> efc(g, {0.05}, {.gain = 0.7});
+        const Vector step = efc.correct(all_valid(e), c0).command;
+        CHECK(efc.correct_through(all_valid(e), c0, linear, 1).command == step);
+        CHECK(calls == 0);
+        const Vector through = efc.correct_through(all_valid(e), c0, linear, 4).command;
+        CHECK((through - step).norm() < 1e-10 * (step - c0).norm());
+        CHECK(calls >= 2);  // the field at c0 and at the first step at least
+    }
+    SUBCASE("truncated SVD") {
+        Efc<TruncatedSvd> efc(g, {6}, {.gain = 1.0});
+        const Vector step = efc.correct(all_valid(e), c0).command;
+        const Vector through = efc.correct_through(all_valid(e), c0, linear, 4).command;
+        CHECK((through - step).norm() < 1e-10 * (step - c0).norm());
+    }
+}
+
+TEST_CASE("EFC through a non-linear model: the steps of a dense normal-equations solve, and a cost between the linear step's and the least") {
+    const Jacobian g = random_jacobian(40, 15, 13);
+    const ComplexVector e = 0.5 * ComplexVector::Random(40);
+    // F(c) = G·c + β·(G·c)²: the field's change is quadratic in the strokes (about 15 % here); dF = (1 + 2β·G·c)∘(G·dc)
+    const double beta = 0.3;
+    const auto model = [&](const Vector& c) -> ComplexVector {
+        const ComplexVector l = g.matrix * c.cast<Complex>();
+        return l + beta * l.cwiseProduct(l);
+    };
+    Efc<Tikhonov> efc(g, {0.1}, {.gain = 1.0});
+    const double mu = std::pow(0.1 * efc.singular_values()(0), 2);
+    const Vector zero = Vector::Zero(15);
+    const auto residual = [&](const Vector& c) { return stacked(ComplexVector(e + model(c) - model(zero))); };
+    const auto cost = [&](const Vector& c) { return residual(c).squaredNorm() + mu * c.squaredNorm(); };
+    // the same steps by the normal equations: Δ = −(AᵀA + μ)⁻¹·(Aᵀ·r + μ·c), halved until the cost falls
+    const Eigen::MatrixXd a = stacked(g.matrix);
+    const auto normal = (a.transpose() * a + mu * Eigen::MatrixXd::Identity(15, 15)).ldlt();
+    const int steps = 6;
+    Vector dense = zero;
+    for (int k = 0; k < steps; ++k) {
+        const Vector direction = -normal.solve(a.transpose() * residual(dense) + mu * dense);
+        bool fell = false;
+        for (int h = 0; h <= 5 && !fell; ++h)
+            if (cost(dense + std::ldexp(1.0, -h) * direction) < cost(dense)) dense += std::ldexp(1.0, -h) * direction, fell = true;
+        if (!fell) break;
+    }
+    const Vector through = efc.correct_through(all_valid(e), zero, model, steps).command;
+    CHECK((through - dense).norm() < 1e-9 * dense.norm());
+    // the model's least cost, by L-BFGS on the analytic gradient 2·Re[Jᴴ·r] + 2μ·c: the steps get part of the way there
+    LBFGSpp::LBFGSParam<double> param;
+    param.epsilon = 1e-12;
+    param.max_iterations = 2000;
+    LBFGSpp::LBFGSSolver<double> solver(param);
+    Vector least = zero;
+    double least_cost = 0;
+    auto objective = [&](const Vector& c, Vector& gradient) {
+        const ComplexVector l = g.matrix * c.cast<Complex>();
+        const Eigen::MatrixXcd j = (ComplexVector::Ones(40) + 2 * beta * l).asDiagonal() * g.matrix;
+        gradient = 2 * (j.adjoint() * (e + model(c) - model(zero))).real() + 2 * mu * c;
+        return cost(c);
+    };
+    solver.minimize(objective, least, least_cost);
+    const Vector linear = efc.correct(all_valid(e), zero).command;
+    MESSAGE("cost: start ", cost(zero), ", linear step ", cost(linear), ", through the model ", cost(through), ", least ", least_cost);
+    CHECK(least_cost < cost(through));
+    CHECK(cost(through) < cost(linear) - 0.1 * (cost(linear) - least_cost));
+}
+
+TEST_CASE("EFC through a model rejects a bad step count and a model field of the wrong size") {
+    const Jacobian g = random_jacobian(20, 8, 7);
+    Efc<Tikhonov> efc(g, {0.1});
+    const ComplexVector e = ComplexVector::Random(20);
+    const auto field = [&](const Vector& c) -> ComplexVector { return g.matrix * c.cast<Complex>(); };
+    CHECK_THROWS_WITH_AS((void)efc.correct_through(all_valid(e), Vector::Zero(8), field, 0), doctest::Contains("Efc::correct_through steps"), Error);
+    const auto short_field = [](const Vector&) -> ComplexVector { return ComplexVector::Zero(19); };
+    CHECK_THROWS_WITH_AS((void)efc.correct_through(all_valid(e), Vector::Zero(8), short_field, 2),
+                         doctest::Contains("model_field: expected 20 values (one per Jacobian row), got 19"), Error);
+    const auto nan_field = [](const Vector&) -> ComplexVector { return ComplexVector::Constant(20, Complex(std::nan(""), 0)); };
+    CHECK_THROWS_WITH_AS((void)efc.correct_through(all_valid(e), Vector::Zero(8), nan_field, 2), doctest::Contains("finite"), Error);
 }

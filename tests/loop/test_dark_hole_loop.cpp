@@ -128,9 +128,37 @@ TEST_CASE("the loop rejects inconsistent options") {
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(),
                                             LoopOptions<TruncatedSvd>{.iterations = 2, .relinearize_every = 1}),
                          doctest::Contains("jacobian"), Error);
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.model_steps = 0}),
+                         doctest::Contains("model_steps"), Error);
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), LoopOptions<TruncatedSvd>{.model_steps = 3}),
+                         doctest::Contains("model_field"), Error);
     Vector bad = model.flat_command();
     bad(0) = std::nan("");
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, bad, LoopOptions<TruncatedSvd>{}), doctest::Contains("command"), Error);
+}
+
+TEST_CASE("with model_steps the loop corrects through the model: its command is Efc::correct_through's on the same estimate") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 6));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(truth);
+    PerfectEstimator estimator(dh);
+    const Jacobian g = jacobian(truth, dh, truth.flat_command());
+    Efc<Tikhonov> efc(g, {3e-3}, {.gain = 1.0});
+    int fields = 0;
+    const auto field = model_field(truth, dh);
+    LoopOptions<Tikhonov> options{.iterations = 1, .model_steps = 4};
+    options.model_field = [&](const Vector& c) {
+        ++fields;
+        return field(c);
+    };
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, truth.flat_command(), options);
+    CHECK(fields >= 2);
+    Efc<Tikhonov> by_hand(g, {3e-3}, {.gain = 1.0});
+    const Vector expected = by_hand.correct_through(records[1].estimate, truth.flat_command(), field, 4).command;
+    CHECK(records[1].command == expected);
+    CHECK((records[1].command - by_hand.correct(records[1].estimate, truth.flat_command()).command).norm() > 0);
 }
 
 TEST_CASE("divergence guard: a wrong-sign Jacobian makes the loop return to its best command and lower the gain") {

@@ -134,4 +134,23 @@ std::function<Jacobian(const Vector&)> band_relinearization(const PolychromaticM
     };
 }
 
+/// A hook for `LoopOptions::model_field` over a band: each sub-band model's field at `dark_hole`'s pixels, times
+/// √w, stacked as `band_jacobian` stacks the rows. `model` must outlive the hook.
+template <ChromaticCoronagraph C>
+std::function<ComplexVector(const Vector&)> band_model_field(const PolychromaticModel<C>& model, const Region& dark_hole,
+                                                             std::vector<double> weights) {
+    detail::require_count(weights.size(), model.sub_band_count(), "band_model_field weights", "weights (one per sub-band)");
+    return [&model, pixels = dark_hole.indices(), weights = std::move(weights)](const Vector& command) {
+        const auto n = static_cast<Eigen::Index>(pixels.size());
+        ComplexVector out(n * static_cast<Eigen::Index>(weights.size()));
+#pragma omp parallel for schedule(static)
+        for (std::size_t b = 0; b < weights.size(); ++b) {
+            const Field f = model.sub_band_model(b).detector_field(command);
+            const double scale = std::sqrt(weights[b]);
+            for (Eigen::Index p = 0; p < n; ++p) out(static_cast<Eigen::Index>(b) * n + p) = scale * f(pixels[static_cast<std::size_t>(p)]);
+        }
+        return out;
+    };
+}
+
 }  // namespace darkhole

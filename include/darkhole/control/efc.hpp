@@ -7,6 +7,7 @@
 #include <cmath>
 #include <concepts>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "darkhole/control/jacobian.hpp"
@@ -220,6 +221,84 @@ public:
 
     /// The step Δa (active actuators, metres) for a field estimate, before the gain sign: −g·Gᵣ†·x.
     [[nodiscard]] Vector step(const FieldEstimate& estimate) {
+        const Vector x = stacked_estimate(estimate);
+        return -options_.gain * to_heights(modes_product(regularization_weights_.cwiseProduct(projected(x))));
+    }
+
+    /// The new command: `command` plus the step on the active actuators, the step scaled (as a whole) to the
+    /// step limits and the heights clipped at the stroke limits, each DM's own if set.
+    [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
+        require_command(command, "Efc command");
+        return apply(step(estimate), command);
+    }
+
+    /// EFC through a model's non-linear response, for strokes beyond the linear regime: Gauss–Newton steps on
+    /// Φ(Δa) = Σ w·|E + F(a + Δa) − F(a)|² plus the regularisation's penalty on Δa, every step with this Jacobian and
+    /// its decomposition (a frozen-Jacobian, or chord, iteration), at most `steps` of them. `model_field(c)` is the
+    /// model's dark-hole field at command `c` in the Jacobian's rows (a sub-band's rows weighted by √w, as
+    /// `band_jacobian` stacks them); the estimate E anchors the field, so the model only predicts its change. One
+    /// step is `correct`. With more, each step is halved until Φ falls (at most 5 times), and they stop when it no
+    /// longer does (if the first does not, this is `correct`). The gain and the limits act on the final Δa.
+    template <class ModelField>
+        requires std::invocable<ModelField&, const Vector&>
+    [[nodiscard]] Correction correct_through(const FieldEstimate& estimate, const Vector& command, ModelField&& model_field, int steps) {
+        require_command(command, "Efc::correct_through command");
+        detail::require(steps >= 1, "Efc::correct_through steps", "at least one step", steps);
+        if (steps == 1) return correct(estimate, command);
+        const Vector x = stacked_estimate(estimate);
+        const Eigen::Index rows = jacobian_.matrix.rows();
+        const auto field_at = [&](const Vector& c) {
+            ComplexVector f = model_field(c);
+            detail::require_count(f.size(), rows, "Efc::correct_through model_field", "values (one per Jacobian row)");
+            detail::require(f.allFinite(), "Efc::correct_through model_field", "finite field values");
+            return f;
+        };
+        const ComplexVector at_command = field_at(command);
+        // the penalty per mode λ = 1/w − s² (Tikhonov: (α·s_max)²; a kept truncated-SVD mode: 0), and 1 − w·s² = w·λ,
+        // the part of the step so far that the penalty takes back
+        const Vector s2 = singular_values_.cwiseAbs2();
+        Vector penalty = Vector::Zero(s2.size());
+        for (Eigen::Index i = 0; i < s2.size(); ++i)
+            if (regularization_weights_(i) > 0) penalty(i) = std::max(0.0, 1.0 / regularization_weights_(i) - s2(i));
+        const Vector taken_back = Vector::Ones(s2.size()) - regularization_weights_.cwiseProduct(s2);
+        // y: the step in the decomposition's (column-weighted) heights; Φ at y from the model's residual there
+        const auto residual_at = [&](const Vector& y) {
+            Vector trial = command;
+            const Vector delta = to_heights(y);
+            for (std::size_t i = 0; i < jacobian_.actuators.size(); ++i) trial(jacobian_.actuators[i]) += delta(static_cast<Eigen::Index>(i));
+            return stacked_estimate(FieldEstimate{estimate.field + field_at(trial) - at_command, estimate.valid});
+        };
+        const auto cost = [&](const Vector& r, const Vector& modal_y) { return r.squaredNorm() + penalty.dot(modal_y.cwiseAbs2()); };
+        Vector y = Vector::Zero(modes_.rows()), residual = x;
+        double phi = x.squaredNorm();
+        for (int k = 0; k < steps; ++k) {
+            const Vector modal = regularization_weights_.cwiseProduct(projected(residual)) +
+                                 taken_back.cwiseProduct(detail::parallel_transposed_product(modes_, y));
+            const Vector direction = -modes_product(modal);
+            bool fell = false;
+            for (int halving = 0; halving <= 5 && !fell; ++halving) {
+                const Vector trial = y + std::ldexp(1.0, -halving) * direction;
+                Vector r = residual_at(trial);
+                const double c = cost(r, detail::parallel_transposed_product(modes_, trial));
+                if (c < phi) fell = true, y = trial, residual = std::move(r), phi = c;
+            }
+            if (!fell) {
+                if (k == 0) return correct(estimate, command);  // the model cannot improve on the linear step
+                break;
+            }
+        }
+        return apply(options_.gain * to_heights(y), command);
+    }
+
+private:
+    void require_command(const Vector& command, std::string_view argument) const {
+        detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, argument, "heights (one per actuator)");
+        detail::require(command.allFinite(), argument, "finite heights");
+    }
+
+    /// The usable rows of `estimate`, each scaled by its √weight, real parts then imaginary parts (the rows of the
+    /// decomposition).
+    [[nodiscard]] Vector stacked_estimate(const FieldEstimate& estimate) {
         detail::require_count(estimate.field.size(), jacobian_.matrix.rows(), "Efc estimate", "values (one per dark-hole pixel)");
         detail::require_count(estimate.valid.size(), jacobian_.matrix.rows(), "Efc estimate", "flags (one per dark-hole pixel)");
         detail::require(estimate.valid.count() > 0, "Efc estimate", "at least one usable pixel");
@@ -235,22 +314,27 @@ public:
                 x(real_rows_ + at) = scale * estimate.field(p).imag();
                 ++at;
             }
-        const Vector projected = detail::parallel_transposed_product(modes_, detail::parallel_transposed_product(stacked_, x));
-        const Vector weighted = regularization_weights_.cwiseProduct(projected);
-        Vector delta(modes_.rows());
-        detail::for_blocks(modes_.rows(), [&](Eigen::Index first, Eigen::Index count) {
-            delta.segment(first, count).noalias() = modes_.middleRows(first, count) * weighted;
-        });
-        if (column_weights_.size() > 0) delta.array() *= column_weights_.array();
-        return -options_.gain * delta;
+        return x;
     }
-
-    /// The new command: `command` plus the step on the active actuators, the step scaled (as a whole) to the
-    /// step limits and the heights clipped at the stroke limits, each DM's own if set.
-    [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
-        detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, "Efc command", "heights (one per actuator)");
-        detail::require(command.allFinite(), "Efc command", "finite heights");
-        const Vector delta = step(estimate);
+    /// Vᵀ·Gᵣᵀ·x: a stacked residual's projection on the modes.
+    [[nodiscard]] Vector projected(const Vector& x) const {
+        return detail::parallel_transposed_product(modes_, detail::parallel_transposed_product(stacked_, x));
+    }
+    /// V·m: mode coefficients to the decomposition's heights.
+    [[nodiscard]] Vector modes_product(const Vector& m) const {
+        Vector out(modes_.rows());
+        detail::for_blocks(modes_.rows(), [&](Eigen::Index first, Eigen::Index count) {
+            out.segment(first, count).noalias() = modes_.middleRows(first, count) * m;
+        });
+        return out;
+    }
+    /// The decomposition's heights to actuator heights (its columns were weighted per DM).
+    [[nodiscard]] Vector to_heights(Vector y) const {
+        if (column_weights_.size() > 0) y.array() *= column_weights_.array();
+        return y;
+    }
+    /// `command` plus `delta` on the active actuators, within the step and stroke limits.
+    [[nodiscard]] Correction apply(const Vector& delta, const Vector& command) const {
         Correction c{command, 0, usable_.count()};
         for (std::size_t d = 0; d < jacobian_.dm_columns.size(); ++d) {
             const Eigen::Index first = jacobian_.dm_columns[d];
@@ -271,7 +355,6 @@ public:
         return c;
     }
 
-private:
     /// √(intensity weight) of Jacobian row `p`.
     [[nodiscard]] double row_scale(Eigen::Index p) const {
         return options_.pixel_weights.size() > 0 ? std::sqrt(options_.pixel_weights(p)) : 1.0;

@@ -407,6 +407,19 @@ std::function<Jacobian(const Vector&)> relinearization(const OpticalModel<C>& mo
     };
 }
 
+/// A hook for `LoopOptions::model_field` (`Efc::correct_through`): `model`'s field at `dark_hole`'s pixels for each
+/// command, in the rows of its Jacobian. `model` must outlive the hook.
+template <Coronagraph C>
+std::function<ComplexVector(const Vector&)> model_field(const OpticalModel<C>& model, const Region& dark_hole) {
+    detail::require(dark_hole.grid() == model.focal_grid(), "model_field dark_hole", "a region on the model's focal grid");
+    return [&model, pixels = dark_hole.indices()](const Vector& command) {
+        const Field f = model.detector_field(command);
+        ComplexVector out(static_cast<Eigen::Index>(pixels.size()));
+        for (std::size_t p = 0; p < pixels.size(); ++p) out(static_cast<Eigen::Index>(p)) = f(pixels[p]);
+        return out;
+    };
+}
+
 /// A Jacobian over the model region of `registration`, resampled at its detector's dark-hole pixels: rows
 /// follow `registration.dark_hole().indices()`.
 inline Jacobian registered(const Registration& registration, Jacobian on_model) {

@@ -112,6 +112,13 @@ struct LoopOptions {
     /// Regularisation for an iteration (1-based); an empty optional keeps the current one. Must depend on the
     /// iteration only (a resumed loop replays it to find the current one).
     std::function<std::optional<R>(int iteration)> regularization = {};
+    /// Steps through the model for each correction (`Efc::correct_through`): 1 is the linear EFC step; more follow
+    /// the model's non-linear response where the strokes leave the linear regime. Needs `model_field` and a
+    /// controller with `correct_through`.
+    int model_steps = 1;
+    /// The model's dark-hole field at a command, in the rows of the controller's Jacobian (e.g. `model_field`,
+    /// `band_model_field`); with a calibration, of the calibrated model, as `jacobian`.
+    std::function<ComplexVector(const Vector& command)> model_field = {};
     /// Divergence guard: after this many iterations in a row that leave the dark hole's mean intensity above
     /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off. With
     /// either guard on, a last iteration above the best also returns to the best command.
@@ -192,6 +199,9 @@ void require_loop_options(const LoopOptions<R>& options) {
             "LoopOptions max_rise_factor", "a factor above 1 (or 0: off)", options.max_rise_factor);
     require(options.gain_backoff > 0 && options.gain_backoff <= 1, "LoopOptions gain_backoff", "a factor in (0, 1]",
             options.gain_backoff);
+    require(options.model_steps >= 1, "LoopOptions model_steps", "at least one step", options.model_steps);
+    require(options.model_steps == 1 || static_cast<bool>(options.model_field), "LoopOptions model_field",
+            "a model-field function when model_steps > 1");
     if (options.calibrate) {
         require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
                 "a Jacobian function (of the calibrated model) when calibrate is set");
@@ -255,6 +265,9 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
     using clock = std::chrono::steady_clock;
     const auto seconds_since = [](clock::time_point t) { return std::chrono::duration<double>(clock::now() - t).count(); };
     const Region& dark_hole = estimator.dark_hole();
+    constexpr bool through_model = requires { controller.correct_through(FieldEstimate{}, state.command, options.model_field, 1); };
+    if constexpr (!through_model)
+        require(options.model_steps == 1, "LoopOptions model_steps", "1 for a controller without correct_through", options.model_steps);
     for (int it = state.iteration() + 1; it <= options.iterations; ++it) {
         IterationRecord r;
         r.iteration = it;
@@ -287,7 +300,11 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         r.estimate.sub_band_images.clear();
 
         const auto t_control = clock::now();
-        Correction c = controller.correct(r.estimate, command);
+        Correction c = [&] {
+            if constexpr (through_model)
+                if (options.model_steps > 1) return controller.correct_through(r.estimate, command, options.model_field, options.model_steps);
+            return controller.correct(r.estimate, command);
+        }();
         r.seconds_control = seconds_since(t_control);
         command = std::move(c.command);
         r.clipped_actuators = c.clipped;
