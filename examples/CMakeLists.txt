@@ -165,8 +165,8 @@ if(DARKHOLE_BUILD_TESTS)
             -DDEEPER_BY=5  # measured 8.5
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
-  # re-linearisation, a saturation level and a calibration after every iteration on, so that every piece of state the
-  # checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 8 images each, also make every iteration long
+  # re-linearisation, steps through the (calibrated) model, a saturation level and a calibration after every iteration
+  # on, so that every piece of state the checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 8 images each, also make every iteration long
   # enough to be killed in its middle: about 5 s under the sanitizers on a 64-pixel pupil).
   add_executable(kill_and_resume darkhole/tests/kill_and_resume.cpp)
   target_link_libraries(kill_and_resume PRIVATE darkhole::io)
@@ -174,7 +174,7 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume
             --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.iterations=5 --set control.modes=300
-            --set control.relinearize_every=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
+            --set control.relinearize_every=3 --set control.model_steps=3 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
             --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=5
             --set calibration.every=1 --set calibration.exposures=8)
   # One of the longest tests under the sanitizers (75 s): CTest starts it first, so that it does not run alone at

@@ -219,11 +219,11 @@ json calibration_against_truth(const Aberrations& calibrated, const Experiment& 
 
 /// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
 /// `PolychromaticModel` over a band; null for a bench behind files, judged by the images it returns), `relinearize`
-/// the controller's Jacobian at a DM command.
+/// the controller's Jacobian at a DM command and `field` its model's dark-hole field there (for `[control] model_steps`).
 template <class C, class Estimator, class R, class Truth, class I>
 json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<C>& model, const Truth* truth,
               I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
-              std::function<Jacobian(const Vector&)> relinearize) {
+              std::function<Jacobian(const Vector&)> relinearize, std::function<ComplexVector(const Vector&)> field) {
     constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<C>>;
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
                            .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
@@ -256,6 +256,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
         }
     }
     options.jacobian = std::move(relinearize);
+    options.model_steps = x.control.model_steps;
+    if (x.control.model_steps > 1) options.model_field = std::move(field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_after = x.control.calibration.after;
@@ -594,11 +596,16 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
         // one plan for every re-linearisation, of the calibrated model when there is one
         const OpticalModel<C>& linearized = calibration ? calibration->model() : model;
         auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
+        std::function<ComplexVector(const Vector&)> field;
+        if (x.control.model_steps > 1 && x.registration)
+            field = [&linearized, &x](const Vector& c) { return x.registration->resample(linearized.detector_field(c)); };
+        else if (x.control.model_steps > 1)
+            field = model_field(linearized, x.dark_hole);
         json result;
         if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
             if (x.control.estimator == "perfect") {
                 PerfectEstimator estimator(x.dark_hole);
-                return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
+                return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize), std::move(field));
             }
         PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
                                                      : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
@@ -607,7 +614,7 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
                     static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
         const fs::path out = open_output(o, cfg);
         write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-        result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
+        result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
         result["flagged_pixels"] = estimator.flagged_count();
         if (!centring.is_null()) result["centring"] = centring;
         return result;
@@ -683,12 +690,14 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
     }
     ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
     // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
-    auto relinearize = band_relinearization(calibration ? calibration->band_model() : believed, x.dark_hole, weights);
+    const PolychromaticModel<C>& linearized = calibration ? calibration->band_model() : believed;
+    auto relinearize = band_relinearization(linearized, x.dark_hole, weights);
+    auto field = band_model_field(linearized, x.dark_hole, weights);
     report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
                 x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
     if (x.control.estimator == "perfect") {
         BandPerfectEstimator estimator(x.dark_hole, weights);
-        return run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize));
+        return run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, cfg), std::move(relinearize), std::move(field));
     }
     const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
         controller.use_pixels(estimator.usable());
@@ -697,7 +706,7 @@ json run_band_with(const Experiment& x, const ConfigFile& cfg, const Options& o,
                     static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
         const fs::path out = open_output(o, cfg);
         write_invertibility(out, shown.inverse_smallest_singular_value(), x);
-        json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize));
+        json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
         result["flagged_pixels"] = flagged;
         return result;
     };
