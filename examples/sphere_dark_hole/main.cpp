@@ -34,7 +34,7 @@ struct Settings {
     std::optional<std::string> probe_layout;
     std::optional<int> iterations, modes, probes, relinearize_every;
     std::optional<double> tikhonov, gain, probe_nm;
-    int model_steps = 1;  // Gauss-Newton steps through the controller's model per correction
+    std::optional<int> model_steps;  // Gauss-Newton steps through the controller's model per correction
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
     std::uint64_t seed = 1;
     int pupil_pixels = 256;
@@ -140,6 +140,7 @@ struct Plan {
     bool follow_dm;
     int calibrate_every;
     int max_rising;
+    int model_steps = 1;  // steps through the controller's model per correction (1: the linear EFC step)
 };
 
 Plan make_plan(const Settings& s) {
@@ -163,10 +164,12 @@ Plan make_plan(const Settings& s) {
     // (at 10 %: 1.5e-7 with 1e-2, 1.0e-7 with 3e-2; at 20 %: 7.0e-7 and 2.9e-7).
     // A calibrated model keeps the schedule's relaxed steps true below 5 % (measured at 3.2 %: best 1.03e-8, where a
     // fixed 1e-2 stalls at 2.3e-8); wider, they still run away (20 %: 5.1e-6 at iteration 3), and a fixed 1e-2 with a
-    // calibration every 2nd iteration (each one fits 5 or more cameras' images) gives 6.4e-8 at 10 %.
+    // calibration every 2nd iteration (each one fits 5 or more cameras' images) gives 6.4e-8 at 10 %. Steps through the
+    // calibrated model carry a lower α where the linear step runs away (measured at 10 %, 15 iterations: α 3e-3 with
+    // 3 steps 4.0e-8, with the linear step 8.5e-8; α 1e-2 with 3 steps as with one, 8.46e-8 at iteration 6).
     if (deep && s.bandwidth > 0 && !s.calibrate) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
     if (deep && s.bandwidth >= 0.05 && s.calibrate) {
-        p.regularization = Tikhonov{1e-2}, p.schedule = false;
+        p.regularization = Tikhonov{3e-3}, p.schedule = false, p.model_steps = 3;
         if (!s.calibrate_every) p.calibrate_every = 2;
     }
     // Two DMs correct amplitude on both sides of the star with strokes that pull the two DMs' phases against each
@@ -182,6 +185,7 @@ Plan make_plan(const Settings& s) {
     if (s.gain) p.gain = *s.gain;
     if (s.modes) p.regularization = TruncatedSvd{*s.modes}, p.schedule = false;
     if (s.tikhonov) p.regularization = Tikhonov{*s.tikhonov}, p.schedule = false;
+    if (s.model_steps) p.model_steps = *s.model_steps;
     return p;
 }
 
@@ -266,8 +270,8 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     LoopOptions<R> options{.iterations = plan.iterations, .relinearize_every = plan.relinearize_every,
                            .max_rising_iterations = plan.max_rising};
     options.jacobian = std::move(hooks.jacobian);
-    options.model_steps = s.model_steps;
-    if (s.model_steps > 1) options.model_field = std::move(hooks.field);
+    options.model_steps = plan.model_steps;
+    if (plan.model_steps > 1) options.model_field = std::move(hooks.field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_every = plan.calibrate_every;
@@ -465,9 +469,9 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
     ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole), {}};
-    if (s.model_steps > 1 && detector.registration)
+    if (plan.model_steps > 1 && detector.registration)
         relinearize.field = [&linearized_model, &detector](const Vector& c) { return detector.registration->resample(linearized_model.detector_field(c)); };
-    else if (s.model_steps > 1)
+    else if (plan.model_steps > 1)
         relinearize.field = model_field(linearized_model, dark_hole);
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
@@ -571,7 +575,8 @@ int main(int argc, char** argv) {
     CLI::App app{"PW + EFC dark hole on the SPHERE model (Potier et al. 2020): writes images, DM surface, "
                  "invertibility map, contrast curves and summary.json"};
     app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 8 ring probes of 100 nm, Tikhonov 1e-2 schedule (over a band: "
-                   "fixed, 1e-2 below 5 % and 3e-2 above), gain 0.8, 15 iterations")
+                   "fixed, 1e-2 below 5 % and 3e-2 above; with --calibrate over 5 % or more, 3e-3 with 3 steps through the model), "
+                   "gain 0.8, 15 iterations")
         ->check(CLI::IsMember({"paper", "deep"}))->capture_default_str();
     app.add_option("--pupil", s.pupil, "internal (circular, calibration source) or vlt (on-sky pupil)")
         ->check(CLI::IsMember({"internal", "vlt"}))->capture_default_str();
@@ -604,8 +609,8 @@ int main(int argc, char** argv) {
         ->check(CLI::PositiveNumber);
     app.add_option("--model-steps", s.model_steps,
                    "Gauss-Newton steps through the controller's model per correction, its Jacobian held (1: the linear EFC step; "
-                   "more follow the model's non-linear response, each halved until the model's cost falls)")
-        ->check(CLI::Range(1, 20))->capture_default_str();
+                   "more follow the model's non-linear response, each halved until the model's cost falls; default 1)")
+        ->check(CLI::Range(1, 20));
     app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
     app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 16));
     app.add_option("--probe-layout", s.probe_layout,
@@ -772,7 +777,7 @@ int main(int argc, char** argv) {
         }
         const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
-                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain}, {"model_steps", s.model_steps},
+                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain}, {"model_steps", plan.model_steps},
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", plan.max_rising}, {"wavelength_m", sphere::wavelength_m},
