@@ -609,7 +609,8 @@ int main(int argc, char** argv) {
         ->check(CLI::PositiveNumber);
     app.add_option("--model-steps", s.model_steps,
                    "Gauss-Newton steps through the controller's model per correction, its Jacobian held (1: the linear EFC step; "
-                   "more follow the model's non-linear response, each halved until the model's cost falls; default 1)")
+                   "more follow the model's non-linear response, each halved until the model's cost falls; default 1, deep preset with "
+                   "--calibrate over 5 % or more 3)")
         ->check(CLI::Range(1, 20));
     app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
     app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 16));
