@@ -597,10 +597,8 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
         const OpticalModel<C>& linearized = calibration ? calibration->model() : model;
         auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
         std::function<ComplexVector(const Vector&)> field;
-        if (x.control.model_steps > 1 && x.registration)
-            field = [&linearized, &x](const Vector& c) { return x.registration->resample(linearized.detector_field(c)); };
-        else if (x.control.model_steps > 1)
-            field = model_field(linearized, x.dark_hole);
+        if (x.control.model_steps > 1)
+            field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
         json result;
         if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
             if (x.control.estimator == "perfect") {

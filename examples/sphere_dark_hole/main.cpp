@@ -471,10 +471,8 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
     ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole), {}};
-    if (plan.model_steps > 1 && detector.registration)
-        relinearize.field = [&linearized_model, &detector](const Vector& c) { return detector.registration->resample(linearized_model.detector_field(c)); };
-    else if (plan.model_steps > 1)
-        relinearize.field = model_field(linearized_model, dark_hole);
+    if (plan.model_steps > 1)
+        relinearize.field = detector.registration ? model_field(linearized_model, *detector.registration) : model_field(linearized_model, dark_hole);
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
     if (s.estimator == "perfect") {

@@ -152,6 +152,12 @@ TEST_CASE("on a registered detector, pair-wise probing and the Jacobian see the 
     // re-linearisation goes through the same registration
     const Jacobian again = relinearization(f.model, f.registration)(flat);
     CHECK((again.matrix - j.matrix).norm() < 1e-12 * j.matrix.norm());
+    // and so does the model-field hook of the steps through the model: the exact transform's field at the
+    // detector's dark-hole pixels, in the registered Jacobian's rows
+    const Vector command = cosine_command(f.model.dm(), {.cycles = 6.0, .angle_rad = 0.2, .amplitude_m = 5e-9});
+    const ComplexVector hooked = model_field(f.model, f.registration)(command);
+    REQUIRE(hooked.size() == j.matrix.rows());
+    CHECK(field_error(hooked, on_region(f.truth.detector_field(command), f.dh)) < 1e-4);
 }
 
 TEST_CASE("satellite spots measure a detector turned by 0.5° and shifted by (0.3, -0.2) px, and the registered loop digs as deep as a well-placed one") {

@@ -443,4 +443,13 @@ std::function<Jacobian(const Vector&)> relinearization(const OpticalModel<C>& mo
     return [on_model, registration](const Vector& command) { return registered(registration, on_model(command)); };
 }
 
+/// `model_field` for a model registered on a detector: the field resampled at the detector's dark-hole pixels, in
+/// the rows of the registered Jacobian. `model` must outlive the hook.
+template <Coronagraph C>
+std::function<ComplexVector(const Vector&)> model_field(const OpticalModel<C>& model, const Registration& registration) {
+    detail::require(registration.model_region().grid() == model.focal_grid(), "model_field registration",
+                    "a registration of the model's focal grid");
+    return [&model, registration](const Vector& command) { return registration.resample(model.detector_field(command)); };
+}
+
 }  // namespace darkhole
