@@ -269,18 +269,19 @@ public:
             return stacked_estimate(FieldEstimate{estimate.field + field_at(trial) - at_command, estimate.valid});
         };
         const auto cost = [&](const Vector& r, const Vector& modal_y) { return r.squaredNorm() + penalty.dot(modal_y.cwiseAbs2()); };
-        Vector y = Vector::Zero(modes_.rows()), residual = x;
+        // modal_y = Vᵀ·y, kept from the accepted trial's cost for the next direction
+        Vector y = Vector::Zero(modes_.rows()), modal_y = Vector::Zero(s2.size()), residual = x;
         double phi = x.squaredNorm();
         for (int k = 0; k < steps; ++k) {
-            const Vector modal = regularization_weights_.cwiseProduct(projected(residual)) +
-                                 taken_back.cwiseProduct(detail::parallel_transposed_product(modes_, y));
+            const Vector modal = regularization_weights_.cwiseProduct(projected(residual)) + taken_back.cwiseProduct(modal_y);
             const Vector direction = -modes_product(modal);
             bool fell = false;
             for (int halving = 0; halving <= 5 && !fell; ++halving) {
                 const Vector trial = y + std::ldexp(1.0, -halving) * direction;
                 Vector r = residual_at(trial);
-                const double c = cost(r, detail::parallel_transposed_product(modes_, trial));
-                if (c < phi) fell = true, y = trial, residual = std::move(r), phi = c;
+                Vector modal_trial = detail::parallel_transposed_product(modes_, trial);
+                const double c = cost(r, modal_trial);
+                if (c < phi) fell = true, y = trial, modal_y = std::move(modal_trial), residual = std::move(r), phi = c;
             }
             if (!fell) {
                 if (k == 0) return correct(estimate, command);  // the model cannot improve on the linear step
