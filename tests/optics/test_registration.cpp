@@ -107,6 +107,9 @@ TEST_CASE("registration refuses dark holes off the model's grid, coarse model gr
     CHECK_THROWS_WITH_AS(Registration(FocalGrid(1.1, 32, 32), 0.48, p, small), doctest::Contains("Nyquist"), Error);
     CHECK_THROWS_WITH_AS(Registration::of(model, p, dark_hole_on(g)), doctest::Contains("placement's detector grid"), Error);
     CHECK_THROWS_WITH_AS(Registration::of(model, p, small, 1), doctest::Contains("taps"), Error);
+    // a model-field hook of one model through another model's registration
+    const MisplacedDetector other;
+    CHECK_THROWS_WITH_AS((void)model_field(model, other.registration), doctest::Contains("model_field registration"), Error);
     DetectorPlacement bad = p;
     bad.pixels_per_lambda_d = -1;
     CHECK_THROWS_WITH_AS((void)bad.detector_grid(32, 32), doctest::Contains("DetectorPlacement pixels_per_lambda_d"), Error);
