@@ -161,6 +161,62 @@ TEST_CASE("with model_steps the loop corrects through the model: its command is 
     CHECK((records[1].command - by_hand.correct(records[1].estimate, truth.flat_command()).command).norm() > 0);
 }
 
+TEST_CASE("with model_iterations on a model that is the instrument, K corrections per image are K iterations of the loop") {
+    // The perfect estimator gives the true field E at a₀, and the model is the truth, so the field it predicts at a,
+    // E + F(a) − F(a₀), is the true field there: each model iteration is the iteration an image would have made.
+    const auto bench = test::small_sphere();
+    const auto truth = bench.aplc_model().with_aberrations(sphere::paper_aberrations(bench, 6));
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    const auto run = [&](int iterations, int model_iterations) {
+        SimulatedInstrument instrument(truth);
+        PerfectEstimator estimator(dh);
+        Efc<Tikhonov> efc(jacobian(truth, dh, truth.flat_command()), {3e-3}, {.gain = 0.8});
+        LoopOptions<Tikhonov> options{.iterations = iterations, .relinearize_every = 1, .model_iterations = model_iterations};
+        options.jacobian = relinearization(truth, dh);
+        options.model_field = model_field(truth, dh);
+        const auto records = run_dark_hole_loop(instrument, estimator, efc, truth.flat_command(), options);
+        return std::pair{records, instrument.images_taken()};
+    };
+    const auto [inner, inner_images] = run(2, 3);
+    const auto [outer, outer_images] = run(6, 1);
+    const Vector& a = inner.back().command;
+    const Vector& b = outer.back().command;
+    MESSAGE("2 images x 3 model iterations against 6 images: commands ", (a - b).norm() / b.norm(), " apart; means ",
+            inner.back().mean_normalized_intensity, " and ", outer.back().mean_normalized_intensity);
+    CHECK((a - b).norm() < 1e-8 * b.norm());
+    CHECK(inner.back().mean_normalized_intensity == doctest::Approx(outer.back().mean_normalized_intensity).epsilon(1e-8));
+    CHECK(inner.back().mean_normalized_intensity < 0.5 * inner[1].mean_normalized_intensity);  // the model iterations dug
+    CHECK(inner_images < outer_images);
+}
+
+TEST_CASE("model_iterations stop when the field the model predicts stops falling, and are refused without their hooks") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dh = test::small_half_dark_hole(bench.detector);
+    SimulatedInstrument instrument(model);
+    PerfectEstimator estimator(dh);
+    Efc<Tikhonov> efc(jacobian(model, dh, model.flat_command()), {3e-3});
+    LoopOptions<Tikhonov> options{.iterations = 1, .model_iterations = 5};
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options),
+                         doctest::Contains("model_iterations"), Error);
+    options.jacobian = relinearization(model, dh);
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options),
+                         doctest::Contains("model_field"), Error);
+    // A model whose field never changes predicts no gain: the second correction, re-linearised, is dropped, and no
+    // third is tried.
+    int jacobians = 0;
+    const ComplexVector still = model_field(model, dh)(model.flat_command());
+    options.model_field = [&](const Vector&) { return still; };
+    options.jacobian = [&](const Vector& c) { return ++jacobians, jacobian(model, dh, c); };
+    const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options);
+    CHECK(jacobians == 1);
+    Efc<Tikhonov> by_hand(jacobian(model, dh, model.flat_command()), {3e-3});
+    CHECK(records[1].command == by_hand.correct(records[1].estimate, model.flat_command()).command);
+    options.model_iterations = 0;
+    CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options),
+                         doctest::Contains("model_iterations"), Error);
+}
+
 TEST_CASE("divergence guard: a wrong-sign Jacobian makes the loop return to its best command and lower the gain") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

@@ -119,6 +119,11 @@ struct LoopOptions {
     /// The model's dark-hole field at a command, in the rows of the controller's Jacobian (e.g. `model_field`,
     /// `band_model_field`); with a calibration, of the calibrated model, as `jacobian`.
     std::function<ComplexVector(const Vector& command)> model_field = {};
+    /// Corrections computed on the model between two images: after the first, each re-linearises the controller
+    /// (through `jacobian`) at the command so far and corrects the field the model predicts there, the estimate
+    /// plus the model's change, E + F(a) − F(a₀), while that prediction keeps falling. 1 is one correction per
+    /// image. Needs `jacobian` and `model_field`.
+    int model_iterations = 1;
     /// Divergence guard: after this many iterations in a row that leave the dark hole's mean intensity above
     /// the best so far, return to the best command and multiply the gain by `gain_backoff`; 0 = off. With
     /// either guard on, a last iteration above the best also returns to the best command.
@@ -202,6 +207,10 @@ void require_loop_options(const LoopOptions<R>& options) {
     require(options.model_steps >= 1, "LoopOptions model_steps", "at least one step", options.model_steps);
     require(options.model_steps == 1 || static_cast<bool>(options.model_field), "LoopOptions model_field",
             "a model-field function when model_steps > 1");
+    require(options.model_iterations >= 1, "LoopOptions model_iterations", "at least one correction per image",
+            options.model_iterations);
+    require(options.model_iterations == 1 || (static_cast<bool>(options.model_field) && static_cast<bool>(options.jacobian)),
+            "LoopOptions model_field", "a model-field function and a Jacobian function when model_iterations > 1");
     if (options.calibrate) {
         require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
                 "a Jacobian function (of the calibrated model) when calibrate is set");
@@ -258,6 +267,39 @@ void save_checkpoint(LoopCheckpoint& state, const LoopOptions<R>& options, const
     options.checkpoint(state);
 }
 
+/// `LoopOptions::model_iterations`: from the first correction `c` of `estimate` at `command`, further corrections
+/// of the field the model predicts, each with the controller re-linearised where the last one left the command,
+/// kept while the predicted dark hole's intensity falls.
+template <class K, class R, class Correct>
+Correction iterate_on_model(K& controller, LoopCheckpoint& state, const LoopOptions<R>& options, const FieldEstimate& estimate,
+                            const Vector& command, Correction c, Correct& correction) {
+    const ComplexVector at_command = options.model_field(command);
+    require_count(at_command.size(), estimate.field.size(), "LoopOptions model_field", "values (one per estimate value)");
+    const auto predicted = [&](const Vector& a) {
+        ComplexVector f = options.model_field(a);
+        require(f.size() == at_command.size() && f.allFinite(), "LoopOptions model_field", "finite values, one per estimate value");
+        return FieldEstimate{estimate.field + f - at_command, estimate.valid};
+    };
+    const auto intensity = [](const FieldEstimate& e) {
+        double sum = 0;
+        for (Eigen::Index p = 0; p < e.field.size(); ++p)
+            if (e.valid(p)) sum += std::norm(e.field(p));
+        return sum;
+    };
+    FieldEstimate now = predicted(c.command);
+    double now_intensity = intensity(now);
+    for (int k = 2; k <= options.model_iterations; ++k) {
+        controller.set_jacobian(options.jacobian(c.command));
+        state.jacobian_command = c.command;
+        Correction next = correction(now, c.command);
+        FieldEstimate then = predicted(next.command);
+        const double then_intensity = intensity(then);
+        if (!(then_intensity < now_intensity)) break;
+        c = std::move(next), now = std::move(then), now_intensity = then_intensity;
+    }
+    return c;
+}
+
 /// The loop from the state after iteration `state.iteration()` to `options.iterations`.
 template <class I, class E, class K, class Observer>
 std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& controller, LoopCheckpoint state,
@@ -274,8 +316,11 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         Vector& command = state.command;
         const auto start = clock::now();
         if (options.relinearize_every > 0 && it > 1 && (it - 1) % options.relinearize_every == 0) {
-            // a calibration that ended the last iteration has linearised both around this command already
-            if (!(state.jacobian_command && *state.jacobian_command == command)) {
+            // a calibration that ended the last iteration has linearised both around this command already (the
+            // model iterations re-linearise the controller only)
+            bool estimator_there = true;
+            if constexpr (requires { estimator.linearization_command(); }) estimator_there = estimator.linearization_command() == command;
+            if (!(state.jacobian_command && *state.jacobian_command == command && estimator_there)) {
                 controller.set_jacobian(options.jacobian(command));
                 if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
                 state.jacobian_command = command;
@@ -300,11 +345,13 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
         r.estimate.sub_band_images.clear();
 
         const auto t_control = clock::now();
-        Correction c = [&] {
+        const auto correction = [&](const FieldEstimate& estimate, const Vector& at) {
             if constexpr (through_model)
-                if (options.model_steps > 1) return controller.correct_through(r.estimate, command, options.model_field, options.model_steps);
-            return controller.correct(r.estimate, command);
-        }();
+                if (options.model_steps > 1) return controller.correct_through(estimate, at, options.model_field, options.model_steps);
+            return controller.correct(estimate, at);
+        };
+        Correction c = correction(r.estimate, command);
+        if (options.model_iterations > 1) c = iterate_on_model(controller, state, options, r.estimate, command, std::move(c), correction);
         r.seconds_control = seconds_since(t_control);
         command = std::move(c.command);
         r.clipped_actuators = c.clipped;
