@@ -35,6 +35,7 @@ struct Settings {
     std::optional<int> iterations, modes, probes, relinearize_every;
     std::optional<double> tikhonov, gain, probe_nm;
     std::optional<int> model_steps;  // Gauss-Newton steps through the controller's model per correction
+    std::optional<int> model_iterations;  // corrections on the controller's model per image
     double photons = 0, exposure = sphere::exposure_s, read_noise = 0;
     std::uint64_t seed = 1;
     int pupil_pixels = 256;
@@ -141,6 +142,7 @@ struct Plan {
     int calibrate_every;
     int max_rising;
     int model_steps = 1;  // steps through the controller's model per correction (1: the linear EFC step)
+    int model_iterations = 1;  // corrections on the controller's model per image, each re-linearised
 };
 
 Plan make_plan(const Settings& s) {
@@ -188,6 +190,7 @@ Plan make_plan(const Settings& s) {
     if (s.modes) p.regularization = TruncatedSvd{*s.modes}, p.schedule = false;
     if (s.tikhonov) p.regularization = Tikhonov{*s.tikhonov}, p.schedule = false;
     if (s.model_steps) p.model_steps = *s.model_steps;
+    if (s.model_iterations) p.model_iterations = *s.model_iterations;
     return p;
 }
 
@@ -273,7 +276,8 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
                            .max_rising_iterations = plan.max_rising};
     options.jacobian = std::move(hooks.jacobian);
     options.model_steps = plan.model_steps;
-    if (plan.model_steps > 1) options.model_field = std::move(hooks.field);
+    options.model_iterations = plan.model_iterations;
+    if (plan.model_steps > 1 || plan.model_iterations > 1) options.model_field = std::move(hooks.field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_every = plan.calibrate_every;
@@ -471,7 +475,7 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
     ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole), {}};
-    if (plan.model_steps > 1)
+    if (plan.model_steps > 1 || plan.model_iterations > 1)
         relinearize.field = detector.registration ? model_field(linearized_model, *detector.registration) : model_field(linearized_model, dark_hole);
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
@@ -612,6 +616,11 @@ int main(int argc, char** argv) {
                    "Gauss-Newton steps through the controller's model per correction, its Jacobian held (1: the linear EFC step; "
                    "more follow the model's non-linear response, each halved until the model's cost falls; default 1, deep preset with "
                    "one DM and --calibrate over 5 % or more 3)")
+        ->check(CLI::Range(1, 20));
+    app.add_option("--model-iterations", s.model_iterations,
+                   "corrections computed on the controller's model per image: after the first, each re-linearises at the command so "
+                   "far and corrects the field the model predicts there (the estimate plus the model's change), while that "
+                   "prediction falls (default 1)")
         ->check(CLI::Range(1, 20));
     app.add_option("--gain", s.gain, "loop gain")->check(CLI::Range(0.01, 2.0));
     app.add_option("--probes", s.probes, "number of actuator-poke probes")->check(CLI::Range(2, 16));
@@ -779,7 +788,7 @@ int main(int argc, char** argv) {
         }
         const Region& dark_hole = detector->dark_hole;
         json config = {{"preset", s.preset}, {"pupil", s.pupil}, {"dark_hole", s.dark_hole}, {"estimator", s.estimator},
-                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain}, {"model_steps", plan.model_steps},
+                       {"jacobian_model", s.jacobian_model}, {"iterations", plan.iterations}, {"gain", plan.gain}, {"model_steps", plan.model_steps}, {"model_iterations", plan.model_iterations},
                        {"probes", plan.probes}, {"probe_layout", plan.probe_layout}, {"probe_nm", plan.probe_nm}, {"relinearize_every", plan.relinearize_every},
                        {"photons_per_second", s.photons}, {"exposure_s", s.exposure}, {"read_noise_e", s.read_noise},
                        {"seed", s.seed}, {"pupil_pixels", s.pupil_pixels}, {"max_rising", plan.max_rising}, {"wavelength_m", sphere::wavelength_m},
