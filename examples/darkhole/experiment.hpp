@@ -121,6 +121,8 @@ struct ControlSettings {
     int relinearize_every = 0;
     /// Steps through the model per correction (`Efc::correct_through`; 1: the linear EFC step).
     int model_steps = 1;
+    /// Corrections on the model per image, each re-linearised (`LoopOptions::model_iterations`; 1: one per image).
+    int model_iterations = 1;
     int max_rising = 2;
     double max_rise_factor = 0.0;
     CalibrationSettings calibration = {};
@@ -313,7 +315,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     const double bandwidth_nm = optics.number("bandwidth_nm", 0.0, [wavelength_m](double v) { return v >= 0 && v <= 0.5 * wavelength_m * 1e9; },
                                               "a band width in nm from 0 (monochromatic) to half the wavelength");
     // [control] subbands is read here: the band (and so the Jacobian's key) depends on it
-    const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every", "model_steps",
+    const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every", "model_steps", "model_iterations",
                                          "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands",
                                          "spatial_weights"});
     const int subbands = static_cast<int>(ctl_s.integer("subbands", 1, [bandwidth_nm](auto v) { return v >= 1 && v <= 100 && (v == 1 || bandwidth_nm > 0); },
@@ -606,6 +608,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
     control.model_steps = static_cast<int>(ctl_s.integer("model_steps", 1, [](auto v) { return v >= 1 && v <= 20; },
                                                          "1 to 20 steps through the model per correction (1: the linear EFC step)"));
+    control.model_iterations = static_cast<int>(ctl_s.integer("model_iterations", 1, [](auto v) { return v >= 1 && v <= 20; },
+                                                              "1 to 20 corrections on the model per image (1: one per image)"));
     control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
 
     const Section noise_s(cfg, "noise", {"photons_per_second", "exposure_s", "read_noise_e", "background_e_per_s", "seed"});
@@ -786,7 +790,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                    {"wavelengths", wavelengths}, {"subbands", subbands}, {"spectrum", "flat (equal photons per unit wavelength)"}};
     all["control"] = {{"subbands", subbands}, {"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
                       {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
-                      {"relinearize_every", control.relinearize_every}, {"model_steps", control.model_steps}, {"max_rising", control.max_rising},
+                      {"relinearize_every", control.relinearize_every}, {"model_steps", control.model_steps}, {"model_iterations", control.model_iterations}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
                       {"step_limit_nm", control.efc.step_limit_m * 1e9},
                       {"spatial_weights", rings_json}};

@@ -219,7 +219,8 @@ json calibration_against_truth(const Aberrations& calibrated, const Experiment& 
 
 /// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
 /// `PolychromaticModel` over a band; null for a bench behind files, judged by the images it returns), `relinearize`
-/// the controller's Jacobian at a DM command and `field` its model's dark-hole field there (for `[control] model_steps`).
+/// the controller's Jacobian at a DM command and `field` its model's dark-hole field there (for `[control] model_steps` and
+/// `model_iterations`).
 template <class C, class Estimator, class R, class Truth, class I>
 json run_loop(const Experiment& x, const Options& o, Reporter& report, const OpticalModel<C>& model, const Truth* truth,
               I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
@@ -257,7 +258,8 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     }
     options.jacobian = std::move(relinearize);
     options.model_steps = x.control.model_steps;
-    if (x.control.model_steps > 1) options.model_field = std::move(field);
+    options.model_iterations = x.control.model_iterations;
+    if (x.control.model_steps > 1 || x.control.model_iterations > 1) options.model_field = std::move(field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_after = x.control.calibration.after;
@@ -597,7 +599,7 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
         const OpticalModel<C>& linearized = calibration ? calibration->model() : model;
         auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
         std::function<ComplexVector(const Vector&)> field;
-        if (x.control.model_steps > 1)
+        if (x.control.model_steps > 1 || x.control.model_iterations > 1)
             field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
         json result;
         if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)

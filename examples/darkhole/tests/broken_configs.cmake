@@ -118,6 +118,8 @@ expect_failure(spatial_weight_radii "[control]\nspatial_weights = [[0.0, 4.0, 3.
                "spatial_weight_radii.toml:2: control.spatial_weights: expected \\[inner λ/D, outer λ/D, weight\\] rows with 0 <= inner < outer and a positive weight, got \\[4, 3, 2\\]")
 expect_failure(spatial_weight_row "[control]\nspatial_weights = [[0.0, 4.0]]\n"
                "spatial_weight_row.toml:2: control.spatial_weights: expected .*, got an entry that is not 3 numbers")
+expect_failure(model_iterations_many "[control]\nmodel_iterations = 21\n"
+               "model_iterations_many.toml:2: control.model_iterations: expected 1 to 20 corrections on the model per image \\(1: one per image\\), got 21")
 expect_failure(model_steps_zero "[control]\nmodel_steps = 0\n"
                "model_steps_zero.toml:2: control.model_steps: expected 1 to 20 steps through the model per correction \\(1: the linear EFC step\\), got 0")
 expect_failure(subbands_without_band "[control]\nsubbands = 3\n"
