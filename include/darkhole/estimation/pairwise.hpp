@@ -75,7 +75,12 @@ inline std::vector<Vector> probes_below_obstruction(const DeformableMirror& dm, 
                     "a fraction of D in [0, 1)", obstruction_diameter);
     const int n = dm.actuators_across(), centre = n / 2;
     // first row whose actuator (with half a pitch of its influence) clears the shadow
-    const int offset = static_cast<int>(std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5));
+    const double rows_below = std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5);
+    detail::require(rows_below + count - 1 <= centre, "probes_below_obstruction count",
+                    "probes that fit between the obstruction's shadow and the DM's edge (a shadow of " +
+                        std::to_string(rows_below) + " rows from the centre, " + std::to_string(centre) + " rows to the edge)",
+                    count);
+    const int offset = static_cast<int>(rows_below);
     std::vector<int> indices;
     for (int i = 0; i < count; ++i) indices.push_back(dm.index(centre - offset - i, centre));
     return actuator_pokes(dm, indices, height_m);
