@@ -60,6 +60,8 @@ TEST_CASE("probes_below_obstruction: pokes in the column through the centre, on 
     const auto bench = test::small_sphere();
     const DeformableMirror dm(bench.pupil_grid, bench.dm);
     const double pitch = dm.geometry().pitch;
+    // more probes than rows between the shadow and the DM's edge
+    CHECK_THROWS_WITH_AS((void)probes_below_obstruction(dm, 0.20, 2e-9, dm.actuators_across()), doctest::Contains("probes_below_obstruction count"), Error);
     for (const double obstruction : {0.0, 0.14, 0.20, 0.30}) {
         const auto probes = probes_below_obstruction(dm, obstruction, 2e-9, 3);
         REQUIRE(probes.size() == 3);
