@@ -6,9 +6,11 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <numbers>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
@@ -76,10 +78,14 @@ inline std::vector<Vector> probes_below_obstruction(const DeformableMirror& dm, 
     const int n = dm.actuators_across(), centre = n / 2;
     // first row whose actuator (with half a pitch of its influence) clears the shadow
     const double rows_below = std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5);
-    detail::require(rows_below + count - 1 <= centre, "probes_below_obstruction count",
-                    "probes that fit between the obstruction's shadow and the DM's edge (a shadow of " +
-                        std::to_string(rows_below) + " rows from the centre, " + std::to_string(centre) + " rows to the edge)",
-                    count);
+    if (!(rows_below + count - 1 <= centre)) {
+        char shadow[32];
+        std::snprintf(shadow, sizeof shadow, "%.3g", rows_below);
+        detail::require(false, "probes_below_obstruction count",
+                        std::string("probes that fit between the obstruction's shadow and the DM's edge (a shadow of ") + shadow +
+                            " rows from the centre, " + std::to_string(centre) + " rows to the edge)",
+                        count);
+    }
     const int offset = static_cast<int>(rows_below);
     std::vector<int> indices;
     for (int i = 0; i < count; ++i) indices.push_back(dm.index(centre - offset - i, centre));
