@@ -259,7 +259,7 @@ json run_loop(const Experiment& x, const Options& o, Reporter& report, const Opt
     options.jacobian = std::move(relinearize);
     options.model_steps = x.control.model_steps;
     options.model_iterations = x.control.model_iterations;
-    if (x.control.model_steps > 1 || x.control.model_iterations > 1) options.model_field = std::move(field);
+    options.model_field = std::move(field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_after = x.control.calibration.after;
@@ -598,9 +598,7 @@ json run_with(const Experiment& nominal, const ConfigFile& cfg, const Options& o
         // one plan for every re-linearisation, of the calibrated model when there is one
         const OpticalModel<C>& linearized = calibration ? calibration->model() : model;
         auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
-        std::function<ComplexVector(const Vector&)> field;
-        if (x.control.model_steps > 1 || x.control.model_iterations > 1)
-            field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
+        auto field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
         json result;
         if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
             if (x.control.estimator == "perfect") {

@@ -280,7 +280,7 @@ json run_loop(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     options.jacobian = std::move(hooks.jacobian);
     options.model_steps = plan.model_steps;
     options.model_iterations = plan.model_iterations;
-    if (plan.model_steps > 1 || plan.model_iterations > 1) options.model_field = std::move(hooks.field);
+    options.model_field = std::move(hooks.field);
     if (calibration) {
         calibrate_with(options, *calibration);
         options.calibrate_every = plan.calibrate_every;
@@ -477,9 +477,8 @@ json run_with(const Settings& s, const Plan& plan, const OpticalModel<LyotCorona
     }
     const auto& linearized_model = calibration ? calibration->model() : jacobian_model;
     // one plan for every re-linearisation
-    ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole), {}};
-    if (plan.model_steps > 1 || plan.model_iterations > 1)
-        relinearize.field = detector.registration ? model_field(linearized_model, *detector.registration) : model_field(linearized_model, dark_hole);
+    ModelHooks relinearize{detector.registration ? relinearization(linearized_model, *detector.registration) : relinearization(linearized_model, dark_hole),
+                           detector.registration ? model_field(linearized_model, *detector.registration) : model_field(linearized_model, dark_hole)};
     ModelCalibration<LyotCoronagraph>* calibrating = calibration ? &*calibration : nullptr;
 
     if (s.estimator == "perfect") {
