@@ -172,10 +172,11 @@ Plan make_plan(const Settings& s) {
     // DMs they measured worse over 20 % (4.3e-7 after 15 iterations at α 1e-3, the linear step 3.5e-8), so two DMs keep
     // the linear step at 1e-2. Four corrections on the calibrated model per image, each re-linearised, take one DM
     // further in the same images and hold a lower α below 15 % (after 15 iterations, 10 %: 2.0e-8 at 3e-3 against
-    // 4.0e-8 with one correction, and 1.19e-8 at 1e-3; 20 %: 4.6e-8 at 3e-3, against 9.5e-8).
+    // 4.0e-8 with one correction, 1.19e-8 at 1e-3, 1.006e-8 at 5e-4 and 9.88e-9 at 3e-4; 20 %: 4.6e-8 at 3e-3, against
+    // 9.5e-8).
     if (deep && s.bandwidth > 0 && !s.calibrate) p.regularization = Tikhonov{s.bandwidth < 0.05 ? 1e-2 : 3e-2}, p.schedule = false;
     if (deep && s.bandwidth >= 0.05 && s.calibrate) {
-        p.regularization = Tikhonov{s.dms == 2 ? 1e-2 : s.bandwidth < 0.15 ? 1e-3 : 3e-3}, p.schedule = false;
+        p.regularization = Tikhonov{s.dms == 2 ? 1e-2 : s.bandwidth < 0.15 ? 3e-4 : 3e-3}, p.schedule = false;
         p.model_steps = s.dms == 1 ? 3 : 1, p.model_iterations = s.dms == 1 ? 4 : 1;
         if (!s.calibrate_every) p.calibrate_every = 2;
     }
@@ -581,7 +582,7 @@ int main(int argc, char** argv) {
     CLI::App app{"PW + EFC dark hole on the SPHERE model (Potier et al. 2020): writes images, DM surface, "
                  "invertibility map, contrast curves and summary.json"};
     app.add_option("--preset", s.preset, "paper: the paper's settings; deep: 8 ring probes of 100 nm, Tikhonov 1e-2 schedule (over a band: "
-                   "fixed, 1e-2 below 5 % and 3e-2 above; with --calibrate over 5 % or more, 1e-2, and with one DM 1e-3 below 15 % and 3e-3 "
+                   "fixed, 1e-2 below 5 % and 3e-2 above; with --calibrate over 5 % or more, 1e-2, and with one DM 3e-4 below 15 % and 3e-3 "
                    "above, with 3 steps through the model and 4 corrections on the model per image), "
                    "gain 0.8, 15 iterations")
         ->check(CLI::IsMember({"paper", "deep"}))->capture_default_str();
