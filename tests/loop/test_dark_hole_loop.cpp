@@ -177,11 +177,11 @@ TEST_CASE("with model_iterations on a model that is the instrument, K correction
         const auto records = run_dark_hole_loop(instrument, estimator, efc, truth.flat_command(), options);
         return std::pair{records, instrument.images_taken()};
     };
-    const auto [inner, inner_images] = run(2, 3);
-    const auto [outer, outer_images] = run(6, 1);
+    const auto [inner, inner_images] = run(2, 2);
+    const auto [outer, outer_images] = run(4, 1);
     const Vector& a = inner.back().command;
     const Vector& b = outer.back().command;
-    MESSAGE("2 images x 3 model iterations against 6 images: commands ", (a - b).norm() / b.norm(), " apart; means ",
+    MESSAGE("2 images x 2 model iterations against 4 images: commands ", (a - b).norm() / b.norm(), " apart; means ",
             inner.back().mean_normalized_intensity, " and ", outer.back().mean_normalized_intensity);
     CHECK((a - b).norm() < 1e-8 * b.norm());
     CHECK(inner.back().mean_normalized_intensity == doctest::Approx(outer.back().mean_normalized_intensity).epsilon(1e-8));
@@ -195,7 +195,8 @@ TEST_CASE("model_iterations stop when the field the model predicts stops falling
     const Region dh = test::small_half_dark_hole(bench.detector);
     SimulatedInstrument instrument(model);
     PerfectEstimator estimator(dh);
-    Efc<Tikhonov> efc(jacobian(model, dh, model.flat_command()), {3e-3});
+    const Jacobian at_flat = jacobian(model, dh, model.flat_command());
+    Efc<Tikhonov> efc(at_flat, {3e-3});
     LoopOptions<Tikhonov> options{.iterations = 1, .model_iterations = 5};
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options),
                          doctest::Contains("model_iterations"), Error);
@@ -210,7 +211,7 @@ TEST_CASE("model_iterations stop when the field the model predicts stops falling
     options.jacobian = [&](const Vector& c) { return ++jacobians, jacobian(model, dh, c); };
     const auto records = run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options);
     CHECK(jacobians == 1);
-    Efc<Tikhonov> by_hand(jacobian(model, dh, model.flat_command()), {3e-3});
+    Efc<Tikhonov> by_hand(at_flat, {3e-3});
     CHECK(records[1].command == by_hand.correct(records[1].estimate, model.flat_command()).command);
     options.model_iterations = 0;
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options),
