@@ -177,9 +177,9 @@ if(DARKHOLE_BUILD_TESTS)
             --set control.relinearize_every=3 --set control.model_steps=3 --set control.model_iterations=2 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
             --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=5
             --set calibration.every=1 --set calibration.exposures=8)
-  # The longest test under the sanitizers (147 s with 4 iterations, 161 s with 5, 2026-12-21): CTest starts it
-  # first, so that it does not run alone at the end of a clean CI run, which has no timings of earlier runs to order
-  # the tests by.
+  # The longest test under the sanitizers (in the suite on 2026-12-21: 142 s with 4 iterations, 161 s with 5): CTest
+  # starts it first, so that it does not run alone at the end of a clean CI run, which has no timings of earlier runs
+  # to order the tests by.
   set_tests_properties(darkhole_kill_and_resume PROPERTIES COST 10000)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.
   add_executable(fuzz_config darkhole/tests/fuzz_config.cpp)
