@@ -6,11 +6,9 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 #include <limits>
 #include <numbers>
 #include <optional>
-#include <string>
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
@@ -78,14 +76,10 @@ inline std::vector<Vector> probes_below_obstruction(const DeformableMirror& dm, 
     const int n = dm.actuators_across(), centre = n / 2;
     // first row whose actuator (with half a pitch of its influence) clears the shadow
     const double rows_below = std::ceil(0.5 * obstruction_diameter / dm.geometry().pitch + 0.5);
-    if (!(rows_below + count - 1 <= centre)) {
-        char shadow[32];
-        std::snprintf(shadow, sizeof shadow, "%.3g", rows_below);
-        detail::require(false, "probes_below_obstruction count",
-                        std::string("probes that fit between the obstruction's shadow and the DM's edge (a shadow of ") + shadow +
-                            " rows from the centre, " + std::to_string(centre) + " rows to the edge)",
-                        count);
-    }
+    // the shadow is streamed as a double (%g): a fuzzed pitch of 1e-300 gives a shadow of 1e+300 rows, not an int overflow
+    detail::require(rows_below + count - 1 <= centre, "probes_below_obstruction count",
+                    "probes that fit between the obstruction's shadow and the DM's edge", count, " (a shadow of ", rows_below,
+                    " rows from the centre, ", centre, " rows to the edge)");
     const int offset = static_cast<int>(rows_below);
     std::vector<int> indices;
     for (int i = 0; i < count; ++i) indices.push_back(dm.index(centre - offset - i, centre));
