@@ -52,6 +52,15 @@ if(DARKHOLE_WITH_IO)
   set_target_properties(darkhole_io PROPERTIES EXPORT_NAME io)
   target_link_libraries(darkhole_io INTERFACE darkhole PNG::PNG PkgConfig::CFITSIO)
   list(APPEND darkhole_targets darkhole_io)
+  # Room `experiment`: an experiment as data, read from TOML (toml++), run with the standard outputs and summary.json
+  # (nlohmann-json).
+  find_package(nlohmann_json REQUIRED)
+  find_package(tomlplusplus REQUIRED)
+  add_library(darkhole_experiment INTERFACE)
+  add_library(darkhole::experiment ALIAS darkhole_experiment)
+  set_target_properties(darkhole_experiment PROPERTIES EXPORT_NAME experiment)
+  target_link_libraries(darkhole_experiment INTERFACE darkhole_io nlohmann_json::nlohmann_json tomlplusplus::tomlplusplus)
+  list(APPEND darkhole_targets darkhole_experiment)
 endif()
 
 install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
@@ -84,6 +93,20 @@ endif()
 option(DARKHOLE_NATIVE "Build tests, examples and benchmarks with -march=native" ${DARKHOLE_TOP_LEVEL})
 if(DARKHOLE_NATIVE)
   add_compile_options(-march=native)
+endif()
+
+# The experiment room's templates compiled once, in two translation units (one per policy, so both cores of a CI
+# machine work on them), for this build's own programs: the `darkhole` program, the Python module and the tests link it instead of
+# instantiating the experiment each (see include/darkhole/experiment/run.hpp). Not installed: users of the headers
+# instantiate what they use, or compile the same four files.
+if(DARKHOLE_WITH_IO AND (DARKHOLE_BUILD_EXAMPLES OR DARKHOLE_BUILD_PYTHON OR DARKHOLE_BUILD_TESTS))
+  add_library(darkhole_experiment_compiled STATIC src/experiment/lyot.cpp src/experiment/phase_mask.cpp)
+  add_library(darkhole::experiment_compiled ALIAS darkhole_experiment_compiled)
+  target_link_libraries(darkhole_experiment_compiled PUBLIC darkhole::experiment)
+  target_compile_definitions(darkhole_experiment_compiled PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
+  # the Python module is a shared object
+  set_target_properties(darkhole_experiment_compiled PROPERTIES POSITION_INDEPENDENT_CODE ON)
+  target_compile_options(darkhole_experiment_compiled PRIVATE -Wno-maybe-uninitialized)
 endif()
 
 if(DARKHOLE_BUILD_TESTS)

@@ -4,9 +4,6 @@ add_executable(coronagraph_images coronagraph_images/main.cpp)
 target_link_libraries(coronagraph_images PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11)
 find_package(nlohmann_json REQUIRED)
 
-add_executable(sphere_dark_hole sphere_dark_hole/main.cpp)
-target_link_libraries(sphere_dark_hole PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
-
 add_executable(sphere_on_sky sphere_on_sky/main.cpp)
 target_link_libraries(sphere_on_sky PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
 
@@ -22,8 +19,7 @@ target_link_libraries(file_bench_simulator PRIVATE darkhole::darkhole darkhole::
 find_package(tomlplusplus REQUIRED)
 add_executable(darkhole_program darkhole/main.cpp)
 set_target_properties(darkhole_program PROPERTIES OUTPUT_NAME darkhole)
-target_link_libraries(darkhole_program PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json
-                      tomlplusplus::tomlplusplus)
+target_link_libraries(darkhole_program PRIVATE darkhole::experiment_compiled CLI11::CLI11)
 install(TARGETS darkhole_program RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
 # The examples run, at reduced sampling, as part of the test suite; their outputs are checked by check_outputs.cmake,
@@ -49,26 +45,6 @@ if(DARKHOLE_BUILD_TESTS)
             "-DARGS=--pupil-pixels;96"
             "-DEXPECT=internal/pupil.png;internal/apodizer.fits;internal/lyot_stop.png;internal/off_axis_psf.fits;internal/coronagraph_aberrated.png;vlt/coronagraph_unaberrated.fits;vlt/pupil.png"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  add_test(NAME example_sphere_dark_hole
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole
-            "-DARGS=--pupil-pixels;96;--iterations;1"
-            "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=2  # measured 2.8
-            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  # Over a 10 % band with broadband probing: one camera, the probe model summed over two sub-bands.
-  add_test(NAME example_sphere_dark_hole_band
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_band
-            "-DARGS=--pupil-pixels;96;--iterations;1;--bandwidth;0.1;--subbands;2;--wavelengths;5;--broadband-probes"
-            "-DEXPECT=summary.json;final_image.fits;final_image_subband_1.png;final_image_subband_2.fits;contrast_curves_subbands.png;invertibility.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=1.6  # measured 2.4
-            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  # Over a 10 % band with a camera per sub-band, calibrating after iteration 1: one set of maps through both sub-bands.
-  add_test(NAME example_sphere_dark_hole_band_calibrated
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_band_calibrated
-            "-DARGS=--pupil-pixels;96;--iterations;2;--bandwidth;0.1;--subbands;2;--wavelengths;3;--calibrate;--calibration-iterations;10"
-            "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subband_2.fits"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 5.2
-            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # The bench built in user code: a vortex, then the example's own sampled-mask policy, through the same loop.
   add_test(NAME example_custom_bench
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:custom_bench> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_custom_bench
@@ -86,29 +62,45 @@ if(DARKHOLE_BUILD_TESTS)
     "charge_without_vortex|--coronagraph,fqpm,--charge,4|--charge: expected only with --coronagraph vortex"
     "charge_zero|--charge,0|VortexMask charge: expected a non-zero topological charge"
     "mask_not_fits|--coronagraph,custom,--custom-mask,${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
-  # Two DMs, the second out of the pupil, probing with the second: both surfaces. The deep preset's ring probes flag
-  # no pixel, so the 2748-actuator decomposition (the cost under the sanitizers) runs once, not twice; in the half
-  # dark hole it took 56 s in all, against 88 s in the full one, which darkhole_run_sphere_internal_full_two_dms digs.
-  add_test(NAME example_sphere_dark_hole_two_dms
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_dark_hole> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_two_dms
-            "-DARGS=--pupil-pixels;96;--iterations;1;--dms;2;--probe-dm;2;--preset;deep"
-            "-DEXPECT=summary.json;dm_surface.png;dm2_surface.png;dm2_surface.fits;final_image.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=6  # measured 9.5 (2026-12-20)
+  # The paper's experiment, and over a 10 % band with broadband probing (one camera, the probe model summed over two
+  # sub-bands), through `darkhole run` on the shipped configurations at reduced sampling.
+  foreach(case "sphere_paper|--set;optics.pupil_pixels=96;--set;control.iterations=1|2"  # measured 2.8 (2026-12-18)
+               "sphere_paper_broadband|--set;optics.pupil_pixels=96;--set;control.iterations=1;--set;optics.bandwidth_fraction=0.1;--set;control.subbands=2;--set;optics.wavelengths=5;--set;estimator.mode='broadband'|1.6")  # measured 2.4
+    string(REPLACE "|" ";" fields "${case}")
+    list(GET fields 0 name)
+    list(GET fields -1 deeper_by)
+    list(REMOVE_AT fields 0 -1)
+    string(REGEX REPLACE "_broadband$" "" config ${name})
+    add_test(NAME darkhole_run_${name}
+      COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${name}
+              "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml;--no-cache;${fields}"
+              "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
+              -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=${deeper_by}
+              -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  endforeach()
+  # The 10 % band preset, calibrated, at reduced size: two sub-band cameras of 3 wavelengths, one set of maps fitted through
+  # every wavelength of each (sub_band_model), corrections on the model between images, and the band-sampling check.
+  add_test(NAME darkhole_run_sphere_band_10_calibrated
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band_10_calibrated
+            "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_band_10_calibrated.toml;--no-cache;--set;optics.pupil_pixels=64;--set;detector.pixels=64;--set;control.iterations=2;--set;control.subbands=2;--set;optics.wavelengths=4;--set;calibration.iterations=5;--set;calibration.exposures=16;--set;calibration.sub_band_model='wavelengths';--set;control.model_iterations=2"
+            "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subbands.fits;final_image_subband_2.png;contrast_curves_subbands.png"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 11 at 96 pupil pixels
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  # Band flags that do not fit together: a clean error naming the flag, and no output folder.
-  add_refusal_tests(sphere_dark_hole example_sphere_dark_hole_refuses
-    "subbands_without_band|--subbands,3|--subbands/--wavelengths/--broadband-probes: expected --bandwidth above 0"
-    "band_calibration_broadband|--bandwidth,0.1,--calibrate,--broadband-probes|--calibrate: expected a camera per sub-band"
-    "too_few_wavelengths|--bandwidth,0.1,--subbands,4,--wavelengths,3|--wavelengths: expected at least one simulated wavelength per sub-band"
-    "band_through_files|--bandwidth,0.1,--bench,files,--outbox,a,--inbox,b|--bandwidth: expected the simulated bench"
-    "calibration_sub_bands_monochromatic|--calibrate,--calibration-sub-bands,wavelengths|--calibration-sub-bands wavelengths: expected --calibrate over a band")
-  # The must-show of the file exchange at reduced sampling: the example against the simulator, whose detector is
+  # The deep preset with a controller that knows the true aberrations (`jacobian_model = "truth"`, a diagnostic).
+  add_test(NAME darkhole_run_sphere_deep_truth
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_deep_truth
+            "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_deep.toml;--no-cache;--set;optics.pupil_pixels=64;--set;control.iterations=2;--set;control.jacobian_model='truth'"
+            "-DEXPECT=summary.json;final_image.fits"
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  # The must-show of the file exchange at reduced sampling: `darkhole run` against the simulator example, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
-  add_test(NAME example_sphere_dark_hole_through_files
-    COMMAND ${CMAKE_COMMAND} -DSIMULATOR=$<TARGET_FILE:file_bench_simulator> -DPROGRAM=$<TARGET_FILE:sphere_dark_hole>
-            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_dark_hole_through_files -DOFFSET_X=0.3 -DOFFSET_Y=-0.2 -DROTATION=0.5
+  add_test(NAME example_file_bench_simulator_through_files
+    COMMAND ${CMAKE_COMMAND} -DSIMULATOR=$<TARGET_FILE:file_bench_simulator> -DPROGRAM=$<TARGET_FILE:darkhole_program>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
+            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_file_bench_simulator_through_files -DOFFSET_X=0.3 -DOFFSET_Y=-0.2 -DROTATION=0.5
             "-DSIMULATOR_ARGS=--pupil-pixels;96;--remove-tip-tilt;--timeout;300"
-            "-DARGS=--pupil-pixels;96;--iterations;2;--remove-tip-tilt;--timeout;300"
+            "-DARGS=--set;optics.pupil_pixels=96;--set;control.iterations=2;--set;instrument.timeout_s=300;--no-cache"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/file_bench_simulator/run_pair.cmake)
   add_test(NAME example_sphere_on_sky
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky
@@ -183,7 +175,7 @@ if(DARKHOLE_BUILD_TESTS)
   set_tests_properties(darkhole_kill_and_resume PROPERTIES COST 10000)
   # Random bytes, mutated shipped configurations and random --set overrides: read and built, or darkhole::Error.
   add_executable(fuzz_config darkhole/tests/fuzz_config.cpp)
-  target_link_libraries(fuzz_config PRIVATE darkhole::darkhole darkhole::io nlohmann_json::nlohmann_json tomlplusplus::tomlplusplus)
+  target_link_libraries(fuzz_config PRIVATE darkhole::experiment)
   add_test(NAME darkhole_fuzz_config
     COMMAND fuzz_config ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_vlt_half.toml ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_fuzz_config 600 120)
   add_test(NAME darkhole_calibration_fits_truth
@@ -195,9 +187,9 @@ if(DARKHOLE_BUILD_TESTS)
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_broken -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/broken_configs.cmake)
   # The longest tests start first on a fresh clone (no cost data yet), so that neither core idles at the end: each of
   # these took 35 to 97 s under the sanitizers (2026-12-18).
-  set_tests_properties(darkhole_calibration_fits_truth example_sphere_dark_hole_two_dms example_sphere_dark_hole_band_calibrated
+  set_tests_properties(darkhole_calibration_fits_truth darkhole_run_sphere_band_10_calibrated
                        darkhole_broken_configs darkhole_run_sphere_internal_full darkhole_run_sphere_internal_full_two_dms
-                       darkhole_run_band example_sphere_dark_hole_band example_sphere_dark_hole_through_files
+                       darkhole_run_band darkhole_run_sphere_paper_broadband example_file_bench_simulator_through_files
                        darkhole_run_sphere_internal_half darkhole_run_sphere_vlt_half darkhole_run_lab_vortex_half
                        PROPERTIES COST 5000)
 endif()

@@ -13,12 +13,17 @@ if(NOT Python3_FOUND OR NOT pybind11_FOUND)
 endif()
 
 set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
-pybind11_add_module(darkhole_python MODULE NO_EXTRAS src/module.cpp src/bind_optics.cpp src/bind_control.cpp)
-# One unity batch: the three sources instantiate the same darkhole and Eigen templates, which a batch compiles once
-# (their file-local helpers have distinct names, so the files can share one translation unit).
-set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir}
-                      UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
-target_link_libraries(darkhole_python PRIVATE darkhole::io)
+# The bindings compile as an object library (one unity batch: the four sources instantiate the same darkhole and
+# Eigen templates, which a batch compiles once; their file-local helpers have distinct names), linked to interface
+# targets only, so they start compiling at once instead of waiting for the compiled experiment the module links.
+add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_experiment.cpp)
+target_link_libraries(darkhole_python_objects PUBLIC darkhole::experiment pybind11::module)
+target_compile_definitions(darkhole_python_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
+set_target_properties(darkhole_python_objects PROPERTIES POSITION_INDEPENDENT_CODE ON CXX_VISIBILITY_PRESET hidden
+                      VISIBILITY_INLINES_HIDDEN ON UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
+pybind11_add_module(darkhole_python MODULE NO_EXTRAS $<TARGET_OBJECTS:darkhole_python_objects>)
+set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir})
+target_link_libraries(darkhole_python PRIVATE darkhole::experiment_compiled)
 add_custom_command(TARGET darkhole_python POST_BUILD
                    COMMAND ${CMAKE_COMMAND} -E copy_if_different ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/__init__.py ${package_dir}/__init__.py)
 
@@ -36,8 +41,8 @@ if(DARKHOLE_BUILD_TESTS)
   # The sanitized build loads the extension into an unsanitized interpreter: the sanitizer runtime must be loaded
   # first, and the interpreter's own allocations are not ours to report.
   set(test_env PYTHONPATH=${CMAKE_BINARY_DIR}/python)
-  if(TARGET sphere_dark_hole)
-    list(APPEND test_env DARKHOLE_SPHERE_DARK_HOLE=$<TARGET_FILE:sphere_dark_hole>)
+  if(TARGET darkhole_program)
+    list(APPEND test_env DARKHOLE_PROGRAM=$<TARGET_FILE:darkhole_program>)
   endif()
   if(DARKHOLE_SANITIZE)
     # libstdc++ right after the runtime: else ASan's __cxa_throw interceptor finds no real one to call

@@ -1,7 +1,10 @@
 find_package(doctest REQUIRED)
 include(doctest)
 
-add_executable(darkhole_tests
+# The suites compile as an object library: linked to interface targets only, they start compiling at once instead of
+# waiting for the compiled experiment and file_bench_simulator that the executable links and runs (on a fresh 2-core
+# build the suite's biggest batch was otherwise the last thing compiled, on one core).
+add_library(darkhole_test_objects OBJECT
   main.cpp
   core/test_grid.cpp
   core/test_mft.cpp
@@ -27,19 +30,24 @@ add_executable(darkhole_tests
   sim/test_ao_residuals.cpp
   instrument/test_instrument.cpp
   metrics/test_contrast.cpp
-  loop/test_dark_hole_loop.cpp)
-target_link_libraries(darkhole_tests PRIVATE darkhole::darkhole darkhole::io doctest::doctest)
+  loop/test_dark_hole_loop.cpp
+  experiment/test_experiment.cpp)
+# the experiment room's own instantiations come compiled (src/experiment/): the tests instantiate only what they add
+target_link_libraries(darkhole_test_objects PUBLIC darkhole::experiment doctest::doctest)
+target_compile_definitions(darkhole_test_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 14)
-target_include_directories(darkhole_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 14)
+target_include_directories(darkhole_test_objects PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
-target_compile_options(darkhole_tests PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
+target_compile_options(darkhole_test_objects PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
+add_executable(darkhole_tests)
+target_link_libraries(darkhole_tests PRIVATE darkhole_test_objects darkhole::experiment_compiled)
 # The file-exchange test runs a loop against examples/file_bench_simulator in another process.
 if(DARKHOLE_BUILD_EXAMPLES)
   add_dependencies(darkhole_tests file_bench_simulator)
-  target_compile_definitions(darkhole_tests PRIVATE DARKHOLE_FILE_BENCH_SIMULATOR="$<TARGET_FILE:file_bench_simulator>")
-  target_include_directories(darkhole_tests PRIVATE ${PROJECT_SOURCE_DIR}/examples/file_bench_simulator)
+  target_compile_definitions(darkhole_test_objects PRIVATE DARKHOLE_FILE_BENCH_SIMULATOR="${PROJECT_BINARY_DIR}/examples/file_bench_simulator")
+  target_include_directories(darkhole_test_objects PRIVATE ${PROJECT_SOURCE_DIR}/examples/file_bench_simulator)
 endif()
 doctest_discover_tests(darkhole_tests)
 

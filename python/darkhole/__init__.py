@@ -9,6 +9,10 @@ are read-only views into the object that holds them.
 
 Any object with ``image(command)`` and ``focal_grid()`` is an instrument: :func:`run_dark_hole_loop` calls it
 from the C++ loop, so a laboratory's own camera and DM code drives the loop unchanged.
+
+A whole experiment (a band, two DMs, phase masks, centring, a bench behind files) is a configuration file of the
+``darkhole`` program: ``spec = ExperimentSpec.from_toml("examples/configs/sphere_deep.toml", set={"control.iterations":
+5})``, then ``run_experiment(spec, out="out/deep")`` runs it as ``darkhole run`` does and returns its records.
 """
 
 from ._darkhole import *  # noqa: F401,F403

@@ -145,5 +145,6 @@ private:
 
 void bind_optics(py::module_& m);
 void bind_control(py::module_& m);
+void bind_experiment(py::module_& m);
 
 }  // namespace darkhole::python

@@ -9,4 +9,5 @@ PYBIND11_MODULE(_darkhole, m) {
     py::register_exception<darkhole::Error>(m, "Error", PyExc_ValueError);
     darkhole::python::bind_optics(m);
     darkhole::python::bind_control(m);
+    darkhole::python::bind_experiment(m);
 }

@@ -2,12 +2,15 @@
 
 import json
 import os
+import pathlib
 import subprocess
 
 import numpy as np
 import pytest
 
 import darkhole as dh
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "examples" / "configs"
 
 
 def test_the_snippet_as_written_digs():
@@ -25,9 +28,9 @@ def test_the_snippet_as_written_digs():
 
 
 def test_python_and_cpp_give_the_same_records(tmp_path):
-    program = os.environ.get("DARKHOLE_SPHERE_DARK_HOLE")
+    program = os.environ.get("DARKHOLE_PROGRAM")
     if program is None:
-        pytest.skip("DARKHOLE_SPHERE_DARK_HOLE (the sphere_dark_hole program) is not set")
+        pytest.skip("DARKHOLE_PROGRAM (the darkhole program) is not set")
     # 64 pupil pixels: the same code at a quarter of the cost of 128 (this test runs under the sanitizers too)
     bench = dh.sphere.bench(pupil_pixels=64)
     model = bench.aplc_model()
@@ -36,8 +39,9 @@ def test_python_and_cpp_give_the_same_records(tmp_path):
     estimator = dh.PairwiseEstimator(model, hole, dh.probes_below_obstruction(model.dm(), 0.20, 400e-9))
     controller = dh.Efc(dh.jacobian(model, hole, model.flat_command()), dh.TruncatedSvd(modes=700), gain=0.5)
     records = dh.run_dark_hole_loop(truth, estimator, controller, model.flat_command(), iterations=3, max_rising_iterations=2)
-    subprocess.run([program, "--iterations", "3", "--pupil-pixels", "64", "--out", str(tmp_path / "cpp")], check=True,
-                   stdout=subprocess.DEVNULL)
+    # the paper's experiment as the darkhole program reads it from its shipped configuration
+    subprocess.run([program, "run", str(CONFIGS / "sphere_paper.toml"), "--set", "optics.pupil_pixels=64", "--set",
+                    "control.iterations=3", "--no-cache", "--quiet", "--out", str(tmp_path / "cpp")], check=True)
     summary = json.loads((tmp_path / "cpp" / "summary.json").read_text())
     cpp = [it["mean_normalized_intensity"] for it in summary["iterations"]]
     python = [r.mean_normalized_intensity for r in records]

@@ -130,6 +130,16 @@ expect_failure(broadband_mono "[estimator]\nmode = \"broadband\"\n"
                "broadband_mono.toml:2: estimator.mode: expected \"per_subband\" unless \\[optics\\] bandwidth_nm is above 0")
 expect_failure(band_too_wide "[optics]\nbandwidth_nm = 2000\n"
                "band_too_wide.toml:2: optics.bandwidth_nm: expected a band width in nm from 0")
+expect_failure(band_twice "[optics]\nbandwidth_nm = 100\nbandwidth_fraction = 0.1\n"
+               "band_twice.toml:3: optics.bandwidth_fraction: expected either bandwidth_nm or bandwidth_fraction, not both, got both")
+expect_failure(band_fraction_too_wide "[optics]\nbandwidth_fraction = 0.6\n"
+               "band_fraction_too_wide.toml:2: optics.bandwidth_fraction: expected a band width from 0 \\(monochromatic\\) to 0.5 of the wavelength, got 0.6")
+expect_failure(sampling_check_mono "[optics]\nsampling_check = true\n"
+               "sampling_check_mono.toml:2: optics.sampling_check: expected false in monochromatic light")
+expect_failure(sub_band_model_mono "[calibration]\nenabled = true\nsub_band_model = \"wavelengths\"\n"
+               "sub_band_model_mono.toml:3: calibration.sub_band_model: expected \"centre\" unless enabled = true over a band")
+expect_failure(jacobian_model_bench "[instrument]\nkind = \"files\"\noutbox = \"o\"\ninbox = \"i\"\n[control]\njacobian_model = \"truth\"\n"
+               "jacobian_model_bench.toml:6: control.jacobian_model: expected \"ideal\" with \\[instrument\\] kind = \"files\"")
 # Found only once the Jacobian exists: still no output folder (the cache may hold the Jacobian).
 file(WRITE ${WORK}/too_many_modes.toml "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nmodes = 100000\n")
 execute_process(COMMAND ${PROGRAM} run ${WORK}/too_many_modes.toml --out ${WORK}/out_modes --no-cache

@@ -11,11 +11,11 @@
 #include <random>
 #include <sstream>
 
-#include "../experiment.hpp"
+#include "darkhole/experiment/spec.hpp"
+#include "darkhole/experiment/toml.hpp"
 
 namespace fs = std::filesystem;
 using namespace darkhole;
-using namespace darkhole::program;
 
 namespace {
 
@@ -101,7 +101,7 @@ int main(int argc, char** argv) {
         ++tried;
         try {
             const ConfigFile cfg(file, overrides);
-            const Experiment x = load_experiment(cfg);
+            const ExperimentSpec x = spec_from_toml(cfg);
             if (x.fpm_kind == "opaque_disk") {
                 const auto model = x.model<LyotCoronagraph>();
                 (void)model.normalized_intensity(model.flat_command());

@@ -59,11 +59,11 @@ struct Curve {
 
 /// How `plot_curves` draws curves.
 struct CurvePlot {
-    std::string title;
-    std::string x_label;
-    std::string y_label;
+    std::string title = {};
+    std::string x_label = {};
+    std::string y_label = {};
     bool log_y = true;
-    std::vector<Curve> curves;
+    std::vector<Curve> curves = {};
     int width_px = 800;
     int height_px = 560;
 };

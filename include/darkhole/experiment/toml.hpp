@@ -1,234 +1,288 @@
 #pragma once
-// A dark-hole experiment built from a configuration: the controller's optical model, the simulated instrument's
-// true aberrations, the dark hole, the probes and the loop settings. Everything is read and checked (FITS maps
-// included) before anything is written, so a broken configuration leaves no output behind.
+// Room `experiment`: an `ExperimentSpec` from a TOML file (toml++), read against a fixed schema. Every key has a
+// default taken from the SPHERE reference bench; an unknown key or section, a wrong type or an out-of-range value is
+// a `ConfigError` naming the file, the line, the key and what was expected. The shipped files are in
+// examples/configs/; presets are such files, not code.
 
-#include <nlohmann/json.hpp>
+#include <toml++/toml.h>
 
+#include <algorithm>
 #include <cstdint>
+#include <filesystem>
 #include <fstream>
-#include <iterator>
-#include <functional>
+#include <initializer_list>
 #include <optional>
-#include <variant>
+#include <set>
+#include <sstream>
+#include <string>
+#include <vector>
 
-#include "config.hpp"
-#include "darkhole/darkhole.hpp"
+#include "darkhole/experiment/spec.hpp"
 #include "darkhole/io/command_map_file.hpp"
 #include "darkhole/io/fits.hpp"
 
-namespace darkhole::program {
+namespace darkhole {
 
-using json = nlohmann::json;
-
-/// 64-bit FNV-1a: a stable digest of configuration text and input files for cache keys.
-inline std::uint64_t fnv1a(std::string_view bytes, std::uint64_t h = 1469598103934665603ull) {
-    for (unsigned char c : bytes) h = (h ^ c) * 1099511628211ull;
-    return h;
-}
-inline std::string hex(std::uint64_t h) {
-    char buffer[17];
-    std::snprintf(buffer, sizeof buffer, "%016llx", static_cast<unsigned long long>(h));
-    return buffer;
-}
-/// Digest of a file's bytes.
-inline std::string file_digest(const fs::path& path) {
-    std::ifstream in(path, std::ios::binary);
-    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    return hex(fnv1a(bytes));
-}
-
-/// How the controller's model is calibrated from the loop's own images.
-struct CalibrationSettings {
-    bool enabled = false;
-    int after = 1;
-    int every = 3;
-    /// "fine" (Gaussians `refinement` times as dense as the DM's actuators), "dm" (its influence functions) or
-    /// "pixels" (one per pupil pixel, with the power-law prior).
-    std::string basis = "fine";
-    int refinement = 2;
-    CalibrationOptions options = {};
-    std::size_t exposures = 64;
-};
-
-/// [instrument]: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).
-struct InstrumentSettings {
-    std::string kind = "simulated";
-    fs::path outbox, inbox;
-    double timeout_s = 60.0;
-    [[nodiscard]] bool files() const { return kind == "files"; }
-};
-
-/// [simulated_bench]: the bench `darkhole simulate-bench` plays on the far side of the folders: its true aberrations
-/// (generated), its noise, where its detector sits, and how many images it answers before it goes away (0: until
-/// told to stop).
-struct SimulatedBenchSettings {
-    Aberrations truth;
-    NoiseOptions noise;
-    double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
-    long images = 0;
-    /// Images in detector counts instead of normalised intensity: (I · peak rate · flat + dark) · exposure, the
-    /// peak rate being `noise.peak_photons_per_second` (one count per photon), with bad pixels hot or dead; and the
-    /// frames a calibration needs, for `simulate-bench --frames`.
-    bool counts = false;
-    double flat_rms = 0.03, dark_counts_per_s = 20.0, nd_transmission = 1e-3, psf_exposure_s = 0.01;
-    long bad_pixels = 10;
-    std::uint64_t defects_seed = 5;
-    /// The off-axis PSF frame through the bench's aberrations (as a bench measures it: normalised intensity is then
-    /// relative to the aberrated peak), or without them (the simulation's own reference, for comparisons with it).
-    bool psf_through_aberrations = true;
-};
-
-/// [calibration_frames]: the bench's images arrive in counts and are calibrated to normalised intensity
-/// (`DetectorCalibration`): background rate, flat, bad pixels, and the off-axis PSF through a neutral density.
-struct CalibrationFrames {
-    Image background_rate, flat, bad_pixels, psf;
-    double psf_exposure_s = 0.0, nd_transmission = 0.0, exposure_s = 0.0;
-    /// The calibration, the off-axis peak rate measured from `psf` with the brightest-pixel fraction the model
-    /// predicts for where the star falls on the pixels.
-    [[nodiscard]] DetectorCalibration calibration(double peak_fraction) const {
-        return {background_rate, flat, bad_pixels,
-                DetectorCalibration::measure_peak(psf, psf_exposure_s, nd_transmission, peak_fraction, background_rate, flat, bad_pixels)};
-    }
-};
-
-/// [centring]: satellite spots find the star on the detector, its sampling and rotation before the loop (or a
-/// `placement.json` an earlier centring wrote says them), and the model is registered on that placement.
-struct CentringSettings {
-    bool before_loop = false;
-    std::optional<fs::path> placement_file;
-    /// Cosines on the probing DM, all applied at once: ±cycles λ/D along each angle.
-    std::vector<CosinePattern> patterns;
-    /// The run registers its model on a placement (measured or read).
-    [[nodiscard]] bool registers() const { return before_loop || placement_file.has_value(); }
-};
-
-/// How the loop is run.
-struct ControlSettings {
-    std::string estimator = "pairwise";
-    /// Over a band: "per_subband" (a camera per sub-band, pair-wise estimation in each) or "broadband" (one camera,
-    /// the probe model summed over the band).
-    std::string estimator_mode = "per_subband";
-    /// Sub-bands the controller works in (1 in monochromatic light).
-    int subbands = 1;
-    PairwiseOptions pairwise = {};
-    std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
-    bool relax_and_bump = false;
-    EfcOptions efc = {};
-    /// Rings of the dark hole (in λ/D at the centre wavelength) whose intensity counts more in the EFC cost.
-    std::vector<RadialWeight> spatial_weights = {};
-    int iterations = 10;
-    int relinearize_every = 0;
-    /// Steps through the model per correction (`Efc::correct_through`; 1: the linear EFC step).
-    int model_steps = 1;
-    /// Corrections on the model per image, each re-linearised (`LoopOptions::model_iterations`; 1: one per image).
-    int model_iterations = 1;
-    int max_rising = 2;
-    double max_rise_factor = 0.0;
-    CalibrationSettings calibration = {};
-};
-
-/// Everything a run needs, built from a configuration file.
-struct Experiment {
-    PupilGrid pupil_grid;
-    FocalGrid detector;
-    double wavelength_m;
-    /// The band's width as a fraction of `wavelength_m` (0: monochromatic), and the wavelengths simulated over it.
-    double fractional_bandwidth = 0.0;
-    int wavelengths = 1;
-    double diameter_m;
-    Image pupil, apodizer, lyot_stop;
-    OpaqueDisk fpm;
-    DmGeometry dm;
-    Aberrations truth_aberrations;
-    Region dark_hole;
-    std::vector<Vector> probes;
-    ControlSettings control;
-    NoiseOptions noise;
-    /// What the controller's model depends on (the Jacobian cache key is its digest).
-    json model_description;
-    /// The whole configuration, resolved, for summary.json.
-    json description;
-    /// Digest of the configuration text with overrides: CFGHASH in every FITS file.
-    std::string config_hash;
-    /// Every DM ([dm] or each [[dm]], in command order; `dm` is the first), its distance from the
-    /// pupil plane, and the pupil's diameter on them.
-    std::vector<DmGeometry> dms = {};
-    std::vector<double> dm_distances_m = {};
-    double beam_diameter_m = 0.0;
-    /// The DM the probes are applied with (0-based).
-    std::size_t probe_dm = 0;
-    /// [fpm] kind: "opaque_disk" (the Lyot coronagraph, `fpm`), or a phase mask ("vortex", "four_quadrant").
-    std::string fpm_kind = "opaque_disk";
-    int vortex_charge = 2;
-    InstrumentSettings instrument;
-    SimulatedBenchSettings simulated_bench;
-    /// [command_map]: heights to the bench's own commands, applied to every command written to the outbox.
-    std::optional<LinearCommandMap> command_map;
-    CentringSettings centring;
-    std::optional<CalibrationFrames> frames;
-    /// The dark hole of [dark_hole] drawn on a detector grid (the model's, or the one a placement measured).
-    std::function<Region(const FocalGrid&)> draw_dark_hole;
-    /// Where the detector sits, once centred or read: `dark_hole` is then on its grid and `registration` resamples
-    /// the model there.
-    std::optional<DetectorPlacement> placement;
-    std::optional<Registration> registration;
-
-    /// The grid the images arrive on: the model's `detector`, or the placed one.
-    [[nodiscard]] FocalGrid image_grid() const { return registration ? registration->dark_hole().grid() : detector; }
-    /// Registers `model` on the detector `placement` describes: the dark hole is drawn again on its grid, and the
-    /// placement becomes part of what the Jacobian depends on.
-    template <class C>
-    void place_detector(const DetectorPlacement& p, const OpticalModel<C>& model) {
-        // the pixels of the dark hole the model's grid reaches (with the resampling's margin)
-        const FocalGrid placed = p.detector_grid(detector.rows(), detector.cols());
-        dark_hole = draw_dark_hole(placed) & Registration::coverable_region(model.focal_grid(), p, placed);
-        if (dark_hole.empty()) detail::fail<ConfigError>("[dark_hole]", "a dark hole with pixels on the placed detector that the model's grid covers", "an empty region");
-        registration = Registration::of(model, p, dark_hole);
-        placement = p;
-        model_description["placement"] = {{"star_px", {p.star.x, p.star.y}}, {"pixels_per_lambda_d", p.pixels_per_lambda_d},
-                                          {"rotation_rad", p.rotation_rad}};
+/// A parsed configuration file with `--set key=value` overrides applied.
+class ConfigFile {
+public:
+    /// Parses `path`, then applies each "section.key=value" of `overrides` (the value in TOML syntax).
+    ConfigFile(std::filesystem::path path, const std::vector<std::string>& overrides) : path_(std::move(path)) {
+        std::error_code ec;
+        if (!std::filesystem::is_regular_file(path_, ec)) detail::fail<ConfigError>(path_.string(), "a readable TOML configuration file");
+        try {
+            table_ = toml::parse_file(path_.string());
+        } catch (const toml::parse_error& e) {
+            std::ostringstream where;
+            where << path_.string() << ':' << e.source().begin.line;
+            detail::fail<ConfigError>(where.str(), "valid TOML: ", e.description());
+        }
+        for (const auto& o : overrides) apply_override(o);
     }
 
-    /// The coronagraph of [fpm]: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for
-    /// both phase masks.
-    template <class C>
-    [[nodiscard]] C coronagraph() const {
-        if constexpr (std::is_same_v<C, LyotCoronagraph>) {
-            return {pupil_grid, detector, fpm, lyot_stop};
-        } else {
-            const AnyPhaseMask mask = fpm_kind == "vortex" ? AnyPhaseMask(VortexMask(vortex_charge)) : AnyPhaseMask(FourQuadrantMask{});
-            return {pupil_grid, detector, mask, lyot_stop};
+    [[nodiscard]] const std::filesystem::path& path() const { return path_; }
+    [[nodiscard]] const toml::table& table() const { return table_; }
+    /// The file's folder: relative paths in the configuration are relative to it.
+    [[nodiscard]] std::filesystem::path folder() const { return path_.parent_path(); }
+
+    /// The configuration as TOML text (overrides included), for the output folder and the configuration hash.
+    [[nodiscard]] std::string text() const {
+        std::ostringstream out;
+        out << table_;
+        return out.str();
+    }
+
+    /// Throws unless every top-level key is one of `sections` (each a table; those in `arrays` may also be an array
+    /// of tables, [[name]]).
+    void require_sections(std::initializer_list<std::string_view> sections, std::initializer_list<std::string_view> arrays = {}) const {
+        for (auto&& [key, node] : table_) {
+            const std::string name(key.str());
+            if (std::find(sections.begin(), sections.end(), name) == sections.end())
+                detail::fail<ConfigError>(where(node, name), "one of the sections " + join(sections), "an unknown key");
+            const bool array = std::find(arrays.begin(), arrays.end(), name) != arrays.end();
+            if (array && node.is_array_of_tables() && !node.as_array()->empty()) continue;
+            if (!node.is_table())
+                detail::fail<ConfigError>(where(node, name), array ? "a table [" + name + "] or tables [[" + name + "]]" : "a table [" + name + "]",
+                                          type_name(node));
         }
     }
-    template <class C>
-    [[nodiscard]] OpticalModel<C> model() const {
-        C coronagraph = this->coronagraph<C>();
-        if (dms.size() <= 1 && (dm_distances_m.empty() || dm_distances_m.front() == 0.0))
-            return {std::move(coronagraph), pupil * apodizer, DeformableMirror(pupil_grid, dm), wavelength_m};
-        std::vector<PlacedDm> placed;
-        for (std::size_t i = 0; i < dms.size(); ++i) placed.push_back({DeformableMirror(pupil_grid, dms[i]), dm_distances_m[i]});
-        return {std::move(coronagraph), pupil, apodizer, std::move(placed), beam_diameter_m, wavelength_m};
+    /// The tables of section `name`: one for [name], each of [[name]], none if absent.
+    [[nodiscard]] std::vector<const toml::table*> tables(const std::string& name) const {
+        if (const toml::table* t = table_[name].as_table()) return {t};
+        std::vector<const toml::table*> out;
+        if (const toml::array* a = table_[name].as_array())
+            for (const toml::node& n : *a) out.push_back(n.as_table());
+        return out;
     }
-    [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
-    /// Light over a band ([optics] bandwidth_nm above 0).
-    [[nodiscard]] bool broadband() const { return fractional_bandwidth > 0; }
-    /// The simulated band: `control.subbands` sub-bands holding `wavelengths` wavelengths, a flat spectrum.
-    [[nodiscard]] Band band() const {
-        return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
+
+    /// "file:line: key" for error messages.
+    [[nodiscard]] std::string where(const toml::node& node, const std::string& key) const {
+        std::ostringstream out;
+        out << path_.string();
+        if (node.source().begin.line > 0) out << ':' << node.source().begin.line;
+        out << ": " << key;
+        return out.str();
     }
-    /// The basis the calibration fits the aberrations on.
-    template <class C>
-    [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<C>& model) const {
-        const std::string& b = control.calibration.basis;
-        if (b == "dm") return CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
-        if (b == "pixels") return CalibrationBasis::pixels(pupil_grid, model.entrance_amplitude());
-        return CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude(), control.calibration.refinement);
+    [[nodiscard]] std::string where(const std::string& key) const { return path_.string() + ": " + key; }
+
+    static std::string join(std::initializer_list<std::string_view> names) {
+        std::string out;
+        for (auto n : names) out += (out.empty() ? "" : ", ") + std::string(n);
+        return out;
     }
-    [[nodiscard]] std::string jacobian_key() const { return hex(fnv1a(model_description.dump())); }
+    static std::string type_name(const toml::node& node) {
+        switch (node.type()) {
+            case toml::node_type::table: return "a table";
+            case toml::node_type::array: return "an array";
+            case toml::node_type::string: return "a string";
+            case toml::node_type::integer: return "an integer";
+            case toml::node_type::floating_point: return "a number";
+            case toml::node_type::boolean: return "a boolean";
+            default: return "a date or time";
+        }
+    }
+
+private:
+    void apply_override(const std::string& assignment) {
+        const auto eq = assignment.find('=');
+        const auto dot = assignment.find('.');
+        if (eq == std::string::npos || dot == std::string::npos || dot > eq)
+            detail::fail<ConfigError>("--set " + assignment, "section.key=value");
+        const std::string section = trim(assignment.substr(0, dot)), key = trim(assignment.substr(dot + 1, eq - dot - 1));
+        toml::table parsed;
+        try {
+            parsed = toml::parse("value = " + assignment.substr(eq + 1), std::string_view("--set"));
+        } catch (const toml::parse_error& e) {
+            detail::fail<ConfigError>("--set " + assignment, "a TOML value after '=': ", e.description());
+        }
+        toml::table* target = table_[section].as_table();
+        if (!target) {
+            table_.insert_or_assign(section, toml::table{});
+            target = table_[section].as_table();
+        }
+        parsed["value"].node()->visit([&](auto&& value) { target->insert_or_assign(key, value); });
+    }
+    static std::string trim(std::string s) {
+        const auto first = s.find_first_not_of(" \t"), last = s.find_last_not_of(" \t");
+        return first == std::string::npos ? std::string() : s.substr(first, last - first + 1);
+    }
+
+    std::filesystem::path path_;
+    toml::table table_;
 };
 
-namespace detail_experiment {
+/// One [section] of a `ConfigFile`, read key by key with defaults, types and ranges checked.
+class ConfigSection {
+public:
+    /// The section `name` (absent: every key takes its default); a key not in `keys` is an error.
+    ConfigSection(const ConfigFile& file, std::string name, std::initializer_list<std::string_view> keys)
+        : ConfigSection(file, name, file.table()[name].as_table(), keys) {}
+    /// The table `table` of the file, named `name` in messages (e.g. "dm[2]" for the second [[dm]]).
+    ConfigSection(const ConfigFile& file, std::string name, const toml::table* table, std::initializer_list<std::string_view> keys)
+        : file_(file), name_(std::move(name)) {
+        if (const toml::table* t = table) {
+            table_ = t;
+            for (auto&& [key, node] : *t) {
+                const std::string k(key.str());
+                if (std::find(keys.begin(), keys.end(), k) == keys.end())
+                    detail::fail<ConfigError>(file.where(node, name_ + "." + k), "one of the keys " + ConfigFile::join(keys),
+                                              "an unknown key");
+            }
+        }
+    }
+
+    [[nodiscard]] bool has(const std::string& key) const { return node(key) != nullptr; }
+
+    /// A number (integers accepted) satisfying `ok`, described by `expected`.
+    template <class Ok>
+    [[nodiscard]] double number(const std::string& key, double fallback, Ok ok, std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return fallback;
+        std::optional<double> v;
+        if (n->is_integer()) v = static_cast<double>(n->as_integer()->get());
+        if (n->is_floating_point()) v = n->as_floating_point()->get();
+        if (!v) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        if (!std::isfinite(*v) || !ok(*v)) detail::fail<ConfigError>(where(*n, key), expected, *v);
+        return *v;
+    }
+    /// An integer satisfying `ok`, described by `expected`.
+    template <class Ok>
+    [[nodiscard]] std::int64_t integer(const std::string& key, std::int64_t fallback, Ok ok, std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return fallback;
+        if (!n->is_integer()) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        const std::int64_t v = n->as_integer()->get();
+        if (!ok(v)) detail::fail<ConfigError>(where(*n, key), expected, v);
+        return v;
+    }
+    [[nodiscard]] bool boolean(const std::string& key, bool fallback) const {
+        const toml::node* n = node(key);
+        if (!n) return fallback;
+        if (!n->is_boolean()) detail::fail<ConfigError>(where(*n, key), "true or false", ConfigFile::type_name(*n));
+        return n->as_boolean()->get();
+    }
+    /// One of `choices`.
+    [[nodiscard]] std::string choice(const std::string& key, std::string fallback, std::initializer_list<std::string_view> choices) const {
+        const toml::node* n = node(key);
+        if (!n) return fallback;
+        const std::string expected = "one of " + ConfigFile::join(choices);
+        if (!n->is_string()) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        const std::string v = n->as_string()->get();
+        if (std::find(choices.begin(), choices.end(), v) == choices.end())
+            detail::fail<ConfigError>(where(*n, key), expected, "\"" + v + "\"");
+        return v;
+    }
+    /// A path to an existing file, relative to the configuration's folder; empty if the key is absent.
+    [[nodiscard]] std::optional<std::filesystem::path> file(const std::string& key) const {
+        const toml::node* n = node(key);
+        if (!n) return std::nullopt;
+        if (!n->is_string()) detail::fail<ConfigError>(where(*n, key), "a file name", ConfigFile::type_name(*n));
+        std::filesystem::path p = n->as_string()->get();
+        if (p.is_relative()) p = file_.folder() / p;
+        std::error_code ec;
+        if (!std::filesystem::is_regular_file(p, ec)) detail::fail<ConfigError>(where(*n, key), "an existing file", p.string());
+        return p;
+    }
+    /// A folder's path, relative to the configuration's folder (it need not exist yet); empty if the key is absent.
+    [[nodiscard]] std::optional<std::filesystem::path> folder(const std::string& key) const {
+        const toml::node* n = node(key);
+        if (!n) return std::nullopt;
+        if (!n->is_string() || n->as_string()->get().empty()) detail::fail<ConfigError>(where(*n, key), "a folder name", ConfigFile::type_name(*n));
+        std::filesystem::path p = n->as_string()->get();
+        if (p.is_relative()) p = file_.folder() / p;
+        return p;
+    }
+    /// The file `key` names; an error if the key is absent (`why` says when it is needed).
+    [[nodiscard]] std::filesystem::path required_file(const std::string& key, std::string_view why) const {
+        auto p = file(key);
+        if (!p) detail::fail<ConfigError>(file_.where(name_ + "." + key), std::string("a FITS file name ") + std::string(why), "nothing");
+        return *p;
+    }
+    /// Pairs of integers [[a, b], …], each satisfying `ok`.
+    template <class Ok>
+    [[nodiscard]] std::vector<std::pair<int, int>> pairs(const std::string& key, std::vector<std::pair<int, int>> fallback, Ok ok,
+                                                         std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return fallback;
+        const toml::array* a = n->as_array();
+        if (!a) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        std::vector<std::pair<int, int>> out;
+        for (const toml::node& item : *a) {
+            const toml::array* pair = item.as_array();
+            if (!pair || pair->size() != 2 || !(*pair)[0].is_integer() || !(*pair)[1].is_integer())
+                detail::fail<ConfigError>(where(item, key), expected, "an entry that is not [integer, integer]");
+            const auto first = (*pair)[0].as_integer()->get(), second = (*pair)[1].as_integer()->get();
+            if (!ok(first, second)) detail::fail<ConfigError>(where(item, key), expected, "[", first, ", ", second, "]");
+            out.emplace_back(static_cast<int>(first), static_cast<int>(second));
+        }
+        return out;
+    }
+
+    /// Rows of `width` numbers [[a, b, …], …] (integers accepted), each row satisfying `ok`.
+    template <class Ok>
+    [[nodiscard]] std::vector<std::vector<double>> number_rows(const std::string& key, std::size_t width, Ok ok, std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return {};
+        const toml::array* a = n->as_array();
+        if (!a) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        std::vector<std::vector<double>> out;
+        for (const toml::node& item : *a) {
+            const toml::array* row = item.as_array();
+            if (!row || row->size() != width) detail::fail<ConfigError>(where(item, key), expected, "an entry that is not " + std::to_string(width) + " numbers");
+            std::vector<double> values;
+            for (const toml::node& v : *row) {
+                if (!v.is_number()) detail::fail<ConfigError>(where(v, key), expected, ConfigFile::type_name(v));
+                values.push_back(v.is_integer() ? static_cast<double>(v.as_integer()->get()) : v.as_floating_point()->get());
+            }
+            if (!std::all_of(values.begin(), values.end(), [](double v) { return std::isfinite(v); }) || !ok(values)) {
+                std::ostringstream got;
+                for (std::size_t i = 0; i < values.size(); ++i) got << (i ? ", " : "[") << values[i];
+                detail::fail<ConfigError>(where(item, key), expected, got.str() + "]");
+            }
+            out.push_back(std::move(values));
+        }
+        return out;
+    }
+
+    /// Throws a `ConfigError` for `key` of this section.
+    [[noreturn]] void fail(const std::string& key, std::string_view expected, const std::string& got) const {
+        const toml::node* n = node(key);
+        detail::fail<ConfigError>(n ? where(*n, key) : file_.where(name_ + "." + key), expected, got);
+    }
+
+private:
+    [[nodiscard]] const toml::node* node(const std::string& key) const { return table_ ? table_->get(key) : nullptr; }
+    [[nodiscard]] std::string where(const toml::node& n, const std::string& key) const { return file_.where(n, name_ + "." + key); }
+
+    const ConfigFile& file_;
+    std::string name_;
+    const toml::table* table_ = nullptr;
+};
+
+namespace detail::toml_spec {
+
+using json = nlohmann::json;
+using Section = ConfigSection;
 
 constexpr auto positive = [](double v) { return v > 0; };
 constexpr auto non_negative = [](double v) { return v >= 0; };
@@ -236,8 +290,8 @@ constexpr auto non_negative = [](double v) { return v >= 0; };
 inline Image pupil_map(const Section& s, const PupilGrid& grid, const std::string& kind, json& d) {
     if (kind == "circular") return circular_aperture(grid);
     if (kind == "vlt") return vlt_pupil(grid);
-    const fs::path f = s.required_file("file", "(pupil kind = \"fits\")");
-    d["file_digest"] = file_digest(f);
+    const std::filesystem::path f = s.required_file("file", "(pupil kind = \"fits\")");
+    d["file_digest"] = detail::file_digest(f);
     return transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
 }
 
@@ -249,9 +303,19 @@ inline Aberrations generated_aberrations(const Section& s, const PupilGrid& grid
                                       "an rms amplitude fraction in [0, 1)");
     const double power = s.number("power_law", 2.0, [](double v) { return v >= 0 && v <= 6; }, "a PSD power-law index in [0, 6]");
     const auto seed = static_cast<std::uint64_t>(s.integer("seed", 1, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    // on a grid wider than the pupil (a DM out of the pupil) the screens are drawn on the pupil-sized grid and placed at
+    // its centre, so a seed gives the same aberrations whatever room the array leaves around the pupil
+    const int across = grid.pixels_across(), at = (grid.size() - across) / 2;
+    const PupilGrid drawn(across, grid.diameter_m());
+    const Image drawn_pupil = pupil.block(at, at, across, across);
+    const auto placed = [&](const Image& map) {
+        Image out = Image::Zero(grid.size(), grid.size());
+        out.block(at, at, across, across) = map;
+        return out;
+    };
     Aberrations truth;
-    if (phase_nm > 0) truth.phase = phase_aberration(grid, pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed});
-    if (amplitude > 0) truth.log_amplitude = amplitude_aberration(grid, pupil, amplitude, {.power_law = power, .seed = seed + 1});
+    if (phase_nm > 0) truth.phase = placed(phase_aberration(drawn, drawn_pupil, phase_nm * 1e-9, wavelength_m, {.power_law = power, .seed = seed}));
+    if (amplitude > 0) truth.log_amplitude = placed(amplitude_aberration(drawn, drawn_pupil, amplitude, {.power_law = power, .seed = seed + 1}));
     // a tip-tilt loop holds the star on the mask (SPHERE's DTTS): without it, the screen's tilt moves the star off the
     // mask and the satellite spots with it
     const bool tip_tilt_removed = s.boolean("remove_tip_tilt", false);
@@ -273,11 +337,13 @@ inline NoiseOptions noise_options(const Section& s, const std::string& seed_key,
     return noise;
 }
 
-}  // namespace detail_experiment
+}  // namespace detail::toml_spec
 
-/// Reads and checks the whole configuration and builds the experiment.
-inline Experiment load_experiment(const ConfigFile& cfg) {
-    using namespace detail_experiment;
+/// Reads and checks the whole configuration (FITS maps included) and builds the experiment's spec: a broken
+/// configuration is refused before anything is written.
+inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
+    using namespace detail::toml_spec;
+    using json = nlohmann::json;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
                           "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map",
                           "centring", "calibration_frames"},
@@ -310,14 +376,26 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     if (instrument.files())
         all["instrument"].update({{"outbox", instrument.outbox.string()}, {"inbox", instrument.inbox.string()}, {"timeout_s", instrument.timeout_s}});
 
-    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "wavelengths", "beam_diameter_m"});
+    const Section optics(cfg, "optics", {"wavelength_nm", "diameter_m", "pupil_pixels", "bandwidth_nm", "bandwidth_fraction", "wavelengths",
+                                         "beam_diameter_m", "sampling_check"});
     const double wavelength_m = optics.number("wavelength_nm", sphere::wavelength_m * 1e9, positive, "a positive wavelength in nm") * 1e-9;
-    const double bandwidth_nm = optics.number("bandwidth_nm", 0.0, [wavelength_m](double v) { return v >= 0 && v <= 0.5 * wavelength_m * 1e9; },
-                                              "a band width in nm from 0 (monochromatic) to half the wavelength");
+    if (optics.has("bandwidth_nm") && optics.has("bandwidth_fraction"))
+        optics.fail("bandwidth_fraction", "either bandwidth_nm or bandwidth_fraction, not both", "both");
+    // the band as a fraction of the wavelength, kept exact when given so (bandwidth_nm / wavelength_nm rounds)
+    const double fraction = optics.number("bandwidth_fraction", 0.0, [](double v) { return v >= 0 && v <= 0.5; },
+                                          "a band width from 0 (monochromatic) to 0.5 of the wavelength");
+    const double bandwidth_nm = optics.has("bandwidth_fraction")
+                                    ? fraction * wavelength_m * 1e9
+                                    : optics.number("bandwidth_nm", 0.0, [wavelength_m](double v) { return v >= 0 && v <= 0.5 * wavelength_m * 1e9; },
+                                                    "a band width in nm from 0 (monochromatic) to half the wavelength");
+    const double fractional_bandwidth = optics.has("bandwidth_fraction") ? fraction : bandwidth_nm * 1e-9 / wavelength_m;
+    const bool sampling_check = optics.boolean("sampling_check", false);
+    if (sampling_check && bandwidth_nm == 0)
+        optics.fail("sampling_check", "false in monochromatic light (it images the final command with twice the wavelengths of a band)", "true");
     // [control] subbands is read here: the band (and so the Jacobian's key) depends on it
     const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every", "model_steps", "model_iterations",
                                          "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands",
-                                         "spatial_weights"});
+                                         "spatial_weights", "jacobian_model"});
     const int subbands = static_cast<int>(ctl_s.integer("subbands", 1, [bandwidth_nm](auto v) { return v >= 1 && v <= 100 && (v == 1 || bandwidth_nm > 0); },
                                                         "1 to 100 sub-bands (more than 1 only with [optics] bandwidth_nm above 0)"));
     const int wavelengths = static_cast<int>(optics.integer("wavelengths", bandwidth_nm > 0 ? 2 * subbands + 1 : 1,
@@ -388,7 +466,6 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     if (grid_pixels > 8192) optics.fail("beam_diameter_m", "a beam and DM distances whose propagation fits in 8192 pixels", std::to_string(grid_pixels));
     if (out_of_pupil) model["optics"].update({{"beam_diameter_m", beam_diameter_m}, {"pupil_grid_pixels", grid_pixels}});
     const DmGeometry& dm = dms.front();
-    const int n = dm.actuators_across;
     const PupilGrid grid(pupil_pixels, diameter_m, grid_pixels);
 
     const Section pupil_s(cfg, "pupil", {"kind", "file"});
@@ -422,8 +499,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     if (apo_kind == "none") {
         apodizer = Image::Ones(grid.size(), grid.size());
     } else if (apo_kind == "fits") {
-        const fs::path f = apo_s.required_file("file", "(apodizer kind = \"fits\")");
-        model["apodizer"]["file_digest"] = file_digest(f);
+        const std::filesystem::path f = apo_s.required_file("file", "(apodizer kind = \"fits\")");
+        model["apodizer"]["file_digest"] = detail::file_digest(f);
         apodizer = transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
     } else {
         const std::string design = apo_s.choice("design_pupil", "vlt", {"vlt", "circular", "pupil"});
@@ -440,8 +517,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     Image stop;
     LyotStopGeometry stop_geometry;
     if (stop_s.has("file")) {
-        const fs::path f = *stop_s.file("file");
-        model["lyot_stop"] = {{"file_digest", file_digest(f)}};
+        const std::filesystem::path f = *stop_s.file("file");
+        model["lyot_stop"] = {{"file_digest", detail::file_digest(f)}};
         stop = transmission_map(read_fits_image(f, grid.size(), grid.size()), grid, f.string());
     } else {
         stop_geometry.outer_diameter = stop_s.number("outer_diameter", 0.96, positive, "a positive fraction of D");
@@ -476,12 +553,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     const double width = dh_s.number("width_lambda_d", 31.0, positive, "a positive size in λ/D");
     const double outer = dh_s.number("outer_lambda_d", 15.85, [inner](double v) { return v > inner; }, "an outer radius beyond the inner edge, in λ/D");
     const Side hdh_side = side == "right" ? Side::right : side == "left" ? Side::left : side == "top" ? Side::top : Side::bottom;
-    const auto draw_dark_hole = [=](const FocalGrid& g) {
-        return shape == "half"   ? half_dark_hole(g, hdh_side, inner, depth, width)
-               : shape == "full" ? full_dark_hole(g, width).minus(annulus(g, 0.0, std::max(inner, 1e-9)))
-                                 : annulus(g, inner, outer);
-    };
-    const Region dark_hole = draw_dark_hole(detector);
+    const DarkHoleShape dark_hole_shape{shape, hdh_side, inner, depth, width, outer};
+    const Region dark_hole = dark_hole_shape.draw(detector);
     if (dark_hole.empty()) dh_s.fail("shape", "a dark hole with at least one detector pixel", "an empty region");
     model["dark_hole"] = {{"shape", shape}, {"side", side}, {"inner_edge_lambda_d", inner}, {"depth_lambda_d", depth},
                           {"width_lambda_d", width}, {"outer_lambda_d", outer}};
@@ -500,12 +573,12 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
             const Image nm = read_fits_image(*f, grid.size(), grid.size());
             detail::require_finite(nm, f->string());
             truth.phase = nm * (2 * pi * 1e-9 / wavelength_m);
-            ab["phase_file_digest"] = file_digest(*f);
+            ab["phase_file_digest"] = detail::file_digest(*f);
         }
         if (const auto f = ab_s.file("log_amplitude_file")) {
             truth.log_amplitude = read_fits_image(*f, grid.size(), grid.size());
             detail::require_finite(truth.log_amplitude, f->string());
-            ab["log_amplitude_file_digest"] = file_digest(*f);
+            ab["log_amplitude_file_digest"] = detail::file_digest(*f);
         }
         if (truth.phase.size() == 0 && truth.log_amplitude.size() == 0)
             ab_s.fail("phase_file", "a phase_file or a log_amplitude_file for kind = \"fits\"", "neither");
@@ -582,7 +655,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         const Image map = read_fits_image(*f, detector.rows(), detector.cols());
         detail::require_finite(map, f->string());
         control.pairwise.bad_pixels = map != 0.0;
-        est["bad_pixel_map_digest"] = file_digest(*f);
+        est["bad_pixel_map_digest"] = detail::file_digest(*f);
         est["bad_pixels"] = control.pairwise.bad_pixels.count();
     }
 
@@ -611,6 +684,9 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     control.model_iterations = static_cast<int>(ctl_s.integer("model_iterations", 1, [](auto v) { return v >= 1 && v <= 20; },
                                                               "1 to 20 corrections on the model per image (1: one per image)"));
     control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
+    control.jacobian_model = ctl_s.choice("jacobian_model", "ideal", {"ideal", "truth"});
+    if (control.jacobian_model == "truth" && instrument.files())
+        ctl_s.fail("jacobian_model", "\"ideal\" with [instrument] kind = \"files\" (a bench keeps its truth to itself)", "\"truth\"");
 
     const Section noise_s(cfg, "noise", {"photons_per_second", "exposure_s", "read_noise_e", "background_e_per_s", "seed"});
     json noise_json;
@@ -661,13 +737,13 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
         const Section map_s(cfg, "command_map", {"file", "offset_file"});
         Eigen::Index heights = 0;
         for (const DmGeometry& g : dms) heights += static_cast<Eigen::Index>(g.actuators_across) * g.actuators_across;
-        const fs::path f = map_s.required_file("file", "(the matrix from heights to the bench's commands, outputs x heights)");
+        const std::filesystem::path f = map_s.required_file("file", "(the matrix from heights to the bench's commands, outputs x heights)");
         LinearCommandMap map = read_command_map(f, heights);
-        json m = {{"file", f.string()}, {"file_digest", file_digest(f)}, {"outputs", map.outputs()}, {"heights", heights}};
+        json m = {{"file", f.string()}, {"file_digest", detail::file_digest(f)}, {"outputs", map.outputs()}, {"heights", heights}};
         if (const auto o = map_s.file("offset_file")) {
             const Image offset = read_fits_image(*o, 1, map.outputs());
             map = LinearCommandMap(map.matrix(), offset.row(0).transpose().matrix());
-            m.update({{"offset_file", o->string()}, {"offset_file_digest", file_digest(*o)}});
+            m.update({{"offset_file", o->string()}, {"offset_file_digest", detail::file_digest(*o)}});
         }
         command_map = std::move(map);
         all["command_map"] = m;
@@ -690,7 +766,7 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
                 detail::fail<FileError>(path->string(), "one " + std::to_string(detector.rows()) + " x " + std::to_string(detector.cols()) +
                                         " frame on the [detector] grid");
             fj[key] = path->string();
-            fj[key + "_digest"] = file_digest(*path);
+            fj[key + "_digest"] = detail::file_digest(*path);
             if (key == "psf_file") {  // its exposure and neutral density, when the file says them
                 if (data.keywords.count("EXPTIME")) f.psf_exposure_s = data.number("EXPTIME");
                 if (data.keywords.count("NDTRANS")) f.nd_transmission = data.number("NDTRANS");
@@ -748,11 +824,11 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     }
     json cen = {{"before_loop", centring.before_loop}, {"patterns", json::array()}};
     for (const auto& p : centring.patterns) cen["patterns"].push_back({p.cycles, p.amplitude_m * 1e9, p.angle_rad * 180 / pi});
-    if (centring.placement_file) cen.update({{"placement_file", centring.placement_file->string()}, {"placement_file_digest", file_digest(*centring.placement_file)}});
+    if (centring.placement_file) cen.update({{"placement_file", centring.placement_file->string()}, {"placement_file_digest", detail::file_digest(*centring.placement_file)}});
     all["centring"] = cen;
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
-                                             "fit_amplitude", "iterations", "exposures"});
+                                             "fit_amplitude", "iterations", "exposures", "sub_band_model"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -764,7 +840,8 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     CalibrationOptions& co = cal.options;
     const double phase_prior_nm = cal_s.number("phase_prior_nm", co.phase_rms_rad * wavelength_m / (2 * pi) * 1e9,
                                                [](double v) { return v >= 1e-3 && v <= 1e6; }, "a prior rms in [0.001, 1e6] nm");
-    co.phase_rms_rad = phase_prior_nm * 1e-9 * 2 * pi / wavelength_m;
+    // the default stays the library's own, not its round trip through nm
+    if (cal_s.has("phase_prior_nm")) co.phase_rms_rad = phase_prior_nm * 1e-9 * 2 * pi / wavelength_m;
     co.log_amplitude_rms = cal_s.number("log_amplitude_prior", co.log_amplitude_rms, [](double v) { return v >= 1e-6 && v <= 100; },
                                         "a prior rms of the log-amplitude in [1e-6, 100]");
     co.fit_log_amplitude = cal_s.boolean("fit_amplitude", true);
@@ -773,6 +850,10 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
                                                            "1 to 10000 images kept"));
     if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
+    const std::string sub_band_model = cal_s.choice("sub_band_model", "centre", {"centre", "wavelengths"});
+    if (sub_band_model == "wavelengths" && !(cal.enabled && bandwidth_nm > 0))
+        cal_s.fail("sub_band_model", "\"centre\" unless enabled = true over a band ([optics] bandwidth_nm above 0)", "\"wavelengths\"");
+    cal.sub_band_fit = sub_band_model == "wavelengths" ? SubBandFit::wavelengths : SubBandFit::centre;
     // the images' own noise sets the fit's weights; saturated and bad pixels stay out of it as out of the estimate
     if (noise.peak_photons_per_second > 0) {
         co.peak_photons = noise.peak_photons_per_second * noise.exposure_s;
@@ -781,31 +862,36 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     co.saturation = control.pairwise.saturation;
     co.bad_pixels = control.pairwise.bad_pixels;
 
+    // a controller that knows the truth has another Jacobian (and cache key)
+    if (control.jacobian_model == "truth") model["jacobian_model"] = {{"kind", "truth"}, {"aberrations", ab}};
     all["model"] = model;
     all["aberrations"] = ab;
     all["probes"] = pr;
     est["mode"] = control.estimator_mode;
     all["estimator"] = est;
-    all["band"] = {{"center_nm", wavelength_m * 1e9}, {"bandwidth_nm", bandwidth_nm}, {"fractional_width", bandwidth_nm * 1e-9 / wavelength_m},
+    all["band"] = {{"center_nm", wavelength_m * 1e9}, {"bandwidth_nm", bandwidth_nm}, {"fractional_width", fractional_bandwidth},
                    {"wavelengths", wavelengths}, {"subbands", subbands}, {"spectrum", "flat (equal photons per unit wavelength)"}};
     all["control"] = {{"subbands", subbands}, {"regularization", reg}, {"modes", modes}, {"tikhonov", alpha}, {"tikhonov_scale", "relative to the largest singular value"},
                       {"schedule", schedule}, {"gain", control.efc.gain}, {"iterations", control.iterations},
                       {"relinearize_every", control.relinearize_every}, {"model_steps", control.model_steps}, {"model_iterations", control.model_iterations}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
                       {"step_limit_nm", control.efc.step_limit_m * 1e9},
-                      {"spatial_weights", rings_json}};
+                      {"spatial_weights", rings_json}, {"jacobian_model", control.jacobian_model}};
     all["calibration"] = {{"enabled", cal.enabled}, {"after", cal.after}, {"every", cal.every}, {"basis", cal.basis},
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
-                          {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e}};
+                          {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
+                          {"sub_band_model", sub_band_model}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();
-    const std::string hash = hex(fnv1a(cfg.text()));
+    const std::string hash = detail::hex(detail::fnv1a(cfg.text()));
     all["configuration_hash"] = hash;
 
-    Experiment x{grid, detector, wavelength_m, bandwidth_nm * 1e-9 / wavelength_m, wavelengths, diameter_m, pupil, apodizer, stop, fpm, dm, std::move(truth), dark_hole,
-                 std::move(probes), control, noise, std::move(model), std::move(all), hash};
+    ExperimentSpec x{.pupil_grid = grid, .detector = detector, .wavelength_m = wavelength_m, .fractional_bandwidth = fractional_bandwidth,
+                     .wavelengths = wavelengths, .diameter_m = diameter_m, .pupil = pupil, .apodizer = apodizer, .lyot_stop = stop, .fpm = fpm,
+                     .dm = dm, .truth_aberrations = std::move(truth), .dark_hole = dark_hole, .probes = std::move(probes), .control = control,
+                     .noise = noise, .model_description = std::move(model), .description = std::move(all), .config_hash = hash};
     x.fpm_kind = fpm_kind;
     x.vortex_charge = charge;
     x.instrument = instrument;
@@ -813,7 +899,10 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     x.command_map = std::move(command_map);
     x.centring = std::move(centring);
     x.frames = std::move(frames);
-    x.draw_dark_hole = draw_dark_hole;
+    x.dark_hole_shape = dark_hole_shape;
+    x.sampling_check = sampling_check;
+    x.config_text = cfg.text();
+    x.config_file = cfg.path();
     x.dms = std::move(dms);
     x.dm_distances_m = std::move(distances);
     x.beam_diameter_m = beam_diameter_m;
@@ -821,4 +910,4 @@ inline Experiment load_experiment(const ConfigFile& cfg) {
     return x;
 }
 
-}  // namespace darkhole::program
+}  // namespace darkhole

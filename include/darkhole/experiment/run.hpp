@@ -1,0 +1,1014 @@
+#pragma once
+// Room `experiment`: an `ExperimentSpec` built and run. Building turns the spec into the typed objects (the model,
+// the truth, the instrument, the estimator, the controller, the calibration and the model hooks) for the coronagraph
+// policy its fpm names; running owns the loop, the recorder, the checkpoint, the Jacobian cache and the standard
+// outputs (outputs.hpp). Every front-end calls the functions at the end of this file: `run_experiment`,
+// `write_experiment_jacobian`, `write_experiment_probes`, `centre_experiment` and `simulate_bench`.
+//
+// The templates behind them are instantiated for the shipped policies in src/experiment/ (one file per policy); a
+// front-end that defines DARKHOLE_EXPERIMENT_COMPILED (target darkhole::experiment_compiled) compiles none of them.
+// Without the macro the header is self-contained, as the rest of the library.
+
+#include <nlohmann/json.hpp>
+#include <sys/resource.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <random>
+#include <sstream>
+#include <string>
+#include <type_traits>
+#include <variant>
+#include <vector>
+
+#include "darkhole/experiment/outputs.hpp"
+#include "darkhole/experiment/spec.hpp"
+#include "darkhole/io/io.hpp"
+
+namespace darkhole {
+
+/// How a run is carried out, besides what the spec says: where its files go, whether it resumes, the Jacobian
+/// cache, and where progress is reported.
+struct RunOptions {
+    /// The output folder (created if need be).
+    std::filesystem::path out = "out/experiment";
+    /// Continue from the output folder's checkpoint.fits (of the same configuration); without one, start afresh.
+    bool resume = false;
+    /// Write checkpoint.fits after every iteration.
+    bool checkpoint = true;
+    /// The Jacobian cache's folder (none: neither read nor write a cache).
+    std::optional<std::filesystem::path> cache_dir = {};
+    /// Also write one JSON object per iteration to this file.
+    std::optional<std::filesystem::path> log_json = {};
+    /// Progress lines (none: silent).
+    std::function<void(const std::string& line)> report = {};
+    /// Progress of a long computation (the Jacobian): what, done of total, seconds so far.
+    std::function<void(const char* what, Eigen::Index done, Eigen::Index total, double seconds)> progress = {};
+    /// `simulate_bench` only: the folders it reads commands from and writes images to, how long it waits for each
+    /// command, and where it first writes the calibration frames of a bench in counts.
+    std::filesystem::path outbox = {}, inbox = {};
+    double bench_timeout_s = 600.0;
+    std::optional<std::filesystem::path> frames = {};
+};
+
+/// What a run produced: summary.json's content and the loop's records.
+struct ExperimentResult {
+    nlohmann::json summary;
+    std::vector<IterationRecord> records;
+};
+
+namespace detail::experiment {
+
+using clock_type = std::chrono::steady_clock;
+inline double seconds_since(clock_type::time_point t) { return std::chrono::duration<double>(clock_type::now() - t).count(); }
+
+/// Peak resident memory of this process so far, MiB (Linux reports ru_maxrss in KiB).
+inline double peak_memory_mib() {
+    rusage usage{};
+    ::getrusage(RUSAGE_SELF, &usage);
+    return static_cast<double>(usage.ru_maxrss) / 1024.0;
+}
+
+/// "file: key", as a configuration's errors name a key.
+inline std::string where(const ExperimentSpec& x, const std::string& key) { return x.config_file.string() + ": " + key; }
+
+/// One run's progress lines and bar (through `RunOptions`), and the records it produced.
+class Session {
+public:
+    explicit Session(const RunOptions& o) : o_(o) {}
+    template <class... A>
+    void line(const char* format, A... a) const {
+        if (!o_.report) return;
+        const int n = std::snprintf(nullptr, 0, format, a...);
+        std::string text(static_cast<std::size_t>(std::max(n, 0)), '\0');
+        std::snprintf(text.data(), text.size() + 1, format, a...);
+        o_.report(text);
+    }
+    void bar(const char* what, Eigen::Index done, Eigen::Index total, clock_type::time_point start) const {
+        if (o_.progress) o_.progress(what, done, total, seconds_since(start));
+    }
+    std::vector<IterationRecord> records;
+
+private:
+    const RunOptions& o_;
+};
+
+using json = nlohmann::json;
+namespace fs = std::filesystem;
+
+/// The model's Jacobian around the flat DM: from the cache if a file with its key is there, else computed
+/// (with a progress bar) and stored.
+template <class C>
+Jacobian obtain_jacobian(const ExperimentSpec& x, const OpticalModel<C>& model, const RunOptions& o, Session& report,
+                         double& seconds, bool& reused) {
+    const fs::path cached = o.cache_dir.value_or(fs::path()) / ("jacobian-" + x.jacobian_key() + ".fits");
+    const Band band = x.band();
+    const std::vector<double> weights = sub_band_weights(band);
+    // over a band the sub-bands' Jacobians are stacked (see band_jacobian): the dark hole's rows once per sub-band
+    Jacobian j = detail::empty_jacobian(model, x.dark_hole, model.flat_command());
+    if (weights.size() > 1) {
+        const std::vector<Eigen::Index> pixels = j.pixels;
+        for (std::size_t b = 1; b < weights.size(); ++b) j.pixels.insert(j.pixels.end(), pixels.begin(), pixels.end());
+        j.matrix.resize(static_cast<Eigen::Index>(j.pixels.size()), j.matrix.cols());
+    }
+    std::error_code ec;
+    const auto t0 = clock_type::now();
+    if (o.cache_dir && fs::is_regular_file(cached, ec)) {
+        const FitsData data = read_fits(cached);
+        if (data.planes.size() == 2 && data.planes[0].rows() == j.matrix.rows() && data.planes[0].cols() == j.matrix.cols() &&
+            data.text("JACKEY") == x.jacobian_key()) {
+            j.matrix.real() = data.planes[0].matrix();
+            j.matrix.imag() = data.planes[1].matrix();
+            seconds = seconds_since(t0);
+            reused = true;
+            report.line("Jacobian: reused the cached %ld x %ld Jacobian %s (same model, key %s)", static_cast<long>(j.matrix.rows()),
+                        static_cast<long>(j.matrix.cols()), cached.c_str(), x.jacobian_key().c_str());
+            return j;
+        }
+        report.line("Jacobian: cached file %s does not match this model; recomputing", cached.c_str());
+    }
+    if (x.broadband())
+        j = band_jacobian(PolychromaticModel<C>(model, band), x.dark_hole, model.flat_command(), weights);
+    else if (x.registration)  // over the model pixels the detector's dark hole reads, resampled onto it
+        j = jacobian(model, *x.registration, model.flat_command(),
+                     [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
+    else
+        j = jacobian(model, x.dark_hole, model.flat_command(),
+                     [&](Eigen::Index done, Eigen::Index total) { report.bar("Jacobian", done, total, t0); });
+    seconds = seconds_since(t0);
+    reused = false;
+    report.line("Jacobian: %ld dark-hole pixels%s x %ld actuators computed in %.2f s", static_cast<long>(j.matrix.rows()),
+                x.broadband() ? (" (" + std::to_string(weights.size()) + " sub-bands)").c_str() : "", static_cast<long>(j.matrix.cols()), seconds);
+    if (o.cache_dir) {
+        fs::create_directories(cached.parent_path(), ec);
+        try {
+            write_jacobian(cached, j, x);
+            report.line("Jacobian: cached as %s", cached.c_str());
+        } catch (const FileError& e) {
+            report.line("Jacobian: not cached (%s)", e.what());
+        }
+    }
+    return j;
+}
+
+
+/// The loop, its pictures and its summary; `truth` is the simulation's bench (an `OpticalModel`, or a
+/// `PolychromaticModel` over a band; null for a bench behind files, judged by the images it returns), `relinearize`
+/// the controller's Jacobian at a DM command and `field` its model's dark-hole field there (for `[control] model_steps` and
+/// `model_iterations`).
+template <class C, class Estimator, class R, class Truth, class I>
+json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, const Truth* truth,
+              I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
+              std::function<Jacobian(const Vector&)> relinearize, std::function<ComplexVector(const Vector&)> field) {
+    constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<C>>;
+    LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
+                           .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
+    const fs::path checkpoint_file = out / "checkpoint.fits";
+    if (!!o.checkpoint)
+        options.checkpoint = [&](const LoopCheckpoint& state) {
+            write_checkpoint(checkpoint_file, state, {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}});
+        };
+    std::optional<LoopCheckpoint> resume_from;
+    if (o.resume) {
+        std::error_code ec;
+        if (fs::is_regular_file(checkpoint_file, ec)) {
+            CheckpointFile file = read_checkpoint(checkpoint_file);
+            const auto hash = file.keywords.find("CFGHASH");
+            if (hash == file.keywords.end() || hash->second != x.config_hash)
+                detail::fail(checkpoint_file.string(), "a checkpoint of this configuration (CFGHASH " + x.config_hash + ")",
+                             hash == file.keywords.end() ? std::string("none") : hash->second);
+            report.line("resuming from %s after iteration %d", checkpoint_file.c_str(), file.state.iteration());
+            resume_from = std::move(file.state);
+            if (!truth) {  // a bench: its DM may hold whatever the stopped run sent last
+                const double then = resume_from->records.back().mean_normalized_intensity;
+                const int at = resume_from->iteration();
+                options.resent_command = [&report, &x, then, at](const Image& image) {
+                    report.line("resumed: the checkpoint's command sent to the bench again; mean normalised intensity %.3e now, %.3e at "
+                                "iteration %d", mean_normalized_intensity(image, x.dark_hole), then, at);
+                };
+            }
+        } else {
+            report.line("no checkpoint in %s: starting from the beginning", out.c_str());
+        }
+    }
+    options.jacobian = std::move(relinearize);
+    options.model_steps = x.control.model_steps;
+    options.model_iterations = x.control.model_iterations;
+    options.model_field = std::move(field);
+    if (calibration) {
+        calibrate_with(options, *calibration);
+        options.calibrate_after = x.control.calibration.after;
+        options.calibrate_every = x.control.calibration.every;
+        options.calibration_exposures = x.control.calibration.exposures;
+    }
+    if constexpr (std::is_same_v<R, Tikhonov>)
+        if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};
+
+    std::unique_ptr<detail::AtomicFile> log;
+    std::ofstream log_stream;
+    if (o.log_json) {
+        log = std::make_unique<detail::AtomicFile>(*o.log_json);
+        log_stream.open(log->temporary());
+    }
+    json iterations = json::array();
+    std::vector<Image> images, estimated, last_sub_bands;
+    std::vector<std::vector<Image>> surfaces_nm;  // per DM, per iteration
+    std::vector<ContrastCurve> curves;
+    Vector previous = model.flat_command();
+    double previous_mean = 0;
+    const std::vector<double> weights = sub_band_weights(x.band());
+    const auto observer = [&](const IterationRecord& r) {
+        Image true_image = r.image;  // a bench's own image, or below the simulation's noiseless one
+        json sub_band_means = json::array();
+        if constexpr (over_band) {
+            last_sub_bands = truth->sub_band_intensities(r.command);
+            true_image = weighted_by_sub_band(truth->band(), last_sub_bands);
+            for (const Image& sub : last_sub_bands) sub_band_means.push_back(mean_normalized_intensity(sub, x.dark_hole));
+        } else if (truth) {
+            true_image = truth->normalized_intensity(r.command);
+        }
+        const double mean = mean_normalized_intensity(true_image, x.dark_hole);
+        json it = {{"iteration", r.iteration}, {"mean_normalized_intensity", mean},
+                   {"measured_mean_normalized_intensity", r.mean_normalized_intensity}, {"valid_pixel_fraction", r.valid_fraction},
+                   {"clipped_actuators", r.clipped_actuators}, {"step_scale", r.step_scale}, {"bad_pixels", r.bad_pixels},
+                   {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
+                   {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
+        if (r.calibrated) it.update({{"calibration_cost", r.calibration_cost}, {"calibration_iterations", r.calibration_iterations}});
+        if constexpr (over_band) it["sub_band_mean_normalized_intensity"] = sub_band_means;
+        char calibration_text[64] = "";
+        if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
+        char error_text[64] = "";
+        if (r.iteration > 0 && !truth) {
+            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last, measured)  valid %5.1f %%  %.2f s%s%s", r.iteration,
+                        mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, r.seconds,
+                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
+        } else if (r.iteration > 0) {
+            // each sub-band's estimate (unweighted) against its true field at its centre; one sub-band in one wavelength
+            json errors = json::array();
+            double worst = 0;
+            for (std::size_t b = 0; b < weights.size(); ++b) {
+                const FieldEstimate sub = sub_band_estimate(r.estimate, b, weights);
+                Field true_field;
+                if constexpr (over_band) true_field = truth->sub_band_model(b).detector_field(previous);
+                else true_field = truth->detector_field(previous);
+                const EstimationError error = estimation_error(sub, true_field, x.dark_hole);
+                if (b == 0) it["estimation_relative_error_after_global_gain"] = error.relative_after_global_gain;
+                errors.push_back(error.relative);
+                worst = std::max(worst, error.relative);
+                const auto [re, im] = on_detector(sub, x.dark_hole);
+                estimated.push_back(re);
+                estimated.push_back(im);
+            }
+            it["estimation_relative_error"] = worst;
+            if constexpr (over_band) it["sub_band_estimation_relative_error"] = errors;
+            std::snprintf(error_text, sizeof error_text, "  estimate error %5.1f %%%s", 100 * worst, over_band ? " (worst sub-band)" : "");
+            report.line("iteration %2d  mean normalised intensity %.3e  (%+5.0f %% from the last)  valid %5.1f %%%s  %.2f s%s%s", r.iteration,
+                        mean, 100 * (mean / previous_mean - 1), 100 * r.valid_fraction, error_text, r.seconds,
+                        r.reverted ? "  [rose: back to the best command, gain lowered]" : "", calibration_text);
+        } else {
+            report.line("iteration  0  mean normalised intensity %.3e  (before correction)%s", mean, calibration_text);
+        }
+        if (log) log_stream << it.dump() << '\n' << std::flush;
+        previous = r.command;
+        previous_mean = mean;
+        images.push_back(true_image);
+        surfaces_nm.resize(model.dm_count());
+        for (std::size_t d = 0; d < model.dm_count(); ++d) surfaces_nm[d].push_back(model.dm(d).surface(model.dm_command(r.command, d)) * 1e9);
+        curves.push_back(contrast_curve(true_image, x.dark_hole));
+        iterations.push_back(std::move(it));
+    };
+    report.records = resume_from ? resume_dark_hole_loop(instrument, estimator, controller, std::move(*resume_from), options, observer)
+                                 : run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options, observer);
+    const auto& records = report.records;
+    if (log) {
+        log_stream.close();
+        log->commit();
+    }
+
+    const FitsHeader focal = focal_header(x);
+    write_fits(out / "initial_image.fits", images.front(), focal);
+    write_fits(out / "final_image.fits", images.back(), focal);
+    write_fits(out / "images.fits", images, with(focal, {{"CUBEAXIS", std::string("iteration (0 = before correction)"), ""}}));
+    const ImagePlot initial_plot = focal_plot(x, "Before correction");
+    const ImagePlot final_plot = focal_plot(x, "After " + std::to_string(records.size() - 1) + " iterations of PW+EFC");
+    plot_image(out / "initial_image.png", images.front(), initial_plot);
+    plot_image(out / "final_image.png", images.back(), final_plot);
+    const FitsHeader dm_header = {{"BUNIT", std::string("nm"), "DM surface height"}, {"WAVELEN", x.wavelength_m, "wavelength [m]"},
+                                  {"PIXSCLD", x.pupil_grid.pixel_size(), "pupil sampling [D per pixel]"},
+                                  {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+    for (std::size_t d = 0; d < surfaces_nm.size(); ++d) {
+        // DM 1's files keep their one-DM names; DM 2's are dm2_surfaces.fits and dm2_surface.png
+        const std::string tag = d == 0 ? "dm" : "dm" + std::to_string(d + 1);
+        write_fits(out / (tag + "_surfaces.fits"), surfaces_nm[d],
+                   with(dm_header, {{"CUBEAXIS", std::string("iteration (0 = flat)"), ""}, {"DMDIST", model.dm_distance_m(d), "distance from the pupil [m]"}}));
+        const std::string title = surfaces_nm.size() == 1 ? "DM surface after correction"
+                                                          : "DM " + std::to_string(d + 1) + " surface after correction (" +
+                                                                std::to_string(std::lround(model.dm_distance_m(d) * 1e3)) + " mm from the pupil)";
+        plot_image(out / (tag + "_surface.png"), surfaces_nm[d].back(),
+                   {.title = title, .colorbar_label = "surface [nm]", .log_scale = false, .axes = PlotAxes::of(x.pupil_grid)});
+    }
+    if (!estimated.empty())
+        write_fits(out / "estimated_fields.fits", estimated,
+                   with(focal, {{"BUNIT", std::string("normalized field"), "sqrt of normalised intensity"},
+                                {"CUBEAXIS", std::string(over_band ? "real, imaginary of each sub-band of iteration 1, then 2, ..."
+                                                                   : "real, imaginary of iteration 1, then 2, ..."), "NaN: not estimated"}}));
+
+    // Contrast curves: rows are the separation in λ/D, in mas, then the 1σ contrast of each iteration.
+    const double mas = x.angular_scale().mas_per_lambda_d();
+    const auto& separation = curves.front().separation_lambda_d;
+    Image table(static_cast<Eigen::Index>(curves.size() + 2), static_cast<Eigen::Index>(separation.size()));
+    std::ostringstream csv;
+    csv << "iteration,separation_lambda_d,separation_mas,sigma,mean,pixels\n";
+    for (std::size_t b = 0; b < separation.size(); ++b) {
+        table(0, static_cast<Eigen::Index>(b)) = separation[b];
+        table(1, static_cast<Eigen::Index>(b)) = separation[b] * mas;
+    }
+    for (std::size_t i = 0; i < curves.size(); ++i)
+        for (std::size_t b = 0; b < separation.size(); ++b) {
+            table(static_cast<Eigen::Index>(i + 2), static_cast<Eigen::Index>(b)) = curves[i].sigma[b];
+            csv << i << ',' << separation[b] << ',' << separation[b] * mas << ',' << curves[i].sigma[b] << ',' << curves[i].mean[b]
+                << ',' << curves[i].pixels[b] << '\n';
+        }
+    write_fits(out / "contrast_curves.fits", table,
+               with(focal, {{"ROW0", std::string("separation [lambda/D]"), ""}, {"ROW1", std::string("separation [mas]"), ""},
+                            {"ROWS", std::string("row 2 + n: 1-sigma contrast after iteration n"), "n = 0: before correction"}}));
+    write_text_file(out / "contrast_curves.csv", csv.str());
+    CurvePlot plot{.title = "1σ contrast in the dark hole", .x_label = "separation [λ/D]", .y_label = "1σ normalised intensity"};
+    for (std::size_t i = 0; i < curves.size(); ++i)
+        plot.curves.push_back({i == 0 ? "before correction" : "iteration " + std::to_string(i), separation, curves[i].sigma, i == 0});
+    plot_curves(out / "contrast_curves.png", plot);
+    plot_panels(out / "summary.png", "darkhole: " + x.description["configuration_file"].get<std::string>(),
+                {ImagePanel{images.front(), initial_plot}, ImagePanel{images.back(), final_plot}, plot}, 2100, 640);
+
+    json result;
+    if constexpr (over_band) {
+        // the last iteration in each sub-band: a FITS cube, an image each, their contrast curves next to the band's
+        write_fits(out / "final_image_subbands.fits", last_sub_bands, with(focal, {{"CUBEAXIS", std::string("sub-band, shortest first"), ""}}));
+        CurvePlot per_sub_band{.title = "1σ contrast per sub-band after the last iteration", .x_label = "separation [λ/D at the centre wavelength]",
+                               .y_label = "1σ normalised intensity"};
+        for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
+            char label[64];
+            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, truth->band().sub_bands()[b].center_m * 1e9);
+            plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
+                       focal_plot(x, std::string("After correction, ") + label));
+            const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
+            per_sub_band.curves.push_back({label, curve.separation_lambda_d, curve.sigma, false});
+        }
+        per_sub_band.curves.push_back({"whole band", separation, curves.back().sigma, true});
+        plot_curves(out / "contrast_curves_subbands.png", per_sub_band);
+    }
+    if (calibration) {
+        const Aberrations& calibrated = calibration->model().aberrations();
+        write_calibrated_maps(out, calibrated, x);
+        result["calibration"] = {{"files", {"calibrated_phase_nm.fits", "calibrated_log_amplitude.fits"}},
+                                 {"basis_functions", calibration->basis().size()}};
+        if (truth) result["calibration"]["against_truth"] = calibration_against_truth(calibrated, x);
+    }
+    result["intensities_from"] = truth ? "the simulation's noiseless images" : "the images the bench returned";
+    result["iterations"] = iterations;
+    result["decompositions"] = controller.decompositions();
+    if constexpr (requires { instrument.images_taken(); }) result["images_taken"] = instrument.images_taken();  // if it counts them
+    result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
+    result["final_mean_normalized_intensity"] = iterations.back()["mean_normalized_intensity"];
+    return result;
+}
+
+
+/// Makes the output folder and records the configuration as run in it. When resuming, first removes the
+/// temporary files a killed run left (atomic writes not yet renamed: `.NAME.tmp-PID-N`).
+inline fs::path open_output(const RunOptions& o, const ExperimentSpec& x) {
+    const fs::path out = o.out;
+    fs::create_directories(out);
+    if (o.resume)
+        for (const auto& entry : fs::directory_iterator(out)) {
+            const std::string name = entry.path().filename().string();
+            if (name.starts_with('.') && name.find(".tmp-") != std::string::npos) fs::remove(entry.path());
+        }
+    write_text_file(out / "config.toml", "# " + x.config_file.string() + " as run (overrides applied)\n" + x.config_text + "\n");
+    return out;
+}
+
+/// Says when and on what the loop calibrates its model.
+template <class C>
+void report_calibration(Session& report, const ExperimentSpec& x, const ModelCalibration<C>& calibration) {
+    const CalibrationSettings& c = x.control.calibration;
+    report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images%s", c.after,
+                c.every > 0 ? (" then every " + std::to_string(c.every)).c_str() : "", static_cast<long>(calibration.basis().size()),
+                c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "");
+}
+
+/// A placement as placement.json holds it: the star's pixel (column, row from the first pixel's centre), the
+/// sampling, the rotation, each with its standard error from the spots' scatter.
+inline json placement_json(const SpotMeasurement& m, const ExperimentSpec& x) {
+    const FocalGrid& g = x.detector;
+    json spots = json::array();
+    for (const PixelPosition& p : m.spots) spots.push_back({p.x, p.y});
+    json patterns = json::array();
+    for (const CosinePattern& p : x.centring.patterns) patterns.push_back({{"cycles", p.cycles}, {"amplitude_nm", p.amplitude_m * 1e9}, {"angle_deg", p.angle_rad * 180 / pi}});
+    return {{"star_px", {m.centre.x, m.centre.y}},
+            {"star_px_uncertainty", {m.centre_uncertainty.x, m.centre_uncertainty.y}},
+            {"star_offset_from_array_centre_px", {m.centre.x - 0.5 * (g.cols() - 1), m.centre.y - 0.5 * (g.rows() - 1)}},
+            {"pixels_per_lambda_d", m.pixels_per_lambda_d},
+            {"pixels_per_lambda_d_uncertainty", m.pixels_per_lambda_d_uncertainty},
+            {"model_pixels_per_lambda_d", g.pixels_per_lambda_d()},
+            {"rotation_deg", m.rotation_rad * 180 / pi},
+            {"rotation_deg_uncertainty", m.rotation_uncertainty_rad * 180 / pi},
+            {"detector_pixels", {g.rows(), g.cols()}},
+            {"pixel_convention", "star_px is (column, row) from the centre of pixel (0, 0); rotation counter-clockwise, detector against DM"},
+            {"uncertainties", "standard errors of the mean over the patterns, from their scatter"},
+            {"patterns", patterns},
+            {"spots_px", spots}};
+}
+
+/// The placement in a placement.json, checked against the configuration's detector.
+inline DetectorPlacement read_placement(const fs::path& path, const ExperimentSpec& x) {
+    std::ifstream in(path);
+    if (!in) detail::fail<FileError>(path.string(), "a readable placement.json (darkhole centre writes one)");
+    json j;
+    try {
+        j = json::parse(in);
+    } catch (const json::exception& e) {
+        detail::fail<FileError>(path.string(), "a JSON placement (darkhole centre writes one)", e.what());
+    }
+    const auto number = [&](const json& v, const std::string& key) {
+        if (!v.is_number() || !std::isfinite(v.get<double>())) detail::fail<FileError>(path.string() + ": " + key, "a finite number");
+        return v.get<double>();
+    };
+    for (const char* key : {"star_px", "pixels_per_lambda_d", "rotation_deg", "detector_pixels"})
+        if (!j.contains(key)) detail::fail<FileError>(path.string(), std::string("a key \"") + key + "\" (darkhole centre writes one)");
+    if (!j["star_px"].is_array() || j["star_px"].size() != 2) detail::fail<FileError>(path.string() + ": star_px", "[column, row]");
+    const json& size = j["detector_pixels"];
+    if (!size.is_array() || size.size() != 2 || number(size[0], "detector_pixels") != static_cast<double>(x.detector.rows()) ||
+        number(size[1], "detector_pixels") != static_cast<double>(x.detector.cols()))
+        detail::fail<FileError>(path.string() + ": detector_pixels", "the [detector] size of this configuration, [" +
+                                std::to_string(x.detector.rows()) + ", " + std::to_string(x.detector.cols()) + "]", size.dump());
+    const DetectorPlacement p{{number(j["star_px"][0], "star_px"), number(j["star_px"][1], "star_px")},
+                              number(j["pixels_per_lambda_d"], "pixels_per_lambda_d"), number(j["rotation_deg"], "rotation_deg") * pi / 180};
+    p.validate();
+    return p;
+}
+
+/// Satellite spots of [centring]'s patterns on the probing DM, around the flat command, through `instrument`: the
+/// star's pixel, the sampling and the rotation. The spot image and placement.json go into `out`.
+template <class C, class I>
+json centre_on_spots(const ExperimentSpec& x, const OpticalModel<C>& model, I& instrument, const fs::path& out, Session& report,
+                     DetectorPlacement& placement) {
+    const DeformableMirror& dm = model.dm(x.probe_dm);
+    Vector heights = Vector::Zero(dm.actuator_count());
+    for (const CosinePattern& p : x.centring.patterns) heights += cosine_command(dm, p);
+    const Image spots = satellite_spot_image(instrument, model.flat_command(), model.command_for_dm(heights, x.probe_dm));
+    const SpotMeasurement m = measure_satellite_spots(spots, x.detector, x.centring.patterns);
+    write_fits(out / "satellite_spots.fits", spots, with(focal_header(x), {{"COMMENT", std::string("(I(+c) + I(-c))/2 - I(0), c the patterns"), ""}}));
+    plot_image(out / "satellite_spots.png", spots,
+               {.title = "Satellite spots: (I(+c) + I(-c))/2 - I(0)", .colorbar_label = "normalised intensity", .min = 1e-7, .max = 1e-3,
+                .axes = PlotAxes::of(x.detector)});
+    json j = placement_json(m, x);
+    write_text_file(out / "placement.json", j.dump(2) + "\n");
+    report.line("centring: star at (%+.3f ± %.3f, %+.3f ± %.3f) px from the array centre, %.4f ± %.4f px per λ/D (model %.4f), rotation "
+                "%+.3f ± %.3f°; placement.json in %s", j["star_offset_from_array_centre_px"][0].get<double>(), m.centre_uncertainty.x,
+                j["star_offset_from_array_centre_px"][1].get<double>(), m.centre_uncertainty.y, m.pixels_per_lambda_d,
+                m.pixels_per_lambda_d_uncertainty, x.detector.pixels_per_lambda_d(), m.rotation_rad * 180 / pi,
+                m.rotation_uncertainty_rad * 180 / pi, out.c_str());
+    placement = m.placement();
+    return j;
+}
+
+/// The placement the run registers on: [centring] placement_file (registered on in `prepare`), the output folder's
+/// placement.json when resuming (the centring of the run that was stopped), or satellite spots now. Returns it as
+/// placement.json holds it.
+template <class C, class I>
+json place_detector(ExperimentSpec& x, const OpticalModel<C>& model, I& instrument, const RunOptions& o, Session& report) {
+    const fs::path kept = o.out / "placement.json";
+    std::error_code ec;
+    const bool resumed = !x.centring.placement_file && o.resume && fs::is_regular_file(kept, ec);
+    if (resumed) x.place_detector(read_placement(kept, x), model);
+    if (x.placement) {
+        const fs::path from = x.centring.placement_file ? *x.centring.placement_file : kept;
+        std::ifstream in(from);
+        json j = json::parse(in);
+        j["read_from"] = from.string();
+        const DetectorPlacement& p = *x.placement;
+        report.line("placement from %s: star at (%.3f, %.3f) px, %.4f px per λ/D, rotation %+.3f°", from.c_str(), p.star.x, p.star.y,
+                    p.pixels_per_lambda_d, p.rotation_rad * 180 / pi);
+        return j;
+    }
+    DetectorPlacement placement;
+    json j = centre_on_spots(x, model, instrument, open_output(o, x), report, placement);
+    x.place_detector(placement, model);
+    return j;
+}
+
+/// The off-axis PSF's brightest detector pixel as a fraction of its peak, for the model's optics on a detector placed
+/// by `p`: the placed detector's exact transform, on the 4 x 4 pixels around the star only.
+template <class C>
+double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlacement& p) {
+    const DetectorPlacement patch{{p.star.x - (std::floor(p.star.x) - 1), p.star.y - (std::floor(p.star.y) - 1)}, p.pixels_per_lambda_d, p.rotation_rad};
+    return on_placed_detector(model, patch, 4, 4).off_axis_psf().maxCoeff();
+}
+
+/// Builds the instrument (in counts behind [calibration_frames]), centres on it if [centring] says so, then the
+/// Jacobian, the controller and the estimator (which check their settings against the Jacobian, the model and the
+/// folders), and only then opens the output folder (a centring opened it already) and runs the loop: on the
+/// simulation in process, or on a bench behind the folders of [instrument] (told to stop once the loop is done).
+template <class R, class C, class I>
+json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& bench,
+            const std::type_identity_t<OpticalModel<C>>* bench_truth, double& jacobian_seconds, bool& reused) {
+    // the loop on `instrument`, once the detector is placed (`x`, `centring`)
+    const auto loop_on = [&](auto& instrument, const OpticalModel<C>* truth, ExperimentSpec& x, const json& centring) {
+        // with [control] jacobian_model = "truth" the controller's Jacobian knows the simulation's aberrations (a diagnostic)
+        const OpticalModel<C>& linear = truth && x.control.jacobian_model == "truth" ? *truth : model;
+        Jacobian g = obtain_jacobian(x, linear, o, report, jacobian_seconds, reused);
+        EfcOptions efc = x.control.efc;
+        if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
+        Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
+        std::optional<ModelCalibration<C>> calibration;
+        if (x.control.calibration.enabled) {
+            if (x.registration)  // every detector pixel the model's grid reaches
+                calibration.emplace(model, x.calibration_basis(model),
+                                    Registration::of(model, *x.placement, Registration::coverable_region(model.focal_grid(), *x.placement, x.image_grid())),
+                                    x.control.calibration.options);
+            else
+                calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
+            report_calibration(report, x, *calibration);
+        }
+        ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
+        // one plan for every re-linearisation, of the calibrated model when there is one
+        const OpticalModel<C>& linearized = calibration ? calibration->model() : linear;
+        auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
+        auto field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
+        json result;
+        if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
+            if (x.control.estimator == "perfect") {
+                PerfectEstimator estimator(x.dark_hole);
+                return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, x), std::move(relinearize), std::move(field));
+            }
+        PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
+                                                     : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
+        controller.use_pixels(estimator.usable());
+        report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
+                    static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
+        const fs::path out = open_output(o, x);
+        write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+        result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
+        result["flagged_pixels"] = estimator.flagged_count();
+        if (!centring.is_null()) result["centring"] = centring;
+        return result;
+    };
+    const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
+        ExperimentSpec x = nominal;  // the dark hole and the registration follow the placement, when there is one
+        json centring = nullptr;
+        if (!x.frames) {
+            if (x.centring.registers()) centring = place_detector(x, model, instrument, o, report);
+            return loop_on(instrument, truth, x, centring);
+        }
+        // images in counts: calibrated, with the off-axis peak's pixel fraction where the star falls (found by the
+        // centring, which itself takes calibrated images: a flat would bias the spots' centroids)
+        CountingCamera camera(instrument, x.frames->exposure_s);
+        const auto calibrated = [&](const ExperimentSpec& e) {
+            const double fraction = brightest_pixel_fraction(model, e.placement ? *e.placement : DetectorPlacement::of(e.detector));
+            return CalibratedInstrument(camera, e.frames->calibration(fraction));
+        };
+        if (x.centring.registers()) {
+            auto before = calibrated(x);
+            centring = place_detector(x, model, before, o, report);
+        }
+        auto calibrated_instrument = calibrated(x);
+        const DetectorCalibration& c = calibrated_instrument.calibration();
+        report.line("calibration frames: images in counts over %.3g s; off-axis peak %.4g counts per second (through ND %.3g for %.3g s), "
+                    "%ld bad pixels", x.frames->exposure_s, c.peak().counts_per_second, x.frames->nd_transmission, x.frames->psf_exposure_s,
+                    static_cast<long>((c.bad_pixels() != 0).count()));
+        json result = loop_on(calibrated_instrument, truth, x, centring);
+        result["calibration_frames"] = {{"peak_counts_per_second", c.peak().counts_per_second},
+                                        {"bad_pixels", (c.bad_pixels() != 0).count()}, {"exposure_s", x.frames->exposure_s}};
+        return result;
+    };
+    return go(bench, bench_truth);
+}
+
+/// The same on the spec's instrument: the simulation in process (its truth the model with the spec's aberrations), or
+/// the bench behind the spec's folders (told to stop once the loop is done).
+template <class R, class C>
+json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& report, const OpticalModel<C>& model,
+              double& jacobian_seconds, bool& reused) {
+    if (nominal.instrument.files()) {
+        const ExperimentSpec& x = nominal;
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        report.line("bench behind files: commands to %s, images from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
+                    x.instrument.inbox.c_str(), x.instrument.timeout_s);
+        json result;
+        if (x.command_map) {
+            MappedInstrument mapped(instrument, *x.command_map);
+            report.line("command map: %ld heights to %ld bench commands", static_cast<long>(x.command_map->heights()),
+                        static_cast<long>(x.command_map->outputs()));
+            result = run_on<R>(nominal, o, report, model, mapped, nullptr, jacobian_seconds, reused);
+        } else {
+            result = run_on<R>(nominal, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+        }
+        instrument.stop_bench();
+        return result;
+    }
+    const auto truth = model.with_aberrations(nominal.truth_aberrations);
+    SimulatedInstrument instrument(truth, nominal.noise);
+    return run_on<R>(nominal, o, report, model, instrument, &truth, jacobian_seconds, reused);
+}
+
+/// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
+/// at its centre, the sub-bands' Jacobians stacked.
+template <class R, class C>
+json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model,
+                   Jacobian g) {
+    const Band band = x.band();
+    // with [control] jacobian_model = "truth" the controller's band knows the simulation's aberrations (a diagnostic)
+    const PolychromaticModel<C> truth(model.with_aberrations(x.truth_aberrations), band),
+        believed(x.control.jacobian_model == "truth" ? model.with_aberrations(x.truth_aberrations) : model, band);
+    const bool broadband_probes = x.control.estimator_mode == "broadband";
+    BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
+    EfcOptions efc = x.control.efc;
+    if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
+    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
+    const std::vector<double> weights = sub_band_weights(band);
+    // one set of maps fitted through every sub-band's model to the sub-band cameras' images
+    std::optional<ModelCalibration<C>> calibration;
+    if (x.control.calibration.enabled) {
+        calibration.emplace(believed, x.calibration_basis(model), x.control.calibration.options, std::nullopt, x.control.calibration.sub_band_fit);
+        report_calibration(report, x, *calibration);
+    }
+    ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
+    // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
+    const PolychromaticModel<C>& linearized = calibration ? calibration->band_model() : believed;
+    auto relinearize = band_relinearization(linearized, x.dark_hole, weights);
+    auto field = band_model_field(linearized, x.dark_hole, weights);
+    report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
+                x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
+    // is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths
+    const auto checked = [&](json result) {
+        if (!x.sampling_check) return result;
+        const Vector& final_command = report.records.back().command;
+        const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
+        const PolychromaticModel<C> fine(model.with_aberrations(x.truth_aberrations),
+                                         Band::with_wavelengths(x.wavelength_m, x.fractional_bandwidth, x.control.subbands, finer));
+        const double simulated = mean_normalized_intensity(weighted_by_sub_band(band, truth.sub_band_intensities(final_command)), x.dark_hole);
+        const double finely = mean_normalized_intensity(fine.normalized_intensity(final_command), x.dark_hole);
+        const double change = std::abs(finely / simulated - 1);
+        result["wavelength_sampling_check"] = {{"wavelengths", band.sample_count()}, {"final_mean", simulated},
+                                               {"finer_wavelengths", finer}, {"finer_final_mean", finely}, {"relative_change", change}};
+        report.line("band sampling: the final dark hole's mean is %.3e with %zu wavelengths, %.3e with %d (%.1f %% apart)%s", simulated,
+                    band.sample_count(), finely, finer, 100 * change, change > 0.05 ? "; more [optics] wavelengths would be closer to the band" : "");
+        return result;
+    };
+    if (x.control.estimator == "perfect") {
+        BandPerfectEstimator estimator(x.dark_hole, weights);
+        return checked(run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, x),
+                                std::move(relinearize), std::move(field)));
+    }
+    const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
+        controller.use_pixels(estimator.usable());
+        const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
+        report.line("pair-wise probing: %zu probes, %ld of %ld sub-band pixels flagged as ill-conditioned", x.probes.size(),
+                    static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
+        const fs::path out = open_output(o, x);
+        write_invertibility(out, shown.inverse_smallest_singular_value(), x);
+        json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
+        result["flagged_pixels"] = flagged;
+        return checked(std::move(result));
+    };
+    if (broadband_probes) {
+        BroadbandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+        return run(estimator, estimator.broadband());
+    }
+    BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+    return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
+}
+
+/// A spec with its model, for the coronagraph policy `C` its fpm names.
+template <class C>
+struct Prepared {
+    ExperimentSpec x;
+    OpticalModel<C> model;
+    /// With a centring placement file, the model is registered on it here, for every front-end.
+    explicit Prepared(const ExperimentSpec& spec) : x(spec), model(x.template model<C>()) {
+        if (x.centring.placement_file) x.place_detector(read_placement(*x.centring.placement_file, x), model);
+    }
+};
+
+/// summary.json from a loop's result, and the closing lines.
+template <class C>
+ExperimentResult finish(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, json result,
+                        double jacobian_seconds, bool reused, clock_type::time_point start) {
+    const fs::path out = o.out;
+    result["configuration"] = x.description;
+    result["jacobian_seconds"] = jacobian_seconds;
+    result["jacobian_cached"] = reused;
+    result["off_axis_throughput"] = model.off_axis_throughput(x.pupil);
+    result["total_seconds"] = seconds_since(start);
+    result["peak_memory_mib"] = peak_memory_mib();
+    write_text_file(out / "summary.json", result.dump(2) + "\n");
+    report.line("mean normalised intensity in the dark hole: %.3e before, %.3e after; %.1f s in all, peak memory %.0f MiB",
+                result["initial_mean_normalized_intensity"].get<double>(), result["final_mean_normalized_intensity"].get<double>(),
+                result["total_seconds"].get<double>(), result["peak_memory_mib"].get<double>());
+    if (result.contains("calibration") && result["calibration"].contains("against_truth")) {
+        const json& c = result["calibration"]["against_truth"];
+        report.line("calibrated maps against the simulation's truth (%.0f-%.0f cycles per pupil, open Lyot stop): phase %.1f nm rms error for %.1f nm "
+                    "(%.0f %%), log-amplitude %.4f for %.4f (%.0f %%)", c["band_cycles_per_pupil"][0].get<double>(), c["band_cycles_per_pupil"][1].get<double>(),
+                    c["phase_error_rms_nm"].get<double>(), c["phase_true_rms_nm"].get<double>(),
+                    100 * c["phase_relative_error"].get<double>(), c["log_amplitude_error_rms"].get<double>(),
+                    c["log_amplitude_true_rms"].get<double>(), 100 * c["log_amplitude_relative_error"].get<double>());
+    }
+    report.line("pictures in %s: summary.png (before, after, contrast), initial_image.png, final_image.png, contrast_curves.png, "
+                "dm_surface.png%s%s; data as FITS%s, summary.json", out.c_str(), model.dm_count() > 1 ? ", dm2_surface.png" : "",
+                x.control.estimator == "pairwise" ? ", invertibility.png" : "",
+                x.control.calibration.enabled ? " (calibrated_phase_nm.fits, calibrated_log_amplitude.fits)" : "");
+    return {std::move(result), std::move(report.records)};
+}
+
+template <class C>
+ExperimentResult run(const RunOptions& o, Prepared<C> setup, clock_type::time_point start) {
+    auto& [x, model] = setup;
+    Session report(o);
+    report.line("darkhole run %s: %ld dark-hole pixels, %zu actuators, %s estimation, %d iterations", x.config_file.c_str(),
+                static_cast<long>(x.dark_hole.count()), model.active_actuators().size(), x.control.estimator.c_str(),
+                x.control.iterations);
+    double jacobian_seconds = 0;
+    bool reused = false;
+    const bool svd = std::holds_alternative<TruncatedSvd>(x.control.regularization);
+    json result;
+    if (x.broadband()) {
+        const std::optional<OpticalModel<C>> known =
+            x.control.jacobian_model == "truth" ? std::optional(model.with_aberrations(x.truth_aberrations)) : std::nullopt;
+        Jacobian g = obtain_jacobian(x, known ? *known : model, o, report, jacobian_seconds, reused);
+        result = svd ? run_band_with<TruncatedSvd>(x, o, report, model, std::move(g)) : run_band_with<Tikhonov>(x, o, report, model, std::move(g));
+    } else {  // the Jacobian once the detector is placed
+        result = svd ? run_with<TruncatedSvd>(x, o, report, model, jacobian_seconds, reused)
+                     : run_with<Tikhonov>(x, o, report, model, jacobian_seconds, reused);
+    }
+    return finish(x, o, report, model, std::move(result), jacobian_seconds, reused, start);
+}
+
+template <class C>
+void jacobian_command(const RunOptions& o, Prepared<C> setup) {
+    auto& [x, model] = setup;
+    Session report(o);
+    double seconds = 0;
+    bool reused = false;
+    const Jacobian g = obtain_jacobian(x, model, o, report, seconds, reused);
+    const fs::path out = open_output(o, x);
+    write_jacobian(out / "jacobian.fits", g, x);
+    report.line("Jacobian written to %s (plane 0 real, plane 1 imaginary; rows: dark-hole pixels, columns: active actuators)",
+                (out / "jacobian.fits").c_str());
+}
+
+template <class C>
+void probes_command(const RunOptions& o, Prepared<C> setup) {
+    auto& [x, model] = setup;
+    Session report(o);
+    const PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
+                                                       : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
+    const fs::path out = open_output(o, x);
+    write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+    std::vector<Image> probe_surfaces;
+    for (const auto& p : x.probes) probe_surfaces.push_back(model.dm(x.probe_dm).surface(model.dm_command(p, x.probe_dm)) * 1e9);
+    write_fits(out / "probes.fits", probe_surfaces, {{"BUNIT", std::string("nm"), "DM surface of each probe"},
+                                                     {"CFGHASH", x.config_hash, "FNV-1a of the configuration"}});
+    report.line("%zu probes: %ld of %ld dark-hole pixels flagged as ill-conditioned (condition number above %g); "
+                "invertibility map in %s, probe surfaces in %s", x.probes.size(), static_cast<long>(estimator.flagged_count()),
+                static_cast<long>(x.dark_hole.count()), x.control.pairwise.max_condition, (out / "invertibility.png").c_str(),
+                (out / "probes.fits").c_str());
+}
+
+/// Centring alone: satellite spots through the configuration's instrument, placement.json and the spot image into the
+/// output folder. A bench behind files is not told to stop: `darkhole run` may follow on the same folders.
+template <class C>
+void centre_command(const RunOptions& o, Prepared<C> setup) {
+    auto& [x, model] = setup;
+    Session report(o);
+    if (x.control.estimator == "perfect" || x.broadband())
+        detail::fail<ConfigError>(where(x, "centring"), "a monochromatic pair-wise configuration to centre ([optics] bandwidth_nm = 0, "
+                                  "[estimator] kind = \"pairwise\")", x.broadband() ? "a band" : "the perfect estimator");
+    DetectorPlacement placement;
+    if (x.instrument.files()) {
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        const fs::path out = open_output(o, x);
+        if (x.command_map) {
+            MappedInstrument mapped(instrument, *x.command_map);
+            centre_on_spots(x, model, mapped, out, report, placement);
+        } else {
+            centre_on_spots(x, model, instrument, out, report, placement);
+        }
+        return;
+    }
+    SimulatedInstrument instrument(model.with_aberrations(x.truth_aberrations), x.noise);
+    centre_on_spots(x, model, instrument, open_output(o, x), report, placement);
+}
+
+/// The far side of a bench session's folders: a simulated bench with [simulated_bench]'s true aberrations, noise and
+/// detector placement, answering each command in the outbox with an image in the inbox until the loop tells it to
+/// stop, or until it has answered [simulated_bench] images (a bench that goes away).
+template <class C>
+void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
+    auto& [x, model] = setup;
+    Session report(o);
+    if (!x.instrument.files())
+        detail::fail<ConfigError>(where(x, "instrument.kind"), "\"files\" for simulate-bench (the bench side of a session behind files)", "\"simulated\"");
+    const SimulatedBenchSettings& sb = x.simulated_bench;
+    const auto truth = model.with_aberrations(sb.truth);
+    const bool misplaced = sb.offset_x_px != 0 || sb.offset_y_px != 0 || sb.rotation_deg != 0;
+    if (misplaced && model.dm_count() > 1)
+        detail::fail<ConfigError>(where(x, "simulated_bench.offset_x_px"), "no detector offsets with several DMs (a placed detector takes one DM in the pupil)",
+                                  std::to_string(model.dm_count()) + " DMs");
+    const bool serving = !o.outbox.empty() || !o.inbox.empty();
+    if (serving && (o.outbox.empty() || o.inbox.empty()))
+        detail::fail<ConfigError>(o.outbox.empty() ? "--outbox" : "--inbox", "both --outbox and --inbox to serve images", "one of them");
+    if (!serving && !o.frames) detail::fail<ConfigError>("simulate-bench", "--outbox and --inbox (serve images), --frames (write calibration frames), or both", "none");
+    if (o.frames && !sb.counts)
+        detail::fail<ConfigError>(where(x, "simulated_bench.counts"), "true with --frames (calibration frames are of a bench in counts)", "false");
+    for (const fs::path* dir : {&o.outbox, &o.inbox}) {
+        std::error_code ec;
+        if (serving && !fs::is_directory(*dir, ec)) detail::fail<FileError>(dir->string(), "an existing folder for the exchange");
+    }
+    // with a command map the bench receives its own commands and takes them back to heights (least squares: exact
+    // for a map of full column rank)
+    std::optional<Eigen::ColPivHouseholderQR<Eigen::MatrixXd>> unmap;
+    if (x.command_map) unmap.emplace(x.command_map->matrix());
+    // a detector in counts: a flat, a dark rate, bad pixels (hot and dead, alternately), one count per photon
+    const Eigen::Index rows = x.detector.rows(), cols = x.detector.cols();
+    Image flat = Image::Ones(rows, cols), dark = Image::Constant(rows, cols, sb.dark_counts_per_s), bad = Image::Zero(rows, cols);
+    if (sb.counts) {
+        std::mt19937_64 rng(sb.defects_seed);
+        std::normal_distribution<double> normal;
+        for (Eigen::Index i = 0; i < flat.size(); ++i) flat(i) = 1 + sb.flat_rms * normal(rng), dark(i) *= std::max(0.0, 1 + 0.1 * normal(rng));
+        std::uniform_int_distribution<Eigen::Index> pick(0, flat.size() - 1);
+        for (long k = 0; k < sb.bad_pixels;) {
+            const Eigen::Index i = pick(rng);
+            if (bad(i) == 0) bad(i) = k++ % 2 == 0 ? 1 : 2;  // 1: hot, 2: dead
+        }
+    }
+    const double rate = sb.noise.peak_photons_per_second;
+    const auto in_counts = [&](const Image& normalized, double exposure_s, double transmission) {
+        Image counts = (normalized * (rate * transmission) * flat + dark) * exposure_s;
+        for (Eigen::Index i = 0; i < counts.size(); ++i)
+            if (bad(i) != 0) counts(i) = bad(i) == 1 ? 6.5e4 : 0.0;
+        return counts;
+    };
+    const auto serve = [&](auto& instrument) {
+        if (o.frames) {
+            // what the bench team measures: the dark rate with the source off, the flat, the bad pixels, and the off-axis
+            // PSF (the star off the mask) through the neutral density, where the star falls on this detector
+            fs::create_directories(*o.frames);
+            // the bench's own off-axis PSF, through its aberrations; or the unaberrated one the simulation's normalised
+            // intensity is relative to
+            const auto& bench = instrument.truth();
+            const Image psf = sb.psf_through_aberrations
+                                  ? Image((bench.coronagraph().off_axis_field(bench.entrance_field(bench.flat_command())) * bench.field_scale()).abs2())
+                                  : bench.off_axis_psf();
+            const FitsHeader common = {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+            write_fits(*o.frames / "background.fits", dark, with(common, {{"BUNIT", std::string("counts/s"), "dark rate, source off"}}));
+            write_fits(*o.frames / "flat.fits", flat, with(common, {{"BUNIT", std::string("relative response"), ""}}));
+            write_fits(*o.frames / "bad_pixels.fits", Image((bad != 0).cast<double>()), with(common, {{"BUNIT", std::string("1: bad"), ""}}));
+            write_fits(*o.frames / "off_axis_psf.fits", in_counts(psf, sb.psf_exposure_s, sb.nd_transmission),
+                       with(common, {{"BUNIT", std::string("counts"), "off-axis PSF, star off the mask"},
+                                     {"EXPTIME", sb.psf_exposure_s, "exposure [s]"}, {"NDTRANS", sb.nd_transmission, "neutral-density transmission"}}));
+            report.line("simulated bench: calibration frames in %s (background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits); the "
+                        "true off-axis PSF's brightest pixel is %.5f of the unaberrated peak", o.frames->c_str(), psf.maxCoeff());
+        }
+        if (!serving) return ServedImages{};
+        const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
+        return serve_commands(o.outbox, o.inbox, o.bench_timeout_s, sb.images, [&](const SequencedCommand& command) {
+            detail::require_count<Eigen::Index>(command.values.size(), expected, "command " + std::to_string(command.number),
+                                                x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
+            const Vector heights = unmap ? Vector(unmap->solve(command.values - x.command_map->offset())) : command.values;
+            const Image image = instrument.image(heights);
+            return sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image;
+        });
+    };
+    if (serving)
+        report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
+                    misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
+    ServedImages served;
+    if (misplaced) {
+        const DetectorPlacement placement =
+            DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
+        SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise);
+        served = serve(instrument);
+    } else {
+        SimulatedInstrument instrument(truth, sb.noise);
+        served = serve(instrument);
+    }
+    if (serving)
+        report.line(served.stopped ? "simulated bench: %ld images, stopped by the loop"
+                                   : "simulated bench: %ld images, as many as [simulated_bench] images; going away", served.images);
+}
+
+
+template <class C, class R>
+ExperimentResult run_as(const ExperimentSpec& spec, const RunOptions& o) {
+    const auto start = clock_type::now();
+    Prepared<C> setup(spec);
+    detail::require(std::holds_alternative<R>(setup.x.control.regularization), "run_as", "the spec's regularisation");
+    return run<C>(o, std::move(setup), start);
+}
+template <class C>
+void jacobian_as(const ExperimentSpec& spec, const RunOptions& o) { jacobian_command(o, Prepared<C>(spec)); }
+
+template <class C, class I>
+ExperimentResult run_on_instrument(const ExperimentSpec& spec, const OpticalModel<C>& model, I& instrument, const RunOptions& options) {
+    const auto start = clock_type::now();
+    if (spec.broadband())
+        detail::fail<ConfigError>(where(spec, "optics.bandwidth_nm"), "0 with an instrument of your own (over a band the experiment needs a "
+                                  "camera per sub-band: compose BandPairwiseEstimator and band_jacobian with it, as the README's band section shows)",
+                                  "a band");
+    if constexpr (!FieldInstrument<I>)
+        if (spec.control.estimator == "perfect")
+            detail::fail<ConfigError>(where(spec, "estimator.kind"), "\"pairwise\" with an instrument that does not give its true field", "\"perfect\"");
+    detail::require(instrument.focal_grid().rows() == spec.detector.rows() && instrument.focal_grid().cols() == spec.detector.cols(),
+                    "run_experiment instrument", "images of the spec's detector size, " + std::to_string(spec.detector.rows()) + " x " +
+                    std::to_string(spec.detector.cols()));
+    // the cache keys what the spec says the model is, and this model may be another
+    RunOptions o = options;
+    o.cache_dir.reset();
+    ExperimentSpec x = spec;
+    if (x.centring.placement_file) x.place_detector(read_placement(*x.centring.placement_file, x), model);
+    Session report(o);
+    double jacobian_seconds = 0;
+    bool reused = false;
+    json result = std::holds_alternative<TruncatedSvd>(x.control.regularization)
+                      ? run_on<TruncatedSvd>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused)
+                      : run_on<Tikhonov>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+    return finish(x, o, report, model, std::move(result), jacobian_seconds, reused, start);
+}
+template <class C>
+void probes_as(const ExperimentSpec& spec, const RunOptions& o) { probes_command(o, Prepared<C>(spec)); }
+template <class C>
+void centre_as(const ExperimentSpec& spec, const RunOptions& o) { centre_command(o, Prepared<C>(spec)); }
+template <class C>
+void simulate_bench_as(const ExperimentSpec& spec, const RunOptions& o) { simulate_bench_command(o, Prepared<C>(spec)); }
+
+using PhaseMask = PhaseMaskCoronagraph<AnyPhaseMask>;
+
+/// Calls `f.template operator()<C>()` with the policy the spec's fpm names.
+template <class F>
+decltype(auto) with_policy(const ExperimentSpec& spec, F&& f) {
+    if (spec.fpm_kind == "opaque_disk") return f.template operator()<LyotCoronagraph>();
+    return f.template operator()<PhaseMask>();
+}
+
+}  // namespace detail::experiment
+
+#ifdef DARKHOLE_EXPERIMENT_COMPILED
+// compiled once, in src/experiment/
+#define DARKHOLE_EXPERIMENT_POLICY(C)                                                                                        \
+    extern template ExperimentResult detail::experiment::run_as<C, TruncatedSvd>(const ExperimentSpec&, const RunOptions&); \
+    extern template ExperimentResult detail::experiment::run_as<C, Tikhonov>(const ExperimentSpec&, const RunOptions&);     \
+    extern template void detail::experiment::jacobian_as<C>(const ExperimentSpec&, const RunOptions&);                      \
+    extern template void detail::experiment::probes_as<C>(const ExperimentSpec&, const RunOptions&);                        \
+    extern template void detail::experiment::centre_as<C>(const ExperimentSpec&, const RunOptions&);                        \
+    extern template void detail::experiment::simulate_bench_as<C>(const ExperimentSpec&, const RunOptions&);
+DARKHOLE_EXPERIMENT_POLICY(LyotCoronagraph)
+DARKHOLE_EXPERIMENT_POLICY(detail::experiment::PhaseMask)
+#undef DARKHOLE_EXPERIMENT_POLICY
+#endif
+
+/// Runs the experiment: builds the model, the instrument (the simulation, or the bench behind files), the estimator,
+/// the controller and the calibration; centres the detector if the spec says so; runs the loop (or resumes it) with
+/// a checkpoint after every iteration; writes the images, the DM surfaces, the contrast curves and summary.json into
+/// `o.out`. A bench behind files is told to stop at the end.
+inline ExperimentResult run_experiment(const ExperimentSpec& spec, const RunOptions& o) {
+    const bool svd = std::holds_alternative<TruncatedSvd>(spec.control.regularization);
+    return detail::experiment::with_policy(spec, [&]<class C>() {
+        return svd ? detail::experiment::run_as<C, TruncatedSvd>(spec, o) : detail::experiment::run_as<C, Tikhonov>(spec, o);
+    });
+}
+/// Runs the experiment on your own instrument (a bench's camera and DM, or a simulation of your own: anything the
+/// `Instrument` concept accepts) with your own model (any coronagraph policy the estimator and the Jacobian take): the
+/// spec's dark hole, probes, estimator, controller, calibration, centring, loop and outputs, as `run_experiment` has
+/// them, with the spec's own instrument settings (its simulated truth, its folders) left aside and the images judged as a
+/// bench's. One wavelength; the Jacobian is not cached (its key describes the spec's model, not yours).
+template <class C, Instrument I>
+ExperimentResult run_experiment(const ExperimentSpec& spec, const OpticalModel<C>& model, I& instrument, const RunOptions& o) {
+    return detail::experiment::run_on_instrument(spec, model, instrument, o);
+}
+/// Computes (or takes from the cache) the model's Jacobian and writes jacobian.fits into `o.out`.
+inline void write_experiment_jacobian(const ExperimentSpec& spec, const RunOptions& o) {
+    detail::experiment::with_policy(spec, [&]<class C>() { detail::experiment::jacobian_as<C>(spec, o); });
+}
+/// Writes the pair-wise invertibility map and the probe surfaces into `o.out`.
+inline void write_experiment_probes(const ExperimentSpec& spec, const RunOptions& o) {
+    detail::experiment::with_policy(spec, [&]<class C>() { detail::experiment::probes_as<C>(spec, o); });
+}
+/// Finds the star on the detector with the spec's satellite spots (through its instrument) and writes placement.json
+/// and the spot image into `o.out`. A bench behind files is not told to stop: a run may follow on the same folders.
+inline void centre_experiment(const ExperimentSpec& spec, const RunOptions& o) {
+    detail::experiment::with_policy(spec, [&]<class C>() { detail::experiment::centre_as<C>(spec, o); });
+}
+/// Plays the bench of a session behind files: answers each command in `o.outbox` with an image in `o.inbox` (with the
+/// spec's simulated truth, noise and detector placement) until the loop tells it to stop, and first writes the
+/// calibration frames into `o.frames` when asked.
+inline void simulate_bench(const ExperimentSpec& spec, const RunOptions& o) {
+    detail::experiment::with_policy(spec, [&]<class C>() { detail::experiment::simulate_bench_as<C>(spec, o); });
+}
+
+}  // namespace darkhole

@@ -1,0 +1,243 @@
+#pragma once
+// Room `experiment`: an experiment as data. `ExperimentSpec` is composed of the option structs the other rooms
+// own (grids, maps, DM geometries, aberrations, pair-wise, EFC, calibration and noise options) plus the few
+// settings only an experiment has (which instrument, centring, frames, outputs). Every front-end (the `darkhole`
+// program, Python, an instrument's own software) fills one and hands it to `run_experiment` (run.hpp).
+
+#include <nlohmann/json.hpp>
+
+#include <cstdint>
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include "darkhole/darkhole.hpp"
+#include "darkhole/experiment/detail/digest.hpp"
+
+namespace darkhole {
+
+/// A configuration error: names the file (or the spec's field), the key and what was expected.
+class ConfigError : public Error {
+public:
+    using Error::Error;
+};
+
+/// How the controller's model is calibrated from the loop's own images.
+struct CalibrationSettings {
+    bool enabled = false;
+    int after = 1;
+    int every = 3;
+    /// "fine" (Gaussians `refinement` times as dense as the DM's actuators), "dm" (its influence functions) or
+    /// "pixels" (one per pupil pixel, with the power-law prior).
+    std::string basis = "fine";
+    int refinement = 2;
+    CalibrationOptions options = {};
+    std::size_t exposures = 64;
+    /// Over a band: each sub-band camera modelled at its centre wavelength, or at every simulated wavelength in it.
+    SubBandFit sub_band_fit = SubBandFit::centre;
+};
+
+/// The instrument: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).
+struct InstrumentSettings {
+    std::string kind = "simulated";
+    std::filesystem::path outbox, inbox;
+    double timeout_s = 60.0;
+    [[nodiscard]] bool files() const { return kind == "files"; }
+};
+
+/// The bench `simulate_bench` plays on the far side of the folders: its true aberrations, its noise, where its
+/// detector sits, and how many images it answers before it goes away (0: until told to stop).
+struct SimulatedBenchSettings {
+    Aberrations truth;
+    NoiseOptions noise;
+    double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
+    long images = 0;
+    /// Images in detector counts instead of normalised intensity: (I · peak rate · flat + dark) · exposure, the
+    /// peak rate being `noise.peak_photons_per_second` (one count per photon), with bad pixels hot or dead; and the
+    /// frames a calibration needs.
+    bool counts = false;
+    double flat_rms = 0.03, dark_counts_per_s = 20.0, nd_transmission = 1e-3, psf_exposure_s = 0.01;
+    long bad_pixels = 10;
+    std::uint64_t defects_seed = 5;
+    /// The off-axis PSF frame through the bench's aberrations (as a bench measures it: normalised intensity is then
+    /// relative to the aberrated peak), or without them (the simulation's own reference, for comparisons with it).
+    bool psf_through_aberrations = true;
+};
+
+/// The bench's images arrive in counts and are calibrated to normalised intensity (`DetectorCalibration`):
+/// background rate, flat, bad pixels, and the off-axis PSF through a neutral density.
+struct CalibrationFrames {
+    Image background_rate, flat, bad_pixels, psf;
+    double psf_exposure_s = 0.0, nd_transmission = 0.0, exposure_s = 0.0;
+    /// The calibration, the off-axis peak rate measured from `psf` with the brightest-pixel fraction the model
+    /// predicts for where the star falls on the pixels.
+    [[nodiscard]] DetectorCalibration calibration(double peak_fraction) const {
+        return {background_rate, flat, bad_pixels,
+                DetectorCalibration::measure_peak(psf, psf_exposure_s, nd_transmission, peak_fraction, background_rate, flat, bad_pixels)};
+    }
+};
+
+/// Satellite spots find the star on the detector, its sampling and rotation before the loop (or a placement file
+/// an earlier centring wrote says them), and the model is registered on that placement.
+struct CentringSettings {
+    bool before_loop = false;
+    std::optional<std::filesystem::path> placement_file;
+    /// Cosines on the probing DM, all applied at once: ±cycles λ/D along each angle.
+    std::vector<CosinePattern> patterns;
+    /// The run registers its model on a placement (measured or read).
+    [[nodiscard]] bool registers() const { return before_loop || placement_file.has_value(); }
+};
+
+/// How the loop is run.
+struct ControlSettings {
+    std::string estimator = "pairwise";
+    /// Over a band: "per_subband" (a camera per sub-band, pair-wise estimation in each) or "broadband" (one camera,
+    /// the probe model summed over the band).
+    std::string estimator_mode = "per_subband";
+    /// Sub-bands the controller works in (1 in monochromatic light).
+    int subbands = 1;
+    PairwiseOptions pairwise = {};
+    std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
+    bool relax_and_bump = false;
+    EfcOptions efc = {};
+    /// Rings of the dark hole (in λ/D at the centre wavelength) whose intensity counts more in the EFC cost.
+    std::vector<RadialWeight> spatial_weights = {};
+    int iterations = 10;
+    int relinearize_every = 0;
+    /// Steps through the model per correction (`Efc::correct_through`; 1: the linear EFC step).
+    int model_steps = 1;
+    /// Corrections on the model per image, each re-linearised (`LoopOptions::model_iterations`; 1: one per image).
+    int model_iterations = 1;
+    int max_rising = 2;
+    double max_rise_factor = 0.0;
+    /// "ideal": the controller's Jacobian is the model's; "truth": it knows the simulation's aberrations (a diagnostic;
+    /// over a band the band's estimator and calibration start from them too).
+    std::string jacobian_model = "ideal";
+    CalibrationSettings calibration = {};
+};
+
+/// The dark hole's shape in λ/D, drawn on whichever detector grid the images arrive on.
+struct DarkHoleShape {
+    /// "half", "full" or "annulus".
+    std::string shape = "half";
+    Side side = Side::bottom;
+    double inner_edge_lambda_d = 2.85, depth_lambda_d = 13.0, width_lambda_d = 31.0, outer_lambda_d = 15.85;
+    [[nodiscard]] Region draw(const FocalGrid& g) const {
+        if (shape == "half") return half_dark_hole(g, side, inner_edge_lambda_d, depth_lambda_d, width_lambda_d);
+        if (shape == "full") return full_dark_hole(g, width_lambda_d).minus(annulus(g, 0.0, std::max(inner_edge_lambda_d, 1e-9)));
+        return annulus(g, inner_edge_lambda_d, outer_lambda_d);
+    }
+};
+
+/// Everything a run needs: the bench (optics, band, DMs, coronagraph and masks), the simulated truth, the dark hole,
+/// the probes, the loop's settings and where its images come from.
+struct ExperimentSpec {
+    PupilGrid pupil_grid;
+    FocalGrid detector;
+    double wavelength_m;
+    /// The band's width as a fraction of `wavelength_m` (0: monochromatic), and the wavelengths simulated over it.
+    double fractional_bandwidth = 0.0;
+    int wavelengths = 1;
+    double diameter_m;
+    Image pupil, apodizer, lyot_stop;
+    OpaqueDisk fpm;
+    DmGeometry dm;
+    Aberrations truth_aberrations;
+    Region dark_hole;
+    std::vector<Vector> probes;
+    ControlSettings control;
+    NoiseOptions noise;
+    /// What the controller's model depends on (the Jacobian cache key is its digest).
+    nlohmann::json model_description;
+    /// The whole experiment, resolved, for summary.json.
+    nlohmann::json description;
+    /// Digest of the configuration text with overrides: CFGHASH in every FITS file.
+    std::string config_hash;
+    /// Every DM in command order (`dm` is the first), its distance from the pupil plane, and the pupil's diameter on
+    /// them.
+    std::vector<DmGeometry> dms = {};
+    std::vector<double> dm_distances_m = {};
+    double beam_diameter_m = 0.0;
+    /// The DM the probes are applied with (0-based).
+    std::size_t probe_dm = 0;
+    /// "opaque_disk" (the Lyot coronagraph, `fpm`), or a phase mask ("vortex", "four_quadrant").
+    std::string fpm_kind = "opaque_disk";
+    int vortex_charge = 2;
+    InstrumentSettings instrument = {};
+    SimulatedBenchSettings simulated_bench = {};
+    /// Heights to the bench's own commands, applied to every command written to the outbox.
+    std::optional<LinearCommandMap> command_map = {};
+    CentringSettings centring = {};
+    std::optional<CalibrationFrames> frames = {};
+    /// The dark hole's shape: `dark_hole` is it drawn on `detector` (or on the placed detector once centred).
+    DarkHoleShape dark_hole_shape = {};
+    /// Over a band: after the loop, image the final command with about twice the wavelengths and report the change.
+    bool sampling_check = false;
+    /// The configuration as text (overrides applied) and its file, written beside the results as config.toml.
+    std::string config_text = {};
+    std::filesystem::path config_file = {};
+    /// Where the detector sits, once centred or read: `dark_hole` is then on its grid and `registration` resamples
+    /// the model there.
+    std::optional<DetectorPlacement> placement = {};
+    std::optional<Registration> registration = {};
+
+    /// The grid the images arrive on: the model's `detector`, or the placed one.
+    [[nodiscard]] FocalGrid image_grid() const { return registration ? registration->dark_hole().grid() : detector; }
+    /// Registers `model` on the detector `p` describes: the dark hole is drawn again on its grid, and the placement
+    /// becomes part of what the Jacobian depends on.
+    template <class C>
+    void place_detector(const DetectorPlacement& p, const OpticalModel<C>& model) {
+        // the pixels of the dark hole the model's grid reaches (with the resampling's margin)
+        const FocalGrid placed = p.detector_grid(detector.rows(), detector.cols());
+        dark_hole = dark_hole_shape.draw(placed) & Registration::coverable_region(model.focal_grid(), p, placed);
+        if (dark_hole.empty())
+            detail::fail<ConfigError>("[dark_hole]", "a dark hole with pixels on the placed detector that the model's grid covers", "an empty region");
+        registration = Registration::of(model, p, dark_hole);
+        placement = p;
+        model_description["placement"] = {{"star_px", {p.star.x, p.star.y}}, {"pixels_per_lambda_d", p.pixels_per_lambda_d},
+                                          {"rotation_rad", p.rotation_rad}};
+    }
+
+    /// The coronagraph: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for both phase
+    /// masks.
+    template <class C>
+    [[nodiscard]] C coronagraph() const {
+        if constexpr (std::is_same_v<C, LyotCoronagraph>) {
+            return {pupil_grid, detector, fpm, lyot_stop};
+        } else {
+            const AnyPhaseMask mask = fpm_kind == "vortex" ? AnyPhaseMask(VortexMask(vortex_charge)) : AnyPhaseMask(FourQuadrantMask{});
+            return {pupil_grid, detector, mask, lyot_stop};
+        }
+    }
+    /// The controller's model: the bench as the controller believes it (no aberrations).
+    template <class C>
+    [[nodiscard]] OpticalModel<C> model() const {
+        C coronagraph = this->coronagraph<C>();
+        if (dms.size() <= 1 && (dm_distances_m.empty() || dm_distances_m.front() == 0.0))
+            return {std::move(coronagraph), pupil * apodizer, DeformableMirror(pupil_grid, dm), wavelength_m};
+        std::vector<PlacedDm> placed;
+        for (std::size_t i = 0; i < dms.size(); ++i) placed.push_back({DeformableMirror(pupil_grid, dms[i]), dm_distances_m[i]});
+        return {std::move(coronagraph), pupil, apodizer, std::move(placed), beam_diameter_m, wavelength_m};
+    }
+    [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
+    /// Light over a band (`fractional_bandwidth` above 0).
+    [[nodiscard]] bool broadband() const { return fractional_bandwidth > 0; }
+    /// The simulated band: `control.subbands` sub-bands holding `wavelengths` wavelengths, a flat spectrum.
+    [[nodiscard]] Band band() const {
+        return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
+    }
+    /// The basis the calibration fits the aberrations on.
+    template <class C>
+    [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<C>& model) const {
+        const std::string& b = control.calibration.basis;
+        if (b == "dm") return CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+        if (b == "pixels") return CalibrationBasis::pixels(pupil_grid, model.entrance_amplitude());
+        return CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude(), control.calibration.refinement);
+    }
+    /// The Jacobian cache key: the digest of what the controller's model depends on.
+    [[nodiscard]] std::string jacobian_key() const { return detail::hex(detail::fnv1a(model_description.dump())); }
+};
+
+}  // namespace darkhole

@@ -1,0 +1,81 @@
+#include <doctest/doctest.h>
+
+#include <fstream>
+
+#include "darkhole/experiment/experiment.hpp"
+#include "test_support.hpp"
+
+using namespace darkhole;
+
+namespace {
+
+/// A bench of the user's own: the simulation of the spec's truth behind a class the experiment room has never seen,
+/// counting what it is asked.
+struct OwnBench {
+    SimulatedInstrument<LyotCoronagraph> simulation;
+    long commands = 0;
+    Image image(const Vector& command) {
+        ++commands;
+        return simulation.image(command);
+    }
+    [[nodiscard]] FocalGrid focal_grid() const { return simulation.focal_grid(); }
+    [[nodiscard]] long images_taken() const { return commands; }
+};
+
+/// A small experiment: SPHERE at 64 pupil pixels on a 48-pixel detector, 2 iterations, 50 modes, the paper's
+/// aberrations, photon noise (so that the images depend on the noise's draws too).
+ExperimentSpec small_spec(const std::filesystem::path& dir, const std::string& extra = "") {
+    const auto file = dir / "small.toml";
+    std::ofstream(file) << "[optics]\npupil_pixels = 64\n" << extra
+                        << "[detector]\npixels = 48\n[control]\nmodes = 50\niterations = 2\n[noise]\nphotons_per_second = 1e10\n";
+    return spec_from_toml(ConfigFile(file, {}));
+}
+
+}  // namespace
+
+TEST_CASE("the experiment on an instrument of the user's own gives the records of the same experiment in process") {
+    const auto dir = test::scratch("experiment_own_instrument");
+    const ExperimentSpec spec = small_spec(dir);
+    RunOptions o{.out = dir / "in_process", .checkpoint = false};
+    const ExperimentResult in_process = run_experiment(spec, o);
+
+    const auto model = spec.model<LyotCoronagraph>();
+    OwnBench bench{SimulatedInstrument(model.with_aberrations(spec.truth_aberrations), spec.noise)};
+    o.out = dir / "own";
+    const ExperimentResult own = run_experiment(spec, model, bench, o);
+
+    REQUIRE(own.records.size() == 3);
+    REQUIRE(in_process.records.size() == 3);
+    for (std::size_t i = 0; i < own.records.size(); ++i) {
+        // the same images (same truth, same noise draws): the same measured means and commands
+        CHECK(own.records[i].mean_normalized_intensity == doctest::Approx(in_process.records[i].mean_normalized_intensity).epsilon(1e-12).scale(0));
+        CHECK((own.records[i].command - in_process.records[i].command).norm() <= 1e-12 * (1 + in_process.records[i].command.norm()));
+    }
+    // 2 probes: 2 x 2 + 1 images per iteration, and the first image
+    CHECK(bench.commands == 1 + 2 * 5);
+    CHECK(own.summary["images_taken"].get<long>() == 1 + 2 * 5);
+    CHECK(own.summary["intensities_from"] == "the images the bench returned");
+    CHECK(in_process.summary["intensities_from"] == "the simulation's noiseless images");
+    CHECK(std::filesystem::exists(dir / "own" / "summary.json"));
+    CHECK(own.summary["final_mean_normalized_intensity"].get<double>() < own.summary["initial_mean_normalized_intensity"].get<double>());
+}
+
+TEST_CASE("an instrument of the user's own is refused by name where the experiment cannot use it") {
+    const auto dir = test::scratch("experiment_own_instrument_refused");
+    const ExperimentSpec band = small_spec(dir, "bandwidth_fraction = 0.1\n");
+    const auto model = band.model<LyotCoronagraph>();
+    OwnBench bench{SimulatedInstrument(model, NoiseOptions{})};
+    const RunOptions o{.out = dir / "out"};
+    CHECK_THROWS_WITH_AS(run_experiment(band, model, bench, o), doctest::Contains("optics.bandwidth_nm: expected 0 with an instrument of your own"),
+                         ConfigError);
+    // a camera of another size than the spec's detector
+    const ExperimentSpec mono = small_spec(dir);
+    const auto other = mono.model<LyotCoronagraph>();
+    OwnBench wrong{SimulatedInstrument(OpticalModel<LyotCoronagraph>(
+                                           LyotCoronagraph(mono.pupil_grid, FocalGrid(mono.detector.pixels_per_lambda_d(), 32), mono.fpm, mono.lyot_stop),
+                                           mono.pupil * mono.apodizer, DeformableMirror(mono.pupil_grid, mono.dm), mono.wavelength_m),
+                                       NoiseOptions{})};
+    CHECK_THROWS_WITH_AS(run_experiment(mono, other, wrong, o), doctest::Contains("run_experiment instrument: expected images of the spec's detector size, 48 x 48"),
+                         Error);
+    CHECK_FALSE(std::filesystem::exists(dir / "out"));
+}
