@@ -64,8 +64,8 @@ if(DARKHOLE_BUILD_TESTS)
     "mask_not_fits|--coronagraph,custom,--custom-mask,${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
   # The paper's experiment, and over a 10 % band with broadband probing (one camera, the probe model summed over two
   # sub-bands), through `darkhole run` on the shipped configurations at reduced sampling.
-  foreach(case "sphere_paper|--set;optics.pupil_pixels=96;--set;control.iterations=1|2"  # measured 2.8 (2026-12-18)
-               "sphere_paper_broadband|--set;optics.pupil_pixels=96;--set;control.iterations=1;--set;optics.bandwidth_fraction=0.1;--set;control.subbands=2;--set;optics.wavelengths=5;--set;estimator.mode='broadband'|1.6")  # measured 2.4
+  foreach(case "sphere_paper|--set;optics.pupil_pixels=96;--set;control.iterations=1|2"  # measured 2.8 (2026-12-21)
+               "sphere_paper_broadband|--set;optics.pupil_pixels=96;--set;control.iterations=1;--set;optics.bandwidth_fraction=0.1;--set;control.subbands=2;--set;optics.wavelengths=5;--set;estimator.mode='broadband'|1.6")  # measured 2.5
     string(REPLACE "|" ";" fields "${case}")
     list(GET fields 0 name)
     list(GET fields -1 deeper_by)
@@ -84,14 +84,14 @@ if(DARKHOLE_BUILD_TESTS)
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band_10_calibrated
             "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_band_10_calibrated.toml;--no-cache;--set;optics.pupil_pixels=64;--set;detector.pixels=64;--set;control.iterations=2;--set;control.subbands=2;--set;optics.wavelengths=4;--set;calibration.iterations=5;--set;calibration.exposures=16;--set;calibration.sub_band_model='wavelengths';--set;control.model_iterations=2"
             "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subbands.fits;final_image_subband_2.png;contrast_curves_subbands.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 11 at 96 pupil pixels
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 6.1 (2026-12-21)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # The deep preset with a controller that knows the true aberrations (`jacobian_model = "truth"`, a diagnostic).
   add_test(NAME darkhole_run_sphere_deep_truth
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_deep_truth
             "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_deep.toml;--no-cache;--set;optics.pupil_pixels=64;--set;control.iterations=2;--set;control.jacobian_model='truth'"
             "-DEXPECT=summary.json;final_image.fits"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10
+            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10  # measured 37.8 (2026-12-21)
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
   # The must-show of the file exchange at reduced sampling: `darkhole run` against the simulator example, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
