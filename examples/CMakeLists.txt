@@ -62,37 +62,33 @@ if(DARKHOLE_BUILD_TESTS)
     "charge_without_vortex|--coronagraph,fqpm,--charge,4|--charge: expected only with --coronagraph vortex"
     "charge_zero|--charge,0|VortexMask charge: expected a non-zero topological charge"
     "mask_not_fits|--coronagraph,custom,--custom-mask,${CMAKE_CURRENT_SOURCE_DIR}/CMakeLists.txt|CMakeLists.txt: expected a valid FITS file")
-  # The paper's experiment, and over a 10 % band with broadband probing (one camera, the probe model summed over two
-  # sub-bands), through `darkhole run` on the shipped configurations at reduced sampling.
-  foreach(case "sphere_paper|--set;optics.pupil_pixels=96;--set;control.iterations=1|2"  # measured 2.8 (2026-12-21)
-               "sphere_paper_broadband|--set;optics.pupil_pixels=96;--set;control.iterations=1;--set;optics.bandwidth_fraction=0.1;--set;control.subbands=2;--set;optics.wavelengths=5;--set;estimator.mode='broadband'|1.6")  # measured 2.5
-    string(REPLACE "|" ";" fields "${case}")
-    list(GET fields 0 name)
-    list(GET fields -1 deeper_by)
-    list(REMOVE_AT fields 0 -1)
-    string(REGEX REPLACE "_broadband$" "" config ${name})
+  # `darkhole run` on a shipped configuration at reduced size, checked by check_outputs.cmake: the test's name, the
+  # configuration, the files it must write, the factor it must dig by, then its overrides (section.key=value each).
+  function(add_run_test name config expect deeper_by)
+    set(sets)
+    foreach(assignment IN LISTS ARGN)
+      list(APPEND sets --set ${assignment})
+    endforeach()
     add_test(NAME darkhole_run_${name}
       COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${name}
-              "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml;--no-cache;${fields}"
-              "-DEXPECT=summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png"
-              -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=${deeper_by}
-              -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  endforeach()
-  # The 10 % band preset, calibrated, at reduced size: two sub-band cameras of 3 wavelengths, one set of maps fitted through
-  # every wavelength of each (sub_band_model), corrections on the model between images, and the band-sampling check.
-  add_test(NAME darkhole_run_sphere_band_10_calibrated
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band_10_calibrated
-            "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_band_10_calibrated.toml;--no-cache;--set;optics.pupil_pixels=64;--set;detector.pixels=64;--set;control.iterations=2;--set;control.subbands=2;--set;optics.wavelengths=4;--set;calibration.iterations=5;--set;calibration.exposures=16;--set;calibration.sub_band_model='wavelengths';--set;control.model_iterations=2"
-            "-DEXPECT=summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subbands.fits;final_image_subband_2.png;contrast_curves_subbands.png"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=3  # measured 6.1 (2026-12-21)
-            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
-  # The deep preset with a controller that knows the true aberrations (`jacobian_model = "truth"`, a diagnostic).
-  add_test(NAME darkhole_run_sphere_deep_truth
-    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_deep_truth
-            "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_deep.toml;--no-cache;--set;optics.pupil_pixels=64;--set;control.iterations=2;--set;control.jacobian_model='truth'"
-            "-DEXPECT=summary.json;final_image.fits"
-            -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=10  # measured 37.8 (2026-12-21)
-            -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+              "-DARGS=run;${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml;--no-cache;${sets}" "-DEXPECT=${expect}"
+              -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=${deeper_by} -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  endfunction()
+  set(loop_outputs "summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png")
+  # The paper's experiment (measured 2.8 on 2026-12-21), and over a 10 % band with broadband probing: one camera, the
+  # probe model summed over two sub-bands (measured 2.5).
+  add_run_test(sphere_paper sphere_paper "${loop_outputs}" 2 optics.pupil_pixels=96 control.iterations=1)
+  add_run_test(sphere_paper_broadband sphere_paper "${loop_outputs}" 1.6 optics.pupil_pixels=96 control.iterations=1
+               optics.bandwidth_fraction=0.1 control.subbands=2 optics.wavelengths=5 "estimator.mode='broadband'")
+  # The 10 % band preset, calibrated: two sub-band cameras of 2 wavelengths, one set of maps fitted through every
+  # wavelength of each (sub_band_model), corrections on the model between images, the band-sampling check (measured 6.1).
+  add_run_test(sphere_band_10_calibrated sphere_band_10_calibrated
+               "summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subbands.fits;final_image_subband_2.png;contrast_curves_subbands.png"
+               3 optics.pupil_pixels=64 detector.pixels=64 control.iterations=2 control.subbands=2 optics.wavelengths=4
+               calibration.iterations=5 calibration.exposures=16 "calibration.sub_band_model='wavelengths'" control.model_iterations=2)
+  # The deep preset with a controller that knows the true aberrations (`jacobian_model = "truth"`, a diagnostic; measured 37.8).
+  add_run_test(sphere_deep_truth sphere_deep "summary.json;final_image.fits" 10 optics.pupil_pixels=64 control.iterations=2
+               "control.jacobian_model='truth'")
   # The must-show of the file exchange at reduced sampling: `darkhole run` against the simulator example, whose detector is
   # shifted and turned without telling it; centring must find the placement and the loop must dig.
   add_test(NAME example_file_bench_simulator_through_files
