@@ -76,9 +76,9 @@ if(DARKHOLE_BUILD_TESTS)
   endfunction()
   set(loop_outputs "summary.json;initial_image.png;final_image.fits;images.fits;dm_surface.png;invertibility.fits;contrast_curves.csv;contrast_curves.png")
   # The paper's experiment (measured 2.8 on 2026-12-21), and over a 10 % band with broadband probing: one camera, the
-  # probe model summed over two sub-bands (measured 2.5).
+  # probe model summed over two sub-bands (measured 2.7 at 64 pupil pixels).
   add_run_test(sphere_paper sphere_paper "${loop_outputs}" 2 optics.pupil_pixels=96 control.iterations=1)
-  add_run_test(sphere_paper_broadband sphere_paper "${loop_outputs}" 1.6 optics.pupil_pixels=96 control.iterations=1
+  add_run_test(sphere_paper_broadband sphere_paper "${loop_outputs}" 1.6 optics.pupil_pixels=64 control.iterations=1
                optics.bandwidth_fraction=0.1 control.subbands=2 optics.wavelengths=5 "estimator.mode='broadband'")
   # The 10 % band preset, calibrated: two sub-band cameras of 2 wavelengths, one set of maps fitted through every
   # wavelength of each (sub_band_model), corrections on the model between images, the band-sampling check (measured 6.1).
@@ -142,16 +142,54 @@ if(DARKHOLE_BUILD_TESTS)
   add_test(NAME darkhole_run_sphere_internal_full_two_dms
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_full_two_dms.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_two_dms
-            "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -DDEEPER_BY=7 -DFIRST_RUN_ONLY=ON  # measured 11.6
+            "-DEXTRA=--set;optics.pupil_pixels=64" "-DEXPECT_EXTRA=dm2_surface.png;dm2_surfaces.fits" -DDEEPER_BY=7 -DFIRST_RUN_ONLY=ON  # measured 17.2 at 64 px
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # Over a 10 % band: two sub-bands, a camera each, the sub-bands' Jacobians stacked (and cached under their own key),
   # and the configuration's calibration fitting both cameras' images.
   add_test(NAME darkhole_run_band
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_internal_half.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_band
-            "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2"
-            -DDEEPER_BY=5  # measured 8.5
+            "-DEXTRA=--set;optics.bandwidth_nm=167;--set;control.subbands=2;--set;optics.pupil_pixels=64"
+            -DDEEPER_BY=5  # measured 13.6 at 64 px
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
+  # The capability matrix: {1, 2 DMs} x {one wavelength, a 10 % band} x {APLC, vortex} x {calibration off, on} x {in process,
+  # behind files with `darkhole simulate-bench`}, each cell 2 iterations of `darkhole run` on the matrix's small bench
+  # (matrix_bench.toml), which must dig 2x (measured 29-41x, Release, 2026-12-21). A cell behind files must also give its
+  # in-process twin's records (1e-9), and runs after it. A band behind files is refused before anything is written: a
+  # bench returns one image per command, not one per sub-band camera.
+  foreach(dms 1 2)
+    foreach(light mono band)
+      foreach(fpm aplc vortex)
+        foreach(calibration off on)
+          foreach(instrument simulated files)
+            set(cell ${dms}dm_${light}_${fpm}_calibration_${calibration}_${instrument})
+            set(twin ${dms}dm_${light}_${fpm}_calibration_${calibration}_simulated)
+            set(extra -DDEEPER_BY=2)
+            if(light STREQUAL "band" AND instrument STREQUAL "files")
+              set(extra "-DREFUSE=optics.bandwidth_fraction: expected 0 with \\[instrument\\] kind = \"files\"")
+            elseif(instrument STREQUAL "files")
+              list(APPEND extra -DTWIN=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_matrix_${twin})
+            endif()
+            add_test(NAME darkhole_matrix_${cell}
+              COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+                      -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/matrix_bench.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_matrix_${cell}
+                      "-DCELL=${dms};${light};${fpm};${calibration};${instrument}" ${extra}
+                      -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/capability_matrix.cmake)
+            # early in the run (a fresh clone has no timings to order by), so that the Python matrix does not wait at the end
+            set_tests_properties(darkhole_matrix_${cell} PROPERTIES COST 9000)
+            # every cell sets up python_matrix's fixture (python/CMakeLists.txt), which runs them again from Python
+            if(instrument STREQUAL "simulated")
+              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP "darkhole_matrix;matrix_${twin}")
+            elseif(light STREQUAL "band")
+              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix)
+            else()
+              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix FIXTURES_REQUIRED matrix_${twin})
+            endif()
+          endforeach()
+        endforeach()
+      endforeach()
+    endforeach()
+  endforeach()
   # SIGKILL three times, --resume each time: the same records as a run that never stopped (noise, a step limit,
   # re-linearisation, steps through the (calibrated) model, a saturation level and a calibration after every iteration
   # on, so that every piece of state the checkpoint keeps matters; the calibrations, 5 L-BFGS iterations on 8 images each, also make every iteration long

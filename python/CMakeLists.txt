@@ -50,7 +50,17 @@ if(DARKHOLE_BUILD_TESTS)
     execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libstdc++.so OUTPUT_VARIABLE libstdcxx OUTPUT_STRIP_TRAILING_WHITESPACE)
     list(APPEND test_env "LD_PRELOAD=${asan} ${libstdcxx}" ASAN_OPTIONS=detect_leaks=0:exitcode=86)
   endif()
-  add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+  add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix
+                                      ${CMAKE_CURRENT_SOURCE_DIR}/tests)
   # started first: it is one of the longest tests and would otherwise run alone at the end
   set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}" COST 10000)
+  if(TARGET darkhole_program)
+    # the capability matrix's cells again through run_experiment, after `darkhole run` has run them all (the fixture);
+    # in two halves, one a core (the whole took 187 s under the sanitizers)
+    foreach(part 1 2)
+      add_test(NAME python_matrix_${part}of2 COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix)
+      set_tests_properties(python_matrix_${part}of2 PROPERTIES ENVIRONMENT "${test_env};DARKHOLE_MATRIX=${CMAKE_BINARY_DIR}/examples;DARKHOLE_MATRIX_PART=${part}/2"
+                                                               FIXTURES_REQUIRED darkhole_matrix COST 8000)
+    endforeach()
+  endif()
 endif()

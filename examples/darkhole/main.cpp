@@ -80,7 +80,7 @@ RunOptions run_options(const Options& o) {
 void add_common(CLI::App& command, Options& o) {
     command.add_option("config", o.config, "TOML configuration file (see examples/configs/)")->required();
     command.add_option("--out", o.out, "output folder (default: out/<configuration name>)");
-    command.add_option("--set", o.overrides, "override a configuration key, e.g. --set control.iterations=2 (TOML value); repeatable")
+    command.add_option("--set", o.overrides, "override a configuration key, e.g. --set control.iterations=2, or a [[dm]] table by number, --set dm[2].distance_m=0.6 (TOML value; one past the last adds a DM); repeatable")
         ->expected(1)
         ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
     command.add_option("--cache-dir", o.cache_dir, "Jacobian cache folder (default: $XDG_CACHE_HOME/darkhole or ~/.cache/darkhole)");

@@ -16,9 +16,8 @@ CONFIGS = ROOT / "examples" / "configs"
 SCHEMA = json.loads((ROOT / "docs" / "summary.schema.json").read_text())
 SMALL = {"optics.pupil_pixels": 64, "detector.pixels": 64, "control.iterations": 2, "control.modes": 300}
 
-# one wavelength with the main job's calibration; a band of two sub-band cameras
-CASES = {"main_job": ("sphere_internal_half.toml", {"calibration.iterations": 5}),
-         "band": ("sphere_paper.toml", {"optics.bandwidth_fraction": 0.1, "control.subbands": 2, "optics.wavelengths": 3})}
+# one wavelength with the main job's calibration (the band, two DMs, the vortex and the file bench: tests/matrix)
+CASES = {"main_job": ("sphere_internal_half.toml", {"calibration.iterations": 5})}
 
 
 @pytest.mark.parametrize("case", sorted(CASES))

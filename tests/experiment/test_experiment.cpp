@@ -79,3 +79,32 @@ TEST_CASE("an instrument of the user's own is refused by name where the experime
                          Error);
     CHECK_FALSE(std::filesystem::exists(dir / "out"));
 }
+
+TEST_CASE("--set reaches the tables of [[dm]] by number, and adds one past the last") {
+    const auto dir = test::scratch("experiment_set_dm_tables");
+    const auto file = dir / "one_dm.toml";
+    std::ofstream(file) << "[optics]\npupil_pixels = 64\n[dm]\nactuators_across = 21\npitch = 0.05\n";
+    // a second DM, 0.3 m out of the pupil, given by --set alone: it takes the default geometry, not the first DM's
+    const ConfigFile two(file, {"optics.beam_diameter_m=0.04", "dm[2].distance_m=0.3", "dm[1].coupling=0.2"});
+    const ExperimentSpec spec = spec_from_toml(two);
+    REQUIRE(spec.dms.size() == 2);
+    CHECK(spec.dms[0].actuators_across == 21);
+    CHECK(spec.dms[0].coupling == doctest::Approx(0.2).scale(0));
+    REQUIRE(spec.dm_distances_m.size() == 2);
+    CHECK(spec.dm_distances_m[1] == doctest::Approx(0.3).scale(0));
+    CHECK(spec.dms[1].actuators_across == DmGeometry{}.actuators_across);
+    // a lone [[dm]] is reached with or without its number
+    CHECK(spec_from_toml(ConfigFile(file, {"dm.pitch=0.048"})).dms[0].pitch == doctest::Approx(0.048).scale(0));
+    CHECK(spec_from_toml(ConfigFile(file, {"dm[1].pitch=0.048"})).dms[0].pitch == doctest::Approx(0.048).scale(0));
+    CHECK_THROWS_WITH_AS(ConfigFile(file, {"dm[3].distance_m=0.3"}), doctest::Contains("--set dm[3].distance_m=0.3: expected a table number up to 2"),
+                         ConfigError);
+    CHECK_THROWS_WITH_AS(ConfigFile(file, {"dm[0].pitch=0.05"}), doctest::Contains("expected section[n].key=value with n a table number from 1"),
+                         ConfigError);
+    CHECK_THROWS_WITH_AS(ConfigFile(file, {"dm[x].pitch=0.05"}), doctest::Contains("expected section[n].key=value with n a table number from 1"),
+                         ConfigError);
+    CHECK_THROWS_WITH_AS(ConfigFile(file, {"dm[2].distance_m=0.3", "dm.pitch=0.05"}),
+                         doctest::Contains("--set dm.pitch=0.05: expected a table number, dm[n].pitch"), ConfigError);
+    // a number on a section that takes one table is refused when the configuration is read
+    CHECK_THROWS_WITH_AS(spec_from_toml(ConfigFile(file, {"optics[2].pupil_pixels=64"})), doctest::Contains("optics: expected a table [optics], got an array"),
+                         ConfigError);
+}

@@ -9,6 +9,9 @@
 //                                      uniform ±0.5 / sqrt(HEIGHTS) elsewhere): heights to a bench's own commands
 //   fits_tool deeper INITIAL FINAL FACTOR
 //                                      exit 0 if INITIAL / FINAL ≥ FACTOR (two mean intensities from a summary), else 1
+//   fits_tool same A B TOLERANCE       exit 0 if A and B differ by at most TOLERANCE relative to the larger, else 1
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <random>
@@ -20,7 +23,7 @@
 
 int main(int argc, char** argv) {
     if (argc < 3) {
-        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED | command-map FILE OUTPUTS HEIGHTS SEED | deeper INITIAL FINAL FACTOR\n");
+        std::fprintf(stderr, "usage: fits_tool check FILE KEY... | write FILE ROWS COLS | junk FILE | screen FILE PIXELS RMS POWER SEED | command-map FILE OUTPUTS HEIGHTS SEED | deeper INITIAL FINAL FACTOR | same A B TOLERANCE\n");
         return 2;
     }
     const std::string mode = argv[1];
@@ -62,6 +65,14 @@ int main(int argc, char** argv) {
             std::fprintf(deeper ? stdout : stderr, "mean normalised intensity %.3e -> %.3e: %.1fx deeper (%s %.1fx)\n", initial, final,
                          initial / final, deeper ? "at least" : "expected at least", factor);
             return deeper ? 0 : 1;
+        }
+        if (mode == "same" && argc == 5) {  // two values equal to a relative tolerance
+            const double a = std::stod(argv[2]), b = std::stod(argv[3]), tolerance = std::stod(argv[4]);
+            const double apart = std::abs(a - b) / std::max(std::abs(a), std::abs(b));
+            const bool same = a == b || apart <= tolerance;
+            std::fprintf(same ? stdout : stderr, "%.17g and %.17g: %.2e apart (%s %.1e)\n", a, b, a == b ? 0.0 : apart,
+                         same ? "within" : "expected at most", tolerance);
+            return same ? 0 : 1;
         }
         if (mode == "junk") {
             std::ofstream(argv[2]) << "SIMPLE? not really a FITS file\n";

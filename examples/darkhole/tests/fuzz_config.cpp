@@ -92,7 +92,8 @@ int main(int argc, char** argv) {
         std::vector<std::string> overrides = small;
         if (n % 5 == 4) {  // a random override instead of a mutated file
             const char* keys[] = {"optics.wavelength_nm", "dm.actuators_across", "probes.count", "control.modes", "fpm.radius_lambda_d",
-                                  "nosection.key", "dm", "control.gain", "dark_hole.shape", "noise.seed", "apodizer.iterations"};
+                                  "nosection.key", "dm", "control.gain", "dark_hole.shape", "noise.seed", "apodizer.iterations",
+                                  "dm[2].distance_m", "dm[0].pitch", "dm[3].coupling", "optics[2].wavelength_nm", "dm[2.pitch"};
             overrides.push_back(std::string(keys[engine() % std::size(keys)]) + "=" + wrong_values[engine() % std::size(wrong_values)]);
             std::ofstream(file) << joined(lines);
         } else {

@@ -103,24 +103,62 @@ public:
     }
 
 private:
+    // "section.key=value", or "section[n].key=value" for the n-th [[section]] table (from 1): n one past the last adds
+    // a table, and a single [section] becomes [[section]] when a second is added.
     void apply_override(const std::string& assignment) {
         const auto eq = assignment.find('=');
         const auto dot = assignment.find('.');
         if (eq == std::string::npos || dot == std::string::npos || dot > eq)
-            detail::fail<ConfigError>("--set " + assignment, "section.key=value");
-        const std::string section = trim(assignment.substr(0, dot)), key = trim(assignment.substr(dot + 1, eq - dot - 1));
+            detail::fail<ConfigError>("--set " + assignment, "section.key=value or section[n].key=value");
+        std::string section = trim(assignment.substr(0, dot));
+        const std::string key = trim(assignment.substr(dot + 1, eq - dot - 1));
         toml::table parsed;
         try {
             parsed = toml::parse("value = " + assignment.substr(eq + 1), std::string_view("--set"));
         } catch (const toml::parse_error& e) {
             detail::fail<ConfigError>("--set " + assignment, "a TOML value after '=': ", e.description());
         }
-        toml::table* target = table_[section].as_table();
-        if (!target) {
-            table_.insert_or_assign(section, toml::table{});
+        toml::table* target = nullptr;
+        if (const auto open = section.find('['); open != std::string::npos) {
+            const auto close = section.find(']', open);
+            std::size_t n = 0;
+            const std::string digits = close == std::string::npos ? "" : section.substr(open + 1, close - open - 1);
+            const bool number = !digits.empty() && digits.size() < 4 && std::all_of(digits.begin(), digits.end(), [](char c) { return c >= '0' && c <= '9'; });
+            if (number) n = std::stoul(digits);
+            if (!number || n == 0 || close + 1 != section.size())
+                detail::fail<ConfigError>("--set " + assignment, "section[n].key=value with n a table number from 1");
+            section = trim(section.substr(0, open));
+            target = table_of_array(section, n, assignment);
+        } else {
             target = table_[section].as_table();
+            if (toml::array* tables = table_[section].as_array(); !target && tables && tables->size() == 1 && tables->is_array_of_tables())
+                target = (*tables)[0].as_table();
+            if (!target && table_[section].is_array_of_tables())
+                detail::fail<ConfigError>("--set " + assignment, "a table number, " + section + "[n]." + key + ", since the configuration has [[" + section + "]] tables");
+            if (!target) {
+                table_.insert_or_assign(section, toml::table{});
+                target = table_[section].as_table();
+            }
         }
         parsed["value"].node()->visit([&](auto&& value) { target->insert_or_assign(key, value); });
+    }
+    // The n-th table of [[section]] (a lone [section] is the first), or a new one after the last.
+    toml::table* table_of_array(const std::string& section, std::size_t n, const std::string& assignment) {
+        if (toml::table* single = table_[section].as_table()) {
+            toml::array tables;
+            tables.push_back(std::move(*single));
+            table_.insert_or_assign(section, std::move(tables));
+        } else if (!table_.contains(section)) {
+            table_.insert_or_assign(section, toml::array{});
+        }
+        toml::array* tables = table_[section].as_array();
+        if (!tables || !(tables->empty() || tables->is_array_of_tables()))
+            detail::fail<ConfigError>("--set " + assignment, "[" + section + "] or [[" + section + "]] tables in the configuration");
+        if (n > tables->size() + 1)
+            detail::fail<ConfigError>("--set " + assignment, "a table number up to " + std::to_string(tables->size() + 1) + " (the configuration has " +
+                                                                 std::to_string(tables->size()) + " [[" + section + "]]; one more adds a table)");
+        if (n == tables->size() + 1) tables->push_back(toml::table{});
+        return (*tables)[n - 1].as_table();
     }
     static std::string trim(std::string s) {
         const auto first = s.find_first_not_of(" \t"), last = s.find_last_not_of(" \t");
@@ -727,8 +765,11 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                    {"bad_pixels", simulated.bad_pixels}, {"defects_seed", simulated.defects_seed},
                                    {"nd_transmission", simulated.nd_transmission}, {"psf_exposure_s", simulated.psf_exposure_s},
                                    {"psf_through_aberrations", simulated.psf_through_aberrations}});
-        if (bandwidth_nm > 0) optics.fail("bandwidth_nm", "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command)",
-                                          std::to_string(bandwidth_nm));
+        if (bandwidth_nm > 0) {
+            const std::string key = optics.has("bandwidth_fraction") ? "bandwidth_fraction" : "bandwidth_nm";
+            optics.fail(key, "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command, not a cube of sub-band images)",
+                        key == "bandwidth_nm" ? std::to_string(bandwidth_nm) : std::to_string(fractional_bandwidth));
+        }
     }
     std::optional<LinearCommandMap> command_map;
     if (const toml::node* node = cfg.table().get("command_map")) {
