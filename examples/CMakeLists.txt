@@ -4,8 +4,10 @@ add_executable(coronagraph_images coronagraph_images/main.cpp)
 target_link_libraries(coronagraph_images PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11)
 find_package(nlohmann_json REQUIRED)
 
+# Its correction is the experiment of a shipped configuration (configs/sphere_deep.toml or sphere_paper.toml).
 add_executable(sphere_on_sky sphere_on_sky/main.cpp)
-target_link_libraries(sphere_on_sky PRIVATE darkhole::darkhole darkhole::io CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(sphere_on_sky PRIVATE darkhole::experiment_compiled CLI11::CLI11)
+target_compile_definitions(sphere_on_sky PRIVATE DARKHOLE_CONFIGS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/configs")
 
 # A laboratory bench assembled in user code: clear pupil, vortex / four-quadrant / its own coronagraph, Kilo-DM.
 add_executable(custom_bench custom_bench/main.cpp)
@@ -105,6 +107,9 @@ if(DARKHOLE_BUILD_TESTS)
             -DCHECKER=$<TARGET_FILE:fits_tool> -DDEEPER_BY=6  # measured 10.1 (the internal-source correction)
             "-DINITIAL_KEY=correction;mean_before" "-DFINAL_KEY=correction;mean_after"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/check_outputs.cmake)
+  add_refusal_tests(sphere_on_sky example_sphere_on_sky_refuses
+    "vortex|--config,${CMAKE_CURRENT_SOURCE_DIR}/configs/lab_vortex_half.toml|--config .*lab_vortex_half.toml: expected a simulated experiment in one wavelength with one DM and the APLC"
+    "unknown_key|--set,control.gian=0.5|control.gian: expected one of the keys")
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
   # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6)

@@ -1,6 +1,7 @@
 // The on-sky prediction of Potier et al. 2020 (Fig. 4 and 5): PW + EFC corrects the NCPA and amplitude
 // aberrations in a half dark hole without turbulence, then long exposures behind SAXO and SAXO+ show what that
-// correction is worth on the sky, with the AO residuals of each system.
+// correction is worth on the sky, with the AO residuals of each system. The correction is the experiment of a shipped
+// configuration (the deep preset or the paper's) on the VLT pupil, run by the experiment room as `darkhole run` runs it.
 
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
@@ -11,6 +12,7 @@
 #include <sstream>
 
 #include "darkhole/darkhole.hpp"
+#include "darkhole/experiment/experiment.hpp"
 #include "darkhole/io/io.hpp"
 #include "darkhole/sim/ao_residuals.hpp"
 
@@ -27,6 +29,8 @@ struct Settings {
     std::uint64_t seed = 1;
     int threads = 2;
     std::string preset = "deep";
+    fs::path config;
+    std::vector<std::string> overrides;
     Atmosphere atmosphere = sphere::paper_atmosphere();
     AoSystem saxo = sphere::saxo(), saxo_plus = sphere::saxo_plus();
     fs::path out = "out/sphere_on_sky";
@@ -75,10 +79,14 @@ int main(int argc, char** argv) {
     app.add_option("--pupil-pixels", s.pupil_pixels, "pupil sampling (pixels across D)")->check(CLI::Range(64, 1024));
     app.add_option("--seed", s.seed, "seed of the aberrations and of the phase screens");
     app.add_option("--preset", s.preset,
-                   "deep: 8 ring probes of 100 nm, Tikhonov 1e-2 relaxed and bumped, gain 0.8; paper: the paper's two 400 nm "
-                   "probes, 700 modes, gain 0.5")
+                   "deep: examples/configs/sphere_deep.toml (8 ring probes of 100 nm, Tikhonov 1e-2 relaxed and bumped, gain 0.8); "
+                   "paper: sphere_paper.toml (the paper's two 400 nm probes, 700 modes, gain 0.5); both on the VLT pupil")
         ->check(CLI::IsMember({"deep", "paper"}))
         ->capture_default_str();
+    app.add_option("--config", s.config, "the correction's configuration instead of the preset's (one wavelength, one DM, the APLC)")
+        ->check(CLI::ExistingFile)
+        ->excludes("--preset");
+    app.add_option("--set", s.overrides, "override a key of the correction's configuration (TOML value), as darkhole run --set; repeatable");
     app.add_option("--threads", s.threads, "threads")->check(CLI::Range(1, 256));
     // Every preset value of the atmosphere and of both AO systems can be changed from here.
     app.add_option("--seeing", s.atmosphere.seeing_arcsec, "seeing at 500 nm, arcsec")->capture_default_str();
@@ -101,34 +109,26 @@ int main(int argc, char** argv) {
     try {
         set_threads(s.threads);
         const auto t0 = std::chrono::steady_clock::now();
-        const sphere::Bench bench = sphere::bench({.source = sphere::Source::on_sky, .pupil_pixels = s.pupil_pixels});
-        const auto model = bench.aplc_model();
-        const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, s.seed));
-        const Region dark_hole = half_dark_hole(bench.detector);
-        const double mas = sphere::angular_scale().mas_per_lambda_d();
-
-        // 1. The correction, without turbulence.
-        SimulatedInstrument instrument(truth);
-        const bool deep = s.preset == "deep";
-        PairwiseEstimator estimator(model, dark_hole,
-                                    deep ? probes_on_ring(model.dm(), 8, 14.0, 100e-9)
-                                         : probes_below_obstruction(model.dm(), 0.20, sphere::probe_height_m));
-        const Jacobian g = jacobian(model, dark_hole, model.flat_command());
-        const auto loop = [&](auto controller, auto options) {
-            controller.use_pixels(estimator.usable());
-            options.iterations = s.iterations;
-            options.max_rising_iterations = 2;
-            return run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), options);
-        };
-        const auto records = deep ? loop(Efc<Tikhonov>(g, {1e-2}, {.gain = 0.8}),
-                                         LoopOptions<Tikhonov>{.regularization = RelaxAndBump{.alpha0 = 1e-2}})
-                                  : loop(Efc<TruncatedSvd>(g, {sphere::modes_half_dark_hole}, {.gain = sphere::loop_gain}),
-                                         LoopOptions<TruncatedSvd>{});
-        const Vector correction = records.back().command;
+        // 1. The correction, without turbulence: the preset's experiment on the VLT pupil, the flags' overrides after it.
+        const fs::path config = !s.config.empty() ? s.config
+                                                  : fs::path(DARKHOLE_CONFIGS_DIR) / (s.preset == "deep" ? "sphere_deep.toml" : "sphere_paper.toml");
+        std::vector<std::string> overrides = {"pupil.kind=\"vlt\"", "optics.pupil_pixels=" + std::to_string(s.pupil_pixels),
+                                              "control.iterations=" + std::to_string(s.iterations), "aberrations.seed=" + std::to_string(s.seed)};
+        overrides.insert(overrides.end(), s.overrides.begin(), s.overrides.end());
+        const ExperimentSpec spec = spec_from_toml(ConfigFile(config, overrides));
+        if (spec.fpm_kind != "opaque_disk" || spec.broadband() || spec.dms.size() > 1 || spec.instrument.files())
+            detail::fail<ConfigError>("--config " + config.string(), "a simulated experiment in one wavelength with one DM and the APLC (the long exposures model "
+                                                       "no other)");
+        const auto model = spec.model<LyotCoronagraph>();
+        const auto truth = model.with_aberrations(spec.truth_aberrations);
+        const Region& dark_hole = spec.dark_hole;
+        const double mas = spec.angular_scale().mas_per_lambda_d();
+        const ExperimentResult result = run_experiment(spec, {.out = s.out / "correction", .checkpoint = false});
+        const Vector correction = result.records.back().command;
         const double before = mean_normalized_intensity(truth.normalized_intensity(model.flat_command()), dark_hole);
         const double after = mean_normalized_intensity(truth.normalized_intensity(correction), dark_hole);
-        std::printf("PW + EFC without turbulence (%s preset), %d iterations: mean normalised intensity %.3e -> %.3e (%.1f s)\n",
-                    s.preset.c_str(), s.iterations, before, after, seconds_since(t0));
+        std::printf("PW + EFC without turbulence (%s), %d iterations: mean normalised intensity %.3e -> %.3e (%.1f s; its images in %s)\n",
+                    config.filename().c_str(), spec.control.iterations, before, after, seconds_since(t0), (s.out / "correction").c_str());
 
         // 2. Long exposures through each AO system's residuals, the same screens with and without the correction.
         struct System {
@@ -137,8 +137,8 @@ int main(int argc, char** argv) {
         };
         const std::vector<System> systems = {{"saxo", "SAXO", s.saxo}, {"saxo_plus", "SAXO+", s.saxo_plus}};
         fs::create_directories(s.out);
-        const FitsHeader header = {{"WAVELEN", sphere::wavelength_m, "wavelength [m]"},
-                                   {"PIXLAMD", bench.detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
+        const FitsHeader header = {{"WAVELEN", spec.wavelength_m, "wavelength [m]"},
+                                   {"PIXLAMD", spec.detector.pixels_per_lambda_d(), "detector pixels per lambda/D"},
                                    {"NORMALIZ", std::string("peak of off-axis PSF"), "image / off-axis PSF peak (no FPM)"},
                                    {"NSCREENS", static_cast<double>(s.screens), "AO-residual screens averaged"}};
         std::map<std::string, ContrastCurve> curves;
@@ -146,7 +146,7 @@ int main(int argc, char** argv) {
         json systems_json = json::object();
         for (const auto& system : systems) {
             const auto t1 = std::chrono::steady_clock::now();
-            const AoResidualPsd psd(s.atmosphere, system.ao, sphere::diameter_m, sphere::wavelength_m);
+            const AoResidualPsd psd(s.atmosphere, system.ao, spec.diameter_m, spec.wavelength_m);
             const PhaseScreens screens(truth.pupil_grid(), psd, s.seed + 100);
             const auto images = long_exposures(truth, {model.flat_command(), correction}, screens, s.screens);
             const Image halo = ao_halo(truth, psd);
@@ -158,7 +158,7 @@ int main(int argc, char** argv) {
                 write_fits(s.out / (name + ".fits"), images[corrected], header);
                 plot_image(s.out / (name + ".png"), images[corrected],
                            {.title = title, .colorbar_label = "normalised intensity (off-axis PSF peak = 1)", .min = 1e-9,
-                            .max = 1e-3, .axes = PlotAxes::of(bench.detector), .outline = dark_hole});
+                            .max = 1e-3, .axes = PlotAxes::of(spec.detector), .outline = dark_hole});
                 curves[name] = contrast_curve(images[corrected], dark_hole);
             }
             halos[system.name] = annulus_means(halo, dark_hole, curves[system.name + "_uncorrected"]);
@@ -211,7 +211,7 @@ int main(int argc, char** argv) {
         const auto [gain_min, gain_mean] = ratio_over(reference, curves["saxo_uncorrected"].sigma, curves["saxo_plus_corrected"].sigma, 3.0, 16.0);
         const auto [halo_min, halo_mean] = ratio_over(reference, curves["saxo_corrected"].mean, halos["saxo"], 3.0, 16.0);
         json summary = {
-            {"settings", {{"screens", s.screens}, {"iterations", s.iterations}, {"preset", s.preset},
+            {"settings", {{"screens", s.screens}, {"iterations", s.iterations}, {"preset", s.config.empty() ? s.preset : "none"}, {"config", config.string()}, {"config_hash", spec.config_hash},
                           {"seeing_arcsec", s.atmosphere.seeing_arcsec}, {"outer_scale_m", s.atmosphere.outer_scale_m}, {"wind_m_s", wind}, {"pupil_pixels", s.pupil_pixels}, {"seed", s.seed}, {"threads", s.threads}}},
             {"correction", {{"mean_before", before}, {"mean_after", after}}},
             {"systems", systems_json},
