@@ -28,13 +28,40 @@ std::string toml_value(const py::handle& value, const std::string& key) {
 /// A JSON document as the Python objects `json.loads` makes of it.
 py::object to_python(const nlohmann::json& j) { return py::module_::import("json").attr("loads")(j.dump()); }
 
-ExperimentSpec spec_from_file(const std::filesystem::path& path, const py::dict& set) {
+/// `set`'s items as "section.key=value" overrides.
+std::vector<std::string> overrides_of(const py::dict& set) {
     std::vector<std::string> overrides;
     for (const auto& [key, value] : set) {
         const std::string k = py::str(key);
         overrides.push_back(k + "=" + toml_value(value, k));
     }
-    return spec_from_toml(ConfigFile(path, overrides));
+    return overrides;
+}
+
+ExperimentSpec spec_from_file(const std::filesystem::path& path, const py::dict& set) { return spec_from_toml(ConfigFile(path, overrides_of(set))); }
+
+/// A configuration from keywords, one per section: a dict of keys (a list of dicts for [[dm]] tables), written as TOML
+/// and read by the same reader as a file, relative paths from the working folder.
+ExperimentSpec spec_from_sections(const py::kwargs& sections) {
+    std::string text;
+    for (const auto& [name, section] : sections) {
+        const std::string s = py::str(name);
+        const auto table = [&](const py::handle& keys, const std::string& header) {
+            if (!py::isinstance<py::dict>(keys)) detail::fail<ConfigError>(s, "a dict of the section's keys (a list of dicts for [[" + s + "]])",
+                                                                           std::string(py::str(py::type::of(keys).attr("__name__"))));
+            text += header + "\n";
+            for (const auto& [key, value] : keys.cast<py::dict>()) {
+                const std::string k = py::str(key);
+                text += nlohmann::json(k).dump() + " = " + toml_value(value, s + "." + k) + "\n";
+            }
+        };
+        if (py::isinstance<py::list>(section) || py::isinstance<py::tuple>(section)) {
+            for (const py::handle& t : section) table(t, "[[" + s + "]]");
+        } else {
+            table(section, "[" + s + "]");
+        }
+    }
+    return spec_from_toml(ConfigFile::from_text(text, std::filesystem::current_path() / "<keywords>", {}));
 }
 
 }  // namespace
@@ -46,6 +73,23 @@ void bind_experiment(py::module_& m) {
         .def_static("from_toml", &spec_from_file, py::arg("path"), py::arg("set") = py::dict(),
                     "Reads and checks a TOML configuration; `set` overrides keys, e.g. {\"control.iterations\": 2} (as the "
                     "program's --set). A broken configuration raises darkhole.Error naming the file, the key and what was expected.")
+        .def(py::init(&spec_from_sections),
+             "An experiment from keywords, one per configuration section, e.g. ExperimentSpec(optics={\"pupil_pixels\": 64}, "
+             "control={\"iterations\": 2}, dm=[{}, {\"distance_m\": 0.6}]); every key absent takes the program's default, and "
+             "the keys are checked as a file's are.")
+        .def(
+            "set",
+            [](ExperimentSpec& s, const std::string& key, const py::object& value) {
+                // read again with the override, so that the new value is checked and everything that follows from it
+                // (the model, the dark hole, the probes) follows; on an error the spec stays as it was
+                s = spec_from_toml(ConfigFile::from_text(s.config_text, s.config_file, {key + "=" + toml_value(value, key)}));
+            },
+            py::arg("key"), py::arg("value"),
+            "Changes one key, \"section.key\" or \"dm[2].key\" (as --set), and checks the experiment again; a wrong value raises "
+            "darkhole.Error and leaves the spec as it was.")
+        .def_property_readonly("config", [](const ExperimentSpec& s) { return py::module_::import("tomllib").attr("loads")(s.config_text); },
+                               "The configuration as a dict of sections (overrides included): what `set` edits.")
+        .def_property_readonly("config_text", [](const ExperimentSpec& s) { return s.config_text; }, "The configuration as TOML text.")
         .def_property_readonly("description", [](const ExperimentSpec& s) { return to_python(s.description); },
                                "The whole experiment, resolved (summary.json's \"configuration\").")
         .def_property_readonly("iterations", [](const ExperimentSpec& s) { return s.control.iterations; })

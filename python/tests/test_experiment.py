@@ -65,3 +65,41 @@ def test_a_broken_configuration_is_refused_by_name(tmp_path):
         dh.ExperimentSpec.from_toml(CONFIGS / "sphere_paper.toml", set={"control.gain": float("inf")})
     with pytest.raises(dh.Error, match="a readable TOML configuration file"):
         dh.ExperimentSpec.from_toml(tmp_path / "absent.toml")
+
+
+SMALL_SECTIONS = {"optics": {"pupil_pixels": 64}, "detector": {"pixels": 48}, "control": {"iterations": 1, "modes": 50}}
+
+
+def test_a_spec_from_keywords_is_the_spec_of_the_same_file(tmp_path):
+    config = tmp_path / "small.toml"
+    config.write_text("[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\niterations = 1\nmodes = 50\n")
+    from_file = dh.ExperimentSpec.from_toml(config)
+    from_keywords = dh.ExperimentSpec(**SMALL_SECTIONS)
+    assert from_keywords.config == {k: dict(v) for k, v in SMALL_SECTIONS.items()}
+    assert from_keywords.dark_hole.count() == from_file.dark_hole.count() > 0
+    a = dh.run_experiment(from_file, out=tmp_path / "file", checkpoint=False).records
+    b = dh.run_experiment(from_keywords, out=tmp_path / "keywords", checkpoint=False).records
+    assert [r.mean_normalized_intensity for r in a] == [r.mean_normalized_intensity for r in b]
+    with pytest.raises(dh.Error, match=r"optics: expected a dict of the section's keys"):
+        dh.ExperimentSpec(optics=64)
+    with pytest.raises(dh.Error, match=r"optics\.pupil_pixel: expected one of the keys"):
+        dh.ExperimentSpec(optics={"pupil_pixel": 64})
+
+
+def test_a_spec_is_edited_key_by_key_and_checked_each_time():
+    spec = dh.ExperimentSpec(**SMALL_SECTIONS)
+    spec.set("control.iterations", 3)
+    assert spec.iterations == 3 and spec.config["control"]["iterations"] == 3
+    with pytest.raises(dh.Error, match=r"control\.iterations: expected a non-negative iteration count"):
+        spec.set("control.iterations", -1)
+    assert spec.iterations == 3  # unchanged by the refused value
+    # a second DM out of the pupil needs the beam's diameter first; then it is there, with the default geometry
+    with pytest.raises(dh.Error, match=r"optics\.beam_diameter_m"):
+        spec.set("dm[2].distance_m", 0.6)
+    assert "DMs" not in repr(spec)
+    spec.set("optics.beam_diameter_m", 0.04)
+    spec.set("dm[2].distance_m", 0.6)
+    assert "2 DMs" in repr(spec) and len(spec.config["dm"]) == 2
+    before = spec.dark_hole.count()
+    spec.set("dark_hole.depth_lambda_d", 3.0)  # what follows from a key follows it (the 48-pixel detector reaches 6.9 λ/D)
+    assert 0 < spec.dark_hole.count() < before

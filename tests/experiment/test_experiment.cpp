@@ -93,6 +93,13 @@ TEST_CASE("--set reaches the tables of [[dm]] by number, and adds one past the l
     REQUIRE(spec.dm_distances_m.size() == 2);
     CHECK(spec.dm_distances_m[1] == doctest::Approx(0.3).scale(0));
     CHECK(spec.dms[1].actuators_across == DmGeometry{}.actuators_across);
+    // without a [dm] section the default DM is the first table
+    const auto bare = dir / "no_dm.toml";
+    std::ofstream(bare) << "[optics]\npupil_pixels = 64\n";
+    const ExperimentSpec added = spec_from_toml(ConfigFile(bare, {"optics.beam_diameter_m=0.04", "dm[2].distance_m=0.3"}));
+    REQUIRE(added.dms.size() == 2);
+    CHECK(added.dms[0].actuators_across == DmGeometry{}.actuators_across);
+    CHECK(added.dm_distances_m[1] == doctest::Approx(0.3).scale(0));
     // a lone [[dm]] is reached with or without its number
     CHECK(spec_from_toml(ConfigFile(file, {"dm.pitch=0.048"})).dms[0].pitch == doctest::Approx(0.048).scale(0));
     CHECK(spec_from_toml(ConfigFile(file, {"dm[1].pitch=0.048"})).dms[0].pitch == doctest::Approx(0.048).scale(0));

@@ -40,6 +40,23 @@ public:
         for (const auto& o : overrides) apply_override(o);
     }
 
+    /// A configuration given as TOML text, named `name` in messages (relative paths in it are relative to `name`'s
+    /// folder), with `overrides` applied as by the constructor.
+    static ConfigFile from_text(const std::string& text, std::filesystem::path name, const std::vector<std::string>& overrides) {
+        ConfigFile cfg;
+        cfg.path_ = std::move(name);
+        const std::string source = cfg.path_.string();
+        try {
+            cfg.table_ = toml::parse(text, source);
+        } catch (const toml::parse_error& e) {
+            std::ostringstream where;
+            where << cfg.path_.string() << ':' << e.source().begin.line;
+            detail::fail<ConfigError>(where.str(), "valid TOML: ", e.description());
+        }
+        for (const auto& o : overrides) cfg.apply_override(o);
+        return cfg;
+    }
+
     [[nodiscard]] const std::filesystem::path& path() const { return path_; }
     [[nodiscard]] const toml::table& table() const { return table_; }
     /// The file's folder: relative paths in the configuration are relative to it.
@@ -103,8 +120,9 @@ public:
     }
 
 private:
+    ConfigFile() = default;
     // "section.key=value", or "section[n].key=value" for the n-th [[section]] table (from 1): n one past the last adds
-    // a table, and a single [section] becomes [[section]] when a second is added.
+    // a table, a single [section] becomes [[section]], and an absent section counts as one table of defaults.
     void apply_override(const std::string& assignment) {
         const auto eq = assignment.find('=');
         const auto dot = assignment.find('.');
@@ -148,8 +166,10 @@ private:
             toml::array tables;
             tables.push_back(std::move(*single));
             table_.insert_or_assign(section, std::move(tables));
-        } else if (!table_.contains(section)) {
-            table_.insert_or_assign(section, toml::array{});
+        } else if (!table_.contains(section)) {  // absent: one table of defaults (the default DM), as the reader sees it
+            toml::array tables;
+            tables.push_back(toml::table{});
+            table_.insert_or_assign(section, std::move(tables));
         }
         toml::array* tables = table_[section].as_array();
         if (!tables || !(tables->empty() || tables->is_array_of_tables()))
