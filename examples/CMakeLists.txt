@@ -131,10 +131,11 @@ if(DARKHOLE_BUILD_TESTS)
             "-DEXTRA=--set;optics.pupil_pixels=64" -DDEEPER_BY=50 -DFIRST_RUN_ONLY=ON  # measured 159
             -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   # A bench session through files: `darkhole simulate-bench` and `darkhole run` side by side give the records of the same
-  # experiment in process, with a command map too; a bench that goes away after 8 images stops the run cleanly, its
-  # checkpoint kept, and a new bench with --resume finishes it; a detector shifted and turned is found by centring (in the run,
-  # or by darkhole centre before it); a bench in counts is calibrated with its frames.
-  foreach(mode same map timeout resume centre placement counts)
+  # experiment in process through a command map (without one: the capability matrix's files cells, MODE=same); a bench
+  # that goes away after 8 images stops the run cleanly, its checkpoint kept, and a new bench with --resume finishes it;
+  # a detector shifted and turned is found by centring (in the run, or by darkhole centre before it); a bench in counts
+  # is calibrated with its frames.
+  foreach(mode map timeout resume centre placement counts)
     add_test(NAME darkhole_bench_session_${mode}
       COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml

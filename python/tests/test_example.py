@@ -12,7 +12,7 @@ EXAMPLE = pathlib.Path(__file__).resolve().parents[2] / "examples" / "python" / 
 
 def test_the_python_example_writes_its_figure_and_image(tmp_path):
     out = tmp_path / "out"
-    run = subprocess.run([sys.executable, str(EXAMPLE), "--iterations", "1", "--pupil-pixels", "128", "--out", str(out)],
+    run = subprocess.run([sys.executable, str(EXAMPLE), "--iterations", "1", "--pupil-pixels", "64", "--out", str(out)],
                          check=True, capture_output=True, text=True, env=dict(os.environ))
     assert "iteration  1" in run.stdout
     assert (out / "sphere_dark_hole.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

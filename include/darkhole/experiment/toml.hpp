@@ -29,31 +29,18 @@ public:
     /// Parses `path`, then applies each "section.key=value" of `overrides` (the value in TOML syntax).
     ConfigFile(std::filesystem::path path, const std::vector<std::string>& overrides) : path_(std::move(path)) {
         std::error_code ec;
-        if (!std::filesystem::is_regular_file(path_, ec)) detail::fail<ConfigError>(path_.string(), "a readable TOML configuration file");
-        try {
-            table_ = toml::parse_file(path_.string());
-        } catch (const toml::parse_error& e) {
-            std::ostringstream where;
-            where << path_.string() << ':' << e.source().begin.line;
-            detail::fail<ConfigError>(where.str(), "valid TOML: ", e.description());
-        }
-        for (const auto& o : overrides) apply_override(o);
+        std::ifstream in(path_, std::ios::binary);
+        if (!std::filesystem::is_regular_file(path_, ec) || !in) detail::fail<ConfigError>(path_.string(), "a readable TOML configuration file");
+        std::ostringstream text;
+        text << in.rdbuf();
+        parse(text.str(), overrides);
     }
-
     /// A configuration given as TOML text, named `name` in messages (relative paths in it are relative to `name`'s
     /// folder), with `overrides` applied as by the constructor.
     static ConfigFile from_text(const std::string& text, std::filesystem::path name, const std::vector<std::string>& overrides) {
         ConfigFile cfg;
         cfg.path_ = std::move(name);
-        const std::string source = cfg.path_.string();
-        try {
-            cfg.table_ = toml::parse(text, source);
-        } catch (const toml::parse_error& e) {
-            std::ostringstream where;
-            where << cfg.path_.string() << ':' << e.source().begin.line;
-            detail::fail<ConfigError>(where.str(), "valid TOML: ", e.description());
-        }
-        for (const auto& o : overrides) cfg.apply_override(o);
+        cfg.parse(text, overrides);
         return cfg;
     }
 
@@ -121,6 +108,17 @@ public:
 
 private:
     ConfigFile() = default;
+    void parse(const std::string& text, const std::vector<std::string>& overrides) {
+        const std::string source = path_.string();
+        try {
+            table_ = toml::parse(text, source);
+        } catch (const toml::parse_error& e) {
+            std::ostringstream where;
+            where << source << ':' << e.source().begin.line;
+            detail::fail<ConfigError>(where.str(), "valid TOML: ", e.description());
+        }
+        for (const auto& o : overrides) apply_override(o);
+    }
     // "section.key=value", or "section[n].key=value" for the n-th [[section]] table (from 1): n one past the last adds
     // a table, a single [section] becomes [[section]], and an absent section counts as one table of defaults.
     void apply_override(const std::string& assignment) {
