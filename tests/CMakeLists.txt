@@ -59,3 +59,6 @@ add_test(NAME consumer_find_package
 add_test(NAME consumer_add_subdirectory
   COMMAND ${CMAKE_COMMAND} -DMODE=add_subdirectory -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
           -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_add_subdirectory -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+
+# Every doctest::Approx states its scale (relative unless an absolute part is meant): the lint that finds the next one.
+add_test(NAME tests_approx_scale COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -P ${CMAKE_CURRENT_SOURCE_DIR}/lint/approx_scale.cmake)

@@ -107,7 +107,7 @@ TEST_CASE("EFC with a perfect estimator and model = truth reduces the field by (
         for (std::size_t it = 1; it <= 4; ++it) {
             const double rate = std::sqrt(records[it].mean_normalized_intensity / records[it - 1].mean_normalized_intensity);
             MESSAGE("gain ", gain, " iteration ", it, ": field ratio ", rate);
-            CHECK(rate == doctest::Approx(1 - gain).epsilon(0.01));
+            CHECK(rate == doctest::Approx(1 - gain).epsilon(0.01).scale(0));
         }
     }
 }

@@ -81,7 +81,7 @@ TEST_CASE("probes_below_obstruction: pokes in the column through the centre, on 
                 CHECK(std::abs(y) - 0.5 * pitch >= 0.5 * obstruction - 1e-12);
                 CHECK(std::abs(y) - 1.5 * pitch < 0.5 * obstruction);
             } else {
-                CHECK(y == doctest::Approx(previous_y - pitch));  // the next row out, vertical neighbours
+                CHECK(y == doctest::Approx(previous_y - pitch).scale(0));  // the next row out, vertical neighbours
             }
             previous_y = y;
         }
@@ -177,7 +177,7 @@ TEST_CASE("ring probes: live, distinct pokes on the requested ring") {
         CHECK(p.cwiseAbs().maxCoeff(&index) == doctest::Approx(100e-9).scale(0));
         CHECK_FALSE(dm.is_dead(index));
         const double radius = std::hypot(index % dm.actuators_across() - centre, index / dm.actuators_across() - centre);
-        CHECK(radius == doctest::Approx(14.0).epsilon(0.05));
+        CHECK(radius == doctest::Approx(14.0).epsilon(0.05).scale(0));
         CHECK(std::find(poked.begin(), poked.end(), index) == poked.end());
         poked.push_back(index);
     }

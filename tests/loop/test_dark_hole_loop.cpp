@@ -56,7 +56,7 @@ TEST_CASE("the loop takes 2k + 1 images per iteration, re-linearises on schedule
     CHECK(records[3].relinearized);
     CHECK(!records[2].relinearized);
     CHECK(alphas_seen.size() == 5);
-    CHECK(efc.regularization().alpha == doctest::Approx(1e-2));
+    CHECK(efc.regularization().alpha == doctest::Approx(1e-2).scale(0));
     CHECK(records.back().mean_normalized_intensity < 0.1 * records.front().mean_normalized_intensity);
     CHECK(records[1].estimate.field.size() == dh.count());
     CHECK(records[1].valid_pixels == records[1].estimate.valid_count());
@@ -106,11 +106,11 @@ TEST_CASE("RelaxAndBump: α₀, halved each iteration down to its floor, back to
         const auto t = schedule(static_cast<int>(k) + 1);
         REQUIRE(t.has_value());
         CAPTURE(k + 1);
-        CHECK(t->alpha == doctest::Approx(expected[k]).epsilon(1e-15));
+        CHECK(t->alpha == doctest::Approx(expected[k]).epsilon(1e-15).scale(0));
     }
     const RelaxAndBump deep{.alpha0 = 3e-2, .floor = 0.1, .bump_every = 6};  // halvings reach 3e-2/8 before the floor
     const std::vector<double> deep_expected = {3e-2, 1.5e-2, 7.5e-3, 3.75e-3, 3e-3, 3e-2};
-    for (std::size_t k = 0; k < deep_expected.size(); ++k) CHECK(deep(static_cast<int>(k) + 1)->alpha == doctest::Approx(deep_expected[k]).epsilon(1e-15));
+    for (std::size_t k = 0; k < deep_expected.size(); ++k) CHECK(deep(static_cast<int>(k) + 1)->alpha == doctest::Approx(deep_expected[k]).epsilon(1e-15).scale(0));
     CHECK_THROWS_WITH_AS((void)RelaxAndBump{.alpha0 = 0.0}(1), doctest::Contains("RelaxAndBump alpha0"), Error);
     CHECK_THROWS_WITH_AS((void)RelaxAndBump{.floor = 1.5}(1), doctest::Contains("RelaxAndBump floor"), Error);
     CHECK_THROWS_WITH_AS((void)RelaxAndBump{.bump_every = 0}(1), doctest::Contains("RelaxAndBump bump_every"), Error);
@@ -184,7 +184,7 @@ TEST_CASE("with model_iterations on a model that is the instrument, K correction
     MESSAGE("2 images x 2 model iterations against 4 images: commands ", (a - b).norm() / b.norm(), " apart; means ",
             inner.back().mean_normalized_intensity, " and ", outer.back().mean_normalized_intensity);
     CHECK((a - b).norm() < 1e-8 * b.norm());
-    CHECK(inner.back().mean_normalized_intensity == doctest::Approx(outer.back().mean_normalized_intensity).epsilon(1e-8));
+    CHECK(inner.back().mean_normalized_intensity == doctest::Approx(outer.back().mean_normalized_intensity).epsilon(1e-8).scale(0));
     CHECK(inner.back().mean_normalized_intensity < 0.5 * inner[1].mean_normalized_intensity);  // the model iterations dug
     CHECK(inner_images < outer_images);
 }
@@ -236,7 +236,7 @@ TEST_CASE("divergence guard: a wrong-sign Jacobian makes the loop return to its 
         if (r.reverted) CHECK(r.command == records.front().command);  // the best command was the initial one
     }
     CHECK(reverts == 3);
-    CHECK(efc.options().gain == doctest::Approx(0.5 * 0.125));
+    CHECK(efc.options().gain == doctest::Approx(0.5 * 0.125).scale(0));
     CHECK(records.back().mean_normalized_intensity <= records.front().mean_normalized_intensity * (1 + 1e-12));
 }
 

@@ -8,7 +8,7 @@ TEST_CASE("circular aperture area equals π D²/4 and edges are grey") {
     const PupilGrid g(200, 8.0, 210);
     const Image disk = circular_aperture(g, 1.0);
     const double area = disk.sum() * g.pixel_size() * g.pixel_size();
-    CHECK(area == doctest::Approx(pi / 4).epsilon(1e-4));
+    CHECK(area == doctest::Approx(pi / 4).epsilon(1e-4).scale(0));
     const Eigen::Index grey = (disk > 0.01 && disk < 0.99).count();
     CHECK(grey > 0);
     CHECK(grey < 4 * 200 * 2);  // about one pixel wide around a 628-pixel perimeter
@@ -17,7 +17,7 @@ TEST_CASE("circular aperture area equals π D²/4 and edges are grey") {
 TEST_CASE("annular aperture area is the difference of two disks") {
     const PupilGrid g(256, 8.0);
     const Image ring = annular_aperture(g, 1.0, 0.3);
-    CHECK(ring.sum() * g.pixel_size() * g.pixel_size() == doctest::Approx(pi / 4 * (1 - 0.09)).epsilon(2e-4));
+    CHECK(ring.sum() * g.pixel_size() * g.pixel_size() == doctest::Approx(pi / 4 * (1 - 0.09)).epsilon(2e-4).scale(0));
 }
 
 TEST_CASE("VLT pupil area equals disk − obstruction − spiders within 0.5 %") {
@@ -38,12 +38,12 @@ TEST_CASE("VLT spiders lie at the documented offset and open by 101°") {
     const auto s = detail::vlt_spiders(VltGeometry{});
     const auto direction = [](const detail::SpiderSegment& seg) { return std::atan2(seg.by - seg.ay, seg.bx - seg.ax); };
     const double opening = std::remainder(direction(s[0]) - direction(s[1]), 2 * pi);
-    CHECK(std::abs(opening) * 180 / pi == doctest::Approx(101.0).epsilon(1e-4));  // 101° to within 0.01°
+    CHECK(std::abs(opening) * 180 / pi == doctest::Approx(101.0).epsilon(1e-4).scale(0));  // 101° to within 0.01°
     for (const auto& seg : s) {
         // distance from the origin to the line through a and b
         const double dx = seg.bx - seg.ax, dy = seg.by - seg.ay;
         const double dist = std::abs(seg.ax * dy - seg.ay * dx) / std::hypot(dx, dy);
-        CHECK(dist * 8.0 == doctest::Approx(0.4045));
+        CHECK(dist * 8.0 == doctest::Approx(0.4045).epsilon(1e-4).scale(0));  // the documented 0.4045 m, to its 4 digits (0.404505)
     }
 }
 
@@ -71,8 +71,8 @@ TEST_CASE("opaque disk area grid is odd, centred, and holds π r² of area") {
     const OpaqueDisk fpm(2.15, 20.0);
     const FocalGrid g = fpm.area_grid();
     CHECK(g.rows() % 2 == 1);
-    CHECK(g.x()(g.rows() / 2, g.cols() / 2) == doctest::Approx(0.0));
-    CHECK(fpm.area().sum() * g.pixel_size() * g.pixel_size() == doctest::Approx(pi * 2.15 * 2.15).epsilon(1e-3));
+    CHECK(std::abs(g.x()(g.rows() / 2, g.cols() / 2)) < 1e-15);  // the centre pixel sits on the axis
+    CHECK(fpm.area().sum() * g.pixel_size() * g.pixel_size() == doctest::Approx(pi * 2.15 * 2.15).epsilon(1e-3).scale(0));
 }
 
 TEST_CASE("dark-hole regions select the pixels the paper describes") {
@@ -94,7 +94,7 @@ TEST_CASE("dark-hole regions select the pixels the paper describes") {
         CHECK(x(i) <= 15.85);
     }
     const Region ring = annulus(g, 3.0, 10.0);
-    CHECK(ring.count() == doctest::Approx(pi * (100 - 9) * 3.5 * 3.5).epsilon(0.02));
+    CHECK(ring.count() == doctest::Approx(pi * (100 - 9) * 3.5 * 3.5).epsilon(0.02).scale(0));
     const Region half_ring = half_annulus(g, 3.0, 10.0, Side::top);
     CHECK(half_ring.count() * 2 == ring.count());
     CHECK(ring.minus(half_ring).count() == ring.count() - half_ring.count());
@@ -109,7 +109,7 @@ TEST_CASE("APLC apodizer: the prolate converges and short iterations pass more l
     const AplcApodizer prolate = aplc_apodizer(pupil, g, fpm);
     const AplcApodizer one = aplc_apodizer(pupil, g, fpm, {.iterations = 1});
     CHECK(prolate.converged);
-    CHECK(prolate.transmission.maxCoeff() == doctest::Approx(1.0));
+    CHECK(prolate.transmission.maxCoeff() == doctest::Approx(1.0).scale(0));
     CHECK(prolate.eigenvalue > 0.5);
     CHECK(prolate.eigenvalue < 1.0);
     CHECK((one.transmission * pupil).square().sum() > (prolate.transmission * pupil).square().sum());

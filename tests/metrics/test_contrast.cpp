@@ -32,11 +32,11 @@ TEST_CASE("contrast curve: azimuthal mean and standard deviation per annulus") {
         double s = 0;
         for (double t : v) s += (t - m) * (t - m);
         s = std::sqrt(s / static_cast<double>(v.size() - 1));
-        CHECK(curve.mean[b] == doctest::Approx(m).epsilon(1e-9));
-        CHECK(curve.sigma[b] == doctest::Approx(s).epsilon(1e-6));
+        CHECK(curve.mean[b] == doctest::Approx(m).epsilon(1e-9).scale(0));
+        CHECK(curve.sigma[b] == doctest::Approx(s).epsilon(1e-6).scale(0));
     }
-    CHECK(curve.separation_lambda_d.front() == doctest::Approx(2.5));
-    CHECK(curve.separation_mas(43.0).front() == doctest::Approx(2.5 * 43.0));
+    CHECK(curve.separation_lambda_d.front() == doctest::Approx(2.5).scale(0));
+    CHECK(curve.separation_mas(43.0).front() == doctest::Approx(2.5 * 43.0).scale(0));
     const Image flat = Image::Constant(grid.rows(), grid.cols(), 3e-8);
     for (double s : contrast_curve(flat, region).sigma) CHECK(s < 1e-20);
     CHECK(mean_normalized_intensity(flat, region) == doctest::Approx(3e-8).scale(0));
@@ -63,7 +63,7 @@ TEST_CASE("estimation error separates a global complex gain from the error in sh
         estimate.field(static_cast<Eigen::Index>(p)) = truth(pixels[p]) / gain;
     }
     const EstimationError e = estimation_error(estimate, truth, region);
-    CHECK(e.relative == doctest::Approx(std::abs(1.0 / gain - 1.0)).epsilon(1e-12));
+    CHECK(e.relative == doctest::Approx(std::abs(1.0 / gain - 1.0)).epsilon(1e-12).scale(0));
     CHECK(std::abs(e.global_gain - gain) < 1e-12);
     CHECK(e.relative_after_global_gain < 1e-12);
     estimate.valid(0) = false;

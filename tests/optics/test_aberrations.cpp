@@ -12,7 +12,7 @@ TEST_CASE("phase screen has the requested rms over the pupil and is reproducible
     const double mean = (pupil * beta).sum() / w;
     const double rms_nm = std::sqrt((pupil * (beta - mean).square()).sum() / w) * 1667e-9 / (2 * pi) * 1e9;
     CHECK(std::abs(mean) < 1e-12);
-    CHECK(rms_nm == doctest::Approx(70.0).epsilon(1e-9));
+    CHECK(rms_nm == doctest::Approx(70.0).epsilon(1e-9).scale(0));
     CHECK((phase_aberration(grid, pupil, 70e-9, 1667e-9, {.seed = 7}) - beta).abs().maxCoeff() == 0.0);
     CHECK((phase_aberration(grid, pupil, 70e-9, 1667e-9, {.seed = 8}) - beta).abs().maxCoeff() > 0.1);
 }

@@ -60,10 +60,10 @@ TEST_CASE("a band sampled at N wavelengths over S sub-bands: the midpoint rule o
         counts.push_back(sub.samples.size());
         // modelled at its light's mean wavelength: slices 0-1, 2-4 and 5-6 of seven, flat spectrum
         const double mean_slice[] = {0.5, 3.0, 5.5};
-        CHECK(sub.center_m == doctest::Approx(low + (mean_slice[b] + 0.5) * width / 7).epsilon(1e-14));
+        CHECK(sub.center_m == doctest::Approx(low + (mean_slice[b] + 0.5) * width / 7).epsilon(1e-14).scale(0));
         for (const SpectralSample& s : sub.samples) {
-            CHECK(s.wavelength_m == doctest::Approx(low + (k + 0.5) * width / 7).epsilon(1e-14));
-            CHECK(s.weight == doctest::Approx(1.0 / 7).epsilon(1e-14));
+            CHECK(s.wavelength_m == doctest::Approx(low + (k + 0.5) * width / 7).epsilon(1e-14).scale(0));
+            CHECK(s.weight == doctest::Approx(1.0 / 7).epsilon(1e-14).scale(0));
             // inside its sub-band
             CHECK(s.wavelength_m > low + b * width / 3);
             CHECK(s.wavelength_m < low + (b + 1) * width / 3);
@@ -71,7 +71,7 @@ TEST_CASE("a band sampled at N wavelengths over S sub-bands: the midpoint rule o
         }
     }
     CHECK(counts == std::vector<std::size_t>{2, 3, 2});
-    CHECK(band.sub_bands()[1].weight() == doctest::Approx(3.0 / 7).epsilon(1e-14));
+    CHECK(band.sub_bands()[1].weight() == doctest::Approx(3.0 / 7).epsilon(1e-14).scale(0));
     // N a multiple of S: the same wavelengths as S sub-bands of N/S each
     const Band even = Band::with_wavelengths(c, 0.2, 2, 6), uniform = Band::uniform(c, 0.2, 2, 3);
     for (std::size_t b = 0; b < 2; ++b)

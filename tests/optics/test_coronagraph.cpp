@@ -104,16 +104,16 @@ TEST_CASE("optical model rejects inputs that do not fit") {
 TEST_CASE("SPHERE preset: the numbers the paper derives from its optics") {
     // from the paper's own figures, not through the preset's AngularScale: λ/D = 1667 nm / 8 m in mas
     const double lambda_d_mas = 1667e-9 / 8.0 * (180.0 / pi) * 3600e3;  // 42.98 mas
-    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(92.5 / lambda_d_mas).epsilon(1e-12));
-    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(2.15).epsilon(0.005));  // ALC2, "≈ 2.15 λ/D"
-    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(lambda_d_mas / 12.25).epsilon(1e-12));
-    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(3.5).epsilon(0.01));  // IRDIS at H3, "≈ 3.5"
+    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(92.5 / lambda_d_mas).epsilon(1e-12).scale(0));
+    CHECK(sphere::fpm_radius_lambda_d() == doctest::Approx(2.15).epsilon(0.005).scale(0));  // ALC2, "≈ 2.15 λ/D"
+    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(lambda_d_mas / 12.25).epsilon(1e-12).scale(0));
+    CHECK(sphere::detector_pixels_per_lambda_d() == doctest::Approx(3.5).epsilon(0.01).scale(0));  // IRDIS at H3, "≈ 3.5"
     const auto bench = test::small_sphere();
     const DeformableMirror hodm(bench.pupil_grid, bench.dm);
     CHECK(hodm.actuators_across() == 41);
     CHECK(hodm.actuators_in_pupil().size() == 1377);
     CHECK(bench.dm.dead.size() >= 6);  // "at least 6 dead", each covered by a Lyot-stop patch
     CHECK(hodm.active_actuators().size() == 1377 - bench.dm.dead.size());
-    CHECK(bench.fpm.radius_lambda_d() == doctest::Approx(sphere::fpm_radius_lambda_d()));
-    CHECK(bench.detector.pixels_per_lambda_d() == doctest::Approx(sphere::detector_pixels_per_lambda_d()));
+    CHECK(bench.fpm.radius_lambda_d() == doctest::Approx(sphere::fpm_radius_lambda_d()).scale(0));
+    CHECK(bench.detector.pixels_per_lambda_d() == doctest::Approx(sphere::detector_pixels_per_lambda_d()).scale(0));
 }

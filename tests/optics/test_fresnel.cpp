@@ -43,7 +43,7 @@ TEST_CASE("angular-spectrum propagation of a Gaussian beam matches the analytic 
         // the beam has widened as w(z) = w₀·√(1 + (z/z_R)²): ⟨r²⟩ of |u|² = exp(−2r²/w²)/|q|² is w²/2
         const Image intensity = u.abs2();
         const double w2 = 2 * (intensity * r2).sum() / intensity.sum();
-        CHECK(w2 == doctest::Approx(w0 * w0 * (1 + z * z / (z_r * z_r))).epsilon(1e-8));
+        CHECK(w2 == doctest::Approx(w0 * w0 * (1 + z * z / (z_r * z_r))).epsilon(1e-8).scale(0));
     }
 }
 
@@ -55,7 +55,7 @@ TEST_CASE("angular-spectrum propagation conserves energy and z then -z returns t
         const FresnelPropagator forward(grid, 0.04, 1.667e-6, z), backward(grid, 0.04, 1.667e-6, -z);
         const Field there = forward(u);
         CAPTURE(z);
-        CHECK(there.abs2().sum() == doctest::Approx(energy).epsilon(1e-10));
+        CHECK(there.abs2().sum() == doctest::Approx(energy).epsilon(1e-10).scale(0));
         CHECK((there - u).abs().maxCoeff() > 1e-3 * u.abs().maxCoeff());  // it did propagate
         CHECK((backward(there) - u).abs().maxCoeff() < 1e-10 * u.abs().maxCoeff());
     }

@@ -132,8 +132,8 @@ TEST_CASE("a vortex and a four-quadrant mask leave an unaberrated clear pupil da
     const Field entrance = bench.pupil * (Complex(0, 1) * tilt.cast<Complex>()).exp();
     const Field image = vortex.detector_field(entrance) * model.field_scale();
     const Field reference = vortex.off_axis_field(entrance) * model.field_scale();
-    CHECK(image.abs2().maxCoeff() == doctest::Approx(reference.abs2().maxCoeff()).epsilon(0.02));
-    CHECK(reference.abs2().maxCoeff() == doctest::Approx(1.0).epsilon(0.01));
+    CHECK(image.abs2().maxCoeff() == doctest::Approx(reference.abs2().maxCoeff()).epsilon(0.02).scale(0));
+    CHECK(reference.abs2().maxCoeff() == doctest::Approx(1.0).epsilon(0.01).scale(0));
 }
 
 TEST_CASE("phase-mask propagation is linear and its adjoint is the adjoint") {

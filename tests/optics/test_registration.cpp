@@ -67,13 +67,13 @@ TEST_CASE("a placed detector where the model expects it images as the MFT does, 
 
     // Normalisation: the off-axis peak stays 1 on any placement (it is the field at the star, wherever it falls).
     const auto placed = on_placed_detector(model, misplaced(bench.detector), 32, 32);
-    CHECK(placed.field_scale() == doctest::Approx(model.field_scale()).epsilon(1e-12));
+    CHECK(placed.field_scale() == doctest::Approx(model.field_scale()).epsilon(1e-12).scale(0));
 }
 
 TEST_CASE("registration resamples the model at a shifted, turned detector's pixels as the exact transform images them") {
     const MisplacedDetector f;
     // A model field holds no frequency beyond the Lyot stop's half-width (0.96 D / 2, to the pixel).
-    CHECK(detail::detector_band_limit(f.model) == doctest::Approx(0.48).epsilon(0.02));
+    CHECK(detail::detector_band_limit(f.model) == doctest::Approx(0.48).epsilon(0.02).scale(0));
 
     const Vector command = cosine_command(f.model.dm(), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9});
     const ComplexVector exact = on_region(f.truth.detector_field(command), f.dh);
@@ -86,7 +86,7 @@ TEST_CASE("registration resamples the model at a shifted, turned detector's pixe
     CHECK(f.registration.model_region().count() > f.dh.count());
 
     // Weights of a pixel interpolate: they sum to 1 (a constant field is kept) up to the band-limited fit's error.
-    CHECK(f.registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4));
+    CHECK(f.registration.weights(0).sum() == doctest::Approx(1.0).epsilon(1e-4).scale(0));
 
     // The identity placement reads each pixel itself, exactly.
     const Region plain = dark_hole_on(f.bench.detector);
@@ -180,8 +180,8 @@ TEST_CASE("satellite spots measure a detector turned by 0.5° and shifted by (0.
     // The phase aberrations' coma moves the spots' mid-point a few hundredths of a pixel (the amplitude-only test
     // in test_instrument.cpp holds it to 0.02 px).
     CHECK(std::hypot(m.centre.x - placement.star.x, m.centre.y - placement.star.y) < 0.1);
-    CHECK(m.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.05));
-    CHECK(m.pixels_per_lambda_d == doctest::Approx(placement.pixels_per_lambda_d).epsilon(0.005));
+    CHECK(m.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.05).scale(0));
+    CHECK(m.pixels_per_lambda_d == doctest::Approx(placement.pixels_per_lambda_d).epsilon(0.005).scale(0));
 
     const auto run = [&](auto& bench_instrument, const DetectorPlacement& assumed) {
         const Region dh = dark_hole_on(assumed.detector_grid(64, 64));

@@ -105,7 +105,7 @@ TEST_CASE("phase screens have the variance and the PSD they are drawn from") {
         }
         REQUIRE(pixels > 0);
         MESSAGE("ring ", f, "–", f + 0.25, " cycles/m: measured / model PSD = ", measured_sum / model_sum);
-        CHECK(measured_sum / model_sum == doctest::Approx(1.0).epsilon(0.10));
+        CHECK(measured_sum / model_sum == doctest::Approx(1.0).epsilon(0.10).scale(0));
         ++rings;
     }
     CHECK(rings >= 6);
@@ -118,7 +118,7 @@ TEST_CASE("the loop's rejection follows the integrator's analytic limits") {
     const double nu = 0.1;
     CHECK(psd.rejection(nu) == doctest::Approx(std::pow(2 * pi * nu / (ao.gain * ao.loop_frequency_hz), 2)).epsilon(1e-3).scale(0));
     const double h_nyquist = ao.gain * std::cos(pi * ao.delay_frames) / 2;  // real for an integer delay
-    CHECK(psd.rejection(0.5 * ao.loop_frequency_hz) == doctest::Approx(1.0 / std::pow(1.0 + h_nyquist, 2)).epsilon(1e-9));
+    CHECK(psd.rejection(0.5 * ao.loop_frequency_hz) == doctest::Approx(1.0 / std::pow(1.0 + h_nyquist, 2)).epsilon(1e-9).scale(0));
     CHECK(psd.rejection(0.0) == 0.0);
 }
 
@@ -126,7 +126,7 @@ TEST_CASE("AO residual terms: controlled band, aliasing only for a Shack–Hartm
     const AoResidualPsd saxo(sphere::paper_atmosphere(), sphere::saxo(), 8.0, 1667e-9);
     const AoResidualPsd plus(sphere::paper_atmosphere(), sphere::saxo_plus(), 8.0, 1667e-9);
     const double fc = saxo.control_frequency();
-    CHECK(fc == doctest::Approx(2.5));  // 40 actuators over 8 m: 20 λ/D
+    CHECK(fc == doctest::Approx(2.5).scale(0));  // 40 actuators over 8 m: 20 λ/D
     CHECK(saxo(1.5 * fc, 0.0) == saxo.turbulence(1.5 * fc, 0.0));  // outside: nothing corrected
     CHECK(saxo(0.5 * fc, 0.2) < 1e-2 * saxo.turbulence(0.5 * fc, 0.2));
     CHECK(plus.aliasing(0.5 * fc, 0.2) == 0.0);
@@ -138,7 +138,7 @@ TEST_CASE("AO residual terms: controlled band, aliasing only for a Shack–Hartm
     // Standard air at 633 nm: n − 1 = 2.7653e-4 (Ciddor 1996, Table 1).
     CHECK(air_refractivity(633e-9) == doctest::Approx(2.7653e-4).epsilon(2e-4).scale(0));
     // r0 scales as λ^(6/5): 0.85" at 500 nm is 0.119 m, 0.504 m at 1667 nm.
-    CHECK(saxo.r0_m() == doctest::Approx(0.98 * 500e-9 / (0.85 * pi / 648000) * std::pow(1667.0 / 500.0, 1.2)));
+    CHECK(saxo.r0_m() == doctest::Approx(0.98 * 500e-9 / (0.85 * pi / 648000) * std::pow(1667.0 / 500.0, 1.2)).scale(0));
 }
 
 TEST_CASE("the long-exposure halo behind a perfect coronagraph equals the AO residual PSD") {
@@ -175,7 +175,7 @@ TEST_CASE("the long-exposure halo behind a perfect coronagraph equals the AO res
         const double measured = (images[0] * in_ring).sum(), predicted = (lattice * in_ring).sum(), psd_only = (halo * in_ring).sum();
         MESSAGE(ring, "–", ring + 2, " λ/D: long exposure / first-order halo = ", measured / predicted, ", / ao_halo = ", measured / psd_only);
         // measured 0.981–1.009 (400 screens; e^(−σ²) = 0.985 is the next order)
-        CHECK(measured / predicted == doctest::Approx(1.0).epsilon(0.03));
+        CHECK(measured / predicted == doctest::Approx(1.0).epsilon(0.03).scale(0));
         // ao_halo is Φ alone, without the PSF's wings that carry the bright inner residual outwards nor the
         // coronagraph's projection: it reads low here by a bias measured at 5–12 %
         CHECK(measured / psd_only > 1.0);

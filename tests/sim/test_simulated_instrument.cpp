@@ -39,7 +39,7 @@ TEST_CASE("photon and read noise have Poisson and Gaussian statistics, reproduci
     const double variance_ratio = (variance / model_variance).mean();
     MESSAGE("mean bias ", mean_bias, " σ, variance ratio ", variance_ratio);
     CHECK(std::abs(mean_bias) < 0.05);
-    CHECK(variance_ratio == doctest::Approx(1.0).epsilon(0.03));
+    CHECK(variance_ratio == doctest::Approx(1.0).epsilon(0.03).scale(0));
 }
 
 TEST_CASE("simulated instrument rejects bad noise settings") {
