@@ -84,11 +84,53 @@ TEST_CASE("two DMs: phase-only mirrors and the propagations between them keep th
     // (to what the grid loses: the discrete propagator's kernel reaches a little beyond the lateral walk the grid's
     // margin is sized for, so ~1e-5 of the light leaves the array)
     const Field e = model.entrance_field(two_dm_test::shaped(model));
-    CHECK(e.abs2().sum() == doctest::Approx(bench.pupil.square().sum()).epsilon(1e-4));
+    CHECK(e.abs2().sum() == doctest::Approx(bench.pupil.square().sum()).epsilon(1e-4).scale(0));
     // the DM out of the pupil does act: its phase comes back partly as amplitude (Talbot)
     const Vector only_second = model.command_for_dm(model.dm_command(two_dm_test::shaped(model), 1), 1);
     const Image amplitude = model.entrance_field(only_second).abs();
     CHECK((amplitude - bench.pupil).abs().maxCoeff() > 1e-3);
+}
+
+TEST_CASE("a sinusoid on a DM z from the pupil comes back as amplitude −φ₀·sin(πλzf²) and phase φ₀·cos(πλzf²)") {
+    // Talbot: after the DM the field is 1 + iφ₀·cos(2πfx); carried the −z back to the pupil, the spatial frequency f
+    // takes exp(iπλzf²) (this library's transfer function exp(−iπλz'f²) over z' = −z), so the pupil sees
+    // 1 − φ₀·sin(πλzf²)·cos(2πfx) + iφ₀·cos(πλzf²)·cos(2πfx), with φ₀ = 4πh/λ of the surface's amplitude h.
+    // The sign of the amplitude fixes the sign of the propagation, which energy and the box tests do not.
+    const auto bench = two_dm_test::bench();
+    const LyotCoronagraph coronagraph(bench.pupil_grid, bench.detector, bench.fpm, bench.lyot_stop);
+    const Image pupil = circular_aperture(bench.pupil_grid);
+    DmGeometry clean = bench.dm;
+    clean.dead.clear();
+    const int k = 12;  // cycles across the beam
+    const double f = k / two_dm_test::beam_m, lambda = sphere::wavelength_m;
+    const Image x = bench.pupil_grid.x(), r = (x.square() + bench.pupil_grid.y().square()).sqrt();
+    const Image inside = (r < 0.35).cast<double>();  // far from the pupil's edge and its Fresnel ringing
+    const Image c = (2 * pi * k * x).cos(), s = (2 * pi * k * x).sin();
+    Eigen::Matrix2d normal;
+    normal << (c * c * inside).sum(), (c * s * inside).sum(), (c * s * inside).sum(), (s * s * inside).sum();
+    const auto cosine = [&](const Image& map) {  // the cos(2πkx) coefficient of `map` inside, by least squares
+        return normal.ldlt().solve(Eigen::Vector2d((map * c * inside).sum(), (map * s * inside).sum()))(0);
+    };
+    for (const double z : {two_dm_test::distance_m, -two_dm_test::distance_m}) {
+        const OpticalModel<LyotCoronagraph> model(coronagraph, pupil, Image(),
+                                                  {PlacedDm{DeformableMirror(bench.pupil_grid, clean), 0.0},
+                                                   PlacedDm{DeformableMirror(bench.pupil_grid, clean), z}},
+                                                  two_dm_test::beam_m, lambda);
+        Vector second(model.dm(1).actuator_count());
+        for (int a = 0; a < second.size(); ++a) second(a) = 0.5e-9 * std::cos(2 * pi * k * model.dm(1).actuator_x(a));
+        const Vector command = model.command_for_dm(second, 1);
+        const double phi0 = 4 * pi / lambda * cosine(model.dm(1).surface(second));
+        REQUIRE(phi0 > 0.5 * 4 * pi / lambda * 0.5e-9);
+        const Field flat = model.entrance_field(model.flat_command());
+        const Field ratio = (model.entrance_field(command) - flat) / (flat + (inside == 0).cast<Complex>());
+        const double theta = pi * lambda * z * f * f;
+        const double amplitude = cosine(ratio.real()), phase = cosine(ratio.imag());
+        CAPTURE(z);
+        MESSAGE("z = ", z, " m: amplitude ", amplitude, " (closed form ", -phi0 * std::sin(theta), "), phase ", phase, " (closed form ",
+                phi0 * std::cos(theta), ")");
+        CHECK(amplitude == doctest::Approx(-phi0 * std::sin(theta)).epsilon(0.005).scale(0));  // measured 3e-4 apart
+        CHECK(phase == doctest::Approx(phi0 * std::cos(theta)).epsilon(0.005).scale(0));
+    }
 }
 
 TEST_CASE("the light meets the DMs in the order of their planes, whatever the command's order") {
@@ -138,8 +180,38 @@ TEST_CASE("two-DM Jacobian agrees with central finite differences of the non-lin
             // column's norm), and there the boxes' wrap-around reaches 2 % of the column.
             MESSAGE("two DMs, z = ", z, " m: rms relative difference to central finite differences ", fd.joint, ", worst column ", fd.worst);
             CHECK(fd.on_later_dms > 5);
-            CHECK(fd.joint < 0.01);
-            CHECK(fd.worst < 0.05);
+            CHECK(fd.joint < 1e-3);  // measured 2.5e-4 to 2.6e-4
+            CHECK(fd.worst < 0.03);  // measured 0.009 to 0.021
+            // What limits the fast columns is the box: the same columns propagated over the whole grid
+            // (`actuator_field`, i·4π/λ times the coronagraph's field) are the derivative at the one-DM tolerance.
+            Jacobian exact = g;
+            exact.actuators.clear();
+            exact.dm_columns = {0};
+            std::vector<Eigen::Index> kept;
+            const DmPlaneFields through = model.dm_plane_fields(around);
+            for (std::size_t k = 0; k < g.actuators.size(); k += 61) {
+                if (static_cast<Eigen::Index>(k) >= g.dm_columns[1] && exact.dm_columns.size() == 1)
+                    exact.dm_columns.push_back(static_cast<Eigen::Index>(exact.actuators.size()));
+                exact.actuators.push_back(g.actuators[k]);
+                kept.push_back(static_cast<Eigen::Index>(k));
+            }
+            exact.matrix.resize(g.matrix.rows(), static_cast<Eigen::Index>(kept.size()));
+            for (std::size_t j = 0; j < kept.size(); ++j) {
+                const Field column = model.coronagraph().detector_field(model.actuator_field(through, exact.actuators[j])) *
+                                     (Complex(0.0, 4 * pi / model.wavelength_m()) * model.field_scale());
+                for (std::size_t p = 0; p < g.pixels.size(); ++p) exact.matrix(static_cast<Eigen::Index>(p), static_cast<Eigen::Index>(j)) = column(g.pixels[p]);
+            }
+            const test::FiniteDifferenceErrors whole = test::finite_difference_errors(model, exact, 1);
+            double box2 = 0, norm2 = 0;
+            for (std::size_t j = 0; j < kept.size(); ++j) {
+                box2 += (g.matrix.col(kept[j]) - exact.matrix.col(static_cast<Eigen::Index>(j))).squaredNorm();
+                norm2 += exact.matrix.col(static_cast<Eigen::Index>(j)).squaredNorm();
+            }
+            MESSAGE("  whole-grid columns to finite differences: rms ", whole.joint, ", worst ", whole.worst, "; fast columns to whole-grid ones: rms ",
+                    std::sqrt(box2 / norm2));
+            CHECK(whole.on_later_dms == fd.on_later_dms);
+            CHECK(whole.worst < 1e-6);  // measured 4e-8
+            CHECK(std::sqrt(box2 / norm2) == doctest::Approx(fd.joint).epsilon(0.05).scale(0));  // the fast columns' error is the box's
         }
     }
 }
@@ -205,7 +277,7 @@ TEST_CASE("EFC with per-DM weights solves the weighted Tikhonov problem, and per
     CHECK((c.command.head(6) - expected.head(6)).norm() < 1e-10 * expected.norm());
     Efc<Tikhonov> stepped(g, {alpha}, {.gain = 1.0, .dms = {{.weight = 1.0, .step_limit_m = small}, {.weight = weight}}});
     const Correction d = stepped.correct(estimate, Vector::Zero(10));
-    CHECK(d.step_scale == doctest::Approx(small / expected.head(6).cwiseAbs().maxCoeff()));
+    CHECK(d.step_scale == doctest::Approx(small / expected.head(6).cwiseAbs().maxCoeff()).scale(0));
     CHECK((d.command - d.step_scale * expected).norm() < 1e-10 * expected.norm());
 
     CHECK_THROWS_WITH_AS(Efc<Tikhonov>(g, {alpha}, {.dms = {{.weight = 1.0}}}), doctest::Contains("EfcOptions dms"), Error);

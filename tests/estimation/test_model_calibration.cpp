@@ -114,14 +114,14 @@ TEST_CASE("calibration bases: map and project are adjoint, and each basis spans 
     CHECK(dm.size() <= model.dm().actuator_count());
     CHECK(fine.size() > 3 * dm.size());  // twice as dense along each axis
     CHECK(pixels.size() == (support > 0).count());
-    CHECK(pixels.rms_per_unit_coefficient((support > 0).cast<double>()) == doctest::Approx(1.0));
+    CHECK(pixels.rms_per_unit_coefficient((support > 0).cast<double>()) == doctest::Approx(1.0).scale(0));
     std::mt19937 engine(2);
     std::normal_distribution<double> normal;
     for (const CalibrationBasis* b : {&dm, &fine, &pixels}) {
         Vector c(b->size());
         for (Eigen::Index i = 0; i < c.size(); ++i) c(i) = normal(engine);
         const Image m = test::random_field(bench.pupil_grid.size(), bench.pupil_grid.size(), 7).real();
-        CHECK((b->map(c) * m).sum() == doctest::Approx(c.dot(b->project(m))).epsilon(1e-12));
+        CHECK((b->map(c) * m).sum() == doctest::Approx(c.dot(b->project(m))).epsilon(1e-12).scale(0));
     }
 }
 
@@ -326,7 +326,7 @@ TEST_CASE("calibration over a band: the gradient through each wavelength's phase
             const ModelCalibration exact(ideal, CalibrationBasis::pixels(bench.pupil_grid, support), {}, std::nullopt, fit);
             const auto [coefficients, prior] = pixel_coefficients(support, true_maps);
             const double data_points = static_cast<double>(exposures.size() * 2) * 64 * 64;
-            CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / data_points).epsilon(1e-9));
+            CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / data_points).epsilon(1e-9).scale(0));
         }
     }
 }
@@ -351,20 +351,59 @@ TEST_CASE("calibration over a band: one wavelength is the monochromatic calibrat
     CHECK((band.band_model().sub_band_model(0).aberrations().phase == mono.model().aberrations().phase).all());
 }
 
-TEST_CASE("calibration over a band recovers the maps at the reference wavelength from sub-band images") {
+namespace {
+
+/// The bench's truth over `band` built wavelength by wavelength without `at_wavelength`: each wavelength's model
+/// constructed at λ (its detector and mask scaled as λ/λ₀ sees them) with the phase map scaled by λ₀/λ here, and
+/// its exposures summed as a camera per sub-band takes them (each sample's share of its sub-band's light).
+std::vector<Exposure> hand_built_band_exposures(const sphere::Bench& bench, const Band& band, const Aberrations& maps,
+                                                const std::vector<Vector>& commands) {
+    std::vector<std::vector<OpticalModel<LyotCoronagraph>>> models(band.sub_bands().size());
+    for (std::size_t b = 0; b < band.sub_bands().size(); ++b)
+        for (const SpectralSample& s : band.sub_bands()[b].samples) {
+            const double ratio = s.wavelength_m / sphere::wavelength_m;
+            const LyotCoronagraph coronagraph(bench.pupil_grid, bench.detector.at_wavelength_ratio(ratio), bench.fpm.at_wavelength_ratio(ratio),
+                                              bench.lyot_stop);
+            models[b].push_back(OpticalModel<LyotCoronagraph>(coronagraph, bench.pupil * bench.apodizer, DeformableMirror(bench.pupil_grid, bench.dm),
+                                                              s.wavelength_m)
+                                    .with_aberrations({.log_amplitude = maps.log_amplitude, .phase = maps.phase / ratio}));
+        }
+    std::vector<Exposure> out;
+    for (const Vector& a : commands) {
+        std::vector<Image> sub_bands;
+        Image broadband = Image::Zero(bench.detector.rows(), bench.detector.cols());
+        for (std::size_t b = 0; b < models.size(); ++b) {
+            const SubBand& sub = band.sub_bands()[b];
+            Image sum = Image::Zero(bench.detector.rows(), bench.detector.cols());
+            for (std::size_t k = 0; k < models[b].size(); ++k) sum += sub.samples[k].weight / sub.weight() * models[b][k].normalized_intensity(a);
+            broadband += sub.weight() * sum;
+            sub_bands.push_back(sum);
+        }
+        out.push_back({a, broadband, std::move(sub_bands)});
+    }
+    return out;
+}
+
+}  // namespace
+
+TEST_CASE("calibration over a band recovers the maps at the reference wavelength from sub-band images of a truth built by hand") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();
     const Image& pupil = bench.pupil;
     const Aberrations true_maps{.log_amplitude = random_sinusoids(bench.pupil_grid, pupil, 1.0, 8.0, 0.05, 31),
                                 .phase = random_sinusoids(bench.pupil_grid, pupil, 1.0, 8.0, 0.25, 32)};
     // a 20 % band whose three sub-bands' phases differ by 20 % from each other: one set of maps fits all three only
-    // if each sub-band sees them scaled by λ₀/λ
+    // if each sub-band sees them scaled by λ₀/λ. The truth scales them here, not through `at_wavelength`, so a wrong
+    // scaling in the library fails this test instead of being shared by truth and model.
     const Band band = Band::with_wavelengths(model.wavelength_m(), 0.2, 3, 3);
-    const PolychromaticModel<LyotCoronagraph> ideal(model, band), truth(model.with_aberrations(true_maps), band);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band);
     std::vector<Vector> commands{model.flat_command()};
     for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 400e-9))
         for (const double sign : {1.0, -1.0}) commands.push_back(sign * p);
-    const std::vector<Exposure> exposures = band_exposures(truth, commands);
+    const std::vector<Exposure> exposures = hand_built_band_exposures(bench, band, true_maps, commands);
+    // the hand-built truth is the library's PolychromaticModel of the same maps, to rounding
+    const PolychromaticModel<LyotCoronagraph> library_truth(model.with_aberrations(true_maps), band);
+    CHECK(test::relative_max_difference(library_truth.sub_band_intensity(commands[1], 2), exposures[1].sub_band_images[2]) < 1e-12);
     ModelCalibration calibration(ideal, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 150});
     const CalibrationReport report = calibration.calibrate(exposures);
     CHECK(report.data_points == 5 * 3 * 64 * 64);
@@ -372,14 +411,14 @@ TEST_CASE("calibration over a band recovers the maps at the reference wavelength
     const MapComparison phase = compare_in_band(report.aberrations.phase, true_maps.phase, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
     const MapComparison amplitude =
         compare_in_band(report.aberrations.log_amplitude, true_maps.log_amplitude, bench.pupil_grid, bench.lyot_stop, 3.0, 8.0);
-    CAPTURE(phase.relative_error);
-    CAPTURE(amplitude.relative_error);
-    CHECK(phase.relative_error < 0.25);
-    CHECK(amplitude.relative_error < 0.25);
-    // the believed band follows: each sub-band's model holds the maps as `at_wavelength` scales them
+    MESSAGE("band calibration against the hand-built truth: phase ", phase.relative_error, ", log-amplitude ", amplitude.relative_error);
+    CHECK(phase.relative_error < 0.1);       // measured 0.024
+    CHECK(amplitude.relative_error < 0.2);   // measured 0.075
+    // the believed band follows: each sub-band's model holds the fitted maps scaled by λ₀ over its centre
     for (std::size_t b = 0; b < 3; ++b) {
-        const auto expected = calibration.model().at_wavelength(band.sub_bands()[b].center_m);
-        CHECK((calibration.band_model().sub_band_model(b).aberrations().phase - expected.aberrations().phase).abs().maxCoeff() <= 1e-15);
+        const Image expected = report.aberrations.phase * (model.wavelength_m() / band.sub_bands()[b].center_m);
+        CHECK((calibration.band_model().sub_band_model(b).aberrations().phase - expected).abs().maxCoeff() <= 1e-15 * expected.abs().maxCoeff());
+        CHECK((calibration.band_model().sub_band_model(b).aberrations().log_amplitude - report.aberrations.log_amplitude).abs().maxCoeff() == 0.0);
     }
     // exposures without their sub-band images are refused by name
     std::vector<Exposure> broadband = exposures;
@@ -420,7 +459,11 @@ TEST_CASE("a calibrating loop over a band keeps each exposure's sub-band images,
     for (std::size_t b = 0; b < 2; ++b)
         CHECK((estimator.sub_band(b).model().aberrations().phase - calibration.band_model().sub_band_model(b).aberrations().phase).abs().maxCoeff() <=
               1e-15);
-    CHECK(calibration.model().aberrations().phase.abs().maxCoeff() > 0);
+    // and those maps are the truth's, more than the ideal model's zeros are
+    const MapComparison phase = compare_in_band(calibration.model().aberrations().phase, truth.reference().aberrations().phase, bench.pupil_grid,
+                                                bench.lyot_stop, 3.0, 8.0);
+    MESSAGE("calibrating loop over a band: the phase ", phase.relative_error, " of the truth's rms wrong");
+    CHECK(phase.relative_error < 0.6);  // measured 0.41 (20 L-BFGS iterations on 6 images)
 }
 
 TEST_CASE("calibration with a DM out of the pupil: the propagations' adjoints, the gradient, and the truth's images fitted exactly") {
@@ -452,7 +495,7 @@ TEST_CASE("calibration with a DM out of the pupil: the propagations' adjoints, t
     // white prior's alone
     const ModelCalibration exact(model, CalibrationBasis::pixels(bench.pupil_grid, support));
     const auto [coefficients, prior] = pixel_coefficients(support, true_maps);
-    CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / (3.0 * 64 * 64)).epsilon(1e-9));
+    CHECK(exact.cost(exposures, coefficients) == doctest::Approx(prior / (3.0 * 64 * 64)).epsilon(1e-9).scale(0));
 }
 
 TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and stay put when off") {
@@ -471,7 +514,7 @@ TEST_CASE("adaptive probes: heights follow sqrt(mean x reference), bounded, and 
     const double expected = std::sqrt(target / nominal);
     REQUIRE(expected > 0.05);
     REQUIRE(expected < 1.0);
-    CHECK(adaptive.probe_scale() == doctest::Approx(expected));
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected).scale(0));
     CHECK(adaptive.probes()[0].cwiseAbs().maxCoeff() == doctest::Approx(expected * 20e-9).scale(0));
     CHECK(adaptive.probe_fields().cwiseAbs2().mean() == doctest::Approx(target).epsilon(0.01).scale(0));
     adaptive.follow_intensity(1e-20);
@@ -501,13 +544,13 @@ TEST_CASE("band_pass is the padded FFT's filter, and comparisons in a band see o
     CHECK(std::abs((kept * aperture).sum()) < 0.05 * aperture_rms(kept, aperture) * aperture.sum());  // no piston left to speak of
     const MapComparison same = compare_in_band(map, map, grid, aperture, 3.0, 15.0);
     CHECK(same.error_rms == 0.0);
-    CHECK(same.true_rms == doctest::Approx(aperture_rms(kept, aperture)));
+    CHECK(same.true_rms == doctest::Approx(aperture_rms(kept, aperture)).scale(0));
     // a change at 25 cycles, far beyond the band, barely counts; the same change at 8 cycles counts whole
     const Image x = grid.x();
     const MapComparison far = compare_in_band(map + 0.3 * (2 * pi * 25.0 * x).cos(), map, grid, aperture, 3.0, 15.0);
     const MapComparison inside = compare_in_band(map + 0.3 * (2 * pi * 8.0 * x).cos(), map, grid, aperture, 3.0, 15.0);
     CHECK(far.error_rms < 0.1 * inside.error_rms);
-    CHECK(inside.error_rms == doctest::Approx(0.3 / std::sqrt(2.0)).epsilon(0.05));
+    CHECK(inside.error_rms == doctest::Approx(0.3 / std::sqrt(2.0)).epsilon(0.05).scale(0));
     CHECK_THROWS_WITH_AS(band_pass(map, grid, aperture, 15.0, 3.0), doctest::Contains("band_pass f_min/f_max"), Error);
     CHECK_THROWS_WITH_AS(band_pass(map, grid, aperture, 3.0, 40.0), doctest::Contains("Nyquist"), Error);
 }

@@ -50,7 +50,7 @@ TEST_CASE("satellite spots find a sub-pixel offset of the star with photon noise
             m.rotation_rad * 180 / pi, "°");
     CHECK(std::abs(m.centre.x - cx) < 0.02);
     CHECK(std::abs(m.centre.y - cy) < 0.02);
-    CHECK(m.pixels_per_lambda_d == doctest::Approx(bench.detector.pixels_per_lambda_d()).epsilon(0.005));
+    CHECK(m.pixels_per_lambda_d == doctest::Approx(bench.detector.pixels_per_lambda_d()).epsilon(0.005).scale(0));
     CHECK(std::abs(m.rotation_rad) < 0.2 * pi / 180);
     REQUIRE(m.spots.size() == 4);
 
@@ -61,7 +61,7 @@ TEST_CASE("satellite spots find a sub-pixel offset of the star with photon noise
                                                     cosine_command(dm, turned[0]) + cosine_command(dm, turned[1]));
     const SpotMeasurement r = measure_satellite_spots(turned_spots, bench.detector, patterns);
     MESSAGE("rotation read from a pattern turned by 0.5°: ", r.rotation_rad * 180 / pi, "°");
-    CHECK(r.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.1));
+    CHECK(r.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.1).scale(0));
 }
 
 TEST_CASE("the spots' scatter tells the measurement's uncertainty: it covers the spread over noise draws and the true error") {
@@ -328,7 +328,7 @@ TEST_CASE("calibration frames turn raw counts into normalised intensity, through
     const double transmission = 1e-3, t_psf = 0.01;
     const Image psf_frame = (psf * peak_rate * transmission * flat + background) * t_psf;
     const OffAxisPeak peak = DetectorCalibration::measure_peak(psf_frame, t_psf, transmission, psf.maxCoeff(), background, flat, bad);
-    CHECK(peak.counts_per_second == doctest::Approx(peak_rate).epsilon(1e-9));
+    CHECK(peak.counts_per_second == doctest::Approx(peak_rate).epsilon(1e-9).scale(0));
     CHECK(psf.maxCoeff() < 1.0);  // the fraction matters: the star sits between pixels
 
     SimulatedInstrument sim(truth), behind(truth);
@@ -420,10 +420,11 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
     const auto in_process = run(local);
     REQUIRE(through_files.size() == in_process.size());
     // Two binaries: with -march=native the compiler may fuse multiply-adds differently in each, so the same image
-    // can differ in its last bits (the file exchange itself is lossless: FITS doubles).
+    // can differ in its last bits (the file exchange itself is lossless: FITS doubles), and so can what the
+    // estimator and EFC make of it: records and commands agree to 1e-9, not bit for bit.
     for (std::size_t i = 0; i < in_process.size(); ++i) {
-        CHECK(through_files[i].mean_normalized_intensity == doctest::Approx(in_process[i].mean_normalized_intensity).epsilon(1e-6).scale(0));
-        CHECK((through_files[i].command.array() == in_process[i].command.array()).all());
+        CHECK(through_files[i].mean_normalized_intensity == doctest::Approx(in_process[i].mean_normalized_intensity).epsilon(1e-9).scale(0));
+        CHECK((through_files[i].command - in_process[i].command).norm() <= 1e-9 * in_process[i].command.norm());
     }
     MESSAGE("through files: ", through_files.front().mean_normalized_intensity, " -> ", through_files.back().mean_normalized_intensity,
             " in ", remote.images_taken(), " images; in process: ", in_process.back().mean_normalized_intensity);

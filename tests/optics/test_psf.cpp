@@ -48,7 +48,7 @@ TEST_CASE("circular-pupil PSF: Airy dark ring, bright ring and encircled energy"
     const double dark_expected = extremum(airy, 1.1, 1.35, false);
     const double bright_expected = extremum(airy, 1.45, 1.85, true);
     MESSAGE("dark ring at ", dark, " λ/D, bright ring ", near_bright(bright), " at ", bright, " λ/D");
-    CHECK(dark_expected == doctest::Approx(1.2197).epsilon(1e-4));
+    CHECK(dark_expected == doctest::Approx(1.2197).epsilon(1e-4).scale(0));
     CHECK(std::abs(dark / dark_expected - 1) < 1e-3);
     CHECK(std::abs(bright / bright_expected - 1) < 1e-3);
     CHECK(std::abs(near_bright(bright) / airy(bright_expected) - 1) < 1e-3);
@@ -64,7 +64,7 @@ TEST_CASE("circular-pupil PSF: Airy dark ring, bright ring and encircled energy"
     // whose light beyond the sampled band the discrete field cannot hold.
     const double ee = inside / pupil.sum();
     MESSAGE("encircled energy ", ee, " (expected ", ee_expected, ")");
-    CHECK(ee_expected == doctest::Approx(0.838).epsilon(1e-3));
+    CHECK(ee_expected == doctest::Approx(0.838).epsilon(1e-3).scale(0));
     CHECK(std::abs(ee / ee_expected - 1) < 1e-3);
 }
 
@@ -75,21 +75,23 @@ TEST_CASE("off-axis PSF is normalised to 1 on the optical axis") {
     const FocalGrid odd(4.0, 33);  // a pixel on the axis
     const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, odd), pupil, dm, 1.6e-6);
     const Image psf = model.off_axis_psf();
-    CHECK(psf(16, 16) == doctest::Approx(1.0).epsilon(1e-12));
-    CHECK(psf.maxCoeff() == doctest::Approx(1.0).epsilon(1e-12));
+    CHECK(psf(16, 16) == doctest::Approx(1.0).epsilon(1e-12).scale(0));
+    CHECK(psf.maxCoeff() == doctest::Approx(1.0).epsilon(1e-12).scale(0));
 }
 
-TEST_CASE("a sinusoidal DM surface of height h makes two satellite spots of (2πh/λ)² each: the phase is 4π/λ·surface") {
+TEST_CASE("a sinusoidal DM surface of height h makes two satellite spots of (2πh/λ)² each at every wavelength: the phase is 4π/λ·surface") {
     // Reflection doubles the surface: phase amplitude φ₀ = 4πh/λ, and exp(iφ₀cos 2πkx) ≈ 1 + i(φ₀/2)(e^{2πikx} +
     // e^{−2πikx}) puts (φ₀/2)² = (2πh/λ)² of the peak at ±k λ/D. h is measured on the DM's own surface (the
-    // actuators' sinusoid filtered by the influence functions), not taken from the command.
+    // actuators' sinusoid filtered by the influence functions), not taken from the command. The same surface seen
+    // through `at_wavelength` at 0.75, 1.25 and 1.5 λ₀ must give (2πh/λ)² at each λ, not at λ₀: a phase that kept
+    // λ₀ would be off by (λ/λ₀)², 0.56 to 2.25.
     const PupilGrid grid(128, 8.0);
     const Image pupil = circular_aperture(grid);
     const DeformableMirror dm(grid, DmGeometry{});
-    const FocalGrid detector(4.0, 129);  // a pixel on the axis (64, 64); k λ/D lands on pixel 64 ± 4k
-    const double wavelength = 1.6e-6;
+    const FocalGrid detector(4.0, 129);  // a pixel on the axis (64, 64); k λ₀/D lands on pixel 64 ± 4k
+    const double wavelength = sphere::wavelength_m;
     const OpticalModel<NoCoronagraph> model(NoCoronagraph(grid, detector), pupil, dm, wavelength);
-    const int k = 6;
+    const int k = 4;
     Vector command = model.flat_command();
     for (int a = 0; a < dm.actuator_count(); ++a) command(a) = 2e-9 * std::cos(2 * pi * k * dm.actuator_x(a));
     // the surface's cosine amplitude over the pupil, by least squares (cos and sin together)
@@ -99,13 +101,20 @@ TEST_CASE("a sinusoidal DM surface of height h makes two satellite spots of (2π
     normal << (c * c * pupil).sum(), (c * s * pupil).sum(), (c * s * pupil).sum(), (s * s * pupil).sum();
     const Eigen::Vector2d fit = normal.ldlt().solve(Eigen::Vector2d((surface * c * pupil).sum(), (surface * s * pupil).sum()));
     const double h = std::hypot(fit(0), fit(1));
-    REQUIRE(h > 0.5e-9);  // the influence functions pass most of a 6-cycle sinusoid
-    const double expected = std::pow(2 * pi * h / wavelength, 2);
-    // the spots' field is the change the command makes (the flat PSF's own wings at 6 λ/D left out)
-    const Field change = model.detector_field(command) - model.detector_field(model.flat_command());
-    for (const int column : {64 - 4 * k, 64 + 4 * k}) {
-        const double spot = std::norm(change(64, column));
-        MESSAGE("satellite spot at column ", column, ": ", spot, " of the peak, (2πh/λ)² = ", expected, " (h = ", h * 1e9, " nm)");
-        CHECK(std::abs(spot / expected - 1.0) < 0.02);  // measured 0.990 (the influence-filtered edge of the sinusoid)
+    REQUIRE(h > 0.5e-9);  // the influence functions pass most of a 4-cycle sinusoid
+    for (const double ratio : {1.0, 0.75, 1.25, 1.5}) {
+        const OpticalModel<NoCoronagraph> seen = ratio == 1.0 ? model : model.at_wavelength(ratio * wavelength);
+        const double expected = std::pow(2 * pi * h / (ratio * wavelength), 2);
+        // the detector's pixels stay: k λ/D at ratio·λ₀ is 4·ratio·k pixels out
+        const int offset = static_cast<int>(std::lround(4 * ratio * k));
+        REQUIRE(std::abs(4 * ratio * k - offset) < 1e-12);
+        REQUIRE(std::abs(std::norm(seen.detector_field(seen.flat_command())(64, 64)) - 1.0) < 1e-12);  // the peak, this λ's own
+        // the spots' field is the change the command makes (the flat PSF's own wings left out)
+        const Field change = seen.detector_field(command) - seen.detector_field(seen.flat_command());
+        for (const int column : {64 - offset, 64 + offset}) {
+            const double spot = std::norm(change(64, column));
+            MESSAGE("λ/λ₀ = ", ratio, ", spot at column ", column, ": ", spot, " of the peak, (2πh/λ)² = ", expected, " (h = ", h * 1e9, " nm)");
+            CHECK(std::abs(spot / expected - 1.0) < 0.03);  // measured 0.982 at each λ (the influence-filtered edge of the sinusoid)
+        }
     }
 }
