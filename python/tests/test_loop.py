@@ -176,3 +176,37 @@ def test_the_loop_learns_the_instrument_from_its_own_images(tiny):
     fitted = calibration.model().aberrations().phase
     inside = dh.circular_aperture(model.pupil_grid(), 0.9) > 0.5
     assert np.sqrt(np.mean((fitted - true_phase)[inside] ** 2)) < 0.5 * np.sqrt(np.mean(true_phase[inside] ** 2))
+
+
+def test_pixel_weights_solve_the_weighted_efc_problem(tiny):
+    """Efc with pixel_weights takes the step numpy computes for min Σ w·|E + G·Δa|² + (α·s_max)²·|Δa|² (s_max of the
+    weighted Jacobian), and that step leaves less weighted residual than the unweighted one."""
+    estimate = dh.PerfectEstimator(tiny["hole"]).estimate(dh.SimulatedInstrument(tiny["truth_model"]), tiny["model"].flat_command())
+    g = np.asarray(tiny["jacobian"].matrix)
+    e = np.asarray(estimate.field)
+    radius = tiny["detector"].radius().flatten(order="F")[np.asarray(tiny["hole"].indices())]
+    weights = np.where(radius < 4.0, 3.0, 1.0) * (1.0 + 0.5 * np.cos(np.arange(len(e))))  # a ring ×3, and uneven
+    alpha = 1e-2
+
+    def s_max(w):  # of the real-stacked weighted Jacobian [Re; Im](√w·G), as EFC decomposes it
+        root = np.sqrt(w)[:, None]
+        return np.linalg.svd(np.vstack([(root * g).real, (root * g).imag]), compute_uv=False)[0]
+
+    def expected(w):
+        root = np.sqrt(w)
+        gw = np.vstack([(root[:, None] * g).real, (root[:, None] * g).imag])
+        x = np.concatenate([(root * e).real, (root * e).imag])
+        return -np.linalg.solve(gw.T @ gw + (alpha * s_max(w)) ** 2 * np.eye(g.shape[1]), gw.T @ x)
+
+    weighted = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha), gain=1.0, pixel_weights=weights).step(estimate)
+    plain = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha), gain=1.0).step(estimate)
+    assert np.linalg.norm(weighted - expected(weights)) <= 1e-10 * np.linalg.norm(expected(weights))
+    assert np.linalg.norm(plain - expected(np.ones_like(weights))) <= 1e-10 * np.linalg.norm(plain)
+
+    def cost(step):
+        return np.sum(weights * np.abs(e + g @ step) ** 2) + (alpha * s_max(weights)) ** 2 * step @ step
+
+    assert cost(weighted) < cost(plain)
+    # the inner ring, weighted 3×, is left darker than the unweighted step leaves it
+    inner = radius < 4.0
+    assert np.sum(np.abs(e + g @ weighted)[inner] ** 2) < np.sum(np.abs(e + g @ plain)[inner] ** 2)

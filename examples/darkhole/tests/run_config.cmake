@@ -2,7 +2,8 @@
 # cfitsio and carry the documented keywords, then checks the Jacobian cache: the same model is reused, a changed
 # model is recomputed. Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, and EXTRA (further arguments of every run, e.g. a band's
 # --set overrides), EXPECT_EXTRA (further files the run must write), DEEPER_BY (the factor the first run's final
-# mean normalised intensity must lie below its initial one) and FIRST_RUN_ONLY (skip the cache and probes runs).
+# mean normalised intensity must lie below its initial one), FIRST_RUN_ONLY (skip the cache and probes runs), and for
+# a calibrating configuration MAX_PHASE_ERROR and MAX_LOG_AMPLITUDE_ERROR (see below).
 file(REMOVE_RECURSE ${WORK})
 set(out ${WORK}/out)
 set(cache ${WORK}/cache)
@@ -52,8 +53,23 @@ if(calibrating)
       message(FATAL_ERROR "${f}: ${err}")
     endif()
   endforeach()
-  string(JSON phase_error GET "${summary}" calibration against_truth phase_relative_error)
-  message(STATUS "calibrated phase against the truth, 3-15 cycles: ${phase_error} relative error")
+  # what the fit knows of the truth, in the band the detector sees: at most MAX_PHASE_ERROR and
+  # MAX_LOG_AMPLITUDE_ERROR of the true maps' rms (defaults 0.25 and 0.4: measured 0.08-0.12 and 0.14-0.20 in the
+  # four calibrating configurations, 2 iterations; the ideal model's zero maps are 1)
+  if(NOT DEFINED MAX_PHASE_ERROR)
+    set(MAX_PHASE_ERROR 0.25)
+  endif()
+  if(NOT DEFINED MAX_LOG_AMPLITUDE_ERROR)
+    set(MAX_LOG_AMPLITUDE_ERROR 0.4)
+  endif()
+  foreach(map phase log_amplitude)
+    string(TOUPPER ${map} key)
+    string(JSON error GET "${summary}" calibration against_truth ${map}_relative_error)
+    message(STATUS "calibrated ${map} against the truth, in the band the detector sees: ${error} relative error (at most ${MAX_${key}_ERROR})")
+    if(NOT error LESS MAX_${key}_ERROR)
+      message(FATAL_ERROR "calibrated ${map}: error ${error} of the true map's rms, expected below ${MAX_${key}_ERROR}")
+    endif()
+  endforeach()
 endif()
 string(JSON subbands GET "${summary}" configuration band subbands)
 if(subbands GREATER 1)
