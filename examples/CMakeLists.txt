@@ -98,7 +98,7 @@ if(DARKHOLE_BUILD_TESTS)
             -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_file_bench_simulator_through_files -DOFFSET_X=0.3 -DOFFSET_Y=-0.2 -DROTATION=0.5
             "-DSIMULATOR_ARGS=--pupil-pixels;96;--remove-tip-tilt;--timeout;300"
-            "-DARGS=--set;optics.pupil_pixels=96;--set;control.iterations=2;--set;instrument.timeout_s=300;--no-cache"
+            "-DARGS=--set;optics.pupil_pixels=96;--set;control.iterations=2;--set;instrument.timeout_s=300;--set;calibration.enabled=false;--no-cache"
             -P ${CMAKE_CURRENT_SOURCE_DIR}/file_bench_simulator/run_pair.cmake)
   add_test(NAME example_sphere_on_sky
     COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:sphere_on_sky> -DOUT=${CMAKE_CURRENT_BINARY_DIR}/test_sphere_on_sky

@@ -17,8 +17,9 @@ mkdir -p "$exchange/outbox" "$exchange/inbox"
 "$build/examples/file_bench_simulator" --outbox "$exchange/outbox" --inbox "$exchange/inbox" \
     --offset-x 0.3 --offset-y -0.2 --rotation 0.5 --remove-tip-tilt &
 simulator=$!
+# without the bench session's calibration, as the paper's settings in process below (neither learns the instrument)
 "$build/examples/darkhole" run examples/configs/sphere_file_bench.toml --set "instrument.outbox='$exchange/outbox'" \
-    --set "instrument.inbox='$exchange/inbox'" --out out/through_files "$@" | tee "$exchange/through_files.log"
+    --set "instrument.inbox='$exchange/inbox'" --set calibration.enabled=false --out out/through_files "$@" | tee "$exchange/through_files.log"
 wait "$simulator"
 # The same noise as the simulator's defaults (1e9 photons/s in the PSF peak, 5 e- read noise).
 "$build/examples/darkhole" run examples/configs/sphere_paper.toml --set aberrations.remove_tip_tilt=true \

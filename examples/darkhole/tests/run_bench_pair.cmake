@@ -12,8 +12,8 @@
 # detector shifted by (0.3, -0.2) px and turned by 0.5°; the run centres on satellite spots first: placement.json must
 # put the star within 0.05 px and the rotation within 0.05°, and the final intensity must be within 2x of the
 # in-process run's. MODE=placement: the same bench serves `darkhole centre` and then a run given its placement.json
-# ([centring] placement_file), one process after the other: the numbering goes on across them, and the same checks
-# hold. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
+# ([centring] placement_file), one process after the other: the numbering goes on across them, the run calibrates its
+# model through the registration (the configuration's [calibration]), and the same checks hold. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
 # and dead pixels), its calibration frames written first by `simulate-bench --frames`; the run calibrates them
 # ([calibration_frames]). The PSF frame is of the unaberrated optics, the simulation's own reference (a bench's
 # frame through its aberrations makes normalised intensity relative to their lower peak, and the loop's path differs
@@ -24,6 +24,12 @@ cmake_policy(SET CMP0054 NEW)  # quoted strings are strings
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK}/outbox ${WORK}/inbox)
 set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.modes=300 --set control.iterations=2 --no-cache)
+# The configuration calibrates its model from the bench's images. MODE=placement keeps that (the fit through the
+# registration on a shifted, turned detector); the other modes test the exchange itself, and a calibration would
+# triple their time and turn the last bits a command map's round trip changes into 1e-6 of the records (L-BFGS).
+if(NOT MODE STREQUAL "placement")
+  list(APPEND small --set calibration.enabled=false)
+endif()
 set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3 remove_tip_tilt=true)
 set(bench_truth)
 set(in_process_truth)
@@ -128,6 +134,11 @@ if(MODE STREQUAL "placement")
   string(JSON from GET "${summary}" centring read_from)
   if(NOT from STREQUAL placement_json)
     message(FATAL_ERROR "the run registered on ${from}, not on ${placement_json}:\n${out}")
+  endif()
+  # and calibrated its model through that registration, after iteration 1, writing the maps
+  string(JSON calibrated GET "${summary}" iterations 1 calibrated)
+  if(NOT calibrated OR NOT EXISTS ${WORK}/out/calibrated_phase_nm.fits OR NOT EXISTS ${WORK}/out/calibrated_log_amplitude.fits)
+    message(FATAL_ERROR "the run behind files did not calibrate after iteration 1 and write its maps:\n${out}")
   endif()
 endif()
 if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
