@@ -13,12 +13,12 @@
 # put the star within 0.05 px and the rotation within 0.05°, and the final intensity must be within 2x of the
 # in-process run's. MODE=placement: the same bench serves `darkhole centre` and then a run given its placement.json
 # ([centring] placement_file), one process after the other: the numbering goes on across them, the run calibrates its
-# model through the registration (the configuration's [calibration]), and the same checks hold. MODE=counts: a bench with photon noise whose images are detector counts (a flat, a dark rate, hot
-# and dead pixels), its calibration frames written first by `simulate-bench --frames`; the run calibrates them
-# ([calibration_frames]). The PSF frame is of the unaberrated optics, the simulation's own reference (a bench's
-# frame through its aberrations makes normalised intensity relative to their lower peak, and the loop's path differs
-# by that factor): the records must be the in-process run's (the same noise draws) to 1 %, scaled by the measured
-# off-axis peak.
+# model through the registration (the configuration's [calibration]), and the same checks hold. MODE=counts: a bench
+# with photon noise whose images are detector counts (a flat, a dark rate, hot and dead pixels), its calibration frames
+# written first by `simulate-bench --frames`; the run calibrates them ([calibration_frames]). The PSF frame is of the
+# unaberrated optics, the simulation's own reference (a bench's frame through its aberrations makes normalised intensity
+# relative to their lower peak, and the loop's path differs by that factor): the records must be the in-process run's
+# (the same noise draws) to 1 %, scaled by the measured off-axis peak.
 # Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
 cmake_policy(SET CMP0054 NEW)  # quoted strings are strings
 file(REMOVE_RECURSE ${WORK})
