@@ -90,11 +90,8 @@ if(calibration STREQUAL "on")
   if(instrument STREQUAL "simulated")
     # 5 L-BFGS iterations on 6 images know the phase better than the ideal model's zero map does (measured 0.71-0.91
     # of the true rms); the log-amplitude they do not yet (1.06-1.26), so only the phase is held to it
-    string(JSON error GET "${summary}" calibration against_truth phase_relative_error)
-    message(STATUS "calibrated phase against the truth: ${error} of its rms")
-    if(NOT error LESS 1.0)
-      message(FATAL_ERROR "the cell ${CELL}: calibrated phase ${error} of the true rms wrong, expected below 1 (the ideal model's)")
-    endif()
+    include(${CMAKE_CURRENT_LIST_DIR}/../../check_calibration.cmake)
+    check_against_truth("${summary}" phase 1.0 "the cell ${CELL}")
   endif()
 endif()
 if(instrument STREQUAL "files")
