@@ -10,6 +10,16 @@ inline sphere::Bench small_sphere(sphere::Source source = sphere::Source::intern
     return sphere::bench({.source = source, .pupil_pixels = pupil_pixels, .detector_pixels = detector_pixels});
 }
 
+/// The bench's APLC model at `wavelength_m` built from the physics, not through `at_wavelength`: the detector sampled
+/// λ/λ₀ finer in λ/D, the mask λ/λ₀ smaller, the phase of `maps` (given at λ₀) scaled by λ₀/λ.
+inline OpticalModel<LyotCoronagraph> aplc_model_by_hand(const sphere::Bench& bench, double wavelength_m, const Aberrations& maps) {
+    const double ratio = wavelength_m / sphere::wavelength_m;
+    const FocalGrid detector(bench.detector.pixels_per_lambda_d() * ratio, bench.detector.rows());
+    return {LyotCoronagraph(bench.pupil_grid, detector, OpaqueDisk(bench.fpm.radius_lambda_d() / ratio), bench.lyot_stop),
+            bench.pupil * bench.apodizer, DeformableMirror(bench.pupil_grid, bench.dm), wavelength_m,
+            {.log_amplitude = maps.log_amplitude, .phase = maps.phase / ratio}};
+}
+
 /// A half dark hole that fits the small detector: 2.85 to 8.85 λ/D, ±6 λ/D.
 inline Region small_half_dark_hole(const FocalGrid& grid) { return half_dark_hole(grid, Side::right, 2.85, 6.0, 12.0); }
 

@@ -188,14 +188,16 @@ def test_pixel_weights_solve_the_weighted_efc_problem(tiny):
     weights = np.where(radius < 4.0, 3.0, 1.0) * (1.0 + 0.5 * np.cos(np.arange(len(e))))  # a ring ×3, and uneven
     alpha = 1e-2
 
-    def s_max(w):  # of the real-stacked weighted Jacobian [Re; Im](√w·G), as EFC decomposes it
-        root = np.sqrt(w)[:, None]
-        return np.linalg.svd(np.vstack([(root * g).real, (root * g).imag]), compute_uv=False)[0]
+    def stacked(w):  # the real-stacked weighted Jacobian [Re; Im](√w·G), as EFC decomposes it
+        weighted_g = np.sqrt(w)[:, None] * g
+        return np.vstack([weighted_g.real, weighted_g.imag])
+
+    def s_max(w):
+        return np.linalg.svd(stacked(w), compute_uv=False)[0]
 
     def expected(w):
-        root = np.sqrt(w)
-        gw = np.vstack([(root[:, None] * g).real, (root[:, None] * g).imag])
-        x = np.concatenate([(root * e).real, (root * e).imag])
+        gw = stacked(w)
+        x = np.concatenate([(np.sqrt(w) * e).real, (np.sqrt(w) * e).imag])
         return -np.linalg.solve(gw.T @ gw + (alpha * s_max(w)) ** 2 * np.eye(g.shape[1]), gw.T @ x)
 
     weighted = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha), gain=1.0, pixel_weights=weights).step(estimate)

@@ -175,7 +175,9 @@ TEST_CASE("two-DM Jacobian agrees with central finite differences of the non-lin
         for (const Vector& around : states) {
             const Jacobian g = jacobian(model, dh, around);
             REQUIRE(g.matrix.cols() == static_cast<Eigen::Index>(model.active_actuators().size()));
-            const test::FiniteDifferenceErrors fd = test::finite_difference_errors(model, g, 61);
+            const test::FiniteDifferences differences = test::finite_differences(model, g, 61);
+            const Eigen::MatrixXcd fast = test::differenced_columns(g, differences);
+            const test::FiniteDifferenceErrors fd = test::column_errors(fast, differences, g);
             // Over the columns together: the columns of actuators at the pupil's edge are weak (1 % of a typical
             // column's norm), and there the boxes' wrap-around reaches 2 % of the column.
             MESSAGE("two DMs, z = ", z, " m: rms relative difference to central finite differences ", fd.joint, ", worst column ", fd.worst);
@@ -184,34 +186,19 @@ TEST_CASE("two-DM Jacobian agrees with central finite differences of the non-lin
             CHECK(fd.worst < 0.03);  // measured 0.009 to 0.021
             // What limits the fast columns is the box: the same columns propagated over the whole grid
             // (`actuator_field`, i·4π/λ times the coronagraph's field) are the derivative at the one-DM tolerance.
-            Jacobian exact = g;
-            exact.actuators.clear();
-            exact.dm_columns = {0};
-            std::vector<Eigen::Index> kept;
             const DmPlaneFields through = model.dm_plane_fields(around);
-            for (std::size_t k = 0; k < g.actuators.size(); k += 61) {
-                if (static_cast<Eigen::Index>(k) >= g.dm_columns[1] && exact.dm_columns.size() == 1)
-                    exact.dm_columns.push_back(static_cast<Eigen::Index>(exact.actuators.size()));
-                exact.actuators.push_back(g.actuators[k]);
-                kept.push_back(static_cast<Eigen::Index>(k));
-            }
-            exact.matrix.resize(g.matrix.rows(), static_cast<Eigen::Index>(kept.size()));
-            for (std::size_t j = 0; j < kept.size(); ++j) {
-                const Field column = model.coronagraph().detector_field(model.actuator_field(through, exact.actuators[j])) *
+            Eigen::MatrixXcd whole_grid(fast.rows(), fast.cols());
+            for (Eigen::Index j = 0; j < fast.cols(); ++j) {
+                const int actuator = g.actuators[static_cast<std::size_t>(differences.columns[static_cast<std::size_t>(j)])];
+                const Field column = model.coronagraph().detector_field(model.actuator_field(through, actuator)) *
                                      (Complex(0.0, 4 * pi / model.wavelength_m()) * model.field_scale());
-                for (std::size_t p = 0; p < g.pixels.size(); ++p) exact.matrix(static_cast<Eigen::Index>(p), static_cast<Eigen::Index>(j)) = column(g.pixels[p]);
+                for (std::size_t p = 0; p < g.pixels.size(); ++p) whole_grid(static_cast<Eigen::Index>(p), j) = column(g.pixels[p]);
             }
-            const test::FiniteDifferenceErrors whole = test::finite_difference_errors(model, exact, 1);
-            double box2 = 0, norm2 = 0;
-            for (std::size_t j = 0; j < kept.size(); ++j) {
-                box2 += (g.matrix.col(kept[j]) - exact.matrix.col(static_cast<Eigen::Index>(j))).squaredNorm();
-                norm2 += exact.matrix.col(static_cast<Eigen::Index>(j)).squaredNorm();
-            }
-            MESSAGE("  whole-grid columns to finite differences: rms ", whole.joint, ", worst ", whole.worst, "; fast columns to whole-grid ones: rms ",
-                    std::sqrt(box2 / norm2));
-            CHECK(whole.on_later_dms == fd.on_later_dms);
+            const test::FiniteDifferenceErrors whole = test::column_errors(whole_grid, differences, g);
+            const double box = (fast - whole_grid).norm() / whole_grid.norm();
+            MESSAGE("  whole-grid columns to finite differences: rms ", whole.joint, ", worst ", whole.worst, "; fast columns to whole-grid ones: rms ", box);
             CHECK(whole.worst < 1e-6);  // measured 4e-8
-            CHECK(std::sqrt(box2 / norm2) == doctest::Approx(fd.joint).epsilon(0.05).scale(0));  // the fast columns' error is the box's
+            CHECK(box == doctest::Approx(fd.joint).epsilon(0.05).scale(0));  // the fast columns' error is the box's
         }
     }
 }

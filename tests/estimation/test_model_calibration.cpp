@@ -353,33 +353,23 @@ TEST_CASE("calibration over a band: one wavelength is the monochromatic calibrat
 
 namespace {
 
-/// The bench's truth over `band` built wavelength by wavelength without `at_wavelength`: each wavelength's model
-/// constructed at λ (its detector and mask scaled as λ/λ₀ sees them) with the phase map scaled by λ₀/λ here, and
-/// its exposures summed as a camera per sub-band takes them (each sample's share of its sub-band's light).
+/// The bench's truth over `band` built wavelength by wavelength without `at_wavelength` (`aplc_model_by_hand`), its
+/// exposures summed as a camera per sub-band takes them (each sample's share of its sub-band's light).
 std::vector<Exposure> hand_built_band_exposures(const sphere::Bench& bench, const Band& band, const Aberrations& maps,
                                                 const std::vector<Vector>& commands) {
     std::vector<std::vector<OpticalModel<LyotCoronagraph>>> models(band.sub_bands().size());
     for (std::size_t b = 0; b < band.sub_bands().size(); ++b)
-        for (const SpectralSample& s : band.sub_bands()[b].samples) {
-            const double ratio = s.wavelength_m / sphere::wavelength_m;
-            const LyotCoronagraph coronagraph(bench.pupil_grid, bench.detector.at_wavelength_ratio(ratio), bench.fpm.at_wavelength_ratio(ratio),
-                                              bench.lyot_stop);
-            models[b].push_back(OpticalModel<LyotCoronagraph>(coronagraph, bench.pupil * bench.apodizer, DeformableMirror(bench.pupil_grid, bench.dm),
-                                                              s.wavelength_m)
-                                    .with_aberrations({.log_amplitude = maps.log_amplitude, .phase = maps.phase / ratio}));
-        }
+        for (const SpectralSample& s : band.sub_bands()[b].samples) models[b].push_back(test::aplc_model_by_hand(bench, s.wavelength_m, maps));
     std::vector<Exposure> out;
     for (const Vector& a : commands) {
         std::vector<Image> sub_bands;
-        Image broadband = Image::Zero(bench.detector.rows(), bench.detector.cols());
         for (std::size_t b = 0; b < models.size(); ++b) {
             const SubBand& sub = band.sub_bands()[b];
             Image sum = Image::Zero(bench.detector.rows(), bench.detector.cols());
             for (std::size_t k = 0; k < models[b].size(); ++k) sum += sub.samples[k].weight / sub.weight() * models[b][k].normalized_intensity(a);
-            broadband += sub.weight() * sum;
             sub_bands.push_back(sum);
         }
-        out.push_back({a, broadband, std::move(sub_bands)});
+        out.push_back({a, weighted_by_sub_band(band, sub_bands), std::move(sub_bands)});
     }
     return out;
 }

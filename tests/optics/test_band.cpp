@@ -136,11 +136,7 @@ TEST_CASE("at another wavelength the Lyot coronagraph's mask covers fewer λ/D: 
     CHECK(band_test::off(model.coronagraph().fpm().radius_lambda_d(), bench.fpm.radius_lambda_d() / ratio) < 1e-12);
     CHECK(model.coronagraph().fpm().pixels_per_lambda_d() == bench.fpm.pixels_per_lambda_d());
     // built from the physics directly: detector sampled 1.1× finer in λ/D, mask 1.1× smaller, phase 1.1× smaller
-    const FocalGrid detector(bench.detector.pixels_per_lambda_d() * ratio, bench.detector.rows());
-    const OpticalModel<LyotCoronagraph> by_hand(
-        LyotCoronagraph(bench.pupil_grid, detector, OpaqueDisk(bench.fpm.radius_lambda_d() / ratio), bench.lyot_stop),
-        bench.pupil * bench.apodizer, DeformableMirror(bench.pupil_grid, bench.dm), wavelength,
-        {.log_amplitude = reference.aberrations().log_amplitude, .phase = reference.aberrations().phase / ratio});
+    const OpticalModel<LyotCoronagraph> by_hand = test::aplc_model_by_hand(bench, wavelength, reference.aberrations());
     Vector command = reference.flat_command();
     command(700) = 50e-9;
     const Field a = model.detector_field(command), b = by_hand.detector_field(command);
