@@ -125,6 +125,56 @@ TEST_CASE("calibration bases: map and project are adjoint, and each basis spans 
     }
 }
 
+TEST_CASE("a basis on a binned grid: the same functions, the maps binned, and bad requests refused") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const PupilGrid coarse = bench.pupil_grid.binned(2);
+    CHECK(coarse.pixels_across() == 48);
+    CHECK(coarse.pixel_size() == 2 * bench.pupil_grid.pixel_size());
+    // binning keeps a map's mean (a transmission passes as much light)
+    CHECK(binned(bench.apodizer, bench.pupil_grid, 2).mean() == doctest::Approx(bench.apodizer.mean()).epsilon(1e-12).scale(0));
+    CHECK_THROWS_WITH_AS((void)bench.pupil_grid.binned(5), doctest::Contains("PupilGrid::binned factor"), Error);
+    const CalibrationBasis dm = CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+    std::mt19937 engine(4);
+    std::normal_distribution<double> normal;
+    Vector c(dm.size());
+    for (Eigen::Index i = 0; i < c.size(); ++i) c(i) = normal(engine);
+    // on its own grid the basis is itself; on the binned grid each function is sampled at the coarse pixels'
+    // centres, which differs from the binned fine map by the curvature over a pixel: (h²/24)·|∇²m| for pixel h,
+    // a few per cent for Gaussians 1.5 coarse pixels wide
+    CHECK((dm.on_grid(bench.pupil_grid).map(c) == dm.map(c)).all());
+    const CalibrationBasis on_coarse = dm.on_grid(coarse);
+    REQUIRE(on_coarse.size() == dm.size());
+    const Image fine_binned = binned(dm.map(c), bench.pupil_grid, 2);
+    const double relative = std::sqrt((on_coarse.map(c) - fine_binned).square().sum() / fine_binned.square().sum());
+    CAPTURE(relative);
+    CHECK(relative < 0.1);
+    CHECK_THROWS_WITH_AS((void)CalibrationBasis::pixels(bench.pupil_grid, model.entrance_amplitude()).on_grid(coarse),
+                         doctest::Contains("CalibrationBasis::on_grid"), Error);
+    // the two-step search hands the coarse fit's coefficients on: with no refinement they are the coarse
+    // calibration's own, bit for bit, and the refinement stays within its iterations
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
+    std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) exposures.push_back({p, truth.normalized_intensity(p)});
+    ModelCalibration alone(model, dm, {.max_iterations = 5});
+    const CalibrationReport r_alone = alone.calibrate(exposures);
+    for (const int refine : {0, 3}) {
+        ModelCalibration two_step(model, dm, {.max_iterations = 50, .refine_iterations = refine});
+        two_step.search_first_on(ModelCalibration(model, dm, {.max_iterations = 5}));
+        const CalibrationReport r = two_step.calibrate(exposures);
+        CHECK(r.coarse_iterations == r_alone.iterations);
+        CHECK(r.iterations <= refine);
+        if (refine == 0) CHECK((r.coefficients.array() == r_alone.coefficients.array()).all());
+        CHECK(r.final_cost <= r_alone.final_cost);
+        CHECK(r.stop.find("coarse search") == 0);
+    }
+    ModelCalibration calibration(model, dm);
+    const auto coarse_bench = test::small_sphere(sphere::Source::internal, 48);
+    const auto coarse_model = coarse_bench.aplc_model();
+    CHECK_THROWS_WITH_AS(calibration.search_first_on(ModelCalibration(coarse_model, CalibrationBasis::finer_than(coarse_model.dm(), coarse_model.entrance_amplitude()))),
+                         doctest::Contains("ModelCalibration::search_first_on coarse"), Error);
+}
+
 TEST_CASE("calibration cost: the analytic gradient matches central differences, for both priors") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

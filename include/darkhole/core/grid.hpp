@@ -57,6 +57,16 @@ public:
     /// Map of the y coordinate of every pixel (units of D).
     [[nodiscard]] Image y() const { return axis().coordinates().replicate(1, size_); }
 
+    /// The same pupil and array with `factor` × `factor` pixels merged into one (e.g. a coarser model for a first
+    /// search): both the pixels across and the array side must be multiples of `factor`.
+    [[nodiscard]] PupilGrid binned(int factor) const {
+        detail::require(factor >= 1 && pixels_across_ % factor == 0 && size_ % factor == 0 && pixels_across_ / factor >= 2, "PupilGrid::binned factor",
+                        "a factor >= 1 that divides both the pixels across the pupil (" + std::to_string(pixels_across_) + ") and the array side (" +
+                            std::to_string(size_) + ")",
+                        factor);
+        return {pixels_across_ / factor, diameter_m_, size_ / factor};
+    }
+
     friend bool operator==(const PupilGrid&, const PupilGrid&) = default;
 
 private:
@@ -73,6 +83,18 @@ inline void require_wavelength_ratio(double ratio, std::string_view argument) {
 }
 
 }  // namespace detail
+
+/// `map` on `grid` averaged over blocks of `factor` × `factor` pixels: the map on `grid.binned(factor)` (a
+/// transmission keeps its mean, hence the light it passes).
+inline Image binned(const Image& map, const PupilGrid& grid, int factor) {
+    const PupilGrid coarse = grid.binned(factor);
+    detail::require_shape(map, grid.size(), grid.size(), "binned map");
+    const int n = coarse.size();
+    Image out(n, n);
+    for (int c = 0; c < n; ++c)
+        for (int r = 0; r < n; ++r) out(r, c) = map.block(r * factor, c * factor, factor, factor).mean();
+    return out;
+}
 
 /// Focal-plane grid in units of λ/D: `rows` × `cols` pixels at `pixels_per_lambda_d`, its centre at
 /// (`center_x`, `center_y`) λ/D from the optical axis.

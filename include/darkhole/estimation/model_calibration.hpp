@@ -23,6 +23,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <optional>
 #include <span>
 #include <string>
@@ -48,10 +49,14 @@ public:
     static CalibrationBasis influence_functions(const DeformableMirror& dm, const Image& support) {
         detail::require_shape(support, dm.grid().size(), dm.grid().size(), "CalibrationBasis support");
         CalibrationBasis basis(dm.grid());
+        basis.geometry_ = dm.geometry();
         for (int k = 0; k < dm.actuator_count(); ++k) {
             const InfluencePatch& p = dm.influence(k);
             if (p.values.size() == 0) continue;
-            if ((support.block(p.row0, p.col0, p.values.rows(), p.values.cols()) * p.values.abs()).sum() > 0) basis.functions_.push_back(p);
+            if ((support.block(p.row0, p.col0, p.values.rows(), p.values.cols()) * p.values.abs()).sum() > 0) {
+                basis.functions_.push_back(p);
+                basis.actuators_.push_back(k);
+            }
         }
         detail::require(!basis.functions_.empty(), "CalibrationBasis support", "a support that meets some influence function");
         return basis;
@@ -88,6 +93,22 @@ public:
             for (int r = 0; r < grid.size(); ++r)
                 if (support(r, c) > 0) basis.functions_.push_back({r, c, Image::Ones(1, 1)});
         detail::require(!basis.functions_.empty(), "CalibrationBasis support", "a support with some positive pixels");
+        return basis;
+    }
+
+    /// The same functions, in the same order, sampled on `grid` (another sampling of the same pupil, e.g. a coarser
+    /// one for a first search): coefficients mean the same maps on both. Bases of influence functions or Gaussians.
+    [[nodiscard]] CalibrationBasis on_grid(const PupilGrid& grid) const {
+        detail::require(geometry_.has_value(), "CalibrationBasis::on_grid", "a basis of influence functions or Gaussians (a pixel basis has no other sampling)");
+        detail::require(grid.diameter_m() == grid_.diameter_m(), "CalibrationBasis::on_grid grid", "a grid of the same pupil diameter", grid.diameter_m());
+        const DeformableMirror dm(grid, *geometry_);
+        CalibrationBasis basis(grid);
+        basis.geometry_ = geometry_;
+        basis.actuators_ = actuators_;
+        for (const int k : actuators_) {
+            basis.functions_.push_back(dm.influence(k));
+            detail::require(basis.functions_.back().values.size() > 0, "CalibrationBasis::on_grid grid", "a grid on which every function has samples");
+        }
         return basis;
     }
 
@@ -132,6 +153,9 @@ private:
 
     PupilGrid grid_;
     std::vector<InfluencePatch> functions_;
+    // what generated the functions, for `on_grid`: the DM geometry and its actuators kept
+    std::optional<DmGeometry> geometry_;
+    std::vector<int> actuators_;
 };
 
 /// How a model calibration weighs the data and its prior, and how long it searches.
@@ -160,6 +184,9 @@ struct CalibrationOptions {
     int max_iterations = 100;
     int memory = 10;
     double tolerance = 1e-6;
+    /// After a search on a coarser model (`ModelCalibration::search_first_on`), the iterations at most of the
+    /// search that refines its maps on this one (0: the coarse fit's maps are taken as they are).
+    int refine_iterations = 10;
 };
 
 /// What a calibration found and how it got there.
@@ -171,8 +198,11 @@ struct CalibrationReport {
     /// The cost per data point, ½·Σ w·(I − D)² plus the prior, before and after.
     double initial_cost = 0.0;
     double final_cost = 0.0;
+    /// L-BFGS iterations and evaluations of the cost, on this model and (first) on the coarse one.
     int iterations = 0;
     int evaluations = 0;
+    int coarse_iterations = 0;
+    int coarse_evaluations = 0;
     Eigen::Index exposures = 0;
     /// Data points compared (pixels × exposures, less the ones left out).
     Eigen::Index data_points = 0;
@@ -217,6 +247,27 @@ private:
     FocalGrid grid_;
     std::vector<Eigen::Index> pixels_;
     std::optional<Registration> registration_;
+};
+
+/// A value held on the heap and copied with its owner: a member of the type that holds it.
+template <class T>
+class Owned {
+public:
+    Owned() = default;
+    Owned(const Owned& o) : p_(o.p_ ? std::make_unique<T>(*o.p_) : nullptr) {}
+    Owned& operator=(const Owned& o) {
+        if (this != &o) p_ = o.p_ ? std::make_unique<T>(*o.p_) : nullptr;
+        return *this;
+    }
+    Owned(Owned&&) noexcept = default;
+    Owned& operator=(Owned&&) noexcept = default;
+    ~Owned() = default;
+    void reset(T value) { p_ = std::make_unique<T>(std::move(value)); }
+    explicit operator bool() const { return p_ != nullptr; }
+    T* operator->() const { return p_.get(); }
+
+private:
+    std::unique_ptr<T> p_;
 };
 
 inline Region whole_grid(const FocalGrid& grid) { return {grid, BoolMap::Constant(grid.rows(), grid.cols(), true)}; }
@@ -351,6 +402,20 @@ public:
         return f;
     }
 
+    /// Makes `calibrate` search first on `coarse`, a calibration of the same optics sampled more coarsely in the
+    /// pupil (e.g. the model's pupil-plane maps `binned`, with this basis `on_grid` of its grid: the same
+    /// coefficients), then refine on this model for at most `options().refine_iterations`. Binning a 256-pixel
+    /// pupil by 2 makes each evaluation about 3× cheaper, and on the SPHERE case the maps it finds are as close to the
+    /// truth; too coarse a sampling (48 pixels for SPHERE's 40 actuators) finds wrong maps: measure before using it.
+    void search_first_on(ModelCalibration coarse) {
+        detail::require(coarse.basis().size() == basis_.size(), "ModelCalibration::search_first_on coarse",
+                        "a calibration on the same basis functions (CalibrationBasis::on_grid)", coarse.basis().size());
+        detail::require(coarse.image_grid() == image_grid() && coarse.camera_count() == camera_count(), "ModelCalibration::search_first_on coarse",
+                        "a calibration of the same images (detector grid and cameras)");
+        detail::require(!coarse.coarse_, "ModelCalibration::search_first_on coarse", "a calibration without a coarse search of its own");
+        coarse_.reset(std::move(coarse));
+    }
+
     /// Fits the aberrations to `exposures`, starting from the current coefficients; the believed model becomes the
     /// calibrated one. The best point seen is kept, whether the search converged or its line search gave up.
     CalibrationReport calibrate(const std::vector<Exposure>& exposures) {
@@ -363,34 +428,24 @@ public:
 
         Vector x = coefficients_;
         if (!options_.fit_log_amplitude) x.tail(basis_.size()).setZero();
-        Vector best = x, gradient;
-        double best_cost = evaluate(data, x, gradient);
-        report.initial_cost = best_cost;
-        int evaluations = 1;
-        auto objective = [&](const Vector& c, Vector& g) {
-            const double f = evaluate(data, c, g);
-            ++evaluations;
-            if (f < best_cost) best_cost = f, best = c;
-            return f;
-        };
-        LBFGSpp::LBFGSParam<double> param;
-        param.m = options_.memory;
-        param.max_iterations = options_.max_iterations;
-        param.past = 5;
-        param.delta = options_.tolerance;
-        param.epsilon = 0;  // stop on the cost's progress (past, delta), not on the gradient's norm
-        param.epsilon_rel = 0;
-        param.max_linesearch = 40;
-        param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
-        LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);
-        double fx = 0;
-        try {
-            report.iterations = solver.minimize(objective, x, fx);
-            report.stop = report.iterations >= options_.max_iterations ? "iteration limit" : "converged";
-        } catch (const std::exception& e) {  // LBFGS++ reports a failed line search by throwing
-            report.stop = e.what();
+        Vector gradient;
+        report.initial_cost = evaluate(data, x, gradient);
+        report.evaluations = 1;
+        double cost = report.initial_cost;
+        int iterations = options_.max_iterations;
+        if (coarse_) {
+            coarse_->set_coefficients(x);
+            const CalibrationReport c = coarse_->calibrate(exposures);
+            report.coarse_iterations = c.iterations;
+            report.coarse_evaluations = c.evaluations;
+            report.stop = "coarse search: " + c.stop;
+            // the coarse fit's maps are kept only if this model agrees they are better
+            const double coarse_cost = evaluate(data, c.coefficients, gradient);
+            ++report.evaluations;
+            if (coarse_cost < cost) x = c.coefficients, cost = coarse_cost;
+            iterations = options_.refine_iterations;
         }
-        report.evaluations = evaluations;
+        const auto [best, best_cost] = search(data, x, cost, iterations, report);
         set_coefficients(best);
         report.final_cost = best_cost;
         report.coefficients = coefficients_;
@@ -420,6 +475,8 @@ private:
         detail::require(o.max_iterations >= 1 && o.max_iterations <= 100000, "CalibrationOptions max_iterations", "1 to 100000", o.max_iterations);
         detail::require(o.memory >= 1 && o.memory <= 100, "CalibrationOptions memory", "1 to 100 correction pairs", o.memory);
         detail::require(std::isfinite(o.tolerance) && o.tolerance > 0, "CalibrationOptions tolerance", "a positive tolerance", o.tolerance);
+        detail::require(o.refine_iterations >= 0 && o.refine_iterations <= 100000, "CalibrationOptions refine_iterations", "0 to 100000",
+                        o.refine_iterations);
         const double unit = basis_.rms_per_unit_coefficient(support_);
         detail::require(unit > 0, "ModelCalibration basis", "functions that meet the entrance pupil");
         const Eigen::Index n = basis_.size();
@@ -463,6 +520,42 @@ private:
         detail::require_count(e.sub_band_images.size(), cameras_.size(), "ModelCalibration exposure sub_band_images",
                               "images (one per sub-band camera of the band)");
         return e.sub_band_images[c];
+    }
+
+    /// At most `iterations` L-BFGS iterations from `x0` (of cost `cost0`), and the best point seen with its cost;
+    /// the iterations, evaluations and the reason it stopped added to `report`.
+    std::pair<Vector, double> search(const Data& data, const Vector& x0, double cost0, int iterations, CalibrationReport& report) const {
+        Vector best = x0;
+        double best_cost = cost0;
+        if (iterations == 0) return {best, best_cost};
+        auto objective = [&](const Vector& c, Vector& g) {
+            const double f = evaluate(data, c, g);
+            ++report.evaluations;
+            if (f < best_cost) best_cost = f, best = c;
+            return f;
+        };
+        LBFGSpp::LBFGSParam<double> param;
+        param.m = options_.memory;
+        param.max_iterations = iterations;
+        param.past = 5;
+        param.delta = options_.tolerance;
+        param.epsilon = 0;  // stop on the cost's progress (past, delta), not on the gradient's norm
+        param.epsilon_rel = 0;
+        param.max_linesearch = 40;
+        param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
+        LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);
+        Vector y = x0;
+        double fy = 0;
+        std::string stop;
+        try {
+            const int done = solver.minimize(objective, y, fy);
+            report.iterations += done;
+            stop = done >= iterations ? "iteration limit" : "converged";
+        } catch (const std::exception& e) {  // LBFGS++ reports a failed line search by throwing
+            stop = e.what();
+        }
+        report.stop = report.stop.empty() ? stop : report.stop + ", then " + stop;
+        return {best, best_cost};
     }
 
     Data prepare(const std::vector<Exposure>& exposures) const {
@@ -651,6 +744,8 @@ private:
     std::vector<detail::CalibrationCamera<C>> cameras_;
     // over a band: the band's model with the calibrated aberrations
     std::optional<typename detail::BandModelOf<C>::type> believed_band_;
+    // the calibration `search_first_on` set (a copy of this one copies it too)
+    detail::Owned<ModelCalibration> coarse_;
 };
 
 }  // namespace darkhole

@@ -393,13 +393,28 @@ inline fs::path open_output(const RunOptions& o, const ExperimentSpec& x) {
     return out;
 }
 
+/// With [calibration] coarse_binning above 1, `calibration` searches first on `model` with its pupil planes binned
+/// that much: `make(coarse model, basis on its grid)` builds the coarse calibration as `calibration` was built.
+template <class C, class Make>
+void search_coarsely(const ExperimentSpec& x, const OpticalModel<C>& model, ModelCalibration<C>& calibration, Make make) {
+    const int factor = x.control.calibration.coarse_binning;
+    if (factor <= 1) return;
+    const ExperimentSpec coarse = x.binned_pupil(factor);
+    OpticalModel<C> m = coarse.template model<C>().with_aberrations(binned(model.aberrations(), x.pupil_grid, factor));
+    calibration.search_first_on(make(m, calibration.basis().on_grid(m.pupil_grid())));
+}
+
 /// Says when and on what the loop calibrates its model.
 template <class C>
 void report_calibration(Session& report, const ExperimentSpec& x, const ModelCalibration<C>& calibration) {
     const CalibrationSettings& c = x.control.calibration;
-    report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images%s", c.after,
+    const std::string coarse = c.coarse_binning > 1 ? "; searched at " + std::to_string(x.pupil_grid.pixels_across() / c.coarse_binning) +
+                                                          " pupil pixels, then at most " + std::to_string(c.options.refine_iterations) + " iterations at " +
+                                                          std::to_string(x.pupil_grid.pixels_across())
+                                                    : std::string();
+    report.line("model calibration: after iteration %d%s, on %ld functions per map (%s basis), from the latest %zu images%s%s", c.after,
                 c.every > 0 ? (" then every " + std::to_string(c.every)).c_str() : "", static_cast<long>(calibration.basis().size()),
-                c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "");
+                c.basis.c_str(), c.exposures, calibration.camera_count() > 1 ? " of every sub-band camera" : "", coarse.c_str());
 }
 
 /// A placement as placement.json holds it: the star's pixel (column, row from the first pixel's centre), the
@@ -528,12 +543,15 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
         Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
         std::optional<ModelCalibration<C>> calibration;
         if (x.control.calibration.enabled) {
-            if (x.registration)  // every detector pixel the model's grid reaches
-                calibration.emplace(model, x.calibration_basis(model),
-                                    Registration::of(model, *x.placement, Registration::coverable_region(model.focal_grid(), *x.placement, x.image_grid())),
-                                    x.control.calibration.options);
-            else
-                calibration.emplace(model, x.calibration_basis(model), x.control.calibration.options);
+            const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis) {
+                if (x.registration)  // every detector pixel the model's grid reaches
+                    return ModelCalibration<C>(m, std::move(basis),
+                                               Registration::of(m, *x.placement, Registration::coverable_region(m.focal_grid(), *x.placement, x.image_grid())),
+                                               x.control.calibration.options);
+                return ModelCalibration<C>(m, std::move(basis), x.control.calibration.options);
+            };
+            calibration.emplace(make(model, x.calibration_basis(model)));
+            search_coarsely(x, model, *calibration, make);
             report_calibration(report, x, *calibration);
         }
         ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
@@ -635,7 +653,12 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
     // one set of maps fitted through every sub-band's model to the sub-band cameras' images
     std::optional<ModelCalibration<C>> calibration;
     if (x.control.calibration.enabled) {
-        calibration.emplace(believed, x.calibration_basis(model), x.control.calibration.options, std::nullopt, x.control.calibration.sub_band_fit);
+        const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis) {
+            return ModelCalibration<C>(PolychromaticModel<C>(m, band), std::move(basis), x.control.calibration.options, std::nullopt,
+                                       x.control.calibration.sub_band_fit);
+        };
+        calibration.emplace(make(believed.reference(), x.calibration_basis(model)));
+        search_coarsely(x, believed.reference(), *calibration, make);
         report_calibration(report, x, *calibration);
     }
     ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;

@@ -37,6 +37,9 @@ struct CalibrationSettings {
     std::size_t exposures = 64;
     /// Over a band: each sub-band camera modelled at its centre wavelength, or at every simulated wavelength in it.
     SubBandFit sub_band_fit = SubBandFit::centre;
+    /// The search runs first on the model with this many pupil pixels merged per side (1: on the model alone), then
+    /// `options.refine_iterations` on the model itself.
+    int coarse_binning = 1;
 };
 
 /// The instrument: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).
@@ -220,6 +223,15 @@ struct ExperimentSpec {
         std::vector<PlacedDm> placed;
         for (std::size_t i = 0; i < dms.size(); ++i) placed.push_back({DeformableMirror(pupil_grid, dms[i]), dm_distances_m[i]});
         return {std::move(coronagraph), pupil, apodizer, std::move(placed), beam_diameter_m, wavelength_m};
+    }
+    /// The same experiment with `factor` × `factor` pupil pixels merged into one in every pupil-plane map (the
+    /// coarse model of a calibration's first search).
+    [[nodiscard]] ExperimentSpec binned_pupil(int factor) const {
+        ExperimentSpec coarse = *this;
+        coarse.pupil_grid = pupil_grid.binned(factor);
+        for (Image* map : {&coarse.pupil, &coarse.apodizer, &coarse.lyot_stop}) *map = binned(*map, pupil_grid, factor);
+        coarse.truth_aberrations = binned(truth_aberrations, pupil_grid, factor);
+        return coarse;
     }
     [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
     /// Light over a band (`fractional_bandwidth` above 0).

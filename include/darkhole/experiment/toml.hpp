@@ -887,7 +887,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     all["centring"] = cen;
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
-                                             "fit_amplitude", "iterations", "exposures", "sub_band_model"});
+                                             "fit_amplitude", "iterations", "exposures", "sub_band_model", "coarse_binning",
+                                             "refine_iterations"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -906,6 +907,11 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     co.fit_log_amplitude = cal_s.boolean("fit_amplitude", true);
     co.max_iterations = static_cast<int>(cal_s.integer("iterations", co.max_iterations, [](auto v) { return v >= 1 && v <= 100000; },
                                                        "1 to 100000 optimiser iterations"));
+    cal.coarse_binning = static_cast<int>(cal_s.integer("coarse_binning", cal.coarse_binning, [&](auto v) { return v >= 1 && v <= 16 && pupil_pixels % v == 0 && grid_pixels % v == 0; },
+                                                        "1 to 16 pupil pixels merged per side, dividing [optics] pupil_pixels (and the pupil array's side, " +
+                                                            std::to_string(grid_pixels) + ")"));
+    co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
+                                                          "0 to 100000 optimiser iterations"));
     cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
                                                            "1 to 10000 images kept"));
     if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
@@ -940,7 +946,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
-                          {"sub_band_model", sub_band_model}};
+                          {"sub_band_model", sub_band_model}, {"coarse_binning", cal.coarse_binning}, {"refine_iterations", co.refine_iterations}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();

@@ -17,6 +17,12 @@ struct Aberrations {
     Image phase;
 };
 
+/// Both maps of `a` on `grid` binned by `factor` (`binned`); an empty map stays empty.
+inline Aberrations binned(const Aberrations& a, const PupilGrid& grid, int factor) {
+    const auto map = [&](const Image& m) { return m.size() > 0 ? binned(m, grid, factor) : Image(); };
+    return {.log_amplitude = map(a.log_amplitude), .phase = map(a.phase)};
+}
+
 /// How a power-law screen is drawn.
 struct ScreenOptions {
     /// The power spectral density falls as |f|^(−power_law) (f in cycles per D).
