@@ -4,6 +4,8 @@
 
 #include <benchmark/benchmark.h>
 
+#include <random>
+
 #include "darkhole/darkhole.hpp"
 
 using namespace darkhole;
@@ -79,6 +81,62 @@ void calibration_full(benchmark::State& state) {
     set_threads(2);
 }
 
+// The same calibration searched first on the model binned to 128 pupil pixels, then refined for at most 10
+// iterations at 256 (`ModelCalibration::search_first_on`).
+void calibration_full_coarse(benchmark::State& state) {
+    const auto& c = calibration_case();
+    set_threads(static_cast<int>(state.range(0)));
+    const sphere::Bench coarse_bench = sphere::bench({.pupil_pixels = c.bench.pupil_grid.pixels_across() / 2});
+    const OpticalModel<LyotCoronagraph> coarse = coarse_bench.aplc_model();
+    CalibrationReport report;
+    for (auto _ : state) {
+        auto calibration = c.calibration(100);
+        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100}});
+        report = calibration.calibrate(c.exposures);
+        benchmark::DoNotOptimize(report.final_cost);
+    }
+    state.counters["coarse evaluations"] = report.coarse_evaluations;
+    state.counters["evaluations"] = report.evaluations;
+    state.counters["exposures"] = static_cast<double>(c.exposures.size());
+    set_threads(2);
+}
+
+// One evaluation of the cost and gradient against the pupil sampling and the number of exposures: the SPHERE bench at
+// range(0) pupil pixels, range(1) exposures (the flat image, then ± each probe on a DM state that changes by a
+// smooth 5 nm rms command every 5 exposures, as the loop's are), the time of a 3-iteration search over its
+// evaluations, the preparation left out. A whole calibration is about 105 of them (100 L-BFGS iterations).
+void calibration_evaluation(benchmark::State& state) {
+    const int pixels = static_cast<int>(state.range(0));
+    const auto exposure_count = static_cast<std::size_t>(state.range(1));
+    const sphere::Bench bench = sphere::bench({.pupil_pixels = pixels});
+    const OpticalModel<LyotCoronagraph> model = bench.aplc_model();
+    const OpticalModel<LyotCoronagraph> truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, sphere::probe_height_m);
+    std::mt19937 engine(3);
+    std::normal_distribution<double> normal(0.0, 5e-9);
+    std::vector<Exposure> exposures;
+    Vector state_command = model.flat_command();
+    while (exposures.size() < exposure_count) {
+        exposures.push_back({state_command, truth.normalized_intensity(state_command)});
+        for (const auto& p : probes)
+            for (const double sign : {1.0, -1.0}) {
+                if (exposures.size() == exposure_count) break;
+                const Vector command = state_command + sign * p;
+                exposures.push_back({command, truth.normalized_intensity(command)});
+            }
+        for (const int k : model.active_actuators()) state_command(k) += normal(engine);
+    }
+    double per_evaluation = 0;
+    for (auto _ : state) {
+        ModelCalibration<LyotCoronagraph> calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 3});
+        const CalibrationReport report = calibration.calibrate(exposures);
+        per_evaluation = (report.seconds - report.seconds_preparation) / report.evaluations;
+        state.SetIterationTime(per_evaluation);
+    }
+    state.counters["ms/evaluation"] = 1e3 * per_evaluation;
+    state.counters["ms/evaluation/exposure"] = 1e3 * per_evaluation / static_cast<double>(exposure_count);
+}
+
 // The Jacobian of the same model and dark hole, from scratch, for the ratio.
 void calibration_jacobian(benchmark::State& state) {
     const auto& c = calibration_case();
@@ -91,4 +149,10 @@ void calibration_jacobian(benchmark::State& state) {
 
 BENCHMARK(calibration_cost)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(calibration_full)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(calibration_full_coarse)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(calibration_evaluation)
+    ->ArgsProduct({{128, 256, 512}, {16, 32, 64}})
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
+    ->UseManualTime();
 BENCHMARK(calibration_jacobian)->Arg(2)->Unit(benchmark::kSecond)->Iterations(3)->UseRealTime();

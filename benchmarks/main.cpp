@@ -62,6 +62,14 @@ public:
         for (const char* solve : {"efc_solve/truncated_svd_700", "efc_solve/tikhonov_1e-2"})
             line(std::string(solve) + " time / its bandwidth bound", triad, counter(solve, "control_matrix_bytes/s"), "x");
         line("calibration_full/2 (51 exposures) / calibration_jacobian/2", seconds("calibration_full/2"), seconds("calibration_jacobian/2"), "x");
+        line("calibration_full_coarse/2 (searched at 128 px) / calibration_jacobian/2", seconds("calibration_full_coarse/2"),
+             seconds("calibration_jacobian/2"), "x");
+        line("calibration_full/2 / calibration_full_coarse/2", seconds("calibration_full/2"), seconds("calibration_full_coarse/2"), "x");
+        for (const char* pixels : {"128", "512"})
+            for (const char* exposures : {"16", "64"})
+                line(std::string("calibration_evaluation/") + pixels + "/" + exposures + " / calibration_evaluation/256/" + exposures,
+                     seconds(std::string("calibration_evaluation/") + pixels + "/" + exposures), seconds(std::string("calibration_evaluation/256/") + exposures), "x");
+        line("calibration_evaluation/256/64 / calibration_evaluation/256/16", seconds("calibration_evaluation/256/64"), seconds("calibration_evaluation/256/16"), "x");
         line("calibration_full/1 / calibration_full/2", seconds("calibration_full/1"), seconds("calibration_full/2"), "x");
         line("calibration_full/2 one evaluation / complex_gemm/512", counter("calibration_full/2", "evaluation flop/s"),
              counter("complex_gemm/512", "flop/s"), "%");

@@ -270,9 +270,10 @@ calibration: a ModelCalibration fitted to the loop's latest `calibration_exposur
     py::class_<Calibration>(m, "ModelCalibration",
                             "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
         .def(py::init([](const Model& model, const std::string& basis, int refinement, double phase_rms_rad, double log_amplitude_rms,
-                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e) {
+                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e, int refine_iterations) {
             CalibrationOptions o{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
-                                 .peak_photons = peak_photons, .read_noise_e = read_noise_e, .max_iterations = max_iterations};
+                                 .peak_photons = peak_photons, .read_noise_e = read_noise_e, .max_iterations = max_iterations,
+                                 .refine_iterations = refine_iterations};
             const Image support = (model.entrance_amplitude() > 0).cast<double>();
             if (basis == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
             if (basis == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
@@ -283,8 +284,14 @@ calibration: a ModelCalibration fitted to the loop's latest `calibration_exposur
             detail::fail("ModelCalibration basis", "\"fine\", \"dm\" or \"pixels\"", "\"", basis, "\"");
         }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("phase_rms_rad") = 0.5,
              py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true, py::arg("max_iterations") = 100,
-             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0,
-             "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels")
+             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("refine_iterations") = 10,
+             "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels; "
+             "refine_iterations: after a coarse search (search_first_on), the search's iterations at most on this model")
+        .def("search_first_on", [](Calibration& c, const Model& coarse) {
+            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), c.options()));
+        }, py::arg("coarse_model"),
+             "makes calibrate() search first on `coarse_model` (the same optics on a coarser pupil grid, e.g. half the pixels), on this "
+             "calibration's basis functions sampled there, then refine on this model")
         .def("model", &Calibration::model, py::return_value_policy::reference_internal, "the model with the calibrated aberrations")
         .def_property_readonly("coefficients", &Calibration::coefficients)
         .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures) {
@@ -299,7 +306,8 @@ calibration: a ModelCalibration fitted to the loop's latest `calibration_exposur
                 r = c.calibrate(e);
             }
             return py::dict(py::arg("initial_cost") = r.initial_cost, py::arg("final_cost") = r.final_cost, py::arg("iterations") = r.iterations,
-                            py::arg("evaluations") = r.evaluations, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
+                            py::arg("evaluations") = r.evaluations, py::arg("coarse_iterations") = r.coarse_iterations,
+                            py::arg("coarse_evaluations") = r.coarse_evaluations, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
         }, py::arg("exposures"), "fits to [(command, image), …]; returns what the fit did");
 
     m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {

@@ -212,3 +212,31 @@ def test_pixel_weights_solve_the_weighted_efc_problem(tiny):
     # the inner ring, weighted 3×, is left darker than the unweighted step leaves it
     inner = radius < 4.0
     assert np.sum(np.abs(e + g @ weighted)[inner] ** 2) < np.sum(np.abs(e + g @ plain)[inner] ** 2)
+
+
+def test_a_calibration_searched_first_on_a_coarser_model_hands_its_maps_on(tiny):
+    # the same bench on a pupil grid of half the pixels: with no refinement the two-step calibration ends where the
+    # coarse calibration alone ends (the same coefficients on the same functions), and a refinement can only lower its cost
+    model, truth_model = tiny["model"], tiny["truth_model"]
+    grid = dh.PupilGrid(32, 8.0)
+    coarse = dh.OpticalModel(grid, tiny["detector"], dh.circular_aperture(grid), dh.lyot_stop(grid, 0.96, 0.20, 0.0), 2.15,
+                             dh.DmGeometry(actuators_across=13, pitch=1.0 / 12.0))
+    flat = model.flat_command()
+    exposures = [(c, truth_model.normalized_intensity(c)) for c in [flat] + [flat + p for p in tiny["probes"]] + [flat - p for p in tiny["probes"]]]
+    alone = dh.ModelCalibration(coarse, max_iterations=5)
+    alone_report = alone.calibrate(exposures)
+    for refine in (0, 4):
+        two_step = dh.ModelCalibration(model, max_iterations=5, refine_iterations=refine)
+        two_step.search_first_on(coarse)
+        report = two_step.calibrate(exposures)
+        assert report["coarse_iterations"] == alone_report["iterations"]
+        assert report["iterations"] <= refine
+        assert report["stop"].startswith("coarse search")
+        if refine == 0:
+            assert np.array_equal(two_step.coefficients, alone.coefficients)
+    # a coarse model of another pupil is refused, naming what was expected
+    other = dh.PupilGrid(32, 4.0)
+    wrong = dh.OpticalModel(other, tiny["detector"], dh.circular_aperture(other), dh.lyot_stop(other, 0.96, 0.20, 0.0), 2.15,
+                            dh.DmGeometry(actuators_across=13, pitch=1.0 / 12.0))
+    with pytest.raises(dh.Error, match="CalibrationBasis::on_grid grid"):
+        two_step.search_first_on(wrong)
