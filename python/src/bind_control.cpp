@@ -48,6 +48,7 @@ struct CalibrationSchedule {
     int after = 1;
     int every = 0;
     std::size_t exposures = 64;
+    bool relinearizes_controller = true;
 };
 
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
@@ -79,6 +80,7 @@ LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::obj
         o.calibrate_after = schedule.after;
         o.calibrate_every = schedule.every;
         o.calibration_exposures = schedule.exposures;
+        o.calibration_relinearizes_controller = schedule.relinearizes_controller;
     }
     return o;
 }
@@ -240,13 +242,15 @@ void bind_control(py::module_& m) {
     m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
                                    int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
                                    double gain_backoff, const py::object& checkpoint, const py::object& observer, const py::object& calibration,
-                                   int calibrate_after, int calibrate_every, std::size_t calibration_exposures) {
+                                   int calibrate_after, int calibrate_every, std::size_t calibration_exposures, bool calibration_relinearizes_controller) {
         return run_loop(instrument, estimator, controller, command, std::nullopt, iterations, relinearize_every, jacobian_function, max_rising,
-                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures});
+                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures,
+                                                                                         calibration_relinearizes_controller});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("command"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
           py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
           py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
+          py::arg("calibration_relinearizes_controller") = true,
           R"(Runs PW + EFC from `command` for `iterations` iterations; returns the records of iterations 0 … iterations.
 
 instrument: a SimulatedInstrument or any object with image(command) -> 2-D float64 array and focal_grid() -> FocalGrid.
@@ -254,17 +258,21 @@ jacobian: a function command -> Jacobian, needed when relinearize_every > 0 or w
 calibration's model: lambda c: plan(calibration.model(), c)). checkpoint: a FITS path rewritten (atomically) after
 every iteration, for resume_dark_hole_loop. observer: called with each IterationRecord (a copy, to keep).
 calibration: a ModelCalibration fitted to the loop's latest `calibration_exposures` images after iteration
-`calibrate_after` and then every `calibrate_every` (0: once); the estimator and the Jacobian then follow its model.)");
+`calibrate_after` and then every `calibrate_every` (0: once); the estimator and (unless
+calibration_relinearizes_controller is false) the Jacobian then follow its model.)");
     m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller,
                                       const std::filesystem::path& from, int iterations, int relinearize_every, const py::object& jacobian_function,
                                       int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer,
-                                      const py::object& calibration, int calibrate_after, int calibrate_every, std::size_t calibration_exposures) {
+                                      const py::object& calibration, int calibrate_after, int calibrate_every, std::size_t calibration_exposures,
+                                      bool calibration_relinearizes_controller) {
         return run_loop(instrument, estimator, controller, py::none(), from, iterations, relinearize_every, jacobian_function, max_rising,
-                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures});
+                        max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures,
+                                                                                         calibration_relinearizes_controller});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("checkpoint_file"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
           py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
           py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
+          py::arg("calibration_relinearizes_controller") = true,
           "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all (the same options as run_dark_hole_loop).");
 
     py::class_<Calibration>(m, "ModelCalibration",

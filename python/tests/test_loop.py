@@ -240,3 +240,21 @@ def test_a_calibration_searched_first_on_a_coarser_model_hands_its_maps_on(tiny)
                             dh.DmGeometry(actuators_across=13, pitch=1.0 / 12.0))
     with pytest.raises(dh.Error, match="CalibrationBasis::on_grid grid"):
         two_step.search_first_on(wrong)
+
+
+def test_a_calibration_that_leaves_the_controller_alone_needs_no_jacobian_function(tiny):
+    model = tiny["model"]
+    flat = model.flat_command()
+
+    def run(relinearizes):
+        calibration = dh.ModelCalibration(model, max_iterations=5)
+        estimator = dh.PairwiseEstimator(model, tiny["hole"], tiny["probes"], dh.PairwiseOptions(follow_dm=True))
+        controller = dh.Efc(dh.jacobian(model, tiny["hole"], flat), dh.Tikhonov(alpha=1e-2), gain=0.5)
+        return dh.run_dark_hole_loop(dh.SimulatedInstrument(tiny["truth_model"]), estimator, controller, flat, iterations=2,
+                                     calibration=calibration, calibration_relinearizes_controller=relinearizes), estimator, calibration
+
+    records, estimator, calibration = run(False)
+    assert [r.calibrated for r in records] == [False, True, False]
+    assert np.any(calibration.coefficients != 0)
+    with pytest.raises(dh.Error, match="LoopOptions jacobian"):
+        run(True)

@@ -237,7 +237,9 @@ TEST_CASE("the loop calibrates on schedule, keeps its exposures, and digs deeper
     const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 4));
     const Region dh = test::small_half_dark_hole(bench.detector);
     const auto probes = probes_below_obstruction(model.dm(), 0.20, 400e-9);
-    const auto run = [&](bool calibrate) {
+    const Jacobian initial = jacobian(model, dh, model.flat_command());
+    bool controller_kept_its_jacobian = false;
+    const auto run = [&](bool calibrate, bool relinearize_controller = true) {
         SimulatedInstrument instrument(truth);
         PairwiseEstimator estimator(model, dh, probes, {.follow_dm = true});
         Efc<Tikhonov> controller(jacobian(model, dh, model.flat_command()), {3e-2});
@@ -246,6 +248,7 @@ TEST_CASE("the loop calibrates on schedule, keeps its exposures, and digs deeper
         std::vector<std::size_t> kept;
         if (calibrate) {
             calibrate_with(options, calibration);
+            options.calibration_relinearizes_controller = relinearize_controller;
             options.calibrate_every = 2;
             options.calibration_exposures = 12;
             options.checkpoint = [&](const LoopCheckpoint& state) { kept.push_back(state.exposures.size()); };
@@ -257,9 +260,19 @@ TEST_CASE("the loop calibrates on schedule, keeps its exposures, and digs deeper
             // 1 image, then 5 per iteration, at most 12 kept
             CHECK(kept == std::vector<std::size_t>{1, 6, 11, 12, 12, 12});
         }
+        controller_kept_its_jacobian = (controller.jacobian().matrix.array() == initial.matrix.array()).all();
         return records;
     };
-    const auto plain = run(false), calibrated = run(true);
+    const auto plain = run(false);
+    CHECK(controller_kept_its_jacobian);
+    const auto calibrated = run(true);
+    // each calibration gave the controller a Jacobian of the calibrated model
+    CHECK(!controller_kept_its_jacobian);
+    // or, told not to, only the estimator follows the calibration: the controller keeps its Jacobian, and the loop
+    // still digs deeper than without calibration
+    const auto estimator_only = run(true, false);
+    CHECK(controller_kept_its_jacobian);
+    CHECK(estimator_only.back().mean_normalized_intensity < 0.5 * plain.back().mean_normalized_intensity);
     std::vector<int> when;
     for (const auto& r : calibrated)
         if (r.calibrated) when.push_back(r.iteration);

@@ -205,6 +205,7 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
         options.calibrate_after = x.control.calibration.after;
         options.calibrate_every = x.control.calibration.every;
         options.calibration_exposures = x.control.calibration.exposures;
+        options.calibration_relinearizes_controller = x.control.calibration.relinearize_controller;
     }
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.relax_and_bump) options.regularization = RelaxAndBump{.alpha0 = std::get<Tikhonov>(x.control.regularization).alpha};

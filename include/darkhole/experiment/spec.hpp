@@ -40,6 +40,9 @@ struct CalibrationSettings {
     /// The search runs first on the model with this many pupil pixels merged per side (1: on the model alone), then
     /// `options.refine_iterations` on the model itself.
     int coarse_binning = 1;
+    /// After each calibration the controller's Jacobian is recomputed on the calibrated model too (else only the
+    /// estimator follows it).
+    bool relinearize_controller = true;
 };
 
 /// The instrument: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).

@@ -888,7 +888,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures", "sub_band_model", "coarse_binning",
-                                             "refine_iterations"});
+                                             "refine_iterations", "relinearize_controller"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -912,6 +912,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                                             std::to_string(grid_pixels) + ")"));
     co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
                                                           "0 to 100000 optimiser iterations"));
+    cal.relinearize_controller = cal_s.boolean("relinearize_controller", true);
     cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
                                                            "1 to 10000 images kept"));
     if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
@@ -946,7 +947,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
-                          {"sub_band_model", sub_band_model}, {"coarse_binning", cal.coarse_binning}, {"refine_iterations", co.refine_iterations}};
+                          {"sub_band_model", sub_band_model}, {"coarse_binning", cal.coarse_binning}, {"refine_iterations", co.refine_iterations},
+                          {"relinearize_controller", cal.relinearize_controller}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();

@@ -148,6 +148,11 @@ struct LoopOptions {
     int calibrate_after = 1;
     int calibrate_every = 0;
     std::size_t calibration_exposures = 64;
+    /// After a calibration, re-linearise the controller on the calibrated model too (through `jacobian`), or only
+    /// the estimator (false: the controller keeps its Jacobian until `relinearize_every` renews it). EFC tolerates
+    /// a Jacobian's error far better than pair-wise probing tolerates its probe fields' (on the SPHERE half dark hole
+    /// the loop ends as deep either way), and the Jacobian and its decomposition cost about a second each time.
+    bool calibration_relinearizes_controller = true;
     /// When set, a resumed loop first sends the checkpoint's command once and hands its image here, before it
     /// goes on: a bench the stopped run left with a probe on its DM gets the loop's command back. The image is
     /// neither a record nor an exposure for the calibration (and, on a simulation, it draws noise a run that never
@@ -212,8 +217,8 @@ void require_loop_options(const LoopOptions<R>& options) {
     require(options.model_iterations == 1 || (static_cast<bool>(options.model_field) && static_cast<bool>(options.jacobian)),
             "LoopOptions model_field", "a model-field function and a Jacobian function when model_iterations > 1");
     if (options.calibrate) {
-        require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
-                "a Jacobian function (of the calibrated model) when calibrate is set");
+        require(static_cast<bool>(options.jacobian) || !options.calibration_relinearizes_controller, "LoopOptions jacobian",
+                "a Jacobian function (of the calibrated model) when calibrate is set and calibration_relinearizes_controller");
         require(options.calibrate_after >= 1, "LoopOptions calibrate_after", "an iteration of at least 1", options.calibrate_after);
         require(options.calibrate_every >= 0, "LoopOptions calibrate_every", "a non-negative period (0: once)", options.calibrate_every);
         require(options.calibration_exposures >= 1, "LoopOptions calibration_exposures", "at least one exposure kept");
@@ -389,8 +394,10 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             const CalibrationReport report = options.calibrate(state.exposures);
             if constexpr (requires { estimator.set_model_aberrations(report.aberrations); }) estimator.set_model_aberrations(report.aberrations);
             if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
-            controller.set_jacobian(options.jacobian(command));
-            state.jacobian_command = command;
+            if (options.calibration_relinearizes_controller) {
+                controller.set_jacobian(options.jacobian(command));
+                state.jacobian_command = command;
+            }
             state.calibration = report.coefficients;
             r.calibrated = true;
             r.calibration_cost = report.final_cost;
