@@ -115,3 +115,28 @@ TEST_CASE("--set reaches the tables of [[dm]] by number, and adds one past the l
     CHECK_THROWS_WITH_AS(spec_from_toml(ConfigFile(file, {"optics[2].pupil_pixels=64"})), doctest::Contains("optics: expected a table [optics], got an array"),
                          ConfigError);
 }
+
+TEST_CASE("[calibration] search_pupil_pixels: the coarse search it sets up, and the values it refuses") {
+    const auto file = test::scratch("experiment_search_pupil_pixels") / "coarse.toml";
+    std::ofstream(file) << "[optics]\npupil_pixels = 128\n[calibration]\nenabled = true\n";
+    const auto binning = [&](const std::string& value) {
+        return spec_from_toml(ConfigFile(file, {"calibration.search_pupil_pixels=" + value})).control.calibration.coarse_binning;
+    };
+    CHECK(binning("64") == 2);
+    CHECK(binning("32") == 4);
+    // none unless the model is finer than the search: a small run keeps its own sampling
+    CHECK(binning("0") == 1);
+    CHECK(binning("128") == 1);
+    CHECK(binning("256") == 1);
+    CHECK_THROWS_WITH_AS(binning("48"), doctest::Contains("calibration.search_pupil_pixels: expected 0 (none) or 32 pupil pixels or more that divide"),
+                         ConfigError);
+    CHECK_THROWS_WITH_AS(binning("16"), doctest::Contains("calibration.search_pupil_pixels"), ConfigError);
+    // the binned experiment: the same pupil and detector, a quarter of the pupil pixels, maps that pass as much light
+    const ExperimentSpec spec = spec_from_toml(ConfigFile(file, {"calibration.search_pupil_pixels=64"}));
+    const ExperimentSpec coarse = spec.binned_pupil(2);
+    CHECK(coarse.pupil_grid.pixels_across() == 64);
+    CHECK(coarse.pupil_grid.diameter_m() == spec.pupil_grid.diameter_m());
+    CHECK(coarse.detector == spec.detector);
+    CHECK(coarse.lyot_stop.sum() == doctest::Approx(spec.lyot_stop.sum() / 4).epsilon(1e-12).scale(0));
+    CHECK(coarse.template model<LyotCoronagraph>().pupil_grid() == coarse.pupil_grid);
+}

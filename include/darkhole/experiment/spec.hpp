@@ -38,7 +38,7 @@ struct CalibrationSettings {
     /// Over a band: each sub-band camera modelled at its centre wavelength, or at every simulated wavelength in it.
     SubBandFit sub_band_fit = SubBandFit::centre;
     /// The search runs first on the model with this many pupil pixels merged per side (1: on the model alone), then
-    /// `options.refine_iterations` on the model itself.
+    /// `options.refine_iterations` on the model itself. ([calibration] search_pupil_pixels sets it.)
     int coarse_binning = 1;
     /// After each calibration the controller's Jacobian is recomputed on the calibrated model too (else only the
     /// estimator follows it).
