@@ -394,8 +394,8 @@ inline fs::path open_output(const RunOptions& o, const ExperimentSpec& x) {
     return out;
 }
 
-/// With [calibration] coarse_binning above 1, `calibration` searches first on `model` with its pupil planes binned
-/// that much: `make(coarse model, basis on its grid)` builds the coarse calibration as `calibration` was built.
+/// With [calibration] search_pupil_pixels below the model's (`coarse_binning` above 1), `calibration` searches first
+/// on `model` with its pupil planes binned that much: `make(coarse model, basis on its grid)` builds the coarse calibration as `calibration` was built.
 template <class C, class Make>
 void search_coarsely(const ExperimentSpec& x, const OpticalModel<C>& model, ModelCalibration<C>& calibration, Make make) {
     const int factor = x.control.calibration.coarse_binning;

@@ -910,7 +910,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     // a coarse search only where the model is finer than it: a run at 64 pupil pixels keeps its own sampling
     const auto search_pixels = cal_s.integer("search_pupil_pixels", 0, [&](auto v) {
         return v == 0 || (v >= 32 && (v >= pupil_pixels || (pupil_pixels % v == 0 && grid_pixels % (pupil_pixels / v) == 0)));
-    }, "0 (none) or 32 pupil pixels or more that divide [optics] pupil_pixels (" + std::to_string(pupil_pixels) + ") by a factor that also divides the pupil array's side (" + std::to_string(grid_pixels) + ")");
+    }, "0 (none) or 32 pupil pixels or more that divide [optics] pupil_pixels (" + std::to_string(pupil_pixels) +
+           ") by a factor that also divides the pupil array's side (" + std::to_string(grid_pixels) + ")");
     cal.coarse_binning = search_pixels > 0 && search_pixels < pupil_pixels ? static_cast<int>(pupil_pixels / search_pixels) : 1;
     co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
                                                           "0 to 100000 optimiser iterations"));
@@ -949,8 +950,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
-                          {"sub_band_model", sub_band_model}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning}, {"refine_iterations", co.refine_iterations},
-                          {"relinearize_controller", cal.relinearize_controller}};
+                          {"sub_band_model", sub_band_model}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
+                          {"refine_iterations", co.refine_iterations}, {"relinearize_controller", cal.relinearize_controller}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();
