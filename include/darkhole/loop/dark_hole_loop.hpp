@@ -149,9 +149,11 @@ struct LoopOptions {
     int calibrate_every = 0;
     std::size_t calibration_exposures = 64;
     /// After a calibration, re-linearise the controller on the calibrated model too (through `jacobian`), or only
-    /// the estimator (false: the controller keeps its Jacobian until `relinearize_every` renews it). EFC tolerates
-    /// a Jacobian's error far better than pair-wise probing tolerates its probe fields' (on the SPHERE half dark hole
-    /// the loop ends as deep either way), and the Jacobian and its decomposition cost about a second each time.
+    /// the estimator (false: a controller still on the Jacobian it started with keeps it; one the loop has
+    /// re-linearised, by `relinearize_every` or `model_iterations`, follows the calibration as with true, so that
+    /// its Jacobian is always the latest model's, which a checkpoint rebuilds). EFC tolerates a Jacobian's error
+    /// far better than pair-wise probing tolerates its probe fields' (on the SPHERE half dark hole the loop ends as
+    /// deep or deeper over 5 seeds), and the Jacobian and its decomposition cost about a second each time.
     bool calibration_relinearizes_controller = true;
     /// When set, a resumed loop first sends the checkpoint's command once and hands its image here, before it
     /// goes on: a bench the stopped run left with a probe on its DM gets the loop's command back. The image is
@@ -394,7 +396,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             const CalibrationReport report = options.calibrate(state.exposures);
             if constexpr (requires { estimator.set_model_aberrations(report.aberrations); }) estimator.set_model_aberrations(report.aberrations);
             if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
-            if (options.calibration_relinearizes_controller) {
+            if (options.calibration_relinearizes_controller || state.jacobian_command) {
                 controller.set_jacobian(options.jacobian(command));
                 state.jacobian_command = command;
             }
