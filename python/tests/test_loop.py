@@ -251,9 +251,9 @@ def test_a_calibration_that_leaves_the_controller_alone_needs_no_jacobian_functi
         estimator = dh.PairwiseEstimator(model, tiny["hole"], tiny["probes"], dh.PairwiseOptions(follow_dm=True))
         controller = dh.Efc(dh.jacobian(model, tiny["hole"], flat), dh.Tikhonov(alpha=1e-2), gain=0.5)
         return dh.run_dark_hole_loop(dh.SimulatedInstrument(tiny["truth_model"]), estimator, controller, flat, iterations=2,
-                                     calibration=calibration, calibration_relinearizes_controller=relinearizes), estimator, calibration
+                                     calibration=calibration, calibration_relinearizes_controller=relinearizes), calibration
 
-    records, estimator, calibration = run(False)
+    records, calibration = run(False)
     assert [r.calibrated for r in records] == [False, True, False]
     assert np.any(calibration.coefficients != 0)
     with pytest.raises(dh.Error, match="LoopOptions jacobian"):

@@ -544,11 +544,11 @@ private:
         param.max_linesearch = 40;
         param.linesearch = LBFGSpp::LBFGS_LINESEARCH_BACKTRACKING_STRONG_WOLFE;
         LBFGSpp::LBFGSSolver<double, LBFGSpp::LineSearchNocedalWright> solver(param);
-        Vector y = x0;
-        double fy = 0;
+        Vector x = x0;  // the solver's iterate; the best point seen is kept apart
+        double fx = 0;
         std::string stop;
         try {
-            const int done = solver.minimize(objective, y, fy);
+            const int done = solver.minimize(objective, x, fx);
             report.iterations += done;
             stop = done >= iterations ? "iteration limit" : "converged";
         } catch (const std::exception& e) {  // LBFGS++ reports a failed line search by throwing
