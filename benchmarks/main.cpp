@@ -73,6 +73,9 @@ public:
         line("calibration_full/1 / calibration_full/2", seconds("calibration_full/1"), seconds("calibration_full/2"), "x");
         line("calibration_full/2 one evaluation / complex_gemm/512", counter("calibration_full/2", "evaluation flop/s"),
              counter("complex_gemm/512", "flop/s"), "%");
+        for (const char* alpha : {"10", "30"})
+            line(std::string("adjoint_step/") + alpha + " / efc_tikhonov_step/" + alpha + " (α = " + alpha + "e-3)",
+                 seconds(std::string("adjoint_step/") + alpha), seconds(std::string("efc_tikhonov_step/") + alpha), "x");
         const double propagation = seconds("aplc_propagation/256");
         line("loop_iteration / 5 x aplc_propagation/256", seconds("loop_iteration"), propagation > 0 ? 5 * propagation : 0, "x");
     }

@@ -22,6 +22,7 @@ add_library(darkhole_test_objects OBJECT
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
+  control/test_adjoint_efc.cpp
   control/test_band_control.cpp
   control/test_two_dms.cpp
   estimation/test_pairwise.cpp

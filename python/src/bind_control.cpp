@@ -23,6 +23,16 @@ AnyEfc make_efc(const Jacobian& g, const py::object& regularization, double gain
     detail::fail("Efc regularization", "a TruncatedSvd or a Tikhonov");
 }
 
+using Adjoint = AdjointEfc<LyotCoronagraph>;
+
+/// Calls `f(controller)` with the C++ controller behind `obj`.
+template <class F>
+decltype(auto) with_controller(const py::object& obj, F&& f) {
+    if (py::isinstance<AnyEfc>(obj)) return std::visit(f, obj.cast<AnyEfc&>().efc);
+    if (py::isinstance<Adjoint>(obj)) return f(obj.cast<Adjoint&>());
+    detail::fail("controller", "an Efc or an AdjointEfc");
+}
+
 /// Calls `f(estimator)` with the C++ estimator behind `obj`.
 template <class F>
 decltype(auto) with_estimator(const py::object& obj, F&& f) {
@@ -85,7 +95,7 @@ LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::obj
     return o;
 }
 
-std::vector<IterationRecord> run_loop(const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
+std::vector<IterationRecord> run_loop(const py::object& instrument, const py::object& estimator, const py::object& controller, const py::object& command,
                                       const std::optional<std::filesystem::path>& resume_from, int iterations, int relinearize_every,
                                       const py::object& jacobian_function, int max_rising, double max_rise_factor, double gain_backoff,
                                       const py::object& checkpoint, const py::object& observer, const CalibrationSchedule& schedule) {
@@ -101,7 +111,7 @@ std::vector<IterationRecord> run_loop(const py::object& instrument, const py::ob
         };
     }
     return with_estimator(estimator, [&](auto& e) {
-        return std::visit([&](auto& efc) {
+        return with_controller(controller, [&](auto& efc) {
             using R = typename std::decay_t<decltype(efc)>::regularization_type;
             const LoopOptions<R> options =
                 loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint, schedule);
@@ -110,7 +120,7 @@ std::vector<IterationRecord> run_loop(const py::object& instrument, const py::ob
             py::gil_scoped_release release;
             if (state) return resume_dark_hole_loop(inst, e, efc, std::move(*state), options, observe);
             return run_dark_hole_loop(inst, e, efc, *start, options, observe);
-        }, controller.efc);
+        });
     });
 }
 
@@ -216,6 +226,47 @@ void bind_control(py::module_& m) {
         .def_property_readonly("rank", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.rank(); }, k.efc); })
         .def_property_readonly("gain", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options().gain; }, k.efc); });
 
+    py::class_<AdjointSolve>(m, "AdjointSolve", "What an AdjointEfc step took: s_max, Lanczos steps, iterations, products with G and Gᴴ.")
+        .def_readonly("largest_singular_value", &AdjointSolve::largest_singular_value)
+        .def_readonly("lanczos_steps", &AdjointSolve::lanczos_steps)
+        .def_readonly("iterations", &AdjointSolve::iterations)
+        .def_readonly("bounded_evaluations", &AdjointSolve::bounded_evaluations)
+        .def_readonly("products", &AdjointSolve::products)
+        .def_readonly("relative_residual", &AdjointSolve::relative_residual)
+        .def("__repr__", [](const AdjointSolve& a) {
+            return "AdjointSolve(iterations=" + std::to_string(a.iterations) + ", products=" + std::to_string(a.products) + ")";
+        });
+
+    py::class_<Adjoint>(m, "AdjointEfc",
+                        "EFC with Tikhonov regularisation from the model's adjoint, no Jacobian formed: the step of Efc(jacobian, Tikhonov(alpha)) "
+                        "around the command it corrects, the stroke and step limits as bounds.")
+        .def(py::init([](const Model& model, const Region& dark_hole, const Tikhonov& regularization, double gain, double stroke_limit_m,
+                         double step_limit_m, const py::object& pixel_weights, double tolerance, int max_iterations) {
+            EfcOptions options{.gain = gain, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
+            if (!pixel_weights.is_none()) options.pixel_weights = to_vector(pixel_weights, "AdjointEfc pixel_weights", dark_hole.count());
+            return Adjoint(ModelResponse<LyotCoronagraph>(model, dark_hole), regularization, options, {.tolerance = tolerance, .max_iterations = max_iterations});
+        }), py::keep_alive<1, 2>(), py::arg("model"), py::arg("dark_hole"), py::arg("regularization"), py::arg("gain") = 0.5,
+             py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0, py::arg("pixel_weights") = py::none(), py::arg("tolerance") = 1e-10,
+             py::arg("max_iterations") = 2000,
+             "model: read at every step (pass calibration.model() to follow a calibration); tolerance: the solve's relative residual")
+        .def("correct", [](Adjoint& k, const FieldEstimate& e, const py::object& command) {
+            const Vector c = to_vector(command, "AdjointEfc.correct command");
+            py::gil_scoped_release release;
+            return k.correct(e, c);
+        }, py::arg("estimate"), py::arg("command"))
+        .def("step", [](Adjoint& k, const FieldEstimate& e, const py::object& command) {
+            const Vector c = to_vector(command, "AdjointEfc.step command");
+            py::gil_scoped_release release;
+            return Vector(k.step(e, c));
+        }, py::arg("estimate"), py::arg("command"), "the step on the active actuators (gain applied, no bounds) around `command`")
+        .def("set_gain", &Adjoint::set_gain, py::arg("gain"))
+        .def_property_readonly("gain", [](const Adjoint& k) { return k.options().gain; })
+        .def_property_readonly("last_solve", &Adjoint::last_solve)
+        .def("__repr__", [](const Adjoint& k) {
+            return "AdjointEfc(alpha=" + std::string(py::str(py::float_(k.regularization().alpha))) + ", gain=" +
+                   std::string(py::str(py::float_(k.options().gain))) + ")";
+        });
+
     py::class_<IterationRecord>(m, "IterationRecord", "What one loop iteration did and measured (iteration 0: the starting image).")
         .def_readonly("iteration", &IterationRecord::iteration)
         .def_readonly("mean_normalized_intensity", &IterationRecord::mean_normalized_intensity)
@@ -239,7 +290,7 @@ void bind_control(py::module_& m) {
                    std::string(py::str(py::float_(r.mean_normalized_intensity))) + ")";
         });
 
-    m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller, const py::object& command,
+    m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, const py::object& controller, const py::object& command,
                                    int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
                                    double gain_backoff, const py::object& checkpoint, const py::object& observer, const py::object& calibration,
                                    int calibrate_after, int calibrate_every, std::size_t calibration_exposures, bool calibration_relinearizes_controller) {
@@ -260,7 +311,7 @@ every iteration, for resume_dark_hole_loop. observer: called with each Iteration
 calibration: a ModelCalibration fitted to the loop's latest `calibration_exposures` images after iteration
 `calibrate_after` and then every `calibrate_every` (0: once); the estimator and (unless
 calibration_relinearizes_controller is false) the Jacobian then follow its model.)");
-    m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, AnyEfc& controller,
+    m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, const py::object& controller,
                                       const std::filesystem::path& from, int iterations, int relinearize_every, const py::object& jacobian_function,
                                       int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer,
                                       const py::object& calibration, int calibrate_after, int calibrate_every, std::size_t calibration_exposures,

@@ -258,3 +258,30 @@ def test_a_calibration_that_leaves_the_controller_alone_needs_no_jacobian_functi
     assert np.any(calibration.coefficients != 0)
     with pytest.raises(dh.Error, match="LoopOptions jacobian"):
         run(True)
+
+
+def test_adjoint_efc_takes_the_tikhonov_step_without_a_jacobian_and_drives_the_loop(tiny):
+    """AdjointEfc's step is numpy's min Σ w·|E + G·Δa|² + (α·s_max)²·|Δa|² on the Jacobian (to the fast Jacobian's own
+    accuracy), and the loop takes it as it takes an Efc."""
+    model, truth_model, hole = tiny["model"], tiny["truth_model"], tiny["hole"]
+    flat = model.flat_command()
+    estimate = dh.PerfectEstimator(hole).estimate(dh.SimulatedInstrument(truth_model), flat)
+    g, e, alpha = np.asarray(tiny["jacobian"].matrix), np.asarray(estimate.field), 1e-2
+    gr = np.vstack([g.real, g.imag])
+    x = np.concatenate([e.real, e.imag])
+    s_max = np.linalg.svd(gr, compute_uv=False)[0]
+    expected = -np.linalg.solve(gr.T @ gr + (alpha * s_max) ** 2 * np.eye(g.shape[1]), gr.T @ x)
+    adjoint = dh.AdjointEfc(truth_model, hole, dh.Tikhonov(alpha), gain=1.0)
+    step = adjoint.step(estimate, flat)
+    print(np.linalg.norm(step - expected) / np.linalg.norm(expected), adjoint.last_solve)
+    assert np.linalg.norm(step - expected) <= 1e-6 * np.linalg.norm(expected)
+    assert abs(adjoint.last_solve.largest_singular_value / s_max - 1) < 1e-9
+    assert "AdjointEfc(alpha=0.01" in repr(adjoint)
+
+    controller = dh.AdjointEfc(model, hole, dh.Tikhonov(alpha), gain=0.5)
+    estimator = dh.PairwiseEstimator(model, hole, tiny["probes"])
+    records = dh.run_dark_hole_loop(dh.SimulatedInstrument(truth_model), estimator, controller, flat, iterations=3)
+    means = [r.mean_normalized_intensity for r in records]
+    assert all(later < earlier for earlier, later in zip(means, means[1:])), means
+    with pytest.raises(dh.Error, match="AdjointEfc pixel_weights"):
+        dh.AdjointEfc(model, hole, dh.Tikhonov(alpha), pixel_weights=np.ones(3))

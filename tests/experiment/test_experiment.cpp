@@ -140,3 +140,29 @@ TEST_CASE("[calibration] search_pupil_pixels: the coarse search it sets up, and 
     CHECK(coarse.lyot_stop.sum() == doctest::Approx(spec.lyot_stop.sum() / 4).epsilon(1e-12).scale(0));
     CHECK(coarse.template model<LyotCoronagraph>().pupil_grid() == coarse.pupil_grid);
 }
+
+TEST_CASE("[control] method = \"adjoint\": the run takes the steps of the Tikhonov EFC run without its Jacobian, and what it refuses") {
+    const auto dir = test::scratch("experiment_adjoint");
+    const auto file = dir / "small.toml";
+    std::ofstream(file) << "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nregularization = \"tikhonov\"\ntikhonov = 3e-2\n"
+                           "iterations = 1\n";
+    const auto run = [&](const std::string& method) {
+        const ExperimentSpec spec = spec_from_toml(ConfigFile(file, {"control.method=\"" + method + "\""}));
+        return run_experiment(spec, RunOptions{.out = dir / method, .checkpoint = false});
+    };
+    const ExperimentResult efc = run("efc"), adjoint = run("adjoint");
+    // the same images until the first step; the steps then differ by the fast Jacobian's error and the solve's tolerance
+    REQUIRE(adjoint.records.size() == 2);
+    const Vector& a = adjoint.records[1].command;
+    const Vector& b = efc.records[1].command;
+    MESSAGE("first command, adjoint against Efc: ", (a - b).norm() / b.norm(), " relative");
+    CHECK((a - b).norm() < 1e-4 * b.norm());
+    CHECK(adjoint.summary["control_method"] == "adjoint");
+    CHECK(!adjoint.summary.contains("decompositions"));
+    CHECK(adjoint.summary["iterations"][1]["adjoint"]["products"].get<int>() > 2);
+    const auto refused = [&](const std::vector<std::string>& settings) { return spec_from_toml(ConfigFile(file, settings)); };
+    CHECK_THROWS_WITH_AS(refused({"control.method=\"adjoint\"", "control.regularization=\"truncated_svd\""}),
+                         doctest::Contains("control.method: expected \"efc\" unless regularization = \"tikhonov\""), ConfigError);
+    CHECK_THROWS_WITH_AS(refused({"control.method=\"adjoint\"", "control.model_steps=2"}), doctest::Contains("control.model_steps"), ConfigError);
+    CHECK_THROWS_WITH_AS(refused({"control.method=\"jacobian\""}), doctest::Contains("control.method"), ConfigError);
+}

@@ -130,6 +130,31 @@ public:
         return s;
     }
 
+    /// The surface (m) that heights of the active actuators alone make (`active_actuators()` order, the others and
+    /// the dead heights left out): the linear part of `surface`, what a change of the command changes.
+    [[nodiscard]] Image active_surface(const Vector& active_heights) const {
+        detail::require_count<Eigen::Index>(active_heights.size(), static_cast<Eigen::Index>(active_.size()),
+                                            "DeformableMirror::active_surface active_heights", "heights (one per active actuator)");
+        Image s = Image::Zero(grid_.size(), grid_.size());
+        for (std::size_t i = 0; i < active_.size(); ++i) {
+            const double a = active_heights(static_cast<Eigen::Index>(i));
+            if (a == 0.0) continue;
+            const auto& p = patches_[static_cast<std::size_t>(active_[i])];
+            s.block(p.row0, p.col0, p.values.rows(), p.values.cols()) += a * p.values;
+        }
+        return s;
+    }
+    /// The transpose of `active_surface`: each active actuator's influence summed against `map` on the pupil grid.
+    [[nodiscard]] Vector active_surface_transpose(const Image& map) const {
+        detail::require_shape(map, grid_.size(), grid_.size(), "DeformableMirror::active_surface_transpose map");
+        Vector out(static_cast<Eigen::Index>(active_.size()));
+        for (std::size_t i = 0; i < active_.size(); ++i) {
+            const auto& p = patches_[static_cast<std::size_t>(active_[i])];
+            out(static_cast<Eigen::Index>(i)) = (map.block(p.row0, p.col0, p.values.rows(), p.values.cols()) * p.values).sum();
+        }
+        return out;
+    }
+
     /// A full command from heights of the active actuators only (others 0), in `active_actuators()` order.
     [[nodiscard]] Vector expand(const Vector& active_command) const {
         detail::require_count<Eigen::Index>(active_command.size(), static_cast<Eigen::Index>(active_.size()),

@@ -161,10 +161,11 @@ Jacobian obtain_jacobian(const ExperimentSpec& x, const OpticalModel<C>& model, 
 /// `PolychromaticModel` over a band; null for a bench behind files, judged by the images it returns), `relinearize`
 /// the controller's Jacobian at a DM command and `field` its model's dark-hole field there (for `[control] model_steps` and
 /// `model_iterations`).
-template <class C, class Estimator, class R, class Truth, class I>
+template <class C, class Estimator, class K, class Truth, class I>
 json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, const Truth* truth,
-              I& instrument, Estimator& estimator, Efc<R>& controller, ModelCalibration<C>* calibration, const fs::path& out,
+              I& instrument, Estimator& estimator, K& controller, ModelCalibration<C>* calibration, const fs::path& out,
               std::function<Jacobian(const Vector&)> relinearize, std::function<ComplexVector(const Vector&)> field) {
+    using R = typename K::regularization_type;
     constexpr bool over_band = std::is_same_v<Truth, PolychromaticModel<C>>;
     LoopOptions<R> options{.iterations = x.control.iterations, .relinearize_every = x.control.relinearize_every,
                            .max_rising_iterations = x.control.max_rising, .max_rise_factor = x.control.max_rise_factor};
@@ -240,6 +241,13 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
                    {"relinearized", r.relinearized}, {"reverted", r.reverted}, {"calibrated", r.calibrated},
                    {"seconds_calibration", r.seconds_calibration}, {"probe_scale", r.probe_scale}, {"seconds", r.seconds}};
         if (r.calibrated) it.update({{"calibration_cost", r.calibration_cost}, {"calibration_iterations", r.calibration_iterations}});
+        if constexpr (requires { controller.last_solve(); })
+            if (r.iteration > 0) {
+                const AdjointSolve& solve = controller.last_solve();
+                it["adjoint"] = {{"largest_singular_value", solve.largest_singular_value}, {"lanczos_steps", solve.lanczos_steps},
+                                 {"iterations", solve.iterations}, {"bounded_evaluations", solve.bounded_evaluations},
+                                 {"products", solve.products}, {"relative_residual", solve.relative_residual}};
+            }
         if constexpr (over_band) it["sub_band_mean_normalized_intensity"] = sub_band_means;
         char calibration_text[64] = "";
         if (r.calibrated) std::snprintf(calibration_text, sizeof calibration_text, "  [model calibrated: %.1f s]", r.seconds_calibration);
@@ -372,7 +380,8 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
     }
     result["intensities_from"] = truth ? "the simulation's noiseless images" : "the images the bench returned";
     result["iterations"] = iterations;
-    result["decompositions"] = controller.decompositions();
+    if constexpr (requires { controller.decompositions(); }) result["decompositions"] = controller.decompositions();
+    result["control_method"] = x.control.method;
     if constexpr (requires { instrument.images_taken(); }) result["images_taken"] = instrument.images_taken();  // if it counts them
     result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
     result["final_mean_normalized_intensity"] = iterations.back()["mean_normalized_intensity"];
@@ -538,10 +547,8 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
     const auto loop_on = [&](auto& instrument, const OpticalModel<C>* truth, ExperimentSpec& x, const json& centring) {
         // with [control] jacobian_model = "truth" the controller's Jacobian knows the simulation's aberrations (a diagnostic)
         const OpticalModel<C>& linear = truth && x.control.jacobian_model == "truth" ? *truth : model;
-        Jacobian g = obtain_jacobian(x, linear, o, report, jacobian_seconds, reused);
         EfcOptions efc = x.control.efc;
         if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
-        Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
         std::optional<ModelCalibration<C>> calibration;
         if (x.control.calibration.enabled) {
             const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis) {
@@ -560,23 +567,36 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
         const OpticalModel<C>& linearized = calibration ? calibration->model() : linear;
         auto relinearize = x.registration ? relinearization(linearized, *x.registration) : relinearization(linearized, x.dark_hole);
         auto field = x.registration ? model_field(linearized, *x.registration) : model_field(linearized, x.dark_hole);
-        json result;
-        if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
-            if (x.control.estimator == "perfect") {
-                PerfectEstimator estimator(x.dark_hole);
-                return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, x), std::move(relinearize), std::move(field));
+        const auto with_controller = [&](auto& controller) -> json {
+            if constexpr (FieldInstrument<std::decay_t<decltype(instrument)>>)
+                if (x.control.estimator == "perfect") {
+                    PerfectEstimator estimator(x.dark_hole);
+                    return run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, x), std::move(relinearize),
+                                    std::move(field));
+                }
+            PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
+                                                         : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
+            controller.use_pixels(estimator.usable());
+            report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
+                        static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
+            const fs::path out = open_output(o, x);
+            write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
+            json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
+            result["flagged_pixels"] = estimator.flagged_count();
+            if (!centring.is_null()) result["centring"] = centring;
+            return result;
+        };
+        if constexpr (std::is_same_v<R, Tikhonov>)
+            if (x.control.method == "adjoint") {
+                // the model the Jacobian would be of (the calibrated one once calibrated), linearised at each command
+                AdjointEfc<C> controller(x.registration ? ModelResponse<C>(linearized, *x.registration) : ModelResponse<C>(linearized, x.dark_hole),
+                                         std::get<Tikhonov>(x.control.regularization), efc, x.control.adjoint);
+                report.line("control: adjoint EFC, no Jacobian formed (%zu actuators, %ld rows)", controller.response().actuators().size(),
+                            static_cast<long>(controller.response().rows()));
+                return with_controller(controller);
             }
-        PairwiseEstimator estimator = x.registration ? PairwiseEstimator(model, *x.registration, x.probes, x.control.pairwise)
-                                                     : PairwiseEstimator(model, x.dark_hole, x.probes, x.control.pairwise);
-        controller.use_pixels(estimator.usable());
-        report.line("pair-wise probing: %zu probes, %ld of %ld dark-hole pixels flagged as ill-conditioned", x.probes.size(),
-                    static_cast<long>(estimator.flagged_count()), static_cast<long>(x.dark_hole.count()));
-        const fs::path out = open_output(o, x);
-        write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
-        result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
-        result["flagged_pixels"] = estimator.flagged_count();
-        if (!centring.is_null()) result["centring"] = centring;
-        return result;
+        Efc<R> controller(obtain_jacobian(x, linear, o, report, jacobian_seconds, reused), std::get<R>(x.control.regularization), efc);
+        return with_controller(controller);
     };
     const auto go = [&](auto& instrument, const OpticalModel<C>* truth) {
         ExperimentSpec x = nominal;  // the dark hole and the registration follow the placement, when there is one
@@ -639,8 +659,8 @@ json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& repor
 /// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
 /// at its centre, the sub-bands' Jacobians stacked.
 template <class R, class C>
-json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model,
-                   Jacobian g) {
+json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, double& jacobian_seconds,
+                   bool& reused) {
     const Band band = x.band();
     // with [control] jacobian_model = "truth" the controller's band knows the simulation's aberrations (a diagnostic)
     const PolychromaticModel<C> truth(model.with_aberrations(x.truth_aberrations), band),
@@ -649,7 +669,6 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
     BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
     EfcOptions efc = x.control.efc;
     if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
-    Efc<R> controller(std::move(g), std::get<R>(x.control.regularization), efc);
     const std::vector<double> weights = sub_band_weights(band);
     // one set of maps fitted through every sub-band's model to the sub-band cameras' images
     std::optional<ModelCalibration<C>> calibration;
@@ -667,46 +686,59 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
     const PolychromaticModel<C>& linearized = calibration ? calibration->band_model() : believed;
     auto relinearize = band_relinearization(linearized, x.dark_hole, weights);
     auto field = band_model_field(linearized, x.dark_hole, weights);
-    report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
-                x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
-    // is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths
-    const auto checked = [&](json result) {
-        if (!x.sampling_check) return result;
-        const Vector& final_command = report.records.back().command;
-        const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
-        const PolychromaticModel<C> fine(model.with_aberrations(x.truth_aberrations),
-                                         Band::with_wavelengths(x.wavelength_m, x.fractional_bandwidth, x.control.subbands, finer));
-        const double simulated = mean_normalized_intensity(weighted_by_sub_band(band, truth.sub_band_intensities(final_command)), x.dark_hole);
-        const double finely = mean_normalized_intensity(fine.normalized_intensity(final_command), x.dark_hole);
-        const double change = std::abs(finely / simulated - 1);
-        result["wavelength_sampling_check"] = {{"wavelengths", band.sample_count()}, {"final_mean", simulated},
-                                               {"finer_wavelengths", finer}, {"finer_final_mean", finely}, {"relative_change", change}};
-        report.line("band sampling: the final dark hole's mean is %.3e with %zu wavelengths, %.3e with %d (%.1f %% apart)%s", simulated,
-                    band.sample_count(), finely, finer, 100 * change, change > 0.05 ? "; more [optics] wavelengths would be closer to the band" : "");
-        return result;
+    const auto with_controller = [&](auto& controller) -> json {
+        report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
+                    x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
+        // is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths
+        const auto checked = [&](json result) {
+            if (!x.sampling_check) return result;
+            const Vector& final_command = report.records.back().command;
+            const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
+            const PolychromaticModel<C> fine(model.with_aberrations(x.truth_aberrations),
+                                             Band::with_wavelengths(x.wavelength_m, x.fractional_bandwidth, x.control.subbands, finer));
+            const double simulated = mean_normalized_intensity(weighted_by_sub_band(band, truth.sub_band_intensities(final_command)), x.dark_hole);
+            const double finely = mean_normalized_intensity(fine.normalized_intensity(final_command), x.dark_hole);
+            const double change = std::abs(finely / simulated - 1);
+            result["wavelength_sampling_check"] = {{"wavelengths", band.sample_count()}, {"final_mean", simulated},
+                                                   {"finer_wavelengths", finer}, {"finer_final_mean", finely}, {"relative_change", change}};
+            report.line("band sampling: the final dark hole's mean is %.3e with %zu wavelengths, %.3e with %d (%.1f %% apart)%s", simulated,
+                        band.sample_count(), finely, finer, 100 * change, change > 0.05 ? "; more [optics] wavelengths would be closer to the band" : "");
+            return result;
+        };
+        if (x.control.estimator == "perfect") {
+            BandPerfectEstimator estimator(x.dark_hole, weights);
+            return checked(run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, x),
+                                    std::move(relinearize), std::move(field)));
+        }
+        const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
+            controller.use_pixels(estimator.usable());
+            const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
+            report.line("pair-wise probing: %zu probes, %ld of %ld sub-band pixels flagged as ill-conditioned", x.probes.size(),
+                        static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
+            const fs::path out = open_output(o, x);
+            write_invertibility(out, shown.inverse_smallest_singular_value(), x);
+            json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
+            result["flagged_pixels"] = flagged;
+            return checked(std::move(result));
+        };
+        if (broadband_probes) {
+            BroadbandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+            return run(estimator, estimator.broadband());
+        }
+        BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+        return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
     };
-    if (x.control.estimator == "perfect") {
-        BandPerfectEstimator estimator(x.dark_hole, weights);
-        return checked(run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, x),
-                                std::move(relinearize), std::move(field)));
-    }
-    const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
-        controller.use_pixels(estimator.usable());
-        const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
-        report.line("pair-wise probing: %zu probes, %ld of %ld sub-band pixels flagged as ill-conditioned", x.probes.size(),
-                    static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
-        const fs::path out = open_output(o, x);
-        write_invertibility(out, shown.inverse_smallest_singular_value(), x);
-        json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
-        result["flagged_pixels"] = flagged;
-        return checked(std::move(result));
-    };
-    if (broadband_probes) {
-        BroadbandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
-        return run(estimator, estimator.broadband());
-    }
-    BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
-    return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
+    if constexpr (std::is_same_v<R, Tikhonov>)
+        if (x.control.method == "adjoint") {
+            AdjointEfc<C> controller(ModelResponse<C>(linearized, x.dark_hole, weights), std::get<Tikhonov>(x.control.regularization), efc,
+                                     x.control.adjoint);
+            report.line("control: adjoint EFC, no Jacobian formed (%zu actuators, %ld rows over %zu sub-bands)", controller.response().actuators().size(),
+                        static_cast<long>(controller.response().rows()), band.sub_bands().size());
+            return with_controller(controller);
+        }
+    // with [control] jacobian_model = "truth" the Jacobian knows the simulation's aberrations
+    Efc<R> controller(obtain_jacobian(x, believed.reference(), o, report, jacobian_seconds, reused), std::get<R>(x.control.regularization), efc);
+    return with_controller(controller);
 }
 
 /// A spec with its model, for the coronagraph policy `C` its fpm names.
@@ -762,10 +794,8 @@ ExperimentResult run(const RunOptions& o, Prepared<C> setup, clock_type::time_po
     const bool svd = std::holds_alternative<TruncatedSvd>(x.control.regularization);
     json result;
     if (x.broadband()) {
-        const std::optional<OpticalModel<C>> known =
-            x.control.jacobian_model == "truth" ? std::optional(model.with_aberrations(x.truth_aberrations)) : std::nullopt;
-        Jacobian g = obtain_jacobian(x, known ? *known : model, o, report, jacobian_seconds, reused);
-        result = svd ? run_band_with<TruncatedSvd>(x, o, report, model, std::move(g)) : run_band_with<Tikhonov>(x, o, report, model, std::move(g));
+        result = svd ? run_band_with<TruncatedSvd>(x, o, report, model, jacobian_seconds, reused)
+                     : run_band_with<Tikhonov>(x, o, report, model, jacobian_seconds, reused);
     } else {  // the Jacobian once the detector is placed
         result = svd ? run_with<TruncatedSvd>(x, o, report, model, jacobian_seconds, reused)
                      : run_with<Tikhonov>(x, o, report, model, jacobian_seconds, reused);

@@ -107,6 +107,10 @@ struct ControlSettings {
     PairwiseOptions pairwise = {};
     std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
     bool relax_and_bump = false;
+    /// "efc": `Efc` on the model's Jacobian; "adjoint": `AdjointEfc`, the same Tikhonov step from the model's adjoint,
+    /// no Jacobian formed, the stroke and step limits as bounds.
+    std::string method = "efc";
+    AdjointEfcOptions adjoint = {};
     EfcOptions efc = {};
     /// Rings of the dark hole (in λ/D at the centre wavelength) whose intensity counts more in the EFC cost.
     std::vector<RadialWeight> spatial_weights = {};

@@ -451,7 +451,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     // [control] subbands is read here: the band (and so the Jacobian's key) depends on it
     const Section ctl_s(cfg, "control", {"regularization", "modes", "tikhonov", "schedule", "gain", "iterations", "relinearize_every", "model_steps", "model_iterations",
                                          "max_rising", "max_rise_factor", "stroke_limit_nm", "step_limit_nm", "subbands",
-                                         "spatial_weights", "jacobian_model"});
+                                         "spatial_weights", "jacobian_model", "method", "adjoint_tolerance", "adjoint_iterations"});
     const int subbands = static_cast<int>(ctl_s.integer("subbands", 1, [bandwidth_nm](auto v) { return v >= 1 && v <= 100 && (v == 1 || bandwidth_nm > 0); },
                                                         "1 to 100 sub-bands (more than 1 only with [optics] bandwidth_nm above 0)"));
     const int wavelengths = static_cast<int>(optics.integer("wavelengths", bandwidth_nm > 0 ? 2 * subbands + 1 : 1,
@@ -724,6 +724,13 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     if (schedule == "relax_and_bump" && reg != "tikhonov")
         ctl_s.fail("schedule", "\"fixed\" unless regularization = \"tikhonov\"", "\"relax_and_bump\"");
     control.relax_and_bump = schedule == "relax_and_bump";
+    control.method = ctl_s.choice("method", "efc", {"efc", "adjoint"});
+    if (control.method == "adjoint" && reg != "tikhonov")
+        ctl_s.fail("method", "\"efc\" unless regularization = \"tikhonov\" (the adjoint controller solves Tikhonov's cost)", "\"adjoint\"");
+    control.adjoint.tolerance = ctl_s.number("adjoint_tolerance", control.adjoint.tolerance, [](double v) { return v > 0 && v < 1; },
+                                             "a relative tolerance in (0, 1)");
+    control.adjoint.max_iterations = static_cast<int>(ctl_s.integer("adjoint_iterations", control.adjoint.max_iterations,
+                                                                    [](auto v) { return v >= 1 && v <= 1000000; }, "1 to 1000000 iterations per step"));
     control.efc.gain = ctl_s.number("gain", sphere::loop_gain, [](double v) { return v > 0 && v <= 2; }, "a loop gain in (0, 2]");
     control.efc.stroke_limit_m = ctl_s.number("stroke_limit_nm", 0.0, non_negative, "a non-negative stroke in nm (0: none)") * 1e-9;
     control.efc.step_limit_m = ctl_s.number("step_limit_nm", 0.0, non_negative, "a non-negative step in nm (0: none)") * 1e-9;
@@ -737,6 +744,9 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     control.relinearize_every = static_cast<int>(ctl_s.integer("relinearize_every", 0, [](auto v) { return v >= 0; }, "a non-negative period (0: never)"));
     control.model_steps = static_cast<int>(ctl_s.integer("model_steps", 1, [](auto v) { return v >= 1 && v <= 20; },
                                                          "1 to 20 steps through the model per correction (1: the linear EFC step)"));
+    if (control.method == "adjoint" && control.model_steps != 1)
+        ctl_s.fail("model_steps", "1 with method = \"adjoint\" (it re-linearises at every command; model_iterations follows the model's non-linear response)",
+                   std::to_string(control.model_steps));
     control.model_iterations = static_cast<int>(ctl_s.integer("model_iterations", 1, [](auto v) { return v >= 1 && v <= 20; },
                                                               "1 to 20 corrections on the model per image (1: one per image)"));
     control.max_rising = static_cast<int>(ctl_s.integer("max_rising", 2, [](auto v) { return v >= 0; }, "a non-negative count (0: off)"));
@@ -945,7 +955,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                       {"relinearize_every", control.relinearize_every}, {"model_steps", control.model_steps}, {"model_iterations", control.model_iterations}, {"max_rising", control.max_rising},
                       {"max_rise_factor", control.max_rise_factor}, {"stroke_limit_nm", control.efc.stroke_limit_m * 1e9},
                       {"step_limit_nm", control.efc.step_limit_m * 1e9},
-                      {"spatial_weights", rings_json}, {"jacobian_model", control.jacobian_model}};
+                      {"spatial_weights", rings_json}, {"jacobian_model", control.jacobian_model}, {"method", control.method},
+                      {"adjoint_tolerance", control.adjoint.tolerance}, {"adjoint_iterations", control.adjoint.max_iterations}};
     all["calibration"] = {{"enabled", cal.enabled}, {"after", cal.after}, {"every", cal.every}, {"basis", cal.basis},
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},

@@ -27,12 +27,16 @@ concept EstimatorFor = Instrument<I> && requires(E& e, I& inst, const Vector& co
 
 /// A controller: from an estimate and the current command, the next command.
 template <class K>
-concept Controller = requires(K& k, const FieldEstimate& e, const Vector& command, Jacobian j) {
+concept Controller = requires(K& k, const FieldEstimate& e, const Vector& command) {
     typename K::regularization_type;
     { k.correct(e, command) } -> std::convertible_to<Correction>;
-    k.set_jacobian(std::move(j));
     k.set_regularization(std::declval<typename K::regularization_type>());
 };
+
+/// A controller that keeps a Jacobian (`Efc`): the loop re-linearises it through `LoopOptions::jacobian`. One without
+/// (`AdjointEfc`) linearises its model at every command it corrects, and the loop's re-linearisations leave it alone.
+template <class K>
+concept JacobianController = Controller<K> && requires(K& k, Jacobian j) { k.set_jacobian(std::move(j)); };
 
 /// What happened in one iteration; iteration 0 is the image before any correction.
 struct IterationRecord {
@@ -199,11 +203,19 @@ struct NullObserver {
 
 namespace detail {
 
+/// Re-linearises `controller` around `command` if it keeps a Jacobian.
+template <class K, class R>
+void relinearize_controller(K& controller, const LoopOptions<R>& options, const Vector& command) {
+    if constexpr (JacobianController<K>) controller.set_jacobian(options.jacobian(command));
+}
+
+/// Checks `options`; `keeps_jacobian`: for a controller that keeps a Jacobian (the loop needs `jacobian` to
+/// re-linearise it).
 template <class R>
-void require_loop_options(const LoopOptions<R>& options) {
+void require_loop_options(const LoopOptions<R>& options, bool keeps_jacobian) {
     require(options.iterations >= 0, "LoopOptions iterations", "a non-negative count", options.iterations);
     require(options.relinearize_every >= 0, "LoopOptions relinearize_every", "a non-negative period", options.relinearize_every);
-    require(options.relinearize_every == 0 || static_cast<bool>(options.jacobian), "LoopOptions jacobian",
+    require(options.relinearize_every == 0 || !keeps_jacobian || static_cast<bool>(options.jacobian), "LoopOptions jacobian",
             "a Jacobian function when relinearize_every > 0");
     require(options.max_rising_iterations >= 0, "LoopOptions max_rising_iterations", "a non-negative count",
             options.max_rising_iterations);
@@ -216,10 +228,10 @@ void require_loop_options(const LoopOptions<R>& options) {
             "a model-field function when model_steps > 1");
     require(options.model_iterations >= 1, "LoopOptions model_iterations", "at least one correction per image",
             options.model_iterations);
-    require(options.model_iterations == 1 || (static_cast<bool>(options.model_field) && static_cast<bool>(options.jacobian)),
+    require(options.model_iterations == 1 || (static_cast<bool>(options.model_field) && (!keeps_jacobian || static_cast<bool>(options.jacobian))),
             "LoopOptions model_field", "a model-field function and a Jacobian function when model_iterations > 1");
     if (options.calibrate) {
-        require(static_cast<bool>(options.jacobian) || !options.calibration_relinearizes_controller, "LoopOptions jacobian",
+        require(static_cast<bool>(options.jacobian) || !keeps_jacobian || !options.calibration_relinearizes_controller, "LoopOptions jacobian",
                 "a Jacobian function (of the calibrated model) when calibrate is set and calibration_relinearizes_controller");
         require(options.calibrate_after >= 1, "LoopOptions calibrate_after", "an iteration of at least 1", options.calibrate_after);
         require(options.calibrate_every >= 0, "LoopOptions calibrate_every", "a non-negative period (0: once)", options.calibrate_every);
@@ -296,7 +308,7 @@ Correction iterate_on_model(K& controller, LoopCheckpoint& state, const LoopOpti
     FieldEstimate now = predicted(c.command);
     double now_intensity = intensity(now);
     for (int k = 2; k <= options.model_iterations; ++k) {
-        controller.set_jacobian(options.jacobian(c.command));
+        detail::relinearize_controller(controller, options, c.command);
         state.jacobian_command = c.command;
         Correction next = correction(now, c.command);
         FieldEstimate then = predicted(next.command);
@@ -328,7 +340,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             bool estimator_there = true;
             if constexpr (requires { estimator.linearization_command(); }) estimator_there = estimator.linearization_command() == command;
             if (!(state.jacobian_command && *state.jacobian_command == command && estimator_there)) {
-                controller.set_jacobian(options.jacobian(command));
+                relinearize_controller(controller, options, command);
                 if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
                 state.jacobian_command = command;
             }
@@ -397,7 +409,7 @@ std::vector<IterationRecord> continue_loop(I& instrument, E& estimator, K& contr
             if constexpr (requires { estimator.set_model_aberrations(report.aberrations); }) estimator.set_model_aberrations(report.aberrations);
             if constexpr (requires { estimator.relinearize(command); }) estimator.relinearize(command);
             if (options.calibration_relinearizes_controller || state.jacobian_command) {
-                controller.set_jacobian(options.jacobian(command));
+                relinearize_controller(controller, options, command);
                 state.jacobian_command = command;
             }
             state.calibration = report.coefficients;
@@ -423,7 +435,7 @@ template <class I, class E, Controller K, class Observer = NullObserver>
 std::vector<IterationRecord> run_dark_hole_loop(I& instrument, E& estimator, K& controller, Vector command,
                                                 const LoopOptions<typename K::regularization_type>& options,
                                                 Observer&& observer = {}) {
-    detail::require_loop_options(options);
+    detail::require_loop_options(options, JacobianController<K>);
     detail::require(command.allFinite(), "run_dark_hole_loop command", "finite heights");
     const auto t0 = std::chrono::steady_clock::now();
     LoopCheckpoint state;
@@ -454,7 +466,7 @@ template <class I, class E, Controller K, class Observer = NullObserver>
 std::vector<IterationRecord> resume_dark_hole_loop(I& instrument, E& estimator, K& controller, LoopCheckpoint state,
                                                    const LoopOptions<typename K::regularization_type>& options,
                                                    Observer&& observer = {}) {
-    detail::require_loop_options(options);
+    detail::require_loop_options(options, JacobianController<K>);
     detail::require(!state.records.empty(), "LoopCheckpoint records", "at least the record of iteration 0");
     for (std::size_t i = 0; i < state.records.size(); ++i)
         detail::require(state.records[i].iteration == static_cast<int>(i), "LoopCheckpoint records",
@@ -471,10 +483,10 @@ std::vector<IterationRecord> resume_dark_hole_loop(I& instrument, E& estimator, 
         Aberrations aberrations = options.restore_calibration(*state.calibration);
         if constexpr (requires { estimator.set_model_aberrations(aberrations); }) estimator.set_model_aberrations(std::move(aberrations));
     }
-    if (state.jacobian_command) {
+    if (state.jacobian_command && JacobianController<K>) {
         detail::require(static_cast<bool>(options.jacobian), "LoopOptions jacobian",
                         "a Jacobian function to rebuild the checkpoint's re-linearised Jacobian");
-        controller.set_jacobian(options.jacobian(*state.jacobian_command));
+        detail::relinearize_controller(controller, options, *state.jacobian_command);
     }
     if constexpr (requires { estimator.relinearize(state.command); })
         if (state.estimator_command && *state.estimator_command != estimator.linearization_command())

@@ -275,6 +275,42 @@ public:
         if (apodize_after_dms()) out.values *= on_grid(apodizer_);
         return out;
     }
+    /// The change of the field entering the coronagraph, divided by i·4π/λ, for small changes `surfaces[i]` (m) of
+    /// each DM's surface (command order) around the light of `through`: each change times the field after its DM,
+    /// carried through the DMs the light meets later and back to the pupil plane, all summed. One pass with one
+    /// propagation per plane: `actuator_field` for every actuator at once, weighted by its height.
+    [[nodiscard]] Field surface_change_field(const DmPlaneFields& through, std::span<const Image> surfaces) const {
+        detail::require_count(surfaces.size(), dms_.size(), "OpticalModel::surface_change_field surfaces", "surface maps (one per DM)");
+        const int n = pupil_grid().size();
+        Field u = Field::Zero(n, n);
+        for (std::size_t k = 0; k < dms_.size(); ++k) {
+            const std::size_t i = light_[k];
+            detail::require_shape(surfaces[i], n, n, "OpticalModel::surface_change_field surfaces");
+            if (to_plane_[k]) u = (*to_plane_[k])(u);
+            u *= through.phase_factor[i];
+            u += through.after[i] * surfaces[i];
+        }
+        if (to_plane_.back()) u = (*to_plane_.back())(u);
+        if (apodize_after_dms()) u *= apodizer_;
+        return u;
+    }
+    /// The adjoint of `surface_change_field` for real surfaces: per DM (command order), the map w_i with
+    /// Re⟨surface_change_field(through, s), g⟩ = Σ_i Σ s_i·w_i for every set of surfaces s (⟨a, b⟩ = Σ conj(a)·b).
+    [[nodiscard]] std::vector<Image> surface_change_adjoint(const DmPlaneFields& through, Field g) const {
+        detail::require_shape(g, pupil_grid().size(), pupil_grid().size(), "OpticalModel::surface_change_adjoint field");
+        std::vector<Image> w(dms_.size());
+        if (apodize_after_dms()) g *= apodizer_;
+        if (to_plane_.back()) g = to_plane_.back()->adjoint(g);
+        for (std::size_t k = dms_.size(); k-- > 0;) {
+            const std::size_t i = light_[k];
+            w[i] = (through.after[i].conjugate() * g).real();
+            if (k == 0) break;  // nothing is read before the first DM
+            g *= through.phase_factor[i].conjugate();
+            if (to_plane_[k]) g = to_plane_[k]->adjoint(g);
+        }
+        return w;
+    }
+
     /// The side of the boxes `actuator_patch` propagates DM `i`'s actuators in (0 when the light meets no
     /// propagation after DM `i`).
     [[nodiscard]] int box_size(std::size_t i) const { return boxes_.empty() ? 0 : boxes_.at(checked_dm(i)).size; }
