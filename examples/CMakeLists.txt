@@ -88,6 +88,11 @@ if(DARKHOLE_BUILD_TESTS)
                "summary.json;calibrated_phase_nm.fits;calibrated_log_amplitude.fits;final_image_subbands.fits;final_image_subband_2.png;contrast_curves_subbands.png"
                3 optics.pupil_pixels=64 detector.pixels=64 control.iterations=2 control.subbands=2 optics.wavelengths=4
                calibration.iterations=5 calibration.exposures=16 "calibration.sub_band_model='wavelengths'" control.model_iterations=2)
+  # The large preset (two DMs, a charge-6 vortex, a 10 % band, adjoint EFC) at a twentieth of its actuators, 3 sub-bands,
+  # one iteration (measured 5.4).
+  add_run_test(large_two_dm_vortex large_two_dm_vortex "summary.json;dm2_surface.png;final_image_subbands.fits" 3 optics.pupil_pixels=64
+               dm[1].actuators_across=24 dm[1].pitch=0.0454545 dm[2].actuators_across=24 dm[2].pitch=0.0454545 dark_hole.outer_lambda_d=10
+               detector.pixels=56 probes.ring_radius=5 control.iterations=1 control.subbands=3 optics.wavelengths=3)
   # The deep preset with a controller that knows the true aberrations (`jacobian_model = "truth"`, a diagnostic; measured 37.8).
   add_run_test(sphere_deep_truth sphere_deep "summary.json;final_image.fits" 10 optics.pupil_pixels=64 control.iterations=2
                "control.jacobian_model='truth'")

@@ -367,7 +367,9 @@ private:
     }
 
     /// s_max by Lanczos on GᵣᵀGᵣ with full re-orthogonalisation, from a fixed pseudo-random start: stopped when the
-    /// top Ritz pair's residual is below 1e-8 of its value, which puts the eigenvalue's error near 1e-16.
+    /// top Ritz pair's residual is below 1e-8 of its value (the eigenvalue's error then near 1e-16), or when the top
+    /// Ritz value, which only grows towards s_max², grew by less than 1e-13 in a step (a cluster of top singular
+    /// values, two DMs over a band, keeps the residual up long after the value has settled).
     [[nodiscard]] double largest_singular_value(const Problem& p) {
         const Eigen::Index n = p.rhs.size();
         constexpr int most = 120;
@@ -389,9 +391,11 @@ private:
             Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> t;
             t.computeFromTridiagonal(Eigen::Map<const Vector>(diagonal.data(), m), Eigen::Map<const Vector>(off.data(), m - 1),
                                      Eigen::ComputeEigenvectors);
+            const double previous = top;
             top = t.eigenvalues()(m - 1);
             last_.lanczos_steps = j + 1;
             if (beta * std::abs(t.eigenvectors()(m - 1, m - 1)) <= 1e-8 * top || beta <= 1e-14 * top) break;
+            if (j >= 4 && top - previous <= 1e-13 * top) break;
             off.push_back(beta);
             q.col(j + 1) = w / beta;
         }
