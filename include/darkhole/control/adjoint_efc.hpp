@@ -216,21 +216,9 @@ public:
     AdjointEfc(ModelResponse<C> response, Tikhonov regularization, EfcOptions options = {}, AdjointEfcOptions solver = {})
         : response_(std::move(response)), regularization_(regularization), options_(std::move(options)), solver_(solver) {
         (void)regularization.weights(Vector::Ones(1), 1);  // checks α
-        detail::require(std::isfinite(options_.gain) && options_.gain > 0 && options_.gain <= 2, "EfcOptions gain", "a gain in (0, 2]",
-                        options_.gain);
-        detail::require(std::isfinite(options_.stroke_limit_m) && options_.stroke_limit_m >= 0, "EfcOptions stroke_limit_m",
-                        "a non-negative limit in metres", options_.stroke_limit_m);
-        detail::require(std::isfinite(options_.step_limit_m) && options_.step_limit_m >= 0, "EfcOptions step_limit_m",
-                        "a non-negative limit in metres", options_.step_limit_m);
+        detail::require_efc_options(options_);
         detail::require(options_.dms.empty() || options_.dms.size() == response_.dm_columns().size(), "EfcOptions dms",
                         "none or one entry per DM of the model (" + std::to_string(response_.dm_columns().size()) + ")", options_.dms.size());
-        for (const DmControlOptions& d : options_.dms) {
-            detail::require(std::isfinite(d.weight) && d.weight > 0, "DmControlOptions weight", "a positive weight", d.weight);
-            detail::require(std::isfinite(d.stroke_limit_m) && d.stroke_limit_m >= 0, "DmControlOptions stroke_limit_m",
-                            "a non-negative limit in metres", d.stroke_limit_m);
-            detail::require(std::isfinite(d.step_limit_m) && d.step_limit_m >= 0, "DmControlOptions step_limit_m",
-                            "a non-negative limit in metres", d.step_limit_m);
-        }
         detail::require(options_.pixel_weights.size() == 0 || options_.pixel_weights.size() == response_.rows(), "EfcOptions pixel_weights",
                         "none or one weight per row (" + std::to_string(response_.rows()) + ")", options_.pixel_weights.size());
         detail::require(options_.pixel_weights.allFinite() && (options_.pixel_weights.array() > 0).all(), "EfcOptions pixel_weights",
@@ -402,25 +390,32 @@ private:
         return std::sqrt(std::max(top, 0.0));
     }
 
-    /// The unbounded minimiser y (weighted columns) by conjugate gradients on (GᵣᵀGᵣ + (α·s_max)²)·y = −Gᵣᵀ·x.
-    [[nodiscard]] Vector unbounded(const Problem& p) {
-        Vector y = Vector::Zero(p.rhs.size());
-        Vector r = -p.rhs;
-        const double target = solver_.tolerance * r.norm();
-        Vector d = r;
+    /// Conjugate gradients on A·y = b for the symmetric positive (semi-)definite `apply`, from y = 0, until the
+    /// residual is below `target`; returns y and leaves the residual's norm in `residual`.
+    template <class Apply>
+    [[nodiscard]] Vector conjugate_gradients(Apply&& apply, const Vector& b, double target, double& residual) {
+        Vector y = Vector::Zero(b.size()), r = b, d = r;
         double rr = r.squaredNorm();
-        int k = 0;
-        for (; k < solver_.max_iterations && std::sqrt(rr) > target; ++k) {
-            const Vector ad = normal(p, d) + p.penalty * d;
+        for (int k = 0; k < solver_.max_iterations && std::sqrt(rr) > target; ++k) {
+            const Vector ad = apply(d);
             const double step = rr / d.dot(ad);
             y += step * d;
             r -= step * ad;
             const double next = r.squaredNorm();
             d = r + (next / rr) * d;
             rr = next;
+            ++last_.iterations;
         }
-        last_.iterations = k;
-        last_.relative_residual = p.rhs.norm() > 0 ? std::sqrt(rr) / p.rhs.norm() : 0.0;
+        residual = std::sqrt(rr);
+        return y;
+    }
+
+    /// The unbounded minimiser y (weighted columns) by conjugate gradients on (GᵣᵀGᵣ + (α·s_max)²)·y = −Gᵣᵀ·x.
+    [[nodiscard]] Vector unbounded(const Problem& p) {
+        double residual = 0;
+        Vector y = conjugate_gradients([&](const Vector& d) { return Vector(normal(p, d) + p.penalty * d); }, -p.rhs,
+                                       solver_.tolerance * p.rhs.norm(), residual);
+        last_.relative_residual = p.rhs.norm() > 0 ? residual / p.rhs.norm() : 0.0;
         return y;
     }
 
@@ -474,20 +469,9 @@ private:
             if (held(k)) y(k) = y(k) <= lower(k) + near ? lower(k) : upper(k);
         }
         const auto free_part = [&](Vector v) { return Vector(held.select(Vector::Zero(v.size()), v)); };
-        Vector r = free_part(-(hessian(y) + p.rhs));
-        const double target = solver_.tolerance * free_part(p.rhs).norm();
-        Vector delta = Vector::Zero(y.size()), d = r;
-        double rr = r.squaredNorm();
-        for (int k = 0; k < solver_.max_iterations && std::sqrt(rr) > target; ++k) {
-            const Vector ad = free_part(hessian(d));
-            const double step = rr / d.dot(ad);
-            delta += step * d;
-            r -= step * ad;
-            const double next = r.squaredNorm();
-            d = r + (next / rr) * d;
-            rr = next;
-            ++last_.iterations;
-        }
+        double residual = 0;
+        const Vector delta = conjugate_gradients([&](const Vector& d) { return free_part(hessian(d)); }, free_part(-(hessian(y) + p.rhs)),
+                                                 solver_.tolerance * free_part(p.rhs).norm(), residual);
         const Vector candidate = y + delta;
         if ((candidate.array() >= lower.array()).all() && (candidate.array() <= upper.array()).all() && cost(candidate) <= cost(y)) return candidate;
         return y;

@@ -126,6 +126,22 @@ void for_blocks(Eigen::Index n, F&& f) {
     for (Eigen::Index b = 0; b < blocks; ++b) f(b * block, std::min(block, n - b * block));
 }
 
+/// Checks the gain, the limits and the per-DM options every EFC controller takes.
+inline void require_efc_options(const EfcOptions& options) {
+    require(std::isfinite(options.gain) && options.gain > 0 && options.gain <= 2, "EfcOptions gain", "a gain in (0, 2]", options.gain);
+    require(std::isfinite(options.stroke_limit_m) && options.stroke_limit_m >= 0, "EfcOptions stroke_limit_m", "a non-negative limit in metres",
+            options.stroke_limit_m);
+    require(std::isfinite(options.step_limit_m) && options.step_limit_m >= 0, "EfcOptions step_limit_m", "a non-negative limit in metres",
+            options.step_limit_m);
+    for (const DmControlOptions& d : options.dms) {
+        require(std::isfinite(d.weight) && d.weight > 0, "DmControlOptions weight", "a positive weight", d.weight);
+        require(std::isfinite(d.stroke_limit_m) && d.stroke_limit_m >= 0, "DmControlOptions stroke_limit_m", "a non-negative limit in metres",
+                d.stroke_limit_m);
+        require(std::isfinite(d.step_limit_m) && d.step_limit_m >= 0, "DmControlOptions step_limit_m", "a non-negative limit in metres",
+                d.step_limit_m);
+    }
+}
+
 /// aᵀ·x with the columns of `a` shared out between threads.
 inline Vector parallel_transposed_product(const Eigen::MatrixXd& a, const Vector& x) {
     Vector out(a.cols());
@@ -148,21 +164,9 @@ public:
 
     Efc(Jacobian jacobian, R regularization, EfcOptions options = {})
         : regularization_(std::move(regularization)), options_(options) {
-        detail::require(std::isfinite(options.gain) && options.gain > 0 && options.gain <= 2, "EfcOptions gain",
-                        "a gain in (0, 2]", options.gain);
-        detail::require(std::isfinite(options.stroke_limit_m) && options.stroke_limit_m >= 0, "EfcOptions stroke_limit_m",
-                        "a non-negative limit in metres", options.stroke_limit_m);
-        detail::require(std::isfinite(options.step_limit_m) && options.step_limit_m >= 0, "EfcOptions step_limit_m",
-                        "a non-negative limit in metres", options.step_limit_m);
+        detail::require_efc_options(options);
         detail::require(options.rank_threshold > 0 && options.rank_threshold < 1, "EfcOptions rank_threshold",
                         "a fraction in (0, 1)", options.rank_threshold);
-        for (const DmControlOptions& d : options.dms) {
-            detail::require(std::isfinite(d.weight) && d.weight > 0, "DmControlOptions weight", "a positive weight", d.weight);
-            detail::require(std::isfinite(d.stroke_limit_m) && d.stroke_limit_m >= 0, "DmControlOptions stroke_limit_m",
-                            "a non-negative limit in metres", d.stroke_limit_m);
-            detail::require(std::isfinite(d.step_limit_m) && d.step_limit_m >= 0, "DmControlOptions step_limit_m",
-                            "a non-negative limit in metres", d.step_limit_m);
-        }
         set_jacobian(std::move(jacobian));
     }
 
