@@ -235,7 +235,7 @@ if(DARKHOLE_BUILD_TESTS)
   set_tests_properties(darkhole_calibration_fits_truth darkhole_run_sphere_band_10_calibrated
                        darkhole_broken_configs darkhole_run_sphere_internal_full darkhole_run_sphere_internal_full_two_dms
                        darkhole_run_band darkhole_run_sphere_paper_broadband example_file_bench_simulator_through_files
-                       darkhole_run_sphere_internal_half darkhole_run_sphere_vlt_half darkhole_run_lab_vortex_half
+                       darkhole_run_sphere_internal_half darkhole_run_sphere_vlt_half darkhole_run_lab_vortex_half darkhole_run_large_two_dm_vortex
                        darkhole_bench_session_placement  # 57 s since it calibrates, and the last test to end on 2026-12-21
                        PROPERTIES COST 5000)
 endif()

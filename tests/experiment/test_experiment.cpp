@@ -158,7 +158,8 @@ TEST_CASE("[control] method = \"adjoint\": the run takes the steps of the Tikhon
     MESSAGE("first command, adjoint against Efc: ", (a - b).norm() / b.norm(), " relative");
     CHECK((a - b).norm() < 1e-4 * b.norm());
     CHECK(adjoint.summary["control_method"] == "adjoint");
-    CHECK(!adjoint.summary.contains("decompositions"));
+    CHECK(adjoint.summary["decompositions"] == 0);
+    CHECK(efc.summary["decompositions"] == 1);
     CHECK(adjoint.summary["iterations"][1]["adjoint"]["products"].get<int>() > 2);
     const auto refused = [&](const std::vector<std::string>& settings) { return spec_from_toml(ConfigFile(file, settings)); };
     CHECK_THROWS_WITH_AS(refused({"control.method=\"adjoint\"", "control.regularization=\"truncated_svd\""}),

@@ -381,6 +381,7 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
     result["intensities_from"] = truth ? "the simulation's noiseless images" : "the images the bench returned";
     result["iterations"] = iterations;
     if constexpr (requires { controller.decompositions(); }) result["decompositions"] = controller.decompositions();
+    else result["decompositions"] = 0;  // the adjoint controller decomposes nothing
     result["control_method"] = x.control.method;
     if constexpr (requires { instrument.images_taken(); }) result["images_taken"] = instrument.images_taken();  // if it counts them
     result["initial_mean_normalized_intensity"] = iterations.front()["mean_normalized_intensity"];
