@@ -234,6 +234,16 @@ TEST_CASE("adjoint EFC with stroke and step limits: the bound-constrained least-
     CHECK(((got - lower).array() >= -1e-18).all());
     CHECK(((upper - got).array() >= -1e-18).all());
     CHECK((got - unbounded).norm() > 1e-2 * unbounded.norm());  // the bounds changed the step
+    // with a gain g the limits hold for the applied step g·y: y is the box's minimiser with the box divided by g
+    AdjointEfc<LyotCoronagraph> half(ModelResponse<LyotCoronagraph>(model, dh), {alpha}, {.gain = 0.5, .stroke_limit_m = stroke, .step_limit_m = step_limit});
+    const Correction ch = half.correct(estimate, command);
+    Vector applied(n);
+    for (Eigen::Index k = 0; k < n; ++k) applied(k) = ch.command(g.actuators[static_cast<std::size_t>(k)]) - now(k);
+    const Vector expected_half = 0.5 * box_qp(h, a.transpose() * x, lower / 0.5, upper / 0.5);
+    MESSAGE("gain 0.5: ", (applied - expected_half).norm() / expected_half.norm());
+    CHECK((applied - expected_half).norm() < 1e-6 * expected_half.norm());
+    CHECK(((applied - lower).array() >= -1e-18).all());
+    CHECK(((upper - applied).array() >= -1e-18).all());
 }
 
 TEST_CASE("adjoint EFC refuses what it cannot use, naming the argument") {

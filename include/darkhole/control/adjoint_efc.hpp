@@ -266,10 +266,9 @@ public:
         return options_.gain * column_weights_.cwiseProduct(unbounded(p));
     }
 
-    /// The new command: `command` plus the step on the active actuators. Without limits it is `step`; with them, the
-    /// step minimises the same cost over the heights the limits allow (each actuator's |height| ≤ its stroke limit,
-    /// its |change| ≤ its step limit), and the gain scales the minimiser (heights clipped only if a gain above 1
-    /// takes them past a stroke limit).
+    /// The new command: `command` plus the step on the active actuators. Without limits it is `step`; with them, g·y
+    /// where y minimises the same cost over the y whose applied step g·y the limits allow (each actuator's |height| ≤
+    /// its stroke limit, its |change| ≤ its step limit).
     [[nodiscard]] Correction correct(const FieldEstimate& estimate, const Vector& command) {
         const Problem p = problem(estimate, command);
         const auto columns = static_cast<Eigen::Index>(response_.actuators().size());
@@ -284,7 +283,7 @@ public:
             // an actuator already past its stroke limit may only come back towards it
             if (lo > 0) lo = 0;
             if (hi < 0) hi = 0;
-            lower(k) = lo / column_weights_(k), upper(k) = hi / column_weights_(k);
+            lower(k) = lo / (options_.gain * column_weights_(k)), upper(k) = hi / (options_.gain * column_weights_(k));
         }
         Vector y = unbounded(p);
         if (bounded && ((y.array() < lower.array()) || (y.array() > upper.array())).any()) y = within(p, std::move(y), lower, upper);
