@@ -59,12 +59,21 @@ int checkpoint_iteration(const fs::path& file, double* last_seconds = nullptr) {
 /// Starts a run and kills it with SIGKILL: right away (`after_iteration` < 0) or a fraction of an iteration after
 /// the checkpoint of `after_iteration` appears. Returns the checkpoint's iteration after the kill.
 int run_and_kill(const std::vector<std::string>& args, const fs::path& checkpoint, int after_iteration, double fraction) {
+    // a run writes config.toml once it has set up and is about to loop: a resumed run, whose checkpoint is there from
+    // the start, is timed from then, not from its spawn (under load its set-up can take longer than the fraction)
+    const fs::path config = checkpoint.parent_path() / "config.toml";
+    const auto written = [&config] {
+        std::error_code ec;
+        const auto t = fs::last_write_time(config, ec);
+        return ec ? fs::file_time_type::min() : t;
+    };
+    const auto before = written();
     const pid_t pid = spawn(args);
     double seconds = 0;
     if (after_iteration < 0) {
         std::this_thread::sleep_for(std::chrono::milliseconds(30));
     } else {
-        while (checkpoint_iteration(checkpoint, &seconds) < after_iteration) {
+        while (written() == before || checkpoint_iteration(checkpoint, &seconds) < after_iteration) {
             int status = 0;
             if (::waitpid(pid, &status, WNOHANG) == pid) {
                 check(false, "the run to be killed ended before iteration " + std::to_string(after_iteration));
