@@ -27,18 +27,20 @@ add_library(darkhole_test_objects OBJECT
   control/test_two_dms.cpp
   estimation/test_pairwise.cpp
   estimation/test_model_calibration.cpp
+  estimation/test_ekf.cpp
   sim/test_simulated_instrument.cpp
   sim/test_ao_residuals.cpp
   instrument/test_instrument.cpp
   metrics/test_contrast.cpp
   loop/test_dark_hole_loop.cpp
+  loop/test_maintenance.cpp
   experiment/test_experiment.cpp)
 # the experiment room's own instantiations come compiled (src/experiment/): the tests instantiate only what they add
 target_link_libraries(darkhole_test_objects PUBLIC darkhole::experiment doctest::doctest)
 target_compile_definitions(darkhole_test_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 14)
+set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 15)
 target_include_directories(darkhole_test_objects PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_test_objects PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)

@@ -49,3 +49,35 @@ TEST_CASE("simulated instrument rejects bad noise settings") {
     CHECK_THROWS_WITH_AS(SimulatedInstrument(truth, {.read_noise_e = 3}), doctest::Contains("positive flux"), Error);
     CHECK_THROWS_WITH_AS(SimulatedInstrument(truth, {.peak_photons_per_second = 1, .read_noise_e = -3}), doctest::Contains("read_noise_e"), Error);
 }
+
+TEST_CASE("the actuators drift as a random walk of the rate asked, and a resumed instrument drifts the same way") {
+    const auto bench = test::small_sphere();
+    const auto truth = bench.aplc_model();
+    const DriftOptions drift{.actuator_m_per_sqrt_image = 0.3e-9, .seed = 9};
+    SimulatedInstrument a(truth, {}, drift), b(truth, {}, drift);
+    const Vector flat = truth.flat_command();
+    // after n images each height has moved by σ√n rms; the steps of images 1…n are independent
+    const int n = 64;
+    for (int i = 0; i < n; ++i) (void)a.image(flat);
+    const double rms = std::sqrt(a.drift().squaredNorm() / static_cast<double>(a.drift().size()));
+    const double expected = drift.actuator_m_per_sqrt_image * std::sqrt(n);
+    MESSAGE("drift after ", n, " images: ", rms * 1e9, " nm rms for ", expected * 1e9, " nm expected");
+    // 1681 actuators: the rms is within a few per cent of σ√n
+    CHECK(rms == doctest::Approx(expected).epsilon(0.06));
+    // the image and the true field are of the drifted command
+    const Field drifted = truth.detector_field(flat + a.drift());
+    CHECK((a.true_field(flat) - drifted).abs().maxCoeff() == 0.0);
+    const Image next = a.image(flat);  // one more step first, then exposed
+    CHECK((next - truth.normalized_intensity(flat + a.drift())).abs().maxCoeff() == 0.0);
+    // a second instrument resumed after the same images has the same drift, and the next image is the same
+    b.resume_after(a.images_taken());
+    CHECK((b.drift() - a.drift()).norm() == 0.0);
+    CHECK((b.image(flat) - a.image(flat)).abs().maxCoeff() == 0.0);
+    // going back recomputes it
+    SimulatedInstrument c(truth, {}, drift);
+    c.resume_after(3);
+    b.resume_after(3);
+    CHECK((b.drift() - c.drift()).norm() == 0.0);
+    CHECK(c.drift().norm() > 0.0);
+    CHECK_THROWS_WITH_AS(SimulatedInstrument(truth, {}, {.actuator_m_per_sqrt_image = -1.0}), doctest::Contains("DriftOptions actuator_m_per_sqrt_image"), Error);
+}

@@ -196,9 +196,10 @@ struct RelaxAndBump {
     }
 };
 
-/// The default observer: ignores every record.
+/// The default observer: ignores every record (of the loop or of the maintenance).
 struct NullObserver {
-    void operator()(const IterationRecord&) const {}
+    template <class Record>
+    void operator()(const Record&) const {}
 };
 
 namespace detail {

@@ -24,8 +24,8 @@ class BroadbandInstrument {
 public:
     /// `noise.peak_photons_per_second` is the whole band's flux at the off-axis peak; a sub-band camera receives its
     /// sub-band's share of it.
-    BroadbandInstrument(PolychromaticModel<C> truth, BandCamera camera, NoiseOptions noise = {})
-        : truth_(std::move(truth)), camera_(camera), noise_(noise) {
+    BroadbandInstrument(PolychromaticModel<C> truth, BandCamera camera, NoiseOptions noise = {}, DriftOptions drift = {})
+        : truth_(std::move(truth)), camera_(camera), noise_(noise), drift_(drift, truth_.reference().actuator_count()) {
         detail::require_noise_options(noise);
     }
 
@@ -38,11 +38,15 @@ public:
     void resume_after(long images) {
         detail::require(images >= 0, "BroadbandInstrument::resume_after images", "a non-negative count", images);
         images_ = images;
+        drift_.at(images_);
     }
+    /// The heights the actuators have drifted by so far (zero without a drift; stepped once per exposure).
+    [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
 
     /// One exposure for DM `command`: one image per camera (one, or one per sub-band), each with its own noise.
-    [[nodiscard]] std::vector<Image> images(const Vector& command) {
-        ++images_;
+    [[nodiscard]] std::vector<Image> images(const Vector& given) {
+        drift_.at(++images_);
+        const Vector command = drifted(given);
         std::vector<Image> out;
         if (camera_ == BandCamera::broadband) {
             out.push_back(detail::noisy_image(truth_.normalized_intensity(command), noise_, images_));
@@ -64,13 +68,22 @@ public:
     /// With a camera per sub-band, the sub-band images `image` last summed (what a model calibration fits); empty
     /// with one camera or before the first image.
     [[nodiscard]] const std::vector<Image>& last_sub_band_images() const { return last_sub_band_images_; }
-    /// The true normalised field of sub-band `b` at its centre wavelength (simulation only).
-    [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const { return truth_.sub_band_model(b).detector_field(command); }
+    /// The true normalised field of sub-band `b` at its centre wavelength (simulation only), with the drift so far.
+    [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const {
+        return truth_.sub_band_model(b).detector_field(drifted(command));
+    }
 
 private:
+    [[nodiscard]] Vector drifted(const Vector& command) const {
+        if (!drift_.drifts()) return command;
+        detail::require_count<Eigen::Index>(command.size(), drift_.heights().size(), "BroadbandInstrument command", "heights (one per actuator)");
+        return command + drift_.heights();
+    }
+
     PolychromaticModel<C> truth_;
     BandCamera camera_;
     NoiseOptions noise_;
+    ActuatorDrift drift_;
     long images_ = 0;
     std::vector<Image> last_sub_band_images_;
 };

@@ -3,7 +3,7 @@
 // background noise, all seeded. It satisfies the `Instrument` concept the loop talks to.
 //
 // The noise of image n is drawn from a generator seeded by (seed, n), so a run resumed from a checkpoint (which
-// keeps n) draws the same noise as one that never stopped.
+// keeps n) draws the same noise as one that never stopped; so does the actuators' drift (drift.hpp).
 
 #include <algorithm>
 #include <cmath>
@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/sim/drift.hpp"
 
 namespace darkhole {
 
@@ -81,12 +82,13 @@ inline Image noisy_image(Image intensity, const NoiseOptions& noise, long image_
 }  // namespace detail
 
 /// Images of the true optical system in normalised intensity. `true_field` gives the simulation's truth, for
-/// the perfect estimator and for error metrics.
+/// the perfect estimator and for error metrics. With a drift, the actuators walk one step before each image, and
+/// every image and true field is of the command plus the drift so far.
 template <Coronagraph C>
 class SimulatedInstrument {
 public:
-    explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {})
-        : truth_(std::move(truth)), noise_(noise) {
+    explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {}, DriftOptions drift = {})
+        : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_.actuator_count()) {
         detail::require_noise_options(noise);
     }
 
@@ -99,19 +101,29 @@ public:
     void resume_after(long images) {
         detail::require(images >= 0, "SimulatedInstrument::resume_after images", "a non-negative count", images);
         images_ = images;
+        drift_.at(images_);
     }
+    /// The heights the actuators have drifted by so far (zero without a drift).
+    [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
 
     /// A normalised-intensity image for DM `command`, with noise if configured.
     [[nodiscard]] Image image(const Vector& command) {
-        ++images_;
-        return detail::noisy_image(truth_.normalized_intensity(command), noise_, images_);
+        drift_.at(++images_);
+        return detail::noisy_image(truth_.normalized_intensity(drifted(command)), noise_, images_);
     }
-    /// The true normalised detector field for `command` (simulation only).
-    [[nodiscard]] Field true_field(const Vector& command) const { return truth_.detector_field(command); }
+    /// The true normalised detector field for `command` (simulation only), with the drift so far.
+    [[nodiscard]] Field true_field(const Vector& command) const { return truth_.detector_field(drifted(command)); }
 
 private:
+    [[nodiscard]] Vector drifted(const Vector& command) const {
+        if (!drift_.drifts()) return command;
+        detail::require_count<Eigen::Index>(command.size(), truth_.actuator_count(), "SimulatedInstrument command", "heights (one per actuator)");
+        return command + drift_.heights();
+    }
+
     OpticalModel<C> truth_;
     NoiseOptions noise_;
+    ActuatorDrift drift_;
     long images_ = 0;
 };
 

@@ -1,0 +1,273 @@
+#pragma once
+// Dark-hole maintenance by an extended Kalman filter (Pogorelyy & Kasdin 2019; Redmond et al. 2022; FALCO's
+// `falco_est_ekf_maintenance`): the state is the field x_p = [Re E_p, Im E_p] at each dark-hole pixel at the
+// controller's command, carried from one image to the next. Between two images it moves by the model's G·Δu for the
+// controller's step plus the drift, the process noise Q_p = σ²·G_pᵀG_p of an actuator random walk of σ per image.
+// Each image is taken with a small random dither d on the DM and measures y_p = |x_p + G_p·d|² with photon and read
+// noise; the filter linearises it, H_p = 2·(x_p + G_p·d)ᵀ. The dither enters the measurement only, never the state,
+// so the model's error on the dither's field is a measurement error of that image alone and does not accumulate.
+// The pixels are filtered apart (each a 2 × 2 covariance), so a step costs two products with G and a few
+// operations per pixel.
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <cstdint>
+#include <optional>
+#include <random>
+#include <vector>
+
+#include "darkhole/control/jacobian.hpp"
+#include "darkhole/core/concepts.hpp"
+#include "darkhole/masks/dark_hole.hpp"
+
+namespace darkhole {
+
+/// Tuning of the maintenance filter: the dither it applies, and the noise it expects.
+struct EkfOptions {
+    /// rms of the dither added to every active actuator for each image, metres (zero-mean, drawn anew per image).
+    /// `dither_for_intensity` chooses it from the intensity the dither should add.
+    double dither_m = 0.0;
+    /// When positive, the dither follows the filter's uncertainty: its rms is the larger of `dither_m` and the one
+    /// whose mean intensity is κ times the mean variance tr P_p of the field. The measurement |x + G·d|² is linear in
+    /// the field's error only while |x + G·d|² is well above that variance; a dither of a few times it keeps the
+    /// filter there when the loop has cancelled the field, at the smallest cost in science light.
+    double dither_uncertainty = 0.0;
+    std::uint64_t dither_seed = 11;
+    /// The drift the filter expects, rms change of each actuator per image (metres per √image): its process noise.
+    double drift_m_per_sqrt_image = 0.0;
+    /// The model's relative error ε on each actuator's response (a Jacobian of the ideal model misses the bench's
+    /// aberrations under each actuator; measure it as the misfit of a dither's field change). Taken as independent
+    /// per actuator, it makes the controller's step Δu add ε²·Σ_j |G_pj|²·Δu_j² to pixel p's variance (shared by the
+    /// real and imaginary parts), and the dither d add 2·ε²·Σ_j |G_pj|²·d_j²·|x_p + G_p·d|² to its image's. Written
+    /// per actuator, not as ε·|G_p·Δu|, because a regularised step moves weakly sensed modes far: there the model's
+    /// G·Δu is small and its error is not. 0: the model is exact.
+    double model_error = 0.0;
+    /// Photons in the off-axis PSF's peak per image (flux × exposure) and read noise (electrons rms): the
+    /// measurement noise, var(y) = (E[|E|²]·N + r²)/N² in normalised intensity.
+    double peak_photons = 0.0;
+    double read_noise_e = 0.0;
+};
+
+/// The filter's state: enough to go on after a stop as if it had not stopped.
+struct EkfState {
+    /// The field at `command`, per dark-hole pixel.
+    ComplexVector field;
+    /// Each pixel's covariance of [Re, Im]: columns var(Re), cov(Re, Im), var(Im).
+    Eigen::MatrixX3d covariance;
+    /// The controller's command of the last image (without its dither), and how many images the filter has used.
+    Vector command;
+    long steps = 0;
+};
+
+/// The dither rms (metres per actuator) whose field adds `intensity` on average over the Jacobian's rows:
+/// E|G·d|² = σ²·mean_p Σ_j |G_pj|².
+inline double dither_for_intensity(const Jacobian& jacobian, double intensity) {
+    detail::require(std::isfinite(intensity) && intensity > 0, "dither_for_intensity intensity", "a positive normalised intensity", intensity);
+    detail::require(jacobian.matrix.size() > 0, "dither_for_intensity jacobian", "a Jacobian with rows and columns");
+    const double per_metre = jacobian.matrix.cwiseAbs2().sum() / static_cast<double>(jacobian.matrix.rows());
+    return std::sqrt(intensity / per_metre);
+}
+
+/// The extended Kalman filter of the dark-hole field, one image per estimate. It satisfies the estimator concept:
+/// `estimate(instrument, command)` takes one image at `command` plus the next dither and returns the field at
+/// `command` (without the dither), every pixel valid. Started from an estimate (`start`, e.g. pair-wise at the end of
+/// digging); the Jacobian's rows are the dark hole's pixels in the images.
+class EkfEstimator {
+public:
+    /// Its images are science frames (dithered): maintenance spends none on estimation.
+    static constexpr bool images_are_science = true;
+
+    EkfEstimator(Jacobian jacobian, const Region& dark_hole, EkfOptions options)
+        : jacobian_(std::move(jacobian)), dark_hole_(dark_hole), options_(options) {
+        detail::require(std::isfinite(options.dither_m) && options.dither_m >= 0 && options.dither_m < 1e-6, "EkfOptions dither_m",
+                        "a dither of 0 to 1 µm rms, in metres", options.dither_m);
+        detail::require(std::isfinite(options.drift_m_per_sqrt_image) && options.drift_m_per_sqrt_image >= 0 &&
+                            options.drift_m_per_sqrt_image < 1e-6,
+                        "EkfOptions drift_m_per_sqrt_image", "a drift of 0 to 1 µm per image, in metres", options.drift_m_per_sqrt_image);
+        detail::require(std::isfinite(options.dither_uncertainty) && options.dither_uncertainty >= 0 && options.dither_uncertainty <= 1e4,
+                        "EkfOptions dither_uncertainty", "a factor from 0 (off) to 1e4", options.dither_uncertainty);
+        detail::require(std::isfinite(options.model_error) && options.model_error >= 0 && options.model_error <= 10, "EkfOptions model_error",
+                        "a relative error from 0 to 10", options.model_error);
+        detail::require(std::isfinite(options.peak_photons) && options.peak_photons > 0, "EkfOptions peak_photons",
+                        "a positive photon count in the PSF peak per image (the filter needs its measurement noise)", options.peak_photons);
+        detail::require(std::isfinite(options.read_noise_e) && options.read_noise_e >= 0, "EkfOptions read_noise_e",
+                        "a non-negative read noise", options.read_noise_e);
+        detail::require(!dark_hole.empty(), "EkfEstimator dark_hole", "a region with at least one pixel");
+        detail::require(jacobian_.matrix.rows() == static_cast<Eigen::Index>(jacobian_.pixels.size()) && jacobian_.matrix.rows() > 0 &&
+                            jacobian_.matrix.cols() == static_cast<Eigen::Index>(jacobian_.actuators.size()),
+                        "EkfEstimator jacobian", "a Jacobian with one row per pixel and one column per active actuator");
+        detail::require(jacobian_.matrix.allFinite(), "EkfEstimator jacobian", "finite entries");
+        // Q_p = σ²·Σ_j [Re G_pj, Im G_pj]ᵀ[Re G_pj, Im G_pj]
+        const double variance = options.drift_m_per_sqrt_image * options.drift_m_per_sqrt_image;
+        const Eigen::MatrixXd re = jacobian_.matrix.real(), im = jacobian_.matrix.imag();
+        process_.resize(rows(), 3);
+        process_.col(0) = variance * re.rowwise().squaredNorm();
+        process_.col(1) = variance * re.cwiseProduct(im).rowwise().sum();
+        process_.col(2) = variance * im.rowwise().squaredNorm();
+        jacobian_abs2_ = jacobian_.matrix.cwiseAbs2();
+        intensity_per_metre_ = jacobian_abs2_.sum() / static_cast<double>(rows());
+        detail::require(intensity_per_metre_ > 0, "EkfEstimator jacobian", "a Jacobian the DM moves the field with (not all zero)");
+    }
+
+    [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    [[nodiscard]] const Jacobian& jacobian() const { return jacobian_; }
+    [[nodiscard]] const EkfOptions& options() const { return options_; }
+    [[nodiscard]] Eigen::Index rows() const { return jacobian_.matrix.rows(); }
+    [[nodiscard]] bool started() const { return state_.has_value(); }
+    [[nodiscard]] const EkfState& state() const {
+        detail::require(started(), "EkfEstimator state", "a started filter (start or restore first)");
+        return *state_;
+    }
+    /// Each pixel's process noise per image: columns var(Re), cov(Re, Im), var(Im).
+    [[nodiscard]] const Eigen::MatrixX3d& process_noise() const { return process_; }
+
+    /// Starts the filter from `estimate`, the field at `command`: each pixel's variance is `relative_variance` × (its
+    /// |E|² plus the mean |E|² of the valid pixels), shared by the real and imaginary parts; a pixel the estimate
+    /// left out starts at 0 with that mean as its variance.
+    void start(const FieldEstimate& estimate, const Vector& command, double relative_variance = 1.0) {
+        detail::require_count<Eigen::Index>(estimate.field.size(), rows(), "EkfEstimator::start estimate", "values (one per dark-hole pixel)");
+        detail::require_count<Eigen::Index>(estimate.valid.size(), rows(), "EkfEstimator::start estimate", "valid flags (one per pixel)");
+        detail::require(std::isfinite(relative_variance) && relative_variance > 0, "EkfEstimator::start relative_variance",
+                        "a positive fraction of the intensity", relative_variance);
+        require_command(command, "EkfEstimator::start command");
+        double mean = 0;
+        for (Eigen::Index p = 0; p < rows(); ++p)
+            if (estimate.valid(p)) {
+                detail::require(std::isfinite(estimate.field(p).real()) && std::isfinite(estimate.field(p).imag()), "EkfEstimator::start estimate",
+                                "finite values at the valid pixels");
+                mean += std::norm(estimate.field(p));
+            }
+        detail::require(estimate.valid_count() > 0, "EkfEstimator::start estimate", "at least one valid pixel");
+        mean /= static_cast<double>(estimate.valid_count());
+        EkfState s;
+        s.field = ComplexVector::Zero(rows());
+        s.covariance = Eigen::MatrixX3d::Zero(rows(), 3);
+        for (Eigen::Index p = 0; p < rows(); ++p) {
+            if (estimate.valid(p)) s.field(p) = estimate.field(p);
+            const double variance = 0.5 * relative_variance * (std::norm(s.field(p)) + std::max(mean, 1e-300));
+            s.covariance(p, 0) = s.covariance(p, 2) = variance;
+        }
+        s.command = command;
+        state_ = std::move(s);
+    }
+    /// Puts back a state `state()` returned (a resumed run).
+    void restore(EkfState s) {
+        detail::require(s.field.size() == rows() && s.covariance.rows() == rows() && s.field.allFinite() && s.covariance.allFinite(),
+                        "EkfEstimator::restore state", "a finite field and covariance, one row per dark-hole pixel");
+        require_command(s.command, "EkfEstimator::restore state command");
+        detail::require(s.steps >= 0, "EkfEstimator::restore state steps", "a non-negative count", s.steps);
+        state_ = std::move(s);
+    }
+
+    /// The dither rms of the next image (metres per active actuator).
+    [[nodiscard]] double dither_rms() const {
+        double rms = options_.dither_m;
+        if (options_.dither_uncertainty > 0 && state_) {
+            const double variance = (state_->covariance.col(0) + state_->covariance.col(2)).mean();
+            rms = std::max(rms, std::sqrt(options_.dither_uncertainty * variance / intensity_per_metre_));
+        }
+        return rms;
+    }
+    /// The dither of image `step` (1-based) at rms `rms`: zero-mean, on each active actuator, 0 elsewhere.
+    [[nodiscard]] Vector dither(long step, double rms) const {
+        Vector d = Vector::Zero(jacobian_.actuator_count);
+        if (rms == 0) return d;
+        const auto index = static_cast<std::uint64_t>(step);
+        const std::vector<std::uint32_t> words{static_cast<std::uint32_t>(options_.dither_seed), static_cast<std::uint32_t>(options_.dither_seed >> 32),
+                                               static_cast<std::uint32_t>(index), static_cast<std::uint32_t>(index >> 32), 0x64697468u};
+        std::seed_seq seeds(words.begin(), words.end());
+        std::mt19937_64 engine(seeds);
+        std::normal_distribution<double> normal(0.0, 1.0);
+        for (int a : jacobian_.actuators) d(a) = rms * normal(engine);
+        return d;
+    }
+    [[nodiscard]] Vector dither(long step) const { return dither(step, dither_rms()); }
+
+    /// The filter's prediction to `command` (the state moved by G·Δu, the covariance grown by the drift's and the
+    /// model's noise) and its update by `image`, taken at `command` plus `dither`. Returns the field at `command`.
+    const ComplexVector& update(const Image& image, const Vector& command, const Vector& dither) {
+        EkfState& s = *state_;
+        const double e2 = options_.model_error * options_.model_error;
+        const Vector step = command - s.command;
+        s.field += field_change(step);
+        s.covariance += process_;
+        if (e2 > 0) {
+            const Eigen::VectorXd model = 0.5 * e2 * response_variance(step);
+            s.covariance.col(0) += model;
+            s.covariance.col(2) += model;
+        }
+        const ComplexVector dithered = field_change(dither);
+        const Eigen::VectorXd dither_variance = e2 > 0 ? Eigen::VectorXd(2 * e2 * response_variance(dither)) : Eigen::VectorXd::Zero(rows());
+        const double n = options_.peak_photons, read = options_.read_noise_e / n;
+        for (Eigen::Index p = 0; p < rows(); ++p) {
+            const double y = image(jacobian_.pixels[static_cast<std::size_t>(p)]);
+            if (!std::isfinite(y)) continue;  // a bad pixel: the prediction stands
+            const Complex z = s.field(p) + dithered(p);
+            const double zr = z.real(), zi = z.imag();
+            double prr = s.covariance(p, 0), pri = s.covariance(p, 1), pii = s.covariance(p, 2);
+            // second order: E|z|² = |ẑ|² + tr P, and |e|² adds 2·tr(P²) to the variance (Gaussian error e)
+            const double predicted = zr * zr + zi * zi + prr + pii;
+            const double noise = predicted / n + read * read + dither_variance(p) * (zr * zr + zi * zi) +
+                                 2 * (prr * prr + 2 * pri * pri + pii * pii);
+            // H = [2zr, 2zi]; P·Hᵀ, S = H·P·Hᵀ + R, K = P·Hᵀ/S
+            const double phr = 2 * (prr * zr + pri * zi), phi = 2 * (pri * zr + pii * zi);
+            const double innovation_variance = 2 * (zr * phr + zi * phi) + noise;
+            if (!(innovation_variance > 0)) continue;  // nothing known and nothing measured: the prediction stands
+            const double kr = phr / innovation_variance, ki = phi / innovation_variance;
+            const double innovation = y - predicted;
+            s.field(p) += Complex(kr * innovation, ki * innovation);
+            // P − K·S·Kᵀ, symmetric by construction
+            prr -= kr * kr * innovation_variance, pri -= kr * ki * innovation_variance, pii -= ki * ki * innovation_variance;
+            s.covariance.row(p) << prr, pri, pii;
+        }
+        s.command = command;
+        ++s.steps;
+        return s.field;
+    }
+
+    /// Takes the next image at `command` plus the next dither, updates the filter, and returns the field at `command`.
+    template <Instrument I>
+    [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) {
+        detail::require(started(), "EkfEstimator", "a started filter (start it from an estimate, or restore a state)");
+        require_command(command, "EkfEstimator command");
+        const Vector d = dither(state_->steps + 1);
+        const Vector applied = command + d;
+        Image image = instrument.image(applied);
+        detail::require(image.size() > 0 && image.rows() == dark_hole_.map().rows() && image.cols() == dark_hole_.map().cols(),
+                        "EkfEstimator instrument", "images on the dark hole's grid");
+        FieldEstimate e;
+        e.field = update(image, command, d);
+        e.valid = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(rows(), true);
+        e.images.push_back(std::move(image));
+        e.commands.push_back(applied);
+        return e;
+    }
+
+private:
+    /// G·Δu over the active actuators.
+    [[nodiscard]] ComplexVector field_change(const Vector& delta) const {
+        Vector active(static_cast<Eigen::Index>(jacobian_.actuators.size()));
+        for (std::size_t j = 0; j < jacobian_.actuators.size(); ++j) active(static_cast<Eigen::Index>(j)) = delta(jacobian_.actuators[j]);
+        return jacobian_.matrix * active.cast<Complex>();
+    }
+    /// Σ_j |G_pj|²·Δu_j² per row, over the active actuators.
+    [[nodiscard]] Eigen::VectorXd response_variance(const Vector& delta) const {
+        Vector squared(static_cast<Eigen::Index>(jacobian_.actuators.size()));
+        for (std::size_t j = 0; j < jacobian_.actuators.size(); ++j) squared(static_cast<Eigen::Index>(j)) = delta(jacobian_.actuators[j]) * delta(jacobian_.actuators[j]);
+        return jacobian_abs2_ * squared;
+    }
+    void require_command(const Vector& command, const char* argument) const {
+        detail::require_count<Eigen::Index>(command.size(), jacobian_.actuator_count, argument, "heights (one per actuator)");
+        detail::require(command.allFinite(), argument, "finite heights");
+    }
+
+    Jacobian jacobian_;
+    Region dark_hole_;
+    EkfOptions options_;
+    Eigen::MatrixX3d process_;
+    Eigen::MatrixXd jacobian_abs2_;     // |G_pj|²
+    double intensity_per_metre_ = 0.0;  // mean over the rows of Σ_j |G_pj|²
+    std::optional<EkfState> state_;
+};
+
+}  // namespace darkhole

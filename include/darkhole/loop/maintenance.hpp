@@ -1,0 +1,121 @@
+#pragma once
+// Keeping a dark hole: after the digging, a run of exposures in which the instrument drifts and the loop holds the
+// dark hole with few or no images spent on anything but science. Each step estimates (when due), corrects and keeps
+// a science image: an estimator whose images are themselves science frames (the dithered images of `EkfEstimator`)
+// spends none on estimation; pair-wise probing spends 2k per estimate; the perfect estimator none. The run stops when
+// the instrument has taken `images` images in all, so every estimator is judged over the same exposures and, on a
+// simulation whose drift steps per image, the same drift.
+
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <vector>
+
+#include "darkhole/loop/dark_hole_loop.hpp"
+
+namespace darkhole {
+
+/// Options of `run_maintenance`.
+struct MaintenanceOptions {
+    /// Images the maintenance takes in all, science and estimation.
+    long images = 500;
+    /// Estimate and correct every this many steps (1: every step; 0: never, the open loop).
+    int estimate_every = 1;
+};
+
+/// One step of maintenance: its science image's mean over the dark hole and what the estimation cost.
+struct MaintenanceRecord {
+    int step = 0;
+    /// Images taken since the maintenance began, this step's included.
+    long images = 0;
+    /// Mean normalised intensity of this step's science image over the dark hole's finite pixels.
+    double mean_normalized_intensity = 0.0;
+    /// This step estimated (and corrected), and the images the estimate took that were not science frames.
+    bool estimated = false;
+    long estimation_images = 0;
+    /// The controller's command of the science image, and the command the DM had for it (an EKF's dither added;
+    /// both empty if the step took no science image), and the field estimate (empty if none).
+    Vector command;
+    Vector science_command;
+    FieldEstimate estimate;
+    /// With a simulation: the estimate against the true field at the command it was made for, Σ|x − E|²/Σ|E|² over the
+    /// valid pixels (NaN when unknown or not estimated).
+    double estimate_relative_error = std::numeric_limits<double>::quiet_NaN();
+    double seconds = 0.0;
+};
+
+namespace detail {
+
+/// Σ|x − E|²/Σ|E|² over the valid pixels of `e`, the true field `truth` read at `pixels`.
+inline double relative_estimate_error(const FieldEstimate& e, const Field& truth, const std::vector<Eigen::Index>& pixels) {
+    double error = 0, norm = 0;
+    for (Eigen::Index p = 0; p < e.field.size(); ++p)
+        if (e.valid(p)) {
+            const Complex t = truth(pixels[static_cast<std::size_t>(p)]);
+            error += std::norm(e.field(p) - t);
+            norm += std::norm(t);
+        }
+    return norm > 0 ? error / norm : std::numeric_limits<double>::quiet_NaN();
+}
+
+}  // namespace detail
+
+/// Holds the dark hole from `command` for `options.images` images: each step estimates (every `estimate_every` steps),
+/// corrects, and keeps a science image, which is the estimator's own image if it says its images are science
+/// frames (`images_are_science`), else one taken at the corrected command. An estimate is skipped when the images it
+/// would take (as many as the last one, plus the science image) no longer fit. Returns one record per step.
+template <class I, class E, Controller K, class Observer = NullObserver>
+    requires Instrument<I> && EstimatorFor<E, I> && std::invocable<Observer&, const MaintenanceRecord&>
+std::vector<MaintenanceRecord> run_maintenance(I& instrument, E& estimator, K& controller, Vector command, const MaintenanceOptions& options,
+                                               Observer&& observer = {}) {
+    detail::require(options.images >= 1, "MaintenanceOptions images", "at least one image", options.images);
+    detail::require(options.estimate_every >= 0, "MaintenanceOptions estimate_every", "a non-negative period (0: never)", options.estimate_every);
+    detail::require(command.allFinite(), "run_maintenance command", "finite heights");
+    constexpr bool science_estimates = requires { requires E::images_are_science; };
+    const Region& dark_hole = estimator.dark_hole();
+    const std::vector<Eigen::Index> pixels = dark_hole.indices();
+    std::vector<MaintenanceRecord> records;
+    long taken = 0;
+    long last_estimate = science_estimates ? 0 : 1;  // images the last estimate took (and a science image after it)
+    for (int step = 1; taken < options.images; ++step) {
+        const auto start = std::chrono::steady_clock::now();
+        MaintenanceRecord r;
+        r.step = step;
+        Image science;
+        // an estimate that would not fit in the images left (as many as the last one took) is not started
+        if (options.estimate_every > 0 && (step - 1) % options.estimate_every == 0 && taken + last_estimate <= options.images) {
+            r.estimate = estimator.estimate(instrument, command);
+            r.estimated = true;
+            const auto images = static_cast<long>(r.estimate.images.size());
+            last_estimate = images + (science_estimates && images > 0 ? 0 : 1);
+            taken += images;
+            if constexpr (FieldInstrument<I>) r.estimate_relative_error = detail::relative_estimate_error(r.estimate, instrument.true_field(command), pixels);
+            if (science_estimates && images > 0) {
+                science = r.estimate.images.back();
+                r.command = command;
+                r.science_command = r.estimate.commands.empty() ? command : r.estimate.commands.back();
+                r.estimation_images = images - 1;
+            } else {
+                r.estimation_images = images;
+            }
+            command = controller.correct(r.estimate, command).command;
+            r.estimate.images.clear();
+            r.estimate.sub_band_images.clear();
+        }
+        if (science.size() == 0 && taken < options.images) {
+            science = instrument.image(command);
+            r.command = r.science_command = command;
+            ++taken;
+        }
+        r.images = taken;
+        r.mean_normalized_intensity =
+            science.size() > 0 ? mean_normalized_intensity(science, dark_hole) : std::numeric_limits<double>::quiet_NaN();
+        r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        records.push_back(std::move(r));
+        observer(records.back());
+    }
+    return records;
+}
+
+}  // namespace darkhole

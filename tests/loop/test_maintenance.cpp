@@ -1,0 +1,97 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "darkhole/darkhole.hpp"
+#include "sphere_fixture.hpp"
+
+using namespace darkhole;
+
+namespace {
+namespace maintenance_test {
+
+/// The mean over the records after the first `skip` images of the true dark hole at each step's controller command
+/// (without the dither), on `instrument` as it was then.
+struct TrueMean {
+    const Region* dark_hole;
+    long skip;
+    double sum = 0;
+    int count = 0;
+    template <class I>
+    void add(const I& instrument, const MaintenanceRecord& r) {
+        if (r.images <= skip || r.command.size() == 0) return;
+        sum += mean_normalized_intensity(Image(instrument.true_field(r.command).abs2()), *dark_hole);
+        ++count;
+    }
+    [[nodiscard]] double mean() const { return sum / count; }
+};
+
+}  // namespace maintenance_test
+}  // namespace
+
+TEST_CASE("an EKF holds a drifting dark hole far below the open loop, spending no image on estimation") {
+    using namespace maintenance_test;
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    // dig: EFC on the perfect estimate
+    SimulatedInstrument settle(truth);
+    PerfectEstimator perfect(dark_hole);
+    Efc<Tikhonov> dig(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
+    Vector command = model.flat_command();
+    for (int k = 0; k < 6; ++k) command = dig.correct(perfect.estimate(settle, command), command).command;
+    const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, command);
+
+    const long images = 120, skip = 30;
+    const double drift = 0.3e-9, photons = 1e9;
+    const NoiseOptions noise{.peak_photons_per_second = photons, .exposure_s = 1.0, .seed = 3};
+    const DriftOptions drifting{.actuator_m_per_sqrt_image = drift, .seed = 4};
+    const auto maintain = [&](auto& estimator, int every, long* estimation_images) {
+        SimulatedInstrument instrument(truth, noise, drifting);
+        Efc<Tikhonov> efc(jacobian, Tikhonov{1e-1}, {.gain = 0.5});
+        TrueMean mean{&dark_hole, skip};
+        const auto records = run_maintenance(instrument, estimator, efc, command, {.images = images, .estimate_every = every},
+                                             [&](const MaintenanceRecord& r) { mean.add(instrument, r); });
+        CHECK(records.back().images == images);
+        CHECK(instrument.images_taken() == images);
+        *estimation_images = 0;
+        for (const auto& r : records) *estimation_images += r.estimation_images;
+        return mean.mean();
+    };
+    long spent = 0;
+    const double open = maintain(perfect, 0, &spent);
+    const double ideal = maintain(perfect, 1, &spent);
+    EkfEstimator ekf(jacobian, dark_hole,
+                     {.dither_uncertainty = 4, .drift_m_per_sqrt_image = drift, .model_error = 0.25, .peak_photons = photons});
+    ekf.start(perfect.estimate(settle, command), command, 0.1);
+    long ekf_spent = -1;
+    const double kept = maintain(ekf, 1, &ekf_spent);
+    PairwiseEstimator pairwise(model, dark_hole, probes_on_ring(model.dm(), 4, 10, 20e-9));
+    long probe_spent = 0;
+    const double reprobed = maintain(pairwise, 10, &probe_spent);
+    MESSAGE("mean dark hole over images ", skip + 1, "-", images, " under ", drift * 1e9, " nm/sqrt(image): open loop ", open, ", perfect ",
+            ideal, ", EKF ", kept, " (", ekf_spent, " images on estimation), pair-wise every 10 steps ", reprobed, " (", probe_spent, ")");
+    CHECK(ekf_spent == 0);
+    // a re-probe every 10 steps is 8 probe images and 10 science images: 7 start in 120 images (the 7th at image 108)
+    CHECK(probe_spent == 56);
+    CHECK(ideal < open / 20);
+    CHECK(kept < open / 5);
+    CHECK(kept > ideal);  // it cannot beat the truth
+}
+
+TEST_CASE("maintenance refuses what it cannot run") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
+    SimulatedInstrument instrument(model);
+    PerfectEstimator perfect(dark_hole);
+    Efc<Tikhonov> efc(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-2});
+    const Vector flat = model.flat_command();
+    CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, flat, MaintenanceOptions{.images = 0}), doctest::Contains("MaintenanceOptions images"), Error);
+    CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, flat, MaintenanceOptions{.estimate_every = -1}), doctest::Contains("MaintenanceOptions estimate_every"),
+                         Error);
+    Vector bad = flat;
+    bad(0) = std::nan("");
+    CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, bad, MaintenanceOptions{}), doctest::Contains("run_maintenance command"), Error);
+}
