@@ -95,3 +95,57 @@ TEST_CASE("maintenance refuses what it cannot run") {
     bad(0) = std::nan("");
     CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, bad, MaintenanceOptions{}), doctest::Contains("run_maintenance command"), Error);
 }
+
+TEST_CASE("maintenance resumed from a checkpoint takes the images of the run that never stopped, drift and filter state included") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, model.flat_command());
+    const Vector flat = model.flat_command();
+    const NoiseOptions noise{.peak_photons_per_second = 1e9, .exposure_s = 1.0, .seed = 3};
+    const DriftOptions drift{.actuator_m_per_sqrt_image = 0.3e-9, .seed = 4};
+    const EkfOptions options{.dither_uncertainty = 4, .drift_m_per_sqrt_image = 0.3e-9, .model_error = 0.25, .peak_photons = 1e9};
+    SimulatedInstrument exact(truth);
+    const FieldEstimate start = PerfectEstimator(dark_hole).estimate(exact, flat);
+    struct Run {
+        SimulatedInstrument<LyotCoronagraph> instrument;
+        EkfEstimator ekf;
+        Efc<Tikhonov> efc;
+    };
+    const auto fresh = [&] {
+        Run r{SimulatedInstrument(truth, noise, drift), EkfEstimator(jacobian, dark_hole, options), Efc<Tikhonov>(jacobian, Tikhonov{1e-1}, {.gain = 0.5})};
+        r.ekf.start(start, flat, 0.25);
+        return r;
+    };
+    std::optional<MaintenanceCheckpoint> at_15;
+    Run whole = fresh();
+    MaintenanceOptions o{.images = 30};
+    o.checkpoint = [&](const MaintenanceCheckpoint& c) {
+        if (c.step() == 15) at_15 = c;
+    };
+    const auto uninterrupted = run_maintenance(whole.instrument, whole.ekf, whole.efc, flat, o);
+    REQUIRE(at_15);
+    CHECK(at_15->images_taken == 15);
+    REQUIRE(at_15->filter);
+    Run resumed = fresh();
+    o.checkpoint = {};
+    int seen = 0;
+    const auto records = resume_maintenance(resumed.instrument, resumed.ekf, resumed.efc, *at_15, o, [&](const MaintenanceRecord&) { ++seen; });
+    REQUIRE(records.size() == uninterrupted.size());
+    CHECK(seen == 30);
+    double worst = 0;
+    for (std::size_t i = 0; i < records.size(); ++i) {
+        CHECK(records[i].mean_normalized_intensity == uninterrupted[i].mean_normalized_intensity);
+        worst = std::max(worst, (records[i].science_command - uninterrupted[i].science_command).norm());
+    }
+    CHECK(worst == 0.0);
+    CHECK((resumed.instrument.drift() - whole.instrument.drift()).norm() == 0.0);
+    CHECK((resumed.ekf.state().field - whole.ekf.state().field).norm() == 0.0);
+    CHECK((resumed.ekf.state().covariance - whole.ekf.state().covariance).norm() == 0.0);
+    // a checkpoint of an EKF run without its filter state is refused
+    MaintenanceCheckpoint broken = *at_15;
+    broken.filter.reset();
+    Run again = fresh();
+    CHECK_THROWS_WITH_AS((void)resume_maintenance(again.instrument, again.ekf, again.efc, broken, o), doctest::Contains("MaintenanceCheckpoint filter"), Error);
+}

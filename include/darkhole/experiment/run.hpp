@@ -13,10 +13,12 @@
 #include <sys/resource.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <random>
@@ -537,6 +539,154 @@ double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlac
     return on_placed_detector(model, patch, 4, 4).off_axis_psf().maxCoeff();
 }
 
+/// One maintenance run's series and its means over the images after `average_from`.
+struct MaintenanceSeries {
+    std::string method;
+    double photons_per_second = 0;
+    std::vector<double> images, dark_hole, science, error;
+    double mean_dark_hole = 0, mean_science = 0, mean_error = 0;
+    long science_images = 0, estimation_images = 0;
+    double seconds = 0;
+};
+
+/// [maintenance]: from the loop's last `command`, the drifting simulated bench held by EFC on an EKF (started from a
+/// pair-wise estimate there), next to the open loop under the same drift, the perfect estimator and pair-wise
+/// re-probing, at the flux asked and at those of `flux_scan`; writes maintenance.csv, maintenance.png (and
+/// maintenance_flux.csv, maintenance_flux.png) and returns the summary's "maintenance".
+template <class C>
+json maintain(const ExperimentSpec& x, const OpticalModel<C>& linearized, const OpticalModel<C>& truth, const Vector& command,
+              PairwiseEstimator<C>& pairwise, const fs::path& out, Session& report) {
+    const MaintenanceSettings& m = x.maintenance;
+    const auto t_jacobian = clock_type::now();
+    const Jacobian jacobian = relinearization(linearized, x.dark_hole)(command);
+    report.line("maintenance: Jacobian at the loop's last command in %.1f s; %ld images of %.3g s, drift %.3g nm per actuator per sqrt(image)",
+                seconds_since(t_jacobian), m.images, m.exposure_s, m.drift.actuator_m_per_sqrt_image * 1e9);
+    const std::vector<Eigen::Index> pixels = x.dark_hole.indices();
+    const auto run = [&](const std::string& method, double flux, auto& estimator, int every) {
+        const auto start = clock_type::now();
+        const NoiseOptions noise{.peak_photons_per_second = flux, .exposure_s = m.exposure_s, .read_noise_e = m.read_noise_e, .seed = m.seed};
+        SimulatedInstrument instrument(truth, noise, m.drift);
+        Efc<Tikhonov> controller(jacobian, Tikhonov{m.tikhonov}, {.gain = m.gain});
+        MaintenanceSeries s{.method = method, .photons_per_second = flux};
+        int averaged = 0, estimated = 0;
+        const auto observe = [&](const MaintenanceRecord& r) {
+            s.estimation_images += r.estimation_images;
+            if (r.command.size() == 0) return;  // the step's images all went to its estimate
+            ++s.science_images;
+            const double dark = mean_normalized_intensity(Image(instrument.true_field(r.command).abs2()), x.dark_hole);
+            s.images.push_back(static_cast<double>(r.images));
+            s.dark_hole.push_back(dark);
+            s.science.push_back(r.mean_normalized_intensity);
+            s.error.push_back(r.estimate_relative_error);
+            if (r.images > m.average_from) {
+                s.mean_dark_hole += dark, s.mean_science += r.mean_normalized_intensity, ++averaged;
+                if (std::isfinite(r.estimate_relative_error)) s.mean_error += r.estimate_relative_error, ++estimated;
+            }
+        };
+        (void)run_maintenance(instrument, estimator, controller, command, {.images = m.images, .estimate_every = every}, observe);
+        s.mean_dark_hole /= std::max(averaged, 1);
+        s.mean_science /= std::max(averaged, 1);
+        s.mean_error = estimated > 0 ? s.mean_error / estimated : std::numeric_limits<double>::quiet_NaN();
+        s.seconds = seconds_since(start);
+        report.line("maintenance %-10s at %.0e photons/s: mean dark hole %.3e over images %ld-%ld (science images %.3e), %ld of %ld images on "
+                    "estimation, %.1f s", method.c_str(), flux, s.mean_dark_hole, m.average_from + 1, m.images, s.mean_science, s.estimation_images,
+                    m.images, s.seconds);
+        return s;
+    };
+    PerfectEstimator perfect(x.dark_hole);
+    const auto ekf_at = [&](double flux) {
+        EkfOptions options = m.ekf;
+        options.drift_m_per_sqrt_image = m.drift.actuator_m_per_sqrt_image;
+        options.peak_photons = flux * m.exposure_s;
+        options.read_noise_e = m.read_noise_e;
+        EkfEstimator ekf(jacobian, x.dark_hole, options);
+        // the loop's last pair-wise estimate, with the images' noise at this flux and no drift yet
+        SimulatedInstrument before(truth, {.peak_photons_per_second = flux, .exposure_s = m.exposure_s, .read_noise_e = m.read_noise_e,
+                                           .seed = m.seed + 1000});
+        ekf.start(pairwise.estimate(before, command), command, m.start_relative_variance);
+        return run("ekf", flux, ekf, 1);
+    };
+    std::vector<MaintenanceSeries> series;
+    series.push_back(ekf_at(m.photons_per_second));
+    if (m.references) {
+        series.push_back(run("open_loop", m.photons_per_second, perfect, 0));
+        series.push_back(run("perfect", m.photons_per_second, perfect, 1));
+        series.push_back(run("pairwise", m.photons_per_second, pairwise, m.reprobe_every));
+    }
+    std::vector<MaintenanceSeries> scan;
+    for (double flux : m.flux_scan) {
+        scan.push_back(ekf_at(flux));
+        scan.push_back(run("pairwise", flux, pairwise, m.reprobe_every));
+        scan.push_back(run("perfect", flux, perfect, 1));
+    }
+
+    std::ostringstream csv;
+    csv << "method,photons_per_second,images,dark_hole_mean_normalized_intensity,science_mean_normalized_intensity,estimate_relative_error\n";
+    for (const auto* set : {&series, &scan})
+        for (const MaintenanceSeries& s : *set)
+            for (std::size_t i = 0; i < s.images.size(); ++i)
+                csv << s.method << ',' << s.photons_per_second << ',' << s.images[i] << ',' << s.dark_hole[i] << ',' << s.science[i] << ','
+                    << s.error[i] << '\n';
+    write_text_file(out / "maintenance.csv", csv.str());
+    char title[160];
+    std::snprintf(title, sizeof title, "Maintenance: drift %.2g nm/√image, %.0e photons/s", m.drift.actuator_m_per_sqrt_image * 1e9,
+                  m.photons_per_second);
+    char x_label[64];
+    std::snprintf(x_label, sizeof x_label, "images (%.3g s each)", m.exposure_s);
+    CurvePlot plot{.title = title, .x_label = x_label, .y_label = "mean normalised intensity in the dark hole", .width_px = 1000};
+    const auto label = [&m](const std::string& method) -> std::string {
+        if (method == "ekf") return "EKF";
+        if (method == "open_loop") return "open loop";
+        if (method == "pairwise") return "pair-wise every " + std::to_string(m.reprobe_every);
+        return method;
+    };
+    for (const MaintenanceSeries& s : series) {
+        plot.curves.push_back({label(s.method), s.images, s.dark_hole, s.method == "open_loop"});
+        if (s.method == "ekf") plot.curves.push_back({"EKF's images (dither in)", s.images, s.science, true});
+    }
+    plot_curves(out / "maintenance.png", plot);
+
+    const auto summary = [](const MaintenanceSeries& s) {
+        return json{{"method", s.method}, {"photons_per_second", s.photons_per_second}, {"mean_dark_hole", s.mean_dark_hole},
+                    {"mean_science", s.mean_science}, {"mean_estimate_relative_error", std::isfinite(s.mean_error) ? json(s.mean_error) : json(nullptr)},
+                    {"science_images", s.science_images}, {"estimation_images", s.estimation_images}, {"seconds", s.seconds}};
+    };
+    json result = x.description["maintenance"];
+    result["files"] = {"maintenance.csv", "maintenance.png"};
+    result["jacobian_at"] = "the loop's last command, of the controller's model";
+    result["means_over_images"] = {m.average_from + 1, m.images};
+    result["runs"] = json::array();
+    for (const MaintenanceSeries& s : series) result["runs"].push_back(summary(s));
+    if (!scan.empty()) {
+        std::ostringstream flux_csv;
+        flux_csv << "method,photons_per_second,mean_dark_hole,mean_science,estimation_images\n";
+        CurvePlot levels{.title = "Maintained dark hole against the flux", .x_label = "photons per second in the PSF peak",
+                         .y_label = "mean normalised intensity in the dark hole", .width_px = 1000};
+        for (const std::string method : {"ekf", "pairwise", "perfect"}) {
+            Curve c{label(method), {}, {}, method == "perfect"};
+            for (const MaintenanceSeries& s : scan)
+                if (s.method == method) {
+                    c.x.push_back(std::log10(s.photons_per_second));
+                    c.y.push_back(s.mean_dark_hole);
+                    flux_csv << s.method << ',' << s.photons_per_second << ',' << s.mean_dark_hole << ',' << s.mean_science << ','
+                             << s.estimation_images << '\n';
+                }
+            levels.curves.push_back(std::move(c));
+        }
+        Curve science{"EKF's images (dither in)", {}, {}, true};
+        for (const MaintenanceSeries& s : scan)
+            if (s.method == "ekf") science.x.push_back(std::log10(s.photons_per_second)), science.y.push_back(s.mean_science);
+        levels.curves.push_back(std::move(science));
+        levels.x_label = "log10 photons per second in the PSF peak";
+        write_text_file(out / "maintenance_flux.csv", flux_csv.str());
+        plot_curves(out / "maintenance_flux.png", levels);
+        result["files"] = {"maintenance.csv", "maintenance.png", "maintenance_flux.csv", "maintenance_flux.png"};
+        result["flux_scan"] = json::array();
+        for (const MaintenanceSeries& s : scan) result["flux_scan"].push_back(summary(s));
+    }
+    return result;
+}
+
 /// Builds the instrument (in counts behind [calibration_frames]), centres on it if [centring] says so, then the
 /// Jacobian, the controller and the estimator (which check their settings against the Jacobian, the model and the
 /// folders), and only then opens the output folder (a centring opened it already) and runs the loop: on the
@@ -584,6 +734,12 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
             write_invertibility(out, estimator.inverse_smallest_singular_value(), x);
             json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
             result["flagged_pixels"] = estimator.flagged_count();
+            if (x.maintenance.enabled) {
+                if (!truth || x.registration)
+                    detail::fail<ConfigError>(where(x, "[maintenance] enabled"), "a simulation on the model's own detector (no bench behind files, no centring)",
+                                              "maintenance asked for here");
+                result["maintenance"] = maintain(x, linearized, *truth, report.records.back().command, estimator, out, report);
+            }
             if (!centring.is_null()) result["centring"] = centring;
             return result;
         };

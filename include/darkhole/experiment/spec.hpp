@@ -128,6 +128,35 @@ struct ControlSettings {
     CalibrationSettings calibration = {};
 };
 
+/// Keeping the dark hole after the loop (`[maintenance]`): the simulated bench drifts, and the dark hole is held for a
+/// number of exposures by EFC on an extended Kalman filter's estimate, next to the references (the open loop under the
+/// same drift, the perfect estimator, pair-wise re-probing) and, if asked, at other fluxes.
+struct MaintenanceSettings {
+    bool enabled = false;
+    long images = 500;
+    double exposure_s = 1.0;
+    /// Flux at the off-axis PSF's peak (photons per second), read noise, and the images' noise seed.
+    double photons_per_second = 1e7;
+    double read_noise_e = 0.0;
+    std::uint64_t seed = 3;
+    DriftOptions drift = {.actuator_m_per_sqrt_image = 0.3e-9, .seed = 7};
+    /// The controller of the maintenance: EFC on the Jacobian at the loop's last command, with this gain and Tikhonov α.
+    double gain = 0.5;
+    double tikhonov = 0.1;
+    /// The filter's dither and its model's error (`EkfOptions`); its drift and noise are the bench's.
+    EkfOptions ekf = {.dither_uncertainty = 4.0, .model_error = 0.25};
+    /// The filter starts from a pair-wise estimate at the loop's last command with this relative variance.
+    double start_relative_variance = 0.25;
+    /// Pair-wise re-probing (a reference): an estimate every this many steps.
+    int reprobe_every = 10;
+    /// Run the references (open loop, perfect estimator, pair-wise re-probing) besides the EKF.
+    bool references = true;
+    /// Means are taken over the images after this one.
+    long average_from = 100;
+    /// Further fluxes (photons per second) at which the EKF, re-probing and the perfect estimator run again.
+    std::vector<double> flux_scan = {};
+};
+
 /// The dark hole's shape in λ/D, drawn on whichever detector grid the images arrive on.
 struct DarkHoleShape {
     /// "half", "full" or "annulus".
@@ -185,6 +214,7 @@ struct ExperimentSpec {
     DarkHoleShape dark_hole_shape = {};
     /// Over a band: after the loop, image the final command with about twice the wavelengths and report the change.
     bool sampling_check = false;
+    MaintenanceSettings maintenance = {};
     /// The configuration as text (overrides applied) and its file, written beside the results as config.toml.
     std::string config_text = {};
     std::filesystem::path config_file = {};

@@ -320,6 +320,23 @@ public:
         return out;
     }
 
+    /// A flat array of numbers [a, b, …] (integers accepted), each satisfying `ok`.
+    template <class Ok>
+    [[nodiscard]] std::vector<double> numbers(const std::string& key, Ok ok, std::string_view expected) const {
+        const toml::node* n = node(key);
+        if (!n) return {};
+        const toml::array* a = n->as_array();
+        if (!a) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
+        std::vector<double> out;
+        for (const toml::node& v : *a) {
+            if (!v.is_number()) detail::fail<ConfigError>(where(v, key), expected, ConfigFile::type_name(v));
+            const double value = v.is_integer() ? static_cast<double>(v.as_integer()->get()) : v.as_floating_point()->get();
+            if (!std::isfinite(value) || !ok(value)) detail::fail<ConfigError>(where(v, key), expected, std::to_string(value));
+            out.push_back(value);
+        }
+        return out;
+    }
+
     /// Throws a `ConfigError` for `key` of this section.
     [[noreturn]] void fail(const std::string& key, std::string_view expected, const std::string& got) const {
         const toml::node* n = node(key);
@@ -402,7 +419,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     using json = nlohmann::json;
     cfg.require_sections({"optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole",
                           "probes", "estimator", "control", "calibration", "noise", "instrument", "simulated_bench", "command_map",
-                          "centring", "calibration_frames"},
+                          "centring", "calibration_frames", "maintenance"},
                          {"dm"});
     json model, all;
 
@@ -941,6 +958,52 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     co.saturation = control.pairwise.saturation;
     co.bad_pixels = control.pairwise.bad_pixels;
 
+    const Section mt_s(cfg, "maintenance", {"enabled", "images", "exposure_s", "photons_per_second", "read_noise_e", "seed", "drift_nm",
+                                            "drift_seed", "gain", "tikhonov", "dither_uncertainty", "dither_nm", "model_error",
+                                            "start_relative_variance", "reprobe_every", "references", "average_from", "flux_scan"});
+    MaintenanceSettings mt;
+    mt.enabled = mt_s.boolean("enabled", false);
+    const auto flux_ok = [](double v) { return v >= 1 && v <= 1e15; };
+    constexpr std::string_view flux_expected = "a flux of 1 to 1e15 photons per second in the PSF peak";
+    mt.images = mt_s.integer("images", mt.images, [](auto v) { return v >= 1 && v <= 1000000; }, "1 to 1000000 images");
+    mt.exposure_s = mt_s.number("exposure_s", mt.exposure_s, [](double v) { return v > 0 && v <= 1e5; }, "an exposure in (0, 1e5] s");
+    mt.photons_per_second = mt_s.number("photons_per_second", mt.photons_per_second, flux_ok, flux_expected);
+    mt.read_noise_e = mt_s.number("read_noise_e", 0.0, [](double v) { return v >= 0 && v <= 1e6; }, "a read noise of 0 to 1e6 electrons");
+    mt.seed = static_cast<std::uint64_t>(mt_s.integer("seed", 3, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    mt.drift.actuator_m_per_sqrt_image = mt_s.number("drift_nm", 0.3, [](double v) { return v >= 0 && v < 100; },
+                                                     "a drift of 0 to 100 nm per actuator per image (a random walk: nm per square root of an image)") * 1e-9;
+    mt.drift.seed = static_cast<std::uint64_t>(mt_s.integer("drift_seed", 7, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    mt.gain = mt_s.number("gain", mt.gain, [](double v) { return v > 0 && v <= 1; }, "a loop gain in (0, 1]");
+    mt.tikhonov = mt_s.number("tikhonov", mt.tikhonov, positive, "a positive Tikhonov parameter relative to the largest singular value");
+    mt.ekf.dither_uncertainty = mt_s.number("dither_uncertainty", mt.ekf.dither_uncertainty, [](double v) { return v >= 0 && v <= 1e4; },
+                                            "a factor from 0 to 1e4 (the dither's intensity over the filter's variance)");
+    mt.ekf.dither_m = mt_s.number("dither_nm", 0.0, [](double v) { return v >= 0 && v < 1000; }, "a dither of 0 to 1000 nm rms") * 1e-9;
+    if (mt.ekf.dither_m == 0 && mt.ekf.dither_uncertainty == 0)
+        mt_s.fail("dither_uncertainty", "a positive factor, or a positive dither_nm (without a dither the filter cannot see the field's phase)", "0");
+    mt.ekf.model_error = mt_s.number("model_error", mt.ekf.model_error, [](double v) { return v >= 0 && v <= 10; }, "a relative error from 0 to 10");
+    mt.start_relative_variance = mt_s.number("start_relative_variance", mt.start_relative_variance, [](double v) { return v > 0 && v <= 100; },
+                                             "a relative variance in (0, 100]");
+    mt.reprobe_every = static_cast<int>(mt_s.integer("reprobe_every", 10, [](auto v) { return v >= 1 && v <= 100000; }, "a period of 1 to 100000 steps"));
+    mt.references = mt_s.boolean("references", true);
+    mt.average_from = mt_s.integer("average_from", std::min<long>(100, mt.images / 5), [&mt](auto v) { return v >= 0 && v < mt.images; },
+                                   "an image count below images");
+    mt.flux_scan = mt_s.numbers("flux_scan", flux_ok, flux_expected);
+    if (mt.enabled) {
+        if (instrument.files()) mt_s.fail("enabled", "false with [instrument] kind = \"files\" (maintenance drifts a simulated bench)", "true");
+        if (bandwidth_nm > 0) mt_s.fail("enabled", "false over a band (maintenance is monochromatic for now)", "true");
+        if (control.method != "efc") mt_s.fail("enabled", "false unless [control] method = \"efc\" (the filter needs the Jacobian)", "true");
+        if (control.estimator != "pairwise")
+            mt_s.fail("enabled", "false unless [estimator] kind = \"pairwise\" (the filter starts from the loop's pair-wise estimate)", "true");
+        if (centring.registers()) mt_s.fail("enabled", "false with a centring (maintenance runs on the model's own detector)", "true");
+    }
+    if (mt.enabled)
+        all["maintenance"] = {{"images", mt.images}, {"exposure_s", mt.exposure_s}, {"photons_per_second", mt.photons_per_second},
+                              {"read_noise_e", mt.read_noise_e}, {"seed", mt.seed}, {"drift_nm_per_sqrt_image", mt.drift.actuator_m_per_sqrt_image * 1e9},
+                              {"drift_seed", mt.drift.seed}, {"gain", mt.gain}, {"tikhonov", mt.tikhonov},
+                              {"dither_uncertainty", mt.ekf.dither_uncertainty}, {"dither_nm", mt.ekf.dither_m * 1e9}, {"model_error", mt.ekf.model_error},
+                              {"start_relative_variance", mt.start_relative_variance}, {"reprobe_every", mt.reprobe_every},
+                              {"references", mt.references}, {"average_from", mt.average_from}, {"flux_scan", mt.flux_scan}};
+
     // a controller that knows the truth has another Jacobian (and cache key)
     if (control.jacobian_model == "truth") model["jacobian_model"] = {{"kind", "truth"}, {"aberrations", ab}};
     all["model"] = model;
@@ -982,6 +1045,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     x.frames = std::move(frames);
     x.dark_hole_shape = dark_hole_shape;
     x.sampling_check = sampling_check;
+    x.maintenance = std::move(mt);
     x.config_text = cfg.text();
     x.config_file = cfg.path();
     x.dms = std::move(dms);
