@@ -23,4 +23,21 @@ inline OpticalModel<LyotCoronagraph> aplc_model_by_hand(const sphere::Bench& ben
 /// A half dark hole that fits the small detector: 2.85 to 8.85 λ/D, ±6 λ/D.
 inline Region small_half_dark_hole(const FocalGrid& grid) { return half_dark_hole(grid, Side::right, 2.85, 6.0, 12.0); }
 
+/// The reduced bench with the paper's aberrations and its half dark hole dug by 6 EFC steps (Tikhonov 1e-3) on the
+/// perfect estimate from the flat DM: where maintenance starts.
+struct DugDarkHole {
+    sphere::Bench bench = small_sphere();
+    OpticalModel<LyotCoronagraph> model = bench.aplc_model();
+    Region dark_hole = small_half_dark_hole(model.focal_grid());
+    OpticalModel<LyotCoronagraph> truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    Vector command = [this] {
+        SimulatedInstrument settle(truth);
+        PerfectEstimator perfect(dark_hole);
+        Efc<Tikhonov> efc(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
+        Vector c = model.flat_command();
+        for (int k = 0; k < 6; ++k) c = efc.correct(perfect.estimate(settle, c), c).command;
+        return c;
+    }();
+};
+
 }  // namespace darkhole::test

@@ -170,16 +170,9 @@ TEST_CASE("the EKF's dither is zero-mean on the active actuators, reproducible, 
 }
 
 TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % off") {
-    const auto bench = test::small_sphere();
-    const auto model = bench.aplc_model();
-    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
-    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
-    // a corrected dark hole: EFC with the perfect estimator from the flat DM
-    SimulatedInstrument settle(truth);
+    const test::DugDarkHole dug_hole;
+    const auto& [bench, model, dark_hole, truth, command] = dug_hole;
     PerfectEstimator perfect(dark_hole);
-    Efc<Tikhonov> efc(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
-    Vector command = model.flat_command();
-    for (int k = 0; k < 6; ++k) command = efc.correct(perfect.estimate(settle, command), command).command;
     const double dug = mean_normalized_intensity(truth.normalized_intensity(command), dark_hole);
     MESSAGE("dark hole before maintenance ", dug);
     REQUIRE(dug < 1e-6);
@@ -195,6 +188,8 @@ TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % o
     std::mt19937 random(8);
     std::uniform_real_distribution<double> phase(0.0, 2 * pi);
     for (Eigen::Index p = 0; p < start.field.size(); ++p) start.field(p) += std::abs(start.field(p)) * std::polar(1.0, phase(random));
+    const double start_error = detail::relative_estimate_error(start, instrument.true_field(command), dark_hole.indices());
+    CHECK(start_error == doctest::Approx(1.0).epsilon(1e-12));  // every pixel off by its own field's amplitude
     ekf.start(start, command, 1.0);
     std::vector<double> errors;
     for (int k = 0; k < 60; ++k) {
@@ -209,7 +204,6 @@ TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % o
     for (int k = 40; k < 60; ++k) late += errors[static_cast<std::size_t>(k)] / 20;
     MESSAGE("estimate error after 1, 5, 20, 60 images: ", errors[0], ", ", errors[4], ", ", errors[19], ", ", errors[59],
             "; below 30 % after ", converged, " images; mean over images 41-60 ", late);
-    CHECK(errors[0] > 0.5);  // the start is far off
     CHECK(converged > 0);
     CHECK(late < 0.25);
 }

@@ -31,16 +31,10 @@ struct TrueMean {
 
 TEST_CASE("an EKF holds a drifting dark hole far below the open loop, spending no image on estimation") {
     using namespace maintenance_test;
-    const auto bench = test::small_sphere();
-    const auto model = bench.aplc_model();
-    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
-    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
-    // dig: EFC on the perfect estimate
+    const test::DugDarkHole dug;
+    const auto& [bench, model, dark_hole, truth, command] = dug;
     SimulatedInstrument settle(truth);
     PerfectEstimator perfect(dark_hole);
-    Efc<Tikhonov> dig(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
-    Vector command = model.flat_command();
-    for (int k = 0; k < 6; ++k) command = dig.correct(perfect.estimate(settle, command), command).command;
     const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, command);
 
     const long images = 120, skip = 30;
