@@ -33,7 +33,7 @@ struct DugDarkHole {
     Vector command = [this] {
         SimulatedInstrument settle(truth);
         PerfectEstimator perfect(dark_hole);
-        Efc<Tikhonov> efc(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
+        Efc<Tikhonov> efc(jacobian(model, dark_hole, model.flat_command()), Tikhonov{1e-3});
         Vector c = model.flat_command();
         for (int k = 0; k < 6; ++k) c = efc.correct(perfect.estimate(settle, c), c).command;
         return c;

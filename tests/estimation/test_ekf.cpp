@@ -165,8 +165,8 @@ TEST_CASE("the EKF's dither is zero-mean on the active actuators, reproducible, 
     CHECK((ekf.dither(17) - ekf.dither(18)).norm() > 0.0);
     MESSAGE("dither mean ", sum / draws / sigma, " σ, rms ", std::sqrt(sum2 / draws) / sigma, " σ, intensity ", intensity / draws / target, " of the target");
     CHECK(std::abs(sum / draws) < 4 * sigma / std::sqrt(3.0 * draws));
-    CHECK(std::sqrt(sum2 / draws) == doctest::Approx(sigma).epsilon(0.03));
-    CHECK(intensity / draws == doctest::Approx(target).epsilon(0.05));
+    CHECK(std::sqrt(sum2 / draws) == doctest::Approx(sigma).epsilon(0.03).scale(0));
+    CHECK(intensity / draws == doctest::Approx(target).epsilon(0.05).scale(0));
 }
 
 TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % off") {
@@ -177,7 +177,7 @@ TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % o
     MESSAGE("dark hole before maintenance ", dug);
     REQUIRE(dug < 1e-6);
     // the model's Jacobian where the dark hole was dug (at the flat DM its dither prediction is off by a third)
-    const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, command);
+    const Jacobian jacobian = darkhole::jacobian(model, dark_hole, command);
 
     const double drift = 0.1e-9, photons = 1e10;
     SimulatedInstrument instrument(truth, {.peak_photons_per_second = photons, .exposure_s = 1.0, .seed = 3},
@@ -189,7 +189,7 @@ TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % o
     std::uniform_real_distribution<double> phase(0.0, 2 * pi);
     for (Eigen::Index p = 0; p < start.field.size(); ++p) start.field(p) += std::abs(start.field(p)) * std::polar(1.0, phase(random));
     const double start_error = detail::relative_estimate_error(start, instrument.true_field(command), dark_hole.indices());
-    CHECK(start_error == doctest::Approx(1.0).epsilon(1e-12));  // every pixel off by its own field's amplitude
+    CHECK(start_error == doctest::Approx(1.0).epsilon(1e-12).scale(0));  // every pixel off by its own field's amplitude
     ekf.start(start, command, 1.0);
     std::vector<double> errors;
     for (int k = 0; k < 60; ++k) {

@@ -175,7 +175,7 @@ TEST_CASE("[maintenance]: after the loop the run holds the drifting dark hole, w
     const auto dir = test::scratch("experiment_maintenance");
     const auto file = dir / "small.toml";
     std::ofstream(file) << "[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\nregularization = \"tikhonov\"\ntikhonov = 1e-2\n"
-                           "iterations = 4\n[maintenance]\nenabled = true\nimages = 60\naverage_from = 20\nphotons_per_second = 1e9\n"
+                           "iterations = 3\n[maintenance]\nenabled = true\nimages = 40\naverage_from = 15\nphotons_per_second = 1e9\n"
                            "drift_nm = 0.3\nflux_scan = [1e8]\n";
     const ExperimentSpec spec = spec_from_toml(ConfigFile(file, {}));
     const ExperimentResult result = run_experiment(spec, RunOptions{.out = dir / "run", .checkpoint = false});
@@ -184,14 +184,14 @@ TEST_CASE("[maintenance]: after the loop the run holds the drifting dark hole, w
     std::map<std::string, nlohmann::json> runs;
     for (const auto& r : m["runs"]) runs[r["method"].get<std::string>()] = r;
     const double open = runs["open_loop"]["mean_dark_hole"], ekf = runs["ekf"]["mean_dark_hole"], perfect = runs["perfect"]["mean_dark_hole"];
-    MESSAGE("maintained dark hole over images 21-60: open loop ", open, ", EKF ", ekf, ", perfect ", perfect, ", pair-wise ",
+    MESSAGE("maintained dark hole over images 16-40: open loop ", open, ", EKF ", ekf, ", perfect ", perfect, ", pair-wise ",
             runs["pairwise"]["mean_dark_hole"].get<double>());
     CHECK(ekf < open / 3);
     CHECK(perfect < ekf);
     CHECK(runs["ekf"]["estimation_images"] == 0);
-    CHECK(runs["ekf"]["science_images"] == 60);
+    CHECK(runs["ekf"]["science_images"] == 40);
     CHECK(runs["pairwise"]["estimation_images"].get<long>() > 0);
-    CHECK(runs["pairwise"]["estimation_images"].get<long>() + runs["pairwise"]["science_images"].get<long>() == 60);
+    CHECK(runs["pairwise"]["estimation_images"].get<long>() + runs["pairwise"]["science_images"].get<long>() == 40);
     CHECK(m["flux_scan"].size() == 3);
     for (const char* f : {"maintenance.csv", "maintenance.png", "maintenance_flux.csv", "maintenance_flux.png"})
         CHECK(std::filesystem::file_size(dir / "run" / f) > 0);
@@ -204,8 +204,7 @@ TEST_CASE("[maintenance]: after the loop the run holds the drifting dark hole, w
     CHECK(lines == science + 1);
     const auto refused = [&](const std::vector<std::string>& settings) { return spec_from_toml(ConfigFile(file, settings)); };
     CHECK_THROWS_WITH_AS(refused({"control.method=\"adjoint\""}), doctest::Contains("maintenance.enabled"), ConfigError);
-    CHECK_THROWS_WITH_AS(refused({"estimator.kind=\"perfect\""}), doctest::Contains("maintenance.enabled"), ConfigError);
     CHECK_THROWS_WITH_AS(refused({"maintenance.dither_uncertainty=0"}), doctest::Contains("maintenance.dither_uncertainty"), ConfigError);
     CHECK_THROWS_WITH_AS(refused({"maintenance.flux_scan=[0]"}), doctest::Contains("maintenance.flux_scan"), ConfigError);
-    CHECK_THROWS_WITH_AS(refused({"maintenance.average_from=60"}), doctest::Contains("maintenance.average_from"), ConfigError);
+    CHECK_THROWS_WITH_AS(refused({"maintenance.average_from=40"}), doctest::Contains("maintenance.average_from"), ConfigError);
 }

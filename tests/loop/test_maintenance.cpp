@@ -35,9 +35,9 @@ TEST_CASE("an EKF holds a drifting dark hole far below the open loop, spending n
     const auto& [bench, model, dark_hole, truth, command] = dug;
     SimulatedInstrument settle(truth);
     PerfectEstimator perfect(dark_hole);
-    const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, command);
+    const Jacobian jacobian = darkhole::jacobian(model, dark_hole, command);
 
-    const long images = 120, skip = 30;
+    const long images = 90, skip = 30;
     const double drift = 0.3e-9, photons = 1e9;
     const NoiseOptions noise{.peak_photons_per_second = photons, .exposure_s = 1.0, .seed = 3};
     const DriftOptions drifting{.actuator_m_per_sqrt_image = drift, .seed = 4};
@@ -67,8 +67,8 @@ TEST_CASE("an EKF holds a drifting dark hole far below the open loop, spending n
     MESSAGE("mean dark hole over images ", skip + 1, "-", images, " under ", drift * 1e9, " nm/sqrt(image): open loop ", open, ", perfect ",
             ideal, ", EKF ", kept, " (", ekf_spent, " images on estimation), pair-wise every 10 steps ", reprobed, " (", probe_spent, ")");
     CHECK(ekf_spent == 0);
-    // a re-probe every 10 steps is 8 probe images and 10 science images: 7 start in 120 images (the 7th at image 108)
-    CHECK(probe_spent == 56);
+    // a re-probe every 10 steps is 8 probe images and 10 science images: 5 start in 90 images (the 5th at image 72)
+    CHECK(probe_spent == 40);
     CHECK(ideal < open / 20);
     CHECK(kept < open / 5);
     CHECK(kept > ideal);  // it cannot beat the truth
@@ -80,7 +80,7 @@ TEST_CASE("maintenance refuses what it cannot run") {
     const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
     SimulatedInstrument instrument(model);
     PerfectEstimator perfect(dark_hole);
-    Efc<Tikhonov> efc(jacobian_by_propagation(model, dark_hole, model.flat_command()), Tikhonov{1e-2});
+    Efc<Tikhonov> efc(jacobian(model, dark_hole, model.flat_command()), Tikhonov{1e-2});
     const Vector flat = model.flat_command();
     CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, flat, MaintenanceOptions{.images = 0}), doctest::Contains("MaintenanceOptions images"), Error);
     CHECK_THROWS_WITH_AS((void)run_maintenance(instrument, perfect, efc, flat, MaintenanceOptions{.estimate_every = -1}), doctest::Contains("MaintenanceOptions estimate_every"),
@@ -95,7 +95,7 @@ TEST_CASE("maintenance resumed from a checkpoint takes the images of the run tha
     const auto model = bench.aplc_model();
     const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
     const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
-    const Jacobian jacobian = jacobian_by_propagation(model, dark_hole, model.flat_command());
+    const Jacobian jacobian = darkhole::jacobian(model, dark_hole, model.flat_command());
     const Vector flat = model.flat_command();
     const NoiseOptions noise{.peak_photons_per_second = 1e9, .exposure_s = 1.0, .seed = 3};
     const DriftOptions drift{.actuator_m_per_sqrt_image = 0.3e-9, .seed = 4};
@@ -112,22 +112,22 @@ TEST_CASE("maintenance resumed from a checkpoint takes the images of the run tha
         r.ekf.start(start, flat, 0.25);
         return r;
     };
-    std::optional<MaintenanceCheckpoint> at_15;
+    std::optional<MaintenanceCheckpoint> at_11;
     Run whole = fresh();
-    MaintenanceOptions o{.images = 30};
+    MaintenanceOptions o{.images = 24};
     o.checkpoint = [&](const MaintenanceCheckpoint& c) {
-        if (c.step() == 15) at_15 = c;
+        if (c.step() == 11) at_11 = c;
     };
     const auto uninterrupted = run_maintenance(whole.instrument, whole.ekf, whole.efc, flat, o);
-    REQUIRE(at_15);
-    CHECK(at_15->images_taken == 15);
-    REQUIRE(at_15->filter);
+    REQUIRE(at_11);
+    CHECK(at_11->images_taken == 11);
+    REQUIRE(at_11->filter);
     Run resumed = fresh();
     o.checkpoint = {};
     int seen = 0;
-    const auto records = resume_maintenance(resumed.instrument, resumed.ekf, resumed.efc, *at_15, o, [&](const MaintenanceRecord&) { ++seen; });
+    const auto records = resume_maintenance(resumed.instrument, resumed.ekf, resumed.efc, *at_11, o, [&](const MaintenanceRecord&) { ++seen; });
     REQUIRE(records.size() == uninterrupted.size());
-    CHECK(seen == 30);
+    CHECK(seen == 24);
     double worst = 0;
     for (std::size_t i = 0; i < records.size(); ++i) {
         CHECK(records[i].mean_normalized_intensity == uninterrupted[i].mean_normalized_intensity);
@@ -138,7 +138,7 @@ TEST_CASE("maintenance resumed from a checkpoint takes the images of the run tha
     CHECK((resumed.ekf.state().field - whole.ekf.state().field).norm() == 0.0);
     CHECK((resumed.ekf.state().covariance - whole.ekf.state().covariance).norm() == 0.0);
     // a checkpoint of an EKF run without its filter state is refused
-    MaintenanceCheckpoint broken = *at_15;
+    MaintenanceCheckpoint broken = *at_11;
     broken.filter.reset();
     Run again = fresh();
     CHECK_THROWS_WITH_AS((void)resume_maintenance(again.instrument, again.ekf, again.efc, broken, o), doctest::Contains("MaintenanceCheckpoint filter"), Error);

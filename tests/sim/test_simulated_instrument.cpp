@@ -63,7 +63,7 @@ TEST_CASE("the actuators drift as a random walk of the rate asked, and a resumed
     const double expected = drift.actuator_m_per_sqrt_image * std::sqrt(n);
     MESSAGE("drift after ", n, " images: ", rms * 1e9, " nm rms for ", expected * 1e9, " nm expected");
     // 1681 actuators: the rms is within a few per cent of σ√n
-    CHECK(rms == doctest::Approx(expected).epsilon(0.06));
+    CHECK(rms == doctest::Approx(expected).epsilon(0.06).scale(0));
     // the image and the true field are of the drifted command
     const Field drifted = truth.detector_field(flat + a.drift());
     CHECK((a.true_field(flat) - drifted).abs().maxCoeff() == 0.0);

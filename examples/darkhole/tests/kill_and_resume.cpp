@@ -81,7 +81,14 @@ int run_and_kill(const std::vector<std::string>& args, const fs::path& checkpoin
             }
             std::this_thread::sleep_for(std::chrono::milliseconds(1));
         }
-        std::this_thread::sleep_for(std::chrono::duration<double>(fraction * seconds));
+        // timed from when the checkpoint was written, not from when this loop saw it: under load the poll (which
+        // parses the FITS file) can notice it late
+        std::error_code ec;
+        const auto at = fs::last_write_time(checkpoint, ec);
+        const auto until = at + std::chrono::duration_cast<fs::file_time_type::duration>(std::chrono::duration<double>(fraction * seconds));
+        if (ec) std::this_thread::sleep_for(std::chrono::duration<double>(fraction * seconds));
+        else
+            while (fs::file_time_type::clock::now() < until) std::this_thread::sleep_for(std::chrono::microseconds(200));
     }
     ::kill(pid, SIGKILL);
     const int status = wait_for(pid);
