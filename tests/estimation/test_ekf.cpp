@@ -188,13 +188,14 @@ TEST_CASE("the EKF converges on a drifting SPHERE bench from an estimate 100 % o
     std::mt19937 random(8);
     std::uniform_real_distribution<double> phase(0.0, 2 * pi);
     for (Eigen::Index p = 0; p < start.field.size(); ++p) start.field(p) += std::abs(start.field(p)) * std::polar(1.0, phase(random));
-    const double start_error = detail::relative_estimate_error(start, instrument.true_field(command), dark_hole.indices());
+    const double start_error = estimation_error(start, instrument.true_field(command), dark_hole).relative;
     CHECK(start_error == doctest::Approx(1.0).epsilon(1e-12).scale(0));  // every pixel off by its own field's amplitude
     ekf.start(start, command, 1.0);
     std::vector<double> errors;
     for (int k = 0; k < 60; ++k) {
         const FieldEstimate e = ekf.estimate(instrument, command);  // open loop: the field drifts, the filter follows
-        errors.push_back(detail::relative_estimate_error(e, instrument.true_field(command), dark_hole.indices()));
+        // Σ|x − E|²/Σ|E|², the square of estimation_error's relative error
+        errors.push_back(std::pow(estimation_error(e, instrument.true_field(command), dark_hole).relative, 2));
     }
     // the model misses the bench's aberrations: its dither fields are ~20 % off, which bounds the filter's error
     int converged = -1;

@@ -6,4 +6,5 @@
 #include "darkhole/core/grid.hpp"
 #include "darkhole/core/mft.hpp"
 #include "darkhole/core/parallel.hpp"
+#include "darkhole/core/random.hpp"
 #include "darkhole/core/types.hpp"

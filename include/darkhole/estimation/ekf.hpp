@@ -18,6 +18,7 @@
 
 #include "darkhole/control/jacobian.hpp"
 #include "darkhole/core/concepts.hpp"
+#include "darkhole/core/random.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 
 namespace darkhole {
@@ -59,13 +60,19 @@ struct EkfState {
     long steps = 0;
 };
 
+namespace detail {
+
+/// mean_p Σ_j |G_pj|²: the mean intensity a dither of 1 m rms per actuator adds over the rows of `g`.
+inline double intensity_per_metre(const Eigen::MatrixXcd& g) { return g.cwiseAbs2().sum() / static_cast<double>(g.rows()); }
+
+}  // namespace detail
+
 /// The dither rms (metres per actuator) whose field adds `intensity` on average over the Jacobian's rows:
 /// E|G·d|² = σ²·mean_p Σ_j |G_pj|².
 inline double dither_for_intensity(const Jacobian& jacobian, double intensity) {
     detail::require(std::isfinite(intensity) && intensity > 0, "dither_for_intensity intensity", "a positive normalised intensity", intensity);
     detail::require(jacobian.matrix.size() > 0, "dither_for_intensity jacobian", "a Jacobian with rows and columns");
-    const double per_metre = jacobian.matrix.cwiseAbs2().sum() / static_cast<double>(jacobian.matrix.rows());
-    return std::sqrt(intensity / per_metre);
+    return std::sqrt(intensity / detail::intensity_per_metre(jacobian.matrix));
 }
 
 /// The extended Kalman filter of the dark-hole field, one image per estimate. It satisfies the estimator concept:
@@ -105,7 +112,7 @@ public:
         process_.col(1) = variance * re.cwiseProduct(im).rowwise().sum();
         process_.col(2) = variance * im.rowwise().squaredNorm();
         jacobian_abs2_ = jacobian_.matrix.cwiseAbs2();
-        intensity_per_metre_ = jacobian_abs2_.sum() / static_cast<double>(rows());
+        intensity_per_metre_ = detail::intensity_per_metre(jacobian_.matrix);
         detail::require(intensity_per_metre_ > 0, "EkfEstimator jacobian", "a Jacobian the DM moves the field with (not all zero)");
     }
 
@@ -172,11 +179,7 @@ public:
     [[nodiscard]] Vector dither(long step, double rms) const {
         Vector d = Vector::Zero(jacobian_.actuator_count);
         if (rms == 0) return d;
-        const auto index = static_cast<std::uint64_t>(step);
-        const std::vector<std::uint32_t> words{static_cast<std::uint32_t>(options_.dither_seed), static_cast<std::uint32_t>(options_.dither_seed >> 32),
-                                               static_cast<std::uint32_t>(index), static_cast<std::uint32_t>(index >> 32), 0x64697468u};
-        std::seed_seq seeds(words.begin(), words.end());
-        std::mt19937_64 engine(seeds);
+        std::mt19937_64 engine = detail::seeded_engine(options_.dither_seed, static_cast<std::uint64_t>(step), {0x64697468u});
         std::normal_distribution<double> normal(0.0, 1.0);
         for (int a : jacobian_.actuators) d(a) = rms * normal(engine);
         return d;

@@ -45,8 +45,8 @@ struct MaintenanceRecord {
     Vector command;
     Vector science_command;
     FieldEstimate estimate;
-    /// With a simulation: the estimate against the true field at the command it was made for, Σ|x − E|²/Σ|E|² over the
-    /// valid pixels (NaN when unknown or not estimated).
+    /// With a simulation: the estimate against the true field at the command it was made for, ‖x − E‖/‖E‖ over the valid
+    /// pixels (`estimation_error`; NaN when unknown or not estimated).
     double estimate_relative_error = std::numeric_limits<double>::quiet_NaN();
     double seconds = 0.0;
 };
@@ -70,22 +70,6 @@ struct MaintenanceCheckpoint {
 
 namespace detail {
 
-/// Σ|x − E|²/Σ|E|² over the valid pixels of `e`, the true field `truth` read at `pixels`.
-inline double relative_estimate_error(const FieldEstimate& e, const Field& truth, const std::vector<Eigen::Index>& pixels) {
-    double error = 0, norm = 0;
-    for (Eigen::Index p = 0; p < e.field.size(); ++p)
-        if (e.valid(p)) {
-            const Complex t = truth(pixels[static_cast<std::size_t>(p)]);
-            error += std::norm(e.field(p) - t);
-            norm += std::norm(t);
-        }
-    return norm > 0 ? error / norm : std::numeric_limits<double>::quiet_NaN();
-}
-
-}  // namespace detail
-
-namespace detail {
-
 template <class E>
 constexpr bool images_are_science = requires { requires E::images_are_science; };
 
@@ -100,7 +84,6 @@ std::vector<MaintenanceRecord> continue_maintenance(I& instrument, E& estimator,
                                                     const MaintenanceOptions& options, Observer& observer) {
     constexpr bool science_estimates = images_are_science<E>;
     const Region& dark_hole = estimator.dark_hole();
-    const std::vector<Eigen::Index> pixels = dark_hole.indices();
     Vector& command = state.command;
     long& taken = state.images;
     for (int step = state.step() + 1; taken < options.images; ++step) {
@@ -115,7 +98,7 @@ std::vector<MaintenanceRecord> continue_maintenance(I& instrument, E& estimator,
             const auto images = static_cast<long>(r.estimate.images.size());
             state.last_estimate = images + (science_estimates && images > 0 ? 0 : 1);
             taken += images;
-            if constexpr (FieldInstrument<I>) r.estimate_relative_error = relative_estimate_error(r.estimate, instrument.true_field(command), pixels);
+            if constexpr (FieldInstrument<I>) r.estimate_relative_error = estimation_error(r.estimate, instrument.true_field(command), dark_hole).relative;
             if (science_estimates && images > 0) {
                 science = r.estimate.images.back();
                 r.command = command;

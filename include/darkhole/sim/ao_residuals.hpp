@@ -34,6 +34,7 @@
 #include <vector>
 
 #include "darkhole/core/mft.hpp"
+#include "darkhole/core/random.hpp"
 #include "darkhole/core/parallel.hpp"
 #include "darkhole/optics/optical_model.hpp"
 
@@ -257,9 +258,7 @@ public:
     }
     /// Screens 2k (real part) and 2k + 1 (imaginary part) in one complex array.
     [[nodiscard]] Field draw(std::uint64_t k) const {
-        std::seed_seq sequence{static_cast<std::uint32_t>(seed_), static_cast<std::uint32_t>(seed_ >> 32),
-                               static_cast<std::uint32_t>(k), static_cast<std::uint32_t>(k >> 32), 0x5c7e3u};
-        std::mt19937_64 engine(sequence);
+        std::mt19937_64 engine = detail::seeded_engine(seed_, k, {0x5c7e3u});
         std::normal_distribution<double> normal(0.0, 1.0);
         Field spectrum(amplitude_.rows(), amplitude_.cols());
         for (Eigen::Index i = 0; i < spectrum.size(); ++i) {

@@ -6,9 +6,9 @@
 #include <cmath>
 #include <cstdint>
 #include <random>
-#include <vector>
 
 #include "darkhole/core/error.hpp"
+#include "darkhole/core/random.hpp"
 #include "darkhole/core/types.hpp"
 
 namespace darkhole {
@@ -49,11 +49,7 @@ public:
 
 private:
     void add_step(long image) {
-        const auto index = static_cast<std::uint64_t>(image);
-        const std::vector<std::uint32_t> words{static_cast<std::uint32_t>(options_.seed), static_cast<std::uint32_t>(options_.seed >> 32),
-                                               static_cast<std::uint32_t>(index), static_cast<std::uint32_t>(index >> 32), 0x64726674u};
-        std::seed_seq seeds(words.begin(), words.end());
-        std::mt19937_64 engine(seeds);
+        std::mt19937_64 engine = detail::seeded_engine(options_.seed, static_cast<std::uint64_t>(image), {0x64726674u});
         std::normal_distribution<double> normal(0.0, options_.actuator_m_per_sqrt_image);
         for (Eigen::Index a = 0; a < heights_.size(); ++a) heights_(a) += normal(engine);
     }

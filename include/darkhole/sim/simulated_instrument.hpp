@@ -11,6 +11,7 @@
 #include <random>
 #include <vector>
 
+#include "darkhole/core/random.hpp"
 #include "darkhole/optics/optical_model.hpp"
 #include "darkhole/sim/drift.hpp"
 
@@ -60,11 +61,8 @@ inline Image noisy_image(Image intensity, const NoiseOptions& noise, long image_
     const double scale = noise.peak_photons_per_second * noise.exposure_s * light;
     const double background = noise.background_e_per_s * noise.exposure_s;
     const auto index = static_cast<std::uint64_t>(image_index);
-    std::vector<std::uint32_t> seed_words{static_cast<std::uint32_t>(noise.seed), static_cast<std::uint32_t>(noise.seed >> 32),
-                                          static_cast<std::uint32_t>(index), static_cast<std::uint32_t>(index >> 32)};
-    if (channel > 0) seed_words.push_back(static_cast<std::uint32_t>(channel));  // channel 0 draws what a one-camera image draws
-    std::seed_seq seeds(seed_words.begin(), seed_words.end());
-    std::mt19937_64 engine(seeds);
+    // channel 0 draws what a one-camera image draws
+    std::mt19937_64 engine = channel > 0 ? seeded_engine(noise.seed, index, {static_cast<std::uint32_t>(channel)}) : seeded_engine(noise.seed, index);
     std::normal_distribution<double> read(0.0, 1.0);
     for (Eigen::Index i = 0; i < intensity.size(); ++i) {
         const double mean = intensity(i) * scale + background;
