@@ -290,7 +290,7 @@ TEST_CASE("the loop calibrates on schedule, keeps its exposures, and digs deeper
 }
 
 TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that never stopped") {
-    const auto bench = test::small_sphere();
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 48);  // the same state to keep, at half the cost
     const auto model = bench.aplc_model();
     const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 5));
     const Region dh = test::small_half_dark_hole(bench.detector);

@@ -398,7 +398,7 @@ void check_same_record(const IterationRecord& a, const IterationRecord& b) {
 }  // namespace
 
 TEST_CASE("a loop resumed from its checkpoint file ends with the same records and command as one that never stopped") {
-    const auto bench = test::small_sphere();
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 48);  // the same state to keep, at half the cost
     const auto model = bench.aplc_model();
     const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 6));
     const Region dh = test::small_half_dark_hole(bench.detector);
