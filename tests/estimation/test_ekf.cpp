@@ -224,3 +224,105 @@ TEST_CASE("the EKF refuses what it cannot filter") {
     FieldEstimate right{bench.e0, Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(5, true)};
     CHECK_THROWS_WITH_AS(ekf.start(right, Vector::Zero(3)), doctest::Contains("EkfEstimator::start command"), Error);
 }
+
+TEST_CASE("over a band each sub-band's filter is the one-wavelength EKF of its camera, its Jacobian and its share of the photons") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 48);
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
+    const Band band = Band::with_wavelengths(model.wavelength_m(), 0.1, 2, 4);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band), truth(model.with_aberrations(sphere::paper_aberrations(bench)), band);
+    const Vector command = model.flat_command();
+    const std::vector<double> weights = sub_band_weights(band);
+    const Jacobian stacked = band_jacobian(ideal, dark_hole, command, weights);
+    const double photons = 1e9, drift = 0.2e-9;
+    const EkfOptions options{.dither_uncertainty = 4, .drift_m_per_sqrt_image = drift, .model_error = 0.25, .peak_photons = photons};
+    BandEkfEstimator band_ekf(stacked, band, dark_hole, options);
+    REQUIRE(band_ekf.sub_band_count() == 2);
+    // the same filters built apart: each sub-band's own Jacobian at its centre wavelength, its camera's photons
+    std::vector<EkfEstimator> apart;
+    for (std::size_t b = 0; b < 2; ++b) {
+        EkfOptions o = options;
+        o.peak_photons = photons * band.sub_bands()[b].weight();
+        apart.emplace_back(jacobian(ideal.sub_band_model(b), dark_hole.on(ideal.sub_band_model(b).focal_grid()), command), dark_hole, o);
+    }
+    const NoiseOptions noise{.peak_photons_per_second = photons, .exposure_s = 1.0, .seed = 3};
+    const DriftOptions drifting{.actuator_m_per_sqrt_image = drift, .seed = 4};
+    BroadbandInstrument camera(truth, BandCamera::per_sub_band, noise, drifting), twin(truth, BandCamera::per_sub_band, noise, drifting);
+    BandPerfectEstimator perfect(dark_hole, weights);
+    const FieldEstimate start = perfect.estimate(camera, command);
+    band_ekf.start(start, command, 0.5);
+    for (std::size_t b = 0; b < 2; ++b) apart[b].start(sub_band_estimate(start, b, weights), command, 0.5);
+    std::vector<double> errors;
+    for (int k = 1; k <= 8; ++k) {
+        const FieldEstimate e = band_ekf.estimate(camera, command);
+        REQUIRE(e.sub_band_images.size() == 1);
+        REQUIRE(e.sub_band_images.front().size() == 2);
+        // the science frame is the whole band's light: the sub-band images weighted by their light
+        CHECK((e.images.front() - weighted_by_sub_band(band, e.sub_band_images.front())).abs().maxCoeff() == 0);
+        // by hand: one dither for both (the larger rms either filter asks for), each filter its own camera's image
+        const double rms = std::max(apart[0].dither_rms(), apart[1].dither_rms());
+        const Vector d = apart[0].dither(k, rms);
+        CHECK((e.commands.front() - (command + d)).norm() == 0);
+        const std::vector<Image> images = twin.images(command + d);
+        for (std::size_t b = 0; b < 2; ++b) {
+            const ComplexVector mine = apart[b].update(images[b], command, d);
+            const ComplexVector theirs = sub_band_estimate(e, b, weights).field;
+            CHECK((theirs - mine).norm() <= 1e-12 * mine.norm());
+            CHECK((band_ekf.sub_band(b).state().covariance - apart[b].state().covariance).norm() <= 1e-12 * apart[b].state().covariance.norm());
+        }
+        errors.push_back(detail::band_estimation_error(e, camera, command, dark_hole, weights));
+    }
+    MESSAGE("band EKF estimate error after 1, 4, 8 exposures: ", errors[0], ", ", errors[3], ", ", errors[7]);
+    const EkfState state = band_ekf.state();
+    CHECK(state.steps == 8);
+    CHECK(state.field.size() == 2 * dark_hole.count());
+    // a restored state gives the same next estimate as the filter that kept it
+    BandEkfEstimator restored(stacked, band, dark_hole, options);
+    restored.restore(state);
+    BroadbandInstrument again(truth, BandCamera::per_sub_band, noise, drifting);
+    again.resume_after(camera.images_taken());
+    CHECK((restored.estimate(again, command).field - band_ekf.estimate(camera, command).field).norm() == 0);
+    // refusals, by name
+    Jacobian one_band = stacked;
+    one_band.matrix = stacked.matrix.topRows(dark_hole.count());
+    one_band.pixels.resize(static_cast<std::size_t>(dark_hole.count()));
+    CHECK_THROWS_WITH_AS(BandEkfEstimator(one_band, band, dark_hole, options), doctest::Contains("BandEkfEstimator jacobian"), Error);
+    BroadbandInstrument one_camera(truth, BandCamera::broadband, noise);
+    CHECK_THROWS_WITH_AS((void)restored.estimate(one_camera, command), doctest::Contains("BandEkfEstimator instrument"), Error);
+    BandEkfEstimator unstarted(stacked, band, dark_hole, options);
+    CHECK_THROWS_WITH_AS((void)unstarted.estimate(camera, command), doctest::Contains("a started filter"), Error);
+}
+
+TEST_CASE("the aberrations' process noise is the field change a bench whose aberrations drift shows image by image") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 48);
+    const auto model = bench.aplc_model();
+    const Region dark_hole = test::small_half_dark_hole(model.focal_grid());
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench));
+    const Vector command = model.flat_command();
+    const DriftOptions drift{.wavefront_m_per_sqrt_image = 0.1e-9, .log_amplitude_per_sqrt_image = 2e-4};
+    const Eigen::MatrixX3d q = aberration_process_noise(truth, dark_hole, command, drift.wavefront_m_per_sqrt_image,
+                                                        drift.log_amplitude_per_sqrt_image, drift.power_law, 32);
+    // measured apart: the true field's change from one image to the next on the simulated bench (its own screens)
+    SimulatedInstrument instrument(truth, {}, drift);
+    const std::vector<Eigen::Index> pixels = dark_hole.indices();
+    Field before = instrument.true_field(command);
+    double measured = 0;
+    const int images = 32;
+    for (int k = 0; k < images; ++k) {
+        (void)instrument.image(command);
+        const Field after = instrument.true_field(command);
+        for (const Eigen::Index p : pixels) measured += std::norm(after(p) - before(p)) / images;
+        before = after;
+    }
+    const double predicted = (q.col(0) + q.col(2)).sum();
+    MESSAGE("mean |ΔE|² per image over the dark hole: predicted ", predicted / static_cast<double>(pixels.size()), ", measured ",
+            measured / static_cast<double>(pixels.size()));
+    CHECK(predicted == doctest::Approx(measured).epsilon(0.3).scale(0));
+    // without a drift, none; the filter takes it as process noise, and refuses one of another shape
+    CHECK(aberration_process_noise(truth, dark_hole, command, 0.0, 0.0).norm() == 0.0);
+    EkfEstimator ekf(jacobian(model, dark_hole, command), dark_hole, {.peak_photons = 1e9});
+    const Eigen::MatrixX3d actuators_only = ekf.process_noise();
+    ekf.add_process_noise(q);
+    CHECK((ekf.process_noise() - actuators_only - q).norm() == 0.0);
+    CHECK_THROWS_WITH_AS(ekf.add_process_noise(q.topRows(3)), doctest::Contains("EkfEstimator::add_process_noise"), Error);
+}

@@ -20,6 +20,7 @@
 #include "darkhole/core/concepts.hpp"
 #include "darkhole/core/random.hpp"
 #include "darkhole/masks/dark_hole.hpp"
+#include "darkhole/optics/aberrations.hpp"
 
 namespace darkhole {
 
@@ -75,6 +76,41 @@ inline double dither_for_intensity(const Jacobian& jacobian, double intensity) {
     return std::sqrt(intensity / detail::intensity_per_metre(jacobian.matrix));
 }
 
+/// Each dark-hole pixel's covariance of the field's change over one image while the entrance aberrations drift
+/// (columns var(Re), cov(Re, Im), var(Im)): the mean over `samples` random steps of the model's field change at
+/// `command`, each step a power-law screen of `wavefront_m` rms (metres of wavefront) in phase and `log_amplitude`
+/// rms in log-amplitude over the pupil, PSD ∝ |f|^(−power_law), as `DriftOptions` draws them. The filter's process
+/// noise for a drift its state does not move with (`EkfEstimator::add_process_noise`).
+template <Coronagraph C>
+Eigen::MatrixX3d aberration_process_noise(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command, double wavefront_m,
+                                          double log_amplitude, double power_law = 2.0, int samples = 16, std::uint64_t seed = 1) {
+    detail::require(std::isfinite(wavefront_m) && wavefront_m >= 0 && std::isfinite(log_amplitude) && log_amplitude >= 0,
+                    "aberration_process_noise drift", "non-negative rms steps of the wavefront (metres) and the log-amplitude");
+    detail::require(samples >= 2 && samples <= 10000, "aberration_process_noise samples", "2 to 10000 random steps", samples);
+    const std::vector<Eigen::Index> pixels = dark_hole.indices();
+    Eigen::MatrixX3d q = Eigen::MatrixX3d::Zero(static_cast<Eigen::Index>(pixels.size()), 3);
+    if (wavefront_m == 0 && log_amplitude == 0) return q;
+    const PupilGrid& grid = model.pupil_grid();
+    const Image pupil = (model.entrance_amplitude() > 0).template cast<double>();
+    const Aberrations& base = model.aberrations();
+    for (int k = 0; k < samples; ++k) {
+        const auto k_seed = seed + 2 * static_cast<std::uint64_t>(k);
+        const Image phase = phase_aberration(grid, pupil, wavefront_m, model.wavelength_m(), {.power_law = power_law, .seed = k_seed});
+        const Image amplitude = amplitude_aberration(grid, pupil, log_amplitude, {.power_law = power_law, .seed = k_seed + 1});
+        // the change of a small step, by central differences (second order in the step, so the step's own field)
+        const auto field = [&](double sign) {
+            return model.with_aberrations({.log_amplitude = base.log_amplitude + sign * amplitude, .phase = base.phase + sign * phase})
+                .detector_field(command);
+        };
+        const Field change = 0.5 * (field(1.0) - field(-1.0));
+        for (std::size_t p = 0; p < pixels.size(); ++p) {
+            const Complex d = change(pixels[p]);
+            q.row(static_cast<Eigen::Index>(p)) += Eigen::RowVector3d(d.real() * d.real(), d.real() * d.imag(), d.imag() * d.imag());
+        }
+    }
+    return q / samples;
+}
+
 /// The extended Kalman filter of the dark-hole field, one image per estimate. It satisfies the estimator concept:
 /// `estimate(instrument, command)` takes one image at `command` plus the next dither and returns the field at
 /// `command` (without the dither), every pixel valid. Started from an estimate (`start`, e.g. pair-wise at the end of
@@ -127,6 +163,14 @@ public:
     }
     /// Each pixel's process noise per image: columns var(Re), cov(Re, Im), var(Im).
     [[nodiscard]] const Eigen::MatrixX3d& process_noise() const { return process_; }
+    /// Adds a drift the actuators' walk does not describe to the process noise (e.g. `aberration_process_noise`):
+    /// one row per dark-hole pixel, columns var(Re), cov(Re, Im), var(Im) per image.
+    void add_process_noise(const Eigen::MatrixX3d& per_pixel) {
+        detail::require(per_pixel.rows() == rows() && per_pixel.allFinite() && (per_pixel.col(0).array() >= 0).all() &&
+                            (per_pixel.col(2).array() >= 0).all(),
+                        "EkfEstimator::add_process_noise per_pixel", "finite covariances, one row per dark-hole pixel", per_pixel.rows());
+        process_ += per_pixel;
+    }
 
     /// Starts the filter from `estimate`, the field at `command`: each pixel's variance is `relative_variance` × (its
     /// |E|² plus the mean |E|² of the valid pixels), shared by the real and imaginary parts; a pixel the estimate

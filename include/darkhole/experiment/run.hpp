@@ -552,20 +552,31 @@ struct MaintenanceSeries {
 /// [maintenance]: from the loop's last `command`, the drifting simulated bench held by EFC on an EKF (started from a
 /// pair-wise estimate there), next to the open loop under the same drift, the perfect estimator and pair-wise
 /// re-probing, at the flux asked and at those of `flux_scan`; writes maintenance.csv, maintenance.png (and
-/// maintenance_flux.csv, maintenance_flux.png) and returns the summary's "maintenance".
-template <class C>
-json maintain(const ExperimentSpec& x, const OpticalModel<C>& linearized, const OpticalModel<C>& truth, const Vector& command,
-              PairwiseEstimator<C>& pairwise, const fs::path& out, Session& report) {
+/// maintenance_flux.csv, maintenance_flux.png) and returns the summary's "maintenance". `truth` is an `OpticalModel`,
+/// or a `PolychromaticModel` over a band (a camera per sub-band, a filter per sub-band, the sub-bands' Jacobians
+/// stacked); `linearized` is the controller's model of the same kind, `pairwise` the loop's estimator.
+template <class Truth, class Pairwise>
+json maintain(const ExperimentSpec& x, const Truth& linearized, const Truth& truth, const Vector& command, Pairwise& pairwise,
+              const fs::path& out, Session& report) {
+    constexpr bool over_band = requires { truth.band(); };
     const MaintenanceSettings& m = x.maintenance;
     const auto t_jacobian = clock_type::now();
-    const Jacobian jacobian = relinearization(linearized, x.dark_hole)(command);
-    report.line("maintenance: Jacobian at the loop's last command in %.1f s; %ld images of %.3g s, drift %.3g nm per actuator per sqrt(image)",
-                seconds_since(t_jacobian), m.images, m.exposure_s, m.drift.actuator_m_per_sqrt_image * 1e9);
-    const std::vector<Eigen::Index> pixels = x.dark_hole.indices();
+    const Jacobian jacobian = [&] {
+        if constexpr (over_band) return band_relinearization(linearized, x.dark_hole, sub_band_weights(truth.band()))(command);
+        else return relinearization(linearized, x.dark_hole)(command);
+    }();
+    report.line("maintenance: Jacobian at the loop's last command in %.1f s; %ld images of %.3g s, drift %.3g nm per actuator, %.3g nm of "
+                "wavefront and %.3g of log-amplitude rms per sqrt(image)%s", seconds_since(t_jacobian), m.images, m.exposure_s,
+                m.drift.actuator_m_per_sqrt_image * 1e9, m.drift.wavefront_m_per_sqrt_image * 1e9, m.drift.log_amplitude_per_sqrt_image,
+                over_band ? ", a camera and a filter per sub-band" : "");
+    const auto instrument_at = [&](const NoiseOptions& noise, DriftOptions drift) {
+        if constexpr (over_band) return BroadbandInstrument(truth, BandCamera::per_sub_band, noise, drift);
+        else return SimulatedInstrument(truth, noise, drift);
+    };
     const auto run = [&](const std::string& method, double flux, auto& estimator, int every) {
         const auto start = clock_type::now();
         const NoiseOptions noise{.peak_photons_per_second = flux, .exposure_s = m.exposure_s, .read_noise_e = m.read_noise_e, .seed = m.seed};
-        SimulatedInstrument instrument(truth, noise, m.drift);
+        auto instrument = instrument_at(noise, m.drift);
         Efc<Tikhonov> controller(jacobian, Tikhonov{m.tikhonov}, {.gain = m.gain});
         MaintenanceSeries s{.method = method, .photons_per_second = flux};
         int averaged = 0, estimated = 0;
@@ -573,7 +584,7 @@ json maintain(const ExperimentSpec& x, const OpticalModel<C>& linearized, const 
             s.estimation_images += r.estimation_images;
             if (r.command.size() == 0) return;  // the step's images all went to its estimate
             ++s.science_images;
-            const double dark = mean_normalized_intensity(Image(instrument.true_field(r.command).abs2()), x.dark_hole);
+            const double dark = mean_normalized_intensity(instrument.true_image(r.command), x.dark_hole);
             s.images.push_back(static_cast<double>(r.images));
             s.dark_hole.push_back(dark);
             s.science.push_back(r.mean_normalized_intensity);
@@ -593,16 +604,32 @@ json maintain(const ExperimentSpec& x, const OpticalModel<C>& linearized, const 
                     m.images, s.seconds);
         return s;
     };
-    PerfectEstimator perfect(x.dark_hole);
+    auto perfect = [&] {
+        if constexpr (over_band) return BandPerfectEstimator(x.dark_hole, sub_band_weights(truth.band()));
+        else return PerfectEstimator(x.dark_hole);
+    }();
     const auto ekf_at = [&](double flux) {
         EkfOptions options = m.ekf;
         options.drift_m_per_sqrt_image = m.drift.actuator_m_per_sqrt_image;
         options.peak_photons = flux * m.exposure_s;
         options.read_noise_e = m.read_noise_e;
-        EkfEstimator ekf(jacobian, x.dark_hole, options);
+        auto ekf = [&] {
+            if constexpr (over_band) return BandEkfEstimator(jacobian, truth.band(), x.dark_hole, options);
+            else return EkfEstimator(jacobian, x.dark_hole, options);
+        }();
+        // the aberrations' drift, which the actuators' walk does not describe, as the filter's own process noise
+        if (m.drift.aberrations_drift()) {
+            const auto noise_of = [&](const auto& model) {
+                return aberration_process_noise(model, x.dark_hole.on(model.focal_grid()), command, m.drift.wavefront_m_per_sqrt_image,
+                                                m.drift.log_amplitude_per_sqrt_image, m.drift.power_law);
+            };
+            if constexpr (over_band)
+                for (std::size_t b = 0; b < truth.sub_band_count(); ++b) ekf.add_process_noise(b, noise_of(linearized.sub_band_model(b)));
+            else
+                ekf.add_process_noise(noise_of(linearized));
+        }
         // the loop's last pair-wise estimate, with the images' noise at this flux and no drift yet
-        SimulatedInstrument before(truth, {.peak_photons_per_second = flux, .exposure_s = m.exposure_s, .read_noise_e = m.read_noise_e,
-                                           .seed = m.seed + 1000});
+        auto before = instrument_at({.peak_photons_per_second = flux, .exposure_s = m.exposure_s, .read_noise_e = m.read_noise_e, .seed = m.seed + 1000}, {});
         ekf.start(pairwise.estimate(before, command), command, m.start_relative_variance);
         return run("ekf", flux, ekf, 1);
     };
@@ -876,6 +903,9 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
             write_invertibility(out, shown.inverse_smallest_singular_value(), x);
             json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
             result["flagged_pixels"] = flagged;
+            // a filter per sub-band needs a camera per sub-band (the spec refuses maintenance with broadband probing)
+            if constexpr (std::is_same_v<std::decay_t<decltype(estimator)>, BandPairwiseEstimator<C>>)
+                if (x.maintenance.enabled) result["maintenance"] = maintain(x, linearized, truth, report.records.back().command, estimator, out, report);
             return checked(std::move(result));
         };
         if (broadband_probes) {

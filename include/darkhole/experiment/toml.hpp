@@ -959,7 +959,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     co.bad_pixels = control.pairwise.bad_pixels;
 
     const Section mt_s(cfg, "maintenance", {"enabled", "images", "exposure_s", "photons_per_second", "read_noise_e", "seed", "drift_nm",
-                                            "drift_seed", "gain", "tikhonov", "dither_uncertainty", "dither_nm", "model_error",
+                                            "drift_seed", "drift_wavefront_nm", "drift_log_amplitude", "drift_power_law", "gain", "tikhonov", "dither_uncertainty", "dither_nm", "model_error",
                                             "start_relative_variance", "reprobe_every", "references", "average_from", "flux_scan"});
     MaintenanceSettings mt;
     mt.enabled = mt_s.boolean("enabled", false);
@@ -973,6 +973,12 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     mt.drift.actuator_m_per_sqrt_image = mt_s.number("drift_nm", 0.3, [](double v) { return v >= 0 && v < 100; },
                                                      "a drift of 0 to 100 nm per actuator per image (a random walk: nm per square root of an image)") * 1e-9;
     mt.drift.seed = static_cast<std::uint64_t>(mt_s.integer("drift_seed", 7, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    mt.drift.wavefront_m_per_sqrt_image = mt_s.number("drift_wavefront_nm", 0.0, [](double v) { return v >= 0 && v < 100; },
+                                                      "a drift of 0 to 100 nm rms of the entrance wavefront per sqrt(image)") * 1e-9;
+    mt.drift.log_amplitude_per_sqrt_image = mt_s.number("drift_log_amplitude", 0.0, [](double v) { return v >= 0 && v < 0.1; },
+                                                        "a drift of 0 to 0.1 rms of the entrance log-amplitude per sqrt(image)");
+    mt.drift.power_law = mt_s.number("drift_power_law", 2.0, [](double v) { return v >= 0 && v <= 10; },
+                                     "an exponent from 0 to 10 (the aberration steps' PSD falls as f^-power_law)");
     mt.gain = mt_s.number("gain", mt.gain, [](double v) { return v > 0 && v <= 1; }, "a loop gain in (0, 1]");
     mt.tikhonov = mt_s.number("tikhonov", mt.tikhonov, positive, "a positive Tikhonov parameter relative to the largest singular value");
     mt.ekf.dither_uncertainty = mt_s.number("dither_uncertainty", mt.ekf.dither_uncertainty, [](double v) { return v >= 0 && v <= 1e4; },
@@ -990,7 +996,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     mt.flux_scan = mt_s.numbers("flux_scan", flux_ok, flux_expected);
     if (mt.enabled) {
         if (instrument.files()) mt_s.fail("enabled", "false with [instrument] kind = \"files\" (maintenance drifts a simulated bench)", "true");
-        if (bandwidth_nm > 0) mt_s.fail("enabled", "false over a band (maintenance is monochromatic for now)", "true");
+        if (bandwidth_nm > 0 && control.estimator_mode == "broadband")
+            mt_s.fail("enabled", "false with [estimator] mode = \"broadband\" (over a band the filters need a camera per sub-band)", "true");
         if (control.method != "efc") mt_s.fail("enabled", "false unless [control] method = \"efc\" (the filter needs the Jacobian)", "true");
         if (control.estimator != "pairwise")
             mt_s.fail("enabled", "false unless [estimator] kind = \"pairwise\" (the filter starts from the loop's pair-wise estimate)", "true");
@@ -999,7 +1006,9 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     if (mt.enabled)
         all["maintenance"] = {{"images", mt.images}, {"exposure_s", mt.exposure_s}, {"photons_per_second", mt.photons_per_second},
                               {"read_noise_e", mt.read_noise_e}, {"seed", mt.seed}, {"drift_nm_per_sqrt_image", mt.drift.actuator_m_per_sqrt_image * 1e9},
-                              {"drift_seed", mt.drift.seed}, {"gain", mt.gain}, {"tikhonov", mt.tikhonov},
+                              {"drift_seed", mt.drift.seed},
+                              {"drift_wavefront_nm_per_sqrt_image", mt.drift.wavefront_m_per_sqrt_image * 1e9},
+                              {"drift_log_amplitude_per_sqrt_image", mt.drift.log_amplitude_per_sqrt_image}, {"drift_power_law", mt.drift.power_law}, {"gain", mt.gain}, {"tikhonov", mt.tikhonov},
                               {"dither_uncertainty", mt.ekf.dither_uncertainty}, {"dither_nm", mt.ekf.dither_m * 1e9}, {"model_error", mt.ekf.model_error},
                               {"start_relative_variance", mt.start_relative_variance}, {"reprobe_every", mt.reprobe_every},
                               {"references", mt.references}, {"average_from", mt.average_from}, {"flux_scan", mt.flux_scan}};

@@ -13,6 +13,7 @@
 #include <optional>
 #include <vector>
 
+#include "darkhole/estimation/band_pairwise.hpp"
 #include "darkhole/estimation/ekf.hpp"
 #include "darkhole/loop/dark_hole_loop.hpp"
 
@@ -73,6 +74,19 @@ namespace detail {
 template <class E>
 constexpr bool images_are_science = requires { requires E::images_are_science; };
 
+/// A band's estimate (stacked, each sub-band times √w_b) against the simulation's true sub-band fields stacked the
+/// same way: ‖x − E‖/‖E‖ over the valid values.
+template <class I>
+double band_estimation_error(const FieldEstimate& estimate, I& instrument, const Vector& command, const Region& dark_hole,
+                             const std::vector<double>& weights) {
+    const FieldEstimate truth = BandPerfectEstimator(dark_hole, weights).estimate(instrument, command);
+    require_count(estimate.field.size(), truth.field.size(), "maintenance estimate", "values (one per pixel of every sub-band)");
+    double error = 0, norm = 0;
+    for (Eigen::Index i = 0; i < truth.field.size(); ++i)
+        if (estimate.valid(i)) error += std::norm(estimate.field(i) - truth.field(i)), norm += std::norm(truth.field(i));
+    return norm > 0 ? std::sqrt(error / norm) : std::numeric_limits<double>::quiet_NaN();
+}
+
 inline void require_maintenance_options(const MaintenanceOptions& options) {
     require(options.images >= 1, "MaintenanceOptions images", "at least one image", options.images);
     require(options.estimate_every >= 0, "MaintenanceOptions estimate_every", "a non-negative period (0: never)", options.estimate_every);
@@ -98,7 +112,10 @@ std::vector<MaintenanceRecord> continue_maintenance(I& instrument, E& estimator,
             const auto images = static_cast<long>(r.estimate.images.size());
             state.last_estimate = images + (science_estimates && images > 0 ? 0 : 1);
             taken += images;
-            if constexpr (FieldInstrument<I>) r.estimate_relative_error = estimation_error(r.estimate, instrument.true_field(command), dark_hole).relative;
+            if constexpr (FieldInstrument<I>)
+                r.estimate_relative_error = estimation_error(r.estimate, instrument.true_field(command), dark_hole).relative;
+            else if constexpr (requires { estimator.weights(); instrument.true_field(command, std::size_t{0}); })
+                r.estimate_relative_error = band_estimation_error(r.estimate, instrument, command, dark_hole, estimator.weights());
             if (science_estimates && images > 0) {
                 science = r.estimate.images.back();
                 r.command = command;

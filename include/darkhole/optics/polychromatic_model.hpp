@@ -76,6 +76,21 @@ public:
     [[nodiscard]] PolychromaticModel with_aberrations(Aberrations aberrations) const {
         return {reference_.with_aberrations(std::move(aberrations)), band_};
     }
+    /// The same band with other aberrations (given at the reference wavelength), every wavelength's optics kept: each
+    /// model's phase is scaled to its wavelength as `at_wavelength` scales it, without its coronagraph built again (a
+    /// bench whose aberrations drift from image to image).
+    [[nodiscard]] PolychromaticModel with_aberrations_kept_optics(const Aberrations& aberrations) const {
+        const auto at = [&](const OpticalModel<C>& m) {
+            const double ratio = m.wavelength_m() / reference_.wavelength_m();
+            return m.with_aberrations({.log_amplitude = aberrations.log_amplitude, .phase = aberrations.phase / ratio});
+        };
+        PolychromaticModel copy = *this;
+        copy.reference_ = reference_.with_aberrations(aberrations);
+        for (OpticalModel<C>& m : copy.centres_) m = at(m);
+        for (std::vector<OpticalModel<C>>& models : copy.samples_)
+            for (OpticalModel<C>& m : models) m = at(m);
+        return copy;
+    }
     /// Gives every wavelength's model other aberrations (given at the reference wavelength) in place: each model
     /// keeps its address, so what holds `sub_band_model(b)` (a Jacobian hook, a calibration's believed band) sees them.
     void set_aberrations(const Aberrations& aberrations) {

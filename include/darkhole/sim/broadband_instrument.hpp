@@ -3,6 +3,7 @@
 // imaging, an integral-field spectrograph's channels). Each camera's image integrates its wavelengths first and
 // takes its noise once, as a detector does.
 
+#include <optional>
 #include <vector>
 
 #include "darkhole/optics/polychromatic_model.hpp"
@@ -25,7 +26,9 @@ public:
     /// `noise.peak_photons_per_second` is the whole band's flux at the off-axis peak; a sub-band camera receives its
     /// sub-band's share of it.
     BroadbandInstrument(PolychromaticModel<C> truth, BandCamera camera, NoiseOptions noise = {}, DriftOptions drift = {})
-        : truth_(std::move(truth)), camera_(camera), noise_(noise), drift_(drift, truth_.reference().actuator_count()) {
+        : truth_(std::move(truth)), camera_(camera), noise_(noise), drift_(drift, truth_.reference().actuator_count()),
+          aberration_drift_(drift, truth_.reference().pupil_grid(), Image((truth_.reference().entrance_amplitude() > 0).template cast<double>()),
+                            truth_.reference().wavelength_m()) {
         detail::require_noise_options(noise);
     }
 
@@ -38,22 +41,25 @@ public:
     void resume_after(long images) {
         detail::require(images >= 0, "BroadbandInstrument::resume_after images", "a non-negative count", images);
         images_ = images;
-        drift_.at(images_);
+        step_drift();
     }
     /// The heights the actuators have drifted by so far (zero without a drift; stepped once per exposure).
     [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
+    /// The phase (radians at the reference wavelength) and log-amplitude the entrance aberrations have drifted by so far.
+    [[nodiscard]] const Aberrations& aberration_drift() const { return aberration_drift_.maps(); }
 
     /// One exposure for DM `command`: one image per camera (one, or one per sub-band), each with its own noise.
     [[nodiscard]] std::vector<Image> images(const Vector& given) {
-        drift_.at(++images_);
+        ++images_;
+        step_drift();
         const Vector command = drifted(given);
         std::vector<Image> out;
         if (camera_ == BandCamera::broadband) {
-            out.push_back(detail::noisy_image(truth_.normalized_intensity(command), noise_, images_));
+            out.push_back(detail::noisy_image(now().normalized_intensity(command), noise_, images_));
             return out;
         }
         for (std::size_t b = 0; b < truth_.sub_band_count(); ++b)
-            out.push_back(detail::noisy_image(truth_.sub_band_intensity(command, b), noise_, images_, static_cast<int>(b),
+            out.push_back(detail::noisy_image(now().sub_band_intensity(command, b), noise_, images_, static_cast<int>(b),
                                               truth_.band().sub_bands()[b].weight()));
         return out;
     }
@@ -68,9 +74,11 @@ public:
     /// With a camera per sub-band, the sub-band images `image` last summed (what a model calibration fits); empty
     /// with one camera or before the first image.
     [[nodiscard]] const std::vector<Image>& last_sub_band_images() const { return last_sub_band_images_; }
+    /// The noise-free image of the whole band's light for `command` (simulation only), with the drift so far.
+    [[nodiscard]] Image true_image(const Vector& command) const { return now().normalized_intensity(drifted(command)); }
     /// The true normalised field of sub-band `b` at its centre wavelength (simulation only), with the drift so far.
     [[nodiscard]] Field true_field(const Vector& command, std::size_t b) const {
-        return truth_.sub_band_model(b).detector_field(drifted(command));
+        return now().sub_band_model(b).detector_field(drifted(command));
     }
 
 private:
@@ -80,10 +88,23 @@ private:
         return command + drift_.heights();
     }
 
+    /// The bench as it is now: the truth with the aberrations' drift so far.
+    [[nodiscard]] const PolychromaticModel<C>& now() const { return current_ ? *current_ : truth_; }
+    /// The drifts after the exposures taken so far; the bench of now when its aberrations drift.
+    void step_drift() {
+        drift_.at(images_);
+        if (!aberration_drift_.drifts() || aberration_drift_.images() == images_) return;
+        const Aberrations& d = aberration_drift_.at(images_);
+        const Aberrations& base = truth_.reference().aberrations();
+        current_.emplace(truth_.with_aberrations_kept_optics({.log_amplitude = base.log_amplitude + d.log_amplitude, .phase = base.phase + d.phase}));
+    }
+
     PolychromaticModel<C> truth_;
     BandCamera camera_;
     NoiseOptions noise_;
     ActuatorDrift drift_;
+    AberrationDrift aberration_drift_;
+    std::optional<PolychromaticModel<C>> current_;  // truth_ with the aberrations' drift so far, when they drift
     long images_ = 0;
     std::vector<Image> last_sub_band_images_;
 };

@@ -1,35 +1,66 @@
 #pragma once
-// Drift of a simulated bench: the DM's actuators walk at random (Brownian drift of their heights), one step before
-// each image. The step of image n is drawn from a generator seeded by (seed, n), so the drift after n images is a
-// function of the seed and n alone: a resumed run, which knows n, drifts the same way as one that never stopped.
+// Drift of a simulated bench: the DM's actuators walk at random (Brownian drift of their heights), and so do the
+// entrance aberrations (phase and log-amplitude), one step before each image. The step of image n is drawn from a
+// generator seeded by (seed, n), so the drift after n images is a function of the seed and n alone: a resumed run,
+// which knows n, drifts the same way as one that never stopped.
+//
+// Each aberration step is a random screen with a power spectral density ∝ |f|^(−power_law) (up to the pupil
+// sampling's Nyquist frequency, by `PhaseScreens`), scaled to the step's rms over the pupil: with the default
+// exponent 2, the spectrum of the paper's aberrations (sphere::paper_aberrations), so the optics drift as they were
+// polished, their low orders most.
 
 #include <cmath>
 #include <cstdint>
+#include <optional>
 #include <random>
 
 #include "darkhole/core/error.hpp"
+#include "darkhole/core/grid.hpp"
 #include "darkhole/core/random.hpp"
 #include "darkhole/core/types.hpp"
+#include "darkhole/masks/shapes.hpp"
+#include "darkhole/optics/aberrations.hpp"
+#include "darkhole/sim/ao_residuals.hpp"
 
 namespace darkhole {
 
-/// A random walk of every actuator's height, stepped once per image; all zero = no drift.
+/// A random walk of every actuator's height and of the entrance aberrations, stepped once per image; all zero = no
+/// drift. For a rate per √second, multiply each by √(exposure in seconds).
 struct DriftOptions {
-    /// rms change of each actuator's height per image, metres: after n images each height has moved by this × √n
-    /// rms. For a rate per √second, multiply by √(exposure in seconds).
+    /// rms change of each actuator's height per image, metres: after n images each height has moved by this × √n rms.
     double actuator_m_per_sqrt_image = 0.0;
     std::uint64_t seed = 7;
+    /// rms change of the entrance wavefront over the pupil per image, metres (the phase at the model's wavelength is
+    /// 2π/λ times it).
+    double wavefront_m_per_sqrt_image = 0.0;
+    /// rms change of the entrance log-amplitude over the pupil per image (1e-4: 0.01 %).
+    double log_amplitude_per_sqrt_image = 0.0;
+    /// The aberration steps' spatial PSD ∝ |f|^(−power_law).
+    double power_law = 2.0;
+
+    [[nodiscard]] bool aberrations_drift() const { return wavefront_m_per_sqrt_image > 0 || log_amplitude_per_sqrt_image > 0; }
 };
+
+namespace detail {
+
+inline void require_drift_options(const DriftOptions& o) {
+    require(std::isfinite(o.actuator_m_per_sqrt_image) && o.actuator_m_per_sqrt_image >= 0 && o.actuator_m_per_sqrt_image < 1e-3,
+            "DriftOptions actuator_m_per_sqrt_image", "a drift of 0 to 1 mm per image, in metres", o.actuator_m_per_sqrt_image);
+    require(std::isfinite(o.wavefront_m_per_sqrt_image) && o.wavefront_m_per_sqrt_image >= 0 && o.wavefront_m_per_sqrt_image < 1e-3,
+            "DriftOptions wavefront_m_per_sqrt_image", "a drift of 0 to 1 mm rms per image, in metres", o.wavefront_m_per_sqrt_image);
+    require(std::isfinite(o.log_amplitude_per_sqrt_image) && o.log_amplitude_per_sqrt_image >= 0 && o.log_amplitude_per_sqrt_image < 1,
+            "DriftOptions log_amplitude_per_sqrt_image", "a drift of 0 to 1 rms per image", o.log_amplitude_per_sqrt_image);
+    require(std::isfinite(o.power_law) && o.power_law >= 0 && o.power_law <= 10, "DriftOptions power_law", "an exponent from 0 to 10", o.power_law);
+}
+
+}  // namespace detail
 
 /// The heights the actuators have drifted by after a number of images.
 class ActuatorDrift {
 public:
     ActuatorDrift() = default;
     ActuatorDrift(DriftOptions options, Eigen::Index actuators) : options_(options), heights_(Vector::Zero(actuators)) {
-        detail::require(std::isfinite(options.actuator_m_per_sqrt_image) && options.actuator_m_per_sqrt_image >= 0 &&
-                            options.actuator_m_per_sqrt_image < 1e-3,
-                        "DriftOptions actuator_m_per_sqrt_image", "a drift of 0 to 1 mm per image, in metres",
-                        options.actuator_m_per_sqrt_image);
+        detail::require_drift_options(options);
     }
 
     [[nodiscard]] bool drifts() const { return options_.actuator_m_per_sqrt_image > 0; }
@@ -56,6 +87,58 @@ private:
 
     DriftOptions options_;
     Vector heights_;
+    long images_ = 0;
+};
+
+/// The phase and log-amplitude the entrance aberrations have drifted by after a number of images, on a pupil grid.
+class AberrationDrift {
+public:
+    /// `pupil` weighs the steps' rms (its transmission); the phase is in radians at `wavelength_m`.
+    AberrationDrift(DriftOptions options, const PupilGrid& grid, const Image& pupil, double wavelength_m)
+        : options_(options), weights_(transmission_map(pupil, grid, "AberrationDrift pupil")), wavelength_m_(wavelength_m) {
+        detail::require_drift_options(options);
+        detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "AberrationDrift wavelength_m", "a positive wavelength in metres", wavelength_m);
+        detail::require(weights_.sum() > 0, "AberrationDrift pupil", "a pupil with some transmission");
+        drift_ = {.log_amplitude = Image::Zero(grid.size(), grid.size()), .phase = Image::Zero(grid.size(), grid.size())};
+        if (options.aberrations_drift()) {
+            const double p = options.power_law;
+            // any scale: each step is normalised to its rms below
+            screens_.emplace(grid, [p](double fx, double fy) { return std::pow(std::hypot(fx, fy), -p); }, options.seed);
+        }
+    }
+
+    [[nodiscard]] bool drifts() const { return options_.aberrations_drift(); }
+    /// The drift after the images counted so far.
+    [[nodiscard]] const Aberrations& maps() const { return drift_; }
+    [[nodiscard]] long images() const { return images_; }
+
+    /// The drift after `images` images: the next steps added, or (going back, for a resumed run) all of them again.
+    const Aberrations& at(long images) {
+        detail::require(images >= 0, "AberrationDrift images", "a non-negative count", images);
+        if (!drifts()) return drift_;
+        if (images < images_) drift_.phase.setZero(), drift_.log_amplitude.setZero(), images_ = 0;
+        for (; images_ < images; ++images_) {
+            // one draw per image: its real part steps the phase, its imaginary part (independent) the log-amplitude
+            const Field pair = screens_->draw(static_cast<std::uint64_t>(images_ + 1));
+            drift_.phase += (2 * pi / wavelength_m_ * options_.wavefront_m_per_sqrt_image) * unit_rms(pair.real());
+            drift_.log_amplitude += options_.log_amplitude_per_sqrt_image * unit_rms(pair.imag());
+        }
+        return drift_;
+    }
+
+private:
+    /// `screen` less its mean over the pupil, scaled to unit rms there.
+    [[nodiscard]] Image unit_rms(Image screen) const {
+        const double weight = weights_.sum();
+        screen -= (weights_ * screen).sum() / weight;
+        return screen / std::sqrt((weights_ * screen.square()).sum() / weight);
+    }
+
+    DriftOptions options_;
+    Image weights_;
+    double wavelength_m_;
+    std::optional<PhaseScreens> screens_;
+    Aberrations drift_;
     long images_ = 0;
 };
 

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <optional>
 #include <random>
 #include <vector>
 
@@ -80,13 +81,14 @@ inline Image noisy_image(Image intensity, const NoiseOptions& noise, long image_
 }  // namespace detail
 
 /// Images of the true optical system in normalised intensity. `true_field` gives the simulation's truth, for
-/// the perfect estimator and for error metrics. With a drift, the actuators walk one step before each image, and
-/// every image and true field is of the command plus the drift so far.
+/// the perfect estimator and for error metrics. With a drift, the actuators and the entrance aberrations walk one
+/// step before each image, and every image and true field is of the bench drifted so far.
 template <Coronagraph C>
 class SimulatedInstrument {
 public:
     explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {}, DriftOptions drift = {})
-        : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_.actuator_count()) {
+        : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_.actuator_count()),
+          aberration_drift_(drift, truth_.pupil_grid(), Image((truth_.entrance_amplitude() > 0).template cast<double>()), truth_.wavelength_m()) {
         detail::require_noise_options(noise);
     }
 
@@ -99,18 +101,23 @@ public:
     void resume_after(long images) {
         detail::require(images >= 0, "SimulatedInstrument::resume_after images", "a non-negative count", images);
         images_ = images;
-        drift_.at(images_);
+        step_drift();
     }
     /// The heights the actuators have drifted by so far (zero without a drift).
     [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
+    /// The phase (radians at the truth's wavelength) and log-amplitude the entrance aberrations have drifted by so far.
+    [[nodiscard]] const Aberrations& aberration_drift() const { return aberration_drift_.maps(); }
 
     /// A normalised-intensity image for DM `command`, with noise if configured.
     [[nodiscard]] Image image(const Vector& command) {
-        drift_.at(++images_);
-        return detail::noisy_image(truth_.normalized_intensity(drifted(command)), noise_, images_);
+        ++images_;
+        step_drift();
+        return detail::noisy_image(now().normalized_intensity(drifted(command)), noise_, images_);
     }
     /// The true normalised detector field for `command` (simulation only), with the drift so far.
-    [[nodiscard]] Field true_field(const Vector& command) const { return truth_.detector_field(drifted(command)); }
+    [[nodiscard]] Field true_field(const Vector& command) const { return now().detector_field(drifted(command)); }
+    /// The noise-free image for `command` (simulation only), with the drift so far.
+    [[nodiscard]] Image true_image(const Vector& command) const { return now().normalized_intensity(drifted(command)); }
 
 private:
     [[nodiscard]] Vector drifted(const Vector& command) const {
@@ -119,9 +126,22 @@ private:
         return command + drift_.heights();
     }
 
+    /// The bench as it is now: the truth with the aberrations' drift so far.
+    [[nodiscard]] const OpticalModel<C>& now() const { return current_ ? *current_ : truth_; }
+    /// The drifts after the images taken so far; the bench of now when its aberrations drift.
+    void step_drift() {
+        drift_.at(images_);
+        if (!aberration_drift_.drifts() || aberration_drift_.images() == images_) return;
+        const Aberrations& d = aberration_drift_.at(images_);
+        const Aberrations& base = truth_.aberrations();
+        current_.emplace(truth_.with_aberrations({.log_amplitude = base.log_amplitude + d.log_amplitude, .phase = base.phase + d.phase}));
+    }
+
     OpticalModel<C> truth_;
     NoiseOptions noise_;
     ActuatorDrift drift_;
+    AberrationDrift aberration_drift_;
+    std::optional<OpticalModel<C>> current_;  // truth_ with the aberrations' drift so far, when they drift
     long images_ = 0;
 };
 
