@@ -90,6 +90,10 @@ expect_failure(files_without_outbox "[instrument]\nkind = \"files\"\ninbox = \"b
                "files_without_outbox.toml: instrument.outbox: expected the folder the commands are written to")
 expect_failure(simulated_bench_in_process "[simulated_bench]\noffset_x_px = 0.3\n"
                "simulated_bench_in_process.toml:1: simulated_bench: expected \\[simulated_bench\\] only with \\[instrument\\] kind = \"files\"")
+expect_failure(bench_drift_negative "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[simulated_bench]\ndrift_wavefront_nm = -1\n"
+               "bench_drift_negative.toml:6: simulated_bench.drift_wavefront_nm: expected a drift of 0 to 100 nm rms of the entrance wavefront")
+expect_failure(maintenance_broadband "[optics]\nbandwidth_nm = 167\n[estimator]\nmode = \"broadband\"\n[maintenance]\nenabled = true\n"
+               "maintenance_broadband.toml:6: maintenance.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
 expect_failure(files_over_band "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n"
                "files_over_band.toml:2: optics.bandwidth_nm: expected 0 with \\[instrument\\] kind = \"files\"")
 expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"

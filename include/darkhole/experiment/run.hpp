@@ -1133,10 +1133,10 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
     if (misplaced) {
         const DetectorPlacement placement =
             DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
-        SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise);
+        SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise, sb.drift);
         served = serve(instrument);
     } else {
-        SimulatedInstrument instrument(truth, sb.noise);
+        SimulatedInstrument instrument(truth, sb.noise, sb.drift);
         served = serve(instrument);
     }
     if (serving)

@@ -58,6 +58,8 @@ struct InstrumentSettings {
 struct SimulatedBenchSettings {
     Aberrations truth;
     NoiseOptions noise;
+    /// The bench's drift, stepped once per image it serves (none by default).
+    DriftOptions drift = {};
     double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
     long images = 0;
     /// Images in detector counts instead of normalised intensity: (I · peak rate · flat + dark) · exposure, the

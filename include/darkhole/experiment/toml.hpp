@@ -410,6 +410,25 @@ inline NoiseOptions noise_options(const Section& s, const std::string& seed_key,
     return noise;
 }
 
+/// A simulated bench's drift from `s`: drift_nm (the actuators'), drift_wavefront_nm, drift_log_amplitude (the entrance
+/// aberrations', each per sqrt(image)), drift_power_law and drift_seed; recorded in `d`.
+inline DriftOptions drift_options(const Section& s, double actuator_nm, json& d) {
+    DriftOptions drift;
+    drift.actuator_m_per_sqrt_image = s.number("drift_nm", actuator_nm, [](double v) { return v >= 0 && v < 100; },
+                                               "a drift of 0 to 100 nm per actuator per image (a random walk: nm per square root of an image)") * 1e-9;
+    drift.seed = static_cast<std::uint64_t>(s.integer("drift_seed", 7, [](auto v) { return v >= 0; }, "a non-negative seed"));
+    drift.wavefront_m_per_sqrt_image = s.number("drift_wavefront_nm", 0.0, [](double v) { return v >= 0 && v < 100; },
+                                                "a drift of 0 to 100 nm rms of the entrance wavefront per sqrt(image)") * 1e-9;
+    drift.log_amplitude_per_sqrt_image = s.number("drift_log_amplitude", 0.0, [](double v) { return v >= 0 && v < 0.1; },
+                                                  "a drift of 0 to 0.1 rms of the entrance log-amplitude per sqrt(image)");
+    drift.power_law = s.number("drift_power_law", 2.0, [](double v) { return v >= 0 && v <= 10; },
+                               "an exponent from 0 to 10 (the aberration steps' PSD falls as f^-power_law)");
+    d.update({{"drift_nm_per_sqrt_image", drift.actuator_m_per_sqrt_image * 1e9}, {"drift_seed", drift.seed},
+              {"drift_wavefront_nm_per_sqrt_image", drift.wavefront_m_per_sqrt_image * 1e9},
+              {"drift_log_amplitude_per_sqrt_image", drift.log_amplitude_per_sqrt_image}, {"drift_power_law", drift.power_law}});
+    return drift;
+}
+
 }  // namespace detail::toml_spec
 
 /// Reads and checks the whole configuration (FITS maps included) and builds the experiment's spec: a broken
@@ -783,9 +802,11 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                                     "power_law", "seed", "remove_tip_tilt", "photons_per_second", "exposure_s", "read_noise_e",
                                                     "background_e_per_s", "noise_seed", "counts", "flat_rms", "dark_counts_per_s",
                                                     "bad_pixels", "defects_seed", "nd_transmission", "psf_exposure_s",
-                                                    "psf_through_aberrations"});
+                                                    "psf_through_aberrations", "drift_nm", "drift_wavefront_nm", "drift_log_amplitude",
+                                                    "drift_power_law", "drift_seed"});
         simulated.truth = generated_aberrations(sb_s, grid, pupil, wavelength_m, simulated_json);
         simulated.noise = noise_options(sb_s, "noise_seed", simulated_json);
+        simulated.drift = drift_options(sb_s, 0.0, simulated_json);
         const auto offset = [](double v) { return std::abs(v) <= 20; };
         simulated.offset_x_px = sb_s.number("offset_x_px", 0.0, offset, "an offset within ±20 pixels");
         simulated.offset_y_px = sb_s.number("offset_y_px", 0.0, offset, "an offset within ±20 pixels");
@@ -970,15 +991,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     mt.photons_per_second = mt_s.number("photons_per_second", mt.photons_per_second, flux_ok, flux_expected);
     mt.read_noise_e = mt_s.number("read_noise_e", 0.0, [](double v) { return v >= 0 && v <= 1e6; }, "a read noise of 0 to 1e6 electrons");
     mt.seed = static_cast<std::uint64_t>(mt_s.integer("seed", 3, [](auto v) { return v >= 0; }, "a non-negative seed"));
-    mt.drift.actuator_m_per_sqrt_image = mt_s.number("drift_nm", 0.3, [](double v) { return v >= 0 && v < 100; },
-                                                     "a drift of 0 to 100 nm per actuator per image (a random walk: nm per square root of an image)") * 1e-9;
-    mt.drift.seed = static_cast<std::uint64_t>(mt_s.integer("drift_seed", 7, [](auto v) { return v >= 0; }, "a non-negative seed"));
-    mt.drift.wavefront_m_per_sqrt_image = mt_s.number("drift_wavefront_nm", 0.0, [](double v) { return v >= 0 && v < 100; },
-                                                      "a drift of 0 to 100 nm rms of the entrance wavefront per sqrt(image)") * 1e-9;
-    mt.drift.log_amplitude_per_sqrt_image = mt_s.number("drift_log_amplitude", 0.0, [](double v) { return v >= 0 && v < 0.1; },
-                                                        "a drift of 0 to 0.1 rms of the entrance log-amplitude per sqrt(image)");
-    mt.drift.power_law = mt_s.number("drift_power_law", 2.0, [](double v) { return v >= 0 && v <= 10; },
-                                     "an exponent from 0 to 10 (the aberration steps' PSD falls as f^-power_law)");
+    json drift_json;
+    mt.drift = drift_options(mt_s, 0.3, drift_json);
     mt.gain = mt_s.number("gain", mt.gain, [](double v) { return v > 0 && v <= 1; }, "a loop gain in (0, 1]");
     mt.tikhonov = mt_s.number("tikhonov", mt.tikhonov, positive, "a positive Tikhonov parameter relative to the largest singular value");
     mt.ekf.dither_uncertainty = mt_s.number("dither_uncertainty", mt.ekf.dither_uncertainty, [](double v) { return v >= 0 && v <= 1e4; },
@@ -1003,15 +1017,14 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
             mt_s.fail("enabled", "false unless [estimator] kind = \"pairwise\" (the filter starts from the loop's pair-wise estimate)", "true");
         if (centring.registers()) mt_s.fail("enabled", "false with a centring (maintenance runs on the model's own detector)", "true");
     }
-    if (mt.enabled)
+    if (mt.enabled) {
         all["maintenance"] = {{"images", mt.images}, {"exposure_s", mt.exposure_s}, {"photons_per_second", mt.photons_per_second},
-                              {"read_noise_e", mt.read_noise_e}, {"seed", mt.seed}, {"drift_nm_per_sqrt_image", mt.drift.actuator_m_per_sqrt_image * 1e9},
-                              {"drift_seed", mt.drift.seed},
-                              {"drift_wavefront_nm_per_sqrt_image", mt.drift.wavefront_m_per_sqrt_image * 1e9},
-                              {"drift_log_amplitude_per_sqrt_image", mt.drift.log_amplitude_per_sqrt_image}, {"drift_power_law", mt.drift.power_law}, {"gain", mt.gain}, {"tikhonov", mt.tikhonov},
+                              {"read_noise_e", mt.read_noise_e}, {"seed", mt.seed}, {"gain", mt.gain}, {"tikhonov", mt.tikhonov},
                               {"dither_uncertainty", mt.ekf.dither_uncertainty}, {"dither_nm", mt.ekf.dither_m * 1e9}, {"model_error", mt.ekf.model_error},
                               {"start_relative_variance", mt.start_relative_variance}, {"reprobe_every", mt.reprobe_every},
                               {"references", mt.references}, {"average_from", mt.average_from}, {"flux_scan", mt.flux_scan}};
+        all["maintenance"].update(drift_json);
+    }
 
     // a controller that knows the truth has another Jacobian (and cache key)
     if (control.jacobian_model == "truth") model["jacobian_model"] = {{"kind", "truth"}, {"aberrations", ab}};
