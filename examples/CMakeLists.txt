@@ -117,15 +117,17 @@ if(DARKHOLE_BUILD_TESTS)
     "unknown_key|--set,control.gian=0.5|control.gian: expected one of the keys")
   add_executable(fits_tool darkhole/tests/fits_tool.cpp)
   target_link_libraries(fits_tool PRIVATE darkhole::io)
-  # config|DEEPER_BY in 2 iterations (measured 12.4, 5.5, 12.6)
-  foreach(case sphere_internal_half|8 sphere_internal_full|3.5 sphere_vlt_half|8)
+  # config|DEEPER_BY|FIRST_RUN_ONLY in 2 iterations (measured 12.4, 5.5, 12.6). The cache and the probes subcommand are
+  # one code path for every Lyot configuration: tested on the main job's.
+  foreach(case sphere_internal_half|8|OFF sphere_internal_full|3.5|ON sphere_vlt_half|8|ON)
     string(REPLACE "|" ";" fields "${case}")
     list(GET fields 0 config)
     list(GET fields 1 deeper_by)
+    list(GET fields 2 first_run_only)
     add_test(NAME darkhole_run_${config}
       COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
               -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_${config}
-              -DDEEPER_BY=${deeper_by}
+              -DDEEPER_BY=${deeper_by} -DFIRST_RUN_ONLY=${first_run_only}
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_config.cmake)
   endforeach()
   # The vortex bench: one run on a 64-pixel pupil (the cache and the probes subcommand are the Lyot configurations' to
@@ -168,6 +170,10 @@ if(DARKHOLE_BUILD_TESTS)
   # (matrix_bench.toml), which must dig 2x (measured 29-41x, Release, 2026-12-21). A cell behind files must also give its
   # in-process twin's records (1e-9), and runs after it. A band behind files is refused before anything is written: a
   # bench returns one image per command, not one per sub-band camera.
+  # The cells share one Jacobian cache (a twin behind files and the Python matrix reuse the Jacobian its cell
+  # computed), emptied before the cells run so that a rebuilt program never reads a Jacobian of the last build.
+  add_test(NAME darkhole_matrix_cache COMMAND ${CMAKE_COMMAND} -E rm -rf ${CMAKE_CURRENT_BINARY_DIR}/matrix_jacobian_cache)
+  set_tests_properties(darkhole_matrix_cache PROPERTIES FIXTURES_SETUP matrix_cache)
   foreach(dms 1 2)
     foreach(light mono band)
       foreach(fpm aplc vortex)
@@ -187,14 +193,14 @@ if(DARKHOLE_BUILD_TESTS)
                       "-DCELL=${dms};${light};${fpm};${calibration};${instrument}" ${extra}
                       -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/capability_matrix.cmake)
             # early in the run (a fresh clone has no timings to order by), so that the Python matrix does not wait at the end
-            set_tests_properties(darkhole_matrix_${cell} PROPERTIES COST 9000)
+            set_tests_properties(darkhole_matrix_${cell} PROPERTIES COST 9000 FIXTURES_REQUIRED matrix_cache)
             # every cell sets up python_matrix's fixture (python/CMakeLists.txt), which runs them again from Python
             if(instrument STREQUAL "simulated")
               set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP "darkhole_matrix;matrix_${twin}")
             elseif(light STREQUAL "band")
               set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix)
             else()
-              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix FIXTURES_REQUIRED matrix_${twin})
+              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix FIXTURES_REQUIRED "matrix_cache;matrix_${twin}")
             endif()
           endforeach()
         endforeach()

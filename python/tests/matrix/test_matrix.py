@@ -61,7 +61,8 @@ def test_a_cell_from_python_gives_the_records_of_darkhole_run(tmp_path, name):
         bench = subprocess.Popen([os.environ["DARKHOLE_PROGRAM"], "simulate-bench", str(config), "--outbox", str(tmp_path / "outbox"),
                                   "--inbox", str(tmp_path / "inbox"), "--timeout", "120", *[a for line in lines for a in ("--set", line)]])
     try:
-        result = dh.run_experiment(spec, out=tmp_path / "out", checkpoint=False)
+        # the cells' Jacobian cache: the model's Jacobian as the program computed it, bit for bit
+        result = dh.run_experiment(spec, out=tmp_path / "out", checkpoint=False, cache_dir=pathlib.Path(MATRIX) / "matrix_jacobian_cache")
     finally:
         if bench is not None:
             assert bench.wait(timeout=120) == 0
