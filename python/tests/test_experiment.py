@@ -103,3 +103,18 @@ def test_a_spec_is_edited_key_by_key_and_checked_each_time():
     before = spec.dark_hole.count()
     spec.set("dark_hole.depth_lambda_d", 3.0)  # what follows from a key follows it (the 48-pixel detector reaches 6.9 λ/D)
     assert 0 < spec.dark_hole.count() < before
+
+
+def test_maintenance_runs_from_python_and_spends_no_image_on_estimation(tmp_path):
+    # [maintenance] from Python: the same experiment room; the EKF alone (no references), 12 images after 2 iterations
+    spec = dh.ExperimentSpec.from_toml(CONFIGS / "sphere_maintenance.toml",
+                                       set={**SMALL, "detector.pixels": 48, "maintenance.images": 12, "maintenance.average_from": 4,
+                                            "maintenance.references": False, "maintenance.flux_scan": []})
+    result = dh.run_experiment(spec, out=tmp_path / "out", checkpoint=False)
+    jsonschema.validate(result.summary, SCHEMA)
+    runs = result.summary["maintenance"]["runs"]
+    assert [r["method"] for r in runs] == ["ekf"]
+    assert runs[0]["estimation_images"] == 0 and runs[0]["science_images"] == 12
+    # the held dark hole stays near the dug one (2 iterations at 64 pupil pixels), far from the start's
+    assert runs[0]["mean_dark_hole"] < 0.1 * result.records[0].mean_normalized_intensity
+    assert (tmp_path / "out" / "maintenance.csv").read_text().count("\n") == 1 + 12

@@ -262,7 +262,7 @@ TEST_CASE("over a band each sub-band's filter is the one-wavelength EKF of its c
         // by hand: one dither for both (the larger rms either filter asks for), each filter its own camera's image
         const double rms = std::max(apart[0].dither_rms(), apart[1].dither_rms());
         const Vector d = apart[0].dither(k, rms);
-        CHECK((e.commands.front() - (command + d)).norm() == 0);
+        CHECK((e.commands.front() - (command + d)).norm() <= 1e-12 * d.norm());  // the rms from the filters apart, equal to rounding
         const std::vector<Image> images = twin.images(command + d);
         for (std::size_t b = 0; b < 2; ++b) {
             const ComplexVector mine = apart[b].update(images[b], command, d);

@@ -208,8 +208,8 @@ TEST_CASE("[maintenance]: after the loop the run holds the drifting dark hole, w
     CHECK_THROWS_WITH_AS(refused({"maintenance.flux_scan=[0]"}), doctest::Contains("maintenance.flux_scan"), ConfigError);
     CHECK_THROWS_WITH_AS(refused({"maintenance.average_from=40"}), doctest::Contains("maintenance.average_from"), ConfigError);
     // over a 10 % band: a camera and a filter per sub-band; broadband probing (one camera) is refused
-    const std::vector<std::string> band = {"optics.bandwidth_nm=167", "control.subbands=2", "optics.wavelengths=2", "maintenance.images=24",
-                                           "maintenance.average_from=12", "maintenance.flux_scan=[]"};
+    const std::vector<std::string> band = {"optics.bandwidth_nm=167", "control.subbands=2", "optics.wavelengths=2", "control.iterations=2",
+                                           "maintenance.images=16", "maintenance.average_from=8", "maintenance.flux_scan=[]"};
     auto broadband = band;
     broadband.push_back("estimator.mode=\"broadband\"");
     CHECK_THROWS_WITH_AS(refused(broadband), doctest::Contains("maintenance.enabled"), ConfigError);
@@ -217,7 +217,7 @@ TEST_CASE("[maintenance]: after the loop the run holds the drifting dark hole, w
     std::map<std::string, nlohmann::json> band_runs;
     for (const auto& r : over_band.summary["maintenance"]["runs"]) band_runs[r["method"].get<std::string>()] = r;
     const double band_open = band_runs["open_loop"]["mean_dark_hole"], band_ekf = band_runs["ekf"]["mean_dark_hole"];
-    MESSAGE("over the band, images 13-24: open loop ", band_open, ", EKF ", band_ekf, " (estimate error ", band_runs["ekf"]["mean_estimate_relative_error"],
+    MESSAGE("over the band, images 9-16: open loop ", band_open, ", EKF ", band_ekf, " (estimate error ", band_runs["ekf"]["mean_estimate_relative_error"],
             "), perfect ", band_runs["perfect"]["mean_dark_hole"].get<double>());
     CHECK(band_ekf < band_open / 3);
     CHECK(band_runs["perfect"]["mean_dark_hole"].get<double>() < band_ekf);

@@ -390,9 +390,9 @@ TEST_CASE("a loop through the file exchange with file_bench_simulator in another
     std::filesystem::create_directories(work / "outbox");
     std::filesystem::create_directories(work / "inbox");
     file_bench::BenchSettings settings;
-    settings.pupil_pixels = 96;
+    settings.pupil_pixels = 64;  // the same exchange at half the cost of 96
     std::vector<std::string> args = {DARKHOLE_FILE_BENCH_SIMULATOR, "--outbox", (work / "outbox").string(), "--inbox", (work / "inbox").string(),
-                                     "--pupil-pixels", "96", "--timeout", "300"};
+                                     "--pupil-pixels", "64", "--timeout", "300"};
     std::vector<char*> argv;
     for (auto& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);

@@ -138,7 +138,8 @@ int main(int argc, char** argv) {
     fs::create_directories(work);
     std::vector<std::string> extra(argv + 4, argv + argc);
     const auto args = [&](const fs::path& out, bool resume) {
-        std::vector<std::string> a = {program, "run", config, "--out", out.string(), "--quiet", "--no-cache"};
+        // one Jacobian cache: the uninterrupted run computes the Jacobian, every later start reads it (the same doubles)
+        std::vector<std::string> a = {program, "run", config, "--out", out.string(), "--quiet", "--cache-dir", (work / "cache").string()};
         a.insert(a.end(), extra.begin(), extra.end());
         if (resume) a.push_back("--resume");
         return a;

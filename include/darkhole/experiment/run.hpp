@@ -543,7 +543,7 @@ double brightest_pixel_fraction(const OpticalModel<C>& model, const DetectorPlac
 struct MaintenanceSeries {
     std::string method;
     double photons_per_second = 0;
-    std::vector<double> images, dark_hole, science, error;
+    std::vector<double> images = {}, dark_hole = {}, science = {}, error = {};
     double mean_dark_hole = 0, mean_science = 0, mean_error = 0;
     long science_images = 0, estimation_images = 0;
     double seconds = 0;
@@ -1160,7 +1160,7 @@ ExperimentResult run_on_instrument(const ExperimentSpec& spec, const OpticalMode
     const auto start = clock_type::now();
     if (spec.broadband())
         detail::fail<ConfigError>(where(spec, "optics.bandwidth_nm"), "0 with an instrument of your own (over a band the experiment needs a "
-                                  "camera per sub-band: compose BandPairwiseEstimator and band_jacobian with it, as the README's band section shows)",
+                                  "camera per sub-band: compose BandPairwiseEstimator and band_jacobian with it, as docs/library.md's band section shows)",
                                   "a band");
     if constexpr (!FieldInstrument<I>)
         if (spec.control.estimator == "perfect")
