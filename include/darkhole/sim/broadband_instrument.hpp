@@ -3,7 +3,6 @@
 // imaging, an integral-field spectrograph's channels). Each camera's image integrates its wavelengths first and
 // takes its noise once, as a detector does.
 
-#include <optional>
 #include <vector>
 
 #include "darkhole/optics/polychromatic_model.hpp"
@@ -26,9 +25,7 @@ public:
     /// `noise.peak_photons_per_second` is the whole band's flux at the off-axis peak; a sub-band camera receives its
     /// sub-band's share of it.
     BroadbandInstrument(PolychromaticModel<C> truth, BandCamera camera, NoiseOptions noise = {}, DriftOptions drift = {})
-        : truth_(std::move(truth)), camera_(camera), noise_(noise), drift_(drift, truth_.reference().actuator_count()),
-          aberration_drift_(drift, truth_.reference().pupil_grid(), Image((truth_.reference().entrance_amplitude() > 0).template cast<double>()),
-                            truth_.reference().wavelength_m()) {
+        : truth_(std::move(truth)), camera_(camera), noise_(noise), drift_(drift, truth_.reference()) {
         detail::require_noise_options(noise);
     }
 
@@ -46,7 +43,7 @@ public:
     /// The heights the actuators have drifted by so far (zero without a drift; stepped once per exposure).
     [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
     /// The phase (radians at the reference wavelength) and log-amplitude the entrance aberrations have drifted by so far.
-    [[nodiscard]] const Aberrations& aberration_drift() const { return aberration_drift_.maps(); }
+    [[nodiscard]] const Aberrations& aberration_drift() const { return drift_.maps(); }
 
     /// One exposure for DM `command`: one image per camera (one, or one per sub-band), each with its own noise.
     [[nodiscard]] std::vector<Image> images(const Vector& given) {
@@ -82,29 +79,16 @@ public:
     }
 
 private:
-    [[nodiscard]] Vector drifted(const Vector& command) const {
-        if (!drift_.drifts()) return command;
-        detail::require_count<Eigen::Index>(command.size(), drift_.heights().size(), "BroadbandInstrument command", "heights (one per actuator)");
-        return command + drift_.heights();
-    }
-
-    /// The bench as it is now: the truth with the aberrations' drift so far.
-    [[nodiscard]] const PolychromaticModel<C>& now() const { return current_ ? *current_ : truth_; }
-    /// The drifts after the exposures taken so far; the bench of now when its aberrations drift.
+    [[nodiscard]] Vector drifted(const Vector& command) const { return drift_.drifted(command, "BroadbandInstrument command"); }
+    [[nodiscard]] const PolychromaticModel<C>& now() const { return drift_.now(truth_); }
     void step_drift() {
-        drift_.at(images_);
-        if (!aberration_drift_.drifts() || aberration_drift_.images() == images_) return;
-        const Aberrations& d = aberration_drift_.at(images_);
-        const Aberrations& base = truth_.reference().aberrations();
-        current_.emplace(truth_.with_aberrations_kept_optics({.log_amplitude = base.log_amplitude + d.log_amplitude, .phase = base.phase + d.phase}));
+        drift_.at(images_, truth_.reference().aberrations(), [this](const Aberrations& a) { return truth_.with_aberrations_kept_optics(a); });
     }
 
     PolychromaticModel<C> truth_;
     BandCamera camera_;
     NoiseOptions noise_;
-    ActuatorDrift drift_;
-    AberrationDrift aberration_drift_;
-    std::optional<PolychromaticModel<C>> current_;  // truth_ with the aberrations' drift so far, when they drift
+    BenchDrift<PolychromaticModel<C>> drift_;
     long images_ = 0;
     std::vector<Image> last_sub_band_images_;
 };

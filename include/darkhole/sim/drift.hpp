@@ -142,4 +142,43 @@ private:
     long images_ = 0;
 };
 
+/// The drifts of a simulated bench after the images it has taken, and the bench as it is now: the instruments'
+/// shared part. `Model` is the truth's type (an `OpticalModel`, or a `PolychromaticModel` whose aberrations are
+/// given at its reference wavelength); `reference` gives the DM, the pupil and that wavelength.
+template <class Model>
+class BenchDrift {
+public:
+    template <class Reference>
+    BenchDrift(DriftOptions options, const Reference& reference)
+        : actuators_(options, reference.actuator_count()),
+          aberrations_(options, reference.pupil_grid(), Image((reference.entrance_amplitude() > 0).template cast<double>()), reference.wavelength_m()) {}
+
+    /// The heights the actuators have drifted by, and the maps the aberrations have drifted by.
+    [[nodiscard]] const Vector& heights() const { return actuators_.heights(); }
+    [[nodiscard]] const Aberrations& maps() const { return aberrations_.maps(); }
+
+    /// The drifts after `images` images. When the aberrations drift, the bench of now is `rebuild(base + drift)`, the
+    /// truth with aberrations `base` plus the maps' drift.
+    template <class Rebuild>
+    void at(long images, const Aberrations& base, Rebuild&& rebuild) {
+        actuators_.at(images);
+        if (!aberrations_.drifts() || aberrations_.images() == images) return;
+        const Aberrations& d = aberrations_.at(images);
+        current_.emplace(rebuild(Aberrations{.log_amplitude = base.log_amplitude + d.log_amplitude, .phase = base.phase + d.phase}));
+    }
+    /// The bench as it is now: `truth` with the aberrations' drift so far.
+    [[nodiscard]] const Model& now(const Model& truth) const { return current_ ? *current_ : truth; }
+    /// `command` plus the actuators' drift so far (`argument` names it if its length is wrong).
+    [[nodiscard]] Vector drifted(const Vector& command, const char* argument) const {
+        if (!actuators_.drifts()) return command;
+        detail::require_count<Eigen::Index>(command.size(), actuators_.heights().size(), argument, "heights (one per actuator)");
+        return command + actuators_.heights();
+    }
+
+private:
+    ActuatorDrift actuators_;
+    AberrationDrift aberrations_;
+    std::optional<Model> current_;  // the truth with the aberrations' drift so far, when they drift
+};
+
 }  // namespace darkhole

@@ -8,7 +8,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#include <optional>
 #include <random>
 #include <vector>
 
@@ -87,8 +86,7 @@ template <Coronagraph C>
 class SimulatedInstrument {
 public:
     explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {}, DriftOptions drift = {})
-        : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_.actuator_count()),
-          aberration_drift_(drift, truth_.pupil_grid(), Image((truth_.entrance_amplitude() > 0).template cast<double>()), truth_.wavelength_m()) {
+        : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_) {
         detail::require_noise_options(noise);
     }
 
@@ -106,7 +104,7 @@ public:
     /// The heights the actuators have drifted by so far (zero without a drift).
     [[nodiscard]] const Vector& drift() const { return drift_.heights(); }
     /// The phase (radians at the truth's wavelength) and log-amplitude the entrance aberrations have drifted by so far.
-    [[nodiscard]] const Aberrations& aberration_drift() const { return aberration_drift_.maps(); }
+    [[nodiscard]] const Aberrations& aberration_drift() const { return drift_.maps(); }
 
     /// A normalised-intensity image for DM `command`, with noise if configured.
     [[nodiscard]] Image image(const Vector& command) {
@@ -120,28 +118,15 @@ public:
     [[nodiscard]] Image true_image(const Vector& command) const { return now().normalized_intensity(drifted(command)); }
 
 private:
-    [[nodiscard]] Vector drifted(const Vector& command) const {
-        if (!drift_.drifts()) return command;
-        detail::require_count<Eigen::Index>(command.size(), truth_.actuator_count(), "SimulatedInstrument command", "heights (one per actuator)");
-        return command + drift_.heights();
-    }
-
-    /// The bench as it is now: the truth with the aberrations' drift so far.
-    [[nodiscard]] const OpticalModel<C>& now() const { return current_ ? *current_ : truth_; }
-    /// The drifts after the images taken so far; the bench of now when its aberrations drift.
+    [[nodiscard]] Vector drifted(const Vector& command) const { return drift_.drifted(command, "SimulatedInstrument command"); }
+    [[nodiscard]] const OpticalModel<C>& now() const { return drift_.now(truth_); }
     void step_drift() {
-        drift_.at(images_);
-        if (!aberration_drift_.drifts() || aberration_drift_.images() == images_) return;
-        const Aberrations& d = aberration_drift_.at(images_);
-        const Aberrations& base = truth_.aberrations();
-        current_.emplace(truth_.with_aberrations({.log_amplitude = base.log_amplitude + d.log_amplitude, .phase = base.phase + d.phase}));
+        drift_.at(images_, truth_.aberrations(), [this](Aberrations a) { return truth_.with_aberrations(std::move(a)); });
     }
 
     OpticalModel<C> truth_;
     NoiseOptions noise_;
-    ActuatorDrift drift_;
-    AberrationDrift aberration_drift_;
-    std::optional<OpticalModel<C>> current_;  // truth_ with the aberrations' drift so far, when they drift
+    BenchDrift<OpticalModel<C>> drift_;
     long images_ = 0;
 };
 
