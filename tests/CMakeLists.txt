@@ -19,6 +19,7 @@ add_library(darkhole_test_objects OBJECT
   optics/test_band.cpp
   optics/test_fresnel.cpp
   optics/test_phase_masks.cpp
+  optics/test_patch_imaging.cpp
   io/test_files.cpp
   control/test_jacobian.cpp
   control/test_efc.cpp
@@ -40,7 +41,7 @@ target_link_libraries(darkhole_test_objects PUBLIC darkhole::experiment doctest:
 target_compile_definitions(darkhole_test_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
 # Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
 # two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 15)
+set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 16)
 target_include_directories(darkhole_test_objects PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_test_objects PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)

@@ -15,6 +15,7 @@
 #include "darkhole/core/parallel.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/patch_imaging.hpp"
 #include "darkhole/optics/registration.hpp"
 
 namespace darkhole {
@@ -38,19 +39,6 @@ struct Jacobian {
 using JacobianProgress = std::function<void(Eigen::Index done, Eigen::Index total)>;
 
 namespace detail {
-
-/// Rows [row0, row0 + rows) and columns [col0, col0 + cols) of the smallest box holding a region.
-struct Box {
-    Eigen::Index row0, rows, col0, cols;
-};
-inline Box bounding_box(const Region& region) {
-    Eigen::Index r_min = region.map().rows(), r_max = -1, c_min = region.map().cols(), c_max = -1;
-    for (Eigen::Index c = 0; c < region.map().cols(); ++c)
-        for (Eigen::Index r = 0; r < region.map().rows(); ++r)
-            if (region.map()(r, c)) r_min = std::min(r_min, r), r_max = std::max(r_max, r), c_min = std::min(c_min, c), c_max = std::max(c_max, c);
-    require(r_max >= 0, "dark_hole", "a region with at least one pixel");
-    return {r_min, r_max - r_min + 1, c_min, c_max - c_min + 1};
-}
 
 template <Coronagraph C>
 void require_jacobian_inputs(const OpticalModel<C>& model, const Region& dark_hole, const Vector& command) {
@@ -152,95 +140,49 @@ Jacobian jacobian_by_propagation(const OpticalModel<C>& model, const Region& dar
     return j;
 }
 
-namespace detail {
-
-/// Pivoted Cholesky factor of a Hermitian positive semi-definite matrix, a ≈ F·Fᴴ, stopped once the largest
-/// diagonal entry left is below `tolerance` times the first pivot. The entries left bound the error (their sum
-/// is the trace of the remainder), and for a spectrum that falls as fast as the Babinet term's the rank is
-/// close to that of an eigen-decomposition, at a small fraction of its cost.
-inline Eigen::MatrixXcd pivoted_cholesky(const Eigen::MatrixXcd& a, double tolerance) {
-    const Eigen::Index n = a.rows();
-    Eigen::VectorXd left = a.diagonal().real();
-    const double first = left.maxCoeff();
-    Eigen::MatrixXcd f(n, n);
-    Eigen::Index rank = 0;
-    while (rank < n) {
-        Eigen::Index pivot = 0;
-        const double d = left.maxCoeff(&pivot);
-        if (!(d > tolerance * first)) break;
-        f.col(rank) = (a.col(pivot) - f.leftCols(rank) * f.row(pivot).head(rank).adjoint()) / std::sqrt(d);
-        left -= f.col(rank).cwiseAbs2();
-        left(pivot) = 0;
-        ++rank;
-    }
-    return f.leftCols(std::max<Eigen::Index>(rank, 1));
-}
-
-inline bool same_map(const Image& a, const Image& b) {
-    return a.rows() == b.rows() && a.cols() == b.cols() && (a == b).all();
-}
-
-}  // namespace detail
-
 /// The part of a Jacobian that depends only on the coronagraph and the dark hole, not on the DM state or the
 /// aberrations: build it once and re-linearise with it as often as the loop needs.
 ///
-/// For the Lyot coronagraph ∂E/∂a_k = i·(4π/λ)·(D[L·X_k] − D[L·B⁻¹[M·B[X_k]]]), X_k = W·h_k the entrance field
-/// W times actuator k's influence h_k. The direct term is a transform of the influence patch alone. The Babinet
-/// term is a fixed linear map of X_k, and the plan stores it in low-rank form. Each MFT kernel to the mask grid
-/// is B = A·Vᴴ (rank r ≈ 20 for SPHERE's 4.3 λ/D mask), so B[X] = A_y·Y·A_xᵀ with the r × r coefficients
-/// Y = V_yᴴ·X·conj(V_x). The mask acts on Y as a Hermitian r² × r² matrix N, factored as N ≈ F·Fᴴ by pivoted
-/// Cholesky (R ≈ 130 columns), so the Babinet term of column k is P·(Fᴴ·vec Y_k), with P (dark-hole pixels × R)
-/// the dark-hole images of F's columns. Per actuator that is R multiply-adds per dark-hole pixel, in matrix
-/// products over batches of actuators, where a propagation costs about n²·(2m + detector size).
-/// Other coronagraph policies use their own exact forms (the perfect one is a projection, none is the direct
-/// term), and any further policy (the phase masks, a user's own) takes the general path, one propagation per
-/// actuator over threads (`jacobian_by_propagation`). Immutable after construction: share it freely.
+/// ∂E/∂a_k = i·(4π/λ)·C[X_k], X_k = W·h_k the entrance field W times actuator k's influence h_k: a patch, which
+/// `PatchImaging` carries to the dark hole in closed form for the Lyot, perfect and no coronagraph (the direct
+/// term of each patch, then the Babinet term of a batch of actuators in two matrix products). Any further policy
+/// (the phase masks, a user's own) takes the general path, one propagation per actuator over threads
+/// (`jacobian_by_propagation`). Immutable after construction: share it freely.
 template <Coronagraph C>
 class JacobianPlan {
+    static constexpr bool closed_form = patch_imaging_policy<C>;
     static constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
-    static constexpr bool perfect = std::is_same_v<C, PerfectCoronagraph>;
-    static constexpr bool none = std::is_same_v<C, NoCoronagraph>;
+    struct General {};  // the general path keeps nothing
 
 public:
     /// Precomputes what `model`'s coronagraph and `dark_hole` fix.
-    JacobianPlan(const OpticalModel<C>& model, const Region& dark_hole) : coronagraph_(model.coronagraph()), dark_hole_(dark_hole) {
-        detail::require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
-        detail::require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
-        if constexpr (lyot || perfect || none) {
-            box_ = detail::bounding_box(dark_hole);
-            dy_ = coronagraph_.detector_mft().kernel_y().middleRows(box_.row0, box_.rows);
-            dx_ = coronagraph_.detector_mft().kernel_x().middleRows(box_.col0, box_.cols);
-            const Eigen::Index grid_rows = dark_hole.grid().rows();
-            for (Eigen::Index p : dark_hole.indices()) box_pixels_.push_back((p % grid_rows - box_.row0) + box_.rows * (p / grid_rows - box_.col0));
-        }
-        if constexpr (perfect) {
-            const Image& ref = coronagraph_.reference_amplitude();
-            reference_image_ = to_dark_hole(dy_ * (ref * coronagraph_.lyot_stop()).template cast<Complex>().matrix() * dx_.transpose());
-        }
-        if constexpr (lyot) build_babinet();
-    }
+    JacobianPlan(const OpticalModel<C>& model, const Region& dark_hole) : coronagraph_(model.coronagraph()), dark_hole_(dark_hole), imaging_(make_imaging(model, dark_hole)) {}
 
     /// The dark hole the plan is for.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
     /// Lyot coronagraph: the number R of Babinet modes kept (0 for other policies).
-    [[nodiscard]] Eigen::Index babinet_modes() const { return modes_to_dark_hole_.cols(); }
+    [[nodiscard]] Eigen::Index babinet_modes() const {
+        if constexpr (closed_form) return imaging_.babinet_modes();
+        else return 0;
+    }
     /// Lyot coronagraph: the ranks kept of the mask-grid MFT kernels along y and x (0 for other policies).
-    [[nodiscard]] std::pair<Eigen::Index, Eigen::Index> mask_kernel_ranks() const { return {vy_h_.rows(), vx_c_.cols()}; }
+    [[nodiscard]] std::pair<Eigen::Index, Eigen::Index> mask_kernel_ranks() const {
+        if constexpr (closed_form) return imaging_.mask_kernel_ranks();
+        else return {0, 0};
+    }
 
     /// The Jacobian of `model` (with this plan's coronagraph; any aberrations) around `command`. `progress`, if
     /// given, hears of each finished batch of columns.
     [[nodiscard]] Jacobian operator()(const OpticalModel<C>& model, const Vector& command, const JacobianProgress& progress = {}) const {
         require_model(model);
         detail::require_jacobian_inputs(model, dark_hole_, command);
-        if constexpr (!(lyot || perfect || none)) {
+        if constexpr (!closed_form) {
             return jacobian_by_propagation(model, dark_hole_, command, progress);
         } else {
             Jacobian j = detail::empty_jacobian(model, dark_hole_, command);
             const detail::ColumnFields<C> column_field(model, j, command);
             const Complex factor = Complex(0.0, 4.0 * pi / model.wavelength_m()) * model.field_scale();
             const auto actuators = static_cast<Eigen::Index>(j.actuators.size());
-            const Eigen::Index coefficients = lyot ? vy_h_.rows() * vx_c_.cols() : 0;
             // Batches of columns, in parallel: the direct term and (Lyot) the coefficients Y_k of each patch, then
             // the Babinet term of the batch in two matrix products. Each thread reuses its buffers from batch to
             // batch: on a virtual machine, first touching fresh memory costs more than the products.
@@ -249,35 +191,18 @@ public:
             std::atomic<Eigen::Index> done{0};
 #pragma omp parallel
             {
-                Eigen::MatrixXcd x, stopped, half, box(box_.rows, box_.cols), y_batch(coefficients, batch), modes;
+                typename PatchImaging<C>::Buffers buffers;
+                Eigen::MatrixXcd y_batch(imaging_.coefficient_count(), batch);
 #pragma omp for schedule(dynamic)
                 for (Eigen::Index batch_index = 0; batch_index < batches; ++batch_index) {
                     const Eigen::Index first = batch_index * batch, count = std::min(batch, actuators - first);
                     for (Eigen::Index b = 0; b < count; ++b) {
                         const FieldPatch patch = column_field(first + b);
-                        const Eigen::Index rows = patch.values.rows(), cols = patch.values.cols();
-                        x = patch.values.matrix();
-                        stopped = (x.array() * coronagraph_.lyot_stop().block(patch.row0, patch.col0, rows, cols)).matrix();
-                        half.noalias() = stopped * dx_.middleCols(patch.col0, cols).transpose();
-                        box.noalias() = dy_.middleCols(patch.row0, rows) * half;
-                        auto column = j.matrix.col(first + b);
-                        gather_dark_hole(box, column);
-                        if constexpr (perfect) {
-                            const Complex projection =
-                                (x.array() * coronagraph_.reference_amplitude().block(patch.row0, patch.col0, rows, cols)).sum() /
-                                coronagraph_.reference_norm2();
-                            column -= projection * reference_image_;
-                        }
-                        if constexpr (lyot) {
-                            Eigen::Map<Eigen::MatrixXcd> y(y_batch.col(b).data(), vy_h_.rows(), vx_c_.cols());
-                            y.noalias() = vy_h_.middleCols(patch.row0, rows) * (x * vx_c_.middleRows(patch.col0, cols));
-                        }
+                        imaging_.direct(patch, j.matrix.col(first + b), buffers);
+                        if constexpr (lyot) imaging_.babinet_coefficients(patch, y_batch.col(b));
                     }
                     auto columns = j.matrix.middleCols(first, count);
-                    if constexpr (lyot) {
-                        modes.noalias() = mode_coefficients_ * y_batch.leftCols(count);
-                        columns.noalias() -= modes_to_dark_hole_ * modes;
-                    }
+                    if constexpr (lyot) imaging_.subtract_babinet(y_batch.leftCols(count), columns);
                     columns *= factor;
                     done += count;
                     if (progress) {
@@ -291,100 +216,26 @@ public:
     }
 
 private:
+    static auto make_imaging(const OpticalModel<C>& model, const Region& dark_hole) {
+        detail::require(dark_hole.grid() == model.focal_grid(), "dark_hole", "a region on the model's detector grid");
+        detail::require(!dark_hole.empty(), "dark_hole", "a region with at least one pixel");
+        if constexpr (closed_form) return PatchImaging<C>(model.coronagraph(), dark_hole);
+        else return General{};
+    }
+
     void require_model(const OpticalModel<C>& model) const {
         const C& c = model.coronagraph();
         bool same = c.pupil_grid() == coronagraph_.pupil_grid() && c.focal_grid() == coronagraph_.focal_grid() &&
                     detail::same_map(c.lyot_stop(), coronagraph_.lyot_stop());
         if constexpr (lyot) same = same && detail::same_map(c.fpm_area(), coronagraph_.fpm_area()) &&
                                    c.fpm().pixels_per_lambda_d() == coronagraph_.fpm().pixels_per_lambda_d();
-        if constexpr (perfect) same = same && detail::same_map(c.reference_amplitude(), coronagraph_.reference_amplitude());
+        if constexpr (std::is_same_v<C, PerfectCoronagraph>) same = same && detail::same_map(c.reference_amplitude(), coronagraph_.reference_amplitude());
         detail::require(same, "JacobianPlan model", "a model with the coronagraph the plan was built for");
-    }
-
-    /// Writes the dark-hole pixels of a box-sized image into `out`, in `Region::indices()` order.
-    template <class Out>
-    void gather_dark_hole(const Eigen::MatrixXcd& box, Out&& out) const {
-        for (std::size_t p = 0; p < box_pixels_.size(); ++p) out(static_cast<Eigen::Index>(p)) = box(box_pixels_[p]);
-    }
-    [[nodiscard]] Eigen::VectorXcd to_dark_hole(const Eigen::MatrixXcd& box) const {
-        Eigen::VectorXcd v(static_cast<Eigen::Index>(box_pixels_.size()));
-        gather_dark_hole(box, v);
-        return v;
-    }
-
-    void build_babinet() {
-        const detail::LowRankKernel &ky = coronagraph_.fpm_kernel_y(), &kx = coronagraph_.fpm_kernel_x();
-        const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols(), n = coronagraph_.pupil_grid().size();
-        vy_h_ = ky.v.adjoint();
-        vx_c_ = kx.v.conjugate();
-
-        // N maps the coefficients Y of B[X] = A_y·Y·A_xᵀ to those of the field back in the Lyot plane,
-        // B⁻¹[M·B[X]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·A_y·Y·A_xᵀ)·conj(A_x); N = (A ⊗ A)ᴴ·diag(M)·(A ⊗ A) is Hermitian.
-        const Eigen::MatrixXcd mask = coronagraph_.fpm_area().template cast<Complex>().matrix();
-        const Eigen::MatrixXcd ax_conj = kx.a.conjugate();
-        Eigen::MatrixXcd n_map(ry * rx, ry * rx);
-#pragma omp parallel for
-        for (Eigen::Index col = 0; col < ry * rx; ++col) {
-            const Eigen::Index a = col % ry, b = col / ry;
-            const Eigen::MatrixXcd z = (mask.array() * (ky.a.col(a) * kx.a.col(b).transpose()).array()).matrix();
-            const Eigen::MatrixXcd z_hat = ky.a.adjoint() * z * ax_conj;
-            n_map.col(col) = Eigen::Map<const Eigen::VectorXcd>(z_hat.data(), ry * rx);
-        }
-        const Eigen::MatrixXcd factor = detail::pivoted_cholesky(n_map, detail::babinet_rank_tolerance);
-        const Eigen::Index modes = factor.cols();
-        mode_coefficients_ = factor.adjoint();
-
-        // The dark-hole image of mode j, D[L·V_y·G_j·V_xᵀ] with G_j = F(:, j) as an r_y × r_x matrix, Lyot
-        // row by row: row y of the Lyot field is (V_y(y, :)·G_j)·V_xᵀ, and with K_y = V_xᵀ·diag(L(y, :))·D_xᵀ its
-        // stopped transform along x is (V_y(y, :)·G_j)·K_y. The transform along y is then one product with D_y.
-        Eigen::MatrixXcd g_by_row(ry, rx * modes);  // column d + r_x·j = G_j(:, d)
-        for (Eigen::Index jm = 0; jm < modes; ++jm)
-            g_by_row.middleCols(jm * rx, rx) = Eigen::Map<const Eigen::MatrixXcd>(factor.col(jm).data(), ry, rx);
-        const Image& stop = coronagraph_.lyot_stop();
-        std::vector<Eigen::Index> open_rows;
-        for (Eigen::Index y = 0; y < n; ++y)
-            if ((stop.row(y) != 0).any()) open_rows.push_back(y);
-        const auto open = static_cast<Eigen::Index>(open_rows.size());
-        std::vector<Eigen::MatrixXcd> k_t(open_rows.size());  // K_yᵀ, bc × r_x, for the rows the stop opens
-        Eigen::MatrixXcd dy_open(box_.rows, open);
-#pragma omp parallel for
-        for (Eigen::Index i = 0; i < open; ++i) {
-            const Eigen::Index y = open_rows[static_cast<std::size_t>(i)];
-            const Eigen::MatrixXcd stopped_v = stop.row(y).transpose().template cast<Complex>().matrix().asDiagonal() * kx.v;
-            k_t[static_cast<std::size_t>(i)].noalias() = dx_ * stopped_v;
-            dy_open.col(i) = dy_.col(y);
-        }
-        // A few modes at a time keep the Lyot-plane buffers in the caches (measured fastest from 2 to 8).
-        modes_to_dark_hole_.resize(static_cast<Eigen::Index>(box_pixels_.size()), modes);
-        constexpr Eigen::Index chunk = 8;
-        const Eigen::Index bc = box_.cols;
-#pragma omp parallel
-        {
-            Eigen::MatrixXcd stopped_rows(open, bc * chunk), images(box_.rows, bc * chunk);  // row y, column q + bc·j
-            Eigen::RowVectorXcd row(rx * chunk);
-#pragma omp for schedule(dynamic)
-            for (Eigen::Index first = 0; first < modes; first += chunk) {
-                const Eigen::Index count = std::min(chunk, modes - first);
-                for (Eigen::Index i = 0; i < open; ++i) {
-                    // column d + r_x·j: (V_y(y, :)·G_j)(d)
-                    row.leftCols(rx * count).noalias() = ky.v.row(open_rows[static_cast<std::size_t>(i)]) * g_by_row.middleCols(first * rx, rx * count);
-                    const Eigen::MatrixXcd hy = k_t[static_cast<std::size_t>(i)] * Eigen::Map<const Eigen::MatrixXcd>(row.data(), rx, count);
-                    stopped_rows.row(i).head(bc * count) = Eigen::Map<const Eigen::RowVectorXcd>(hy.data(), bc * count);
-                }
-                images.leftCols(bc * count).noalias() = dy_open * stopped_rows.leftCols(bc * count);
-                for (Eigen::Index jm = 0; jm < count; ++jm)
-                    gather_dark_hole(images.middleCols(jm * bc, bc), modes_to_dark_hole_.col(first + jm));
-            }
-        }
     }
 
     C coronagraph_;
     Region dark_hole_;
-    detail::Box box_{};
-    Eigen::MatrixXcd dy_, dx_;
-    std::vector<Eigen::Index> box_pixels_;
-    Eigen::VectorXcd reference_image_;
-    Eigen::MatrixXcd vy_h_, vx_c_, mode_coefficients_, modes_to_dark_hole_;
+    typename patch_imaging_or<C, General>::type imaging_;
 };
 
 /// The Jacobian of `model` over `dark_hole` around `command`, ∂E/∂a_k = i·(4π/λ)·C[W·h_k] with W the entrance
