@@ -124,6 +124,7 @@ int main(int argc, char** argv) {
     bench_app->add_flag("--quiet", o.quiet, "print nothing but errors");
     CLI11_PARSE(app, argc, argv);
     try {
+        keep_freed_memory();
         if (o.threads > 0) set_threads(o.threads);
         // every check of the configuration before anything is written
         const ExperimentSpec spec = spec_from_toml(ConfigFile(o.config, o.overrides));

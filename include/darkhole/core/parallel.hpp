@@ -12,6 +12,9 @@
 #ifdef __linux__
 #include <sys/mman.h>
 #endif
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 
 #include "darkhole/core/error.hpp"
 
@@ -24,6 +27,19 @@ inline void set_threads(int count) {
     omp_set_num_threads(count);
 #endif
     Eigen::setNbThreads(count);
+}
+
+/// Asks the C library (glibc) to keep the memory the kernels free for their next allocations instead of giving it
+/// back to the system: the propagations allocate and free many pupil- and detector-sized buffers, and on a virtual
+/// machine first touching fresh pages costs more than the products (a calibration's evaluation at 128 pupil pixels
+/// measured 73 ms without, 29 ms with). Process-wide: a program calls it once at its start; a library embedding
+/// darkhole in a process with its own allocator policy may leave it out. Returns whether the setting was taken.
+inline bool keep_freed_memory() {
+#if defined(__GLIBC__)
+    return ::mallopt(M_MMAP_THRESHOLD, 32 << 20) == 1 && ::mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1;
+#else
+    return false;
+#endif
 }
 
 /// The number of threads darkhole's kernels use (1 without OpenMP).
