@@ -103,8 +103,9 @@ void calibration_full_coarse(benchmark::State& state) {
 
 // One evaluation of the cost and gradient against the pupil sampling and the number of exposures: the SPHERE bench at
 // range(0) pupil pixels, range(1) exposures (the flat image, then ± each probe on a DM state that changes by a
-// smooth 5 nm rms command every 5 exposures, as the loop's are), the time of a 3-iteration search over its
-// evaluations, the preparation left out. A whole calibration is about 105 of them (100 L-BFGS iterations).
+// smooth 5 nm rms command every 5 exposures, as the loop's are), the probe images as patches (range(2) = 1) or
+// wholly propagated (0), the time of a 3-iteration search over its evaluations, the preparation left out. A whole
+// calibration is about 105 of them (100 L-BFGS iterations).
 void calibration_evaluation(benchmark::State& state) {
     const int pixels = static_cast<int>(state.range(0));
     const auto exposure_count = static_cast<std::size_t>(state.range(1));
@@ -128,7 +129,9 @@ void calibration_evaluation(benchmark::State& state) {
     }
     double per_evaluation = 0;
     for (auto _ : state) {
-        ModelCalibration<LyotCoronagraph> calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = 3});
+        const auto patches = state.range(2) == 1 ? CalibrationOptions::Patches::always : CalibrationOptions::Patches::never;
+        ModelCalibration<LyotCoronagraph> calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
+                                                      {.max_iterations = 3, .patch_propagation = patches});
         const CalibrationReport report = calibration.calibrate(exposures);
         per_evaluation = (report.seconds - report.seconds_preparation) / report.evaluations;
         state.SetIterationTime(per_evaluation);
@@ -151,7 +154,7 @@ BENCHMARK(calibration_cost)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseR
 BENCHMARK(calibration_full)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(calibration_full_coarse)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(calibration_evaluation)
-    ->ArgsProduct({{128, 256, 512}, {16, 32, 64}})
+    ->ArgsProduct({{128, 256, 512}, {16, 32, 64}, {0, 1}})
     ->Unit(benchmark::kMillisecond)
     ->Iterations(1)
     ->UseManualTime();

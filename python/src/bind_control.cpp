@@ -329,10 +329,15 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
     py::class_<Calibration>(m, "ModelCalibration",
                             "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
         .def(py::init([](const Model& model, const std::string& basis, int refinement, double phase_rms_rad, double log_amplitude_rms,
-                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e, int refine_iterations) {
+                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e, int refine_iterations,
+                         const std::string& patch_propagation) {
             CalibrationOptions o{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
                                  .peak_photons = peak_photons, .read_noise_e = read_noise_e, .max_iterations = max_iterations,
                                  .refine_iterations = refine_iterations};
+            if (patch_propagation == "always") o.patch_propagation = CalibrationOptions::Patches::always;
+            else if (patch_propagation == "never") o.patch_propagation = CalibrationOptions::Patches::never;
+            else if (patch_propagation != "where_cheaper")
+                detail::fail("ModelCalibration patch_propagation", "\"where_cheaper\", \"always\" or \"never\"", "\"", patch_propagation, "\"");
             const Image support = (model.entrance_amplitude() > 0).cast<double>();
             if (basis == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
             if (basis == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
@@ -343,9 +348,11 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
             detail::fail("ModelCalibration basis", "\"fine\", \"dm\" or \"pixels\"", "\"", basis, "\"");
         }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("phase_rms_rad") = 0.5,
              py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true, py::arg("max_iterations") = 100,
-             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("refine_iterations") = 10,
+             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("refine_iterations") = 10, py::arg("patch_propagation") = "where_cheaper",
              "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels; "
-             "refine_iterations: after a coarse search (search_first_on), the search's iterations at most on this model")
+             "refine_iterations: after a coarse search (search_first_on), the search's iterations at most on this model; "
+             "patch_propagation: \"where_cheaper\", \"always\" or \"never\": a probe image propagated as a patch of the image it probes "
+             "around (the same fit, faster where a patch is cheap)")
         .def("search_first_on", [](Calibration& c, const Model& coarse) {
             c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), c.options()));
         }, py::arg("coarse_model"),
@@ -366,7 +373,8 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
             }
             return py::dict(py::arg("initial_cost") = r.initial_cost, py::arg("final_cost") = r.final_cost, py::arg("iterations") = r.iterations,
                             py::arg("evaluations") = r.evaluations, py::arg("coarse_iterations") = r.coarse_iterations,
-                            py::arg("coarse_evaluations") = r.coarse_evaluations, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
+                            py::arg("coarse_evaluations") = r.coarse_evaluations, py::arg("exposures") = r.exposures,
+                            py::arg("patch_exposures") = r.patch_exposures, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
         }, py::arg("exposures"), "fits to [(command, image), …]; returns what the fit did");
 
     m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {

@@ -242,6 +242,28 @@ def test_a_calibration_searched_first_on_a_coarser_model_hands_its_maps_on(tiny)
         two_step.search_first_on(wrong)
 
 
+def test_probe_images_propagated_as_patches_fit_as_whole_propagations(tiny):
+    # the same exposures fitted with every probe image a patch of the flat image, and with none: the same search (a
+    # probe is a patch where its influence covers at most a ninth of the pupil grid: SPHERE's 41 actuators here)
+    grid = dh.PupilGrid(64, 8.0)
+    model = dh.OpticalModel(grid, tiny["detector"], dh.circular_aperture(grid), dh.lyot_stop(grid, 0.96, 0.20, 0.0), 2.15,
+                            dh.DmGeometry(actuators_across=41, pitch=0.025))
+    truth_model = model.with_aberrations(tiny["truth_model"].aberrations())
+    flat = model.flat_command()
+    probes = dh.probes_below_obstruction(model.dm(), 0.20, 100e-9)
+    exposures = [(c, truth_model.normalized_intensity(c)) for c in [flat] + [flat + p for p in probes] + [flat - p for p in probes]]
+    reports = {}
+    for mode in ("always", "never"):
+        calibration = dh.ModelCalibration(model, max_iterations=5, patch_propagation=mode)
+        reports[mode] = (calibration.calibrate(exposures), calibration.coefficients)
+    assert reports["always"][0]["patch_exposures"] == len(exposures) - 1
+    assert reports["never"][0]["patch_exposures"] == 0
+    assert reports["always"][0]["final_cost"] == pytest.approx(reports["never"][0]["final_cost"], rel=1e-9)
+    np.testing.assert_allclose(reports["always"][1], reports["never"][1], rtol=0, atol=1e-9 * np.abs(reports["never"][1]).max())
+    with pytest.raises(dh.Error, match="ModelCalibration patch_propagation"):
+        dh.ModelCalibration(model, patch_propagation="sometimes")
+
+
 def test_a_calibration_that_leaves_the_controller_alone_needs_no_jacobian_function(tiny):
     model = tiny["model"]
     flat = model.flat_command()

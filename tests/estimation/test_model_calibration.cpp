@@ -59,6 +59,16 @@ void check_gradient(const ModelCalibration<LyotCoronagraph>& calibration, const 
     CHECK(gradient.dot(direction) == doctest::Approx(numeric).epsilon(1e-5).scale(0));
 }
 
+/// Exposures of `truth` over its band as a camera per sub-band takes them, one per command.
+std::vector<Exposure> band_exposures(const PolychromaticModel<LyotCoronagraph>& truth, const std::vector<Vector>& commands) {
+    std::vector<Exposure> out;
+    for (const Vector& a : commands) {
+        std::vector<Image> sub_bands = truth.sub_band_intensities(a);
+        out.push_back({a, weighted_by_sub_band(truth.band(), sub_bands), std::move(sub_bands)});
+    }
+    return out;
+}
+
 }  // namespace
 
 TEST_CASE("coronagraph adjoints: <C e, d> = <e, C* d> for every policy, and the low-rank Babinet term equals the full kernels") {
@@ -190,6 +200,53 @@ TEST_CASE("calibration cost: the analytic gradient matches central differences, 
                                                   : CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
                                            options);
         check_gradient(calibration, exposures, pixels ? 10 : 9);
+    }
+}
+
+TEST_CASE("calibration: the probe exposures propagated as patches give the cost and gradient of whole propagations") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 4));
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 400e-9);
+    // the flat DM, its probes, a correction over the whole DM, the probes around it, and that command again
+    Vector corrected = model.flat_command();
+    for (int k : model.dm().active_actuators()) corrected(k) = 5e-9 * std::sin(0.37 * k);
+    std::vector<Vector> commands{model.flat_command()};
+    for (const auto& p : probes) commands.push_back(p);
+    commands.push_back(corrected);
+    for (const auto& p : probes) commands.push_back(corrected + p - model.flat_command());
+    commands.push_back(corrected);
+    std::vector<Exposure> exposures;
+    for (const Vector& a : commands) exposures.push_back({a, truth.normalized_intensity(a)});
+    const CalibrationBasis basis = CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude());
+    const Vector at = Vector::Constant(2 * basis.size(), 0.01);
+    // each compared calibration searches for 2 iterations only: what is checked there is which exposures were patches
+    const CalibrationOptions patches{.max_iterations = 2, .patch_propagation = CalibrationOptions::Patches::always},
+        whole{.max_iterations = 2, .patch_propagation = CalibrationOptions::Patches::never};
+    const auto compare = [&](const auto& with_patches, const auto& without, const std::vector<Exposure>& data) {
+        Vector g_patches, g_whole;
+        const double f_patches = with_patches.cost(data, at, &g_patches), f_whole = without.cost(data, at, &g_whole);
+        CHECK(f_patches == doctest::Approx(f_whole).epsilon(1e-11).scale(0));
+        CHECK((g_patches - g_whole).norm() < 1e-9 * g_whole.norm());
+        // every exposure but the flat and the corrected command is a patch of one of them (the repeat too)
+        auto a = with_patches;
+        CHECK(a.calibrate(data).patch_exposures == static_cast<Eigen::Index>(data.size()) - 2);
+        auto b = without;
+        CHECK(b.calibrate(data).patch_exposures == 0);
+    };
+    SUBCASE("on the model's grid") {
+        compare(ModelCalibration(model, basis, patches), ModelCalibration(model, basis, whole), exposures);
+    }
+    SUBCASE("on a registered detector") {
+        const DetectorPlacement placement = DetectorPlacement::of(bench.detector).moved(0.3, -0.2, 0.01);
+        const Registration registration =
+            Registration::of(model, placement, Registration::coverable_region(model.focal_grid(), placement, placement.detector_grid(64, 64)));
+        compare(ModelCalibration(model, basis, registration, patches), ModelCalibration(model, basis, registration, whole), exposures);
+    }
+    SUBCASE("over a band") {
+        const Band band = Band::with_wavelengths(model.wavelength_m(), 0.2, 2, 4);
+        const PolychromaticModel<LyotCoronagraph> ideal(model, band), band_truth(truth, band);
+        compare(ModelCalibration(ideal, basis, patches), ModelCalibration(ideal, basis, whole), band_exposures(band_truth, commands));
     }
 }
 
@@ -339,16 +396,6 @@ TEST_CASE("a calibrating loop resumed from its checkpoint file ends as one that 
 }
 
 namespace {
-
-/// Exposures of `truth` over its band as a camera per sub-band takes them: the flat DM and each probe.
-std::vector<Exposure> band_exposures(const PolychromaticModel<LyotCoronagraph>& truth, const std::vector<Vector>& commands) {
-    std::vector<Exposure> out;
-    for (const Vector& a : commands) {
-        std::vector<Image> sub_bands = truth.sub_band_intensities(a);
-        out.push_back({a, weighted_by_sub_band(truth.band(), sub_bands), std::move(sub_bands)});
-    }
-    return out;
-}
 
 /// The coefficients of `maps` on `CalibrationBasis::pixels(grid, support)` (β's then α's) and the default white
 /// prior at them, ½·(Σβ²/σ_β² + Σα²/σ_α²) with σ_β = 0.5 rad and σ_α = 0.15 (a pixel function has unit rms).

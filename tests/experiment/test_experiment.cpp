@@ -142,6 +142,14 @@ TEST_CASE("[calibration] search_pupil_pixels: the coarse search it sets up, and 
     CHECK(coarse.detector == spec.detector);
     CHECK(coarse.lyot_stop.sum() == doctest::Approx(spec.lyot_stop.sum() / 4).epsilon(1e-12).scale(0));
     CHECK(coarse.template model<LyotCoronagraph>().pupil_grid() == coarse.pupil_grid);
+    // the patches of the probe images: where cheaper by default, always, never, nothing else
+    const auto patches = [&](const std::string& value) {
+        return spec_from_toml(ConfigFile(file, {"calibration.patch_propagation=" + value})).control.calibration.options.patch_propagation;
+    };
+    CHECK(spec.control.calibration.options.patch_propagation == CalibrationOptions::Patches::where_cheaper);
+    CHECK(patches("\"always\"") == CalibrationOptions::Patches::always);
+    CHECK(patches("\"never\"") == CalibrationOptions::Patches::never);
+    CHECK_THROWS_WITH_AS(patches("\"sometimes\""), doctest::Contains("calibration.patch_propagation"), ConfigError);
 }
 
 TEST_CASE("[control] method = \"adjoint\": the run takes the steps of the Tikhonov EFC run without its Jacobian, and what it refuses") {

@@ -70,19 +70,24 @@ TEST_CASE("a model calibration's cost and gradient on 2 OpenMP threads equal 1 t
     const auto model = bench.aplc_model();
     const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
     std::vector<Exposure> exposures;
-    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9, 6)) exposures.push_back({p, truth.normalized_intensity(p)});
-    const ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()));
-    const Vector at = Vector::Constant(calibration.coefficients().size(), 0.01);
-    const int before = threads();
-    const auto run = [&](int count) {
-        set_threads(count);
-        Vector gradient;
-        const double cost = calibration.cost(exposures, at, &gradient);
-        return std::pair{cost, gradient};
-    };
-    const auto [one, one_gradient] = run(1);
-    const auto [two, two_gradient] = run(2);
-    set_threads(before);
-    CHECK(one == two);
-    CHECK((one_gradient.array() == two_gradient.array()).all());
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9, 6))
+        for (const double sign : {1.0, -1.0}) exposures.push_back({sign * p, truth.normalized_intensity(sign * p)});
+    // wholly propagated, and with 11 probe images as patches of the first (their Babinet terms shared among threads)
+    for (const auto patches : {CalibrationOptions::Patches::never, CalibrationOptions::Patches::always}) {
+        const ModelCalibration calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
+                                           {.patch_propagation = patches});
+        const Vector at = Vector::Constant(calibration.coefficients().size(), 0.01);
+        const int before = threads();
+        const auto run = [&](int count) {
+            set_threads(count);
+            Vector gradient;
+            const double cost = calibration.cost(exposures, at, &gradient);
+            return std::pair{cost, gradient};
+        };
+        const auto [one, one_gradient] = run(1);
+        const auto [two, two_gradient] = run(2);
+        set_threads(before);
+        CHECK(one == two);
+        CHECK((one_gradient.array() == two_gradient.array()).all());
+    }
 }

@@ -35,6 +35,7 @@
 #include "darkhole/dm/deformable_mirror.hpp"
 #include "darkhole/masks/dark_hole.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/patch_imaging.hpp"
 #include "darkhole/optics/polychromatic_model.hpp"
 #include "darkhole/optics/registration.hpp"
 
@@ -187,6 +188,14 @@ struct CalibrationOptions {
     /// After a search on a coarser model (`ModelCalibration::search_first_on`), the iterations at most of the
     /// search that refines its maps on this one (0: the coarse fit's maps are taken as they are).
     int refine_iterations = 10;
+    /// Propagate an exposure whose command differs from an earlier exposure's on a few actuators (a probe) as that
+    /// exposure's field plus the field of the change, a patch of the pupil (`PatchImaging`): the same fit, each
+    /// such exposure at a fraction of a whole propagation where patches are cheap (`where_cheaper`: a patch's
+    /// cost below a third of a propagation's, e.g. SPHERE at 256 pupil pixels and more, not at 128), `always` or
+    /// `never`. Taken only with every DM in the pupil, the Lyot, perfect or no coronagraph, and at most 8 camera
+    /// wavelengths (each keeps region pixels × ~130 Babinet modes).
+    enum class Patches { where_cheaper, always, never };
+    Patches patch_propagation = Patches::where_cheaper;
 };
 
 /// What a calibration found and how it got there.
@@ -204,6 +213,8 @@ struct CalibrationReport {
     int coarse_iterations = 0;
     int coarse_evaluations = 0;
     Eigen::Index exposures = 0;
+    /// Of those, the ones propagated as a patch relative to another (`CalibrationOptions::patch_propagation`).
+    Eigen::Index patch_exposures = 0;
     /// Data points compared (pixels × exposures, less the ones left out).
     Eigen::Index data_points = 0;
     /// Wall time in all, and the part of it spent preparing the exposures (their DM phasors and weights).
@@ -220,9 +231,11 @@ namespace detail {
 /// registered on.
 class CalibrationPixels {
 public:
-    explicit CalibrationPixels(const Region& region) : grid_(region.grid()), pixels_(region.indices()) {}
+    explicit CalibrationPixels(const Region& region) : grid_(region.grid()), pixels_(region.indices()), model_pixels_(region.map()) {}
     explicit CalibrationPixels(Registration registration)
-        : grid_(registration.dark_hole().grid()), pixels_(registration.dark_hole().indices()), registration_(std::move(registration)) {}
+        : grid_(registration.dark_hole().grid()), pixels_(registration.dark_hole().indices()),
+          model_pixels_(registration.model_region().map()), model_indices_(registration.model_region().indices()),
+          registration_(std::move(registration)) {}
 
     /// The grid the measured images are on.
     [[nodiscard]] const FocalGrid& image_grid() const { return grid_; }
@@ -243,9 +256,28 @@ public:
         return f;
     }
 
+    /// The model's detector pixels `sample` reads (the fit region, or a registration's model region), as a region
+    /// of `model_grid`: a patch's field over it (`PatchImaging`) goes to the data pixels by `sample_region`.
+    [[nodiscard]] Region model_region(const FocalGrid& model_grid) const { return {model_grid, model_pixels_}; }
+    /// `sample` of a field given over `model_region` (its pixels in `Region::indices()` order).
+    [[nodiscard]] ComplexVector sample_region(const ComplexVector& values) const {
+        if (!registration_) return values;
+        return registration_->resample_rows(values).col(0);
+    }
+    /// The adjoint of `sample_region`.
+    [[nodiscard]] ComplexVector sample_region_adjoint(const ComplexVector& values) const {
+        if (!registration_) return values;
+        const Field f = registration_->resample_adjoint(values);
+        ComplexVector out(static_cast<Eigen::Index>(model_indices_.size()));
+        for (std::size_t i = 0; i < model_indices_.size(); ++i) out(static_cast<Eigen::Index>(i)) = f(model_indices_[i]);
+        return out;
+    }
+
 private:
     FocalGrid grid_;
     std::vector<Eigen::Index> pixels_;
+    BoolMap model_pixels_;
+    std::vector<Eigen::Index> model_indices_;  // with a registration: its model region's pixels
     std::optional<Registration> registration_;
 };
 
@@ -315,6 +347,7 @@ public:
             detail::require(fit_region->grid() == model.focal_grid(), "ModelCalibration fit_region", "a region on the model's detector grid");
             detail::require(!fit_region->empty(), "ModelCalibration fit_region", "a region with at least one pixel");
         }
+        build_patch_imaging();
     }
     /// Exposures on a detector the model is registered on; `registration.dark_hole()` holds the detector pixels
     /// compared (e.g. `coverable_region`: all that the model's grid reaches).
@@ -322,6 +355,7 @@ public:
         : ModelCalibration(model, std::move(basis), std::move(options), detail::CalibrationPixels(registration), true) {
         detail::require(registration.model_region().grid() == model.focal_grid(), "ModelCalibration registration",
                         "a registration of the model's focal grid");
+        build_patch_imaging();
     }
     /// Exposures over `band`'s detector grid from a camera per sub-band (`Exposure::sub_band_images`, in the band's
     /// order); the maps are fitted at the band's reference wavelength, `options.phase_rms_rad` too, and
@@ -356,6 +390,7 @@ public:
             cameras_.push_back(std::move(camera));
         }
         believed_band_.emplace(band);
+        build_patch_imaging();
     }
 
     /// The believed model: the original with the calibrated aberrations (over a band: its reference wavelength's).
@@ -424,6 +459,7 @@ public:
         CalibrationReport report;
         report.seconds_preparation = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
         report.exposures = static_cast<Eigen::Index>(exposures.size());
+        report.patch_exposures = report.exposures - static_cast<Eigen::Index>(data.groups.size());
         report.data_points = static_cast<Eigen::Index>(data.count);
 
         Vector x = coefficients_;
@@ -499,11 +535,86 @@ private:
     /// The exposures' DM phasors exp(iφ) at every camera wavelength (exposure by exposure, the cameras' wavelengths
     /// in order; with every DM in the pupil one phasor of all DMs, else one per DM), and the measured intensities
     /// and weights at the data pixels (a column per exposure and camera).
+    /// With patches (`patch_propagation`), an exposure whose command differs from an earlier wholly propagated
+    /// one's on a few actuators is that exposure's relative: its DM phasor is the other's times 1 + `step` on a box.
     struct Data {
-        std::vector<Field> dm_phasor;
+        std::vector<Field> dm_phasor;      // of the wholly propagated exposures (empty for the relatives)
         Eigen::MatrixXd measured, weight;  // data pixels × (exposures · cameras)
         double count = 0;                  // data points with a non-zero weight
+        std::vector<std::vector<Eigen::Index>> groups;  // a wholly propagated exposure, then its relatives
+        std::vector<detail::Box> box;                   // a relative's box (rows 0: the same command)
+        std::vector<Field> step;                        // (exposure · wavelengths + wavelength): exp(i·s·Δφ) − 1 on the box
     };
+
+    /// Nothing to hold where `PatchImaging` does not serve the policy.
+    struct NoPatchImaging {};
+    using Imaging = typename patch_imaging_or<C, NoPatchImaging>::type;
+    static constexpr bool lyot = std::is_same_v<C, LyotCoronagraph>;
+
+    /// With `patch_propagation` and where it serves: the patch propagation of every camera wavelength's model,
+    /// if a patch costs less than a third of a whole propagation. A patch's Babinet term costs region pixels × R
+    /// multiply-adds, read from a matrix too large for the caches; a propagation about n²·(2r + detector side) +
+    /// n·detector pixels. For SPHERE's 128-pixel detector that is 2.2 M against 4.9 M at 128 pupil pixels, where
+    /// patches measured no faster than whole propagations, and against 15 M at 256, where they measured 2× faster.
+    void build_patch_imaging() {
+        if constexpr (patch_imaging_policy<C>) {
+            using Patches = CalibrationOptions::Patches;
+            if (options_.patch_propagation == Patches::never || !base_.dms_in_pupil() || wavelength_count() > 8) return;
+            for (const auto& camera : cameras_)
+                for (const OpticalModel<C>& m : camera.models) {
+                    imaging_.push_back(std::make_shared<const Imaging>(m.coronagraph(), pixels_.model_region(m.focal_grid())));
+                    if (imaging_.size() > 1 || options_.patch_propagation == Patches::always) continue;
+                    const auto n = static_cast<double>(m.pupil_grid().size());
+                    const FocalGrid& focal = m.focal_grid();
+                    const double rank = static_cast<double>(imaging_.front()->mask_kernel_ranks().first);
+                    const double whole = n * n * (2 * rank + static_cast<double>(focal.rows())) + n * static_cast<double>(focal.rows() * focal.cols());
+                    const double patch = static_cast<double>(imaging_.front()->pixels()) * static_cast<double>(imaging_.front()->babinet_modes());
+                    if (3 * patch > whole) {
+                        imaging_.clear();
+                        return;
+                    }
+                }
+        }
+    }
+
+    /// The box of the pupil where the DMs' phase for command `a` differs from that for `b` (the union of the
+    /// influence functions of the live actuators whose heights differ), its rows 0 if none does; none if it
+    /// is larger than a ninth of the pupil grid (a whole propagation is then about as cheap).
+    [[nodiscard]] std::optional<detail::Box> changed_box(const Vector& a, const Vector& b) const {
+        const Eigen::Index n = base_.pupil_grid().size();
+        Eigen::Index r0 = n, r1 = -1, c0 = n, c1 = -1;
+        for (std::size_t d = 0; d < base_.dm_count(); ++d) {
+            const DeformableMirror& dm = base_.dm(d);
+            const int offset = base_.command_offset(d);
+            for (int k = 0; k < dm.actuator_count(); ++k) {
+                if (a(offset + k) == b(offset + k) || dm.is_dead(k)) continue;
+                const InfluencePatch& p = dm.influence(k);
+                if (p.values.size() == 0) continue;
+                r0 = std::min<Eigen::Index>(r0, p.row0), r1 = std::max<Eigen::Index>(r1, p.row0 + p.values.rows());
+                c0 = std::min<Eigen::Index>(c0, p.col0), c1 = std::max<Eigen::Index>(c1, p.col0 + p.values.cols());
+            }
+        }
+        if (r1 < 0) return detail::Box{0, 0, 0, 0};
+        if ((r1 - r0) * (c1 - c0) * 9 > n * n) return std::nullopt;
+        return detail::Box{r0, r1 - r0, c0, c1 - c0};
+    }
+
+    /// The DMs' phase for command `a` less that for `b` (at the model's wavelength) on `box`.
+    [[nodiscard]] Image phase_change(const Vector& a, const Vector& b, const detail::Box& box) const {
+        Image out = Image::Zero(box.rows, box.cols);
+        for (std::size_t d = 0; d < base_.dm_count(); ++d) {
+            const DeformableMirror& dm = base_.dm(d);
+            const int offset = base_.command_offset(d);
+            for (int k = 0; k < dm.actuator_count(); ++k) {
+                const double h = a(offset + k) - b(offset + k);
+                if (h == 0.0 || dm.is_dead(k)) continue;
+                const InfluencePatch& p = dm.influence(k);
+                if (p.values.size() == 0) continue;
+                out.block(p.row0 - box.row0, p.col0 - box.col0, p.values.rows(), p.values.cols()) += h * p.values;
+            }
+        }
+        return out * (4.0 * pi / base_.wavelength_m());
+    }
 
     /// Phasors per exposure and wavelength: one of all DMs in the pupil, else one per DM.
     [[nodiscard]] std::size_t phasors_per_wavelength() const { return base_.dms_in_pupil() ? 1 : base_.dm_count(); }
@@ -579,9 +690,46 @@ private:
         std::vector<double> scales;
         for (const auto& camera : cameras_) scales.insert(scales.end(), camera.phase_scales.begin(), camera.phase_scales.end());
         const auto factors = static_cast<Eigen::Index>(phasors_per_wavelength());
+        // each exposure is wholly propagated, or a relative of the earlier wholly propagated one it differs least from
+        std::vector<Eigen::Index> base_of(static_cast<std::size_t>(n));
+        d.box.assign(static_cast<std::size_t>(n), detail::Box{0, 0, 0, 0});
+        d.step.resize(static_cast<std::size_t>(n * wavelengths));
+        for (Eigen::Index k = 0; k < n; ++k) {
+            base_of[static_cast<std::size_t>(k)] = k;
+            if (imaging_.empty()) continue;
+            Eigen::Index best_area = -1;
+            for (Eigen::Index j = 0; j < k; ++j) {
+                if (base_of[static_cast<std::size_t>(j)] != j) continue;
+                const auto box = changed_box(exposures[static_cast<std::size_t>(k)].command, exposures[static_cast<std::size_t>(j)].command);
+                if (!box || (best_area >= 0 && box->rows * box->cols >= best_area)) continue;
+                best_area = box->rows * box->cols;
+                base_of[static_cast<std::size_t>(k)] = j;
+                d.box[static_cast<std::size_t>(k)] = *box;
+            }
+        }
+        for (Eigen::Index k = 0; k < n; ++k) {
+            const Eigen::Index j = base_of[static_cast<std::size_t>(k)];
+            if (j == k) d.groups.push_back({k});
+            else for (auto& g : d.groups) if (g.front() == j) g.push_back(k);
+        }
         d.dm_phasor.resize(static_cast<std::size_t>(n * wavelengths * factors));
 #pragma omp parallel for schedule(dynamic)
-        for (Eigen::Index k = 0; k < n; ++k)
+        for (Eigen::Index k = 0; k < n; ++k) {
+            const Eigen::Index j = base_of[static_cast<std::size_t>(k)];
+            if (j != k) {
+                const detail::Box& box = d.box[static_cast<std::size_t>(k)];
+                if (box.rows == 0) continue;
+                const Image dphi = phase_change(exposures[static_cast<std::size_t>(k)].command, exposures[static_cast<std::size_t>(j)].command, box);
+                for (Eigen::Index l = 0; l < wavelengths; ++l) {
+                    // exp(iθ) − 1 as −2·sin²(θ/2) + i·sin θ: no cancellation for the small phases of a probe's edge
+                    const Image theta = scales[static_cast<std::size_t>(l)] * dphi;
+                    Field step(box.rows, box.cols);
+                    step.real() = -2.0 * (0.5 * theta).sin().square();
+                    step.imag() = theta.sin();
+                    d.step[static_cast<std::size_t>(k * wavelengths + l)] = std::move(step);
+                }
+                continue;
+            }
             for (Eigen::Index f = 0; f < factors; ++f) {
                 const Vector& command = exposures[static_cast<std::size_t>(k)].command;
                 const Image phi = base_.dms_in_pupil() ? base_.dm_phase(command) : base_.dm_phase(command, static_cast<std::size_t>(f));
@@ -589,6 +737,7 @@ private:
                     d.dm_phasor[static_cast<std::size_t>((k * wavelengths + l) * factors + f)] =
                         (Complex(0, scales[static_cast<std::size_t>(l)]) * phi.template cast<Complex>()).exp();
             }
+        }
         for (Eigen::Index k = 0; k < n; ++k)
             for (Eigen::Index c = 0; c < cameras; ++c) {
                 const Image& image = camera_image(exposures[static_cast<std::size_t>(k)], static_cast<std::size_t>(c));
@@ -608,6 +757,165 @@ private:
         return d;
     }
 
+    /// The misfit ½·Σ w·(I − D)² of exposure `k`, wholly propagated, and into `backs` (one per camera wavelength)
+    /// T_λk*·C_λ*[v_λ·w·(I − D)·E_λk] (see `evaluate`).
+    template <class Phasors>
+    double exposure_misfit(const Data& data, Eigen::Index k, const std::vector<Field>& w, const Phasors& phasors, const FocalGrid& focal,
+                           std::vector<Field>& backs) const {
+        const auto cameras = static_cast<Eigen::Index>(cameras_.size());
+        const auto wavelengths = static_cast<Eigen::Index>(wavelength_count());
+        const bool product = phasors_per_wavelength() == 1;
+        double misfit = 0;
+        std::size_t l = 0;  // the wavelength's index over every camera
+        std::vector<ComplexVector> e;
+        for (Eigen::Index cam = 0; cam < cameras; ++cam) {
+            const auto& camera = cameras_[static_cast<std::size_t>(cam)];
+            const std::size_t l0 = l;
+            e.resize(camera.models.size());
+            Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
+            for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
+                const OpticalModel<C>& m = camera.models[s];
+                const Field entrance = product && m.dms_in_pupil() ? Field(w[l] * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l])
+                                                                   : m.through_dms(w[l], phasors(k, l));
+                e[s] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
+                intensity += camera.weights[s] * e[s].array().abs2();
+            }
+            const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
+            const Eigen::ArrayXd wr = data.weight.col(k * cameras + cam).array() * residual;
+            misfit += 0.5 * (wr * residual).sum();
+            l = l0;
+            for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
+                const OpticalModel<C>& m = camera.models[s];
+                const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
+                const Field entrance = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
+                backs[l] = product && m.dms_in_pupil() ? Field(entrance * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
+                                                       : m.through_dms_adjoint(entrance, phasors(k, l));
+            }
+        }
+        return misfit;
+    }
+
+    /// The misfit and into `back` (one per camera wavelength) the sum over all exposures of their adjoint terms (see
+    /// `evaluate`), with the relatives propagated as patches. A relative k of the wholly propagated j has
+    /// T_k = T_j·(1 + s_k) with s_k zero off its box, so E_k = E_j + C[T_j·W·s_k] (a patch) and its adjoint term is
+    /// T_j*·C*[g_k] + conj(T_j·s_k)·C*[g_k] on the box: each group has one whole adjoint propagation, of the sum of
+    /// its exposures' g. The patches' Babinet terms of every group go through one matrix product per wavelength
+    /// each way (`PatchImaging`), in which the region's Babinet modes are read once, not once per group.
+    double patch_misfit(const Data& data, const std::vector<Field>& w, const FocalGrid& focal, std::vector<Field>& back) const {
+        if constexpr (!patch_imaging_policy<C>) {
+            throw Error("ModelCalibration: no patch propagation for this coronagraph");
+        } else {
+            const auto cameras = static_cast<Eigen::Index>(cameras_.size());
+            const auto wavelengths = static_cast<Eigen::Index>(wavelength_count());
+            const auto groups = static_cast<Eigen::Index>(data.groups.size());
+            const Eigen::Index relatives = static_cast<Eigen::Index>(data.box.size()) - groups;
+            std::vector<Eigen::Index> first_relative(static_cast<std::size_t>(groups) + 1, 0);  // the group's column of its first relative
+            for (Eigen::Index g = 0; g < groups; ++g)
+                first_relative[static_cast<std::size_t>(g + 1)] = first_relative[static_cast<std::size_t>(g)] +
+                                                                  static_cast<Eigen::Index>(data.groups[static_cast<std::size_t>(g)].size()) - 1;
+            std::vector<std::pair<std::size_t, std::size_t>> camera_of;  // (camera, wavelength within it) of each l
+            for (std::size_t cam = 0; cam < cameras_.size(); ++cam)
+                for (std::size_t s = 0; s < cameras_[cam].models.size(); ++s) camera_of.emplace_back(cam, s);
+            const auto model_of = [&](std::size_t l) -> const OpticalModel<C>& { return cameras_[camera_of[l].first].models[camera_of[l].second]; };
+            const auto phasor = [&](Eigen::Index k, std::size_t l) -> const Field& { return data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l]; };
+            const auto step = [&](Eigen::Index k, std::size_t l) -> const Field& { return data.step[static_cast<std::size_t>(k * wavelengths) + l]; };
+            const auto L = static_cast<std::size_t>(wavelengths);
+            // the relatives' fields over the region and their Babinet coefficients, a column per relative
+            std::vector<Eigen::MatrixXcd> fields(L), coefficients(L);
+            for (std::size_t l = 0; l < L; ++l) {
+                fields[l] = Eigen::MatrixXcd::Zero(imaging_[l]->pixels(), relatives);
+                coefficients[l] = Eigen::MatrixXcd::Zero(imaging_[l]->coefficient_count(), relatives);
+            }
+            std::vector<std::vector<ComplexVector>> base_field(static_cast<std::size_t>(groups), std::vector<ComplexVector>(L));
+#pragma omp parallel for schedule(dynamic)
+            for (Eigen::Index g = 0; g < groups; ++g) {
+                const auto& group = data.groups[static_cast<std::size_t>(g)];
+                typename Imaging::Buffers buffers;
+                for (std::size_t l = 0; l < L; ++l) {
+                    const OpticalModel<C>& m = model_of(l);
+                    const Field entrance = w[l] * phasor(group.front(), l);
+                    base_field[static_cast<std::size_t>(g)][l] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
+                    for (std::size_t i = 1; i < group.size(); ++i) {
+                        const Eigen::Index k = group[i], q = first_relative[static_cast<std::size_t>(g)] + static_cast<Eigen::Index>(i) - 1;
+                        const detail::Box& box = data.box[static_cast<std::size_t>(k)];
+                        if (box.rows == 0) continue;
+                        const FieldPatch patch{static_cast<int>(box.row0), static_cast<int>(box.col0),
+                                               entrance.block(box.row0, box.col0, box.rows, box.cols) * step(k, l)};
+                        imaging_[l]->direct(patch, fields[l].col(q), buffers);
+                        if constexpr (lyot) imaging_[l]->babinet_coefficients(patch, coefficients[l].col(q));
+                    }
+                }
+            }
+            if constexpr (lyot)
+                for (std::size_t l = 0; l < L; ++l) imaging_[l]->subtract_babinet(coefficients[l], fields[l]);
+            // residuals, each group's whole adjoint propagation, and the relatives' adjoint values over the region
+            std::vector<Eigen::MatrixXcd> adjoint_values(L);
+            for (std::size_t l = 0; l < L; ++l) adjoint_values[l] = Eigen::MatrixXcd::Zero(imaging_[l]->pixels(), relatives);
+            std::vector<std::vector<Field>> backs(static_cast<std::size_t>(groups), std::vector<Field>(L));
+            std::vector<double> misfits(static_cast<std::size_t>(groups), 0.0);
+#pragma omp parallel for schedule(dynamic)
+            for (Eigen::Index g = 0; g < groups; ++g) {
+                const auto& group = data.groups[static_cast<std::size_t>(g)];
+                const auto column = [&](std::size_t i) { return first_relative[static_cast<std::size_t>(g)] + static_cast<Eigen::Index>(i) - 1; };
+                std::size_t l = 0;
+                for (Eigen::Index cam = 0; cam < cameras; ++cam) {
+                    const auto& camera = cameras_[static_cast<std::size_t>(cam)];
+                    const std::size_t l0 = l, count = camera.models.size();
+                    std::vector<std::vector<ComplexVector>> e(group.size(), std::vector<ComplexVector>(count));
+                    std::vector<Eigen::ArrayXd> wr(group.size());
+                    for (std::size_t i = 0; i < group.size(); ++i) {
+                        Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
+                        for (std::size_t s = 0; s < count; ++s) {
+                            const ComplexVector& base = base_field[static_cast<std::size_t>(g)][l0 + s];
+                            e[i][s] = i == 0 ? base : ComplexVector(base + pixels_.sample_region(fields[l0 + s].col(column(i))) * model_of(l0 + s).field_scale());
+                            intensity += camera.weights[s] * e[i][s].array().abs2();
+                        }
+                        const Eigen::Index k = group[i];
+                        const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
+                        wr[i] = data.weight.col(k * cameras + cam).array() * residual;
+                        misfits[static_cast<std::size_t>(g)] += 0.5 * (wr[i] * residual).sum();
+                    }
+                    for (std::size_t s = 0; s < count; ++s, ++l) {
+                        const OpticalModel<C>& m = camera.models[s];
+                        Field summed = Field::Zero(focal.rows(), focal.cols());
+                        for (std::size_t i = 0; i < group.size(); ++i) {
+                            const ComplexVector gi = ((camera.weights[s] * wr[i]).template cast<Complex>() * e[i][s].array()).matrix() * m.field_scale();
+                            summed += pixels_.sample_adjoint(gi, focal.rows(), focal.cols());
+                            if (i > 0) adjoint_values[l].col(column(i)) = pixels_.sample_region_adjoint(gi);
+                        }
+                        backs[static_cast<std::size_t>(g)][l] = m.coronagraph().detector_field_adjoint(summed) * phasor(group.front(), l).conjugate();
+                    }
+                }
+            }
+            std::vector<Eigen::MatrixXcd> coefficient_adjoints(L);
+            if constexpr (lyot)
+                for (std::size_t l = 0; l < L; ++l) coefficient_adjoints[l] = imaging_[l]->babinet_adjoint(adjoint_values[l]);
+            // the relatives' box terms
+#pragma omp parallel for schedule(dynamic)
+            for (Eigen::Index g = 0; g < groups; ++g) {
+                const auto& group = data.groups[static_cast<std::size_t>(g)];
+                typename Imaging::Buffers buffers;
+                for (std::size_t l = 0; l < L; ++l)
+                    for (std::size_t i = 1; i < group.size(); ++i) {
+                        const Eigen::Index k = group[i], q = first_relative[static_cast<std::size_t>(g)] + static_cast<Eigen::Index>(i) - 1;
+                        const detail::Box& box = data.box[static_cast<std::size_t>(k)];
+                        if (box.rows == 0) continue;
+                        const int r0 = static_cast<int>(box.row0), c0 = static_cast<int>(box.col0);
+                        Field x = imaging_[l]->direct_adjoint(adjoint_values[l].col(q), r0, c0, box.rows, box.cols, buffers);
+                        if constexpr (lyot) imaging_[l]->add_coefficients_adjoint(coefficient_adjoints[l].col(q), r0, c0, box.rows, box.cols, x);
+                        const auto tj = phasor(group.front(), l).block(box.row0, box.col0, box.rows, box.cols);
+                        backs[static_cast<std::size_t>(g)][l].block(box.row0, box.col0, box.rows, box.cols) += x * (tj * step(k, l)).conjugate();
+                    }
+            }
+            double misfit = 0;  // summed in group order: the same sums on any number of threads
+            for (Eigen::Index g = 0; g < groups; ++g) {
+                for (std::size_t l = 0; l < L; ++l) back[l] += backs[static_cast<std::size_t>(g)][l];
+                misfit += misfits[static_cast<std::size_t>(g)];
+            }
+            return misfit;
+        }
+    }
+
     /// ½·Σ w·(I − D)² plus the prior, per data point, and its gradient. With W_λ = A·exp(α + i·s_λ·β) (s_λ = λ₀/λ)
     /// and T_λk the DMs of exposure k at λ (a linear map: the product by exp(i·s_λ·φ_k) in the pupil, the
     /// propagations through the DMs' planes otherwise), a camera's image I = Σ_λ v_λ·|σ_λ·C_λ[T_λk W_λ]|² (v_λ its
@@ -616,7 +924,6 @@ private:
     double evaluate(const Data& data, const Vector& c, Vector& gradient) const {
         const Eigen::Index nb = basis_.size();
         const Aberrations ab = aberrations_for(c);
-        const auto cameras = static_cast<Eigen::Index>(cameras_.size());
         const auto wavelengths = static_cast<Eigen::Index>(wavelength_count());
         std::vector<Field> w;  // the entrance field at every camera wavelength
         for (const auto& camera : cameras_)
@@ -624,7 +931,6 @@ private:
                 w.push_back(base_.amplitude_before_dms().template cast<Complex>() *
                             (ab.log_amplitude.template cast<Complex>() + Complex(0, scale) * ab.phase.template cast<Complex>()).exp());
         const std::size_t factors = phasors_per_wavelength();
-        const auto exposures = static_cast<Eigen::Index>(data.dm_phasor.size() / factors) / wavelengths;
         // the field entering the coronagraph, and the adjoint back to the pupil plane before the DMs: the phasor's
         // product in the pupil, the propagations to each DM's plane and back otherwise
         const auto phasors = [&](Eigen::Index k, std::size_t l) {
@@ -632,54 +938,27 @@ private:
         };
         const FocalGrid& focal = base_.focal_grid();
         const int n = base_.pupil_grid().size();
-        // One exposure per thread (its propagations are small products that one core runs best), in blocks whose
-        // results are summed in exposure order: the same sums, to the last bit, on any number of threads.
-        constexpr Eigen::Index block = 8;
-        const auto slots = static_cast<std::size_t>(std::min(block, exposures));
-        std::vector<std::vector<Field>> back_block(slots, std::vector<Field>(static_cast<std::size_t>(wavelengths)));
-        std::vector<double> misfit_block(slots);
-        double misfit = 0;
         std::vector<Field> back(static_cast<std::size_t>(wavelengths), Field::Zero(n, n));
-        for (Eigen::Index first = 0; first < exposures; first += block) {
-            const Eigen::Index count = std::min(block, exposures - first);
+        double misfit = 0;
+        if (!imaging_.empty()) {
+            misfit = patch_misfit(data, w, focal, back);
+        } else {
+            // One exposure per thread (its propagations are small products that one core runs best), in blocks whose
+            // results are summed in exposure order: the same sums, to the last bit, on any number of threads.
+            const auto exposures = static_cast<Eigen::Index>(data.groups.size());
+            constexpr Eigen::Index block = 8;
+            const auto slots = static_cast<std::size_t>(std::min(block, exposures));
+            std::vector<std::vector<Field>> back_block(slots, std::vector<Field>(static_cast<std::size_t>(wavelengths)));
+            std::vector<double> misfit_block(slots);
+            for (Eigen::Index first = 0; first < exposures; first += block) {
+                const Eigen::Index count = std::min(block, exposures - first);
 #pragma omp parallel for schedule(dynamic)
-            for (Eigen::Index b = 0; b < count; ++b) {
-                const Eigen::Index k = first + b;
-                auto& backs = back_block[static_cast<std::size_t>(b)];
-                double exposure_misfit = 0;
-                std::size_t l = 0;  // the wavelength's index over every camera
-                std::vector<ComplexVector> e;
-                for (Eigen::Index cam = 0; cam < cameras; ++cam) {
-                    const auto& camera = cameras_[static_cast<std::size_t>(cam)];
-                    const std::size_t l0 = l;
-                    e.resize(camera.models.size());
-                    Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
-                    for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
-                        const OpticalModel<C>& m = camera.models[s];
-                        const Field entrance = factors == 1 && m.dms_in_pupil()
-                                                   ? Field(w[l] * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l])
-                                                   : m.through_dms(w[l], phasors(k, l));
-                        e[s] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
-                        intensity += camera.weights[s] * e[s].array().abs2();
-                    }
-                    const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
-                    const Eigen::ArrayXd wr = data.weight.col(k * cameras + cam).array() * residual;
-                    exposure_misfit += 0.5 * (wr * residual).sum();
-                    l = l0;
-                    for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
-                        const OpticalModel<C>& m = camera.models[s];
-                        const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
-                        const Field entrance = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
-                        backs[l] = factors == 1 && m.dms_in_pupil()
-                                       ? Field(entrance * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
-                                       : m.through_dms_adjoint(entrance, phasors(k, l));
-                    }
+                for (Eigen::Index b = 0; b < count; ++b)
+                    misfit_block[static_cast<std::size_t>(b)] = exposure_misfit(data, first + b, w, phasors, focal, back_block[static_cast<std::size_t>(b)]);
+                for (Eigen::Index b = 0; b < count; ++b) {
+                    for (std::size_t l = 0; l < back.size(); ++l) back[l] += back_block[static_cast<std::size_t>(b)][l];
+                    misfit += misfit_block[static_cast<std::size_t>(b)];
                 }
-                misfit_block[static_cast<std::size_t>(b)] = exposure_misfit;
-            }
-            for (Eigen::Index b = 0; b < count; ++b) {
-                for (std::size_t l = 0; l < back.size(); ++l) back[l] += back_block[static_cast<std::size_t>(b)][l];
-                misfit += misfit_block[static_cast<std::size_t>(b)];
             }
         }
         gradient = Vector::Zero(c.size());
@@ -746,6 +1025,8 @@ private:
     std::optional<typename detail::BandModelOf<C>::type> believed_band_;
     // the calibration `search_first_on` set (a copy of this one copies it too)
     detail::Owned<ModelCalibration> coarse_;
+    // with patches: one per camera wavelength (immutable, shared by copies)
+    std::vector<std::shared_ptr<const Imaging>> imaging_;
 };
 
 }  // namespace darkhole

@@ -936,7 +936,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures", "sub_band_model", "search_pupil_pixels",
-                                             "refine_iterations", "relinearize_controller"});
+                                             "refine_iterations", "relinearize_controller", "patch_propagation"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -964,6 +964,10 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
                                                           "0 to 100000 optimiser iterations"));
     cal.relinearize_controller = cal_s.boolean("relinearize_controller", true);
+    const std::string patches = cal_s.choice("patch_propagation", "where_cheaper", {"where_cheaper", "always", "never"});
+    co.patch_propagation = patches == "always"  ? CalibrationOptions::Patches::always
+                           : patches == "never" ? CalibrationOptions::Patches::never
+                                                : CalibrationOptions::Patches::where_cheaper;
     cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
                                                            "1 to 10000 images kept"));
     if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
@@ -1047,7 +1051,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
                           {"sub_band_model", sub_band_model}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
-                          {"refine_iterations", co.refine_iterations}, {"relinearize_controller", cal.relinearize_controller}};
+                          {"refine_iterations", co.refine_iterations}, {"relinearize_controller", cal.relinearize_controller},
+                          {"patch_propagation", patches}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();
