@@ -164,13 +164,14 @@ public:
     template <class Fields>
     void subtract_babinet(const Eigen::MatrixXcd& y, Fields&& fields) const {
         static_assert(lyot, "only the Lyot coronagraph has a Babinet term");
-        // lazyProduct: never Eigen's threaded product, whose blocking depends on the thread count (the same sums on
-        // any number of threads)
-        const Eigen::MatrixXcd modes = mode_coefficients_.lazyProduct(y);
-        if (in_parallel()) {
+        if (in_parallel()) {  // one thread's products (the Jacobian's batches)
+            const Eigen::MatrixXcd modes = mode_coefficients_ * y;
             fields.noalias() -= modes_to_region_ * modes;
             return;
         }
+        // lazyProduct: never Eigen's threaded product, whose blocking depends on the thread count (the same sums on
+        // any number of threads)
+        const Eigen::MatrixXcd modes = mode_coefficients_.lazyProduct(y);
         const Eigen::Index rows = modes_to_region_.rows(), chunk = (rows + row_blocks - 1) / row_blocks;
 #pragma omp parallel for schedule(static)
         for (Eigen::Index b = 0; b < row_blocks; ++b) {
@@ -229,9 +230,10 @@ public:
 
 private:
     static constexpr Eigen::Index row_blocks = 16;
+    /// Inside a parallel construct, of any number of threads (a caller's batches): products on this thread only.
     static bool in_parallel() {
 #ifdef _OPENMP
-        return omp_in_parallel() != 0;
+        return omp_get_level() > 0;
 #else
         return false;
 #endif
