@@ -7,6 +7,8 @@
 #include <map>
 #include <string>
 
+#include "darkhole/core/parallel.hpp"
+
 namespace {
 
 /// What one benchmark measured: real seconds per iteration and its counters.
@@ -106,6 +108,7 @@ private:
 }  // namespace
 
 int main(int argc, char** argv) {
+    darkhole::keep_freed_memory();  // as the darkhole program does: the benchmarks time what it runs
     benchmark::Initialize(&argc, argv);
     if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
     RatioReporter reporter;
