@@ -2,7 +2,7 @@
 # Installs the Debian 12 packages darkhole's build, tests, examples and figures need (run as root).
 set -euo pipefail
 packages=(g++ cmake make pkg-config libeigen3-dev doctest-dev libcfitsio-dev libpng-dev libcli11-dev
-          nlohmann-json3-dev libtomlplusplus-dev libbenchmark-dev liblbfgspp-dev libfftw3-dev gnuplot-nox fonts-dejavu-core
+          nlohmann-json3-dev libtomlplusplus-dev libbenchmark-dev liblbfgspp-dev libfftw3-dev libopenblas-openmp-dev liblapacke-dev gnuplot-nox fonts-dejavu-core
           pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib python3-jsonschema)
 missing=()
 for p in "${packages[@]}"; do

@@ -9,6 +9,7 @@ add_library(darkhole_test_objects OBJECT
   core/test_grid.cpp
   core/test_mft.cpp
   core/test_bad_input.cpp
+  core/test_symmetric_eigen.cpp
   masks/test_masks.cpp
   dm/test_deformable_mirror.cpp
   optics/test_psf.cpp

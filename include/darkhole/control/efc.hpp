@@ -12,6 +12,7 @@
 
 #include "darkhole/control/jacobian.hpp"
 #include "darkhole/core/concepts.hpp"
+#include "darkhole/core/symmetric_eigen.hpp"
 
 namespace darkhole {
 
@@ -168,9 +169,12 @@ public:
         detail::require(options.rank_threshold > 0 && options.rank_threshold < 1, "EfcOptions rank_threshold",
                         "a fraction in (0, 1)", options.rank_threshold);
         set_jacobian(std::move(jacobian));
+        // at once, so that a Jacobian or regularisation that cannot work is refused before the loop starts
+        decompose_if_pending();
     }
 
-    /// Replaces the Jacobian (a re-linearisation): the decomposition is redone, for the pixels usable so far.
+    /// Replaces the Jacobian (a re-linearisation): the decomposition is redone, for the pixels usable at the next
+    /// step (a re-linearisation followed by new usable pixels costs one decomposition, not two).
     void set_jacobian(Jacobian jacobian) {
         detail::require(jacobian.matrix.rows() > 0 && jacobian.matrix.cols() > 0, "Efc jacobian", "a non-empty matrix");
         detail::require(jacobian.matrix.allFinite(), "Efc jacobian", "finite entries");
@@ -191,8 +195,7 @@ public:
         if (usable_.size() != jacobian.matrix.rows()) usable_ = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(jacobian.matrix.rows(), true);
         jacobian_ = std::move(jacobian);
         set_column_options();
-        decompose(usable_);
-        regularization_weights_ = regularization_.weights(singular_values_, rank_);
+        pending_ = true;
     }
     /// Restricts the decomposition to the usable pixels of an estimator (e.g. `PairwiseEstimator::usable()`),
     /// so the first estimate does not trigger a second decomposition.
@@ -200,13 +203,13 @@ public:
         detail::require_count(usable.size(), jacobian_.matrix.rows(), "Efc::use_pixels usable", "flags (one per dark-hole pixel)");
         detail::require(usable.count() > 0, "Efc::use_pixels usable", "at least one usable pixel");
         if ((usable != usable_).any()) {
-            decompose(usable);
-            regularization_weights_ = regularization_.weights(singular_values_, rank_);
+            usable_ = usable;
+            pending_ = true;
         }
     }
     /// Changes the regularisation; the decomposition is kept.
     void set_regularization(R regularization) {
-        regularization_weights_ = regularization.weights(singular_values_, rank_);
+        if (!pending_) regularization_weights_ = regularization.weights(singular_values_, rank_);
         regularization_ = std::move(regularization);
     }
     void set_gain(double gain) {
@@ -218,8 +221,14 @@ public:
     [[nodiscard]] const R& regularization() const { return regularization_; }
     [[nodiscard]] const EfcOptions& options() const { return options_; }
     /// Singular values of [Re G; Im G] over the usable pixels, descending.
-    [[nodiscard]] const Vector& singular_values() const { return singular_values_; }
-    [[nodiscard]] Eigen::Index rank() const { return rank_; }
+    [[nodiscard]] const Vector& singular_values() const {
+        decompose_if_pending();
+        return singular_values_;
+    }
+    [[nodiscard]] Eigen::Index rank() const {
+        decompose_if_pending();
+        return rank_;
+    }
     /// How many decompositions this controller has computed.
     [[nodiscard]] int decompositions() const { return decompositions_; }
 
@@ -308,6 +317,7 @@ private:
         detail::require_count(estimate.valid.size(), jacobian_.matrix.rows(), "Efc estimate", "flags (one per dark-hole pixel)");
         detail::require(estimate.valid.count() > 0, "Efc estimate", "at least one usable pixel");
         use_pixels(estimate.valid);
+        decompose_if_pending();
         Vector x(2 * real_rows_);
         Eigen::Index at = 0;
         for (Eigen::Index p = 0; p < estimate.field.size(); ++p)
@@ -380,46 +390,54 @@ private:
         }
     }
 
-    void decompose(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
-        usable_ = usable;
+    /// The decomposition of [Re G; Im G] over the usable pixels, if the Jacobian or the pixels changed since the
+    /// last one; const, so that the accessors see the decomposition of what they describe.
+    void decompose_if_pending() const {
+        if (!pending_) return;
+        const Eigen::Array<bool, Eigen::Dynamic, 1>& usable = usable_;
         real_rows_ = usable.count();
         const Eigen::Index na = jacobian_.matrix.cols();
-        stacked_.resize(2 * real_rows_, na);
-        Eigen::Index at = 0;
+        std::vector<Eigen::Index> rows;
+        rows.reserve(static_cast<std::size_t>(real_rows_));
+        Vector scales(real_rows_);
         for (Eigen::Index p = 0; p < jacobian_.matrix.rows(); ++p)
             if (usable(p)) {
-                const double scale = row_scale(p);
-                stacked_.row(at) = scale * jacobian_.matrix.row(p).real();
-                stacked_.row(real_rows_ + at) = scale * jacobian_.matrix.row(p).imag();
-                ++at;
+                scales(static_cast<Eigen::Index>(rows.size())) = row_scale(p);
+                rows.push_back(p);
             }
+        // gathered column by column: the Jacobian is column-major, and row by row each copy strides over all of it
+        stacked_.resize(2 * real_rows_, na);
+        stacked_.topRows(real_rows_) = scales.asDiagonal() * jacobian_.matrix(rows, Eigen::all).real();
+        stacked_.bottomRows(real_rows_) = scales.asDiagonal() * jacobian_.matrix(rows, Eigen::all).imag();
         if (column_weights_.size() > 0) stacked_ *= column_weights_.asDiagonal();
-        Eigen::MatrixXd gram = Eigen::MatrixXd::Zero(na, na);
-        gram.selfadjointView<Eigen::Lower>().rankUpdate(stacked_.transpose());
-        const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen(gram.selfadjointView<Eigen::Lower>());
-        detail::require(eigen.info() == Eigen::Success, "Efc jacobian", "a matrix whose decomposition converges");
+        detail::SymmetricEigen eigen = detail::symmetric_eigen(detail::gram_lower(stacked_));
         // eigenvalues ascend: reverse to descending singular values
-        singular_values_ = eigen.eigenvalues().reverse().cwiseMax(0.0).cwiseSqrt();
-        modes_ = eigen.eigenvectors().rowwise().reverse();
+        singular_values_ = eigen.values.reverse().cwiseMax(0.0).cwiseSqrt();
+        eigen.vectors.rowwise().reverseInPlace();
+        modes_ = std::move(eigen.vectors);
         const double smax = singular_values_(0);
         detail::require(smax > 0, "Efc jacobian", "a Jacobian with some response in the dark hole");
         rank_ = (singular_values_.array() > options_.rank_threshold * smax).count();
         ++decompositions_;
+        regularization_weights_ = regularization_.weights(singular_values_, rank_);
+        pending_ = false;
     }
 
     Jacobian jacobian_;
     R regularization_;
     EfcOptions options_;
     Eigen::Array<bool, Eigen::Dynamic, 1> usable_;
-    Eigen::Index real_rows_ = 0;
-    Eigen::MatrixXd stacked_;
-    Eigen::MatrixXd modes_;
-    Vector singular_values_;
-    Vector regularization_weights_;
+    // the decomposition, redone on demand (decompose_if_pending)
+    mutable bool pending_ = true;
+    mutable Eigen::Index real_rows_ = 0;
+    mutable Eigen::MatrixXd stacked_;
+    mutable Eigen::MatrixXd modes_;
+    mutable Vector singular_values_;
+    mutable Vector regularization_weights_;
     Vector column_weights_;
     Vector stroke_limits_;
-    Eigen::Index rank_ = 0;
-    int decompositions_ = 0;
+    mutable Eigen::Index rank_ = 0;
+    mutable int decompositions_ = 0;
 };
 
 }  // namespace darkhole
