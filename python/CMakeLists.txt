@@ -18,14 +18,17 @@ set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
 # targets only, so they start compiling at once instead of waiting for the compiled experiment the module links.
 add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_experiment.cpp)
 target_link_libraries(darkhole_python_objects PUBLIC darkhole::experiment pybind11::module)
-target_compile_definitions(darkhole_python_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
+target_compile_definitions(darkhole_python_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED DARKHOLE_VERSION="${PROJECT_VERSION}")
 set_target_properties(darkhole_python_objects PROPERTIES POSITION_INDEPENDENT_CODE ON CXX_VISIBILITY_PRESET hidden
                       VISIBILITY_INLINES_HIDDEN ON UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 pybind11_add_module(darkhole_python MODULE NO_EXTRAS $<TARGET_OBJECTS:darkhole_python_objects>)
 set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir})
 target_link_libraries(darkhole_python PRIVATE darkhole::experiment_compiled)
+# the package's Python files and its type stubs beside the extension, so that PYTHONPATH=build/python is the package
+set(package_files __init__.py __init__.pyi _darkhole.pyi py.typed)
+list(TRANSFORM package_files PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/ OUTPUT_VARIABLE package_sources)
 add_custom_command(TARGET darkhole_python POST_BUILD
-                   COMMAND ${CMAKE_COMMAND} -E copy_if_different ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/__init__.py ${package_dir}/__init__.py)
+                   COMMAND ${CMAKE_COMMAND} -E copy_if_different ${package_sources} ${package_dir})
 
 # where the system's Python finds packages under the install prefix: lib/python3.X/site-packages, which Debian's
 # interpreter reads as lib/python3.X/dist-packages (under /usr/local by default)
@@ -35,7 +38,7 @@ execute_process(COMMAND ${Python3_EXECUTABLE} -c
 set(DARKHOLE_PYTHON_INSTALL_DIR ${python_site} CACHE STRING "where `cmake --install` puts the darkhole package, relative to the prefix")
 # OPTIONAL: installing the headers alone (the extension not built) is not an error
 install(TARGETS darkhole_python LIBRARY DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole OPTIONAL)
-install(FILES darkhole/__init__.py DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
+install(FILES ${package_sources} DESTINATION ${DARKHOLE_PYTHON_INSTALL_DIR}/darkhole)
 
 if(DARKHOLE_BUILD_TESTS)
   # The sanitized build loads the extension into an unsanitized interpreter: the sanitizer runtime must be loaded

@@ -7,6 +7,7 @@ PYBIND11_MODULE(_darkhole, m) {
     m.doc() = "darkhole: pair-wise probing and electric field conjugation for coronagraph dark holes (C++ underneath).";
     // darkhole::Error (and FileError) surface as darkhole.Error, a ValueError, with the library's message
     py::register_exception<darkhole::Error>(m, "Error", PyExc_ValueError);
+    m.attr("__version__") = DARKHOLE_VERSION;  // the CMake project's version
     darkhole::python::bind_optics(m);
     darkhole::python::bind_control(m);
     darkhole::python::bind_experiment(m);

@@ -29,7 +29,7 @@ def test_run_experiment_gives_the_records_of_darkhole_run(tmp_path, case):
     overrides = {**SMALL, **extra}
     spec = dh.ExperimentSpec.from_toml(CONFIGS / config, set=overrides)
     assert spec.iterations == 2 and "ExperimentSpec" in repr(spec)
-    lines = []
+    lines: list[str] = []
     result = dh.run_experiment(spec, out=tmp_path / "python", checkpoint=False, report=lines.append)
     assert any(line.startswith("iteration  2") for line in lines)
     sets = []

@@ -122,7 +122,8 @@ def test_the_perfect_estimator_needs_a_true_field(tiny):
 
 
 def test_what_python_callbacks_are_given_is_theirs_to_keep(tiny):
-    kept_commands, kept_records = [], []
+    kept_commands: list[np.ndarray] = []
+    kept_records: list[dh.IterationRecord] = []
 
     class Logging(NoisyCamera):
         def image(self, command):

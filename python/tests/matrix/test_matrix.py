@@ -17,7 +17,7 @@ import darkhole as dh
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 SCHEMA = json.loads((ROOT / "docs" / "summary.schema.json").read_text())
-MATRIX = os.environ.get("DARKHOLE_MATRIX")
+MATRIX = os.environ.get("DARKHOLE_MATRIX", "")
 ALL_CELLS = sorted(p.name for p in pathlib.Path(MATRIX).glob("test_darkhole_matrix_*")) if MATRIX else []
 # DARKHOLE_MATRIX_PART "k/n": every n-th cell from the k-th, so that n tests share the cells
 PART, PARTS = (int(v) for v in os.environ.get("DARKHOLE_MATRIX_PART", "1/1").split("/"))
@@ -38,7 +38,7 @@ def overrides(lines: list[str]) -> dict:
 
 
 def test_the_matrix_ran():
-    if MATRIX is None:
+    if not MATRIX:
         pytest.skip("DARKHOLE_MATRIX (the CTest cells' folder) is not set")
     assert len(ALL_CELLS) == 32
 
