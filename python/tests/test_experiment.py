@@ -2,12 +2,16 @@
 `darkhole run` gives for the same file (the same C++ underneath, to the last bit), and a broken one is refused by name."""
 
 import json
+import math
 import os
 import pathlib
 import subprocess
+import tomllib
 
 import jsonschema
+import numpy as np
 import pytest
+from astropy.io import fits
 
 import darkhole as dh
 
@@ -50,6 +54,32 @@ def test_run_experiment_gives_the_records_of_darkhole_run(tmp_path, case):
     assert result.summary["final_mean_normalized_intensity"] == pytest.approx(cpp[-1]["mean_normalized_intensity"], rel=1e-12)
     assert result.summary["final_mean_normalized_intensity"] < result.summary["initial_mean_normalized_intensity"]
     assert (tmp_path / "python" / "summary.json").exists() and (tmp_path / "python" / "final_image.fits").exists()
+    check_fits_with_astropy(tmp_path / "python", CONFIGS / config, overrides)
+
+
+def check_fits_with_astropy(out, config, overrides):
+    """The outputs read by astropy (another FITS reader than ours) hold their data and the keywords the guide lists,
+    with values computed here from the configuration."""
+    config = tomllib.loads(config.read_text())
+    wavelength_m = config["optics"]["wavelength_nm"] * 1e-9
+    mas_per_pixel = config["detector"]["mas_per_pixel"]
+    lambda_d_mas = wavelength_m / config["optics"]["diameter_m"] * 180 / math.pi * 3600e3
+    pixels, iterations = overrides["detector.pixels"], overrides["control.iterations"]
+    with fits.open(out / "final_image.fits") as final, fits.open(out / "images.fits") as images:
+        header = final[0].header
+        assert header["WAVELEN"] == pytest.approx(wavelength_m, rel=1e-12)
+        assert header["PIXSCALE"] == pytest.approx(mas_per_pixel, rel=1e-12)
+        assert header["PIXSCLLD"] == pytest.approx(mas_per_pixel / lambda_d_mas, rel=1e-9)
+        assert header["NORMALIZ"] == "peak of off-axis PSF" and len(header["CFGHASH"]) == 16
+        assert images[0].header["CFGHASH"] == header["CFGHASH"]
+        assert final[0].data.shape == (pixels, pixels)
+        assert images[0].data.shape == (iterations + 1, pixels, pixels)
+        # row = y in both readers, and the last plane of the series is the final image
+        assert np.array_equal(final[0].data, dh.read_fits_image(out / "final_image.fits"))
+        assert np.array_equal(images[0].data[-1], final[0].data)
+    with fits.open(out / "estimated_fields.fits") as fields, fits.open(out / "dm_surfaces.fits") as surfaces:
+        assert fields[0].data.shape == (2 * iterations, pixels, pixels)  # real and imaginary planes per iteration
+        assert surfaces[0].header["BUNIT"].strip() == "nm" and surfaces[0].data.shape[0] == iterations + 1
 
 
 def test_the_schema_refuses_a_summary_that_breaks_it():
