@@ -137,7 +137,11 @@ void bind_control(py::module_& m) {
         .def_readonly("valid", &FieldEstimate::valid)
         .def_readonly("bad_pixels", &FieldEstimate::bad_pixels)
         .def_readonly("images", &FieldEstimate::images)
-        .def_readonly("commands", &FieldEstimate::commands);
+        .def_readonly("commands", &FieldEstimate::commands)
+        .def("__repr__", [](const FieldEstimate& e) {
+            return repr_of("FieldEstimate", {{"pixels", repr_value(e.field.size())}, {"usable", repr_value(e.valid.count())},
+                                             {"bad_pixels", repr_value(e.bad_pixels)}});
+        });
 
     py::class_<PairwiseOptions>(m, "PairwiseOptions", "Settings of pair-wise probing.")
         .def(py::init([](double max_condition, bool follow_dm, double outlier_factor) {
@@ -149,7 +153,11 @@ void bind_control(py::module_& m) {
         }), py::arg("max_condition") = 20.0, py::arg("follow_dm") = false, py::arg("outlier_factor") = 0.0)
         .def_readwrite("max_condition", &PairwiseOptions::max_condition)
         .def_readwrite("follow_dm", &PairwiseOptions::follow_dm)
-        .def_readwrite("outlier_factor", &PairwiseOptions::outlier_factor);
+        .def_readwrite("outlier_factor", &PairwiseOptions::outlier_factor)
+        .def("__repr__", [](const PairwiseOptions& o) {
+            return repr_of("PairwiseOptions", {{"max_condition", repr_value(o.max_condition)}, {"follow_dm", repr_value(o.follow_dm)},
+                                               {"outlier_factor", repr_value(o.outlier_factor)}});
+        });
 
     py::class_<Pairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
         .def(py::init([](const Model& model, const Region& dark_hole, const std::vector<py::object>& probes, const PairwiseOptions& options) {
@@ -164,12 +172,17 @@ void bind_control(py::module_& m) {
         .def("relinearize", [](Pairwise& p, const py::object& command) { p.relinearize(to_vector(command, "PairwiseEstimator.relinearize command")); },
              py::arg("command"))
         .def("dark_hole", &Pairwise::dark_hole, py::return_value_policy::reference_internal)
-        .def_property_readonly("probes", &Pairwise::probes);
+        .def_property_readonly("probes", &Pairwise::probes)
+        .def("__repr__", [](const Pairwise& p) {
+            return repr_of("PairwiseEstimator", {{"probes", repr_value(p.probes().size())}, {"pixels", repr_value(p.dark_hole().count())},
+                                                 {"usable", repr_value(p.usable().count())}});
+        });
 
     py::class_<PerfectEstimator>(m, "PerfectEstimator", "The simulation's true field (a diagnostic): the instrument must give true_field(command).")
         .def(py::init<const Region&>(), py::arg("dark_hole"))
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"))
-        .def("dark_hole", &PerfectEstimator::dark_hole, py::return_value_policy::reference_internal);
+        .def("dark_hole", &PerfectEstimator::dark_hole, py::return_value_policy::reference_internal)
+        .def("__repr__", [](const PerfectEstimator& p) { return repr_of("PerfectEstimator", {{"pixels", repr_value(p.dark_hole().count())}}); });
 
     py::class_<Jacobian>(m, "Jacobian", "d(field at the dark-hole pixels)/d(actuator height), complex, pixels × active actuators.")
         .def_readonly("matrix", &Jacobian::matrix, "a read-only view")
@@ -177,7 +190,11 @@ void bind_control(py::module_& m) {
         .def_readonly("actuator_count", &Jacobian::actuator_count)
         .def_readonly("pixels", &Jacobian::pixels)
         .def_readonly("command", &Jacobian::command)
-        .def_readonly("dm_columns", &Jacobian::dm_columns);
+        .def_readonly("dm_columns", &Jacobian::dm_columns)
+        .def("__repr__", [](const Jacobian& g) {
+            return repr_of("Jacobian", {{"pixels", repr_value(g.matrix.rows())}, {"active_actuators", repr_value(g.matrix.cols())},
+                                        {"actuator_count", repr_value(g.actuator_count)}, {"dms", repr_value(g.dm_columns.size())}});
+        });
     m.def("jacobian", [](const Model& model, const Region& dark_hole, const py::object& command) {
         const Vector c = to_vector(command, "jacobian command", model.actuator_count());
         py::gil_scoped_release release;
@@ -192,20 +209,29 @@ void bind_control(py::module_& m) {
             const Vector c = to_vector(command, "JacobianPlan command", model.actuator_count());
             py::gil_scoped_release release;
             return plan(model, c);
-        }, py::arg("model"), py::arg("command"));
+        }, py::arg("model"), py::arg("command"))
+        .def("__repr__", [](const JacobianPlan<LyotCoronagraph>& plan) {
+            return repr_of("JacobianPlan", {{"pixels", repr_value(plan.dark_hole().count())}, {"babinet_modes", repr_value(plan.babinet_modes())}});
+        });
 
     py::class_<TruncatedSvd>(m, "TruncatedSvd", "Regularisation by keeping the `modes` largest singular values.")
         .def(py::init([](int modes) { return TruncatedSvd{modes}; }), py::arg("modes") = 700)
-        .def_readwrite("modes", &TruncatedSvd::modes);
+        .def_readwrite("modes", &TruncatedSvd::modes)
+        .def("__repr__", [](const TruncatedSvd& r) { return repr_of("TruncatedSvd", {{"modes", repr_value(r.modes)}}); });
     py::class_<Tikhonov>(m, "Tikhonov", "Tikhonov regularisation, alpha relative to the largest singular value.")
         .def(py::init([](double alpha) { return Tikhonov{alpha}; }), py::arg("alpha") = 1e-3)
-        .def_readwrite("alpha", &Tikhonov::alpha);
+        .def_readwrite("alpha", &Tikhonov::alpha)
+        .def("__repr__", [](const Tikhonov& r) { return repr_of("Tikhonov", {{"alpha", repr_value(r.alpha)}}); });
 
     py::class_<Correction>(m, "Correction", "One EFC step's new command, and what happened on the way.")
         .def_readonly("command", &Correction::command)
         .def_readonly("clipped", &Correction::clipped)
         .def_readonly("pixels_used", &Correction::pixels_used)
-        .def_readonly("step_scale", &Correction::step_scale);
+        .def_readonly("step_scale", &Correction::step_scale)
+        .def("__repr__", [](const Correction& c) {
+            return repr_of("Correction", {{"clipped", repr_value(c.clipped)}, {"pixels_used", repr_value(c.pixels_used)},
+                                          {"step_scale", repr_value(c.step_scale)}});
+        });
 
     py::class_<AnyEfc>(m, "Efc", "Electric field conjugation with truncated-SVD or Tikhonov regularisation.")
         .def(py::init(&make_efc), py::arg("jacobian"), py::arg("regularization"), py::arg("gain") = 0.5, py::arg("stroke_limit_m") = 0.0,
@@ -224,7 +250,18 @@ void bind_control(py::module_& m) {
         .def("set_gain", [](AnyEfc& k, double gain) { std::visit([&](auto& efc) { efc.set_gain(gain); }, k.efc); }, py::arg("gain"))
         .def_property_readonly("singular_values", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.singular_values(); }, k.efc); })
         .def_property_readonly("rank", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.rank(); }, k.efc); })
-        .def_property_readonly("gain", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options().gain; }, k.efc); });
+        .def_property_readonly("gain", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options().gain; }, k.efc); })
+        .def("__repr__", [](const AnyEfc& k) {
+            // not the rank: it may need the decomposition, which a repr should not start
+            return std::visit([](const auto& efc) {
+                using R = typename std::decay_t<decltype(efc)>::regularization_type;
+                std::string regularization;
+                if constexpr (std::is_same_v<R, TruncatedSvd>) regularization = "TruncatedSvd(modes=" + repr_value(efc.regularization().modes) + ")";
+                else regularization = "Tikhonov(alpha=" + repr_value(efc.regularization().alpha) + ")";
+                return repr_of("Efc", {{"regularization", regularization}, {"gain", repr_value(efc.options().gain)},
+                                       {"pixels", repr_value(efc.jacobian().matrix.rows())}, {"active_actuators", repr_value(efc.jacobian().matrix.cols())}});
+            }, k.efc);
+        });
 
     py::class_<AdjointSolve>(m, "AdjointSolve", "What an AdjointEfc step took: s_max, Lanczos steps, iterations, products with G and Gᴴ.")
         .def_readonly("largest_singular_value", &AdjointSolve::largest_singular_value)
@@ -360,6 +397,11 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
              "calibration's basis functions sampled there, then refine on this model")
         .def("model", &Calibration::model, py::return_value_policy::reference_internal, "the model with the calibrated aberrations")
         .def_property_readonly("coefficients", &Calibration::coefficients)
+        .def("__repr__", [](const Calibration& c) {
+            return repr_of("ModelCalibration", {{"coefficients", repr_value(c.coefficients().size())},
+                                                {"fit_log_amplitude", repr_value(c.options().fit_log_amplitude)},
+                                                {"max_iterations", repr_value(c.options().max_iterations)}});
+        })
         .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures) {
             std::vector<Exposure> e;
             const FocalGrid& grid = c.image_grid();

@@ -75,7 +75,10 @@ void bind_optics(py::module_& m) {
         .def_property_readonly("map", &Region::map, "the membership map (a read-only view)")
         .def("count", &Region::count)
         .def("indices", &Region::indices, "column-major linear indices of the pixels: the order of every vector over the region")
-        .def("on", &Region::on, py::arg("grid"), "the same pixels on another grid of the same shape");
+        .def("on", &Region::on, py::arg("grid"), "the same pixels on another grid of the same shape")
+        .def("__repr__", [](const Region& r) {
+            return repr_of("Region", {{"pixels", repr_value(r.count())}, {"rows", repr_value(r.grid().rows())}, {"cols", repr_value(r.grid().cols())}});
+        });
 
     m.def("half_dark_hole", [](const FocalGrid& grid, const std::string& side, double inner_edge, double depth, double width) {
         return half_dark_hole(grid, side_named(side), inner_edge, depth, width);
@@ -102,7 +105,11 @@ void bind_optics(py::module_& m) {
     py::class_<Aberrations>(m, "Aberrations", "Entrance-pupil log-amplitude α and phase β (radians at the model's wavelength); empty maps are none.")
         .def(py::init(&make_aberrations), py::arg("log_amplitude") = py::none(), py::arg("phase") = py::none())
         .def_readonly("log_amplitude", &Aberrations::log_amplitude)
-        .def_readonly("phase", &Aberrations::phase);
+        .def_readonly("phase", &Aberrations::phase)
+        .def("__repr__", [](const Aberrations& a) {
+            const auto rms = [](const Image& map) { return map.size() ? repr_value(std::sqrt(map.square().mean())) : std::string("None"); };
+            return repr_of("Aberrations", {{"phase_rms", rms(a.phase)}, {"log_amplitude_rms", rms(a.log_amplitude)}});
+        });
 
     py::class_<DeformableMirror>(m, "DeformableMirror", "A DM: actuators on a square grid, Gaussian influence functions.")
         .def_property_readonly("actuator_count", &DeformableMirror::actuator_count)
@@ -110,7 +117,11 @@ void bind_optics(py::module_& m) {
         .def_property_readonly("active_actuators", &DeformableMirror::active_actuators)
         .def("surface", [](const DeformableMirror& dm, const py::object& command) {
             return dm.surface(to_vector(command, "DeformableMirror.surface command", dm.actuator_count()));
-        }, py::arg("command"), "the surface height (m) on the pupil grid for a command of heights (m)");
+        }, py::arg("command"), "the surface height (m) on the pupil grid for a command of heights (m)")
+        .def("__repr__", [](const DeformableMirror& dm) {
+            return repr_of("DeformableMirror", {{"actuators_across", repr_value(dm.actuators_across())}, {"actuator_count", repr_value(dm.actuator_count())},
+                                                {"active_actuators", repr_value(dm.active_actuators().size())}});
+        });
 
     py::class_<DmGeometry>(m, "DmGeometry", "A DM's actuator grid: actuators across, pitch (pupil diameters), Gaussian coupling, dead actuators.")
         .def(py::init([](int across, double pitch, double coupling, double support_radius, double active_margin, const std::vector<int>& dead) {
@@ -121,7 +132,11 @@ void bind_optics(py::module_& m) {
              py::arg("active_margin") = 1.05, py::arg("dead") = std::vector<int>{})
         .def_readonly("actuators_across", &DmGeometry::actuators_across)
         .def_readonly("pitch", &DmGeometry::pitch)
-        .def_readonly("coupling", &DmGeometry::coupling);
+        .def_readonly("coupling", &DmGeometry::coupling)
+        .def("__repr__", [](const DmGeometry& g) {
+            return repr_of("DmGeometry", {{"actuators_across", repr_value(g.actuators_across)}, {"pitch", repr_value(g.pitch)},
+                                          {"coupling", repr_value(g.coupling)}});
+        });
 
     py::class_<Model>(m, "OpticalModel", "A coronagraph bench (here the Lyot/APLC policy) with its DMs: the model the estimator and the controller use.")
         .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& entrance_amplitude, const py::object& lyot,
@@ -157,7 +172,12 @@ void bind_optics(py::module_& m) {
         .def("dm_phase", [](const Model& model, const py::object& command) {
             return model.dm_phase(to_vector(command, "OpticalModel.dm_phase command", model.actuator_count()));
         }, py::arg("command"))
-        .def("off_axis_psf", &Model::off_axis_psf);
+        .def("off_axis_psf", &Model::off_axis_psf)
+        .def("__repr__", [](const Model& model) {
+            return repr_of("OpticalModel", {{"wavelength_m", repr_value(model.wavelength_m())}, {"pupil_pixels", repr_value(model.pupil_grid().pixels_across())},
+                                            {"detector_rows", repr_value(model.focal_grid().rows())}, {"detector_cols", repr_value(model.focal_grid().cols())},
+                                            {"dms", repr_value(model.dm_count())}, {"actuator_count", repr_value(model.actuator_count())}});
+        });
 
     py::class_<NoiseOptions>(m, "NoiseOptions", "Photon, read and background noise of a simulated camera (0 photons: noiseless).")
         .def(py::init([](double photons, double exposure, double read, double background, std::uint64_t seed) {
@@ -168,7 +188,12 @@ void bind_optics(py::module_& m) {
         .def_readwrite("exposure_s", &NoiseOptions::exposure_s)
         .def_readwrite("read_noise_e", &NoiseOptions::read_noise_e)
         .def_readwrite("background_e_per_s", &NoiseOptions::background_e_per_s)
-        .def_readwrite("seed", &NoiseOptions::seed);
+        .def_readwrite("seed", &NoiseOptions::seed)
+        .def("__repr__", [](const NoiseOptions& o) {
+            return repr_of("NoiseOptions", {{"peak_photons_per_second", repr_value(o.peak_photons_per_second)}, {"exposure_s", repr_value(o.exposure_s)},
+                                            {"read_noise_e", repr_value(o.read_noise_e)}, {"background_e_per_s", repr_value(o.background_e_per_s)},
+                                            {"seed", repr_value(o.seed)}});
+        });
 
     py::class_<Simulated>(m, "SimulatedInstrument", "The true bench in simulation: images of `truth` with noise.")
         .def(py::init<Model, NoiseOptions>(), py::arg("truth"), py::arg("noise") = NoiseOptions{})
@@ -184,7 +209,11 @@ void bind_optics(py::module_& m) {
         }, py::arg("command"))
         .def("focal_grid", &Simulated::focal_grid, py::return_value_policy::reference_internal)
         .def_property_readonly("truth", &Simulated::truth, py::return_value_policy::reference_internal)
-        .def_property_readonly("images_taken", &Simulated::images_taken);
+        .def_property_readonly("images_taken", &Simulated::images_taken)
+        .def("__repr__", [](const Simulated& s) {
+            return repr_of("SimulatedInstrument", {{"rows", repr_value(s.focal_grid().rows())}, {"cols", repr_value(s.focal_grid().cols())},
+                                                   {"images_taken", repr_value(s.images_taken())}});
+        });
 
     py::module_ sphere_m = m.def_submodule("sphere", "VLT/SPHERE's numbers (Potier et al. 2020) and a bench built from them.");
     sphere_m.attr("wavelength_m") = sphere::wavelength_m;
@@ -201,7 +230,10 @@ void bind_optics(py::module_& m) {
         .def_readonly("pupil", &sphere::Bench::pupil)
         .def_readonly("apodizer", &sphere::Bench::apodizer)
         .def_readonly("lyot_stop", &sphere::Bench::lyot_stop)
-        .def("aplc_model", &sphere::Bench::aplc_model, "the APLC model with the HODM in the pupil, no aberrations");
+        .def("aplc_model", &sphere::Bench::aplc_model, "the APLC model with the HODM in the pupil, no aberrations")
+        .def("__repr__", [](const sphere::Bench& b) {
+            return repr_of("sphere.Bench", {{"pupil_pixels", repr_value(b.pupil_grid.pixels_across())}, {"detector_pixels", repr_value(b.detector.rows())}});
+        });
     sphere_m.def("bench", [](const std::string& source, int pupil_pixels, int detector_pixels, int apodizer_iterations, bool dead_actuators) {
         if (source != "internal" && source != "on_sky") detail::fail("sphere.bench source", "\"internal\" or \"on_sky\"", "\"", source, "\"");
         py::gil_scoped_release release;
@@ -220,7 +252,12 @@ void bind_optics(py::module_& m) {
         .def_readonly("mean", &ContrastCurve::mean)
         .def_readonly("sigma", &ContrastCurve::sigma)
         .def_readonly("pixels", &ContrastCurve::pixels)
-        .def("separation_mas", &ContrastCurve::separation_mas, py::arg("mas_per_lambda_d"));
+        .def("separation_mas", &ContrastCurve::separation_mas, py::arg("mas_per_lambda_d"))
+        .def("__repr__", [](const ContrastCurve& c) {
+            return repr_of("ContrastCurve", {{"annuli", repr_value(c.mean.size())},
+                                             {"from_lambda_d", c.separation_lambda_d.empty() ? "None" : repr_value(c.separation_lambda_d.front())},
+                                             {"to_lambda_d", c.separation_lambda_d.empty() ? "None" : repr_value(c.separation_lambda_d.back())}});
+        });
     m.def("mean_normalized_intensity", [](const py::object& image, const Region& region) {
         return mean_normalized_intensity(to_image(image, "mean_normalized_intensity image", region.grid().rows(), region.grid().cols()), region);
     }, py::arg("image"), py::arg("region"));

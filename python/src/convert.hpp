@@ -89,6 +89,25 @@ inline BoolMap to_bool_map(py::handle obj, const std::string& name, Eigen::Index
     return out;
 }
 
+/// `Name(key=value, …)`: a bound class's __repr__, from the values that tell one object from another (each value
+/// already written as Python writes it: `repr_value`).
+inline std::string repr_of(std::string_view name, std::initializer_list<std::pair<std::string_view, std::string>> fields) {
+    std::string out(name);
+    out += '(';
+    bool first = true;
+    for (const auto& [key, value] : fields) {
+        if (!first) out += ", ";
+        first = false;
+        out.append(key).append("=").append(value);
+    }
+    return out + ')';
+}
+/// A value as Python's repr writes it (numbers, strings, booleans, lists).
+template <class T>
+std::string repr_value(const T& value) {
+    return std::string(py::repr(py::cast(value)));
+}
+
 /// A new numpy array holding a copy of `v`: what Python code is handed, so that it may keep it.
 inline py::array_t<double> to_numpy(const Vector& v) {
     py::array_t<double> out(v.size());

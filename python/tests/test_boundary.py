@@ -136,3 +136,20 @@ def test_a_model_built_from_maps_is_the_sphere_model(small):
     assert np.max(np.abs(other.normalized_intensity(command) - theirs)) > 1e-6 * np.max(theirs)
     with pytest.raises(dh.Error, match=r"OpticalModel lyot_stop: expected an array of shape \(128, 128\)"):
         dh.OpticalModel(bench.pupil_grid, bench.detector, np.array(bench.pupil), np.ones((4, 4)), 2.15)
+
+
+def test_every_public_class_has_a_repr_that_names_it(small):
+    classes = [v for n, v in vars(dh).items() if isinstance(v, type) and not n.startswith("_") and not issubclass(v, BaseException)]
+    classes.append(dh.sphere.Bench)
+    assert len(classes) > 20
+    assert [c.__name__ for c in classes if "__repr__" not in vars(c)] == []
+    # option objects read back as themselves
+    for options in (dh.PairwiseOptions(max_condition=12.5, follow_dm=True, outlier_factor=4.0), dh.Tikhonov(0.02), dh.TruncatedSvd(modes=300)):
+        again = eval(repr(options), {name: getattr(dh, name) for name in ("PairwiseOptions", "Tikhonov", "TruncatedSvd")})
+        assert repr(again) == repr(options) and type(again) is type(options)
+    g = small["jacobian"]
+    assert repr(g) == f"Jacobian(pixels={g.matrix.shape[0]}, active_actuators={g.matrix.shape[1]}, actuator_count={g.actuator_count}, dms=1)"
+    assert repr(small["hole"]) == f"Region(pixels={small['hole'].count()}, rows=128, cols=128)"
+    controller = dh.Efc(g, dh.Tikhonov(0.01), gain=0.4)
+    assert repr(controller).startswith("Efc(regularization=Tikhonov(alpha=0.01), gain=0.4")
+    assert repr(small["model"]).startswith("OpticalModel(wavelength_m=1.667e-06, pupil_pixels=128")
