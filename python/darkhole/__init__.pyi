@@ -1,3 +1,4 @@
 # The package re-exports the extension's names (python/darkhole/__init__.py); their stubs are in _darkhole.pyi.
 from ._darkhole import *
 from ._darkhole import Error as Error, __version__ as __version__, sphere as sphere
+from . import progress as progress

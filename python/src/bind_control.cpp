@@ -195,21 +195,35 @@ void bind_control(py::module_& m) {
             return repr_of("Jacobian", {{"pixels", repr_value(g.matrix.rows())}, {"active_actuators", repr_value(g.matrix.cols())},
                                         {"actuator_count", repr_value(g.actuator_count)}, {"dms", repr_value(g.dm_columns.size())}});
         });
-    m.def("jacobian", [](const Model& model, const Region& dark_hole, const py::object& command) {
+    m.def("jacobian", [](const Model& model, const Region& dark_hole, const py::object& command, const py::object& progress) {
         const Vector c = to_vector(command, "jacobian command", model.actuator_count());
-        py::gil_scoped_release release;
-        return jacobian(model, dark_hole, c);
-    }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), "The Jacobian around a command, through the fast plan, on all cores.");
+        const PythonProgress hook(progress);
+        Jacobian g;
+        {
+            py::gil_scoped_release release;
+            g = jacobian(model, dark_hole, c, hook.as<JacobianProgress>());
+        }
+        hook.rethrow();
+        return g;
+    }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
+          "The Jacobian around a command, through the fast plan, on all cores. progress: called with (columns done, columns) as they "
+          "finish (darkhole.progress.bar draws it)");
     py::class_<JacobianPlan<LyotCoronagraph>>(m, "JacobianPlan", "What every Jacobian of a coronagraph shares; call it for each DM state or aberrations.")
         .def(py::init([](const Model& model, const Region& dark_hole) {
             py::gil_scoped_release release;
             return JacobianPlan<LyotCoronagraph>(model, dark_hole);
         }), py::arg("model"), py::arg("dark_hole"))
-        .def("__call__", [](const JacobianPlan<LyotCoronagraph>& plan, const Model& model, const py::object& command) {
+        .def("__call__", [](const JacobianPlan<LyotCoronagraph>& plan, const Model& model, const py::object& command, const py::object& progress) {
             const Vector c = to_vector(command, "JacobianPlan command", model.actuator_count());
-            py::gil_scoped_release release;
-            return plan(model, c);
-        }, py::arg("model"), py::arg("command"))
+            const PythonProgress hook(progress);
+            Jacobian g;
+            {
+                py::gil_scoped_release release;
+                g = plan(model, c, hook.as<JacobianProgress>());
+            }
+            hook.rethrow();
+            return g;
+        }, py::arg("model"), py::arg("command"), py::arg("progress") = py::none(), "progress: called with (columns done, columns)")
         .def("__repr__", [](const JacobianPlan<LyotCoronagraph>& plan) {
             return repr_of("JacobianPlan", {{"pixels", repr_value(plan.dark_hole().count())}, {"babinet_modes", repr_value(plan.babinet_modes())}});
         });
@@ -402,22 +416,25 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
                                                 {"fit_log_amplitude", repr_value(c.options().fit_log_amplitude)},
                                                 {"max_iterations", repr_value(c.options().max_iterations)}});
         })
-        .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures) {
+        .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures, const py::object& progress) {
             std::vector<Exposure> e;
             const FocalGrid& grid = c.image_grid();
             for (const auto& [command, image] : exposures)
                 e.push_back({to_vector(command, "ModelCalibration.calibrate command", c.model().actuator_count()),
                              to_image(image, "ModelCalibration.calibrate image", grid.rows(), grid.cols())});
             CalibrationReport r;
+            const PythonProgress hook(progress);
             {
                 py::gil_scoped_release release;
-                r = c.calibrate(e);
+                r = c.calibrate(e, hook.as<CalibrationProgress>());
             }
+            hook.rethrow();
             return py::dict(py::arg("initial_cost") = r.initial_cost, py::arg("final_cost") = r.final_cost, py::arg("iterations") = r.iterations,
                             py::arg("evaluations") = r.evaluations, py::arg("coarse_iterations") = r.coarse_iterations,
                             py::arg("coarse_evaluations") = r.coarse_evaluations, py::arg("exposures") = r.exposures,
                             py::arg("patch_exposures") = r.patch_exposures, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
-        }, py::arg("exposures"), "fits to [(command, image), …]; returns what the fit did");
+        }, py::arg("exposures"), py::arg("progress") = py::none(),
+           "fits to [(command, image), …]; returns what the fit did. progress: called with the best cost after each evaluation of the cost");
 
     m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {
         const EstimationError err = estimation_error(e, to_field(truth, "estimation_error truth", region.grid().rows(), region.grid().cols()), region);

@@ -89,6 +89,41 @@ inline BoolMap to_bool_map(py::handle obj, const std::string& name, Eigen::Index
     return out;
 }
 
+/// A Python callable (or None) as a C++ progress hook, callable from any thread while the GIL is released: each
+/// call takes the GIL. The first exception the callable raises is kept, the calls after it are skipped, and
+/// `rethrow()` raises it once the C++ computation is done (an exception may not cross an OpenMP region).
+class PythonProgress {
+public:
+    explicit PythonProgress(const py::object& callable) : state_(callable.is_none() ? nullptr : std::make_shared<State>(State{callable, {}})) {}
+    template <class... Args>
+    void operator()(Args... args) const {
+        py::gil_scoped_acquire gil;
+        if (state_->error) return;
+        try {
+            state_->callable(args...);
+        } catch (py::error_already_set& e) {
+            state_->error = std::make_shared<py::error_already_set>(std::move(e));
+        }
+    }
+    /// The hook as `F` (`JacobianProgress`, `CalibrationProgress`), empty for None.
+    template <class F>
+    [[nodiscard]] F as() const {
+        if (!state_) return {};
+        return [self = *this](auto... args) { self(args...); };
+    }
+    void rethrow() const {
+        if (state_ && state_->error) throw *state_->error;
+    }
+
+private:
+    // shared, so that copies of the hook never touch the callable's reference count without the GIL
+    struct State {
+        py::object callable;
+        std::shared_ptr<py::error_already_set> error;
+    };
+    std::shared_ptr<State> state_;
+};
+
 /// `Name(key=value, …)`: a bound class's __repr__, from the values that tell one object from another (each value
 /// already written as Python writes it: `repr_value`).
 inline std::string repr_of(std::string_view name, std::initializer_list<std::pair<std::string_view, std::string>> fields) {

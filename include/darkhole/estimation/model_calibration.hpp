@@ -21,6 +21,7 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
+#include <functional>
 #include <cmath>
 #include <limits>
 #include <memory>
@@ -158,6 +159,9 @@ private:
     std::optional<DmGeometry> geometry_;
     std::vector<int> actuators_;
 };
+
+/// Told the best cost so far after each evaluation of a calibration's cost.
+using CalibrationProgress = std::function<void(double best_cost)>;
 
 /// How a model calibration weighs the data and its prior, and how long it searches.
 struct CalibrationOptions {
@@ -453,7 +457,8 @@ public:
 
     /// Fits the aberrations to `exposures`, starting from the current coefficients; the believed model becomes the
     /// calibrated one. The best point seen is kept, whether the search converged or its line search gave up.
-    CalibrationReport calibrate(const std::vector<Exposure>& exposures) {
+    /// `progress`, if given, hears of each evaluation of the cost (the coarse search's too), with the best cost so far.
+    CalibrationReport calibrate(const std::vector<Exposure>& exposures, const CalibrationProgress& progress = {}) {
         const auto start = std::chrono::steady_clock::now();
         const Data data = prepare(exposures);
         CalibrationReport report;
@@ -471,7 +476,7 @@ public:
         int iterations = options_.max_iterations;
         if (coarse_) {
             coarse_->set_coefficients(x);
-            const CalibrationReport c = coarse_->calibrate(exposures);
+            const CalibrationReport c = coarse_->calibrate(exposures, progress);
             report.coarse_iterations = c.iterations;
             report.coarse_evaluations = c.evaluations;
             report.stop = "coarse search: " + c.stop;
@@ -481,7 +486,8 @@ public:
             if (coarse_cost < cost) x = c.coefficients, cost = coarse_cost;
             iterations = options_.refine_iterations;
         }
-        const auto [best, best_cost] = search(data, x, cost, iterations, report);
+        if (progress) progress(cost);
+        const auto [best, best_cost] = search(data, x, cost, iterations, report, progress);
         set_coefficients(best);
         report.final_cost = best_cost;
         report.coefficients = coefficients_;
@@ -635,7 +641,8 @@ private:
 
     /// At most `iterations` L-BFGS iterations from `x0` (of cost `cost0`), and the best point seen with its cost;
     /// the iterations, evaluations and the reason it stopped added to `report`.
-    std::pair<Vector, double> search(const Data& data, const Vector& x0, double cost0, int iterations, CalibrationReport& report) const {
+    std::pair<Vector, double> search(const Data& data, const Vector& x0, double cost0, int iterations, CalibrationReport& report,
+                                     const CalibrationProgress& progress) const {
         Vector best = x0;
         double best_cost = cost0;
         if (iterations == 0) return {best, best_cost};
@@ -643,6 +650,7 @@ private:
             const double f = evaluate(data, c, g);
             ++report.evaluations;
             if (f < best_cost) best_cost = f, best = c;
+            if (progress) progress(best_cost);
             return f;
         };
         LBFGSpp::LBFGSParam<double> param;
