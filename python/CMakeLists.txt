@@ -25,7 +25,7 @@ pybind11_add_module(darkhole_python MODULE NO_EXTRAS $<TARGET_OBJECTS:darkhole_p
 set_target_properties(darkhole_python PROPERTIES OUTPUT_NAME _darkhole LIBRARY_OUTPUT_DIRECTORY ${package_dir})
 target_link_libraries(darkhole_python PRIVATE darkhole::experiment_compiled)
 # the package's Python files and its type stubs beside the extension, so that PYTHONPATH=build/python is the package
-set(package_files __init__.py __init__.pyi _darkhole.pyi py.typed progress.py)
+set(package_files __init__.py __init__.pyi _darkhole.pyi py.typed progress.py options.py)
 list(TRANSFORM package_files PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/ OUTPUT_VARIABLE package_sources)
 add_custom_command(TARGET darkhole_python POST_BUILD
                    COMMAND ${CMAKE_COMMAND} -E copy_if_different ${package_sources} ${package_dir})

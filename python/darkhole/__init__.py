@@ -18,5 +18,6 @@ A whole experiment (a band, two DMs, phase masks, centring, a bench behind files
 from ._darkhole import *  # noqa: F401,F403
 from ._darkhole import Error, __version__, sphere  # noqa: F401
 from . import progress  # noqa: F401
+from .options import LoopOptions, resume_dark_hole_loop, run_dark_hole_loop  # noqa: F401  (the loop takes options objects)
 
 __all__ = [name for name in dir() if not name.startswith("_")]

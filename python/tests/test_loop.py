@@ -1,8 +1,10 @@
 """The loop from Python: the issue's snippet as written, the same records as the C++ program, Python instruments."""
 
+import dataclasses
 import json
 import os
 import pathlib
+import re
 import subprocess
 
 import numpy as np
@@ -308,3 +310,27 @@ def test_adjoint_efc_takes_the_tikhonov_step_without_a_jacobian_and_drives_the_l
     assert all(later < earlier for earlier, later in zip(means, means[1:])), means
     with pytest.raises(dh.Error, match="AdjointEfc pixel_weights"):
         dh.AdjointEfc(model, hole, dh.Tikhonov(alpha), pixel_weights=np.ones(3))
+
+
+def test_loop_options_are_the_loops_keywords_with_the_same_defaults(tiny):
+    # the defaults the extension declares, read from its signature, are the object's
+    signature = (dh._darkhole.run_dark_hole_loop.__doc__ or "").splitlines()[0]
+    declared = dict(re.findall(r"(\w+): \w+ = ([^,)]+)", signature.split("*,")[1]))
+    options = dh.LoopOptions()
+    assert sorted(declared) == sorted(f.name for f in dataclasses.fields(options))
+    for name, text in declared.items():
+        assert repr(getattr(options, name)) == text, name
+    # the object and the keywords run the same loop; a keyword overrides the object's field
+    model, hole = tiny["model"], tiny["hole"]
+
+    def run(*args, **keywords):
+        estimator = dh.PairwiseEstimator(model, hole, tiny["probes"])
+        controller = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha=1e-2), gain=0.5)
+        return [r.mean_normalized_intensity for r in
+                dh.run_dark_hole_loop(dh.SimulatedInstrument(tiny["truth_model"]), estimator, controller, model.flat_command(), *args, **keywords)]
+
+    by_keywords = run(iterations=2, max_rise_factor=3.0)
+    assert run(dh.LoopOptions(iterations=2, max_rise_factor=3.0)) == by_keywords
+    assert run(dh.LoopOptions(iterations=5, max_rise_factor=3.0), iterations=2) == by_keywords
+    with pytest.raises(TypeError, match="LoopOptions has no field iteration"):
+        run(dh.LoopOptions(), iteration=2)

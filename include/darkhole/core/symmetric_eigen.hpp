@@ -36,7 +36,8 @@ struct SymmetricEigen {
 /// The eigen-decomposition of a symmetric matrix given by its lower triangle (LAPACK dsyevd).
 [[nodiscard]] inline SymmetricEigen symmetric_eigen(Eigen::MatrixXd lower) {
     require(lower.rows() == lower.cols() && lower.rows() > 0, "symmetric_eigen matrix", "a non-empty square matrix");
-    require(lower.rows() < 46341, "symmetric_eigen matrix", "fewer than 46341 rows (LAPACK's 32-bit workspace)");
+    // dsyevd's workspace, 1 + 6n + 2n² doubles, is counted in a 32-bit integer
+    require(lower.rows() <= 32000, "symmetric_eigen matrix", "at most 32000 rows (LAPACK's 32-bit workspace size)", lower.rows());
     const lapack_int n = static_cast<lapack_int>(lower.rows());
     SymmetricEigen out;
     out.values.resize(n);
