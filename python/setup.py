@@ -1,8 +1,8 @@
 """Builds the extension ``darkhole._darkhole`` with the repository's CMake project, for the interpreter running pip.
 
 ``pip install ./python`` (``--no-build-isolation`` to build offline with the system's setuptools). The CMake build
-lives in pip's build folder, or in ``DARKHOLE_CMAKE_BUILD_DIR`` if set (kept between installs: a second install
-recompiles only what changed). ``DARKHOLE_CMAKE_ARGS`` adds options to the CMake configuration (for instance
+lives under ``python/build`` (pip builds in the source tree) or in ``DARKHOLE_CMAKE_BUILD_DIR`` if set; either is
+kept between installs, so a second install recompiles only what changed. ``DARKHOLE_CMAKE_ARGS`` adds options to the CMake configuration (for instance
 ``-DDARKHOLE_NATIVE=OFF`` for an extension that runs on other processors than the one it was built on).
 """
 
