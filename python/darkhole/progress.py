@@ -47,12 +47,10 @@ class JacobianBar:
     def __init__(self, description: str = "Jacobian", **tqdm_options: Any) -> None:
         self._description, self._options = description, tqdm_options
         self._bar: Optional[_Bar] = None
-        self.calls = 0
 
     def __call__(self, done: int, total: int) -> None:
         if self._bar is None:
             self._bar = _Bar(self._description, total, "column", **self._options)
-        self.calls += 1
         self._bar.advance_to(done)
         if done == total:
             self._bar.close()

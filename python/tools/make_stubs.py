@@ -5,14 +5,13 @@ function, method and property in its docstring, so that an editor and mypy know 
     PYTHONPATH=build/python python3 python/tools/make_stubs.py --check    # exit 1 if the file is not up to date
 
 pybind11 writes Eigen arrays as ``numpy.ndarray[numpy.float64[m, n]]``, which is not a type; they become
-``numpy.typing.NDArray[numpy.float64]``. The test suite runs ``--check``: a bound signature changed without its
-stub fails it.
+``numpy.typing.NDArray[numpy.float64]``. The test suite compares ``generate()`` with the committed file: a bound
+signature changed without its stub fails it.
 """
 
 from __future__ import annotations
 
 import argparse
-import inspect
 import re
 import sys
 import types
@@ -88,11 +87,11 @@ def parameters(text: str, module: str, method: bool, method_name: str = "") -> s
 
 
 def function_stub(line: str, module: str, method: bool, indent: str) -> str:
-    head, _, ret = line.rpartition(") -> ")
+    if ") -> " in line:
+        head, _, ret = line.rpartition(") -> ")
+    else:  # no return type written: `name(args)`
+        head, ret = line.rstrip(")"), "Any"
     name, _, params = head.partition("(")
-    if not _:  # no return type written: `name(args)`
-        name, _, params = line.partition("(")
-        params, ret = params.rstrip(")"), "Any"
     # a py::object result may be anything (a dict, a list): Any, not object, which has no operations
     ret = "None" if name == "__init__" else re.sub(r"\bobject\b", "Any", type_text(ret, module))
     return f"{indent}def {name}({parameters(params, module, method, name)}) -> {ret}: ..."

@@ -197,8 +197,8 @@ public:
         set_column_options();
         pending_ = true;
     }
-    /// Restricts the decomposition to the usable pixels of an estimator (e.g. `PairwiseEstimator::usable()`),
-    /// so the first estimate does not trigger a second decomposition.
+    /// Restricts the decomposition to the usable pixels of an estimator (e.g. `PairwiseEstimator::usable()`); it is
+    /// redone at the next step if they changed (each estimate's own usable pixels are taken there too).
     void use_pixels(const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
         detail::require_count(usable.size(), jacobian_.matrix.rows(), "Efc::use_pixels usable", "flags (one per dark-hole pixel)");
         detail::require(usable.count() > 0, "Efc::use_pixels usable", "at least one usable pixel");
