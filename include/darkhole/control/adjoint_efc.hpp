@@ -68,9 +68,11 @@ public:
     }
     /// The command it was last linearised around (empty before the first `linearize`).
     [[nodiscard]] const Vector& command() const { return command_; }
+    /// Rows of the response: the dark hole's pixels, as the Jacobian's rows.
     [[nodiscard]] Eigen::Index rows() const { return rows_; }
     /// The Jacobian's columns: the active actuators (command indices, DM by DM).
     [[nodiscard]] const std::vector<int>& actuators() const { return actuators_; }
+    /// The length of a command (every actuator of every DM).
     [[nodiscard]] int actuator_count() const { return actuator_count_; }
     /// The first column of each DM's columns.
     [[nodiscard]] const std::vector<Eigen::Index>& dm_columns() const { return dm_columns_; }
@@ -192,6 +194,7 @@ struct AdjointEfcOptions {
 struct AdjointSolve {
     /// s_max, the largest singular value of the weighted [Re G; Im G] over the usable pixels (Lanczos).
     double largest_singular_value = 0.0;
+    /// Lanczos iterations spent on s_max.
     int lanczos_steps = 0;
     /// Conjugate-gradient iterations (the unbounded step's, then those on the heights the bounds leave free).
     int iterations = 0;
@@ -211,8 +214,11 @@ struct AdjointSolve {
 template <AdjointCoronagraph C>
 class AdjointEfc {
 public:
+    /// The regularisation the loop's schedules set (always Tikhonov: the adjoint step has no modes to truncate).
     using regularization_type = Tikhonov;
 
+    /// The controller on `response`, with Tikhonov α (relative to s_max), gain, limits and per-DM options, and the
+    /// solver's tolerances; refuses options that do not fit the response.
     AdjointEfc(ModelResponse<C> response, Tikhonov regularization, EfcOptions options = {}, AdjointEfcOptions solver = {})
         : response_(std::move(response)), regularization_(regularization), options_(std::move(options)), solver_(solver) {
         (void)regularization.weights(Vector::Ones(1), 1);  // checks α
@@ -239,10 +245,12 @@ public:
         }
     }
 
+    /// Changes α for the next steps (a relax-and-bump schedule).
     void set_regularization(Tikhonov regularization) {
         (void)regularization.weights(Vector::Ones(1), 1);
         regularization_ = regularization;
     }
+    /// Changes the gain, in (0, 2].
     void set_gain(double gain) {
         detail::require(std::isfinite(gain) && gain > 0 && gain <= 2, "AdjointEfc gain", "a gain in (0, 2]", gain);
         options_.gain = gain;
@@ -252,9 +260,13 @@ public:
         detail::require_count(usable.size(), response_.rows(), "AdjointEfc::use_pixels usable", "flags (one per row)");
     }
 
+    /// The Tikhonov regularisation in use.
     [[nodiscard]] const Tikhonov& regularization() const { return regularization_; }
+    /// Gain, limits, weights and per-DM options in use.
     [[nodiscard]] const EfcOptions& options() const { return options_; }
+    /// The solver's tolerance and iteration budget.
     [[nodiscard]] const AdjointEfcOptions& solver_options() const { return solver_; }
+    /// The model's response the steps are computed through.
     [[nodiscard]] const ModelResponse<C>& response() const { return response_; }
     /// What the last step took.
     [[nodiscard]] const AdjointSolve& last_solve() const { return last_; }

@@ -18,6 +18,7 @@ namespace darkhole {
 
 /// Regularisation by truncated SVD: keep the `modes` largest singular values of [Re G; Im G].
 struct TruncatedSvd {
+    /// Singular modes kept (700 for SPHERE's half dark hole, 800 for the full one).
     int modes = 700;
     /// Weights w_i = 1/s_i² on the kept modes (the step is V·diag(w)·Vᵀ·Gᵣᵀ·x).
     [[nodiscard]] Vector weights(const Vector& s, Eigen::Index rank) const {
@@ -31,7 +32,9 @@ struct TruncatedSvd {
 
 /// Tikhonov regularisation: filter s²/(s² + (α·s_max)²); `alpha` is relative to the largest singular value.
 struct Tikhonov {
+    /// α, relative to the largest singular value.
     double alpha = 1e-3;
+    /// Weights w_i = 1/(s_i² + (α·s_max)²) on the first `rank` modes, 0 beyond.
     [[nodiscard]] Vector weights(const Vector& s, Eigen::Index rank) const {
         detail::require(std::isfinite(alpha) && alpha > 0, "Tikhonov alpha", "a positive value relative to the largest singular value", alpha);
         const double a2 = std::pow(alpha * s(0), 2);
@@ -60,6 +63,7 @@ struct DmControlOptions {
 
 /// Gain and stroke limit of an EFC controller.
 struct EfcOptions {
+    /// The fraction of the computed step applied, in (0, 2] (0.5 in the paper).
     double gain = 0.5;
     /// Largest |height| (m) an active actuator may reach; 0 = no limit.
     double stroke_limit_m = 0.0;
@@ -80,8 +84,11 @@ struct EfcOptions {
 /// A ring of the dark hole, from `inner_lambda_d` (included) to `outer_lambda_d` (excluded) from the star, whose
 /// pixels' intensity counts `weight` times in the EFC cost.
 struct RadialWeight {
+    /// Inner radius of the ring, λ/D (included).
     double inner_lambda_d = 0.0;
+    /// Outer radius of the ring, λ/D (excluded).
     double outer_lambda_d = 0.0;
+    /// How many times the ring's intensity counts (positive).
     double weight = 1.0;
 };
 
@@ -105,6 +112,7 @@ inline Vector radial_weights(const Region& dark_hole, const std::vector<RadialWe
 
 /// One EFC step: the new command and what happened on the way.
 struct Correction {
+    /// The command after the step (heights, m, one per actuator).
     Vector command;
     /// Actuators clipped at the stroke limit.
     Eigen::Index clipped = 0;
@@ -161,8 +169,11 @@ inline Vector parallel_transposed_product(const Eigen::MatrixXd& a, const Vector
 template <Regularization R>
 class Efc {
 public:
+    /// The regularisation policy (`TruncatedSvd` or `Tikhonov`).
     using regularization_type = R;
 
+    /// The controller on `jacobian` with regularisation and options; decomposes [Re G; Im G] at once, so that a
+    /// Jacobian or a number of modes that cannot work is refused before the loop starts.
     Efc(Jacobian jacobian, R regularization, EfcOptions options = {})
         : regularization_(std::move(regularization)), options_(options) {
         detail::require_efc_options(options);
@@ -212,19 +223,24 @@ public:
         if (!pending_) regularization_weights_ = regularization.weights(singular_values_, rank_);
         regularization_ = std::move(regularization);
     }
+    /// Changes the gain, in (0, 2].
     void set_gain(double gain) {
         detail::require(std::isfinite(gain) && gain > 0 && gain <= 2, "Efc gain", "a gain in (0, 2]", gain);
         options_.gain = gain;
     }
 
+    /// The Jacobian the steps use.
     [[nodiscard]] const Jacobian& jacobian() const { return jacobian_; }
+    /// The regularisation in use.
     [[nodiscard]] const R& regularization() const { return regularization_; }
+    /// Gain, limits, weights and per-DM options in use.
     [[nodiscard]] const EfcOptions& options() const { return options_; }
     /// Singular values of [Re G; Im G] over the usable pixels, descending.
     [[nodiscard]] const Vector& singular_values() const {
         decompose_if_pending();
         return singular_values_;
     }
+    /// The rank of [Re G; Im G] over the usable pixels (singular values above `rank_threshold` of the largest).
     [[nodiscard]] Eigen::Index rank() const {
         decompose_if_pending();
         return rank_;

@@ -24,10 +24,13 @@ namespace darkhole {
 /// active actuators (`actuators`, command indices: DM 0's, then DM 1's, ...), entries in normalised field per
 /// metre of surface.
 struct Jacobian {
+    /// ∂E/∂a: one row per dark-hole pixel, one column per active actuator (normalised field per metre).
     Eigen::MatrixXcd matrix;
+    /// The command index of each column.
     std::vector<int> actuators;
     /// The length of a command (every actuator of every DM).
     int actuator_count = 0;
+    /// The pixel index (column-major, on the focal grid) of each row.
     std::vector<Eigen::Index> pixels;
     /// The DM command it was linearised around.
     Vector command;

@@ -37,7 +37,9 @@ concept FieldInstrument = Instrument<I> && requires(const I& inst, const Vector&
 
 /// One image an instrument returned and the DM command it was taken with: what a model calibration learns from.
 struct Exposure {
+    /// The DM command the image was taken with (heights, m).
     Vector command;
+    /// The image, in normalised intensity.
     Image image;
     /// With a camera per sub-band, each sub-band camera's image of the same exposure, in the band's order (`image`
     /// is then their light-weighted sum); empty with one camera.
@@ -46,6 +48,7 @@ struct Exposure {
 
 /// An estimate of the normalised focal-plane field over the pixels of a dark hole (`Region::indices()` order).
 struct FieldEstimate {
+    /// The complex field at each dark-hole pixel (normalised: intensity is |E|²).
     ComplexVector field;
     /// Pixels whose estimate can be used; the others are excluded from control and counted, never zero-filled.
     Eigen::Array<bool, Eigen::Dynamic, 1> valid;
@@ -58,6 +61,7 @@ struct FieldEstimate {
     /// Dark-hole pixels left out because an image was bad there (non-finite, saturated, or in the bad-pixel map).
     Eigen::Index bad_pixels = 0;
 
+    /// How many pixels are usable.
     [[nodiscard]] Eigen::Index valid_count() const { return valid.count(); }
 };
 

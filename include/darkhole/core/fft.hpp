@@ -27,6 +27,7 @@ inline std::mutex& fftw_planner_mutex() {
 /// the transforms may run on several threads at once. Copies share the plans.
 class Fft2 {
 public:
+    /// Plans the forward and backward n × n transforms (1 ≤ n ≤ 16384).
     explicit Fft2(int n) : n_(n) {
         detail::require(n >= 1 && n <= 16384, "Fft2 n", "a size from 1 to 16384", n);
         Field buffer(n, n);
@@ -39,6 +40,7 @@ public:
         detail::require(forward_ && backward_, "Fft2 n", "a size FFTW can plan", n);
     }
 
+    /// The side n of the arrays it transforms.
     [[nodiscard]] int size() const { return n_; }
     /// a ← DFT(a).
     void forward(Field& a) const { execute(forward_, a); }

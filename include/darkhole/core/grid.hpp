@@ -11,8 +11,11 @@ namespace darkhole {
 /// One sampled axis: sample i sits at (i − (size−1)/2)·step + offset, so an even axis has its origin between
 /// its two central samples.
 struct Axis {
+    /// Number of samples.
     Eigen::Index size = 0;
+    /// Distance between samples.
     double step = 1.0;
+    /// Coordinate of the axis's centre.
     double offset = 0.0;
 
     /// Coordinate of sample `i`.
@@ -34,6 +37,8 @@ public:
     /// The largest array side accepted (a 16384² complex field is already 4 GiB).
     static constexpr int max_pixels = 16384;
 
+    /// A grid of `pixels_across` samples over a pupil of `diameter_m` metres, in an array of `size` pixels (0:
+    /// `pixels_across`).
     PupilGrid(int pixels_across, double diameter_m, int size = 0)
         : pixels_across_(pixels_across), size_(size == 0 ? pixels_across : size), diameter_m_(diameter_m) {
         detail::require(pixels_across >= 2 && pixels_across <= max_pixels, "PupilGrid pixels_across",
@@ -44,8 +49,11 @@ public:
                         "a positive finite diameter in metres", diameter_m);
     }
 
+    /// Samples across the pupil diameter.
     [[nodiscard]] int pixels_across() const { return pixels_across_; }
+    /// Side of the square array (at least `pixels_across`).
     [[nodiscard]] int size() const { return size_; }
+    /// Pupil diameter D in metres.
     [[nodiscard]] double diameter_m() const { return diameter_m_; }
     /// Pixel pitch in units of D.
     [[nodiscard]] double pixel_size() const { return 1.0 / pixels_across_; }
@@ -67,6 +75,7 @@ public:
         return {pixels_across_ / factor, diameter_m_, size_ / factor};
     }
 
+    /// Grids are equal when their sampling, size and diameter are.
     friend bool operator==(const PupilGrid&, const PupilGrid&) = default;
 
 private:
@@ -100,6 +109,7 @@ inline Image binned(const Image& map, const PupilGrid& grid, int factor) {
 /// (`center_x`, `center_y`) λ/D from the optical axis.
 class FocalGrid {
 public:
+    /// A `rows` × `cols` grid at `pixels_per_lambda_d`, centred (`center_x`, `center_y`) λ/D from the optical axis.
     FocalGrid(double pixels_per_lambda_d, int rows, int cols, double center_x = 0.0, double center_y = 0.0)
         : pixels_per_lambda_d_(pixels_per_lambda_d), rows_(rows), cols_(cols), center_x_(center_x),
           center_y_(center_y) {
@@ -124,13 +134,21 @@ public:
         return FocalGrid(pixels_per_lambda_d, n);
     }
 
+    /// Sampling: pixels per λ/D.
     [[nodiscard]] double pixels_per_lambda_d() const { return pixels_per_lambda_d_; }
+    /// Rows (y).
     [[nodiscard]] int rows() const { return rows_; }
+    /// Columns (x).
     [[nodiscard]] int cols() const { return cols_; }
+    /// Pixel size in λ/D.
     [[nodiscard]] double pixel_size() const { return 1.0 / pixels_per_lambda_d_; }
+    /// x of the grid's centre, λ/D from the optical axis.
     [[nodiscard]] double center_x() const { return center_x_; }
+    /// y of the grid's centre, λ/D from the optical axis.
     [[nodiscard]] double center_y() const { return center_y_; }
+    /// The axis along the columns (x, λ/D).
     [[nodiscard]] Axis x_axis() const { return {cols_, pixel_size(), center_x_}; }
+    /// The axis along the rows (y, λ/D).
     [[nodiscard]] Axis y_axis() const { return {rows_, pixel_size(), center_y_}; }
 
     /// Map of the x coordinate of every pixel (λ/D).
@@ -147,6 +165,7 @@ public:
         return FocalGrid(pixels_per_lambda_d_ * ratio, rows_, cols_, center_x_ / ratio, center_y_ / ratio);
     }
 
+    /// Grids are equal when their sampling, size and centre are.
     friend bool operator==(const FocalGrid&, const FocalGrid&) = default;
 
 private:
@@ -159,13 +178,17 @@ private:
 
 /// A position on a detector, in pixels: `x` along columns, `y` along rows, (0, 0) at the centre of pixel (0, 0).
 struct PixelPosition {
+    /// Along the columns, pixels.
     double x = 0.0;
+    /// Along the rows, pixels.
     double y = 0.0;
 };
 
 /// A focal-plane position in λ/D from the optical axis: `x` along the optics' x axis, `y` along its y axis.
 struct FocalPosition {
+    /// Along the optics' x axis, λ/D.
     double x = 0.0;
+    /// Along the optics' y axis, λ/D.
     double y = 0.0;
 };
 
@@ -173,8 +196,11 @@ struct FocalPosition {
 /// sampling, and the rotation of the detector against the optics' axes, counter-clockwise (a direction at angle α
 /// in the optics appears at α + `rotation_rad` on the detector), as satellite spots measure them.
 struct DetectorPlacement {
+    /// The pixel the star (the optical axis) falls on.
     PixelPosition star;
+    /// The detector's sampling, pixels per λ/D.
     double pixels_per_lambda_d = 1.0;
+    /// The detector's rotation against the optics' axes, radians, counter-clockwise.
     double rotation_rad = 0.0;
 
     /// The placement of a detector that is exactly `grid`: its axis pixel and sampling, no rotation.
@@ -217,16 +243,21 @@ struct DetectorPlacement {
 /// Converts angles between λ/D and milliarcseconds for one wavelength and pupil diameter.
 class AngularScale {
 public:
+    /// The scale at `wavelength_m` through a pupil of `diameter_m` (both positive, metres).
     AngularScale(double wavelength_m, double diameter_m) : wavelength_m_(wavelength_m), diameter_m_(diameter_m) {
         detail::require(std::isfinite(wavelength_m) && wavelength_m > 0, "AngularScale wavelength_m",
                         "a positive wavelength in metres", wavelength_m);
         detail::require(std::isfinite(diameter_m) && diameter_m > 0, "AngularScale diameter_m",
                         "a positive diameter in metres", diameter_m);
     }
+    /// Milliarcseconds in a radian.
     static constexpr double mas_per_radian = 180.0 / pi * 3600.0 * 1000.0;
 
+    /// λ/D in milliarcseconds.
     [[nodiscard]] double mas_per_lambda_d() const { return wavelength_m_ / diameter_m_ * mas_per_radian; }
+    /// An angle in λ/D, in milliarcseconds.
     [[nodiscard]] double to_mas(double lambda_d) const { return lambda_d * mas_per_lambda_d(); }
+    /// An angle in milliarcseconds, in λ/D.
     [[nodiscard]] double to_lambda_d(double mas) const { return mas / mas_per_lambda_d(); }
     /// Detector sampling in pixels per λ/D for a pixel scale in mas per pixel.
     [[nodiscard]] double pixels_per_lambda_d(double mas_per_pixel) const {
@@ -234,7 +265,9 @@ public:
                         "a positive pixel scale", mas_per_pixel);
         return mas_per_lambda_d() / mas_per_pixel;
     }
+    /// The wavelength, m.
     [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
+    /// The pupil diameter, m.
     [[nodiscard]] double diameter_m() const { return diameter_m_; }
 
 private:

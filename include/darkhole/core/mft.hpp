@@ -14,9 +14,11 @@ namespace darkhole {
 /// field 1/dx; kernels are built once, each transform is two matrix products.
 class Mft {
 public:
+    /// The transform from samples on (`pupil_x`, `pupil_y`) to samples on (`focal_x`, `focal_y`).
     Mft(const Axis& pupil_x, const Axis& pupil_y, const Axis& focal_x, const Axis& focal_y)
         : pupil_x_(pupil_x), pupil_y_(pupil_y), focal_x_(focal_x), focal_y_(focal_y),
           kernel_x_(kernel(pupil_x, focal_x)), kernel_y_(kernel(pupil_y, focal_y)) {}
+    /// The transform from a pupil grid to a focal grid.
     Mft(const PupilGrid& pupil, const FocalGrid& focal)
         : Mft(pupil.axis(), pupil.axis(), focal.x_axis(), focal.y_axis()) {}
 

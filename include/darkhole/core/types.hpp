@@ -9,6 +9,7 @@
 
 namespace darkhole {
 
+/// A complex number (double precision).
 using Complex = std::complex<double>;
 /// A complex field sampled on a grid (pupil or focal plane).
 using Field = Eigen::ArrayXXcd;
@@ -21,6 +22,7 @@ using Vector = Eigen::VectorXd;
 /// A complex vector (a field restricted to the pixels of a region).
 using ComplexVector = Eigen::VectorXcd;
 
+/// π.
 inline constexpr double pi = 3.14159265358979323846;
 
 namespace detail {

@@ -13,7 +13,9 @@ namespace darkhole {
 
 /// An actuator that does not follow its command: its surface stays at `height_m` times its influence.
 struct DeadActuator {
+    /// The actuator's command index.
     int index = 0;
+    /// The height (m) its surface stays at.
     double height_m = 0.0;
 };
 
@@ -21,15 +23,21 @@ struct DeadActuator {
 /// actuator pitches across the pupil. An actuator is active if its centre lies within the pupil radius plus
 /// `active_margin` pitches (1.05 pitch counts SPHERE's 1377 actuators in the pupil) and it is not dead.
 struct DmGeometry {
+    /// Actuators along each side.
     int actuators_across = 41;
+    /// Actuator pitch, units of D.
     double pitch = 1.0 / 40.0;
+    /// x of the actuator grid's centre, units of D.
     double center_x = 0.0;
+    /// y of the actuator grid's centre, units of D.
     double center_y = 0.0;
     /// Value of the Gaussian influence function at the neighbouring actuator.
     double coupling = 0.3;
     /// Influence functions are truncated beyond this many pitches from their actuator.
     double support_radius = 3.0;
+    /// Actuators whose centre is within the pupil radius plus this many pitches are controlled.
     double active_margin = 1.05;
+    /// Actuators that do not follow their command.
     std::vector<DeadActuator> dead = {};
 };
 
@@ -42,15 +50,20 @@ inline std::pair<double, double> actuator_position(const DmGeometry& geometry, i
 
 /// A sampled influence function: `map` centred on its array centre, `samples_per_pitch` samples per pitch.
 struct SampledInfluence {
+    /// The influence function's samples.
     Image map;
+    /// Samples of `map` per actuator pitch.
     double samples_per_pitch = 1.0;
 };
 
 /// One actuator's influence on the pupil grid: `values` cover rows [row0, row0 + values.rows()) and columns
 /// [col0, col0 + values.cols()).
 struct InfluencePatch {
+    /// First pupil row the patch covers.
     int row0 = 0;
+    /// First pupil column the patch covers.
     int col0 = 0;
+    /// The influence on the rows and columns it covers.
     Image values;
 };
 
@@ -89,8 +102,11 @@ public:
         });
     }
 
+    /// The pupil grid the surfaces are sampled on.
     [[nodiscard]] const PupilGrid& grid() const { return grid_; }
+    /// The DM's geometry.
     [[nodiscard]] const DmGeometry& geometry() const { return geometry_; }
+    /// Actuators along each side.
     [[nodiscard]] int actuators_across() const { return geometry_.actuators_across; }
     /// All actuators, active or not: the length of a command vector.
     [[nodiscard]] int actuator_count() const { return geometry_.actuators_across * geometry_.actuators_across; }
@@ -98,9 +114,11 @@ public:
     [[nodiscard]] const std::vector<int>& active_actuators() const { return active_; }
     /// Indices of the actuators whose centre lies in the pupil, dead ones included.
     [[nodiscard]] const std::vector<int>& actuators_in_pupil() const { return in_pupil_; }
+    /// Whether actuator `index` is dead.
     [[nodiscard]] bool is_dead(int index) const { return dead_height_[static_cast<std::size_t>(index)].has_value(); }
-    /// Position of actuator `index` in units of D.
+    /// x position of actuator `index`, units of D.
     [[nodiscard]] double actuator_x(int index) const { return actuator_position(geometry_, index).first; }
+    /// y position of actuator `index`, units of D.
     [[nodiscard]] double actuator_y(int index) const { return actuator_position(geometry_, index).second; }
     /// Index of the actuator at grid `row` and `column`.
     [[nodiscard]] int index(int row, int column) const {

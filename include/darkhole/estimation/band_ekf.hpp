@@ -47,13 +47,18 @@ public:
         }
     }
 
+    /// The dark hole on the band's detector grid.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// Each sub-band's weight in the band's mean intensity.
     [[nodiscard]] const std::vector<double>& weights() const { return weights_; }
+    /// The number of sub-band cameras (one filter each).
     [[nodiscard]] std::size_t sub_band_count() const { return filters_.size(); }
+    /// The filter of sub-band `b`.
     [[nodiscard]] const EkfEstimator& sub_band(std::size_t b) const {
         detail::require(b < filters_.size(), "BandEkfEstimator sub-band", "an index below the number of sub-bands", b);
         return filters_[b];
     }
+    /// Whether the filters have their first state.
     [[nodiscard]] bool started() const { return filters_.front().started(); }
 
     /// Starts every sub-band's filter from `estimate` (stacked as the band's estimators give it) at `command`; see

@@ -32,13 +32,18 @@ public:
         }
     }
 
+    /// The dark hole on the band's detector grid.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// Each sub-band's weight in the band's mean intensity.
     [[nodiscard]] const std::vector<double>& weights() const { return weights_; }
+    /// The number of sub-bands (one estimator each).
     [[nodiscard]] std::size_t sub_band_count() const { return estimators_.size(); }
+    /// The estimator of sub-band `b`.
     [[nodiscard]] const PairwiseEstimator<C>& sub_band(std::size_t b) const {
         detail::require(b < estimators_.size(), "BandPairwiseEstimator sub-band", "an index below the number of sub-bands", b);
         return estimators_[b];
     }
+    /// The probe commands (heights, m), the same in every sub-band.
     [[nodiscard]] const std::vector<Vector>& probes() const { return estimators_.front().probes(); }
     /// Pixels whose estimate can be used, sub-band by sub-band (the rows of the band's Jacobian).
     [[nodiscard]] Eigen::Array<bool, Eigen::Dynamic, 1> usable() const {
@@ -46,6 +51,7 @@ public:
         for (std::size_t b = 0; b < estimators_.size(); ++b) out.segment(static_cast<Eigen::Index>(b) * dark_hole_.count(), dark_hole_.count()) = estimators_[b].usable();
         return out;
     }
+    /// The command the probe fields were last computed around.
     [[nodiscard]] const Vector& linearization_command() const { return estimators_.front().linearization_command(); }
     /// Recomputes every sub-band's probe fields around `command`.
     void relinearize(const Vector& command) {
@@ -123,14 +129,19 @@ public:
         detail::require(dark_hole.grid() == model.focal_grid(), "BroadbandPairwiseEstimator dark_hole", "a region on the band's detector grid");
     }
 
+    /// The dark hole on the band's detector grid.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// Each sub-band's weight in the band's mean intensity.
     [[nodiscard]] const std::vector<double>& weights() const { return weights_; }
+    /// The number of sub-bands.
     [[nodiscard]] std::size_t sub_band_count() const { return weights_.size(); }
     /// The one estimator of the band's field, over the dark hole's pixels.
     [[nodiscard]] const PairwiseEstimator<C>& broadband() const { return estimator_; }
+    /// The probe commands (heights, m).
     [[nodiscard]] const std::vector<Vector>& probes() const { return estimator_.probes(); }
     /// Pixels whose estimate can be used, repeated sub-band by sub-band (the rows of the band's Jacobian).
     [[nodiscard]] Eigen::Array<bool, Eigen::Dynamic, 1> usable() const { return repeated(estimator_.usable()); }
+    /// The command the probe fields were last computed around.
     [[nodiscard]] const Vector& linearization_command() const { return estimator_.linearization_command(); }
     /// Recomputes the band's probe fields around `command`.
     void relinearize(const Vector& command) { estimator_.relinearize(command); }
@@ -183,6 +194,7 @@ public:
         : dark_hole_(dark_hole), pixels_(dark_hole.indices()), weights_(std::move(weights)) {
         detail::require(!weights_.empty(), "BandPerfectEstimator weights", "one weight per sub-band");
     }
+    /// The dark hole on the band's detector grid.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
 
     /// Reads the true field of every sub-band from the simulation (`instrument.true_field(command, b)`).

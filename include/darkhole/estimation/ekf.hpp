@@ -34,6 +34,7 @@ struct EkfOptions {
     /// the field's error only while |x + G·d|² is well above that variance; a dither of a few times it keeps the
     /// filter there when the loop has cancelled the field, at the smallest cost in science light.
     double dither_uncertainty = 0.0;
+    /// Seed of the dither's random heights (each image's dither is reproducible from it and the image's step).
     std::uint64_t dither_seed = 11;
     /// The drift the filter expects, rms change of each actuator per image (metres per √image): its process noise.
     double drift_m_per_sqrt_image = 0.0;
@@ -44,9 +45,10 @@ struct EkfOptions {
     /// per actuator, not as ε·|G_p·Δu|, because a regularised step moves weakly sensed modes far: there the model's
     /// G·Δu is small and its error is not. 0: the model is exact.
     double model_error = 0.0;
-    /// Photons in the off-axis PSF's peak per image (flux × exposure) and read noise (electrons rms): the
-    /// measurement noise, var(y) = (E[|E|²]·N + r²)/N² in normalised intensity.
+    /// Photons in the off-axis PSF's peak per image (flux × exposure): with the read noise, the measurement noise
+    /// var(y) = (E[|E|²]·N + r²)/N² in normalised intensity.
     double peak_photons = 0.0;
+    /// Read noise, electrons rms.
     double read_noise_e = 0.0;
 };
 
@@ -56,8 +58,9 @@ struct EkfState {
     ComplexVector field;
     /// Each pixel's covariance of [Re, Im]: columns var(Re), cov(Re, Im), var(Im).
     Eigen::MatrixX3d covariance;
-    /// The controller's command of the last image (without its dither), and how many images the filter has used.
+    /// The controller's command of the last image (without its dither).
     Vector command;
+    /// How many images the filter has used.
     long steps = 0;
 };
 
@@ -120,6 +123,8 @@ public:
     /// Its images are science frames (dithered): maintenance spends none on estimation.
     static constexpr bool images_are_science = true;
 
+    /// A filter on the dark hole's pixels through `jacobian` (the model linearised at the loop's command), with the
+    /// dither, noise and drift of `options`.
     EkfEstimator(Jacobian jacobian, const Region& dark_hole, EkfOptions options)
         : jacobian_(std::move(jacobian)), dark_hole_(dark_hole), options_(options) {
         detail::require(std::isfinite(options.dither_m) && options.dither_m >= 0 && options.dither_m < 1e-6, "EkfOptions dither_m",
@@ -152,11 +157,17 @@ public:
         detail::require(intensity_per_metre_ > 0, "EkfEstimator jacobian", "a Jacobian the DM moves the field with (not all zero)");
     }
 
+    /// The dark hole the filter estimates.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
+    /// The Jacobian of its measurement model.
     [[nodiscard]] const Jacobian& jacobian() const { return jacobian_; }
+    /// Its dither, noise and drift.
     [[nodiscard]] const EkfOptions& options() const { return options_; }
+    /// The number of dark-hole pixels it estimates.
     [[nodiscard]] Eigen::Index rows() const { return jacobian_.matrix.rows(); }
+    /// Whether it has its first state (from a pair-wise estimate).
     [[nodiscard]] bool started() const { return state_.has_value(); }
+    /// Its state; an error before the first.
     [[nodiscard]] const EkfState& state() const {
         detail::require(started(), "EkfEstimator state", "a started filter (start or restore first)");
         return *state_;
@@ -228,6 +239,8 @@ public:
         for (int a : jacobian_.actuators) d(a) = rms * normal(engine);
         return d;
     }
+    /// The dither of image `step`: random heights of the current rms on the active actuators, reproducible from
+    /// `dither_seed`.
     [[nodiscard]] Vector dither(long step) const { return dither(step, dither_rms()); }
 
     /// The filter's prediction to `command` (the state moved by G·Δu, the covariance grown by the drift's and the

@@ -114,9 +114,11 @@ public:
         return basis;
     }
 
+    /// The pupil grid the functions are sampled on.
     [[nodiscard]] const PupilGrid& grid() const { return grid_; }
     /// The number of functions (coefficients per map).
     [[nodiscard]] Eigen::Index size() const { return static_cast<Eigen::Index>(functions_.size()); }
+    /// The functions, each a patch of the pupil grid.
     [[nodiscard]] const std::vector<InfluencePatch>& functions() const { return functions_; }
 
     /// Σ c_j h_j on the pupil grid.
@@ -168,26 +170,31 @@ struct CalibrationOptions {
     /// The prior's shape: independent coefficients (`white`), or maps with a power spectrum ∝ f⁻² (`power_law`: the
     /// penalty ½·μ·‖∇map‖², μ set so that a screen of the prior rms is typical; meant for `CalibrationBasis::pixels`).
     enum class Prior { white, power_law };
+    /// The prior's shape.
     Prior prior = Prior::white;
     /// Prior rms, over the entrance pupil, of the phase the fit may add to the model's (radians at the model's
-    /// wavelength) and of the log-amplitude.
+    /// wavelength).
     double phase_rms_rad = 0.5;
+    /// Prior rms of the log-amplitude the fit may add.
     double log_amplitude_rms = 0.15;
     /// Fit α as well as β.
     bool fit_log_amplitude = true;
-    /// The images' noise, for the weights 1/σ²: photons in the off-axis PSF peak per exposure, and read noise in
-    /// electrons rms; σ² = (max(I, 0)·N + read² + 1)/N² in normalised intensity. A noiseless simulation may keep
-    /// the defaults (a bright source: pixels are weighed by about 1/I).
+    /// The images' noise, for the weights 1/σ²: photons in the off-axis PSF peak per exposure; with the read noise,
+    /// σ² = (max(I, 0)·N + read² + 1)/N² in normalised intensity. A noiseless simulation may keep the default (a
+    /// bright source: pixels are weighed by about 1/I).
     double peak_photons = 1e10;
+    /// Read noise, electrons rms.
     double read_noise_e = 0.0;
-    /// Pixels at or above this level in an exposure are left out of it (saturated), as are the pixels of
-    /// `bad_pixels` (true = bad; empty: none) and non-finite ones.
+    /// Pixels at or above this level in an exposure are left out of it (saturated), as are those of `bad_pixels` and
+    /// non-finite ones.
     double saturation = std::numeric_limits<double>::infinity();
+    /// Pixels left out of every exposure (true = bad; empty: none).
     BoolMap bad_pixels = {};
-    /// L-BFGS iterations at most, correction pairs kept, and the relative decrease of the cost over 5
-    /// iterations below which the search stops.
+    /// L-BFGS iterations at most.
     int max_iterations = 100;
+    /// Correction pairs L-BFGS keeps.
     int memory = 10;
+    /// The relative decrease of the cost over 5 iterations below which the search stops.
     double tolerance = 1e-6;
     /// After a search on a coarser model (`ModelCalibration::search_first_on`), the iterations at most of the
     /// search that refines its maps on this one (0: the coarse fit's maps are taken as they are).
@@ -199,6 +206,7 @@ struct CalibrationOptions {
     /// `never`. Taken only with every DM in the pupil, the Lyot, perfect or no coronagraph, and at most 8 camera
     /// wavelengths (each keeps region pixels × ~130 Babinet modes).
     enum class Patches { where_cheaper, always, never };
+    /// Where exposures are propagated as patches.
     Patches patch_propagation = Patches::where_cheaper;
 };
 
@@ -208,21 +216,27 @@ struct CalibrationReport {
     Aberrations aberrations;
     /// The fitted coefficients, β's then α's: the state a loop checkpoint keeps.
     Vector coefficients;
-    /// The cost per data point, ½·Σ w·(I − D)² plus the prior, before and after.
+    /// The cost per data point (½·Σ w·(I − D)² plus the prior) before the search.
     double initial_cost = 0.0;
+    /// The cost per data point after the search.
     double final_cost = 0.0;
-    /// L-BFGS iterations and evaluations of the cost, on this model and (first) on the coarse one.
+    /// L-BFGS iterations on this model.
     int iterations = 0;
+    /// Evaluations of the cost on this model.
     int evaluations = 0;
+    /// L-BFGS iterations on the coarse model first (0 without one).
     int coarse_iterations = 0;
+    /// Evaluations of the cost on the coarse model.
     int coarse_evaluations = 0;
+    /// Exposures fitted.
     Eigen::Index exposures = 0;
     /// Of those, the ones propagated as a patch relative to another (`CalibrationOptions::patch_propagation`).
     Eigen::Index patch_exposures = 0;
     /// Data points compared (pixels × exposures, less the ones left out).
     Eigen::Index data_points = 0;
-    /// Wall time in all, and the part of it spent preparing the exposures (their DM phasors and weights).
+    /// Wall time in all, seconds.
     double seconds = 0.0;
+    /// The part of `seconds` spent preparing the exposures (their DM phasors and weights).
     double seconds_preparation = 0.0;
     /// Why the search stopped: "converged", "iteration limit", or the line search's complaint (the best point seen
     /// is kept either way).
@@ -409,7 +423,9 @@ public:
     }
     /// The cameras the exposures' images come from: 1, or one per sub-band of a band.
     [[nodiscard]] std::size_t camera_count() const { return cameras_.size(); }
+    /// The basis the maps are fitted in.
     [[nodiscard]] const CalibrationBasis& basis() const { return basis_; }
+    /// The data weights, prior and search settings.
     [[nodiscard]] const CalibrationOptions& options() const { return options_; }
     /// The grid the exposures' images must be on.
     [[nodiscard]] const FocalGrid& image_grid() const { return pixels_.image_grid(); }

@@ -25,9 +25,13 @@ namespace darkhole {
 /// [`min_scale`, `max_scale`]. Probes then shrink as the dark hole deepens, which keeps their even part and the
 /// model's error on it small against the field they measure.
 struct AdaptiveProbes {
+    /// Probes follow the dark hole's intensity (off: the heights given).
     bool enabled = false;
+    /// The intensity scale `reference` in √(Ī·reference), normalised intensity.
     double reference = 1e-5;
+    /// The smallest scale of the probes' heights.
     double min_scale = 0.1;
+    /// The largest scale of the probes' heights.
     double max_scale = 1.0;
 };
 
@@ -117,6 +121,7 @@ inline std::vector<Vector> probes_on_ring(const DeformableMirror& dm, int count,
 /// (pixels × k). Usable on its own by a bench that models its probe fields elsewhere.
 class PairwiseInversion {
 public:
+    /// An inversion of no pixels and no probes (to assign a computed one to).
     PairwiseInversion() = default;
     /// `max_condition`: pixels whose M has a larger condition number are flagged unusable.
     PairwiseInversion(const Eigen::MatrixXcd& probe_fields, double max_condition) {
@@ -132,7 +137,9 @@ public:
         with_probe_count(k, [&]<int K>() { invert<K>(probe_fields, max_condition); });
     }
 
+    /// The number of dark-hole pixels.
     [[nodiscard]] Eigen::Index pixels() const { return usable_.size(); }
+    /// The number of probes.
     [[nodiscard]] Eigen::Index probes() const { return pinv_re_.cols(); }
     /// Pixels whose M is well enough conditioned to estimate.
     [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return usable_; }
@@ -229,6 +236,8 @@ private:
 template <Coronagraph C>
 class PairwiseEstimator {
 public:
+    /// The estimator on the model's own detector grid: `probes` are DM commands (heights, m), each applied with + and
+    /// −.
     PairwiseEstimator(const OpticalModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
                       PairwiseOptions options = {})
         : PairwiseEstimator(model, dark_hole, std::nullopt, std::move(probes), options) {}
@@ -296,6 +305,7 @@ private:
     }
 
 public:
+    /// The dark hole it estimates.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
     /// The probes as applied now (the given ones times `probe_scale()`).
     [[nodiscard]] const std::vector<Vector>& probes() const { return probes_; }
@@ -329,6 +339,7 @@ public:
     [[nodiscard]] const Eigen::MatrixXcd& probe_fields() const { return probe_fields_; }
     /// Pixels whose M is well enough conditioned to estimate.
     [[nodiscard]] const Eigen::Array<bool, Eigen::Dynamic, 1>& usable() const { return inversion_.usable(); }
+    /// The number of dark-hole pixels whose M is too ill-conditioned to estimate.
     [[nodiscard]] Eigen::Index flagged_count() const { return usable().size() - usable().count(); }
     /// The DM state the probe fields were last computed around (the estimator's only state; a loop checkpoint
     /// keeps it).
@@ -470,12 +481,15 @@ private:
 /// The simulation's true field as the estimate, to separate estimation error from control error.
 class PerfectEstimator {
 public:
+    /// The estimator of the simulation's field over `dark_hole`.
     explicit PerfectEstimator(const Region& dark_hole) : dark_hole_(dark_hole), pixels_(dark_hole.indices()) {
         detail::require(!dark_hole.empty(), "PerfectEstimator dark_hole", "a region with at least one pixel");
     }
+    /// The dark hole it estimates.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
 
     template <FieldInstrument I>
+    /// The field `instrument` (a simulation, `true_field`) has at `command` over the dark hole; every pixel valid.
     [[nodiscard]] FieldEstimate estimate(I& instrument, const Vector& command) const {
         detail::require(instrument.focal_grid() == dark_hole_.grid(), "PerfectEstimator instrument",
                         "an instrument on the dark hole's focal grid");

@@ -51,16 +51,21 @@ struct RunOptions {
     std::function<void(const std::string& line)> report = {};
     /// Progress of a long computation (the Jacobian): what, done of total, seconds so far.
     std::function<void(const char* what, Eigen::Index done, Eigen::Index total, double seconds)> progress = {};
-    /// `simulate_bench` only: the folders it reads commands from and writes images to, how long it waits for each
-    /// command, and where it first writes the calibration frames of a bench in counts.
-    std::filesystem::path outbox = {}, inbox = {};
+    /// `simulate_bench` only: the folder it reads commands from.
+    std::filesystem::path outbox = {};
+    /// `simulate_bench` only: the folder it writes images to.
+    std::filesystem::path inbox = {};
+    /// `simulate_bench` only: how long it waits for each command, seconds.
     double bench_timeout_s = 600.0;
+    /// `simulate_bench` only: where it first writes the calibration frames of a bench in counts (none: no frames).
     std::optional<std::filesystem::path> frames = {};
 };
 
 /// What a run produced: summary.json's content and the loop's records.
 struct ExperimentResult {
+    /// summary.json's content.
     nlohmann::json summary;
+    /// The loop's records, iteration 0 first.
     std::vector<IterationRecord> records;
 };
 

@@ -26,14 +26,20 @@ public:
 
 /// How the controller's model is calibrated from the loop's own images.
 struct CalibrationSettings {
+    /// Calibrate the controller's model from the loop's images.
     bool enabled = false;
+    /// The first calibration runs after this iteration.
     int after = 1;
+    /// Then every this many iterations (0: once).
     int every = 3;
     /// "fine" (Gaussians `refinement` times as dense as the DM's actuators), "dm" (its influence functions) or
     /// "pixels" (one per pupil pixel, with the power-law prior).
     std::string basis = "fine";
+    /// The Gaussians' density relative to the actuators, for `basis` "fine".
     int refinement = 2;
+    /// The fit's prior, noise weights and search.
     CalibrationOptions options = {};
+    /// The latest exposures the fit keeps.
     std::size_t exposures = 64;
     /// Over a band: each sub-band camera modelled at its centre wavelength, or at every simulated wavelength in it.
     SubBandFit sub_band_fit = SubBandFit::centre;
@@ -47,27 +53,50 @@ struct CalibrationSettings {
 
 /// The instrument: the simulation in process, or a bench behind two folders (`FileExchangeInstrument`).
 struct InstrumentSettings {
+    /// "simulated" (in process) or "files" (a bench behind two folders).
     std::string kind = "simulated";
-    std::filesystem::path outbox, inbox;
+    /// The folder commands are written to.
+    std::filesystem::path outbox;
+    /// The folder images are read from.
+    std::filesystem::path inbox;
+    /// How long to wait for each image, seconds.
     double timeout_s = 60.0;
+    /// Whether the bench is behind files.
     [[nodiscard]] bool files() const { return kind == "files"; }
 };
 
 /// The bench `simulate_bench` plays on the far side of the folders: its true aberrations, its noise, where its
 /// detector sits, and how many images it answers before it goes away (0: until told to stop).
 struct SimulatedBenchSettings {
+    /// The bench's true aberrations.
     Aberrations truth;
+    /// The bench's noise.
     NoiseOptions noise;
     /// The bench's drift, stepped once per image it serves (none by default).
     DriftOptions drift = {};
-    double offset_x_px = 0.0, offset_y_px = 0.0, rotation_deg = 0.0;
+    /// Detector shift along x, pixels.
+    double offset_x_px = 0.0;
+    /// Detector shift along y, pixels.
+    double offset_y_px = 0.0;
+    /// Detector rotation, degrees counter-clockwise.
+    double rotation_deg = 0.0;
+    /// Images answered before the bench goes away (0: until told to stop).
     long images = 0;
     /// Images in detector counts instead of normalised intensity: (I · peak rate · flat + dark) · exposure, the
     /// peak rate being `noise.peak_photons_per_second` (one count per photon), with bad pixels hot or dead; and the
     /// frames a calibration needs.
     bool counts = false;
-    double flat_rms = 0.03, dark_counts_per_s = 20.0, nd_transmission = 1e-3, psf_exposure_s = 0.01;
+    /// Flat-field rms (fraction).
+    double flat_rms = 0.03;
+    /// Dark current, counts per second.
+    double dark_counts_per_s = 20.0;
+    /// Transmission of the neutral density the PSF frame is taken through.
+    double nd_transmission = 1e-3;
+    /// Exposure of the PSF frame, seconds.
+    double psf_exposure_s = 0.01;
+    /// Bad pixels, hot or dead.
     long bad_pixels = 10;
+    /// Seed of the flat and the bad pixels.
     std::uint64_t defects_seed = 5;
     /// The off-axis PSF frame through the bench's aberrations (as a bench measures it: normalised intensity is then
     /// relative to the aberrated peak), or without them (the simulation's own reference, for comparisons with it).
@@ -77,8 +106,20 @@ struct SimulatedBenchSettings {
 /// The bench's images arrive in counts and are calibrated to normalised intensity (`DetectorCalibration`):
 /// background rate, flat, bad pixels, and the off-axis PSF through a neutral density.
 struct CalibrationFrames {
-    Image background_rate, flat, bad_pixels, psf;
-    double psf_exposure_s = 0.0, nd_transmission = 0.0, exposure_s = 0.0;
+    /// Background rate, counts per second per pixel.
+    Image background_rate;
+    /// Flat field (relative gain per pixel).
+    Image flat;
+    /// Bad-pixel map (non-zero: bad).
+    Image bad_pixels;
+    /// The off-axis PSF frame, counts.
+    Image psf;
+    /// Exposure of the PSF frame, seconds.
+    double psf_exposure_s = 0.0;
+    /// Transmission of the neutral density the PSF frame is taken through.
+    double nd_transmission = 0.0;
+    /// Exposure of the science images, seconds.
+    double exposure_s = 0.0;
     /// The calibration, the off-axis peak rate measured from `psf` with the brightest-pixel fraction the model
     /// predicts for where the star falls on the pixels.
     [[nodiscard]] DetectorCalibration calibration(double peak_fraction) const {
@@ -90,7 +131,9 @@ struct CalibrationFrames {
 /// Satellite spots find the star on the detector, its sampling and rotation before the loop (or a placement file
 /// an earlier centring wrote says them), and the model is registered on that placement.
 struct CentringSettings {
+    /// Centre before the loop with satellite spots.
     bool before_loop = false;
+    /// A placement an earlier centring wrote (placement.json), instead of measuring.
     std::optional<std::filesystem::path> placement_file;
     /// Cosines on the probing DM, all applied at once: ±cycles λ/D along each angle.
     std::vector<CosinePattern> patterns;
@@ -100,33 +143,44 @@ struct CentringSettings {
 
 /// How the loop is run.
 struct ControlSettings {
+    /// "pairwise" or "perfect" (the simulation's own field).
     std::string estimator = "pairwise";
     /// Over a band: "per_subband" (a camera per sub-band, pair-wise estimation in each) or "broadband" (one camera,
     /// the probe model summed over the band).
     std::string estimator_mode = "per_subband";
     /// Sub-bands the controller works in (1 in monochromatic light).
     int subbands = 1;
+    /// Probes' invertibility threshold, adaptive heights and bad-pixel handling.
     PairwiseOptions pairwise = {};
+    /// Truncated SVD (modes) or Tikhonov (α relative to s_max).
     std::variant<TruncatedSvd, Tikhonov> regularization = TruncatedSvd{sphere::modes_half_dark_hole};
+    /// A relax-and-bump Tikhonov schedule (`RelaxAndBump`) instead of a fixed α.
     bool relax_and_bump = false;
     /// "efc": `Efc` on the model's Jacobian; "adjoint": `AdjointEfc`, the same Tikhonov step from the model's adjoint,
     /// no Jacobian formed, the stroke and step limits as bounds.
     std::string method = "efc";
+    /// The adjoint solver's tolerance and iteration budget.
     AdjointEfcOptions adjoint = {};
+    /// Gain, stroke and step limits, per-DM options.
     EfcOptions efc = {};
     /// Rings of the dark hole (in λ/D at the centre wavelength) whose intensity counts more in the EFC cost.
     std::vector<RadialWeight> spatial_weights = {};
+    /// Iterations of the loop.
     int iterations = 10;
+    /// Re-linearise every this many iterations (0: never).
     int relinearize_every = 0;
     /// Steps through the model per correction (`Efc::correct_through`; 1: the linear EFC step).
     int model_steps = 1;
     /// Corrections on the model per image, each re-linearised (`LoopOptions::model_iterations`; 1: one per image).
     int model_iterations = 1;
+    /// The divergence guard: iterations in a row above the best before returning to it (0: off).
     int max_rising = 2;
+    /// The divergence guard: a rise by this factor over the best returns to it at once (0: off).
     double max_rise_factor = 0.0;
     /// "ideal": the controller's Jacobian is the model's; "truth": it knows the simulation's aberrations (a diagnostic;
     /// over a band the band's estimator and calibration start from them too).
     std::string jacobian_model = "ideal";
+    /// The model calibration.
     CalibrationSettings calibration = {};
 };
 
@@ -134,18 +188,26 @@ struct ControlSettings {
 /// number of exposures by EFC on an extended Kalman filter's estimate, next to the references (the open loop under the
 /// same drift, the perfect estimator, pair-wise re-probing) and, if asked, at other fluxes.
 struct MaintenanceSettings {
+    /// Hold the dark hole after the loop.
     bool enabled = false;
+    /// Images the maintenance runs for.
     long images = 500;
+    /// Exposure of each image, seconds.
     double exposure_s = 1.0;
-    /// Flux at the off-axis PSF's peak (photons per second), read noise, and the images' noise seed.
+    /// Flux at the off-axis PSF's peak, photons per second.
     double photons_per_second = 1e7;
+    /// Read noise, electrons rms.
     double read_noise_e = 0.0;
+    /// Seed of the images' noise.
     std::uint64_t seed = 3;
+    /// The bench's drift (actuators 0.3 nm per √image by default, seed 7). \hideinitializer
     DriftOptions drift = {.actuator_m_per_sqrt_image = 0.3e-9, .seed = 7};
-    /// The controller of the maintenance: EFC on the Jacobian at the loop's last command, with this gain and Tikhonov α.
+    /// The maintenance's controller: EFC on the Jacobian at the loop's last command, with this gain.
     double gain = 0.5;
+    /// Its Tikhonov α (relative to s_max).
     double tikhonov = 0.1;
-    /// The filter's dither and its model's error (`EkfOptions`); its drift and noise are the bench's.
+    /// The filter's dither and its model's error (`EkfOptions`; by default a dither of 4 × its uncertainty and a 25 %
+    /// model error); its drift and noise are the bench's. \hideinitializer
     EkfOptions ekf = {.dither_uncertainty = 4.0, .model_error = 0.25};
     /// The filter starts from a pair-wise estimate at the loop's last command with this relative variance.
     double start_relative_variance = 0.25;
@@ -163,8 +225,17 @@ struct MaintenanceSettings {
 struct DarkHoleShape {
     /// "half", "full" or "annulus".
     std::string shape = "half";
+    /// The side of the star a half dark hole lies on.
     Side side = Side::bottom;
-    double inner_edge_lambda_d = 2.85, depth_lambda_d = 13.0, width_lambda_d = 31.0, outer_lambda_d = 15.85;
+    /// Inner edge (half: distance from the star; full: the FPM's radius), λ/D.
+    double inner_edge_lambda_d = 2.85;
+    /// Depth of a half dark hole away from the star, λ/D.
+    double depth_lambda_d = 13.0;
+    /// Width of a half dark hole, or side of a full one, λ/D.
+    double width_lambda_d = 31.0;
+    /// Outer radius of an annulus, λ/D.
+    double outer_lambda_d = 15.85;
+    /// The region on grid `g`.
     [[nodiscard]] Region draw(const FocalGrid& g) const {
         if (shape == "half") return half_dark_hole(g, side, inner_edge_lambda_d, depth_lambda_d, width_lambda_d);
         if (shape == "full") return full_dark_hole(g, width_lambda_d).minus(annulus(g, 0.0, std::max(inner_edge_lambda_d, 1e-9)));
@@ -175,20 +246,37 @@ struct DarkHoleShape {
 /// Everything a run needs: the bench (optics, band, DMs, coronagraph and masks), the simulated truth, the dark hole,
 /// the probes, the loop's settings and where its images come from.
 struct ExperimentSpec {
+    /// The pupil grid of every pupil-plane map.
     PupilGrid pupil_grid;
+    /// The model's detector grid.
     FocalGrid detector;
+    /// The centre wavelength, m.
     double wavelength_m;
     /// The band's width as a fraction of `wavelength_m` (0: monochromatic), and the wavelengths simulated over it.
     double fractional_bandwidth = 0.0;
+    /// Wavelengths simulated over the band (1: monochromatic).
     int wavelengths = 1;
+    /// The telescope's diameter D, m (sets λ/D on sky).
     double diameter_m;
-    Image pupil, apodizer, lyot_stop;
+    /// Entrance pupil transmission on `pupil_grid`.
+    Image pupil;
+    /// Apodizer transmission on `pupil_grid`.
+    Image apodizer;
+    /// Lyot stop transmission on `pupil_grid`.
+    Image lyot_stop;
+    /// The opaque focal-plane mask (for `fpm_kind` "opaque_disk").
     OpaqueDisk fpm;
+    /// The first DM's geometry.
     DmGeometry dm;
+    /// The simulation's true aberrations (unknown to the controller's model).
     Aberrations truth_aberrations;
+    /// The dark hole on `detector` (or on the placed detector once centred).
     Region dark_hole;
+    /// The probe commands (heights, m).
     std::vector<Vector> probes;
+    /// How the loop runs.
     ControlSettings control;
+    /// The simulated instrument's noise.
     NoiseOptions noise;
     /// What the controller's model depends on (the Jacobian cache key is its digest).
     nlohmann::json model_description;
@@ -199,30 +287,40 @@ struct ExperimentSpec {
     /// Every DM in command order (`dm` is the first), its distance from the pupil plane, and the pupil's diameter on
     /// them.
     std::vector<DmGeometry> dms = {};
+    /// Each DM's distance from the pupil plane, m (0: in it).
     std::vector<double> dm_distances_m = {};
+    /// The pupil's diameter on the DMs, m (needed when a DM is out of the pupil).
     double beam_diameter_m = 0.0;
     /// The DM the probes are applied with (0-based).
     std::size_t probe_dm = 0;
     /// "opaque_disk" (the Lyot coronagraph, `fpm`), or a phase mask ("vortex", "four_quadrant").
     std::string fpm_kind = "opaque_disk";
+    /// The vortex's charge (for `fpm_kind` "vortex").
     int vortex_charge = 2;
+    /// Where the images come from.
     InstrumentSettings instrument = {};
+    /// The bench `simulate_bench` plays.
     SimulatedBenchSettings simulated_bench = {};
     /// Heights to the bench's own commands, applied to every command written to the outbox.
     std::optional<LinearCommandMap> command_map = {};
+    /// Centring before the loop.
     CentringSettings centring = {};
+    /// Calibration frames: the bench's images arrive in counts.
     std::optional<CalibrationFrames> frames = {};
     /// The dark hole's shape: `dark_hole` is it drawn on `detector` (or on the placed detector once centred).
     DarkHoleShape dark_hole_shape = {};
     /// Over a band: after the loop, image the final command with about twice the wavelengths and report the change.
     bool sampling_check = false;
+    /// Holding the dark hole after the loop.
     MaintenanceSettings maintenance = {};
     /// The configuration as text (overrides applied) and its file, written beside the results as config.toml.
     std::string config_text = {};
+    /// The configuration file (relative paths are relative to its folder).
     std::filesystem::path config_file = {};
     /// Where the detector sits, once centred or read: `dark_hole` is then on its grid and `registration` resamples
     /// the model there.
     std::optional<DetectorPlacement> placement = {};
+    /// The model's resampling on the placed detector.
     std::optional<Registration> registration = {};
 
     /// The grid the images arrive on: the model's `detector`, or the placed one.
@@ -272,6 +370,7 @@ struct ExperimentSpec {
         coarse.truth_aberrations = binned(truth_aberrations, pupil_grid, factor);
         return coarse;
     }
+    /// λ/D ↔ milliarcseconds at `wavelength_m` through `diameter_m`.
     [[nodiscard]] AngularScale angular_scale() const { return {wavelength_m, diameter_m}; }
     /// Light over a band (`fractional_bandwidth` above 0).
     [[nodiscard]] bool broadband() const { return fractional_bandwidth > 0; }

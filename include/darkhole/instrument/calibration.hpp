@@ -15,6 +15,7 @@ namespace darkhole {
 
 /// The off-axis PSF's peak rate: counts per second in its peak, as seen without the neutral density.
 struct OffAxisPeak {
+    /// Counts per second in the PSF's peak, without the neutral density.
     double counts_per_second = 0.0;
 };
 
@@ -71,9 +72,13 @@ public:
         return out;
     }
 
+    /// Background rate, counts per second per pixel.
     [[nodiscard]] const Image& background_rate() const { return background_; }
+    /// Flat field (relative gain per pixel).
     [[nodiscard]] const Image& flat() const { return flat_; }
+    /// Bad-pixel map (non-zero: bad).
     [[nodiscard]] const Image& bad_pixels() const { return bad_; }
+    /// The normalisation: the off-axis PSF's peak rate.
     [[nodiscard]] OffAxisPeak peak() const { return peak_; }
 
 private:
@@ -93,11 +98,16 @@ concept RawCamera = requires(D& device, const Vector& command) {
 template <RawCamera D>
 class CalibratedInstrument : public detail::WrapsDevice<D> {
 public:
+    /// The instrument over `device` (not owned: it must outlive this), calibrating each frame with `calibration`.
     CalibratedInstrument(D& device, DetectorCalibration calibration) : detail::WrapsDevice<D>(device), calibration_(std::move(calibration)) {}
+    /// The frame at `command`, in normalised intensity: (raw / exposure − background) / flat / peak rate, bad pixels
+    /// NaN.
     [[nodiscard]] Image image(const Vector& command) {
         return calibration_.normalize(this->device_->raw_image(command), this->device_->exposure_s());
     }
+    /// The device's detector grid.
     [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
+    /// The frames and the normalisation in use.
     [[nodiscard]] const DetectorCalibration& calibration() const { return calibration_; }
 
 private:
@@ -109,11 +119,15 @@ private:
 template <Instrument I>
 class CountingCamera : public detail::WrapsDevice<I> {
 public:
+    /// `device`'s images seen as raw counts over `exposure_s` seconds (the device is not owned).
     CountingCamera(I& device, double exposure_s) : detail::WrapsDevice<I>(device), exposure_s_(exposure_s) {
         detail::require(std::isfinite(exposure_s) && exposure_s > 0, "CountingCamera exposure_s", "a positive exposure in seconds", exposure_s);
     }
+    /// The device's image at `command`, as counts.
     [[nodiscard]] Image raw_image(const Vector& command) { return this->device_->image(command); }
+    /// The exposure, seconds.
     [[nodiscard]] double exposure_s() const { return exposure_s_; }
+    /// The device's detector grid.
     [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
 
 private:

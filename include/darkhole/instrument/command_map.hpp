@@ -14,6 +14,7 @@ namespace darkhole {
 /// mapped = matrix · heights + offset: `matrix` is outputs × heights (one column per actuator).
 class LinearCommandMap {
 public:
+    /// The map `matrix` · heights + `offset` (empty: zero), finite, one offset per output.
     explicit LinearCommandMap(Eigen::MatrixXd matrix, Vector offset = {}) : matrix_(std::move(matrix)), offset_(std::move(offset)) {
         detail::require(matrix_.rows() >= 1 && matrix_.cols() >= 1, "LinearCommandMap matrix", "at least one output and one height",
                         matrix_.rows(), "x", matrix_.cols());
@@ -23,9 +24,13 @@ public:
         detail::require(offset_.allFinite(), "LinearCommandMap offset", "finite values");
     }
 
+    /// The number of heights it takes (columns).
     [[nodiscard]] Eigen::Index heights() const { return matrix_.cols(); }
+    /// The number of commands it gives (rows).
     [[nodiscard]] Eigen::Index outputs() const { return matrix_.rows(); }
+    /// The matrix, outputs × heights.
     [[nodiscard]] const Eigen::MatrixXd& matrix() const { return matrix_; }
+    /// The offset, one per output.
     [[nodiscard]] const Vector& offset() const { return offset_; }
 
     /// The instrument's command for `heights`.
@@ -51,10 +56,14 @@ concept MappedDevice = requires(D& device, const Vector& mapped) {
 template <MappedDevice D>
 class MappedInstrument : public detail::WrapsDevice<D> {
 public:
+    /// The instrument over `device` (not owned), each command mapped by `map` before it is sent.
     MappedInstrument(D& device, LinearCommandMap map) : detail::WrapsDevice<D>(device), map_(std::move(map)) {}
 
+    /// The device's image after the heights, mapped, are applied.
     [[nodiscard]] Image image(const Vector& heights) { return this->device_->image(map_(heights)); }
+    /// The device's detector grid.
     [[nodiscard]] FocalGrid focal_grid() const { return this->device_->focal_grid(); }
+    /// The map in use.
     [[nodiscard]] const LinearCommandMap& map() const { return map_; }
 
 private:

@@ -16,9 +16,13 @@ namespace darkhole {
 /// A cosine on the DM: `cycles` periods across the pupil diameter along direction `angle_rad` (from the DM's x
 /// axis), `amplitude_m` of surface. Its two spots sit at ±cycles λ/D along that direction.
 struct CosinePattern {
+    /// Periods across the pupil diameter (the spots' distance from the star, λ/D).
     double cycles = 10.0;
+    /// Direction from the DM's x axis, radians.
     double angle_rad = 0.0;
+    /// Surface amplitude, m.
     double amplitude_m = 10e-9;
+    /// The cosine's phase, radians.
     double phase_rad = 0.0;
 };
 
@@ -53,15 +57,20 @@ Image satellite_spot_image(I& instrument, const Vector& command, const Vector& p
 /// What the spots tell: the star's position, the pixel scale and the rotation of the detector against the DM
 /// (angle of the spots on the detector minus the pattern's, counter-clockwise).
 struct SpotMeasurement {
+    /// The star's position on the detector, pixels.
     PixelPosition centre;
+    /// The detector's sampling, pixels per λ/D.
     double pixels_per_lambda_d = 0.0;
+    /// The detector's rotation against the DM, radians counter-clockwise.
     double rotation_rad = 0.0;
     /// The two spots of each pattern, in the order the patterns were given (+ direction first).
     std::vector<PixelPosition> spots;
     /// Standard errors of the three from the patterns' scatter (each pattern measures all three on its own): the
     /// sample deviation over √(patterns); NaN with a single pattern, which has no scatter to tell.
     PixelPosition centre_uncertainty;
+    /// Standard error of `pixels_per_lambda_d`.
     double pixels_per_lambda_d_uncertainty = 0.0;
+    /// Standard error of `rotation_rad`, radians.
     double rotation_uncertainty_rad = 0.0;
 
     /// The detector's placement these numbers make, for `Registration`.

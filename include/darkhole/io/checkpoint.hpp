@@ -121,7 +121,9 @@ inline void write_checkpoint(const std::filesystem::path& path, const LoopCheckp
 
 /// A checkpoint read back, with the keywords of its primary header.
 struct CheckpointFile {
+    /// The loop's state.
     LoopCheckpoint state;
+    /// The primary header's keywords (CFGHASH among them), as text.
     std::map<std::string, std::string> keywords;
 };
 

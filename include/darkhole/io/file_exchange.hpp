@@ -26,14 +26,19 @@ namespace darkhole {
 
 /// The file names of the exchange.
 namespace exchange {
+/// "stem-nnnnnn.fits", the exchange's name of number `n`.
 inline std::string sequence_name(const char* stem, long n) {
     char buffer[32];
     std::snprintf(buffer, sizeof buffer, "%s-%06ld.fits", stem, n);
     return buffer;
 }
+/// The name of command number `n` in the outbox.
 inline std::string command_name(long n) { return sequence_name("command", n); }
+/// The name of image number `n` in the inbox.
 inline std::string image_name(long n) { return sequence_name("image", n); }
+/// A file of this name in the outbox tells the bench to stop.
 inline constexpr const char* stop_name = "stop";
+/// The outbox's record of the last number sent (a resumed run numbers on above it).
 inline constexpr const char* sequence_file = "sequence";
 /// The number of `name` if it is an exchange file of `stem` (`stem-<n>.fits`), else −1.
 inline long sequence_number(const std::string& name, const std::string& stem) {
@@ -113,6 +118,7 @@ public:
         }
     }
 
+    /// The bench's detector grid.
     [[nodiscard]] FocalGrid focal_grid() const { return detector_; }
     /// Images taken: by this instrument, after the count `resume_after` restored.
     [[nodiscard]] long images_taken() const { return images_; }
@@ -167,7 +173,9 @@ static_assert(Instrument<FileExchangeInstrument>);
 
 /// A command as the bench receives it: its number and the heights (or the bench's own commands).
 struct SequencedCommand {
+    /// The command's sequence number.
     long number = 0;
+    /// The heights (or the bench's own commands, through a command map).
     Vector values;
 };
 
@@ -206,7 +214,9 @@ inline void send_image(const std::filesystem::path& inbox, long n, const Image& 
 
 /// How a bench's serving ended: the images it sent, and whether the loop told it to stop.
 struct ServedImages {
+    /// Images sent.
     long images = 0;
+    /// The loop wrote `stop` (else the bench stopped on its image count or timeout).
     bool stopped = false;
 };
 

@@ -17,15 +17,21 @@ namespace darkhole {
 
 /// One header keyword to write: a number, an integer, a flag or text, with a comment.
 struct FitsKeyword {
+    /// The keyword's name, 1 to 8 characters.
     std::string key;
+    /// Its value.
     std::variant<double, long, bool, std::string> value;
+    /// Its comment.
     std::string comment = {};
 };
+/// The keywords of one header, in order.
 using FitsHeader = std::vector<FitsKeyword>;
 
 /// What a FITS file holds: its planes (one for an image) and its keywords as written in the file.
 struct FitsData {
+    /// The data: one plane for an image, several for a cube.
     std::vector<Image> planes;
+    /// Every keyword as written in the file (values as text).
     std::map<std::string, std::string> keywords;
 
     /// The value of a numeric keyword; throws `FileError` if it is absent or not a number.
@@ -216,8 +222,11 @@ inline FitsData read_fits(const std::filesystem::path& path) {
 
 /// A named image extension of a multi-extension FITS file (EXTNAME = `name`).
 struct FitsExtension {
+    /// EXTNAME.
     std::string name;
+    /// The extension's planes.
     std::vector<Image> planes;
+    /// Its own keywords.
     FitsHeader header = {};
 };
 
@@ -242,7 +251,9 @@ inline void write_fits_extensions(const std::filesystem::path& path, const FitsH
 
 /// What a multi-extension FITS file holds: the primary header's keywords and the extensions by name.
 struct FitsExtensions {
+    /// The primary header's keywords, as text.
     std::map<std::string, std::string> primary;
+    /// The extensions by EXTNAME.
     std::map<std::string, FitsData> extensions;
 
     /// Whether there is an extension called `name`.

@@ -23,9 +23,13 @@ namespace darkhole {
 
 /// Axes of an image plot: the sample spacing and the coordinate of the array's centre, in `unit`.
 struct PlotAxes {
+    /// Sample spacing, in `unit`.
     double step = 1.0;
+    /// x of the array's centre, in `unit`.
     double center_x = 0.0;
+    /// y of the array's centre, in `unit`.
     double center_y = 0.0;
+    /// The axes' unit ("λ/D", "D", "mas").
     std::string unit = "λ/D";
 
     /// Axes of a focal grid, in λ/D.
@@ -36,35 +40,53 @@ struct PlotAxes {
 
 /// How `plot_image` draws an array.
 struct ImagePlot {
+    /// The title above the image.
     std::string title;
+    /// The colour bar's label.
     std::string colorbar_label;
+    /// Logarithmic colour scale.
     bool log_scale = true;
     /// Colour range; NaN takes it from the data (log: max and max / 1e8).
     double min = std::numeric_limits<double>::quiet_NaN();
+    /// The colour range's top; NaN: from the data.
     double max = std::numeric_limits<double>::quiet_NaN();
+    /// The axes.
     PlotAxes axes = {};
     /// A region whose outline is drawn dashed (must share the image's shape).
     std::optional<Region> outline = std::nullopt;
+    /// The figure's width, pixels.
     int width_px = 720;
+    /// The figure's height, pixels.
     int height_px = 600;
 };
 
 /// One curve of a `CurvePlot`.
 struct Curve {
+    /// The legend's label.
     std::string label;
+    /// Abscissae.
     std::vector<double> x;
+    /// Ordinates (as many as `x`).
     std::vector<double> y;
+    /// Drawn dashed.
     bool dashed = false;
 };
 
 /// How `plot_curves` draws curves.
 struct CurvePlot {
+    /// The title above the plot.
     std::string title = {};
+    /// The x axis's label.
     std::string x_label = {};
+    /// The y axis's label.
     std::string y_label = {};
+    /// Logarithmic y axis.
     bool log_y = true;
+    /// The curves, each with its legend entry.
     std::vector<Curve> curves = {};
+    /// The figure's width, pixels.
     int width_px = 800;
+    /// The figure's height, pixels.
     int height_px = 560;
 };
 
@@ -282,7 +304,9 @@ inline void plot_curves(const std::filesystem::path& path, const CurvePlot& plot
 
 /// An image and how to draw it, as one panel of `plot_panels`.
 struct ImagePanel {
+    /// The array drawn.
     Image image;
+    /// How it is drawn.
     ImagePlot plot;
 };
 

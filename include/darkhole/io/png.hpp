@@ -25,12 +25,17 @@ enum class Colormap { inferno, gray };
 
 /// How `write_png` renders an array.
 struct PngOptions {
+    /// Logarithmic scale.
     bool log_scale = true;
     /// Display range; NaN picks it from the data (log scale: max and max × `auto_dynamic_range`⁻¹).
     double min = std::numeric_limits<double>::quiet_NaN();
+    /// The display range's top; NaN: from the data.
     double max = std::numeric_limits<double>::quiet_NaN();
+    /// On a logarithmic scale without `min`: the range spans max / this to max.
     double auto_dynamic_range = 1e8;
+    /// The colour map.
     Colormap colormap = Colormap::inferno;
+    /// A colour bar on the right.
     bool colorbar = true;
     /// Each array pixel becomes zoom × zoom image pixels.
     int zoom = 1;

@@ -40,14 +40,18 @@ concept JacobianController = Controller<K> && requires(K& k, Jacobian j) { k.set
 
 /// What happened in one iteration; iteration 0 is the image before any correction.
 struct IterationRecord {
+    /// The iteration's number (0: before any correction).
     int iteration = 0;
     /// Mean normalised intensity over the dark hole's finite pixels in the corrected image the instrument
     /// returned (a camera's NaN pixels are left out of the mean).
     double mean_normalized_intensity = 0.0;
+    /// Dark-hole pixels whose estimate was usable.
     Eigen::Index valid_pixels = 0;
+    /// Those pixels as a fraction of the dark hole.
     double valid_fraction = 0.0;
     /// Dark-hole pixels the estimator left out because an image was bad there (`FieldEstimate::bad_pixels`).
     Eigen::Index bad_pixels = 0;
+    /// Actuators clipped at the stroke limit.
     Eigen::Index clipped_actuators = 0;
     /// The factor the controller scaled its step by to respect the per-iteration step limit (1: not limited).
     double step_scale = 1.0;
@@ -56,34 +60,45 @@ struct IterationRecord {
     bool relinearized = false;
     /// A model calibration ran after this iteration's image (the iterations after it use the calibrated model).
     bool calibrated = false;
-    /// The calibration's cost per data point when it stopped, and its optimiser's iterations (0 if none ran).
+    /// The calibration's cost per data point when it stopped (0 if none ran).
     double calibration_cost = 0.0;
+    /// Its optimiser's iterations (0 if none ran).
     int calibration_iterations = 0;
     /// The factor the estimator's probes were scaled by (adaptive probes; 1 otherwise).
     double probe_scale = 1.0;
     /// The divergence guard fired (or the guarded loop's last iteration rose): the loop went back to the best
     /// command so far and lowered the gain; `command` and `image` are then the best command's.
     bool reverted = false;
+    /// The command after this iteration's correction (heights, m), whose image `image` is.
     Vector command;
+    /// The image at `command`, normalised intensity.
     Image image;
     /// The estimate of the field before this iteration's correction (empty for iteration 0). A checkpoint
     /// keeps its field and flags, not its probe images; the record keeps no sub-band images (a calibrating loop's
     /// exposures hold them).
     FieldEstimate estimate;
+    /// Seconds spent linearising (the Jacobian, the probes).
     double seconds_linearization = 0.0;
+    /// Seconds spent estimating (the probe images included).
     double seconds_estimation = 0.0;
+    /// Seconds spent computing the correction.
     double seconds_control = 0.0;
+    /// Seconds spent calibrating the model.
     double seconds_calibration = 0.0;
+    /// Wall time of the iteration, seconds.
     double seconds = 0.0;
 };
 
 /// Everything the loop needs to go on after its last record as if it had never stopped: written after every
 /// iteration through `LoopOptions::checkpoint`, read back by `resume_dark_hole_loop`.
 struct LoopCheckpoint {
+    /// Every iteration so far, 0 first.
     std::vector<IterationRecord> records;
     /// The command the next iteration starts from.
     Vector command;
+    /// The best command so far (lowest mean).
     Vector best_command;
+    /// The mean normalised intensity at `best_command`.
     double best_mean = 0.0;
     /// Iterations in a row that stayed above the best so far.
     int rising = 0;
@@ -95,9 +110,9 @@ struct LoopCheckpoint {
     std::optional<Vector> estimator_command;
     /// The instrument's image count, if it keeps one (`images_taken()`, restored by `resume_after`); −1: none.
     long images_taken = -1;
-    /// A calibrating loop's exposures kept for its next calibrations (oldest first), and the state of its last
-    /// calibration (`CalibrationReport::coefficients`; empty: none yet).
+    /// A calibrating loop's exposures kept for its next calibrations (oldest first).
     std::vector<Exposure> exposures;
+    /// The state of the last calibration (`CalibrationReport::coefficients`; empty: none yet).
     std::optional<Vector> calibration;
 
     /// The last completed iteration.
@@ -107,11 +122,13 @@ struct LoopCheckpoint {
 /// Options of `run_dark_hole_loop` for a controller whose regularisation type is `R`.
 template <class R>
 struct LoopOptions {
+    /// Iterations after the first image.
     int iterations = 10;
     /// Re-linearise the Jacobian (and the estimator, if it can) around the current command every this many
     /// iterations, unless the last one linearised (or the calibration after it) was around this command; 0 never.
     /// Needs `jacobian`.
     int relinearize_every = 0;
+    /// The Jacobian at a command (the model's, calibrated if the loop calibrates): for re-linearisations.
     std::function<Jacobian(const Vector& command)> jacobian = {};
     /// Regularisation for an iteration (1-based); an empty optional keeps the current one. Must depend on the
     /// iteration only (a resumed loop replays it to find the current one).
@@ -135,6 +152,7 @@ struct LoopOptions {
     /// Divergence guard: an iteration whose mean intensity exceeds this factor times the best so far returns
     /// to the best command at once (and lowers the gain); 0 = off.
     double max_rise_factor = 0.0;
+    /// The factor the guard multiplies the gain by when it returns to the best command.
     double gain_backoff = 0.5;
     /// Called after every iteration (0 included) with the loop's whole state, e.g. to write it to a file.
     std::function<void(const LoopCheckpoint&)> checkpoint = {};
@@ -149,8 +167,11 @@ struct LoopOptions {
     /// Puts back the calibration state a report held (`CalibrationReport::coefficients`) and returns its aberrations:
     /// how a resumed loop restores its calibration.
     std::function<Aberrations(const Vector& state)> restore_calibration = {};
+    /// The first calibration runs after this iteration.
     int calibrate_after = 1;
+    /// Then every this many iterations (0: once).
     int calibrate_every = 0;
+    /// The latest exposures a calibration fits.
     std::size_t calibration_exposures = 64;
     /// After a calibration, re-linearise the controller on the calibrated model too (through `jacobian`), or only
     /// the estimator (false: a controller still on the Jacobian it started with keeps it; one the loop has
@@ -183,10 +204,14 @@ void calibrate_with(LoopOptions<R>& options, ModelCalibration<C>& calibration) {
 /// α₀ on the iteration after it (so with `bump_every` 5: α₀, α₀/2, α₀/4, …, α₀ at 5, α₀ at 6, α₀/2 at 7), so weakly
 /// sensed modes are reached without running away. Use as `LoopOptions<Tikhonov>::regularization`.
 struct RelaxAndBump {
+    /// α₀, relative to the largest singular value.
     double alpha0 = 1e-2;
+    /// The lowest α, as a fraction of α₀.
     double floor = 0.25;
+    /// α returns to α₀ on every multiple of this iteration.
     int bump_every = 5;
 
+    /// The regularisation of `iteration` (1-based).
     std::optional<Tikhonov> operator()(int iteration) const {
         detail::require(std::isfinite(alpha0) && alpha0 > 0, "RelaxAndBump alpha0", "a positive Tikhonov parameter", alpha0);
         detail::require(floor > 0 && floor <= 1, "RelaxAndBump floor", "a fraction in (0, 1]", floor);
@@ -199,6 +224,7 @@ struct RelaxAndBump {
 /// The default observer: ignores every record (of the loop or of the maintenance).
 struct NullObserver {
     template <class Record>
+    /// Does nothing.
     void operator()(const Record&) const {}
 };
 

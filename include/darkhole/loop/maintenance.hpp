@@ -33,32 +33,38 @@ struct MaintenanceOptions {
 
 /// One step of maintenance: its science image's mean over the dark hole and what the estimation cost.
 struct MaintenanceRecord {
+    /// The step's number, from 1.
     int step = 0;
     /// Images taken since the maintenance began, this step's included.
     long images = 0;
     /// Mean normalised intensity of this step's science image over the dark hole's finite pixels.
     double mean_normalized_intensity = 0.0;
-    /// This step estimated (and corrected), and the images the estimate took that were not science frames.
+    /// This step estimated (and corrected).
     bool estimated = false;
+    /// The images the estimate took that were not science frames.
     long estimation_images = 0;
-    /// The controller's command of the science image, and the command the DM had for it (an EKF's dither added;
-    /// both empty if the step took no science image), and the field estimate (empty if none).
+    /// The controller's command of the science image (empty if the step took none).
     Vector command;
+    /// The command the DM had for the science image, an EKF's dither added (empty if none).
     Vector science_command;
+    /// The field estimate (empty if none).
     FieldEstimate estimate;
     /// With a simulation: the estimate against the true field at the command it was made for, ‖x − E‖/‖E‖ over the valid
     /// pixels (`estimation_error`; NaN when unknown or not estimated).
     double estimate_relative_error = std::numeric_limits<double>::quiet_NaN();
+    /// Wall time of the step, seconds.
     double seconds = 0.0;
 };
 
 /// Everything maintenance needs to go on after its last step as if it had never stopped (`resume_maintenance`).
 struct MaintenanceCheckpoint {
+    /// Every step so far.
     std::vector<MaintenanceRecord> records;
     /// The controller's command the next step starts from.
     Vector command;
-    /// Images taken since maintenance began, and how many the last estimate took (with its science image).
+    /// Images taken since maintenance began.
     long images = 0;
+    /// How many images the last estimate took (with its science image).
     long last_estimate = 1;
     /// The instrument's image count (`images_taken()`, restored by `resume_after`, which on a simulation rebuilds its
     /// drift and noise draws); −1: none.
@@ -66,6 +72,7 @@ struct MaintenanceCheckpoint {
     /// The estimator's state, if it keeps one from image to image (the EKF's field, covariance and step count).
     std::optional<EkfState> filter;
 
+    /// The last step's number (0 before the first).
     [[nodiscard]] int step() const { return records.empty() ? 0 : records.back().step; }
 };
 

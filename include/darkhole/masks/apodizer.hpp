@@ -13,17 +13,22 @@ struct AplcOptions {
     /// Power iterations; 0 iterates until the apodizer changes by less than `tolerance` (the prolate).
     /// Few iterations give higher throughput and less rejection.
     int iterations = 0;
+    /// With `iterations` 0: the change below which the iteration stops.
     double tolerance = 1e-10;
+    /// With `iterations` 0: the iterations at most.
     int max_iterations = 2000;
 };
 
 /// The apodizer's transmission (peak 1) and how it was reached.
 struct AplcApodizer {
+    /// The transmission on the pupil grid, peak 1.
     Image transmission;
+    /// Power iterations done.
     int iterations = 0;
     /// Eigenvalue Λ estimate: the fraction of the apodized field the mask's area removes; a pupil-plane
     /// rejection of (1 − Λ) in amplitude for the converged prolate.
     double eigenvalue = 0.0;
+    /// The iteration met `tolerance` (with `iterations` 0).
     bool converged = false;
 };
 

@@ -14,13 +14,18 @@ enum class Side { right, left, top, bottom };
 /// A set of pixels of a focal grid (membership by pixel centre).
 class Region {
 public:
+    /// The region `map` (true: in it) on `grid`; the map must have the grid's shape.
     Region(const FocalGrid& grid, BoolMap map) : grid_(grid), map_(std::move(map)) {
         detail::require_shape(map_, grid.rows(), grid.cols(), "Region map");
     }
 
+    /// The focal grid the region is drawn on.
     [[nodiscard]] const FocalGrid& grid() const { return grid_; }
+    /// The region's pixels (true: in it).
     [[nodiscard]] const BoolMap& map() const { return map_; }
+    /// The number of pixels in it.
     [[nodiscard]] Eigen::Index count() const { return map_.count(); }
+    /// Whether it has no pixel.
     [[nodiscard]] bool empty() const { return count() == 0; }
     /// Column-major linear indices of the member pixels, the order used for vectors over the region.
     [[nodiscard]] std::vector<Eigen::Index> indices() const {
@@ -38,10 +43,12 @@ public:
         return {grid, map_};
     }
 
+    /// The pixels in either region (same grid).
     friend Region operator|(const Region& a, const Region& b) {
         require_same_grid(a, b);
         return {a.grid_, a.map_ || b.map_};
     }
+    /// The pixels in both regions (same grid).
     friend Region operator&(const Region& a, const Region& b) {
         require_same_grid(a, b);
         return {a.grid_, a.map_ && b.map_};

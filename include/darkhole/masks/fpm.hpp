@@ -17,8 +17,10 @@ namespace darkhole {
 /// disk's area, sampled at `pixels_per_lambda_d` on a small grid that just covers it.
 class OpaqueDisk {
 public:
+    /// The mask plane's default sampling, pixels per λ/D.
     static constexpr double default_pixels_per_lambda_d = 16.0;
 
+    /// A disk of `radius_lambda_d`, its area sampled at `pixels_per_lambda_d` (both positive).
     explicit OpaqueDisk(double radius_lambda_d, double pixels_per_lambda_d = default_pixels_per_lambda_d)
         : radius_lambda_d_(radius_lambda_d), pixels_per_lambda_d_(pixels_per_lambda_d) {
         detail::require(std::isfinite(radius_lambda_d) && radius_lambda_d > 0, "OpaqueDisk radius_lambda_d",
@@ -32,7 +34,9 @@ public:
                         pixels_per_lambda_d);
     }
 
+    /// The disk's radius, λ/D.
     [[nodiscard]] double radius_lambda_d() const { return radius_lambda_d_; }
+    /// The mask plane's sampling, pixels per λ/D.
     [[nodiscard]] double pixels_per_lambda_d() const { return pixels_per_lambda_d_; }
     /// The same physical disk at `ratio` times the wavelength: its radius in λ/D shrinks by `ratio`; the mask plane
     /// keeps its sampling in λ/D.
@@ -82,12 +86,16 @@ public:
     /// The largest |charge| accepted: beyond it the mask's phase cannot be followed on any sensible grid.
     static constexpr int max_charge = 64;
 
+    /// A vortex of topological `charge` (non-zero, |charge| ≤ 64).
     explicit VortexMask(int charge) : charge_(charge) {
         detail::require(charge != 0 && std::abs(charge) <= max_charge, "VortexMask charge",
                         "a non-zero topological charge within ±" + std::to_string(max_charge), charge);
     }
+    /// The topological charge.
     [[nodiscard]] int charge() const { return charge_; }
+    /// |charge|: how fast the phase winds (the multi-scale sampling follows it).
     [[nodiscard]] int angular_order() const { return std::abs(charge_); }
+    /// exp(i·charge·θ) at focal-plane position (`u`, `v`), λ/D.
     [[nodiscard]] Complex transmission(double u, double v) const {
         return std::polar(1.0, static_cast<double>(charge_) * std::atan2(v, u));
     }
@@ -105,7 +113,9 @@ private:
 /// Ideal and achromatic: the π step at every wavelength.
 class FourQuadrantMask {
 public:
+    /// How fast the phase changes around the axis (for the multi-scale sampling).
     [[nodiscard]] static int angular_order() { return 2; }
+    /// −1 in the quadrants where u·v < 0, +1 elsewhere.
     [[nodiscard]] static Complex transmission(double u, double v) { return u * v < 0 ? Complex(-1.0) : Complex(1.0); }
     /// The same mask: the ideal π step at every wavelength.
     [[nodiscard]] FourQuadrantMask at_wavelength_ratio(double ratio) const {
@@ -118,17 +128,22 @@ public:
 /// so a program instantiates its templates once for both.
 class AnyPhaseMask {
 public:
+    /// A vortex.
     AnyPhaseMask(VortexMask vortex) : mask_(vortex) {}  // NOLINT: implicit, as a variant's alternatives are
+    /// A four-quadrant mask.
     AnyPhaseMask(FourQuadrantMask quadrants) : mask_(quadrants) {}  // NOLINT
 
     /// The vortex, if it is one.
     [[nodiscard]] const VortexMask* vortex() const { return std::get_if<VortexMask>(&mask_); }
+    /// The mask's transmission at (`u`, `v`), λ/D.
     [[nodiscard]] Complex transmission(double u, double v) const {
         return std::visit([&](const auto& m) { return m.transmission(u, v); }, mask_);
     }
+    /// The mask's angular order.
     [[nodiscard]] int angular_order() const {
         return std::visit([](const auto& m) { return m.angular_order(); }, mask_);
     }
+    /// The mask seen at `ratio` times the wavelength (both ideal masks are achromatic: the same mask).
     [[nodiscard]] AnyPhaseMask at_wavelength_ratio(double ratio) const {
         return std::visit([&](const auto& m) { return AnyPhaseMask(m.at_wavelength_ratio(ratio)); }, mask_);
     }

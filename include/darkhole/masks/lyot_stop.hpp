@@ -9,8 +9,11 @@ namespace darkhole {
 
 /// A round opaque patch of the Lyot stop (units of D), e.g. over the shadow of a dead actuator.
 struct LyotPatch {
+    /// x of the patch's centre, units of D.
     double center_x = 0.0;
+    /// y of the patch's centre, units of D.
     double center_y = 0.0;
+    /// Diameter, units of D.
     double diameter = 0.05;
 };
 
@@ -18,11 +21,15 @@ struct LyotPatch {
 /// APO1-ALC2 undersizes the outer edge to 96 % and widens the obstruction and spiders to 20 % and 2.5 % of D
 /// (Potier et al. 2020, Sect. 2.1); its six patches are ≈ 5 % of the pupil radius.
 struct LyotStopGeometry {
+    /// Outer edge, fraction of D.
     double outer_diameter = 0.96;
+    /// Central obstruction, fraction of D.
     double obstruction_diameter = 0.20;
     /// Spider width; 0 for no spiders. The spiders follow the lines of `spider_layout`.
     double spider_width = 0.025;
+    /// The lines the spiders follow (the VLT's).
     VltGeometry spider_layout = {};
+    /// Opaque patches (over the shadows of dead actuators).
     std::vector<LyotPatch> patches = {};
 };
 

@@ -10,8 +10,11 @@ namespace darkhole {
 
 /// VLT UT pupil geometry in metres (ESO VLT-SPE-AES-11310-0006, as used for SPHERE).
 struct VltGeometry {
+    /// Primary mirror diameter, m.
     double diameter_m = 8.0;
+    /// Central obstruction's diameter, m.
     double obstruction_diameter_m = 1.116;
+    /// Spider width, m.
     double spider_width_m = 0.040;
     /// Distance of each spider's line from the pupil centre.
     double spider_offset_m = 0.4045;

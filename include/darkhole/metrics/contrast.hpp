@@ -65,9 +65,13 @@ inline EstimationError estimation_error(const FieldEstimate& estimate, const Fie
 /// A contrast curve: per annulus of separation, the mean and the azimuthal standard deviation (the paper's 1σ
 /// contrast) of the normalised intensity over the region's pixels in that annulus.
 struct ContrastCurve {
+    /// Centre of each annulus, λ/D from the star.
     std::vector<double> separation_lambda_d;
+    /// Mean normalised intensity in each annulus.
     std::vector<double> mean;
+    /// Azimuthal standard deviation in each annulus (the 1σ contrast).
     std::vector<double> sigma;
+    /// The region's pixels in each annulus.
     std::vector<Eigen::Index> pixels;
 
     /// Separations in milliarcseconds for `mas_per_lambda_d`.

@@ -45,7 +45,9 @@ inline double aperture_rms(const Image& map, const Image& aperture) {
 
 /// An estimated map against the true one in a band: both rms over the aperture, and their ratio.
 struct MapComparison {
+    /// rms of the true map over the aperture, in the band.
     double true_rms = 0.0;
+    /// rms of the estimated map minus the true one, in the band.
     double error_rms = 0.0;
     /// error_rms / true_rms.
     double relative_error = 0.0;

@@ -27,6 +27,7 @@ inline Aberrations binned(const Aberrations& a, const PupilGrid& grid, int facto
 struct ScreenOptions {
     /// The power spectral density falls as |f|^(−power_law) (f in cycles per D).
     double power_law = 2.0;
+    /// Seed of the random screen.
     std::uint64_t seed = 1;
     /// Frequencies above this are left out (cycles per D); 0 keeps all up to the grid's Nyquist frequency.
     double max_frequency = 0.0;

@@ -13,13 +13,17 @@ namespace darkhole {
 
 /// A wavelength of a band and its weight in the source's spectrum (photons in the slice of the band it stands for).
 struct SpectralSample {
+    /// The wavelength, m.
     double wavelength_m = 0.0;
+    /// Its weight in the source's spectrum.
     double weight = 1.0;
 };
 
 /// A sub-band: the wavelength the controller models it at, and the wavelengths (with weights) it integrates.
 struct SubBand {
+    /// The wavelength the controller models the sub-band at, m.
     double center_m = 0.0;
+    /// The wavelengths it integrates, with their weights.
     std::vector<SpectralSample> samples;
 
     /// The sub-band's share of the band's light (its samples' weights summed).
@@ -116,6 +120,7 @@ public:
             for (SpectralSample& s : sub.samples) s.weight /= total;
     }
 
+    /// The sub-bands, shortest wavelength first.
     [[nodiscard]] const std::vector<SubBand>& sub_bands() const { return sub_bands_; }
     /// The weighted mean wavelength of the band.
     [[nodiscard]] double mean_wavelength_m() const {

@@ -54,13 +54,16 @@ public:
     /// Imaging through `lyot_stop` (a clear stop by default).
     NoCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& lyot_stop)
         : LyotPlaneImaging(pupil, detector, lyot_stop) {}
+    /// The same with a clear Lyot stop.
     NoCoronagraph(const PupilGrid& pupil, const FocalGrid& detector)
         : NoCoronagraph(pupil, detector, Image::Ones(pupil.size(), pupil.size())) {}
 
+    /// The field in the Lyot plane before the stop: the entrance field.
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
         return entrance;
     }
+    /// The field on the detector.
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
     }
@@ -76,6 +79,7 @@ public:
 /// (the coherent on-axis mode), so an unaberrated star leaves nothing. A reference for the other policies.
 class PerfectCoronagraph : public detail::LyotPlaneImaging {
 public:
+    /// The coronagraph that removes `reference_amplitude`'s component, imaging through `lyot_stop`.
     PerfectCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& reference_amplitude,
                        const Image& lyot_stop)
         : LyotPlaneImaging(pupil, detector, lyot_stop),
@@ -83,18 +87,22 @@ public:
           reference_norm2_(reference_.square().sum()) {
         detail::require(reference_norm2_ > 0, "PerfectCoronagraph reference_amplitude", "a non-zero amplitude");
     }
+    /// The same with a clear Lyot stop.
     PerfectCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const Image& reference_amplitude)
         : PerfectCoronagraph(pupil, detector, reference_amplitude, Image::Ones(pupil.size(), pupil.size())) {}
 
     /// The amplitude whose component is removed.
     [[nodiscard]] const Image& reference_amplitude() const { return reference_; }
+    /// Σ reference², the projection's normalisation.
     [[nodiscard]] double reference_norm2() const { return reference_norm2_; }
 
+    /// The Lyot-plane field: the entrance field less its projection on the reference amplitude.
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
         const Complex projection = (entrance * reference_).sum() / reference_norm2_;
         return entrance - projection * reference_.cast<Complex>();
     }
+    /// The field on the detector.
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
     }
@@ -119,19 +127,25 @@ private:
 /// rank's ratio to the mask grid, and a propagation costs about 0.6 of the full-kernel one.
 class LyotCoronagraph : public detail::LyotPlaneImaging {
 public:
+    /// The Lyot coronagraph (APLC when the entrance field is apodized) with opaque disk `fpm` and `lyot_stop` on
+    /// `pupil`, imaging on `detector`.
     LyotCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, const OpaqueDisk& fpm, const Image& lyot_stop)
         : LyotPlaneImaging(pupil, detector, lyot_stop), fpm_(fpm), to_fpm_(pupil, fpm.area_grid()),
           fpm_area_(fpm.area()), kernel_y_(to_fpm_.kernel_y()), kernel_x_(to_fpm_.kernel_x()),
           vy_h_(kernel_y_.v.adjoint()), vx_c_(kernel_x_.v.conjugate()), ax_c_(kernel_x_.a.conjugate()) {}
 
+    /// The focal-plane mask.
     [[nodiscard]] const OpaqueDisk& fpm() const { return fpm_; }
     /// The transform from the entrance pupil to the mask's area grid.
     [[nodiscard]] const Mft& fpm_mft() const { return to_fpm_; }
+    /// The blocked area on the mask's small grid: 1 inside the disk, 0 outside, grey at the edge.
     [[nodiscard]] const Image& fpm_area() const { return fpm_area_; }
-    /// The low-rank forms of `fpm_mft()`'s kernels along y and x.
+    /// The low-rank form of `fpm_mft()`'s kernel along y.
     [[nodiscard]] const detail::LowRankKernel& fpm_kernel_y() const { return kernel_y_; }
+    /// The low-rank form of `fpm_mft()`'s kernel along x.
     [[nodiscard]] const detail::LowRankKernel& fpm_kernel_x() const { return kernel_x_; }
 
+    /// The Lyot-plane field before the stop (Babinet: the entrance field less the light the disk blocks).
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
         // B⁻¹[M·B[E]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·(A_y·Y·A_xᵀ))·conj(A_x) and Y = V_yᴴ·E·conj(V_x)
@@ -142,6 +156,7 @@ public:
         out.matrix().noalias() -= kernel_y_.v * (z * kernel_x_.v.transpose());
         return out;
     }
+    /// The field on the detector.
     [[nodiscard]] Field detector_field(const Field& entrance) const {
         return image_lyot_plane(lyot_plane_field(entrance));
     }

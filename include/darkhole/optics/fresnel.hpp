@@ -77,6 +77,7 @@ public:
         return walk > PupilGrid::max_pixels ? PupilGrid::max_pixels + 1 : static_cast<int>(std::ceil(walk));
     }
 
+    /// The propagation distance, m.
     [[nodiscard]] double z_m() const { return z_m_; }
     /// Pixel size in this plane (m).
     [[nodiscard]] double pixel_m() const { return pixel_m_; }

@@ -21,22 +21,29 @@ namespace darkhole {
 /// A DM and the distance (m) of its plane from the entrance pupil plane along the beam: 0 in the pupil,
 /// negative before it (the light meets the DM before the pupil plane), positive after it.
 struct PlacedDm {
+    /// The DM.
     DeformableMirror dm;
+    /// Its distance from the pupil plane along the beam, m.
     double distance_m = 0.0;
 };
 
 /// A patch of a field on the pupil grid: `values` cover rows [row0, row0 + values.rows()) and columns
 /// [col0, col0 + values.cols()).
 struct FieldPatch {
+    /// First pupil row the patch covers.
     int row0 = 0;
+    /// First pupil column the patch covers.
     int col0 = 0;
+    /// The field on the rows and columns it covers.
     Field values;
 };
 
 /// The light through the DMs for one command: `after[i]` the field just after DM i (command order), in DM i's
 /// plane, and `phase_factor[i]` = exp(iφ_i) its phase factor. What the Jacobian of an out-of-pupil DM linearises around.
 struct DmPlaneFields {
+    /// The field just after each DM, in its plane.
     std::vector<Field> after;
+    /// Each DM's phase factor exp(iφ).
     std::vector<Field> phase_factor;
     /// Whether DM i is flat (its phase factor 1 everywhere).
     std::vector<bool> flat;
@@ -84,11 +91,13 @@ public:
         field_scale_ = 1.0 / peak_field;
     }
 
+    /// The coronagraph policy.
     [[nodiscard]] const C& coronagraph() const { return coronagraph_; }
     /// DM 0, the first of the command (the only one of a one-DM model).
     [[nodiscard]] const DeformableMirror& dm() const { return dms_.front().dm; }
     /// DM `i`, in command order.
     [[nodiscard]] const DeformableMirror& dm(std::size_t i) const { return dms_.at(checked_dm(i)).dm; }
+    /// The number of DMs.
     [[nodiscard]] std::size_t dm_count() const { return dms_.size(); }
     /// The DMs (command indices) in the order the light meets them.
     [[nodiscard]] const std::vector<std::size_t>& light_order() const { return light_; }
@@ -118,14 +127,18 @@ public:
         return full;
     }
 
+    /// The pupil grid.
     [[nodiscard]] const PupilGrid& pupil_grid() const { return coronagraph_.pupil_grid(); }
+    /// The detector grid.
     [[nodiscard]] const FocalGrid& focal_grid() const { return coronagraph_.focal_grid(); }
     /// The pupil times the apodizer.
     [[nodiscard]] const Image& entrance_amplitude() const { return amplitude_; }
     /// The amplitude of the field before the DMs: the pupil times the apodizer when every DM is in the pupil (it
     /// commutes with them), the pupil alone otherwise (the apodizer comes after the DMs).
     [[nodiscard]] const Image& amplitude_before_dms() const { return in_pupil_ ? amplitude_ : pupil_; }
+    /// The model's aberrations (none for the controller's ideal model).
     [[nodiscard]] const Aberrations& aberrations() const { return aberrations_; }
+    /// The wavelength, m.
     [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
     /// Multiplies a raw detector field into normalised units (1 / field at the off-axis peak).
     [[nodiscard]] double field_scale() const { return field_scale_; }

@@ -88,7 +88,14 @@ public:
     /// Per-thread work space of `direct` and `direct_adjoint` (reused from patch to patch: on a virtual machine,
     /// first touching fresh memory costs more than the products).
     struct Buffers {
-        Eigen::MatrixXcd x, stopped, half, box;
+        /// Work space of a patch's field.
+        Eigen::MatrixXcd x;
+        /// Work space of the field through the stop.
+        Eigen::MatrixXcd stopped;
+        /// Work space of the half-transform.
+        Eigen::MatrixXcd half;
+        /// Work space of the box of detector pixels.
+        Eigen::MatrixXcd box;
     };
 
     /// Precomputes what `coronagraph` and `region` fix.
@@ -107,7 +114,9 @@ public:
         if constexpr (lyot) build_babinet();
     }
 
+    /// The coronagraph the patches are imaged through.
     [[nodiscard]] const C& coronagraph() const { return coronagraph_; }
+    /// The detector region the patches are imaged on.
     [[nodiscard]] const Region& region() const { return region_; }
     /// The region's pixels (the length of a field over it).
     [[nodiscard]] Eigen::Index pixels() const { return static_cast<Eigen::Index>(box_pixels_.size()); }
@@ -325,10 +334,13 @@ private:
 /// `PatchImaging<C>` for the policies it serves, else `Otherwise` (a type to hold in its place).
 template <class C, class Otherwise, bool = patch_imaging_policy<C>>
 struct patch_imaging_or {
+    /// `Otherwise`.
     using type = Otherwise;
 };
 template <class C, class Otherwise>
+/// `PatchImaging<C>` when `C` is a policy it serves.
 struct patch_imaging_or<C, Otherwise, true> {
+    /// `PatchImaging<C>`.
     using type = PatchImaging<C>;
 };
 

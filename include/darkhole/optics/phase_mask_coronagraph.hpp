@@ -25,10 +25,12 @@ struct MultiScaleOptions {
     double padding = 2.0;
     /// Finer MFT levels around the axis (0: the padded FFT alone).
     int levels = 3;
+    /// Each finer level's sampling over the coarser one's.
     double refinement = 4.0;
     /// The flat part of each window, in samples of the coarser level; raised to 2·`angular_order` for masks
     /// whose phase winds faster.
     double inner_samples = 4.0;
+    /// The window's taper, in samples of the coarser level.
     double taper_samples = 8.0;
 };
 
@@ -172,20 +174,25 @@ private:
 template <FocalPlanePhaseMask Mask>
 class PhaseMaskCoronagraph : public detail::LyotPlaneImaging {
 public:
+    /// The phase-mask coronagraph with `fpm` and `lyot_stop` on `pupil`, imaging on `detector`, sampled by `options`.
     PhaseMaskCoronagraph(const PupilGrid& pupil, const FocalGrid& detector, Mask fpm, const Image& lyot_stop,
                          const MultiScaleOptions& options = {})
         : LyotPlaneImaging(pupil, detector, lyot_stop), fpm_(std::move(fpm)), options_(options),
           to_lyot_(pupil, fpm_, options) {}
 
+    /// The focal-plane mask.
     [[nodiscard]] const Mask& fpm() const { return fpm_; }
+    /// The multi-scale sampling.
     [[nodiscard]] const MultiScaleOptions& sampling() const { return options_; }
     /// The multi-resolution transform through the mask.
     [[nodiscard]] const detail::MultiScaleFocalMask& focal_mask() const { return to_lyot_; }
 
+    /// The Lyot-plane field before the stop.
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const {
         require_entrance(entrance);
         return to_lyot_.apply(entrance);
     }
+    /// The field on the detector.
     [[nodiscard]] Field detector_field(const Field& entrance) const { return image_lyot_plane(lyot_plane_field(entrance)); }
     /// The adjoint of `detector_field`.
     [[nodiscard]] Field detector_field_adjoint(const Field& detector) const {

@@ -21,6 +21,7 @@ namespace darkhole {
 template <Coronagraph C>
 class PlacedDetector {
 public:
+    /// `coronagraph`'s optics imaged on a `rows` × `cols` detector placed as `placement` says.
     PlacedDetector(C coronagraph, const DetectorPlacement& placement, int rows, int cols)
         : coronagraph_(std::move(coronagraph)), placement_(placement), detector_(placement.detector_grid(rows, cols)) {
         const PupilGrid& pupil = coronagraph_.pupil_grid();
@@ -49,15 +50,22 @@ public:
         scale_ = pupil.pixel_size() * detector_.pixel_size();
     }
 
+    /// The coronagraph behind the detector.
     [[nodiscard]] const C& coronagraph() const { return coronagraph_; }
+    /// Where the detector sits.
     [[nodiscard]] const DetectorPlacement& placement() const { return placement_; }
+    /// The pupil grid.
     [[nodiscard]] const PupilGrid& pupil_grid() const { return coronagraph_.pupil_grid(); }
     /// The detector's pixels in its own axes (sampling and star position; the rotation is the placement's).
     [[nodiscard]] const FocalGrid& focal_grid() const { return detector_; }
+    /// The Lyot stop.
     [[nodiscard]] const Image& lyot_stop() const { return coronagraph_.lyot_stop(); }
 
+    /// The Lyot-plane field before the stop.
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const { return coronagraph_.lyot_plane_field(entrance); }
+    /// The field on the placed detector.
     [[nodiscard]] Field detector_field(const Field& entrance) const { return image_lyot_plane(lyot_plane_field(entrance)); }
+    /// The off-axis PSF's field on the placed detector (no mask), for the normalisation.
     [[nodiscard]] Field off_axis_field(const Field& entrance) const {
         detail::require_shape(entrance, pupil_grid().size(), pupil_grid().size(), "coronagraph entrance field");
         return image_lyot_plane(entrance);

@@ -39,12 +39,17 @@ public:
         }
     }
 
+    /// The band.
     [[nodiscard]] const Band& band() const { return band_; }
+    /// The model at the band's centre wavelength.
     [[nodiscard]] const OpticalModel<C>& reference() const { return reference_; }
+    /// The number of sub-bands.
     [[nodiscard]] std::size_t sub_band_count() const { return centres_.size(); }
     /// The detector's pixels, sampled as at the reference wavelength (the same pixels at every wavelength).
     [[nodiscard]] const FocalGrid& focal_grid() const { return reference_.focal_grid(); }
+    /// The DM.
     [[nodiscard]] const DeformableMirror& dm() const { return reference_.dm(); }
+    /// A flat command (zeros).
     [[nodiscard]] Vector flat_command() const { return reference_.flat_command(); }
 
     /// The model of sub-band `b` at its centre wavelength.

@@ -143,6 +143,7 @@ public:
         return {model.focal_grid(), detail::detector_band_limit(model), placement, dark_hole, taps};
     }
 
+    /// The detector placement it resamples to.
     [[nodiscard]] const DetectorPlacement& placement() const { return placement_; }
     /// The dark hole, on the detector.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }

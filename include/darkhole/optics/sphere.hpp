@@ -10,17 +10,29 @@
 
 namespace darkhole::sphere {
 
+/// IRDIS H3, the paper's wavelength, m.
 inline constexpr double wavelength_m = 1667e-9;  // H3
+/// H3's bandwidth, m.
 inline constexpr double bandwidth_m = 54e-9;
+/// The VLT's diameter, m.
 inline constexpr double diameter_m = 8.0;
+/// IRDIS pixel scale, mas per pixel.
 inline constexpr double mas_per_pixel = 12.25;  // IRDIS
+/// ALC2's diameter, mas.
 inline constexpr double fpm_diameter_mas = 185.0;  // ALC2
+/// Exposure on the internal source, seconds.
 inline constexpr double exposure_s = 0.83;  // internal source
+/// Non-common-path aberrations, rms m (ZELDA's measurement).
 inline constexpr double ncpa_rms_m = 70e-9;  // ZELDA measurement
+/// Amplitude aberrations, rms fraction.
 inline constexpr double amplitude_rms = 0.08;
+/// The paper's probe height, m.
 inline constexpr double probe_height_m = 400e-9;
+/// The paper's loop gain.
 inline constexpr double loop_gain = 0.5;
+/// EFC modes for the half dark hole.
 inline constexpr int modes_half_dark_hole = 700;
+/// EFC modes for the full dark hole.
 inline constexpr int modes_full_dark_hole = 800;
 // A SPHERE+-like second DM (not SPHERE's own optics): a 41 × 41 DM like the HODM, out of the pupil, on a beam of
 // 40 mm. Out of the pupil by z, a DM's phase at spatial frequency f (cycles per metre on the DM) comes back to the
@@ -32,7 +44,9 @@ inline constexpr int modes_full_dark_hole = 800;
 // the pupil rather than before it (−0.6 m, met before the HODM, as on benches whose out-of-pupil DM comes first):
 // every Jacobian column is then cheap (no HODM column goes to the second DM and back), but the same run stops at
 // 7.3e-8 (6.6e-8 with the perfect estimator after 14 iterations), so the default stays after the pupil.
+/// The pupil's diameter on a second DM, m.
 inline constexpr double second_dm_beam_diameter_m = 0.040;
+/// A second DM's distance from the pupil, m.
 inline constexpr double second_dm_distance_m = 0.6;
 
 /// λ/D ↔ mas at H3 on the 8 m pupil (≈ 43 mas per λ/D).
@@ -56,12 +70,15 @@ inline std::vector<DeadActuator> dead_actuators() {
 
 /// How the SPHERE bench is sampled and which source lights it.
 struct BenchOptions {
+    /// Internal source or on sky.
     Source source = Source::internal;
+    /// Samples across the pupil.
     int pupil_pixels = 256;
     /// Detector array size: 128 pixels span ±18 λ/D, enough for the 31 λ/D full dark hole.
     int detector_pixels = 128;
     /// One power iteration gives the 58 % off-axis throughput the paper quotes for APO1-ALC2.
     int apodizer_iterations = 1;
+    /// Include the HODM's dead actuators (illustrative positions).
     bool dead_actuators = true;
     /// Array side of the pupil grid (0: `pupil_pixels`): a DM out of the pupil spreads light beyond the pupil's
     /// edge, which the model keeps only inside the array (see `pupil_grid_for_second_dm`).
@@ -77,13 +94,19 @@ inline int pupil_grid_for_second_dm(int pupil_pixels, double distance_m, double 
 
 /// All the pieces of the SPHERE bench.
 struct Bench {
+    /// The pupil grid.
     PupilGrid pupil_grid;
+    /// IRDIS's detector grid.
     FocalGrid detector;
     /// The entrance pupil: the VLT's on sky, a clear disk for the internal source.
     Image pupil;
+    /// The APO1 apodizer's transmission.
     Image apodizer;
+    /// The Lyot stop's transmission.
     Image lyot_stop;
+    /// ALC2.
     OpaqueDisk fpm;
+    /// The 41 × 41 HODM.
     DmGeometry dm;
 
     /// The APLC optical model of this bench (no aberrations: add them with `with_aberrations`).

@@ -42,8 +42,11 @@ namespace darkhole {
 
 /// One turbulent layer: its share of the C_n² integral, height and wind.
 struct TurbulentLayer {
+    /// Share of the C_n² integral (normalised over the layers).
     double weight = 1.0;
+    /// Height, m.
     double height_m = 0.0;
+    /// Wind speed, m/s.
     double wind_speed_m_s = 10.0;
     /// Direction the wind blows to, radians from the pupil's x axis.
     double wind_direction_rad = 0.0;
@@ -53,6 +56,7 @@ struct TurbulentLayer {
 struct Atmosphere {
     /// Seeing (FWHM of the seeing disk) at 500 nm, arcseconds.
     double seeing_arcsec = 0.85;
+    /// Outer scale, m.
     double outer_scale_m = 25.0;
     /// Weights are normalised to sum to 1.
     std::vector<TurbulentLayer> layers = {TurbulentLayer{}};
@@ -73,14 +77,19 @@ enum class ControlRegion { square, disk };
 struct AoSystem {
     /// Actuators (and sub-apertures) across the pupil: control radius N/2 λ/D.
     int actuators_across = 40;
+    /// Shape of the controlled band of spatial frequencies.
     ControlRegion control_region = ControlRegion::square;
+    /// The sensor.
     WavefrontSensor sensor = WavefrontSensor::shack_hartmann;
     /// Factor (0 … 1) on the Shack–Hartmann aliasing, for a spatial filter; ignored for a pyramid.
     double aliasing_factor = 1.0;
+    /// Loop frequency, Hz.
     double loop_frequency_hz = 1380.0;
     /// Pure delay between the middle of the WFS exposure and the DM update, in frames.
     double delay_frames = 2.0;
+    /// Integrator gain.
     double gain = 0.5;
+    /// The wavelength the sensor senses at, m.
     double wfs_wavelength_m = 700e-9;
 };
 
@@ -94,6 +103,7 @@ inline double air_refractivity(double wavelength_m) {
 /// at the science wavelength, for frequencies in cycles per metre. Immutable; share it freely.
 class AoResidualPsd {
 public:
+    /// The residual PSD behind `ao` through `atmosphere`, at `science_wavelength_m` on a pupil of `diameter_m`.
     AoResidualPsd(Atmosphere atmosphere, AoSystem ao, double diameter_m, double science_wavelength_m)
         : atmosphere_(std::move(atmosphere)), ao_(ao), diameter_m_(diameter_m), wavelength_m_(science_wavelength_m) {
         using detail::require;
@@ -135,9 +145,13 @@ public:
         chromatic_ = std::pow((n_sci - n_wfs) / n_wfs, 2);
     }
 
+    /// The atmosphere.
     [[nodiscard]] const Atmosphere& atmosphere() const { return atmosphere_; }
+    /// The AO system.
     [[nodiscard]] const AoSystem& ao() const { return ao_; }
+    /// The pupil's diameter, m.
     [[nodiscard]] double diameter_m() const { return diameter_m_; }
+    /// The science wavelength, m.
     [[nodiscard]] double wavelength_m() const { return wavelength_m_; }
     /// Fried parameter at the science wavelength.
     [[nodiscard]] double r0_m() const { return r0_; }
@@ -153,7 +167,9 @@ public:
     [[nodiscard]] double turbulence(double fx, double fy) const {
         return 0.0229 * std::pow(r0_, -5.0 / 3.0) * std::pow(fx * fx + fy * fy + 1.0 / (atmosphere_.outer_scale_m * atmosphere_.outer_scale_m), -11.0 / 6.0);
     }
+    /// Fitting error: the turbulence outside the controlled band.
     [[nodiscard]] double fitting(double fx, double fy) const { return controlled(fx, fy) ? 0.0 : turbulence(fx, fy); }
+    /// Servo-lag: the turbulence the loop's delay and gain leave, per layer's wind.
     [[nodiscard]] double servo_lag(double fx, double fy) const {
         if (!controlled(fx, fy)) return 0.0;
         double rejected = 0;
@@ -163,6 +179,7 @@ public:
         }
         return turbulence(fx, fy) * rejected;
     }
+    /// Shack–Hartmann aliasing into the controlled band.
     [[nodiscard]] double aliasing(double fx, double fy) const {
         if (ao_.sensor != WavefrontSensor::shack_hartmann || !controlled(fx, fy) || (fx == 0 && fy == 0)) return 0.0;
         const double pitch = diameter_m_ / ao_.actuators_across, f2 = fx * fx + fy * fy;
@@ -177,6 +194,8 @@ public:
             }
         return ao_.aliasing_factor * sum;
     }
+    /// Chromatic error inside the controlled band: the turbulence times ((n_science − n_wfs)/n_wfs)², from the air's
+    /// dispersion between the sensing and the science wavelengths.
     [[nodiscard]] double chromatic(double fx, double fy) const { return controlled(fx, fy) ? chromatic_ * turbulence(fx, fy) : 0.0; }
     /// The whole residual: fitting + servo-lag + aliasing + chromatic.
     [[nodiscard]] double operator()(double fx, double fy) const {
@@ -248,6 +267,7 @@ public:
         variance_ = variance;
     }
 
+    /// The pupil grid the screens are drawn on.
     [[nodiscard]] const PupilGrid& grid() const { return grid_; }
     /// The variance every screen has in expectation (rad²): the PSD summed over the synthesis grid.
     [[nodiscard]] double variance() const { return variance_; }

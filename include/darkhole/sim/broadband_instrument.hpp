@@ -29,8 +29,11 @@ public:
         detail::require_noise_options(noise);
     }
 
+    /// The band's true model.
     [[nodiscard]] const PolychromaticModel<C>& truth() const { return truth_; }
+    /// One camera over the band, or one per sub-band.
     [[nodiscard]] BandCamera camera() const { return camera_; }
+    /// The detector grid.
     [[nodiscard]] const FocalGrid& focal_grid() const { return truth_.focal_grid(); }
     /// Exposures taken so far (a set of simultaneous sub-band images counts once).
     [[nodiscard]] long images_taken() const { return images_; }

@@ -29,6 +29,7 @@ namespace darkhole {
 struct DriftOptions {
     /// rms change of each actuator's height per image, metres: after n images each height has moved by this × √n rms.
     double actuator_m_per_sqrt_image = 0.0;
+    /// Seed of the random walks.
     std::uint64_t seed = 7;
     /// rms change of the entrance wavefront over the pupil per image, metres (the phase at the model's wavelength is
     /// 2π/λ times it).
@@ -38,6 +39,7 @@ struct DriftOptions {
     /// The aberration steps' spatial PSD ∝ |f|^(−power_law).
     double power_law = 2.0;
 
+    /// Whether the entrance aberrations drift.
     [[nodiscard]] bool aberrations_drift() const { return wavefront_m_per_sqrt_image > 0 || log_amplitude_per_sqrt_image > 0; }
 };
 
@@ -58,15 +60,20 @@ inline void require_drift_options(const DriftOptions& o) {
 /// The heights the actuators have drifted by after a number of images.
 class ActuatorDrift {
 public:
+    /// No drift: no actuators, nothing stepped.
     ActuatorDrift() = default;
+    /// A walk of `actuators` heights with `options`'s rate.
     ActuatorDrift(DriftOptions options, Eigen::Index actuators) : options_(options), heights_(Vector::Zero(actuators)) {
         detail::require_drift_options(options);
     }
 
+    /// Whether the actuators drift.
     [[nodiscard]] bool drifts() const { return options_.actuator_m_per_sqrt_image > 0; }
+    /// The drift's rates and seed.
     [[nodiscard]] const DriftOptions& options() const { return options_; }
     /// The drift after the images counted so far.
     [[nodiscard]] const Vector& heights() const { return heights_; }
+    /// Images stepped so far.
     [[nodiscard]] long images() const { return images_; }
 
     /// The drift after `images` images: the next steps added, or (going back, for a resumed run) all of them again.
@@ -107,9 +114,11 @@ public:
         }
     }
 
+    /// Whether the aberrations drift.
     [[nodiscard]] bool drifts() const { return options_.aberrations_drift(); }
     /// The drift after the images counted so far.
     [[nodiscard]] const Aberrations& maps() const { return drift_; }
+    /// Images stepped so far.
     [[nodiscard]] long images() const { return images_; }
 
     /// The drift after `images` images: the next steps added, or (going back, for a resumed run) all of them again.
@@ -149,12 +158,14 @@ template <class Model>
 class BenchDrift {
 public:
     template <class Reference>
+    /// The drift of the actuators and of the aberrations, from `reference` (its DM, pupil and wavelength).
     BenchDrift(DriftOptions options, const Reference& reference)
         : actuators_(options, reference.actuator_count()),
           aberrations_(options, reference.pupil_grid(), Image((reference.entrance_amplitude() > 0).template cast<double>()), reference.wavelength_m()) {}
 
     /// The heights the actuators have drifted by, and the maps the aberrations have drifted by.
     [[nodiscard]] const Vector& heights() const { return actuators_.heights(); }
+    /// The drifted aberrations.
     [[nodiscard]] const Aberrations& maps() const { return aberrations_.maps(); }
 
     /// The drifts after `images` images. When the aberrations drift, the bench of now is `rebuild(base + drift)`, the

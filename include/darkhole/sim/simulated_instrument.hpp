@@ -21,11 +21,13 @@ namespace darkhole {
 struct NoiseOptions {
     /// Stellar flux at the peak of the off-axis PSF, photons per second in the peak pixel; 0 = no photon noise.
     double peak_photons_per_second = 0.0;
+    /// Exposure, seconds (the flux times this gives the photons).
     double exposure_s = 0.83;
     /// Read noise, electrons rms per pixel per image.
     double read_noise_e = 0.0;
     /// Background, electrons per second per pixel (subtracted after the noise is drawn, as a measured dark is).
     double background_e_per_s = 0.0;
+    /// Seed of the noise.
     std::uint64_t seed = 1;
 };
 
@@ -85,12 +87,15 @@ inline Image noisy_image(Image intensity, const NoiseOptions& noise, long image_
 template <Coronagraph C>
 class SimulatedInstrument {
 public:
+    /// The instrument on `truth` (its aberrations are the bench's), with `noise` and `drift`.
     explicit SimulatedInstrument(OpticalModel<C> truth, NoiseOptions noise = {}, DriftOptions drift = {})
         : truth_(std::move(truth)), noise_(noise), drift_(drift, truth_) {
         detail::require_noise_options(noise);
     }
 
+    /// The detector grid.
     [[nodiscard]] const FocalGrid& focal_grid() const { return truth_.focal_grid(); }
+    /// The true model.
     [[nodiscard]] const OpticalModel<C>& truth() const { return truth_; }
     /// Images taken so far (each probe image counts).
     [[nodiscard]] long images_taken() const { return images_; }
