@@ -94,8 +94,8 @@ void add_common(CLI::App& command, Options& o) {
 int main(int argc, char** argv) {
     CLI::App app{"darkhole: pair-wise probing + EFC dark holes for coronagraphs (Potier et al. 2020), driven by a TOML file"};
     app.require_subcommand(1);
-    app.footer("Every configuration key is listed, with its meaning, unit and default, in the commented files of "
-               "examples/configs/ (sphere_internal_half.toml, sphere_internal_full.toml, sphere_vlt_half.toml).");
+    app.footer("Every configuration key, with its type, default, accepted values and meaning: darkhole config --describe "
+               "(docs/configuration.md); examples/configs/ holds commented configurations.");
     Options o;
     CLI::App* run_app = app.add_subcommand("run", "run the dark-hole experiment the configuration describes and write its results");
     add_common(*run_app, o);
@@ -122,8 +122,17 @@ int main(int argc, char** argv) {
                                                 "into this folder: background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits");
     bench_app->add_option("--timeout", o.bench_timeout_s, "seconds to wait for each command")->check(CLI::Range(0.001, 1e6))->capture_default_str();
     bench_app->add_flag("--quiet", o.quiet, "print nothing but errors");
+    CLI::App* config_app = app.add_subcommand("config", "describe the configuration's keys");
+    bool describe = false;
+    config_app->add_flag("--describe", describe, "print every key, section by section, with its type, default, accepted values and "
+                                                 "meaning, as Markdown (docs/configuration.md)")
+        ->required();
     CLI11_PARSE(app, argc, argv);
     try {
+        if (config_app->parsed()) {
+            std::fputs(describe_configuration().c_str(), stdout);
+            return 0;
+        }
         keep_freed_memory();
         if (o.threads > 0) set_threads(o.threads);
         // every check of the configuration before anything is written

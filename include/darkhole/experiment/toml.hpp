@@ -7,21 +7,56 @@
 #include <toml++/toml.h>
 
 #include <algorithm>
+#include <array>
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
 #include <initializer_list>
+#include <iomanip>
+#include <map>
 #include <optional>
 #include <set>
 #include <sstream>
 #include <string>
 #include <vector>
 
+#include "darkhole/experiment/detail/config_keys.hpp"
 #include "darkhole/experiment/spec.hpp"
 #include "darkhole/io/command_map_file.hpp"
 #include "darkhole/io/fits.hpp"
 
 namespace darkhole {
+
+/// How a reading of a configuration took its keys (`describe_configuration` prints it): the sections with the keys
+/// each accepts, and each key's type, default and accepted values as its reader saw them.
+struct ConfigRecord {
+    /// One key as read.
+    struct Reading {
+        /// "number", "integer", "boolean", "string", ...
+        std::string type;
+        /// The value an absent key takes.
+        std::string fallback;
+        /// What the reader accepts, as its error messages say it.
+        std::string accepted;
+    };
+    /// The sections in the order they were first read (a [[dm]] table as "dm"), each with its keys.
+    std::vector<std::pair<std::string, std::vector<std::string>>> sections;
+    /// "section.key" and how it was first read.
+    std::map<std::string, Reading> readings;
+
+    /// Notes section `name` and the keys it accepts (the first time only).
+    void section(std::string name, std::initializer_list<std::string_view> keys) {
+        if (const auto open = name.find('['); open != std::string::npos) name.resize(open);
+        for (const auto& [known, _] : sections)
+            if (known == name) return;
+        sections.emplace_back(std::move(name), std::vector<std::string>(keys.begin(), keys.end()));
+    }
+    /// Notes how `key` of `section` was read (the first reading counts).
+    void key(std::string section, const std::string& key, Reading reading) {
+        if (const auto open = section.find('['); open != std::string::npos) section.resize(open);
+        readings.try_emplace(section + "." + key, std::move(reading));
+    }
+};
 
 /// A parsed configuration file with `--set key=value` overrides applied.
 class ConfigFile {
@@ -44,7 +79,14 @@ public:
         return cfg;
     }
 
+    /// Notes every section and key the reading of this file takes into `record` (none: nullptr).
+    void record_into(ConfigRecord* record) const { record_ = record; }
+    /// Where readings are noted (nullptr: nowhere).
+    [[nodiscard]] ConfigRecord* record() const { return record_; }
+
+    /// The file's path (or the name given to `from_text`).
     [[nodiscard]] const std::filesystem::path& path() const { return path_; }
+    /// The parsed table, overrides applied.
     [[nodiscard]] const toml::table& table() const { return table_; }
     /// The file's folder: relative paths in the configuration are relative to it.
     [[nodiscard]] std::filesystem::path folder() const { return path_.parent_path(); }
@@ -87,13 +129,16 @@ public:
         out << ": " << key;
         return out.str();
     }
+    /// "file: key" for error messages without a line.
     [[nodiscard]] std::string where(const std::string& key) const { return path_.string() + ": " + key; }
 
+    /// Names joined with commas, for messages.
     static std::string join(std::initializer_list<std::string_view> names) {
         std::string out;
         for (auto n : names) out += (out.empty() ? "" : ", ") + std::string(n);
         return out;
     }
+    /// "a table", "a string", ...: a node's type for messages.
     static std::string type_name(const toml::node& node) {
         switch (node.type()) {
             case toml::node_type::table: return "a table";
@@ -185,6 +230,7 @@ private:
 
     std::filesystem::path path_;
     toml::table table_;
+    mutable ConfigRecord* record_ = nullptr;
 };
 
 /// One [section] of a `ConfigFile`, read key by key with defaults, types and ranges checked.
@@ -196,6 +242,7 @@ public:
     /// The table `table` of the file, named `name` in messages (e.g. "dm[2]" for the second [[dm]]).
     ConfigSection(const ConfigFile& file, std::string name, const toml::table* table, std::initializer_list<std::string_view> keys)
         : file_(file), name_(std::move(name)) {
+        if (ConfigRecord* r = file.record()) r->section(name_, keys);
         if (const toml::table* t = table) {
             table_ = t;
             for (auto&& [key, node] : *t) {
@@ -207,11 +254,13 @@ public:
         }
     }
 
+    /// Whether the section has `key`.
     [[nodiscard]] bool has(const std::string& key) const { return node(key) != nullptr; }
 
     /// A number (integers accepted) satisfying `ok`, described by `expected`.
     template <class Ok>
     [[nodiscard]] double number(const std::string& key, double fallback, Ok ok, std::string_view expected) const {
+        note(key, "number", format(fallback), expected);
         const toml::node* n = node(key);
         if (!n) return fallback;
         std::optional<double> v;
@@ -224,6 +273,7 @@ public:
     /// An integer satisfying `ok`, described by `expected`.
     template <class Ok>
     [[nodiscard]] std::int64_t integer(const std::string& key, std::int64_t fallback, Ok ok, std::string_view expected) const {
+        note(key, "integer", std::to_string(fallback), expected);
         const toml::node* n = node(key);
         if (!n) return fallback;
         if (!n->is_integer()) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
@@ -231,7 +281,9 @@ public:
         if (!ok(v)) detail::fail<ConfigError>(where(*n, key), expected, v);
         return v;
     }
+    /// A boolean.
     [[nodiscard]] bool boolean(const std::string& key, bool fallback) const {
+        note(key, "boolean", fallback ? "true" : "false", "true or false");
         const toml::node* n = node(key);
         if (!n) return fallback;
         if (!n->is_boolean()) detail::fail<ConfigError>(where(*n, key), "true or false", ConfigFile::type_name(*n));
@@ -239,9 +291,10 @@ public:
     }
     /// One of `choices`.
     [[nodiscard]] std::string choice(const std::string& key, std::string fallback, std::initializer_list<std::string_view> choices) const {
+        const std::string expected = "one of " + ConfigFile::join(choices);
+        note(key, "string", "\"" + fallback + "\"", expected);
         const toml::node* n = node(key);
         if (!n) return fallback;
-        const std::string expected = "one of " + ConfigFile::join(choices);
         if (!n->is_string()) detail::fail<ConfigError>(where(*n, key), expected, ConfigFile::type_name(*n));
         const std::string v = n->as_string()->get();
         if (std::find(choices.begin(), choices.end(), v) == choices.end())
@@ -250,6 +303,7 @@ public:
     }
     /// A path to an existing file, relative to the configuration's folder; empty if the key is absent.
     [[nodiscard]] std::optional<std::filesystem::path> file(const std::string& key) const {
+        note(key, "file name", "none", "an existing file, relative to the configuration's folder");
         const toml::node* n = node(key);
         if (!n) return std::nullopt;
         if (!n->is_string()) detail::fail<ConfigError>(where(*n, key), "a file name", ConfigFile::type_name(*n));
@@ -261,6 +315,7 @@ public:
     }
     /// A folder's path, relative to the configuration's folder (it need not exist yet); empty if the key is absent.
     [[nodiscard]] std::optional<std::filesystem::path> folder(const std::string& key) const {
+        note(key, "folder name", "none", "a folder, relative to the configuration's folder");
         const toml::node* n = node(key);
         if (!n) return std::nullopt;
         if (!n->is_string() || n->as_string()->get().empty()) detail::fail<ConfigError>(where(*n, key), "a folder name", ConfigFile::type_name(*n));
@@ -278,6 +333,9 @@ public:
     template <class Ok>
     [[nodiscard]] std::vector<std::pair<int, int>> pairs(const std::string& key, std::vector<std::pair<int, int>> fallback, Ok ok,
                                                          std::string_view expected) const {
+        std::string shown = "[";
+        for (const auto& [a, b] : fallback) shown += (shown.size() > 1 ? ", [" : "[") + std::to_string(a) + ", " + std::to_string(b) + "]";
+        note(key, "array of [integer, integer]", shown + "]", expected);
         const toml::node* n = node(key);
         if (!n) return fallback;
         const toml::array* a = n->as_array();
@@ -297,6 +355,7 @@ public:
     /// Rows of `width` numbers [[a, b, …], …] (integers accepted), each row satisfying `ok`.
     template <class Ok>
     [[nodiscard]] std::vector<std::vector<double>> number_rows(const std::string& key, std::size_t width, Ok ok, std::string_view expected) const {
+        note(key, "array of rows of " + std::to_string(width) + " numbers", "[]", expected);
         const toml::node* n = node(key);
         if (!n) return {};
         const toml::array* a = n->as_array();
@@ -323,6 +382,7 @@ public:
     /// A flat array of numbers [a, b, …] (integers accepted), each satisfying `ok`.
     template <class Ok>
     [[nodiscard]] std::vector<double> numbers(const std::string& key, Ok ok, std::string_view expected) const {
+        note(key, "array of numbers", "[]", expected);
         const toml::node* n = node(key);
         if (!n) return {};
         const toml::array* a = n->as_array();
@@ -343,8 +403,18 @@ public:
         detail::fail<ConfigError>(n ? where(*n, key) : file_.where(name_ + "." + key), expected, got);
     }
 
+    /// A default as the description shows it: up to 10 significant digits.
+    [[nodiscard]] static std::string format(double v) {
+        std::ostringstream out;
+        out << std::setprecision(10) << v;
+        return out.str();
+    }
+
 private:
     [[nodiscard]] const toml::node* node(const std::string& key) const { return table_ ? table_->get(key) : nullptr; }
+    void note(const std::string& key, std::string type, std::string fallback, std::string_view accepted) const {
+        if (ConfigRecord* r = file_.record()) r->key(name_, key, {std::move(type), std::move(fallback), std::string(accepted)});
+    }
     [[nodiscard]] std::string where(const toml::node& n, const std::string& key) const { return file_.where(n, name_ + "." + key); }
 
     const ConfigFile& file_;
@@ -1080,6 +1150,82 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     x.beam_diameter_m = beam_diameter_m;
     x.probe_dm = probe_dm;
     return x;
+}
+
+/// The sections a configuration may have, in the order the page of keys shows them.
+inline constexpr std::array<std::string_view, 20> config_sections = {
+    "optics", "pupil", "apodizer", "fpm", "lyot_stop", "detector", "dm", "aberrations", "dark_hole", "probes", "estimator",
+    "control", "calibration", "noise", "instrument", "simulated_bench", "command_map", "centring", "calibration_frames", "maintenance"};
+
+/// Every configuration key, section by section, as Markdown (docs/configuration.md): its type, default and accepted
+/// values as the reader takes them, and its meaning (`detail::config_key_meanings`). The reader runs on the defaults
+/// and on a few variants that reach the keys the defaults leave unread (a bench behind files, a phase mask, a band,
+/// the calibration, ...); a key no variant reads shows its meaning only. Throws `ConfigError` if a key the reader
+/// accepts has no meaning, or a meaning names no key: the page cannot fall behind the reader.
+inline std::string describe_configuration() {
+    ConfigRecord record;
+    const std::vector<std::vector<std::string>> variants = {
+        {},
+        {"instrument.kind=\"files\"", "instrument.outbox=\"outbox\"", "instrument.inbox=\"inbox\"", "simulated_bench.counts=true",
+         "simulated_bench.photons_per_second=1e9"},
+        {"instrument.kind=\"files\"", "instrument.outbox=\"outbox\"", "instrument.inbox=\"inbox\"", "command_map.file=\"map.fits\""},
+        {"instrument.kind=\"files\"", "instrument.outbox=\"outbox\"", "instrument.inbox=\"inbox\"", "calibration_frames.exposure_s=1"},
+        {"fpm.kind=\"vortex\""},
+        {"optics.bandwidth_nm=100", "control.subbands=3", "calibration.enabled=true", "probes.adaptive=true", "probes.layout=\"ring\""},
+        {"control.regularization=\"tikhonov\"", "control.method=\"adjoint\"", "maintenance.enabled=true", "centring.before_loop=true",
+         "dark_hole.shape=\"annulus\"", "probes.layout=\"actuators\"", "probes.actuators=[[20, 20]]"},
+    };
+    for (const auto& overrides : variants) {
+        const ConfigFile cfg = ConfigFile::from_text("", "defaults.toml", overrides);
+        cfg.record_into(&record);
+        try {
+            (void)spec_from_toml(cfg);
+        } catch (const Error&) {
+            // a variant that stops early (a file it cannot have) has still noted what it read
+        }
+    }
+    std::map<std::string, std::string_view> meanings;
+    for (const auto& [key, meaning] : detail::config_key_meanings()) meanings.emplace(std::string(key), meaning);
+    std::map<std::string, std::vector<std::string>> keys;
+    for (const auto& [section, list] : record.sections) keys[section] = list;
+    for (const auto& [key, _] : meanings) {
+        const auto dot = key.find('.');
+        const auto it = keys.find(key.substr(0, dot));
+        if (it == keys.end() || std::find(it->second.begin(), it->second.end(), key.substr(dot + 1)) == it->second.end())
+            detail::fail<ConfigError>("config_key_meanings " + key, "a key the reader accepts", "a key it does not know");
+    }
+    const auto cell = [](std::string text) {
+        for (std::size_t i = text.find('|'); i != std::string::npos; i = text.find('|', i + 2)) text.replace(i, 1, "\\|");
+        return text;
+    };
+    std::ostringstream out;
+    out << "# Configuration keys\n\n"
+        << "<!-- Generated by `darkhole config --describe` from the reader's own checks; the test config_keys_page fails when this\n"
+        << "     page is out of date: `build/examples/darkhole config --describe > docs/configuration.md`. -->\n\n"
+        << "Every key of a `darkhole` configuration file, section by section. Every key is optional and takes the default\n"
+        << "shown (the SPHERE reference bench of Potier et al. 2020); an unknown key or section, a wrong type or a value\n"
+        << "outside what is accepted stops the program before it writes anything, with a message naming the file, the\n"
+        << "line, the key and what was expected. `--set section.key=value` sets a key from the command line (the value in\n"
+        << "TOML syntax); `--set dm[2].distance_m=0.6` reaches the second `[[dm]]` table. Relative file names are relative\n"
+        << "to the configuration's folder. A key shown with — is read only where the defaults do not reach (a file, the frames\n"
+        << "of a bench in counts); its meaning says when.\n";
+    for (std::string_view name : config_sections) {
+        const std::string section(name);
+        const auto it = keys.find(section);
+        if (it == keys.end()) detail::fail<ConfigError>("describe_configuration [" + section + "]", "a section some variant reads", "none");
+        out << "\n## [" << section << "]" << (section == "dm" ? " or [[dm]], one table per DM" : "") << "\n\n"
+            << "| key | type | default | accepted | meaning |\n|---|---|---|---|---|\n";
+        for (const std::string& key : it->second) {
+            const std::string full = section + "." + key;
+            const auto meaning = meanings.find(full);
+            if (meaning == meanings.end()) detail::fail<ConfigError>("config_key_meanings " + full, "a meaning for every key the reader accepts", "none");
+            const auto reading = record.readings.find(full);
+            const bool read = reading != record.readings.end();
+            out << "| `" << key << "` | " << (read ? reading->second.type : "—") << " | " << (read ? cell(reading->second.fallback) : "—")
+                << " | " << (read ? cell(reading->second.accepted) : "—") << " | " << cell(std::string(meaning->second)) << " |\n";
+        }
+    }
+    return out.str();
 }
 
 }  // namespace darkhole
