@@ -53,6 +53,8 @@ if(DARKHOLE_BUILD_TESTS)
     execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libstdc++.so OUTPUT_VARIABLE libstdcxx OUTPUT_STRIP_TRAILING_WHITESPACE)
     list(APPEND test_env "LD_PRELOAD=${asan} ${libstdcxx}" ASAN_OPTIONS=detect_leaks=0:exitcode=86)
   endif()
+  # the docs' autodoc imports the module the same way
+  set(DARKHOLE_PYTHON_TEST_ENV "${test_env}" PARENT_SCOPE)
   add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix
                                       ${CMAKE_CURRENT_SOURCE_DIR}/tests)
   # started first: it is one of the longest tests and would otherwise run alone at the end

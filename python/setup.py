@@ -41,7 +41,7 @@ class CMakeBuild(build_ext):
         build = Path(os.environ.get("DARKHOLE_CMAKE_BUILD_DIR") or Path(self.build_temp) / "cmake").resolve()
         build.mkdir(parents=True, exist_ok=True)
         configure = ["cmake", "-S", str(ROOT), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release",
-                     "-DDARKHOLE_BUILD_TESTS=OFF", "-DDARKHOLE_BUILD_EXAMPLES=OFF", "-DDARKHOLE_BUILD_BENCHMARKS=OFF",
+                     "-DDARKHOLE_BUILD_TESTS=OFF", "-DDARKHOLE_BUILD_EXAMPLES=OFF", "-DDARKHOLE_BUILD_BENCHMARKS=OFF", "-DDARKHOLE_BUILD_DOCS=OFF",
                      "-DDARKHOLE_BUILD_PYTHON=ON", f"-DPython3_EXECUTABLE={sys.executable}"]
         configure += shlex.split(os.environ.get("DARKHOLE_CMAKE_ARGS", ""))
         jobs = os.environ.get("CMAKE_BUILD_PARALLEL_LEVEL") or str(len(os.sched_getaffinity(0)))

@@ -66,4 +66,5 @@ def resume_dark_hole_loop(instrument: Any, estimator: Any, controller: Any, chec
                                            **(options or LoopOptions()).keywords(**keywords))
 
 
-run_dark_hole_loop.__doc__ = (run_dark_hole_loop.__doc__ or "") + "\n\n" + (_darkhole.run_dark_hole_loop.__doc__ or "")
+# The extension's description of each option, without its signature line (the wrapper has its own signature).
+run_dark_hole_loop.__doc__ = (run_dark_hole_loop.__doc__ or "") + "\n\n" + (_darkhole.run_dark_hole_loop.__doc__ or "").partition("\n")[2].strip("\n")

@@ -1,0 +1,32 @@
+# Builds the documentation site (cmake -P, from the target `docs` and the test docs_build): Doxygen's XML, then
+# Sphinx. Any Doxygen warning (an undocumented public name, a broken reference) or Sphinx warning fails it.
+foreach(v DOXYGEN SPHINX_BUILD DOXYFILE DOCS_SOURCE DOCS_BINARY VERSION)
+  if(NOT DEFINED ${v})
+    message(FATAL_ERROR "build_docs.cmake: -D${v}=... is required")
+  endif()
+endforeach()
+
+file(REMOVE_RECURSE ${DOCS_BINARY}/xml)
+file(REMOVE ${DOCS_BINARY}/doxygen-warnings.txt)
+execute_process(COMMAND ${DOXYGEN} ${DOXYFILE} WORKING_DIRECTORY ${DOCS_BINARY} RESULT_VARIABLE rc)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "doxygen failed (${rc})")
+endif()
+file(READ ${DOCS_BINARY}/doxygen-warnings.txt warnings)
+if(NOT warnings STREQUAL "")
+  string(REGEX MATCHALL "\n" lines "${warnings}")
+  list(LENGTH lines count)
+  message(FATAL_ERROR "doxygen: ${count} warnings (every public name needs its /// comment):\n${warnings}")
+endif()
+
+set(ENV{DARKHOLE_DOXYGEN_XML} ${DOCS_BINARY}/xml)
+set(ENV{DARKHOLE_VERSION} ${VERSION})
+if(PYTHONPATH)
+  set(ENV{DARKHOLE_PYTHONPATH} ${PYTHONPATH})
+endif()
+execute_process(COMMAND ${SPHINX_BUILD} -W --keep-going -E -q -b html -d ${DOCS_BINARY}/doctrees ${DOCS_SOURCE} ${DOCS_BINARY}/html
+                RESULT_VARIABLE rc)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "sphinx-build reported warnings or failed (${rc})")
+endif()
+message(STATUS "documentation: ${DOCS_BINARY}/html/index.html")
