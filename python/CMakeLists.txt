@@ -56,7 +56,10 @@ if(DARKHOLE_BUILD_TESTS)
   # the docs' autodoc imports the module the same way
   set(DARKHOLE_PYTHON_TEST_ENV "${test_env}" PARENT_SCOPE)
   add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix
-                                      ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+                                      --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/notebook ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+  # the tutorial notebook in a Jupyter kernel, beside the other Python tests (it runs three experiments)
+  add_test(NAME python_notebook COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests/notebook)
+  set_tests_properties(python_notebook PROPERTIES ENVIRONMENT "${test_env}" COST 9000)
   # started first: it is one of the longest tests and would otherwise run alone at the end
   set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}" COST 10000)
   if(TARGET darkhole_program)
