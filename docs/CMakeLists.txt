@@ -23,6 +23,8 @@ endif()
 
 if(DARKHOLE_BUILD_TESTS)
   add_test(NAME docs_build COMMAND ${docs_command})
+  # started early, so that it does not run alone at the end (58 s under the sanitizers, 2026-12-24)
+  set_tests_properties(docs_build PROPERTIES COST 5000)
   if(DARKHOLE_SANITIZE AND TARGET darkhole_python)
     # autodoc imports the sanitized extension into an unsanitized interpreter, as the Python tests do
     set_tests_properties(docs_build PROPERTIES ENVIRONMENT "${DARKHOLE_PYTHON_TEST_ENV}")
@@ -34,6 +36,7 @@ if(DARKHOLE_BUILD_TESTS AND TARGET darkhole_program)
   add_test(NAME docs_commands COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/tools/run_doc_commands.py ${PROJECT_SOURCE_DIR}
                                       $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_BINARY_DIR}/commands
                                       $<$<TARGET_EXISTS:darkhole_python>:${CMAKE_BINARY_DIR}/python>)
+  set_tests_properties(docs_commands PROPERTIES COST 4000)
   if(DARKHOLE_SANITIZE AND TARGET darkhole_python)
     set_tests_properties(docs_commands PROPERTIES ENVIRONMENT "${DARKHOLE_PYTHON_TEST_ENV}")
   endif()
