@@ -14,13 +14,38 @@ struct AnyEfc {
     std::variant<Efc<TruncatedSvd>, Efc<Tikhonov>> efc;
 };
 
-AnyEfc make_efc(const Jacobian& g, const py::object& regularization, double gain, double stroke_limit_m, double step_limit_m,
-                const py::object& pixel_weights) {
-    EfcOptions options{.gain = gain, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
-    if (!pixel_weights.is_none()) options.pixel_weights = to_vector(pixel_weights, "Efc pixel_weights", g.matrix.rows());
-    if (py::isinstance<TruncatedSvd>(regularization)) return {Efc<TruncatedSvd>(g, regularization.cast<TruncatedSvd>(), options)};
-    if (py::isinstance<Tikhonov>(regularization)) return {Efc<Tikhonov>(g, regularization.cast<Tikhonov>(), options)};
+/// `options` (or EfcOptions' defaults) with the keywords given as a shortcut taking precedence.
+EfcOptions efc_options(const std::optional<EfcOptions>& options, std::optional<double> gain, std::optional<double> stroke_limit_m,
+                       std::optional<double> step_limit_m, const py::object& pixel_weights, Eigen::Index rows, const char* who) {
+    EfcOptions o = options.value_or(EfcOptions{});
+    if (gain) o.gain = *gain;
+    if (stroke_limit_m) o.stroke_limit_m = *stroke_limit_m;
+    if (step_limit_m) o.step_limit_m = *step_limit_m;
+    if (!pixel_weights.is_none()) o.pixel_weights = to_vector(pixel_weights, (std::string(who) + " pixel_weights").c_str(), rows);
+    return o;
+}
+
+AnyEfc make_efc(const Jacobian& g, const py::object& regularization, const std::optional<EfcOptions>& options, std::optional<double> gain,
+                std::optional<double> stroke_limit_m, std::optional<double> step_limit_m, const py::object& pixel_weights) {
+    const EfcOptions o = efc_options(options, gain, stroke_limit_m, step_limit_m, pixel_weights, g.matrix.rows(), "Efc");
+    if (py::isinstance<TruncatedSvd>(regularization)) return {Efc<TruncatedSvd>(g, regularization.cast<TruncatedSvd>(), o)};
+    if (py::isinstance<Tikhonov>(regularization)) return {Efc<Tikhonov>(g, regularization.cast<Tikhonov>(), o)};
     detail::fail("Efc regularization", "a TruncatedSvd or a Tikhonov");
+}
+
+/// The calibration options' `patch_propagation` as Python names it.
+std::string patches_name(CalibrationOptions::Patches p) {
+    switch (p) {
+        case CalibrationOptions::Patches::always: return "always";
+        case CalibrationOptions::Patches::never: return "never";
+        default: return "where_cheaper";
+    }
+}
+CalibrationOptions::Patches patches_from(const std::string& name) {
+    if (name == "always") return CalibrationOptions::Patches::always;
+    if (name == "never") return CalibrationOptions::Patches::never;
+    if (name != "where_cheaper") detail::fail("CalibrationOptions patch_propagation", "\"where_cheaper\", \"always\" or \"never\"", "\"", name, "\"");
+    return CalibrationOptions::Patches::where_cheaper;
 }
 
 using Adjoint = AdjointEfc<LyotCoronagraph>;
@@ -247,10 +272,52 @@ void bind_control(py::module_& m) {
                                           {"step_scale", repr_value(c.step_scale)}});
         });
 
+    py::class_<DmControlOptions>(m, "DmControlOptions", "What EFC sets for one of several DMs: its weight and its own limits (0: EfcOptions').")
+        .def(py::init([](double weight, double stroke_limit_m, double step_limit_m) {
+            return DmControlOptions{.weight = weight, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
+        }), py::arg("weight") = 1.0, py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0)
+        .def_readwrite("weight", &DmControlOptions::weight, "scales the DM's Jacobian columns: a larger weight lets it move more")
+        .def_readwrite("stroke_limit_m", &DmControlOptions::stroke_limit_m, "largest |height| of its actuators, m (0: EfcOptions')")
+        .def_readwrite("step_limit_m", &DmControlOptions::step_limit_m, "largest change of its actuators in one step, m (0: EfcOptions')")
+        .def("__repr__", [](const DmControlOptions& o) {
+            return repr_of("DmControlOptions", {{"weight", repr_value(o.weight)}, {"stroke_limit_m", repr_value(o.stroke_limit_m)},
+                                                {"step_limit_m", repr_value(o.step_limit_m)}});
+        });
+
+    py::class_<EfcOptions>(m, "EfcOptions", "EFC's gain, limits, per-DM options and pixel weights (what Efc and AdjointEfc take).")
+        .def(py::init([](double gain, double stroke_limit_m, double step_limit_m, double rank_threshold, std::vector<DmControlOptions> dms,
+                         const py::object& pixel_weights) {
+            EfcOptions o{.gain = gain, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m, .rank_threshold = rank_threshold,
+                         .dms = std::move(dms)};
+            if (!pixel_weights.is_none()) o.pixel_weights = to_vector(pixel_weights, "EfcOptions pixel_weights");
+            return o;
+        }), py::arg("gain") = 0.5, py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0, py::arg("rank_threshold") = 1e-7,
+             py::arg("dms") = std::vector<DmControlOptions>{}, py::arg("pixel_weights") = py::none())
+        .def_readwrite("gain", &EfcOptions::gain, "the fraction of the computed step applied, in (0, 2]")
+        .def_readwrite("stroke_limit_m", &EfcOptions::stroke_limit_m, "largest |height| an active actuator may reach, m (0: no limit)")
+        .def_readwrite("step_limit_m", &EfcOptions::step_limit_m,
+                       "largest change of any actuator in one step, m; a larger step is scaled down as a whole (0: no limit)")
+        .def_readwrite("rank_threshold", &EfcOptions::rank_threshold, "singular values below this fraction of the largest count as zero")
+        .def_readwrite("dms", &EfcOptions::dms, "one DmControlOptions per DM of the Jacobian, or none")
+        .def_property("pixel_weights", [](const EfcOptions& o) { return to_numpy(o.pixel_weights); },
+                      [](EfcOptions& o, const py::object& w) { o.pixel_weights = to_vector(w, "EfcOptions pixel_weights"); },
+                      "one intensity weight per Jacobian row (FALCO's spatial weights); empty: every row 1")
+        .def("__repr__", [](const EfcOptions& o) {
+            // reads back as itself, but for the pixel weights, which it counts
+            std::string out = repr_of("EfcOptions", {{"gain", repr_value(o.gain)}, {"stroke_limit_m", repr_value(o.stroke_limit_m)},
+                                                     {"step_limit_m", repr_value(o.step_limit_m)}, {"rank_threshold", repr_value(o.rank_threshold)},
+                                                     {"dms", repr_value(o.dms)}});
+            if (o.pixel_weights.size() > 0) out.insert(out.size() - 1, ", pixel_weights=<" + std::to_string(o.pixel_weights.size()) + " weights>");
+            return out;
+        });
+
     py::class_<AnyEfc>(m, "Efc", "Electric field conjugation with truncated-SVD or Tikhonov regularisation.")
-        .def(py::init(&make_efc), py::arg("jacobian"), py::arg("regularization"), py::arg("gain") = 0.5, py::arg("stroke_limit_m") = 0.0,
-             py::arg("step_limit_m") = 0.0, py::arg("pixel_weights") = py::none(),
-             "pixel_weights: one intensity weight per Jacobian row (FALCO's spatial weights), or None")
+        .def(py::init(&make_efc), py::arg("jacobian"), py::arg("regularization"), py::arg("options") = py::none(), py::arg("gain") = py::none(),
+             py::arg("stroke_limit_m") = py::none(), py::arg("step_limit_m") = py::none(), py::arg("pixel_weights") = py::none(),
+             "options: an EfcOptions (default: EfcOptions()); gain, stroke_limit_m, step_limit_m and pixel_weights (one intensity weight "
+             "per Jacobian row, FALCO's spatial weights), when given, take precedence over it")
+        .def_property_readonly("options", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options(); }, k.efc); },
+                               "the gain, limits, weights and per-DM options in use")
         .def("correct", [](AnyEfc& k, const FieldEstimate& e, const py::object& command) {
             const Vector c = to_vector(command, "Efc.correct command");
             return std::visit([&](auto& efc) { return efc.correct(e, c); }, k.efc);
@@ -291,15 +358,17 @@ void bind_control(py::module_& m) {
     py::class_<Adjoint>(m, "AdjointEfc",
                         "EFC with Tikhonov regularisation from the model's adjoint, no Jacobian formed: the step of Efc(jacobian, Tikhonov(alpha)) "
                         "around the command it corrects, the stroke and step limits as bounds.")
-        .def(py::init([](const Model& model, const Region& dark_hole, const Tikhonov& regularization, double gain, double stroke_limit_m,
-                         double step_limit_m, const py::object& pixel_weights, double tolerance, int max_iterations) {
-            EfcOptions options{.gain = gain, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
-            if (!pixel_weights.is_none()) options.pixel_weights = to_vector(pixel_weights, "AdjointEfc pixel_weights", dark_hole.count());
-            return Adjoint(ModelResponse<LyotCoronagraph>(model, dark_hole), regularization, options, {.tolerance = tolerance, .max_iterations = max_iterations});
-        }), py::keep_alive<1, 2>(), py::arg("model"), py::arg("dark_hole"), py::arg("regularization"), py::arg("gain") = 0.5,
-             py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0, py::arg("pixel_weights") = py::none(), py::arg("tolerance") = 1e-10,
-             py::arg("max_iterations") = 2000,
-             "model: read at every step (pass calibration.model() to follow a calibration); tolerance: the solve's relative residual")
+        .def(py::init([](const Model& model, const Region& dark_hole, const Tikhonov& regularization, const std::optional<EfcOptions>& options,
+                         std::optional<double> gain, std::optional<double> stroke_limit_m, std::optional<double> step_limit_m,
+                         const py::object& pixel_weights, double tolerance, int max_iterations) {
+            const EfcOptions o = efc_options(options, gain, stroke_limit_m, step_limit_m, pixel_weights, dark_hole.count(), "AdjointEfc");
+            return Adjoint(ModelResponse<LyotCoronagraph>(model, dark_hole), regularization, o, {.tolerance = tolerance, .max_iterations = max_iterations});
+        }), py::keep_alive<1, 2>(), py::arg("model"), py::arg("dark_hole"), py::arg("regularization"), py::arg("options") = py::none(),
+             py::arg("gain") = py::none(), py::arg("stroke_limit_m") = py::none(), py::arg("step_limit_m") = py::none(),
+             py::arg("pixel_weights") = py::none(), py::arg("tolerance") = 1e-10, py::arg("max_iterations") = 2000,
+             "model: read at every step (pass calibration.model() to follow a calibration); options: an EfcOptions, the keywords "
+             "taking precedence over it as for Efc; tolerance: the solve's relative residual")
+        .def_property_readonly("options", &Adjoint::options, "the gain, limits, weights and per-DM options in use")
         .def("correct", [](Adjoint& k, const FieldEstimate& e, const py::object& command) {
             const Vector c = to_vector(command, "AdjointEfc.correct command");
             py::gil_scoped_release release;
@@ -377,18 +446,79 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
           py::arg("calibration_relinearizes_controller") = true,
           "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all (the same options as run_dark_hole_loop).");
 
+    py::class_<CalibrationOptions>(m, "CalibrationOptions", "How a model calibration weighs the data and its prior, and how long it searches.")
+        .def(py::init([](double phase_rms_rad, double log_amplitude_rms, bool fit_log_amplitude, double peak_photons, double read_noise_e,
+                         double saturation, int max_iterations, int memory, double tolerance, int refine_iterations,
+                         const std::string& patch_propagation) {
+            return CalibrationOptions{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
+                                      .peak_photons = peak_photons, .read_noise_e = read_noise_e, .saturation = saturation,
+                                      .max_iterations = max_iterations, .memory = memory, .tolerance = tolerance,
+                                      .refine_iterations = refine_iterations, .patch_propagation = patches_from(patch_propagation)};
+        }), py::arg("phase_rms_rad") = 0.5, py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true,
+             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("saturation") = std::numeric_limits<double>::infinity(),
+             py::arg("max_iterations") = 100, py::arg("memory") = 10, py::arg("tolerance") = 1e-6, py::arg("refine_iterations") = 10,
+             py::arg("patch_propagation") = "where_cheaper")
+        .def_readwrite("phase_rms_rad", &CalibrationOptions::phase_rms_rad, "prior rms of the fitted phase over the pupil, radians")
+        .def_readwrite("log_amplitude_rms", &CalibrationOptions::log_amplitude_rms, "prior rms of the fitted log-amplitude")
+        .def_readwrite("fit_log_amplitude", &CalibrationOptions::fit_log_amplitude, "fit the log-amplitude as well as the phase")
+        .def_readwrite("peak_photons", &CalibrationOptions::peak_photons, "photons in the off-axis PSF's peak per exposure (the weights)")
+        .def_readwrite("read_noise_e", &CalibrationOptions::read_noise_e, "read noise, electrons rms (the weights)")
+        .def_readwrite("saturation", &CalibrationOptions::saturation, "pixels at or above this level are left out")
+        .def_readwrite("max_iterations", &CalibrationOptions::max_iterations, "L-BFGS iterations at most")
+        .def_readwrite("memory", &CalibrationOptions::memory, "correction pairs L-BFGS keeps")
+        .def_readwrite("tolerance", &CalibrationOptions::tolerance, "the relative decrease over 5 iterations below which the search stops")
+        .def_readwrite("refine_iterations", &CalibrationOptions::refine_iterations, "after a coarse search, the iterations at most on the model itself")
+        .def_property("patch_propagation", [](const CalibrationOptions& o) { return patches_name(o.patch_propagation); },
+                      [](CalibrationOptions& o, const std::string& name) { o.patch_propagation = patches_from(name); },
+                      "\"where_cheaper\", \"always\" or \"never\": probe images propagated as patches of the image they probe around")
+        .def("__repr__", [](const CalibrationOptions& o) {
+            // reads back as itself (an infinite saturation, the default, is left out)
+            std::string out = repr_of("CalibrationOptions",
+                                      {{"phase_rms_rad", repr_value(o.phase_rms_rad)}, {"log_amplitude_rms", repr_value(o.log_amplitude_rms)},
+                                       {"fit_log_amplitude", repr_value(o.fit_log_amplitude)}, {"peak_photons", repr_value(o.peak_photons)},
+                                       {"read_noise_e", repr_value(o.read_noise_e)}, {"max_iterations", repr_value(o.max_iterations)},
+                                       {"memory", repr_value(o.memory)}, {"tolerance", repr_value(o.tolerance)},
+                                       {"refine_iterations", repr_value(o.refine_iterations)},
+                                       {"patch_propagation", repr_value(patches_name(o.patch_propagation))}});
+            if (std::isfinite(o.saturation)) out.insert(out.size() - 1, ", saturation=" + repr_value(o.saturation));
+            return out;
+        });
+
+    py::class_<CalibrationReport>(m, "CalibrationReport", "What a calibration found and how it got there.")
+        .def_readonly("aberrations", &CalibrationReport::aberrations, "the calibrated aberrations: the model's plus the fitted maps")
+        .def_property_readonly("coefficients", [](const CalibrationReport& r) { return to_numpy(r.coefficients); }, "the fitted coefficients, β's then α's")
+        .def_readonly("initial_cost", &CalibrationReport::initial_cost, "the cost per data point before the search")
+        .def_readonly("final_cost", &CalibrationReport::final_cost, "the cost per data point after it")
+        .def_readonly("iterations", &CalibrationReport::iterations, "L-BFGS iterations on the model")
+        .def_readonly("evaluations", &CalibrationReport::evaluations, "evaluations of the cost on the model")
+        .def_readonly("coarse_iterations", &CalibrationReport::coarse_iterations, "L-BFGS iterations on the coarse model first (0: none)")
+        .def_readonly("coarse_evaluations", &CalibrationReport::coarse_evaluations, "evaluations of the cost on the coarse model")
+        .def_readonly("exposures", &CalibrationReport::exposures, "exposures fitted")
+        .def_readonly("patch_exposures", &CalibrationReport::patch_exposures, "of those, the ones propagated as patches")
+        .def_readonly("data_points", &CalibrationReport::data_points, "pixels × exposures compared, less the ones left out")
+        .def_readonly("seconds", &CalibrationReport::seconds, "wall time")
+        .def_readonly("seconds_preparation", &CalibrationReport::seconds_preparation, "the part of it spent preparing the exposures")
+        .def_readonly("stop", &CalibrationReport::stop, "why the search stopped")
+        .def("__repr__", [](const CalibrationReport& r) {
+            return repr_of("CalibrationReport", {{"final_cost", repr_value(r.final_cost)}, {"iterations", repr_value(r.iterations)},
+                                                 {"exposures", repr_value(r.exposures)}, {"stop", repr_value(r.stop)}});
+        });
+
     py::class_<Calibration>(m, "ModelCalibration",
                             "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
-        .def(py::init([](const Model& model, const std::string& basis, int refinement, double phase_rms_rad, double log_amplitude_rms,
-                         bool fit_log_amplitude, int max_iterations, double peak_photons, double read_noise_e, int refine_iterations,
-                         const std::string& patch_propagation) {
-            CalibrationOptions o{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
-                                 .peak_photons = peak_photons, .read_noise_e = read_noise_e, .max_iterations = max_iterations,
-                                 .refine_iterations = refine_iterations};
-            if (patch_propagation == "always") o.patch_propagation = CalibrationOptions::Patches::always;
-            else if (patch_propagation == "never") o.patch_propagation = CalibrationOptions::Patches::never;
-            else if (patch_propagation != "where_cheaper")
-                detail::fail("ModelCalibration patch_propagation", "\"where_cheaper\", \"always\" or \"never\"", "\"", patch_propagation, "\"");
+        .def(py::init([](const Model& model, const std::string& basis, int refinement, const std::optional<CalibrationOptions>& options,
+                         std::optional<double> phase_rms_rad, std::optional<double> log_amplitude_rms, std::optional<bool> fit_log_amplitude,
+                         std::optional<int> max_iterations, std::optional<double> peak_photons, std::optional<double> read_noise_e,
+                         std::optional<int> refine_iterations, const std::optional<std::string>& patch_propagation) {
+            CalibrationOptions o = options.value_or(CalibrationOptions{});
+            if (phase_rms_rad) o.phase_rms_rad = *phase_rms_rad;
+            if (log_amplitude_rms) o.log_amplitude_rms = *log_amplitude_rms;
+            if (fit_log_amplitude) o.fit_log_amplitude = *fit_log_amplitude;
+            if (max_iterations) o.max_iterations = *max_iterations;
+            if (peak_photons) o.peak_photons = *peak_photons;
+            if (read_noise_e) o.read_noise_e = *read_noise_e;
+            if (refine_iterations) o.refine_iterations = *refine_iterations;
+            if (patch_propagation) o.patch_propagation = patches_from(*patch_propagation);
             const Image support = (model.entrance_amplitude() > 0).cast<double>();
             if (basis == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
             if (basis == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
@@ -397,13 +527,15 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
                 return Calibration(model, CalibrationBasis::pixels(model.pupil_grid(), support), o);
             }
             detail::fail("ModelCalibration basis", "\"fine\", \"dm\" or \"pixels\"", "\"", basis, "\"");
-        }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("phase_rms_rad") = 0.5,
-             py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true, py::arg("max_iterations") = 100,
-             py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("refine_iterations") = 10, py::arg("patch_propagation") = "where_cheaper",
+        }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("options") = py::none(),
+             py::arg("phase_rms_rad") = py::none(), py::arg("log_amplitude_rms") = py::none(), py::arg("fit_log_amplitude") = py::none(),
+             py::arg("max_iterations") = py::none(), py::arg("peak_photons") = py::none(), py::arg("read_noise_e") = py::none(),
+             py::arg("refine_iterations") = py::none(), py::arg("patch_propagation") = py::none(),
              "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels; "
-             "refine_iterations: after a coarse search (search_first_on), the search's iterations at most on this model; "
-             "patch_propagation: \"where_cheaper\", \"always\" or \"never\": a probe image propagated as a patch of the image it probes "
-             "around (the same fit, faster where a patch is cheap)")
+             "options: a CalibrationOptions (default: CalibrationOptions()); the keywords, when given, take precedence over it "
+             "(refine_iterations: after a coarse search, search_first_on, the search's iterations at most on this model; "
+             "patch_propagation: \"where_cheaper\", \"always\" or \"never\")")
+        .def_property_readonly("options", &Calibration::options, "the data weights, prior and search settings in use")
         .def("search_first_on", [](Calibration& c, const Model& coarse) {
             c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), c.options()));
         }, py::arg("coarse_model"),
@@ -429,18 +561,22 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
                 r = c.calibrate(e, hook.as<CalibrationProgress>());
             }
             hook.rethrow();
-            return py::dict(py::arg("initial_cost") = r.initial_cost, py::arg("final_cost") = r.final_cost, py::arg("iterations") = r.iterations,
-                            py::arg("evaluations") = r.evaluations, py::arg("coarse_iterations") = r.coarse_iterations,
-                            py::arg("coarse_evaluations") = r.coarse_evaluations, py::arg("exposures") = r.exposures,
-                            py::arg("patch_exposures") = r.patch_exposures, py::arg("seconds") = r.seconds, py::arg("stop") = r.stop);
+            return r;
         }, py::arg("exposures"), py::arg("progress") = py::none(),
-           "fits to [(command, image), …]; returns what the fit did. progress: called with the best cost after each evaluation of the cost");
+           "fits to [(command, image), …]; returns what the fit did (a CalibrationReport). progress: called with the best cost after each "
+           "evaluation of the cost");
 
+    py::class_<EstimationError>(m, "EstimationError", "An estimate against the true field: its relative error, with and without its global gain.")
+        .def_readonly("relative", &EstimationError::relative, "‖Ê − E‖ / ‖E‖")
+        .def_readonly("global_gain", &EstimationError::global_gain, "the complex factor κ minimising ‖κ·Ê − E‖ (pair-wise probing cannot see it)")
+        .def_readonly("relative_after_global_gain", &EstimationError::relative_after_global_gain, "‖κ·Ê − E‖ / ‖E‖: the error in the estimate's shape")
+        .def("__repr__", [](const EstimationError& e) {
+            return repr_of("EstimationError", {{"relative", repr_value(e.relative)}, {"relative_after_global_gain", repr_value(e.relative_after_global_gain)},
+                                               {"global_gain", repr_value(e.global_gain)}});
+        });
     m.def("estimation_error", [](const FieldEstimate& e, const py::object& truth, const Region& region) {
-        const EstimationError err = estimation_error(e, to_field(truth, "estimation_error truth", region.grid().rows(), region.grid().cols()), region);
-        return py::dict(py::arg("relative") = err.relative, py::arg("relative_after_global_gain") = err.relative_after_global_gain,
-                        py::arg("global_gain") = err.global_gain);
-    }, py::arg("estimate"), py::arg("truth"), py::arg("region"), "Relative error of an estimate against the true detector field.");
+        return estimation_error(e, to_field(truth, "estimation_error truth", region.grid().rows(), region.grid().cols()), region);
+    }, py::arg("estimate"), py::arg("truth"), py::arg("region"), "Relative error of an estimate against the true detector field (an EstimationError).");
 }
 
 }  // namespace darkhole::python

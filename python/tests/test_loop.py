@@ -163,7 +163,7 @@ def test_the_loop_learns_the_instrument_from_its_own_images(tiny):
         records = dh.run_dark_hole_loop(dh.SimulatedInstrument(truth_model), estimator, controller, flat, iterations=3,
                                         jacobian=lambda c: plan(believed(), c), calibration=calibration, calibrate_after=1,
                                         calibrate_every=1)
-        errors = [dh.estimation_error(r.estimate, truth_field(records[k - 1].command), tiny["hole"])["relative"]
+        errors = [dh.estimation_error(r.estimate, truth_field(records[k - 1].command), tiny["hole"]).relative
                   for k, r in enumerate(records) if k > 0]
         return records, errors, calibration
 
@@ -232,9 +232,9 @@ def test_a_calibration_searched_first_on_a_coarser_model_hands_its_maps_on(tiny)
         two_step = dh.ModelCalibration(model, max_iterations=5, refine_iterations=refine)
         two_step.search_first_on(coarse)
         report = two_step.calibrate(exposures)
-        assert report["coarse_iterations"] == alone_report["iterations"]
-        assert report["iterations"] <= refine
-        assert report["stop"].startswith("coarse search")
+        assert report.coarse_iterations == alone_report.iterations
+        assert report.iterations <= refine
+        assert report.stop.startswith("coarse search")
         if refine == 0:
             assert np.array_equal(two_step.coefficients, alone.coefficients)
     # a coarse model of another pupil is refused, naming what was expected
@@ -259,11 +259,11 @@ def test_probe_images_propagated_as_patches_fit_as_whole_propagations(tiny):
     for mode in ("always", "never"):
         calibration = dh.ModelCalibration(model, max_iterations=5, patch_propagation=mode)
         reports[mode] = (calibration.calibrate(exposures), calibration.coefficients)
-    assert reports["always"][0]["patch_exposures"] == len(exposures) - 1
-    assert reports["never"][0]["patch_exposures"] == 0
-    assert reports["always"][0]["final_cost"] == pytest.approx(reports["never"][0]["final_cost"], rel=1e-9)
+    assert reports["always"][0].patch_exposures == len(exposures) - 1
+    assert reports["never"][0].patch_exposures == 0
+    assert reports["always"][0].final_cost == pytest.approx(reports["never"][0].final_cost, rel=1e-9)
     np.testing.assert_allclose(reports["always"][1], reports["never"][1], rtol=0, atol=1e-9 * np.abs(reports["never"][1]).max())
-    with pytest.raises(dh.Error, match="ModelCalibration patch_propagation"):
+    with pytest.raises(dh.Error, match="CalibrationOptions patch_propagation"):
         dh.ModelCalibration(model, patch_propagation="sometimes")
 
 
@@ -334,3 +334,37 @@ def test_loop_options_are_the_loops_keywords_with_the_same_defaults(tiny):
     assert run(dh.LoopOptions(iterations=5, max_rise_factor=3.0), iterations=2) == by_keywords
     with pytest.raises(TypeError, match="LoopOptions has no field iteration"):
         run(dh.LoopOptions(), iteration=2)
+
+
+def test_option_objects_and_keywords_configure_the_same_controller_and_calibration(tiny):
+    """Efc, AdjointEfc and ModelCalibration take their options as one object; a keyword given as well takes precedence
+    over the object's field. Results are classes: a CalibrationReport and an EstimationError."""
+    g, flat = tiny["jacobian"], tiny["model"].flat_command()
+    estimate = dh.PerfectEstimator(tiny["hole"]).estimate(dh.SimulatedInstrument(tiny["truth_model"]), flat)
+    options = dh.EfcOptions(gain=0.3, step_limit_m=2e-9)
+    by_object = dh.Efc(g, dh.Tikhonov(1e-2), options)
+    by_keywords = dh.Efc(g, dh.Tikhonov(1e-2), gain=0.3, step_limit_m=2e-9)
+    np.testing.assert_array_equal(by_object.correct(estimate, flat).command, by_keywords.correct(estimate, flat).command)
+    overridden = dh.Efc(g, dh.Tikhonov(1e-2), options, gain=0.6)
+    assert (overridden.options.gain, overridden.options.step_limit_m) == (0.6, 2e-9) and options.gain == 0.3
+    with pytest.raises(dh.Error, match="EfcOptions gain"):
+        dh.Efc(g, dh.Tikhonov(1e-2), dh.EfcOptions(gain=3.0))
+    with pytest.raises(dh.Error, match="EfcOptions dms"):
+        dh.Efc(g, dh.Tikhonov(1e-2), dh.EfcOptions(dms=[dh.DmControlOptions(), dh.DmControlOptions()]))
+    adjoint = dh.AdjointEfc(tiny["model"], tiny["hole"], dh.Tikhonov(1e-2), options, stroke_limit_m=1e-7)
+    assert (adjoint.options.gain, adjoint.options.stroke_limit_m) == (0.3, 1e-7)
+
+    calibration = dh.ModelCalibration(tiny["model"], options=dh.CalibrationOptions(max_iterations=4, patch_propagation="never"), refine_iterations=3)
+    assert (calibration.options.max_iterations, calibration.options.patch_propagation, calibration.options.refine_iterations) == (4, "never", 3)
+    exposures = [(c, tiny["truth_model"].normalized_intensity(c)) for c in [flat] + [flat + p for p in tiny["probes"]]]
+    report = calibration.calibrate(exposures)
+    assert isinstance(report, dh.CalibrationReport) and report.exposures == len(exposures) and 1 <= report.iterations <= 4
+    assert report.final_cost <= report.initial_cost and report.patch_exposures == 0
+    np.testing.assert_array_equal(report.coefficients, calibration.coefficients)
+    assert repr(report).startswith("CalibrationReport(final_cost=")
+    with pytest.raises(dh.Error, match="CalibrationOptions patch_propagation"):
+        dh.CalibrationOptions(patch_propagation="sometimes")
+
+    error = dh.estimation_error(estimate, tiny["truth_model"].detector_field(flat), tiny["hole"])
+    assert isinstance(error, dh.EstimationError) and error.relative == pytest.approx(0.0, abs=1e-12)
+    assert error.global_gain == pytest.approx(1.0, abs=1e-12)

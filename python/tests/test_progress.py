@@ -53,9 +53,9 @@ def test_a_calibration_tells_its_best_cost_after_each_evaluation(tiny):
     bar = dh.progress.cost_bar(file=io.StringIO())
     report = dh.ModelCalibration(model, max_iterations=8).calibrate(exposures, progress=bar)
     bar.close()
-    assert len(bar.costs) == report["evaluations"]
+    assert len(bar.costs) == report.evaluations
     assert all(later <= earlier for earlier, later in zip(bar.costs, bar.costs[1:]))
-    assert bar.costs[0] == pytest.approx(report["initial_cost"], rel=1e-15) and bar.costs[-1] == pytest.approx(report["final_cost"], rel=1e-15)
+    assert bar.costs[0] == pytest.approx(report.initial_cost, rel=1e-15) and bar.costs[-1] == pytest.approx(report.final_cost, rel=1e-15)
 
 
 @pytest.mark.skipif(not dh.progress.available(), reason="tqdm is not installed")
