@@ -277,7 +277,7 @@ void bind_control(py::module_& m) {
             return DmControlOptions{.weight = weight, .stroke_limit_m = stroke_limit_m, .step_limit_m = step_limit_m};
         }), py::arg("weight") = 1.0, py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0)
         .def_readwrite("weight", &DmControlOptions::weight, "scales the DM's Jacobian columns: a larger weight lets it move more")
-        .def_readwrite("stroke_limit_m", &DmControlOptions::stroke_limit_m, "largest |height| of its actuators, m (0: EfcOptions')")
+        .def_readwrite("stroke_limit_m", &DmControlOptions::stroke_limit_m, "largest absolute height of its actuators, m (0: EfcOptions')")
         .def_readwrite("step_limit_m", &DmControlOptions::step_limit_m, "largest change of its actuators in one step, m (0: EfcOptions')")
         .def("__repr__", [](const DmControlOptions& o) {
             return repr_of("DmControlOptions", {{"weight", repr_value(o.weight)}, {"stroke_limit_m", repr_value(o.stroke_limit_m)},
@@ -294,7 +294,7 @@ void bind_control(py::module_& m) {
         }), py::arg("gain") = 0.5, py::arg("stroke_limit_m") = 0.0, py::arg("step_limit_m") = 0.0, py::arg("rank_threshold") = 1e-7,
              py::arg("dms") = std::vector<DmControlOptions>{}, py::arg("pixel_weights") = py::none())
         .def_readwrite("gain", &EfcOptions::gain, "the fraction of the computed step applied, in (0, 2]")
-        .def_readwrite("stroke_limit_m", &EfcOptions::stroke_limit_m, "largest |height| an active actuator may reach, m (0: no limit)")
+        .def_readwrite("stroke_limit_m", &EfcOptions::stroke_limit_m, "largest absolute height an active actuator may reach, m (0: no limit)")
         .def_readwrite("step_limit_m", &EfcOptions::step_limit_m,
                        "largest change of any actuator in one step, m; a larger step is scaled down as a whole (0: no limit)")
         .def_readwrite("rank_threshold", &EfcOptions::rank_threshold, "singular values below this fraction of the largest count as zero")
