@@ -17,12 +17,12 @@ def main():
     declared = commented = 0
     missing = []
     hidden = set()  # classes nested in a class's private part
-    for path in sorted(xml.glob("*.xml")):
-        for inner in ET.parse(path).getroot().iter("innerclass"):
+    roots = [ET.parse(path).getroot() for path in sorted(xml.glob("*.xml"))]
+    for root in roots:
+        for inner in root.iter("innerclass"):
             if inner.get("prot") != "public":
                 hidden.add(inner.get("refid"))
-    for path in sorted(xml.glob("*.xml")):
-        root = ET.parse(path).getroot()
+    for root in roots:
         for compound in root.iter("compounddef"):
             kind, name = compound.get("kind"), compound.findtext("compoundname") or ""
             if "detail" in name.split("::") or kind not in ("class", "struct", "union", "namespace") or compound.get("id") in hidden:
