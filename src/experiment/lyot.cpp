@@ -11,4 +11,6 @@ template void jacobian_as<LyotCoronagraph>(const ExperimentSpec&, const RunOptio
 template void probes_as<LyotCoronagraph>(const ExperimentSpec&, const RunOptions&);
 template void centre_as<LyotCoronagraph>(const ExperimentSpec&, const RunOptions&);
 template void simulate_bench_as<LyotCoronagraph>(const ExperimentSpec&, const RunOptions&);
+template ExperimentResult on_function_instrument<LyotCoronagraph>(const ExperimentSpec&, FunctionInstrument&, const RunOptions&);
+template FunctionInstrument simulated_bench_of<LyotCoronagraph>(const ExperimentSpec&);
 }  // namespace darkhole::detail::experiment

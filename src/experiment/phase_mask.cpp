@@ -9,4 +9,6 @@ template void jacobian_as<PhaseMask>(const ExperimentSpec&, const RunOptions&);
 template void probes_as<PhaseMask>(const ExperimentSpec&, const RunOptions&);
 template void centre_as<PhaseMask>(const ExperimentSpec&, const RunOptions&);
 template void simulate_bench_as<PhaseMask>(const ExperimentSpec&, const RunOptions&);
+template ExperimentResult on_function_instrument<PhaseMask>(const ExperimentSpec&, FunctionInstrument&, const RunOptions&);
+template FunctionInstrument simulated_bench_of<PhaseMask>(const ExperimentSpec&);
 }  // namespace darkhole::detail::experiment

@@ -25,13 +25,32 @@ struct OwnBench {
     [[nodiscard]] long images_taken() const { return commands; }
 };
 
+/// A band bench of the user's own: a camera per sub-band, each exposure's images together, as an IFS or a
+/// dual-band imager gives them.
+struct OwnBandBench {
+    explicit OwnBandBench(BroadbandInstrument<LyotCoronagraph> s) : simulation(std::move(s)) {}
+    BroadbandInstrument<LyotCoronagraph> simulation;
+    long exposures = 0;
+    std::vector<Image> last;
+    std::vector<Image> images(const Vector& command) {
+        ++exposures;
+        return simulation.images(command);
+    }
+    Image image(const Vector& command) {
+        last = images(command);
+        return weighted_by_sub_band(simulation.truth().band(), last);
+    }
+    [[nodiscard]] const std::vector<Image>& last_sub_band_images() const { return last; }
+    [[nodiscard]] FocalGrid focal_grid() const { return simulation.focal_grid(); }
+};
+
 /// A small experiment: SPHERE at 64 pupil pixels on a 48-pixel detector, 2 iterations, 50 modes, the paper's
 /// aberrations, photon noise (so that the images depend on the noise's draws too).
-ExperimentSpec small_spec(const std::filesystem::path& dir, const std::string& extra = "") {
+ExperimentSpec small_spec(const std::filesystem::path& dir, const std::string& extra = "", const std::vector<std::string>& set = {}) {
     const auto file = dir / "small.toml";
     std::ofstream(file) << "[optics]\npupil_pixels = 64\n" << extra
                         << "[detector]\npixels = 48\n[control]\nmodes = 50\niterations = 2\n[noise]\nphotons_per_second = 1e10\n";
-    return spec_from_toml(ConfigFile(file, {}));
+    return spec_from_toml(ConfigFile(file, set));
 }
 
 }  // namespace
@@ -63,14 +82,83 @@ TEST_CASE("the experiment on an instrument of the user's own gives the records o
     CHECK(own.summary["final_mean_normalized_intensity"].get<double>() < own.summary["initial_mean_normalized_intensity"].get<double>());
 }
 
+TEST_CASE("a band bench of the user's own, a camera per sub-band, gives the records of the same band in process") {
+    const auto dir = test::scratch("experiment_own_band_instrument");
+    // 3 sub-bands over 10 %, the model calibrated after iteration 1 from the sub-band cameras' images
+    const ExperimentSpec spec = small_spec(dir, "bandwidth_fraction = 0.1\nwavelengths = 3\n[calibration]\nenabled = true\n", {"control.subbands=3"});
+    RunOptions o{.out = dir / "in_process", .checkpoint = false};
+    const ExperimentResult in_process = run_experiment(spec, o);
+
+    const auto model = spec.model<LyotCoronagraph>();
+    OwnBandBench bench(detail::experiment::simulated_band_instrument(spec, model));
+    o.out = dir / "own";
+    const ExperimentResult own = run_experiment(spec, model, bench, o);
+    REQUIRE(own.records.size() == 3);
+    REQUIRE(in_process.records.size() == 3);
+    for (std::size_t i = 0; i < own.records.size(); ++i) {
+        CHECK(own.records[i].mean_normalized_intensity == doctest::Approx(in_process.records[i].mean_normalized_intensity).epsilon(1e-12).scale(0));
+        CHECK((own.records[i].command - in_process.records[i].command).norm() <= 1e-12 * (1 + in_process.records[i].command.norm()));
+    }
+    CHECK(own.records[1].calibrated);
+    CHECK(bench.exposures == 1 + 2 * 5);
+    CHECK(own.summary["intensities_from"] == "the images the bench returned");
+    // the last image's sub-band images, as the bench's cameras took them
+    REQUIRE(own.summary["iterations"].back()["sub_band_mean_normalized_intensity"].size() == 3);
+    CHECK(own.summary["iterations"].back()["sub_band_mean_normalized_intensity"][1].get<double>() ==
+          doctest::Approx(mean_normalized_intensity(bench.last[1], spec.dark_hole)).epsilon(1e-12));
+    CHECK(std::filesystem::exists(dir / "own" / "final_image_subbands.fits"));
+}
+
+TEST_CASE("the spec's simulated bench given as functions gives the records in process, in one wavelength and over a band") {
+    const auto dir = test::scratch("experiment_function_instrument");
+    for (const std::string& extra : {std::string(), std::string("bandwidth_fraction = 0.1\nwavelengths = 3\n")}) {
+        CAPTURE(extra);
+        const ExperimentSpec spec = small_spec(dir, extra, extra.empty() ? std::vector<std::string>{} : std::vector<std::string>{"control.subbands=3"});
+        RunOptions o{.out = dir / "in_process", .checkpoint = false};
+        const ExperimentResult in_process = run_experiment(spec, o);
+        FunctionInstrument bench = simulated_bench(spec);
+        CHECK(bench.cameras() == (extra.empty() ? 1u : 3u));
+        o.out = dir / "functions";
+        const ExperimentResult functions = run_experiment(spec, bench, o);
+        REQUIRE(functions.records.size() == in_process.records.size());
+        for (std::size_t i = 0; i < functions.records.size(); ++i) {
+            CHECK(functions.records[i].mean_normalized_intensity == in_process.records[i].mean_normalized_intensity);
+            CHECK(functions.records[i].command == in_process.records[i].command);
+        }
+        // the simulation's own count: the first image, then 2 probes x 2 signs + 1 per iteration
+        CHECK(bench.images_taken() == 1 + 2 * 5);
+    }
+}
+
+TEST_CASE("an instrument given as functions refuses what it cannot use, by name") {
+    const FocalGrid grid(4.0, 8);
+    CHECK_THROWS_WITH_AS(FunctionInstrument(grid, {}), doctest::Contains("FunctionInstrument take: expected a function"), Error);
+    CHECK_THROWS_WITH_AS(FunctionInstrument(grid, [](const Vector&) { return std::vector<Image>{}; }, {0.5, -0.5}),
+                         doctest::Contains("FunctionInstrument weights: expected finite, non-negative weights"), Error);
+    FunctionInstrument two(grid, [](const Vector&) { return std::vector<Image>{Image::Ones(8, 8)}; }, {0.5, 0.5});
+    CHECK_THROWS_WITH_AS((void)two.image(Vector::Zero(3)), doctest::Contains("FunctionInstrument images: expected 2 images (one per camera)"), Error);
+    FunctionInstrument small(grid, [](const Vector&) { return std::vector<Image>{Image::Ones(8, 7)}; });
+    CHECK_THROWS_WITH_AS((void)small.image(Vector::Zero(3)), doctest::Contains("FunctionInstrument image"), Error);
+    // two cameras: the image is their light-weighted sum, each camera's image kept
+    FunctionInstrument cube(grid, [](const Vector&) { return std::vector<Image>{Image::Constant(8, 8, 2.0), Image::Constant(8, 8, 4.0)}; }, {0.25, 0.75});
+    CHECK(cube.image(Vector::Zero(3))(3, 3) == doctest::Approx(0.25 * 2 + 0.75 * 4).scale(0));
+    CHECK(cube.last_sub_band_images().size() == 2);
+    CHECK(cube.images_taken() == 1);
+}
+
 TEST_CASE("an instrument of the user's own is refused by name where the experiment cannot use it") {
     const auto dir = test::scratch("experiment_own_instrument_refused");
     const ExperimentSpec band = small_spec(dir, "bandwidth_fraction = 0.1\n");
     const auto model = band.model<LyotCoronagraph>();
     OwnBench bench{SimulatedInstrument(model, NoiseOptions{})};
     const RunOptions o{.out = dir / "out"};
-    CHECK_THROWS_WITH_AS(run_experiment(band, model, bench, o), doctest::Contains("optics.bandwidth_nm: expected 0 with an instrument of your own"),
-                         ConfigError);
+    // one camera over a band: probing per sub-band (the default) needs a camera per sub-band
+    CHECK_THROWS_WITH_AS(run_experiment(band, model, bench, o),
+                         doctest::Contains("estimator.mode: expected \"broadband\" with an instrument of one camera"), ConfigError);
+    const ExperimentSpec perfect = small_spec(dir, "bandwidth_fraction = 0.1\n[estimator]\nkind = \"perfect\"\n");
+    OwnBandBench band_bench(detail::experiment::simulated_band_instrument(perfect, model));
+    CHECK_THROWS_WITH_AS(run_experiment(perfect, model, band_bench, o),
+                         doctest::Contains("estimator.kind: expected \"pairwise\" with an instrument of your own over a band"), ConfigError);
     // a camera of another size than the spec's detector
     const ExperimentSpec mono = small_spec(dir);
     const auto other = mono.model<LyotCoronagraph>();

@@ -30,6 +30,7 @@
 
 #include "darkhole/experiment/outputs.hpp"
 #include "darkhole/experiment/spec.hpp"
+#include "darkhole/instrument/function_instrument.hpp"
 #include "darkhole/io/io.hpp"
 
 namespace darkhole {
@@ -235,8 +236,12 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
         Image true_image = r.image;  // a bench's own image, or below the simulation's noiseless one
         json sub_band_means = json::array();
         if constexpr (over_band) {
-            last_sub_bands = truth->sub_band_intensities(r.command);
-            true_image = weighted_by_sub_band(truth->band(), last_sub_bands);
+            if (truth) {
+                last_sub_bands = truth->sub_band_intensities(r.command);
+                true_image = weighted_by_sub_band(truth->band(), last_sub_bands);
+            } else {  // a bench's sub-band cameras' images of this command (none from one camera)
+                last_sub_bands = detail::last_sub_band_images(instrument);
+            }
             for (const Image& sub : last_sub_bands) sub_band_means.push_back(mean_normalized_intensity(sub, x.dark_hole));
         } else if (truth) {
             true_image = truth->normalized_intensity(r.command);
@@ -362,22 +367,23 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
                 {ImagePanel{images.front(), initial_plot}, ImagePanel{images.back(), final_plot}, plot}, 2100, 640);
 
     json result;
-    if constexpr (over_band) {
-        // the last iteration in each sub-band: a FITS cube, an image each, their contrast curves next to the band's
-        write_fits(out / "final_image_subbands.fits", last_sub_bands, with(focal, {{"CUBEAXIS", std::string("sub-band, shortest first"), ""}}));
-        CurvePlot per_sub_band{.title = "1σ contrast per sub-band after the last iteration", .x_label = "separation [λ/D at the centre wavelength]",
-                               .y_label = "1σ normalised intensity"};
-        for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
-            char label[64];
-            std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, truth->band().sub_bands()[b].center_m * 1e9);
-            plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
-                       focal_plot(x, std::string("After correction, ") + label));
-            const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
-            per_sub_band.curves.push_back({label, curve.separation_lambda_d, curve.sigma, false});
+    if constexpr (over_band)
+        if (!last_sub_bands.empty()) {
+            // the last iteration in each sub-band: a FITS cube, an image each, their contrast curves next to the band's
+            write_fits(out / "final_image_subbands.fits", last_sub_bands, with(focal, {{"CUBEAXIS", std::string("sub-band, shortest first"), ""}}));
+            CurvePlot per_sub_band{.title = "1σ contrast per sub-band after the last iteration", .x_label = "separation [λ/D at the centre wavelength]",
+                                   .y_label = "1σ normalised intensity"};
+            for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
+                char label[64];
+                std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, x.band().sub_bands()[b].center_m * 1e9);
+                plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
+                           focal_plot(x, std::string("After correction, ") + label));
+                const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
+                per_sub_band.curves.push_back({label, curve.separation_lambda_d, curve.sigma, false});
+            }
+            per_sub_band.curves.push_back({"whole band", separation, curves.back().sigma, true});
+            plot_curves(out / "contrast_curves_subbands.png", per_sub_band);
         }
-        per_sub_band.curves.push_back({"whole band", separation, curves.back().sigma, true});
-        plot_curves(out / "contrast_curves_subbands.png", per_sub_band);
-    }
     if (calibration) {
         const Aberrations& calibrated = calibration->model().aberrations();
         write_calibrated_maps(out, calibrated, x);
@@ -818,6 +824,18 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
     return go(bench, bench_truth);
 }
 
+/// The simulation of the spec's bench in one wavelength: its truth the model with the spec's aberrations, its noise.
+template <class C>
+SimulatedInstrument<C> simulated_instrument(const ExperimentSpec& x, const OpticalModel<C>& model) {
+    return SimulatedInstrument(model.with_aberrations(x.truth_aberrations), x.noise);
+}
+/// The simulation of the spec's bench over its band: one camera with broadband probing, else one per sub-band.
+template <class C>
+BroadbandInstrument<C> simulated_band_instrument(const ExperimentSpec& x, const OpticalModel<C>& model) {
+    return BroadbandInstrument(PolychromaticModel<C>(model.with_aberrations(x.truth_aberrations), x.band()),
+                               x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
+}
+
 /// The same on the spec's instrument: the simulation in process (its truth the model with the spec's aberrations), or
 /// the bench behind the spec's folders (told to stop once the loop is done).
 template <class R, class C>
@@ -840,22 +858,20 @@ json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& repor
         instrument.stop_bench();
         return result;
     }
-    const auto truth = model.with_aberrations(nominal.truth_aberrations);
-    SimulatedInstrument instrument(truth, nominal.noise);
-    return run_on<R>(nominal, o, report, model, instrument, &truth, jacobian_seconds, reused);
+    SimulatedInstrument instrument = simulated_instrument(nominal, model);
+    return run_on<R>(nominal, o, report, model, instrument, &instrument.truth(), jacobian_seconds, reused);
 }
 
-/// The same over a band: a camera per sub-band (or one, with broadband probing), the controller's model per sub-band
-/// at its centre, the sub-bands' Jacobians stacked.
-template <class R, class C>
-json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, double& jacobian_seconds,
-                   bool& reused) {
+/// The loop over a band on `instrument` (a camera per sub-band, or one with broadband probing), the controller's
+/// model per sub-band at its centre, the sub-bands' Jacobians stacked; `truth` is the simulation's band (null for a
+/// bench, judged by the images it returns).
+template <class R, class C, class I>
+json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
+                 const std::type_identity_t<PolychromaticModel<C>>* truth, double& jacobian_seconds, bool& reused) {
     const Band band = x.band();
     // with [control] jacobian_model = "truth" the controller's band knows the simulation's aberrations (a diagnostic)
-    const PolychromaticModel<C> truth(model.with_aberrations(x.truth_aberrations), band),
-        believed(x.control.jacobian_model == "truth" ? model.with_aberrations(x.truth_aberrations) : model, band);
+    const PolychromaticModel<C> believed(truth && x.control.jacobian_model == "truth" ? truth->reference() : model, band);
     const bool broadband_probes = x.control.estimator_mode == "broadband";
-    BroadbandInstrument instrument(truth, broadband_probes ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
     EfcOptions efc = x.control.efc;
     if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
     const std::vector<double> weights = sub_band_weights(band);
@@ -880,12 +896,12 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
                     x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
         // is the simulated band sampled finely enough? The final command's dark hole with about twice the wavelengths
         const auto checked = [&](json result) {
-            if (!x.sampling_check) return result;
+            if (!x.sampling_check || !truth) return result;
             const Vector& final_command = report.records.back().command;
             const int finer = 2 * static_cast<int>(band.sample_count()) + 1;
             const PolychromaticModel<C> fine(model.with_aberrations(x.truth_aberrations),
                                              Band::with_wavelengths(x.wavelength_m, x.fractional_bandwidth, x.control.subbands, finer));
-            const double simulated = mean_normalized_intensity(weighted_by_sub_band(band, truth.sub_band_intensities(final_command)), x.dark_hole);
+            const double simulated = mean_normalized_intensity(weighted_by_sub_band(band, truth->sub_band_intensities(final_command)), x.dark_hole);
             const double finely = mean_normalized_intensity(fine.normalized_intensity(final_command), x.dark_hole);
             const double change = std::abs(finely / simulated - 1);
             result["wavelength_sampling_check"] = {{"wavelengths", band.sample_count()}, {"final_mean", simulated},
@@ -894,11 +910,14 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
                         band.sample_count(), finely, finer, 100 * change, change > 0.05 ? "; more [optics] wavelengths would be closer to the band" : "");
             return result;
         };
-        if (x.control.estimator == "perfect") {
-            BandPerfectEstimator estimator(x.dark_hole, weights);
-            return checked(run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, open_output(o, x),
-                                    std::move(relinearize), std::move(field)));
-        }
+        if constexpr (requires { instrument.true_field(Vector{}, std::size_t{}); })
+            if (x.control.estimator == "perfect") {
+                BandPerfectEstimator estimator(x.dark_hole, weights);
+                return checked(run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, open_output(o, x),
+                                        std::move(relinearize), std::move(field)));
+            }
+        if (x.control.estimator == "perfect")  // run_on_instrument refuses it first
+            detail::fail<ConfigError>(where(x, "estimator.kind"), "\"pairwise\" with an instrument that does not give its true field", "\"perfect\"");
         const auto run = [&](auto& estimator, const PairwiseEstimator<C>& shown) {
             controller.use_pixels(estimator.usable());
             const Eigen::Index flagged = estimator.usable().size() - estimator.usable().count();
@@ -906,19 +925,24 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
                         static_cast<long>(flagged), static_cast<long>(estimator.usable().size()));
             const fs::path out = open_output(o, x);
             write_invertibility(out, shown.inverse_smallest_singular_value(), x);
-            json result = run_loop(x, o, report, model, &truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
+            json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
             result["flagged_pixels"] = flagged;
             // a filter per sub-band needs a camera per sub-band (the spec refuses maintenance with broadband probing)
             if constexpr (std::is_same_v<std::decay_t<decltype(estimator)>, BandPairwiseEstimator<C>>)
-                if (x.maintenance.enabled) result["maintenance"] = maintain(x, linearized, truth, report.records.back().command, estimator, out, report);
+                if (x.maintenance.enabled && truth)
+                    result["maintenance"] = maintain(x, linearized, *truth, report.records.back().command, estimator, out, report);
             return checked(std::move(result));
         };
         if (broadband_probes) {
             BroadbandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
             return run(estimator, estimator.broadband());
         }
-        BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
-        return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
+        if constexpr (SubBandInstrument<I>) {
+            BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+            return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
+        } else {  // run_on_instrument refuses it first
+            detail::fail<ConfigError>(where(x, "estimator.mode"), "\"broadband\" with an instrument of one camera", "\"per_subband\"");
+        }
     };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.method == "adjoint") {
@@ -931,6 +955,14 @@ json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report
     // with [control] jacobian_model = "truth" the Jacobian knows the simulation's aberrations
     Efc<R> controller(obtain_jacobian(x, believed.reference(), o, report, jacobian_seconds, reused), std::get<R>(x.control.regularization), efc);
     return with_controller(controller);
+}
+
+/// The same on the spec's simulated band.
+template <class R, class C>
+json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, double& jacobian_seconds,
+                   bool& reused) {
+    BroadbandInstrument instrument = simulated_band_instrument(x, model);
+    return run_band_on<R>(x, o, report, model, instrument, &instrument.truth(), jacobian_seconds, reused);
 }
 
 /// A spec with its model, for the coronagraph policy `C` its fpm names.
@@ -1163,13 +1195,21 @@ void jacobian_as(const ExperimentSpec& spec, const RunOptions& o) { jacobian_com
 template <class C, class I>
 ExperimentResult run_on_instrument(const ExperimentSpec& spec, const OpticalModel<C>& model, I& instrument, const RunOptions& options) {
     const auto start = clock_type::now();
-    if (spec.broadband())
-        detail::fail<ConfigError>(where(spec, "optics.bandwidth_nm"), "0 with an instrument of your own (over a band the experiment needs a "
-                                  "camera per sub-band: compose BandPairwiseEstimator and band_jacobian with it, as docs/library.md's band section shows)",
-                                  "a band");
-    if constexpr (!FieldInstrument<I>)
+    if (spec.broadband()) {
+        // a bench's band: its true sub-band fields are not known, nor, with one camera, its sub-bands' images
+        if (spec.control.estimator == "perfect")
+            detail::fail<ConfigError>(where(spec, "estimator.kind"), "\"pairwise\" with an instrument of your own over a band", "\"perfect\"");
+        if (spec.maintenance.enabled)
+            detail::fail<ConfigError>(where(spec, "maintenance.enabled"), "false with an instrument of your own over a band (the maintenance "
+                                      "study simulates the band's truth)", "true");
+        if constexpr (!SubBandInstrument<I>)
+            if (spec.control.estimator_mode != "broadband")
+                detail::fail<ConfigError>(where(spec, "estimator.mode"), "\"broadband\" with an instrument of one camera (probing per sub-band "
+                                          "needs images(command): one image per sub-band)", "\"" + spec.control.estimator_mode + "\"");
+    } else if constexpr (!FieldInstrument<I>) {
         if (spec.control.estimator == "perfect")
             detail::fail<ConfigError>(where(spec, "estimator.kind"), "\"pairwise\" with an instrument that does not give its true field", "\"perfect\"");
+    }
     detail::require(instrument.focal_grid().rows() == spec.detector.rows() && instrument.focal_grid().cols() == spec.detector.cols(),
                     "run_experiment instrument", "images of the spec's detector size, " + std::to_string(spec.detector.rows()) + " x " +
                     std::to_string(spec.detector.cols()));
@@ -1181,9 +1221,14 @@ ExperimentResult run_on_instrument(const ExperimentSpec& spec, const OpticalMode
     Session report(o);
     double jacobian_seconds = 0;
     bool reused = false;
-    json result = std::holds_alternative<TruncatedSvd>(x.control.regularization)
-                      ? run_on<TruncatedSvd>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused)
-                      : run_on<Tikhonov>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+    const bool svd = std::holds_alternative<TruncatedSvd>(x.control.regularization);
+    json result;
+    if (x.broadband())
+        result = svd ? run_band_on<TruncatedSvd>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused)
+                     : run_band_on<Tikhonov>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+    else
+        result = svd ? run_on<TruncatedSvd>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused)
+                     : run_on<Tikhonov>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
     return finish(x, o, report, model, std::move(result), jacobian_seconds, reused, start);
 }
 template <class C>
@@ -1192,6 +1237,37 @@ template <class C>
 void centre_as(const ExperimentSpec& spec, const RunOptions& o) { centre_command(o, Prepared<C>(spec)); }
 template <class C>
 void simulate_bench_as(const ExperimentSpec& spec, const RunOptions& o) { simulate_bench_command(o, Prepared<C>(spec)); }
+
+/// `run_on_instrument` with the spec's own model.
+template <class C>
+ExperimentResult on_function_instrument(const ExperimentSpec& spec, FunctionInstrument& instrument, const RunOptions& o) {
+    return run_on_instrument(spec, spec.template model<C>(), instrument, o);
+}
+/// The spec's simulated bench (one wavelength, or its band's cameras) as a `FunctionInstrument`.
+template <class C>
+FunctionInstrument simulated_bench_of(const ExperimentSpec& spec) {
+    if (spec.instrument.files())
+        detail::fail<ConfigError>(where(spec, "instrument.kind"), "\"simulation\" for the spec's simulated bench", "\"files\"");
+    const OpticalModel<C> model = spec.template model<C>();
+    const auto made = [](auto simulation, std::vector<double> weights) {
+        auto shared = std::make_shared<decltype(simulation)>(std::move(simulation));
+        FunctionInstrument out(shared->focal_grid(), [shared](const Vector& command) {
+            if constexpr (requires { shared->images(command); }) return shared->images(command);
+            else return std::vector<Image>{shared->image(command)};
+        }, std::move(weights));
+        out.count = [shared] { return shared->images_taken(); };
+        out.resume = [shared](long images) { shared->resume_after(images); };
+        return out;
+    };
+    if (!spec.broadband()) return made(simulated_instrument(spec, model), {1.0});
+    BroadbandInstrument<C> band = simulated_band_instrument(spec, model);
+    std::vector<double> weights{1.0};
+    if (band.camera() == BandCamera::per_sub_band) {
+        weights.clear();
+        for (const SubBand& s : band.truth().band().sub_bands()) weights.push_back(s.weight());
+    }
+    return made(std::move(band), std::move(weights));
+}
 
 using PhaseMask = PhaseMaskCoronagraph<AnyPhaseMask>;
 
@@ -1212,7 +1288,10 @@ decltype(auto) with_policy(const ExperimentSpec& spec, F&& f) {
     extern template void detail::experiment::jacobian_as<C>(const ExperimentSpec&, const RunOptions&);                      \
     extern template void detail::experiment::probes_as<C>(const ExperimentSpec&, const RunOptions&);                        \
     extern template void detail::experiment::centre_as<C>(const ExperimentSpec&, const RunOptions&);                        \
-    extern template void detail::experiment::simulate_bench_as<C>(const ExperimentSpec&, const RunOptions&);
+    extern template void detail::experiment::simulate_bench_as<C>(const ExperimentSpec&, const RunOptions&);                \
+    extern template ExperimentResult detail::experiment::on_function_instrument<C>(const ExperimentSpec&, FunctionInstrument&,    \
+                                                                                   const RunOptions&);                             \
+    extern template FunctionInstrument detail::experiment::simulated_bench_of<C>(const ExperimentSpec&);
 DARKHOLE_EXPERIMENT_POLICY(LyotCoronagraph)
 DARKHOLE_EXPERIMENT_POLICY(detail::experiment::PhaseMask)
 #undef DARKHOLE_EXPERIMENT_POLICY
@@ -1232,10 +1311,23 @@ inline ExperimentResult run_experiment(const ExperimentSpec& spec, const RunOpti
 /// `Instrument` concept accepts) with your own model (any coronagraph policy the estimator and the Jacobian take): the
 /// spec's dark hole, probes, estimator, controller, calibration, centring, loop and outputs, as `run_experiment` has
 /// them, with the spec's own instrument settings (its simulated truth, its folders) left aside and the images judged as a
-/// bench's. One wavelength; the Jacobian is not cached (its key describes the spec's model, not yours).
+/// bench's. Over the spec's band the instrument is a camera per sub-band (a `SubBandInstrument`: `images(command)` in
+/// the band's order, and `image(command)` their light-weighted sum) or, with broadband probing, one camera. The
+/// Jacobian is not cached (its key describes the spec's model, not yours).
 template <class C, Instrument I>
 ExperimentResult run_experiment(const ExperimentSpec& spec, const OpticalModel<C>& model, I& instrument, const RunOptions& o) {
     return detail::experiment::run_on_instrument(spec, model, instrument, o);
+}
+/// Runs the experiment on an instrument given as functions (a binding's, a plug-in's) with the spec's own model, as
+/// the template above does; compiled once with the experiment.
+inline ExperimentResult run_experiment(const ExperimentSpec& spec, FunctionInstrument& instrument, const RunOptions& o) {
+    return detail::experiment::with_policy(spec, [&]<class C>() { return detail::experiment::on_function_instrument<C>(spec, instrument, o); });
+}
+/// The bench the spec simulates (its truth, noise and cameras: one, or one per sub-band over a band) as an instrument
+/// given as functions: what `run_experiment(spec, o)` takes its images from, to be driven from outside (a binding's
+/// loop, a test of a bench's code path).
+inline FunctionInstrument simulated_bench(const ExperimentSpec& spec) {
+    return detail::experiment::with_policy(spec, [&]<class C>() { return detail::experiment::simulated_bench_of<C>(spec); });
 }
 /// Computes (or takes from the cache) the model's Jacobian and writes jacobian.fits into `o.out`.
 inline void write_experiment_jacobian(const ExperimentSpec& spec, const RunOptions& o) {
