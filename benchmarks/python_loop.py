@@ -24,7 +24,7 @@ class PythonCamera:
         self.inner = inner
 
     def focal_grid(self):
-        return self.inner.focal_grid()
+        return self.inner.focal_grid
 
     def image(self, command):
         return np.array(self.inner.image(command))

@@ -7,7 +7,7 @@ Inputs are copied (and checked: a wrong dtype, shape or a NaN raises :class:`dar
 ``ValueError``); results are new arrays, except the attributes of records, Jacobians and estimates, which
 are read-only views into the object that holds them.
 
-Any object with ``image(command)`` and ``focal_grid()`` is an instrument: :func:`run_dark_hole_loop` calls it
+Any object with ``image(command)`` and ``focal_grid`` (a property or a method) is an instrument: :func:`run_dark_hole_loop` calls it
 from the C++ loop, so a laboratory's own camera and DM code drives the loop unchanged.
 
 A whole experiment (a band, two DMs, phase masks, centring, a bench behind files) is a configuration file of the

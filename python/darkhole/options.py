@@ -42,6 +42,14 @@ class LoopOptions:
     calibration_exposures: int = 64
     #: after each calibration the controller's Jacobian follows the calibrated model too (else only the estimator)
     calibration_relinearizes_controller: bool = True
+    #: a schedule of the Tikhonov parameter (darkhole.RelaxAndBump)
+    regularization: Optional[Any] = None
+    #: corrections in steps through the model's field (Efc.correct_through); needs `model_field`
+    model_steps: int = 1
+    #: corrections repeated on the model per image, each re-linearised; needs `model_field` and `jacobian`
+    model_iterations: int = 1
+    #: a function command -> the model's dark-hole field in the Jacobian's rows (darkhole.model_field(model, hole))
+    model_field: Optional[Callable[[Any], Any]] = None
 
     def keywords(self, **overrides: Any) -> dict[str, Any]:
         """The options as the extension's keywords, `overrides` (field names) taking precedence."""

@@ -63,12 +63,22 @@ template <class F>
 decltype(auto) with_estimator(const py::object& obj, F&& f) {
     if (py::isinstance<Pairwise>(obj)) return f(obj.cast<Pairwise&>());
     if (py::isinstance<PerfectEstimator>(obj)) return f(obj.cast<PerfectEstimator&>());
-    detail::fail("estimator", "a PairwiseEstimator or a PerfectEstimator");
+    if (py::isinstance<BandPairwise>(obj)) return f(obj.cast<BandPairwise&>());
+    if (py::isinstance<BroadbandPairwise>(obj)) return f(obj.cast<BroadbandPairwise&>());
+    detail::fail("estimator", "a PairwiseEstimator, a PerfectEstimator, a BandPairwiseEstimator or a BroadbandPairwiseEstimator");
+}
+
+/// The cameras' shares of the light an estimator's instrument gives: one camera, or one per sub-band for
+/// `BandPairwiseEstimator` (its sub-band weights: with none given, each sub-band's light).
+template <class E>
+std::vector<double> cameras_for(const E& estimator) {
+    if constexpr (std::is_same_v<E, BandPairwise>) return estimator.weights();
+    else return {1.0};
 }
 
 FieldEstimate estimate_with(const py::object& estimator, const py::object& instrument, const py::object& command) {
-    AnyInstrument inst(instrument);
     return with_estimator(estimator, [&](auto& e) {
+        AnyInstrument inst(instrument, cameras_for(e));
         const Vector c = to_vector(command, "estimate command");
         py::gil_scoped_release release;
         return FieldEstimate(e.estimate(inst, c));
@@ -86,15 +96,69 @@ struct CalibrationSchedule {
     bool relinearizes_controller = true;
 };
 
+/// How the loop steers beside its gain: the regularisation's schedule, and corrections through the model's field.
+struct ModelSteering {
+    py::object regularization = py::none();
+    int model_steps = 1;
+    int model_iterations = 1;
+    py::object model_field = py::none();
+};
+
+/// A Jacobian of a model around each command, made in C++ (`relinearization`): the loop calls it without Python.
+struct JacobianHook {
+    std::function<Jacobian(const Vector&)> function;
+};
+/// A model's dark-hole field at each command, made in C++ (`model_field`): the loop calls it without Python.
+struct FieldHook {
+    std::function<ComplexVector(const Vector&)> function;
+};
+
+/// Rings (inner, outer λ/D, weight) as the library's.
+std::vector<RadialWeight> rings_from(const std::vector<std::tuple<double, double, double>>& rings) {
+    std::vector<RadialWeight> out;
+    for (const auto& [inner, outer, weight] : rings) out.push_back({.inner_lambda_d = inner, .outer_lambda_d = outer, .weight = weight});
+    return out;
+}
+
+/// A 1-D complex128 array of finite values as a `ComplexVector` (a copy).
+ComplexVector to_complex_vector(py::handle obj, const std::string& name) {
+    const auto a = py::array_t<std::complex<double>>(checked_array(obj, name, 1, true));
+    const auto v = a.unchecked<1>();
+    ComplexVector out(v.shape(0));
+    for (py::ssize_t i = 0; i < v.shape(0); ++i) out(i) = v(i);
+    detail::require(out.allFinite(), name, "finite values");
+    return out;
+}
+
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
-                            double gain_backoff, const py::object& checkpoint, const CalibrationSchedule& schedule) {
+                            double gain_backoff, const py::object& checkpoint, const CalibrationSchedule& schedule, const ModelSteering& steering) {
     LoopOptions<R> o{.iterations = iterations, .relinearize_every = relinearize_every};
     o.max_rising_iterations = max_rising;
     o.max_rise_factor = max_rise_factor;
     o.gain_backoff = gain_backoff;
-    if (!jacobian_function.is_none()) {
+    o.model_steps = steering.model_steps;
+    o.model_iterations = steering.model_iterations;
+    if (!steering.regularization.is_none()) {
+        if (!py::isinstance<RelaxAndBump>(steering.regularization)) detail::fail("run_dark_hole_loop regularization", "a darkhole.RelaxAndBump schedule");
+        if constexpr (std::is_same_v<R, Tikhonov>) o.regularization = steering.regularization.cast<RelaxAndBump>();
+        else detail::fail("run_dark_hole_loop regularization", "a controller with Tikhonov regularisation for a RelaxAndBump schedule", "truncated SVD");
+    }
+    if (!steering.model_field.is_none()) {
+        if (py::isinstance<FieldHook>(steering.model_field)) {
+            o.model_field = steering.model_field.cast<const FieldHook&>().function;
+        } else {
+            auto f = std::make_shared<py::object>(steering.model_field);
+            o.model_field = [f](const Vector& command) {
+                py::gil_scoped_acquire gil;
+                return to_complex_vector((*f)(to_numpy(command)), "run_dark_hole_loop model_field(command)");
+            };
+        }
+    }
+    if (!jacobian_function.is_none() && py::isinstance<JacobianHook>(jacobian_function)) {
+        o.jacobian = jacobian_function.cast<const JacobianHook&>().function;
+    } else if (!jacobian_function.is_none()) {
         if (py::isinstance<JacobianPlan<LyotCoronagraph>>(jacobian_function))
             detail::fail("run_dark_hole_loop jacobian", "a function of the command (e.g. lambda c: plan(model, c))");
         auto f = std::make_shared<py::object>(jacobian_function);
@@ -123,8 +187,8 @@ LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::obj
 std::vector<IterationRecord> run_loop(const py::object& instrument, const py::object& estimator, const py::object& controller, const py::object& command,
                                       const std::optional<std::filesystem::path>& resume_from, int iterations, int relinearize_every,
                                       const py::object& jacobian_function, int max_rising, double max_rise_factor, double gain_backoff,
-                                      const py::object& checkpoint, const py::object& observer, const CalibrationSchedule& schedule) {
-    AnyInstrument inst(instrument);
+                                      const py::object& checkpoint, const py::object& observer, const CalibrationSchedule& schedule,
+                                      const ModelSteering& steering) {
     std::optional<Vector> start;
     if (!resume_from) start = to_vector(command, "run_dark_hole_loop command");
     std::function<void(const IterationRecord&)> observe = [](const IterationRecord&) {};
@@ -136,10 +200,11 @@ std::vector<IterationRecord> run_loop(const py::object& instrument, const py::ob
         };
     }
     return with_estimator(estimator, [&](auto& e) {
+        AnyInstrument inst(instrument, cameras_for(e));
         return with_controller(controller, [&](auto& efc) {
             using R = typename std::decay_t<decltype(efc)>::regularization_type;
             const LoopOptions<R> options =
-                loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint, schedule);
+                loop_options<R>(iterations, relinearize_every, jacobian_function, max_rising, max_rise_factor, gain_backoff, checkpoint, schedule, steering);
             std::optional<LoopCheckpoint> state;
             if (resume_from) state = read_checkpoint(*resume_from).state;
             py::gil_scoped_release release;
@@ -192,11 +257,11 @@ void bind_control(py::module_& m) {
             return Pairwise(model, dark_hole, std::move(p), options);
         }), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"), "takes the ± probe images from the instrument and estimates")
-        .def("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)", py::return_value_policy::reference_internal)
-        .def("flagged_count", &Pairwise::flagged_count)
+        .def_property_readonly("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)")
+        .def_property_readonly("flagged_count", &Pairwise::flagged_count, "dark-hole pixels flagged as ill-conditioned")
         .def("relinearize", [](Pairwise& p, const py::object& command) { p.relinearize(to_vector(command, "PairwiseEstimator.relinearize command")); },
              py::arg("command"))
-        .def("dark_hole", &Pairwise::dark_hole, py::return_value_policy::reference_internal)
+        .def_property_readonly("dark_hole", &Pairwise::dark_hole, "the region estimated")
         .def_property_readonly("probes", &Pairwise::probes)
         .def("__repr__", [](const Pairwise& p) {
             return repr_of("PairwiseEstimator", {{"probes", repr_value(p.probes().size())}, {"pixels", repr_value(p.dark_hole().count())},
@@ -206,7 +271,7 @@ void bind_control(py::module_& m) {
     py::class_<PerfectEstimator>(m, "PerfectEstimator", "The simulation's true field (a diagnostic): the instrument must give true_field(command).")
         .def(py::init<const Region&>(), py::arg("dark_hole"))
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"))
-        .def("dark_hole", &PerfectEstimator::dark_hole, py::return_value_policy::reference_internal)
+        .def_property_readonly("dark_hole", &PerfectEstimator::dark_hole, "the region estimated")
         .def("__repr__", [](const PerfectEstimator& p) { return repr_of("PerfectEstimator", {{"pixels", repr_value(p.dark_hole().count())}}); });
 
     py::class_<Jacobian>(m, "Jacobian", "d(field at the dark-hole pixels)/d(actuator height), complex, pixels × active actuators.")
@@ -329,6 +394,9 @@ void bind_control(py::module_& m) {
             std::visit([&](auto& efc) { efc.set_jacobian(g); }, k.efc);
         }, py::arg("jacobian"))
         .def("set_gain", [](AnyEfc& k, double gain) { std::visit([&](auto& efc) { efc.set_gain(gain); }, k.efc); }, py::arg("gain"))
+        .def("use_pixels", [](AnyEfc& k, const Eigen::Array<bool, Eigen::Dynamic, 1>& usable) {
+            std::visit([&](auto& efc) { efc.use_pixels(usable); }, k.efc);
+        }, py::arg("usable"), "restricts the decomposition to an estimator's usable pixels (its `usable`), as the experiment does")
         .def_property_readonly("singular_values", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.singular_values(); }, k.efc); })
         .def_property_readonly("rank", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.rank(); }, k.efc); })
         .def_property_readonly("gain", [](const AnyEfc& k) { return std::visit([](const auto& efc) { return efc.options().gain; }, k.efc); })
@@ -366,7 +434,7 @@ void bind_control(py::module_& m) {
         }), py::keep_alive<1, 2>(), py::arg("model"), py::arg("dark_hole"), py::arg("regularization"), py::arg("options") = py::none(),
              py::arg("gain") = py::none(), py::arg("stroke_limit_m") = py::none(), py::arg("step_limit_m") = py::none(),
              py::arg("pixel_weights") = py::none(), py::arg("tolerance") = 1e-10, py::arg("max_iterations") = 2000,
-             "model: read at every step (pass calibration.model() to follow a calibration); options: an EfcOptions, the keywords "
+             "model: read at every step (pass calibration.model to follow a calibration); options: an EfcOptions, the keywords "
              "taking precedence over it as for Efc; tolerance: the solve's relative residual")
         .def_property_readonly("options", &Adjoint::options, "the gain, limits, weights and per-DM options in use")
         .def("correct", [](Adjoint& k, const FieldEstimate& e, const py::object& command) {
@@ -386,6 +454,59 @@ void bind_control(py::module_& m) {
             return "AdjointEfc(alpha=" + std::string(py::str(py::float_(k.regularization().alpha))) + ", gain=" +
                    std::string(py::str(py::float_(k.options().gain))) + ")";
         });
+
+    m.def("band_radial_weights", [](const Polychromatic& model, const Region& dark_hole, const std::vector<std::tuple<double, double, double>>& rings) {
+        return band_radial_weights(model, dark_hole, rings_from(rings));
+    }, py::arg("band_model"), py::arg("dark_hole"), py::arg("rings"),
+          "The same over a band: each sub-band's rings in its own λ/D, stacked as band_jacobian's rows.");
+    m.def("radial_weights", [](const Region& dark_hole, const std::vector<std::tuple<double, double, double>>& rings) {
+        return radial_weights(dark_hole, rings_from(rings));
+    }, py::arg("dark_hole"), py::arg("rings"),
+          "EFC's pixel weights from rings [(inner, outer λ/D, weight), …]: each pixel's intensity counts `weight` times in its ring, once elsewhere.");
+
+    py::class_<RelaxAndBump>(m, "RelaxAndBump",
+                             "A schedule of the Tikhonov parameter: alpha0 halved each iteration down to floor x alpha0, back to alpha0 every "
+                             "bump_every-th iteration (the loop's regularization).")
+        .def(py::init([](double alpha0, double floor, int bump_every) { return RelaxAndBump{.alpha0 = alpha0, .floor = floor, .bump_every = bump_every}; }),
+             py::arg("alpha0") = 1e-2, py::arg("floor") = 0.25, py::arg("bump_every") = 5)
+        .def_readwrite("alpha0", &RelaxAndBump::alpha0, "alpha at the bumps, relative to the largest singular value")
+        .def_readwrite("floor", &RelaxAndBump::floor, "the lowest alpha, as a fraction of alpha0")
+        .def_readwrite("bump_every", &RelaxAndBump::bump_every, "alpha returns to alpha0 on every multiple of this iteration")
+        .def("__call__", [](const RelaxAndBump& r, int iteration) { return r(iteration)->alpha; }, py::arg("iteration"),
+             "the Tikhonov parameter of `iteration` (1-based)")
+        .def("__repr__", [](const RelaxAndBump& r) {
+            return repr_of("RelaxAndBump", {{"alpha0", repr_value(r.alpha0)}, {"floor", repr_value(r.floor)}, {"bump_every", repr_value(r.bump_every)}});
+        });
+
+    py::class_<JacobianHook>(m, "JacobianFunction", "A model's Jacobian around each command it is given, from one plan kept from the first call "
+                                                    "(relinearization); the loop calls it without Python.")
+        .def("__call__", [](const JacobianHook& h, const py::object& command) {
+            const Vector c = to_vector(command, "JacobianFunction command");
+            py::gil_scoped_release release;
+            return h.function(c);
+        }, py::arg("command"))
+        .def("__repr__", [](const JacobianHook&) { return std::string("JacobianFunction()"); });
+    py::class_<FieldHook>(m, "FieldFunction", "A model's dark-hole field at each command, in its Jacobian's rows (model_field); the loop calls it "
+                                              "without Python.")
+        .def("__call__", [](const FieldHook& h, const py::object& command) {
+            const Vector c = to_vector(command, "FieldFunction command");
+            py::gil_scoped_release release;
+            return h.function(c);
+        }, py::arg("command"))
+        .def("__repr__", [](const FieldHook&) { return std::string("FieldFunction()"); });
+    m.def("relinearization", [](const Model& model, const Region& dark_hole) { return JacobianHook{relinearization(model, dark_hole)}; },
+          py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(),
+          "The loop's `jacobian` for `model` over `dark_hole`: a Jacobian around each command, from one JacobianPlan.");
+    m.def("relinearization", [](const Polychromatic& model, const Region& dark_hole, std::vector<double> weights) {
+        return JacobianHook{band_relinearization(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
+    }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
+          "The same over a band: band_jacobian around each command (weights as band_jacobian's).");
+    m.def("model_field", [](const Model& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; }, py::arg("model"),
+          py::arg("dark_hole"), py::keep_alive<0, 1>(), "The loop's `model_field` for `model` over `dark_hole`.");
+    m.def("model_field", [](const Polychromatic& model, const Region& dark_hole, std::vector<double> weights) {
+        return FieldHook{band_model_field(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
+    }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
+          "The same over a band: each sub-band's field times the square root of its weight, stacked as band_jacobian's rows.");
 
     py::class_<IterationRecord>(m, "IterationRecord", "What one loop iteration did and measured (iteration 0: the starting image).")
         .def_readonly("iteration", &IterationRecord::iteration)
@@ -413,37 +534,48 @@ void bind_control(py::module_& m) {
     m.def("run_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, const py::object& controller, const py::object& command,
                                    int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
                                    double gain_backoff, const py::object& checkpoint, const py::object& observer, const py::object& calibration,
-                                   int calibrate_after, int calibrate_every, std::size_t calibration_exposures, bool calibration_relinearizes_controller) {
+                                   int calibrate_after, int calibrate_every, std::size_t calibration_exposures, bool calibration_relinearizes_controller,
+                                   const py::object& regularization, int model_steps, int model_iterations, const py::object& model_field) {
         return run_loop(instrument, estimator, controller, command, std::nullopt, iterations, relinearize_every, jacobian_function, max_rising,
                         max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures,
-                                                                                         calibration_relinearizes_controller});
+                                                                                         calibration_relinearizes_controller},
+                        {regularization, model_steps, model_iterations, model_field});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("command"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
           py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
           py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
-          py::arg("calibration_relinearizes_controller") = true,
+          py::arg("calibration_relinearizes_controller") = true, py::arg("regularization") = py::none(), py::arg("model_steps") = 1,
+          py::arg("model_iterations") = 1, py::arg("model_field") = py::none(),
           R"(Runs PW + EFC from `command` for `iterations` iterations; returns the records of iterations 0 … iterations.
 
-instrument: a SimulatedInstrument or any object with image(command) -> 2-D float64 array and focal_grid() -> FocalGrid.
+instrument: a SimulatedInstrument or any object with image(command) -> 2-D float64 array and focal_grid (a FocalGrid
+property, or a method returning one).
 jacobian: a function command -> Jacobian, needed when relinearize_every > 0 or with a calibration (then of the
-calibration's model: lambda c: plan(calibration.model(), c)). checkpoint: a FITS path rewritten (atomically) after
+calibration's model: lambda c: plan(calibration.model, c)). checkpoint: a FITS path rewritten (atomically) after
 every iteration, for resume_dark_hole_loop. observer: called with each IterationRecord (a copy, to keep).
 calibration: a ModelCalibration fitted to the loop's latest `calibration_exposures` images after iteration
 `calibrate_after` and then every `calibrate_every` (0: once); the estimator and (unless
-calibration_relinearizes_controller is false) the Jacobian then follow its model.)");
+calibration_relinearizes_controller is false) the Jacobian then follow its model. regularization: a RelaxAndBump
+schedule of the Tikhonov parameter. model_steps, model_iterations: corrections in steps through the model's field
+(Efc.correct_through), and corrections repeated on the model per image, each re-linearised; both need model_field, a
+function command -> the model's dark-hole field in the Jacobian's rows (model_field(model, hole) computes it in C++,
+as relinearization(model, hole) the Jacobian).)");
     m.def("resume_dark_hole_loop", [](const py::object& instrument, const py::object& estimator, const py::object& controller,
                                       const std::filesystem::path& from, int iterations, int relinearize_every, const py::object& jacobian_function,
                                       int max_rising, double max_rise_factor, double gain_backoff, const py::object& checkpoint, const py::object& observer,
                                       const py::object& calibration, int calibrate_after, int calibrate_every, std::size_t calibration_exposures,
-                                      bool calibration_relinearizes_controller) {
+                                      bool calibration_relinearizes_controller, const py::object& regularization, int model_steps, int model_iterations,
+                                      const py::object& model_field) {
         return run_loop(instrument, estimator, controller, py::none(), from, iterations, relinearize_every, jacobian_function, max_rising,
                         max_rise_factor, gain_backoff, checkpoint, observer, {calibration, calibrate_after, calibrate_every, calibration_exposures,
-                                                                                         calibration_relinearizes_controller});
+                                                                                         calibration_relinearizes_controller},
+                        {regularization, model_steps, model_iterations, model_field});
     }, py::arg("instrument"), py::arg("estimator"), py::arg("controller"), py::arg("checkpoint_file"), py::kw_only(), py::arg("iterations") = 10,
           py::arg("relinearize_every") = 0, py::arg("jacobian") = py::none(), py::arg("max_rising_iterations") = 0, py::arg("max_rise_factor") = 0.0,
           py::arg("gain_backoff") = 0.5, py::arg("checkpoint") = py::none(), py::arg("observer") = py::none(), py::arg("calibration") = py::none(),
           py::arg("calibrate_after") = 1, py::arg("calibrate_every") = 0, py::arg("calibration_exposures") = 64,
-          py::arg("calibration_relinearizes_controller") = true,
+          py::arg("calibration_relinearizes_controller") = true, py::arg("regularization") = py::none(), py::arg("model_steps") = 1,
+          py::arg("model_iterations") = 1, py::arg("model_field") = py::none(),
           "Continues a loop from the checkpoint file a run wrote, up to `iterations` in all (the same options as run_dark_hole_loop).");
 
     py::class_<CalibrationOptions>(m, "CalibrationOptions", "How a model calibration weighs the data and its prior, and how long it searches.")
@@ -468,6 +600,13 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
         .def_readwrite("memory", &CalibrationOptions::memory, "correction pairs L-BFGS keeps")
         .def_readwrite("tolerance", &CalibrationOptions::tolerance, "the relative decrease over 5 iterations below which the search stops")
         .def_readwrite("refine_iterations", &CalibrationOptions::refine_iterations, "after a coarse search, the iterations at most on the model itself")
+        .def_property("prior", [](const CalibrationOptions& o) { return o.prior == CalibrationOptions::Prior::white ? "white" : "power_law"; },
+                      [](CalibrationOptions& o, const std::string& name) {
+                          if (name == "white") o.prior = CalibrationOptions::Prior::white;
+                          else if (name == "power_law") o.prior = CalibrationOptions::Prior::power_law;
+                          else detail::fail("CalibrationOptions prior", "\"white\" or \"power_law\"", "\"", name, "\"");
+                      },
+                      "the coefficients' prior: \"white\" (independent, for smooth bases) or \"power_law\" (a pixel basis's 1/f^2 maps)")
         .def_property("patch_propagation", [](const CalibrationOptions& o) { return patches_name(o.patch_propagation); },
                       [](CalibrationOptions& o, const std::string& name) { o.patch_propagation = patches_from(name); },
                       "\"where_cheaper\", \"always\" or \"never\": probe images propagated as patches of the image they probe around")
@@ -504,9 +643,39 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
                                                  {"exposures", repr_value(r.exposures)}, {"stop", repr_value(r.stop)}});
         });
 
+    py::class_<CalibrationBasis>(m, "CalibrationBasis",
+                                 "Real functions on the pupil grid whose sums are the calibrated maps (alpha = sum a_j h_j, beta = sum b_j h_j).")
+        .def_static("finer_than", [](const DeformableMirror& dm, const py::object& support, int refinement) {
+            return CalibrationBasis::finer_than(dm, to_image(support, "CalibrationBasis support", dm.grid().size(), dm.grid().size()), refinement);
+        }, py::arg("dm"), py::arg("support"), py::arg("refinement") = 2,
+                    "Gaussians `refinement` times as dense as the DM's actuators, with its coupling, where `support` > 0 (the default basis)")
+        .def_static("influence_functions", [](const DeformableMirror& dm, const py::object& support) {
+            return CalibrationBasis::influence_functions(dm, to_image(support, "CalibrationBasis support", dm.grid().size(), dm.grid().size()));
+        }, py::arg("dm"), py::arg("support"), "the DM's influence functions that meet `support`")
+        .def_static("gaussian_grid", [](const PupilGrid& grid, const py::object& support, int across, double coupling) {
+            return CalibrationBasis::gaussian_grid(grid, to_image(support, "CalibrationBasis support", grid.size(), grid.size()), across, coupling);
+        }, py::arg("grid"), py::arg("support"), py::arg("across"), py::arg("coupling") = 0.3,
+                    "Gaussians on a square grid, `across` per pupil diameter, each `coupling` at its neighbours")
+        .def_static("pixels", [](const PupilGrid& grid, const py::object& support) {
+            return CalibrationBasis::pixels(grid, to_image(support, "CalibrationBasis support", grid.size(), grid.size()));
+        }, py::arg("grid"), py::arg("support"), "one function per pupil pixel where `support` > 0 (use the \"power_law\" prior)")
+        .def("on_grid", &CalibrationBasis::on_grid, py::arg("grid"), "the same functions sampled on another grid of the same pupil")
+        .def("map", [](const CalibrationBasis& b, const py::object& coefficients) {
+            return b.map(to_vector(coefficients, "CalibrationBasis.map coefficients", b.size()));
+        }, py::arg("coefficients"), "sum of c_j h_j on the pupil grid (a new array)")
+        .def("project", [](const CalibrationBasis& b, const py::object& image) {
+            return b.project(to_image(image, "CalibrationBasis.project image", b.grid().size(), b.grid().size()));
+        }, py::arg("image"), "<h_j, image> for every function (the adjoint of map)")
+        .def_property_readonly("grid", &CalibrationBasis::grid, "the pupil grid the functions are sampled on")
+        .def_property_readonly("size", &CalibrationBasis::size, "the number of functions (coefficients per map)")
+        .def("__len__", &CalibrationBasis::size)
+        .def("__repr__", [](const CalibrationBasis& b) {
+            return repr_of("CalibrationBasis", {{"size", repr_value(b.size())}, {"pupil_pixels", repr_value(b.grid().pixels_across())}});
+        });
+
     py::class_<Calibration>(m, "ModelCalibration",
                             "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
-        .def(py::init([](const Model& model, const std::string& basis, int refinement, const std::optional<CalibrationOptions>& options,
+        .def(py::init([](const Model& model, const std::variant<std::string, CalibrationBasis>& basis, int refinement, const std::optional<CalibrationOptions>& options,
                          std::optional<double> phase_rms_rad, std::optional<double> log_amplitude_rms, std::optional<bool> fit_log_amplitude,
                          std::optional<int> max_iterations, std::optional<double> peak_photons, std::optional<double> read_noise_e,
                          std::optional<int> refine_iterations, const std::optional<std::string>& patch_propagation) {
@@ -519,29 +688,52 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
             if (read_noise_e) o.read_noise_e = *read_noise_e;
             if (refine_iterations) o.refine_iterations = *refine_iterations;
             if (patch_propagation) o.patch_propagation = patches_from(*patch_propagation);
+            if (const auto* given = std::get_if<CalibrationBasis>(&basis)) return Calibration(model, *given, o);
+            const std::string& name = std::get<std::string>(basis);
             const Image support = (model.entrance_amplitude() > 0).cast<double>();
-            if (basis == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
-            if (basis == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
-            if (basis == "pixels") {
+            if (name == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
+            if (name == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
+            if (name == "pixels") {
                 o.prior = CalibrationOptions::Prior::power_law;
                 return Calibration(model, CalibrationBasis::pixels(model.pupil_grid(), support), o);
             }
-            detail::fail("ModelCalibration basis", "\"fine\", \"dm\" or \"pixels\"", "\"", basis, "\"");
+            detail::fail("ModelCalibration basis", "a CalibrationBasis, or \"fine\", \"dm\" or \"pixels\"", "\"", name, "\"");
         }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("options") = py::none(),
              py::arg("phase_rms_rad") = py::none(), py::arg("log_amplitude_rms") = py::none(), py::arg("fit_log_amplitude") = py::none(),
              py::arg("max_iterations") = py::none(), py::arg("peak_photons") = py::none(), py::arg("read_noise_e") = py::none(),
              py::arg("refine_iterations") = py::none(), py::arg("patch_propagation") = py::none(),
-             "basis: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's influence functions, or pupil pixels; "
+             "basis: a CalibrationBasis, or by name: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's "
+             "influence functions (\"dm\"), or pupil pixels (\"pixels\", with the power-law prior); "
              "options: a CalibrationOptions (default: CalibrationOptions()); the keywords, when given, take precedence over it "
              "(refine_iterations: after a coarse search, search_first_on, the search's iterations at most on this model; "
              "patch_propagation: \"where_cheaper\", \"always\" or \"never\")")
+        .def(py::init([](const Polychromatic& band, const CalibrationBasis& basis, const std::optional<CalibrationOptions>& options,
+                         const std::string& sub_band_model) {
+            if (sub_band_model != "centre" && sub_band_model != "wavelengths")
+                detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", sub_band_model, "\"");
+            py::gil_scoped_release release;
+            return Calibration(band, basis, options.value_or(CalibrationOptions{}), std::nullopt,
+                               sub_band_model == "centre" ? SubBandFit::centre : SubBandFit::wavelengths);
+        }), py::arg("band_model"), py::arg("basis"), py::arg("options") = py::none(), py::arg("sub_band_model") = "centre",
+             "One set of maps fitted through every sub-band's model to a camera per sub-band: exposures are (command, cube) with a "
+             "(sub-bands, rows, columns) cube; sub_band_model: each sub-band modelled at its centre (\"centre\") or at its wavelengths")
         .def_property_readonly("options", &Calibration::options, "the data weights, prior and search settings in use")
+        .def_property_readonly("band_model", &Calibration::band_model, "over a band, the band with the calibrated aberrations")
+        .def_property_readonly("cameras", &Calibration::camera_count, "images per exposure: 1, or one per sub-band")
         .def("search_first_on", [](Calibration& c, const Model& coarse) {
             c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), c.options()));
         }, py::arg("coarse_model"),
              "makes calibrate() search first on `coarse_model` (the same optics on a coarser pupil grid, e.g. half the pixels), on this "
              "calibration's basis functions sampled there, then refine on this model")
-        .def("model", &Calibration::model, py::return_value_policy::reference_internal, "the model with the calibrated aberrations")
+        .def("search_first_on", [](Calibration& c, const Polychromatic& coarse, const std::string& sub_band_model) {
+            if (sub_band_model != "centre" && sub_band_model != "wavelengths")
+                detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", sub_band_model, "\"");
+            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.reference().pupil_grid()), c.options(), std::nullopt,
+                                          sub_band_model == "centre" ? SubBandFit::centre : SubBandFit::wavelengths));
+        }, py::arg("coarse_band_model"), py::arg("sub_band_model") = "centre",
+             "the same over a band: search first on the band of a coarser model (with the sub-band model of this calibration)")
+        .def_property_readonly("model", &Calibration::model, "the model with the calibrated aberrations")
+        .def_property_readonly("basis", &Calibration::basis, "the functions the maps are sums of")
         .def_property_readonly("coefficients", &Calibration::coefficients)
         .def("__repr__", [](const Calibration& c) {
             return repr_of("ModelCalibration", {{"coefficients", repr_value(c.coefficients().size())},
@@ -551,9 +743,16 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
         .def("calibrate", [](Calibration& c, const std::vector<std::pair<py::object, py::object>>& exposures, const py::object& progress) {
             std::vector<Exposure> e;
             const FocalGrid& grid = c.image_grid();
-            for (const auto& [command, image] : exposures)
-                e.push_back({to_vector(command, "ModelCalibration.calibrate command", c.model().actuator_count()),
-                             to_image(image, "ModelCalibration.calibrate image", grid.rows(), grid.cols())});
+            for (const auto& [command, image] : exposures) {
+                Vector a = to_vector(command, "ModelCalibration.calibrate command", c.model().actuator_count());
+                if (c.camera_count() == 1) {
+                    e.push_back({std::move(a), to_image(image, "ModelCalibration.calibrate image", grid.rows(), grid.cols())});
+                } else {  // a cube, and the band's image its planes weighted by their light, as a camera per sub-band gives them
+                    std::vector<Image> planes = to_images(image, "ModelCalibration.calibrate image", c.camera_count(), grid.rows(), grid.cols());
+                    Image band = weighted_by_sub_band(c.band_model().band(), planes);
+                    e.push_back({std::move(a), std::move(band), std::move(planes)});
+                }
+            }
             CalibrationReport r;
             const PythonProgress hook(progress);
             {
@@ -563,8 +762,8 @@ calibration_relinearizes_controller is false) the Jacobian then follow its model
             hook.rethrow();
             return r;
         }, py::arg("exposures"), py::arg("progress") = py::none(),
-           "fits to [(command, image), …]; returns what the fit did (a CalibrationReport). progress: called with the best cost after each "
-           "evaluation of the cost");
+           "fits to [(command, image), …] (over a band each image a (sub-bands, rows, columns) cube); returns what the fit did (a "
+           "CalibrationReport). progress: called with the best cost after each evaluation of the cost");
 
     py::class_<EstimationError>(m, "EstimationError", "An estimate against the true field: its relative error, with and without its global gain.")
         .def_readonly("relative", &EstimationError::relative, "‖Ê − E‖ / ‖E‖")

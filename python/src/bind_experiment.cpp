@@ -38,6 +38,16 @@ std::vector<std::string> overrides_of(const py::dict& set) {
     return overrides;
 }
 
+/// Each camera's share of the light in the spec's bench: one camera in one wavelength and with broadband probing,
+/// else one per sub-band.
+std::vector<double> camera_weights(const ExperimentSpec& spec) {
+    if (!spec.broadband() || spec.control.estimator_mode == "broadband") return {1.0};
+    const Band band = spec.band();
+    std::vector<double> weights;
+    for (const SubBand& s : band.sub_bands()) weights.push_back(s.weight());
+    return weights;
+}
+
 ExperimentSpec spec_from_file(const std::filesystem::path& path, const py::dict& set) { return spec_from_toml(ConfigFile(path, overrides_of(set))); }
 
 /// A configuration from keywords, one per section: a dict of keys (a list of dicts for [[dm]] tables), written as TOML
@@ -67,6 +77,23 @@ ExperimentSpec spec_from_sections(const py::kwargs& sections) {
 }  // namespace
 
 void bind_experiment(py::module_& m) {
+    py::class_<FunctionInstrument>(m, "FunctionInstrument",
+                                   "An instrument given as functions; here the bench an ExperimentSpec simulates (ExperimentSpec.simulated_bench), "
+                                   "called from C++ directly when handed to run_experiment.")
+        .def("image", [](FunctionInstrument& f, const py::object& command) -> py::array {
+            const Vector c = to_vector(command, "FunctionInstrument.image command");
+            if (f.cameras() == 1) return py::cast(f.image(c));
+            return to_cube(f.images(c));
+        }, py::arg("command"), "One exposure: a 2-D image from one camera, a (cameras, rows, columns) cube from a camera per sub-band.")
+        .def_property_readonly("focal_grid", &FunctionInstrument::focal_grid, "The detector grid.")
+        .def_property_readonly("cameras", &FunctionInstrument::cameras, "Images per exposure: 1, or one per sub-band.")
+        .def_property_readonly("weights", &FunctionInstrument::weights, "Each camera's share of the light.")
+        .def_property_readonly("images_taken", &FunctionInstrument::images_taken, "Exposures taken so far.")
+        .def("resume_after", &FunctionInstrument::resume_after, py::arg("images"), "Continues as if `images` exposures had been taken.")
+        .def("__repr__", [](const FunctionInstrument& f) {
+            return repr_of("FunctionInstrument", {{"cameras", repr_value(f.cameras())}, {"rows", repr_value(f.focal_grid().rows())},
+                                                  {"cols", repr_value(f.focal_grid().cols())}, {"images_taken", repr_value(f.images_taken())}});
+        });
     py::class_<ExperimentSpec>(m, "ExperimentSpec",
                                "An experiment as data: the bench, the simulated truth, the dark hole, the probes, the loop and where its "
                                "images come from; read from a configuration file of the `darkhole` program (examples/configs/).")
@@ -95,6 +122,65 @@ void bind_experiment(py::module_& m) {
         .def_property_readonly("iterations", [](const ExperimentSpec& s) { return s.control.iterations; })
         .def_property_readonly("dark_hole", [](const ExperimentSpec& s) { return s.dark_hole; })
         .def_property_readonly("config_hash", [](const ExperimentSpec& s) { return s.config_hash; })
+        .def("model", [](const ExperimentSpec& s) {
+            if (s.fpm_kind != "opaque_disk")
+                detail::fail<ConfigError>(s.config_file.string() + ": fpm.kind", "\"opaque_disk\" for ExperimentSpec.model (the Lyot/APLC policy "
+                                          "is the one bound; run_experiment runs every policy)", "\"" + s.fpm_kind + "\"");
+            py::gil_scoped_release release;
+            return s.model<LyotCoronagraph>();
+        }, "The model the controller believes (its DMs, no aberrations unless the configuration gives the model some): a new OpticalModel.")
+        .def_property_readonly("probes", [](const ExperimentSpec& s) { return s.probes; }, "The probe commands (heights, m).")
+        .def_property_readonly("truth_aberrations", [](const ExperimentSpec& s) { return s.truth_aberrations; },
+                               "The simulated bench's entrance aberrations, at the model's wavelength.")
+        .def_property_readonly("noise", [](const ExperimentSpec& s) { return s.noise; }, "The simulated camera's noise.")
+        .def_property_readonly("band", [](const ExperimentSpec& s) { return s.band(); }, "The band (one wavelength: a monochromatic band).")
+        .def_property_readonly("pairwise_options", [](const ExperimentSpec& s) { return s.control.pairwise; })
+        .def_property_readonly("efc_options", [](const ExperimentSpec& s) { return s.control.efc; },
+                               "EFC's gain, limits and per-DM options (the pixel weights of spatial_weights are the experiment's to add)")
+        .def_property_readonly("spatial_weights", [](const ExperimentSpec& s) {
+            std::vector<std::tuple<double, double, double>> out;
+            for (const RadialWeight& w : s.control.spatial_weights) out.emplace_back(w.inner_lambda_d, w.outer_lambda_d, w.weight);
+            return out;
+        }, "[control] spatial_weights: rings (inner, outer λ/D, weight) for radial_weights or band_radial_weights")
+        .def_property_readonly("regularization", [](const ExperimentSpec& s) -> py::object {
+            return std::visit([](const auto& r) { return py::cast(r); }, s.control.regularization);
+        }, "A TruncatedSvd or a Tikhonov.")
+        .def_property_readonly("control", [](const ExperimentSpec& s) {
+            const ControlSettings& c = s.control;
+            py::dict d;
+            d["estimator"] = c.estimator, d["estimator_mode"] = c.estimator_mode, d["subbands"] = c.subbands, d["method"] = c.method;
+            d["relax_and_bump"] = c.relax_and_bump, d["iterations"] = c.iterations, d["relinearize_every"] = c.relinearize_every;
+            d["model_steps"] = c.model_steps, d["model_iterations"] = c.model_iterations, d["max_rising"] = c.max_rising;
+            d["max_rise_factor"] = c.max_rise_factor, d["jacobian_model"] = c.jacobian_model, d["calibration"] = c.calibration.enabled;
+            return d;
+        }, "The loop's settings as read: estimator, estimator_mode, subbands, method, relax_and_bump, iterations, relinearize_every, "
+           "model_steps, model_iterations, max_rising, max_rise_factor, jacobian_model, calibration (enabled).")
+        .def_property_readonly("calibration", [](const ExperimentSpec& s) {
+            const CalibrationSettings& c = s.control.calibration;
+            py::dict d;
+            d["enabled"] = c.enabled, d["after"] = c.after, d["every"] = c.every, d["basis"] = c.basis, d["refinement"] = c.refinement;
+            d["exposures"] = c.exposures, d["sub_band_model"] = c.sub_band_fit == SubBandFit::centre ? "centre" : "wavelengths";
+            d["coarse_binning"] = c.coarse_binning, d["relinearize_controller"] = c.relinearize_controller;
+            return d;
+        }, "The calibration's schedule as read: enabled, after, every, basis, refinement, exposures, sub_band_model, coarse_binning, "
+           "relinearize_controller.")
+        .def_property_readonly("calibration_options", [](const ExperimentSpec& s) { return s.control.calibration.options; })
+        .def("coarse_model", [](const ExperimentSpec& s, const Model& model) -> std::optional<Model> {
+            const int factor = s.control.calibration.coarse_binning;
+            if (factor <= 1) return std::nullopt;
+            py::gil_scoped_release release;
+            return s.binned_pupil(factor).model<LyotCoronagraph>().with_aberrations(binned(model.aberrations(), s.pupil_grid, factor));
+        }, py::arg("model"),
+             "The model the calibration searches first ([calibration] search_pupil_pixels: `model` binned), for "
+             "ModelCalibration.search_first_on; None without a coarse search.")
+        .def("calibration_basis", [](const ExperimentSpec& s, const Model& model) { return s.calibration_basis(model); }, py::arg("model"),
+             "The basis the experiment fits its maps on, for `model` (its DM, its entrance amplitude).")
+        .def_property_readonly("camera_weights", &camera_weights,
+                               "Each camera's share of the light: [1.0] for one camera, one per sub-band over a band with a camera per "
+                               "sub-band (the planes an instrument's image(command) returns).")
+        .def("simulated_bench", &simulated_bench,
+             "The bench this experiment simulates (its truth, noise and cameras) as a FunctionInstrument, the one run_experiment "
+             "takes its images from: to drive from Python, or to wrap in an instrument of your own.")
         .def("__repr__", [](const ExperimentSpec& s) {
             return "<darkhole.ExperimentSpec " + s.config_file.string() + ": " + std::to_string(s.dark_hole.count()) + " dark-hole pixels, " +
                    std::to_string(s.control.iterations) + " iterations, " + s.fpm_kind + (s.broadband() ? ", a band" : "") +
@@ -109,19 +195,29 @@ void bind_experiment(py::module_& m) {
     m.def(
         "run_experiment",
         [](const ExperimentSpec& spec, const std::filesystem::path& out, bool resume, bool checkpoint,
-           std::optional<std::filesystem::path> cache_dir, py::object report) {
+           std::optional<std::filesystem::path> cache_dir, py::object report, const py::object& instrument) {
             RunOptions o;
             o.out = out;
             o.resume = resume;
             o.checkpoint = checkpoint;
             o.cache_dir = std::move(cache_dir);
             if (!report.is_none()) o.report = [report](const std::string& line) { report(line); };
-            return run_experiment(spec, o);
+            if (instrument.is_none()) return run_experiment(spec, o);
+            if (py::isinstance<FunctionInstrument>(instrument)) return run_experiment(spec, instrument.cast<FunctionInstrument&>(), o);
+            FunctionInstrument own = python_instrument(instrument, camera_weights(spec), "run_experiment instrument", "FunctionInstrument");
+            return run_experiment(spec, own, o);
         },
         py::arg("spec"), py::arg("out"), py::arg("resume") = false, py::arg("checkpoint") = true, py::arg("cache_dir") = py::none(),
-        py::arg("report") = py::none(),
-        "Runs the experiment as `darkhole run` does and writes its images, figures and summary.json into `out`; returns "
-        "the records. `report` is called with each progress line; `cache_dir` keeps the Jacobian between runs.");
+        py::arg("report") = py::none(), py::arg("instrument") = py::none(),
+        R"(Runs the experiment as `darkhole run` does and writes its images, figures and summary.json into `out`; returns
+the records. `report` is called with each progress line; `cache_dir` keeps the Jacobian between runs.
+
+instrument: None for the spec's own (its simulation, or its bench behind files); else a FunctionInstrument
+(ExperimentSpec.simulated_bench) or any object with image(command) and focal_grid (a property or a method), which takes the images instead:
+over a band with a camera per sub-band, image(command) returns a (sub-bands, rows, columns) cube (spec.camera_weights
+gives the sub-bands' shares of the light). Its images are judged as a bench's (the summary's intensities are the
+measured ones), and an exception it raises reaches the caller as itself, the checkpoint of the last whole iteration
+left on disk for resume=True.)");
 }
 
 }  // namespace darkhole::python

@@ -73,7 +73,7 @@ void bind_optics(py::module_& m) {
              py::arg("grid"), py::arg("map"))
         .def_property_readonly("grid", &Region::grid)
         .def_property_readonly("map", &Region::map, "the membership map (a read-only view)")
-        .def("count", &Region::count)
+        .def_property_readonly("count", &Region::count, "the number of pixels")
         .def("indices", &Region::indices, "column-major linear indices of the pixels: the order of every vector over the region")
         .def("on", &Region::on, py::arg("grid"), "the same pixels on another grid of the same shape")
         .def("__repr__", [](const Region& r) {
@@ -154,10 +154,11 @@ void bind_optics(py::module_& m) {
         .def_property_readonly("dm_count", &Model::dm_count)
         .def("dm", [](const Model& model, std::size_t i) -> const DeformableMirror& { return model.dm(i); }, py::arg("i") = 0,
              py::return_value_policy::reference_internal)
-        .def("focal_grid", &Model::focal_grid, py::return_value_policy::reference_internal)
-        .def("pupil_grid", &Model::pupil_grid, py::return_value_policy::reference_internal)
+        .def_property_readonly("focal_grid", &Model::focal_grid, "the detector grid")
+        .def_property_readonly("pupil_grid", &Model::pupil_grid, "the pupil-plane grid")
         .def("flat_command", &Model::flat_command, "a command of zeros (every actuator of every DM)")
-        .def("aberrations", &Model::aberrations, py::return_value_policy::reference_internal)
+        .def_property_readonly("aberrations", &Model::aberrations, "the entrance aberrations the model knows")
+        .def_property_readonly("entrance_amplitude", &Model::entrance_amplitude, "the pupil times the apodizer on the pupil grid")
         .def("with_aberrations", &Model::with_aberrations, py::arg("aberrations"), "the same bench with other aberrations")
         .def("normalized_intensity", [](const Model& model, const py::object& command) {
             const Vector c = to_vector(command, "OpticalModel.normalized_intensity command", model.actuator_count());
@@ -207,7 +208,7 @@ void bind_optics(py::module_& m) {
             py::gil_scoped_release release;
             return s.true_field(c);
         }, py::arg("command"))
-        .def("focal_grid", &Simulated::focal_grid, py::return_value_policy::reference_internal)
+        .def_property_readonly("focal_grid", &Simulated::focal_grid, "the detector grid")
         .def_property_readonly("truth", &Simulated::truth, py::return_value_policy::reference_internal)
         .def_property_readonly("images_taken", &Simulated::images_taken)
         .def("__repr__", [](const Simulated& s) {

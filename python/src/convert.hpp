@@ -76,6 +76,33 @@ inline Field to_field(py::handle obj, const std::string& name, Eigen::Index rows
     return out;
 }
 
+/// An exposure's images: a 2-D float64 array for one camera, a (cameras, rows, columns) cube for several (copies).
+inline std::vector<Image> to_images(py::handle obj, const std::string& name, std::size_t cameras, Eigen::Index rows, Eigen::Index cols) {
+    if (cameras == 1) return {to_image(obj, name, rows, cols)};
+    const auto a = py::array_t<double>(checked_array(obj, name + " (a cube: one plane per sub-band camera)", 3));
+    const auto v = a.unchecked<3>();
+    if (v.shape(0) != static_cast<py::ssize_t>(cameras) || v.shape(1) != rows || v.shape(2) != cols)
+        detail::fail(name, "an array of shape (" + std::to_string(cameras) + ", " + std::to_string(rows) + ", " + std::to_string(cols) + ")",
+                     "shape (", v.shape(0), ", ", v.shape(1), ", ", v.shape(2), ")");
+    std::vector<Image> out(cameras, Image(rows, cols));
+    for (py::ssize_t b = 0; b < v.shape(0); ++b)
+        for (py::ssize_t r = 0; r < rows; ++r)
+            for (py::ssize_t c = 0; c < cols; ++c) out[static_cast<std::size_t>(b)](r, c) = v(b, r, c);
+    for (const Image& image : out) detail::require(image.allFinite(), name, "finite values");
+    return out;
+}
+
+/// Images of one shape as a new (planes, rows, columns) float64 array.
+inline py::array_t<double> to_cube(const std::vector<Image>& planes) {
+    const Eigen::Index rows = planes.empty() ? 0 : planes.front().rows(), cols = planes.empty() ? 0 : planes.front().cols();
+    py::array_t<double> out({static_cast<py::ssize_t>(planes.size()), static_cast<py::ssize_t>(rows), static_cast<py::ssize_t>(cols)});
+    auto v = out.mutable_unchecked<3>();
+    for (std::size_t b = 0; b < planes.size(); ++b)
+        for (Eigen::Index r = 0; r < rows; ++r)
+            for (Eigen::Index c = 0; c < cols; ++c) v(static_cast<py::ssize_t>(b), r, c) = planes[b](r, c);
+    return out;
+}
+
 /// A boolean 2-D array as a `BoolMap` (a copy).
 inline BoolMap to_bool_map(py::handle obj, const std::string& name, Eigen::Index rows, Eigen::Index cols) {
     py::array a = py::array::ensure(obj);
@@ -150,53 +177,128 @@ inline py::array_t<double> to_numpy(const Vector& v) {
     return out;
 }
 
-/// The loop's instrument: a `SimulatedInstrument` made in C++ (called directly), or any Python object with
-/// `image(command)` and `focal_grid()` (called with the GIL held; `true_field(command)` too if it has one).
+/// An instrument object's detector grid: its `focal_grid`, a property (as the library's instruments have it) or a
+/// method (as many benches' own classes do).
+inline FocalGrid instrument_grid(const py::object& instrument, const std::string& name, const std::string& library_class) {
+    if (!py::hasattr(instrument, "image") || !py::hasattr(instrument, "focal_grid"))
+        detail::fail(name, "a " + library_class + " or an object with image(command) and focal_grid", "an object of type ",
+                     std::string(py::str(py::type::of(instrument).attr("__name__"))));
+    py::object grid = instrument.attr("focal_grid");
+    if (!py::isinstance<FocalGrid>(grid) && PyCallable_Check(grid.ptr())) grid = grid();
+    if (!py::isinstance<FocalGrid>(grid)) detail::fail(name + ".focal_grid", "a darkhole.FocalGrid");
+    return grid.cast<FocalGrid>();
+}
+
+using Broadband = BroadbandInstrument<LyotCoronagraph>;
+using Polychromatic = PolychromaticModel<LyotCoronagraph>;
+using BandPairwise = BandPairwiseEstimator<LyotCoronagraph>;
+using BroadbandPairwise = BroadbandPairwiseEstimator<LyotCoronagraph>;
+
+/// A Python object with image(command) and focal_grid as an instrument given as functions: called with the GIL held,
+/// its images (with several cameras, a (cameras, rows, columns) cube) checked and copied; `images_taken` and
+/// `resume_after` used when it has them. An exception it raises leaves the C++ caller as itself.
+inline FunctionInstrument python_instrument(const py::object& obj, std::vector<double> weights, const std::string& name,
+                                            const std::string& library_class) {
+    const FocalGrid g = instrument_grid(obj, name, library_class);
+    const std::size_t cameras = weights.size();
+    FunctionInstrument out(g, [obj, cameras, rows = g.rows(), cols = g.cols()](const Vector& command) {
+        py::gil_scoped_acquire gil;
+        return to_images(obj.attr("image")(to_numpy(command)), cameras == 1 ? "instrument.image(command)" : "instrument.image(command) over the band",
+                         cameras, rows, cols);
+    }, std::move(weights));
+    if (py::hasattr(obj, "images_taken"))
+        out.count = [obj] {
+            py::gil_scoped_acquire gil;
+            return obj.attr("images_taken").cast<long>();
+        };
+    if (py::hasattr(obj, "resume_after"))
+        out.resume = [obj](long images) {
+            py::gil_scoped_acquire gil;
+            obj.attr("resume_after")(images);
+        };
+    return out;
+}
+
+/// The loop's instrument: a `SimulatedInstrument`, a `BroadbandInstrument` or a `FunctionInstrument` made in C++
+/// (called directly), or any Python object with `image(command)` and `focal_grid` (called with the GIL held;
+/// `true_field(command)` too if it has one). `weights` are the cameras' shares of the light the loop's estimator
+/// expects: {1} for one camera, one per sub-band for a band estimator (whose instrument gives a cube).
 class AnyInstrument {
 public:
-    explicit AnyInstrument(py::object obj) : object_(std::move(obj)) {
+    explicit AnyInstrument(py::object obj, std::vector<double> weights = {1.0}) : object_(std::move(obj)) {
+        const std::size_t cameras = weights.size();
         if (py::isinstance<Simulated>(object_)) {
             simulated_ = object_.cast<Simulated*>();
             grid_ = std::make_unique<FocalGrid>(simulated_->focal_grid());
+            if (cameras != 1) detail::fail("instrument", "an instrument with a camera per sub-band for a band estimator", "a SimulatedInstrument");
             return;
         }
-        if (!py::hasattr(object_, "image") || !py::hasattr(object_, "focal_grid"))
-            detail::fail("instrument", "a SimulatedInstrument or an object with image(command) and focal_grid()");
-        const py::object grid = object_.attr("focal_grid")();
-        if (!py::isinstance<FocalGrid>(grid)) detail::fail("instrument.focal_grid()", "a darkhole.FocalGrid");
-        grid_ = std::make_unique<FocalGrid>(grid.cast<FocalGrid>());
+        if (py::isinstance<Broadband>(object_)) {
+            broadband_ = object_.cast<Broadband*>();
+            grid_ = std::make_unique<FocalGrid>(broadband_->focal_grid());
+            const std::size_t has = broadband_->camera() == BandCamera::broadband ? 1 : broadband_->truth().sub_band_count();
+            if (has != cameras) detail::fail("instrument", std::to_string(cameras) + " camera(s), as the estimator expects", has, " camera(s)");
+            return;
+        }
+        if (py::isinstance<FunctionInstrument>(object_)) {
+            function_ = object_.cast<FunctionInstrument*>();
+        } else {
+            own_ = std::make_unique<FunctionInstrument>(python_instrument(object_, std::move(weights), "instrument", "SimulatedInstrument"));
+            function_ = own_.get();
+        }
+        grid_ = std::make_unique<FocalGrid>(function_->focal_grid());
+        if (function_->cameras() != cameras)
+            detail::fail("instrument", std::to_string(cameras) + " camera(s), as the estimator expects", function_->cameras(), " camera(s)");
     }
 
     [[nodiscard]] const FocalGrid& focal_grid() const { return *grid_; }
 
     [[nodiscard]] Image image(const Vector& command) {
         if (simulated_) return simulated_->image(command);
-        py::gil_scoped_acquire gil;
-        const py::object image = object_.attr("image")(to_numpy(command));
-        return to_image(image, "instrument.image(command)", grid_->rows(), grid_->cols());
+        if (broadband_) return broadband_->image(command);
+        return function_->image(command);
+    }
+    [[nodiscard]] std::vector<Image> images(const Vector& command) {
+        if (simulated_) return {simulated_->image(command)};
+        if (broadband_) return broadband_->images(command);
+        return function_->images(command);
+    }
+    [[nodiscard]] std::vector<Image> last_sub_band_images() const {
+        if (broadband_) return broadband_->last_sub_band_images();
+        if (function_) return function_->last_sub_band_images();
+        return {};
     }
 
     [[nodiscard]] Field true_field(const Vector& command) const {
         if (simulated_) return simulated_->true_field(command);
         py::gil_scoped_acquire gil;
-        if (!py::hasattr(object_, "true_field")) detail::fail("instrument", "an object with true_field(command) for the PerfectEstimator");
+        if (broadband_ || !py::hasattr(object_, "true_field"))
+            detail::fail("instrument", "an object with true_field(command) for the PerfectEstimator");
         return to_field(object_.attr("true_field")(to_numpy(command)), "instrument.true_field(command)", grid_->rows(), grid_->cols());
     }
 
     [[nodiscard]] long images_taken() const {
         if (simulated_) return simulated_->images_taken();
-        return -1;
+        if (broadband_) return broadband_->images_taken();
+        return function_->images_taken();
     }
     void resume_after(long images) {
         if (simulated_) simulated_->resume_after(images);
+        else if (broadband_) broadband_->resume_after(images);
+        else function_->resume_after(images);
     }
 
 private:
     py::object object_;
     Simulated* simulated_ = nullptr;
+    Broadband* broadband_ = nullptr;
+    FunctionInstrument* function_ = nullptr;
+    std::unique_ptr<FunctionInstrument> own_;
     std::unique_ptr<FocalGrid> grid_;
 };
 
+void bind_band(py::module_& m);
+void bind_band_estimation(py::module_& m);
 void bind_optics(py::module_& m);
 void bind_control(py::module_& m);
 void bind_experiment(py::module_& m);

@@ -64,7 +64,7 @@ def test_images_are_row_y_column_x(small):
     across = dm.actuators_across
     command[(across // 2) * across + across // 2 + 10] = 1e-8  # row = middle, column = middle + 10
     surface = dm.surface(command)
-    grid = small["model"].pupil_grid()
+    grid = small["model"].pupil_grid
     row, col = np.unravel_index(np.argmax(surface), surface.shape)
     assert grid.x()[row, col] > 0.2 and abs(grid.y()[row, col]) < 0.02
     # the focal grid's x runs along columns, y along rows
@@ -77,7 +77,7 @@ def test_region_vectors_follow_column_major_indices(small):
     mask = hole.map
     rows = mask.shape[0]
     indices = hole.indices()
-    assert len(indices) == hole.count() == int(mask.sum())
+    assert len(indices) == hole.count == int(mask.sum())
     assert all(mask[i % rows, i // rows] for i in indices)
     assert indices == sorted(indices)
 
@@ -85,7 +85,7 @@ def test_region_vectors_follow_column_major_indices(small):
 def test_views_are_read_only_and_results_are_new_arrays(small):
     g = small["jacobian"]
     assert g.matrix.dtype == np.complex128 and not g.matrix.flags.writeable
-    assert g.matrix.shape == (small["hole"].count(), len(g.actuators))
+    assert g.matrix.shape == (small["hole"].count, len(g.actuators))
     image = small["model"].normalized_intensity(small["model"].flat_command())
     image[0, 0] = 42.0  # a new array, the caller's to change
     again = small["model"].normalized_intensity(small["model"].flat_command())
@@ -152,7 +152,7 @@ def test_every_public_class_has_a_repr_that_names_it(small):
         assert repr(again) == repr(options) and type(again) is type(options)
     g = small["jacobian"]
     assert repr(g) == f"Jacobian(pixels={g.matrix.shape[0]}, active_actuators={g.matrix.shape[1]}, actuator_count={g.actuator_count}, dms=1)"
-    assert repr(small["hole"]) == f"Region(pixels={small['hole'].count()}, rows=128, cols=128)"
+    assert repr(small["hole"]) == f"Region(pixels={small['hole'].count}, rows=128, cols=128)"
     controller = dh.Efc(g, dh.Tikhonov(0.01), gain=0.4)
     assert repr(controller).startswith("Efc(regularization=Tikhonov(alpha=0.01), gain=0.4")
     assert repr(small["model"]).startswith("OpticalModel(wavelength_m=1.667e-06, pupil_pixels=128")

@@ -106,7 +106,7 @@ def test_a_spec_from_keywords_is_the_spec_of_the_same_file(tmp_path):
     from_file = dh.ExperimentSpec.from_toml(config)
     from_keywords = dh.ExperimentSpec(**SMALL_SECTIONS)
     assert from_keywords.config == {k: dict(v) for k, v in SMALL_SECTIONS.items()}
-    assert from_keywords.dark_hole.count() == from_file.dark_hole.count() > 0
+    assert from_keywords.dark_hole.count == from_file.dark_hole.count > 0
     a = dh.run_experiment(from_file, out=tmp_path / "file", checkpoint=False).records
     b = dh.run_experiment(from_keywords, out=tmp_path / "keywords", checkpoint=False).records
     assert [r.mean_normalized_intensity for r in a] == [r.mean_normalized_intensity for r in b]
@@ -130,9 +130,9 @@ def test_a_spec_is_edited_key_by_key_and_checked_each_time():
     spec.set("optics.beam_diameter_m", 0.04)
     spec.set("dm[2].distance_m", 0.6)
     assert "2 DMs" in repr(spec) and len(spec.config["dm"]) == 2
-    before = spec.dark_hole.count()
+    before = spec.dark_hole.count
     spec.set("dark_hole.depth_lambda_d", 3.0)  # what follows from a key follows it (the 48-pixel detector reaches 6.9 λ/D)
-    assert 0 < spec.dark_hole.count() < before
+    assert 0 < spec.dark_hole.count < before
 
 
 def test_maintenance_runs_from_python_and_spends_no_image_on_estimation(tmp_path):

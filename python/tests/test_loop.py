@@ -60,7 +60,7 @@ class NoisyCamera:
 
     def __init__(self, truth_model, sigma, seed=3, fail_at=None):
         self.inner = dh.SimulatedInstrument(truth_model)
-        self.grid = truth_model.focal_grid()
+        self.grid = truth_model.focal_grid
         self.rng = np.random.default_rng(seed)
         self.sigma = sigma
         self.images = 0
@@ -157,7 +157,7 @@ def test_the_loop_learns_the_instrument_from_its_own_images(tiny):
 
     def run(calibrate):
         calibration = dh.ModelCalibration(model, max_iterations=40) if calibrate else None
-        believed = lambda: calibration.model() if calibration else model  # noqa: E731
+        believed = lambda: calibration.model if calibration else model  # noqa: E731
         estimator = dh.PairwiseEstimator(model, tiny["hole"], tiny["probes"], dh.PairwiseOptions(follow_dm=True))
         controller = dh.Efc(dh.jacobian(model, tiny["hole"], flat), dh.Tikhonov(alpha=1e-2), gain=0.5)
         records = dh.run_dark_hole_loop(dh.SimulatedInstrument(truth_model), estimator, controller, flat, iterations=3,
@@ -175,9 +175,9 @@ def test_the_loop_learns_the_instrument_from_its_own_images(tiny):
     # after the first calibration the estimate is better than the ideal model's, and the model's aberrations approach
     # the truth's (phase in the pupil, against the ideal model's zero)
     assert max(learned_errors[1:]) < 0.5 * min(plain_errors[1:])
-    true_phase = truth_model.aberrations().phase
-    fitted = calibration.model().aberrations().phase
-    inside = dh.circular_aperture(model.pupil_grid(), 0.9) > 0.5
+    true_phase = truth_model.aberrations.phase
+    fitted = calibration.model.aberrations.phase
+    inside = dh.circular_aperture(model.pupil_grid, 0.9) > 0.5
     assert np.sqrt(np.mean((fitted - true_phase)[inside] ** 2)) < 0.5 * np.sqrt(np.mean(true_phase[inside] ** 2))
 
 
@@ -251,7 +251,7 @@ def test_probe_images_propagated_as_patches_fit_as_whole_propagations(tiny):
     grid = dh.PupilGrid(64, 8.0)
     model = dh.OpticalModel(grid, tiny["detector"], dh.circular_aperture(grid), dh.lyot_stop(grid, 0.96, 0.20, 0.0), 2.15,
                             dh.DmGeometry(actuators_across=41, pitch=0.025))
-    truth_model = model.with_aberrations(tiny["truth_model"].aberrations())
+    truth_model = model.with_aberrations(tiny["truth_model"].aberrations)
     flat = model.flat_command()
     probes = dh.probes_below_obstruction(model.dm(), 0.20, 100e-9)
     exposures = [(c, truth_model.normalized_intensity(c)) for c in [flat] + [flat + p for p in probes] + [flat - p for p in probes]]
@@ -368,3 +368,34 @@ def test_option_objects_and_keywords_configure_the_same_controller_and_calibrati
     error = dh.estimation_error(estimate, tiny["truth_model"].detector_field(flat), tiny["hole"])
     assert isinstance(error, dh.EstimationError) and error.relative == pytest.approx(0.0, abs=1e-12)
     assert error.global_gain == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_calibration_basis_is_an_object_whose_project_is_the_adjoint_of_its_map(tiny):
+    model = tiny["model"]
+    support = (model.entrance_amplitude > 0).astype(np.float64)
+    basis = dh.CalibrationBasis.finer_than(model.dm(), support, refinement=2)
+    rng = np.random.default_rng(3)
+    c = rng.standard_normal(len(basis))
+    image = rng.standard_normal((model.pupil_grid.size, model.pupil_grid.size))
+    # <map(c), image> = <c, project(image)>: two computations of the same number
+    assert np.sum(basis.map(c) * image) == pytest.approx(np.dot(c, basis.project(image)), rel=1e-12)
+    assert basis.size == len(basis) and basis.grid.pixels_across == model.pupil_grid.pixels_across
+    assert "CalibrationBasis(size=" in repr(basis)
+    # the object and its name give the same calibration
+    flat = model.flat_command()
+    exposures = [(a, tiny["truth_model"].normalized_intensity(a)) for a in [flat] + [flat + p for p in tiny["probes"]]]
+    by_object = dh.ModelCalibration(model, basis, max_iterations=5)
+    by_name = dh.ModelCalibration(model, "fine", max_iterations=5)
+    assert len(by_object.basis) == len(by_name.basis) == len(basis)
+    by_object.calibrate(exposures)
+    by_name.calibrate(exposures)
+    np.testing.assert_array_equal(by_object.coefficients, by_name.coefficients)
+    with pytest.raises(dh.Error, match='ModelCalibration basis: expected a CalibrationBasis, or "fine", "dm" or "pixels"'):
+        dh.ModelCalibration(model, "zernike")
+    pixels = dh.CalibrationBasis.pixels(model.pupil_grid, support)
+    assert len(pixels) == int(np.count_nonzero(support))
+    options = dh.CalibrationOptions()
+    options.prior = "power_law"
+    assert options.prior == "power_law"
+    with pytest.raises(dh.Error, match="CalibrationOptions prior"):
+        options.prior = "flat"

@@ -168,8 +168,13 @@ def module_stubs(mod: types.ModuleType, module: str) -> list[str]:
 def generate() -> str:
     import darkhole._darkhole as ext
 
-    out = [HEADER, "import os", "from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, overload", "",
+    out = [HEADER, "import os", "from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union, overload", "",
            "import numpy", "from numpy.typing import NDArray", "", "__version__: str", ""]
+    # the package wraps these in python (darkhole/options.py, taking a LoopOptions): its star import must not bring the
+    # extension's signatures, which an editor would then show for darkhole.run_dark_hole_loop
+    wrapped = {"run_dark_hole_loop", "resume_dark_hole_loop"}
+    public = sorted(n for n in vars(ext) if not n.startswith("_") and n not in wrapped)
+    out += ["__all__ = [" + ", ".join(f'"{n}"' for n in public) + "]", ""]
     out += module_stubs(ext, "darkhole._darkhole")
     for name, sub in sorted(vars(ext).items()):
         if isinstance(sub, types.ModuleType):
