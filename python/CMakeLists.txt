@@ -13,10 +13,10 @@ if(NOT Python3_FOUND OR NOT pybind11_FOUND)
 endif()
 
 set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
-# The bindings compile as an object library (one unity batch: the five sources instantiate the same darkhole and
+# The bindings compile as an object library (one unity batch: the six sources instantiate the same darkhole and
 # Eigen templates, which a batch compiles once; their file-local helpers have distinct names), linked to interface
 # targets only, so they start compiling at once instead of waiting for the compiled experiment the module links.
-add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_band.cpp src/bind_experiment.cpp)
+add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_band.cpp src/bind_instrument.cpp src/bind_experiment.cpp)
 target_link_libraries(darkhole_python_objects PUBLIC darkhole::experiment pybind11::module)
 target_compile_definitions(darkhole_python_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED DARKHOLE_VERSION="${PROJECT_VERSION}")
 set_target_properties(darkhole_python_objects PROPERTIES POSITION_INDEPENDENT_CODE ON CXX_VISIBILITY_PRESET hidden
@@ -55,8 +55,18 @@ if(DARKHOLE_BUILD_TESTS)
   endif()
   # the docs' autodoc imports the module the same way
   set(DARKHOLE_PYTHON_TEST_ENV "${test_env}" PARENT_SCOPE)
-  add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix
-                                      --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/notebook ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+  # the experiments assembled from the parts and on instruments written in Python in a test of their own, so that the
+  # two halves of the Python tests run side by side
+  set(python_parts_tests test_experiment_from_parts.py test_own_instrument.py test_bench_parts.py)
+  set(python_ignored --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/matrix --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/notebook)
+  set(python_parts)
+  foreach(test IN LISTS python_parts_tests)
+    list(APPEND python_ignored --ignore=${CMAKE_CURRENT_SOURCE_DIR}/tests/${test})
+    list(APPEND python_parts ${CMAKE_CURRENT_SOURCE_DIR}/tests/${test})
+  endforeach()
+  add_test(NAME python_tests COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${python_ignored} ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+  add_test(NAME python_parts COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${python_parts})
+  set_tests_properties(python_parts PROPERTIES ENVIRONMENT "${test_env}" COST 9500)
   # the tutorial notebook in a Jupyter kernel, beside the other Python tests (it runs three experiments)
   add_test(NAME python_notebook COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests/notebook)
   set_tests_properties(python_notebook PROPERTIES ENVIRONMENT "${test_env}" COST 9000)

@@ -111,18 +111,6 @@ void bind_optics(py::module_& m) {
             return repr_of("Aberrations", {{"phase_rms", rms(a.phase)}, {"log_amplitude_rms", rms(a.log_amplitude)}});
         });
 
-    py::class_<DeformableMirror>(m, "DeformableMirror", "A DM: actuators on a square grid, Gaussian influence functions.")
-        .def_property_readonly("actuator_count", &DeformableMirror::actuator_count)
-        .def_property_readonly("actuators_across", &DeformableMirror::actuators_across)
-        .def_property_readonly("active_actuators", &DeformableMirror::active_actuators)
-        .def("surface", [](const DeformableMirror& dm, const py::object& command) {
-            return dm.surface(to_vector(command, "DeformableMirror.surface command", dm.actuator_count()));
-        }, py::arg("command"), "the surface height (m) on the pupil grid for a command of heights (m)")
-        .def("__repr__", [](const DeformableMirror& dm) {
-            return repr_of("DeformableMirror", {{"actuators_across", repr_value(dm.actuators_across())}, {"actuator_count", repr_value(dm.actuator_count())},
-                                                {"active_actuators", repr_value(dm.active_actuators().size())}});
-        });
-
     py::class_<DmGeometry>(m, "DmGeometry", "A DM's actuator grid: actuators across, pitch (pupil diameters), Gaussian coupling, dead actuators.")
         .def(py::init([](int across, double pitch, double coupling, double support_radius, double active_margin, const std::vector<int>& dead) {
             DmGeometry g{.actuators_across = across, .pitch = pitch, .coupling = coupling, .support_radius = support_radius, .active_margin = active_margin};
@@ -138,6 +126,30 @@ void bind_optics(py::module_& m) {
                                           {"coupling", repr_value(g.coupling)}});
         });
 
+    py::class_<DeformableMirror>(m, "DeformableMirror", "A DM: actuators on a square grid, Gaussian influence functions.")
+        .def(py::init([](const PupilGrid& grid, const DmGeometry& geometry) {
+            py::gil_scoped_release release;
+            return DeformableMirror(grid, geometry);
+        }), py::arg("pupil_grid"), py::arg("geometry") = DmGeometry{}, "a DM of `geometry` sampled on the pupil grid")
+        .def_property_readonly("actuator_count", &DeformableMirror::actuator_count)
+        .def_property_readonly("actuators_across", &DeformableMirror::actuators_across)
+        .def_property_readonly("active_actuators", &DeformableMirror::active_actuators)
+        .def("surface", [](const DeformableMirror& dm, const py::object& command) {
+            return dm.surface(to_vector(command, "DeformableMirror.surface command", dm.actuator_count()));
+        }, py::arg("command"), "the surface height (m) on the pupil grid for a command of heights (m)")
+        .def("__repr__", [](const DeformableMirror& dm) {
+            return repr_of("DeformableMirror", {{"actuators_across", repr_value(dm.actuators_across())}, {"actuator_count", repr_value(dm.actuator_count())},
+                                                {"active_actuators", repr_value(dm.active_actuators().size())}});
+        });
+
+    py::class_<PlacedDm>(m, "PlacedDm", "A DM and the distance (m) of its plane from the pupil along the beam: 0 in the pupil, negative before it.")
+        .def(py::init([](const DeformableMirror& dm, double distance_m) { return PlacedDm{dm, distance_m}; }), py::arg("dm"), py::arg("distance_m") = 0.0)
+        .def_readonly("dm", &PlacedDm::dm)
+        .def_readonly("distance_m", &PlacedDm::distance_m)
+        .def("__repr__", [](const PlacedDm& p) {
+            return repr_of("PlacedDm", {{"actuators_across", repr_value(p.dm.actuators_across())}, {"distance_m", repr_value(p.distance_m)}});
+        });
+
     py::class_<Model>(m, "OpticalModel", "A coronagraph bench (here the Lyot/APLC policy) with its DMs: the model the estimator and the controller use.")
         .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& entrance_amplitude, const py::object& lyot,
                          double fpm_radius_lambda_d, const DmGeometry& dm, double wavelength_m) {
@@ -149,6 +161,19 @@ void bind_optics(py::module_& m) {
         }), py::arg("pupil_grid"), py::arg("detector"), py::arg("entrance_amplitude"), py::arg("lyot_stop"), py::arg("fpm_radius_lambda_d"),
              py::arg("dm") = DmGeometry{}, py::arg("wavelength_m") = sphere::wavelength_m,
              "A Lyot/APLC bench from maps: entrance amplitude (pupil × apodizer) and Lyot stop on the pupil grid, an opaque mask of that radius, a DM in the pupil.")
+        .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& pupil, const py::object& apodizer, const py::object& lyot,
+                         double fpm_radius_lambda_d, const std::vector<PlacedDm>& dms, double beam_diameter_m, double wavelength_m) {
+            const auto n = pupil_grid.size();
+            const Image p = to_image(pupil, "OpticalModel pupil", n, n), a = to_image(apodizer, "OpticalModel apodizer", n, n);
+            const Image stop = to_image(lyot, "OpticalModel lyot_stop", n, n);
+            py::gil_scoped_release release;
+            return Model(LyotCoronagraph(pupil_grid, detector, OpaqueDisk(fpm_radius_lambda_d), stop), p, a, dms, beam_diameter_m, wavelength_m);
+        }), py::arg("pupil_grid"), py::arg("detector"), py::arg("pupil"), py::arg("apodizer"), py::arg("lyot_stop"), py::arg("fpm_radius_lambda_d"),
+             py::arg("dms"), py::arg("beam_diameter_m"), py::arg("wavelength_m") = sphere::wavelength_m,
+             "A Lyot/APLC bench with DMs in and out of the pupil (in command order; Fresnel propagation between their planes on a beam "
+             "`beam_diameter_m` wide), the apodizer after them.")
+        .def("dm_distance_m", &Model::dm_distance_m, py::arg("i"), "DM i's distance from the pupil plane (m)")
+        .def_property_readonly("beam_diameter_m", &Model::beam_diameter_m, "the pupil's diameter on the DMs (m); 0 with every DM in the pupil")
         .def_property_readonly("actuator_count", &Model::actuator_count)
         .def_property_readonly("wavelength_m", &Model::wavelength_m)
         .def_property_readonly("dm_count", &Model::dm_count)
@@ -232,6 +257,9 @@ void bind_optics(py::module_& m) {
         .def_readonly("apodizer", &sphere::Bench::apodizer)
         .def_readonly("lyot_stop", &sphere::Bench::lyot_stop)
         .def("aplc_model", &sphere::Bench::aplc_model, "the APLC model with the HODM in the pupil, no aberrations")
+        .def("two_dm_model", &sphere::Bench::two_dm_model, py::arg("distance_m") = sphere::second_dm_distance_m,
+             py::arg("beam_diameter_m") = sphere::second_dm_beam_diameter_m,
+             "the APLC model with the HODM in the pupil and a second DM of its geometry `distance_m` from it (negative: before it)")
         .def("__repr__", [](const sphere::Bench& b) {
             return repr_of("sphere.Bench", {{"pupil_pixels", repr_value(b.pupil_grid.pixels_across())}, {"detector_pixels", repr_value(b.detector.rows())}});
         });

@@ -299,6 +299,7 @@ private:
 
 void bind_band(py::module_& m);
 void bind_band_estimation(py::module_& m);
+void bind_instrument(py::module_& m);
 void bind_optics(py::module_& m);
 void bind_control(py::module_& m);
 void bind_experiment(py::module_& m);

@@ -12,5 +12,6 @@ PYBIND11_MODULE(_darkhole, m) {
     darkhole::python::bind_band(m);  // before the control's signatures name its classes
     darkhole::python::bind_control(m);
     darkhole::python::bind_band_estimation(m);
+    darkhole::python::bind_instrument(m);
     darkhole::python::bind_experiment(m);
 }

@@ -4,6 +4,7 @@ wavelength with the calibration's coarse search."""
 
 import importlib.util
 import pathlib
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,15 +18,18 @@ assert _spec is not None and _spec.loader is not None
 parts = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(parts)
 
-CASES = {
+# a 21 x 21 DM (SPHERE's HODM is 41 x 41): the same code at a fraction of the decompositions' cost
+SMALL_DM: dict[str, Any] = {"dm[1].actuators_across": 21, "dm[1].pitch": 0.05, "dm[1].dead_actuators": [], "probes.ring_radius": 7}
+CASES: dict[str, tuple[str, dict[str, Any]]] = {
     # 3 sub-band cameras, calibrated after iteration 1, two corrections per image in 3 steps each through the calibrated band's field
     "band": ("sphere_band_10_calibrated.toml", {"optics.pupil_pixels": 64, "optics.wavelengths": 3, "optics.sampling_check": False, "control.subbands": 3,
-                                                "control.iterations": 3, "control.model_iterations": 2, "calibration.iterations": 5}),
-    # two DMs, Tikhonov relaxed and bumped, re-linearised after iteration 2
-    "two_dms": ("sphere_internal_full_two_dms.toml", {"optics.pupil_pixels": 48, "control.iterations": 3}),
+                                                "control.iterations": 2, "control.model_iterations": 2, "calibration.iterations": 5, **SMALL_DM}),
+    # two DMs, Tikhonov relaxed and bumped (the band re-linearises through the same hook)
+    "two_dms": ("sphere_internal_full_two_dms.toml", {"optics.pupil_pixels": 48, "control.iterations": 2, "control.relinearize_every": 0,
+                                                      "dm[2].actuators_across": 21, "dm[2].pitch": 0.05, "dark_hole.width_lambda_d": 16, **SMALL_DM}),
     # the main job: spatial weights, the calibration searched first on the pupil binned to half its pixels
     "main_job": ("sphere_internal_half.toml", {"optics.pupil_pixels": 128, "calibration.search_pupil_pixels": 64,
-                                               "control.iterations": 2, "calibration.iterations": 5, "calibration.every": 1}),
+                                               "control.iterations": 2, "calibration.iterations": 5, "calibration.every": 1, "control.modes": 200, **SMALL_DM}),
 }
 
 

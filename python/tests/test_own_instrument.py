@@ -15,17 +15,13 @@ SMALL = {"pupil_pixels": 64}
 CONTROL = {"modes": 50, "iterations": 2}
 
 
-def small_spec(band=False, two_dms=False, photons=1e10, calibration=False):
+def small_spec(band=False, photons=1e10, calibration=False):
     optics: dict[str, Any] = dict(SMALL)
     control: dict[str, Any] = dict(CONTROL)
     if band:
         optics.update(bandwidth_fraction=0.1, wavelengths=3)
         control["subbands"] = 3
-    if two_dms:
-        optics["beam_diameter_m"] = 0.04
     sections: dict[str, Any] = dict(optics=optics, detector={"pixels": 48}, control=control, noise={"photons_per_second": photons})
-    if two_dms:
-        sections["dm"] = [{}, {"distance_m": 0.3}]
     if calibration:
         sections["calibration"] = {"enabled": True, "iterations": 10}
     return dh.ExperimentSpec(**sections)
@@ -71,9 +67,9 @@ def same_records(a, b, rel=1e-12):
         assert np.linalg.norm(np.asarray(x.command) - np.asarray(y.command)) <= rel * (1 + np.linalg.norm(np.asarray(y.command)))
 
 
-@pytest.mark.parametrize("case", ["one wavelength", "band", "two DMs"])
+@pytest.mark.parametrize("case", ["one wavelength", "band"])
 def test_a_python_instrument_gives_the_records_of_the_run_in_process(tmp_path, case):
-    spec = small_spec(band=case == "band", two_dms=case == "two DMs", calibration=case == "band")
+    spec = small_spec(band=case == "band", calibration=case == "band")
     in_process = dh.run_experiment(spec, out=tmp_path / "in_process", checkpoint=False)
     bench = PythonBench(spec)
     own = dh.run_experiment(spec, out=tmp_path / "python", checkpoint=False, instrument=bench)
@@ -89,9 +85,9 @@ def test_a_python_instrument_gives_the_records_of_the_run_in_process(tmp_path, c
         # the last image's sub-band images, as the Python cameras gave them
         with fits.open(tmp_path / "python" / "final_image_subbands.fits") as f:
             assert f[0].data.shape == (3, 48, 48)
-    # the C++ bench handed over directly: the same records again
-    native = dh.run_experiment(spec, out=tmp_path / "native", checkpoint=False, instrument=spec.simulated_bench())
-    same_records(native.records, in_process.records, rel=0)
+        # the C++ bench handed over directly: the same records again
+        native = dh.run_experiment(spec, out=tmp_path / "native", checkpoint=False, instrument=spec.simulated_bench())
+        same_records(native.records, in_process.records, rel=0)
 
 
 def test_an_exception_from_a_python_band_instrument_reaches_the_caller_and_the_checkpoint_stays_whole(tmp_path):

@@ -44,6 +44,16 @@ struct OwnBandBench {
     [[nodiscard]] FocalGrid focal_grid() const { return simulation.focal_grid(); }
 };
 
+/// Two runs' records: 3 each (2 iterations), the same measured means and commands to 1e-12.
+void check_same_records(const std::vector<IterationRecord>& a, const std::vector<IterationRecord>& b) {
+    REQUIRE(a.size() == 3);
+    REQUIRE(b.size() == 3);
+    for (std::size_t i = 0; i < a.size(); ++i) {
+        CHECK(a[i].mean_normalized_intensity == doctest::Approx(b[i].mean_normalized_intensity).epsilon(1e-12).scale(0));
+        CHECK((a[i].command - b[i].command).norm() <= 1e-12 * (1 + b[i].command.norm()));
+    }
+}
+
 /// A small experiment: SPHERE at 64 pupil pixels on a 48-pixel detector, 2 iterations, 50 modes, the paper's
 /// aberrations, photon noise (so that the images depend on the noise's draws too).
 ExperimentSpec small_spec(const std::filesystem::path& dir, const std::string& extra = "", const std::vector<std::string>& set = {}) {
@@ -66,13 +76,8 @@ TEST_CASE("the experiment on an instrument of the user's own gives the records o
     o.out = dir / "own";
     const ExperimentResult own = run_experiment(spec, model, bench, o);
 
-    REQUIRE(own.records.size() == 3);
-    REQUIRE(in_process.records.size() == 3);
-    for (std::size_t i = 0; i < own.records.size(); ++i) {
-        // the same images (same truth, same noise draws): the same measured means and commands
-        CHECK(own.records[i].mean_normalized_intensity == doctest::Approx(in_process.records[i].mean_normalized_intensity).epsilon(1e-12).scale(0));
-        CHECK((own.records[i].command - in_process.records[i].command).norm() <= 1e-12 * (1 + in_process.records[i].command.norm()));
-    }
+    // the same images (same truth, same noise draws): the same measured means and commands
+    check_same_records(own.records, in_process.records);
     // 2 probes: 2 x 2 + 1 images per iteration, and the first image
     CHECK(bench.commands == 1 + 2 * 5);
     CHECK(own.summary["images_taken"].get<long>() == 1 + 2 * 5);
@@ -93,19 +98,14 @@ TEST_CASE("a band bench of the user's own, a camera per sub-band, gives the reco
     OwnBandBench bench(detail::experiment::simulated_band_instrument(spec, model));
     o.out = dir / "own";
     const ExperimentResult own = run_experiment(spec, model, bench, o);
-    REQUIRE(own.records.size() == 3);
-    REQUIRE(in_process.records.size() == 3);
-    for (std::size_t i = 0; i < own.records.size(); ++i) {
-        CHECK(own.records[i].mean_normalized_intensity == doctest::Approx(in_process.records[i].mean_normalized_intensity).epsilon(1e-12).scale(0));
-        CHECK((own.records[i].command - in_process.records[i].command).norm() <= 1e-12 * (1 + in_process.records[i].command.norm()));
-    }
+    check_same_records(own.records, in_process.records);
     CHECK(own.records[1].calibrated);
     CHECK(bench.exposures == 1 + 2 * 5);
     CHECK(own.summary["intensities_from"] == "the images the bench returned");
     // the last image's sub-band images, as the bench's cameras took them
     REQUIRE(own.summary["iterations"].back()["sub_band_mean_normalized_intensity"].size() == 3);
     CHECK(own.summary["iterations"].back()["sub_band_mean_normalized_intensity"][1].get<double>() ==
-          doctest::Approx(mean_normalized_intensity(bench.last[1], spec.dark_hole)).epsilon(1e-12));
+          doctest::Approx(mean_normalized_intensity(bench.last[1], spec.dark_hole)).epsilon(1e-12).scale(0));
     CHECK(std::filesystem::exists(dir / "own" / "final_image_subbands.fits"));
 }
 

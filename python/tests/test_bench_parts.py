@@ -1,0 +1,145 @@
+"""What a real bench needs, from Python: satellite spots that find the star where the detector puts it, the placement's
+geometry, a bench behind files played by a Python thread (the same records as the bench in process), and command
+maps."""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from astropy.io import fits
+
+import darkhole as dh
+
+
+def spot_image(instrument, dm, patterns):
+    flat = np.zeros(dm.actuator_count)
+    return sum(dh.satellite_spot_image(instrument, flat, dh.cosine_command(dm, p)) for p in patterns)
+
+
+def test_satellite_spots_find_the_star_on_the_models_own_detector(tiny):
+    model = tiny["model"]
+    grid = model.focal_grid
+    instrument = dh.SimulatedInstrument(model)
+    patterns = [dh.CosinePattern(cycles=4.0, angle_rad=a, amplitude_m=5e-9) for a in (0.0, math.pi / 2)]
+    m = dh.measure_satellite_spots(spot_image(instrument, model.dm(), patterns), grid, patterns)
+    truth = dh.DetectorPlacement.of(grid)
+    # a detector that is the model's own grid: the star on its axis pixel, its sampling, no rotation
+    assert m.centre.x == pytest.approx(truth.star.x, abs=0.05)
+    assert m.centre.y == pytest.approx(truth.star.y, abs=0.05)
+    assert m.pixels_per_lambda_d == pytest.approx(grid.pixels_per_lambda_d, rel=0.01)
+    assert abs(m.rotation_rad) < math.radians(0.2)
+    assert len(m.spots) == 4 and instrument.images_taken == 6
+    assert m.placement.pixels_per_lambda_d == m.pixels_per_lambda_d
+    assert "SpotMeasurement(" in repr(m)
+
+
+def test_a_placement_maps_pixels_to_the_optics_by_its_rotation_and_sampling():
+    placement = dh.DetectorPlacement(dh.PixelPosition(40.3, 37.8), pixels_per_lambda_d=3.5, rotation_rad=math.radians(30))
+    assert placement.lambda_d(40.3, 37.8) == pytest.approx((0.0, 0.0), abs=1e-15)
+    # one λ/D along the detector's columns is that direction turned back by the rotation in the optics
+    x, y = placement.lambda_d(40.3 + 3.5, 37.8)
+    assert (x, y) == pytest.approx((math.cos(math.radians(30)), -math.sin(math.radians(30))), rel=1e-12)
+    moved = placement.moved(1.0, -2.0, 0.1)
+    assert (moved.star.x, moved.star.y, moved.rotation_rad) == pytest.approx((41.3, 35.8, math.radians(30) + 0.1))
+    grid = placement.detector_grid(64, 64)
+    # the detector grid's axis pixel is the star's
+    assert grid.x()[int(round(37.8)), int(round(40.3))] == pytest.approx((round(40.3) - 40.3) / 3.5, abs=1e-12)
+    with pytest.raises(dh.Error, match="DetectorPlacement pixels_per_lambda_d"):
+        dh.DetectorPlacement(dh.PixelPosition(0, 0), pixels_per_lambda_d=-1.0)
+
+
+def play_bench(outbox, inbox, instrument, stop):
+    """A bench in a Python thread: answers each command-<n>.fits with image-<n>.fits (n in 6 digits, SEQUENCE = n), until
+    `stop`."""
+    n = 1
+    while not stop.is_set() and not (outbox / "stop").exists():
+        command_file = outbox / f"command-{n:06d}.fits"
+        if not command_file.exists():
+            time.sleep(0.001)
+            continue
+        with fits.open(command_file) as f:
+            assert int(f[0].header["SEQUENCE"]) == n
+            command = np.asarray(f[0].data, dtype=np.float64).reshape(-1)
+        image = instrument.image(command)
+        dh.write_fits(inbox / f"image-{n:06d}.fits", image, {"SEQUENCE": n})
+        n += 1
+
+
+def test_a_bench_behind_files_played_in_python_gives_the_records_of_the_bench_in_process(tiny, tmp_path):
+    model, truth_model, hole = tiny["model"], tiny["truth_model"], tiny["hole"]
+
+    def loop(instrument):
+        estimator = dh.PairwiseEstimator(model, hole, tiny["probes"])
+        controller = dh.Efc(tiny["jacobian"], dh.TruncatedSvd(modes=60), gain=0.5)
+        return dh.run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), iterations=2)
+
+    outbox, inbox = tmp_path / "outbox", tmp_path / "inbox"
+    outbox.mkdir()
+    inbox.mkdir()
+    stop = threading.Event()
+    bench = threading.Thread(target=play_bench, args=(outbox, inbox, dh.SimulatedInstrument(truth_model), stop), daemon=True)
+    bench.start()
+    files = dh.FileExchangeInstrument(outbox, inbox, model.focal_grid, timeout_s=30.0)
+    try:
+        through_files = loop(files)
+    finally:
+        files.stop_bench()
+        stop.set()
+        bench.join(timeout=10)
+    in_process = loop(dh.SimulatedInstrument(truth_model))
+    assert [r.mean_normalized_intensity for r in through_files] == [r.mean_normalized_intensity for r in in_process]
+    assert files.images_taken == files.sequence == 1 + 2 * (2 * len(tiny["probes"]) + 1)
+    # an image that never comes: the timeout, by name
+    (tmp_path / "late_out").mkdir()
+    (tmp_path / "late_in").mkdir()
+    late = dh.FileExchangeInstrument(tmp_path / "late_out", tmp_path / "late_in", model.focal_grid, timeout_s=0.05)
+    with pytest.raises(dh.Error, match="image-000001.fits: expected the bench's image within"):
+        late.image(model.flat_command())
+
+
+def test_a_command_map_is_its_matrix_and_offset_and_reads_from_fits(tmp_path):
+    rng = np.random.default_rng(5)
+    matrix, offset = rng.standard_normal((7, 5)), rng.standard_normal(7)
+    heights = rng.standard_normal(5)
+    mapped = dh.LinearCommandMap(matrix, offset)
+    np.testing.assert_allclose(mapped(heights), matrix @ heights + offset, rtol=1e-14, atol=1e-14)
+    assert (mapped.heights, mapped.outputs) == (5, 7)
+    dh.write_fits(tmp_path / "map.fits", matrix)
+    read = dh.read_command_map(tmp_path / "map.fits", 5)
+    np.testing.assert_array_equal(read.matrix, matrix)
+    with pytest.raises(dh.Error, match="NAXIS1 = 6"):
+        dh.read_command_map(tmp_path / "map.fits", 6)
+    with pytest.raises(dh.Error, match="LinearCommandMap heights"):
+        mapped(np.zeros(4))
+
+
+def test_two_dms_in_one_plane_act_as_one_and_a_dm_out_of_it_is_propagated(tiny):
+    model = tiny["model"]
+    grid = dh.PupilGrid(64, 8.0)
+    geometry = dh.DmGeometry(actuators_across=13, pitch=1.0 / 12.0)
+    pupil = dh.circular_aperture(grid)
+    stop = dh.lyot_stop(grid, 0.96, 0.20, 0.0)
+    ones = np.ones_like(pupil)
+    dm = dh.DeformableMirror(grid, geometry)
+
+    def two(distance_m):
+        return dh.OpticalModel(grid, model.focal_grid, pupil, ones, stop, 2.15, [dh.PlacedDm(dm, 0.0), dh.PlacedDm(dm, distance_m)],
+                               beam_diameter_m=0.04)
+
+    in_plane = two(0.0)
+    assert in_plane.dm_count == 2 and in_plane.actuator_count == 2 * model.actuator_count
+    poke = np.zeros(model.actuator_count)
+    poke[6 * 13 + 4] = 20e-9
+    zero = np.zeros(model.actuator_count)
+    # heights on either DM of one plane: the one-DM model's field for them (two constructions of the same bench)
+    one = model.detector_field(poke)
+    for command in (np.concatenate([poke, zero]), np.concatenate([zero, poke])):
+        np.testing.assert_allclose(in_plane.detector_field(command), one, rtol=0, atol=1e-12 * np.abs(one).max())
+    # 0.3 m after the pupil on a 40 mm beam the second DM's phase also turns into amplitude: another field
+    out = two(0.3)
+    assert out.dm_distance_m(1) == 0.3 and out.beam_diameter_m == 0.04
+    far = out.detector_field(np.concatenate([zero, poke]))
+    assert np.abs(far - one).max() > 1e-3 * np.abs(one).max()
+    assert "PlacedDm(" in repr(dh.PlacedDm(dm, 0.3))
