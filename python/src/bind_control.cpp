@@ -709,11 +709,9 @@ as relinearization(model, hole) the Jacobian).)");
              "patch_propagation: \"where_cheaper\", \"always\" or \"never\")")
         .def(py::init([](const Polychromatic& band, const CalibrationBasis& basis, const std::optional<CalibrationOptions>& options,
                          const std::string& sub_band_model) {
-            if (sub_band_model != "centre" && sub_band_model != "wavelengths")
-                detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", sub_band_model, "\"");
+            const SubBandFit fit = sub_band_fit_from(sub_band_model);
             py::gil_scoped_release release;
-            return Calibration(band, basis, options.value_or(CalibrationOptions{}), std::nullopt,
-                               sub_band_model == "centre" ? SubBandFit::centre : SubBandFit::wavelengths);
+            return Calibration(band, basis, options.value_or(CalibrationOptions{}), std::nullopt, fit);
         }), py::arg("band_model"), py::arg("basis"), py::arg("options") = py::none(), py::arg("sub_band_model") = "centre",
              "One set of maps fitted through every sub-band's model to a camera per sub-band: exposures are (command, cube) with a "
              "(sub-bands, rows, columns) cube; sub_band_model: each sub-band modelled at its centre (\"centre\") or at its wavelengths")
@@ -726,10 +724,8 @@ as relinearization(model, hole) the Jacobian).)");
              "makes calibrate() search first on `coarse_model` (the same optics on a coarser pupil grid, e.g. half the pixels), on this "
              "calibration's basis functions sampled there, then refine on this model")
         .def("search_first_on", [](Calibration& c, const Polychromatic& coarse, const std::string& sub_band_model) {
-            if (sub_band_model != "centre" && sub_band_model != "wavelengths")
-                detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", sub_band_model, "\"");
             c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.reference().pupil_grid()), c.options(), std::nullopt,
-                                          sub_band_model == "centre" ? SubBandFit::centre : SubBandFit::wavelengths));
+                                          sub_band_fit_from(sub_band_model)));
         }, py::arg("coarse_band_model"), py::arg("sub_band_model") = "centre",
              "the same over a band: search first on the band of a coarser model (with the sub-band model of this calibration)")
         .def_property_readonly("model", &Calibration::model, "the model with the calibrated aberrations")

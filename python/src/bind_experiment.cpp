@@ -38,16 +38,6 @@ std::vector<std::string> overrides_of(const py::dict& set) {
     return overrides;
 }
 
-/// Each camera's share of the light in the spec's bench: one camera in one wavelength and with broadband probing,
-/// else one per sub-band.
-std::vector<double> camera_weights(const ExperimentSpec& spec) {
-    if (!spec.broadband() || spec.control.estimator_mode == "broadband") return {1.0};
-    const Band band = spec.band();
-    std::vector<double> weights;
-    for (const SubBand& s : band.sub_bands()) weights.push_back(s.weight());
-    return weights;
-}
-
 ExperimentSpec spec_from_file(const std::filesystem::path& path, const py::dict& set) { return spec_from_toml(ConfigFile(path, overrides_of(set))); }
 
 /// A configuration from keywords, one per section: a dict of keys (a list of dicts for [[dm]] tables), written as TOML
@@ -159,7 +149,7 @@ void bind_experiment(py::module_& m) {
             const CalibrationSettings& c = s.control.calibration;
             py::dict d;
             d["enabled"] = c.enabled, d["after"] = c.after, d["every"] = c.every, d["basis"] = c.basis, d["refinement"] = c.refinement;
-            d["exposures"] = c.exposures, d["sub_band_model"] = c.sub_band_fit == SubBandFit::centre ? "centre" : "wavelengths";
+            d["exposures"] = c.exposures, d["sub_band_model"] = sub_band_fit_name(c.sub_band_fit);
             d["coarse_binning"] = c.coarse_binning, d["relinearize_controller"] = c.relinearize_controller;
             return d;
         }, "The calibration's schedule as read: enabled, after, every, basis, refinement, exposures, sub_band_model, coarse_binning, "
@@ -175,7 +165,7 @@ void bind_experiment(py::module_& m) {
              "ModelCalibration.search_first_on; None without a coarse search.")
         .def("calibration_basis", [](const ExperimentSpec& s, const Model& model) { return s.calibration_basis(model); }, py::arg("model"),
              "The basis the experiment fits its maps on, for `model` (its DM, its entrance amplitude).")
-        .def_property_readonly("camera_weights", &camera_weights,
+        .def_property_readonly("camera_weights", &ExperimentSpec::camera_weights,
                                "Each camera's share of the light: [1.0] for one camera, one per sub-band over a band with a camera per "
                                "sub-band (the planes an instrument's image(command) returns).")
         .def("simulated_bench", &simulated_bench,
@@ -204,7 +194,7 @@ void bind_experiment(py::module_& m) {
             if (!report.is_none()) o.report = [report](const std::string& line) { report(line); };
             if (instrument.is_none()) return run_experiment(spec, o);
             if (py::isinstance<FunctionInstrument>(instrument)) return run_experiment(spec, instrument.cast<FunctionInstrument&>(), o);
-            FunctionInstrument own = python_instrument(instrument, camera_weights(spec), "run_experiment instrument", "FunctionInstrument");
+            FunctionInstrument own = python_instrument(instrument, spec.camera_weights(), "run_experiment instrument", "FunctionInstrument");
             return run_experiment(spec, own, o);
         },
         py::arg("spec"), py::arg("out"), py::arg("resume") = false, py::arg("checkpoint") = true, py::arg("cache_dir") = py::none(),

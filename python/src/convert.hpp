@@ -76,6 +76,15 @@ inline Field to_field(py::handle obj, const std::string& name, Eigen::Index rows
     return out;
 }
 
+/// `[calibration] sub_band_model`'s names: each sub-band modelled at its centre, or at its wavelengths.
+inline SubBandFit sub_band_fit_from(const std::string& name) {
+    if (name == "centre") return SubBandFit::centre;
+    if (name == "wavelengths") return SubBandFit::wavelengths;
+    detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", name, "\"");
+}
+/// The name of a `SubBandFit`, as `sub_band_fit_from` reads it.
+inline std::string sub_band_fit_name(SubBandFit fit) { return fit == SubBandFit::centre ? "centre" : "wavelengths"; }
+
 /// An exposure's images: a 2-D float64 array for one camera, a (cameras, rows, columns) cube for several (copies).
 inline std::vector<Image> to_images(py::handle obj, const std::string& name, std::size_t cameras, Eigen::Index rows, Eigen::Index cols) {
     if (cameras == 1) return {to_image(obj, name, rows, cols)};

@@ -231,7 +231,8 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
     std::vector<ContrastCurve> curves;
     Vector previous = model.flat_command();
     double previous_mean = 0;
-    const std::vector<double> weights = sub_band_weights(x.band());
+    const Band band = x.band();
+    const std::vector<double> weights = sub_band_weights(band);
     const auto observer = [&](const IterationRecord& r) {
         Image true_image = r.image;  // a bench's own image, or below the simulation's noiseless one
         json sub_band_means = json::array();
@@ -375,7 +376,7 @@ json run_loop(const ExperimentSpec& x, const RunOptions& o, Session& report, con
                                    .y_label = "1σ normalised intensity"};
             for (std::size_t b = 0; b < last_sub_bands.size(); ++b) {
                 char label[64];
-                std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, x.band().sub_bands()[b].center_m * 1e9);
+                std::snprintf(label, sizeof label, "sub-band %zu (%.0f nm)", b + 1, band.sub_bands()[b].center_m * 1e9);
                 plot_image(out / ("final_image_subband_" + std::to_string(b + 1) + ".png"), last_sub_bands[b],
                            focal_plot(x, std::string("After correction, ") + label));
                 const ContrastCurve curve = contrast_curve(last_sub_bands[b], x.dark_hole);
@@ -1259,14 +1260,8 @@ FunctionInstrument simulated_bench_of(const ExperimentSpec& spec) {
         out.resume = [shared](long images) { shared->resume_after(images); };
         return out;
     };
-    if (!spec.broadband()) return made(simulated_instrument(spec, model), {1.0});
-    BroadbandInstrument<C> band = simulated_band_instrument(spec, model);
-    std::vector<double> weights{1.0};
-    if (band.camera() == BandCamera::per_sub_band) {
-        weights.clear();
-        for (const SubBand& s : band.truth().band().sub_bands()) weights.push_back(s.weight());
-    }
-    return made(std::move(band), std::move(weights));
+    if (!spec.broadband()) return made(simulated_instrument(spec, model), spec.camera_weights());
+    return made(simulated_band_instrument(spec, model), spec.camera_weights());
 }
 
 using PhaseMask = PhaseMaskCoronagraph<AnyPhaseMask>;

@@ -378,6 +378,15 @@ struct ExperimentSpec {
     [[nodiscard]] Band band() const {
         return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
     }
+    /// Each camera's share of the light in the simulated bench: {1} for one camera (one wavelength, or broadband
+    /// probing), else one per sub-band of `band()`.
+    [[nodiscard]] std::vector<double> camera_weights() const {
+        if (!broadband() || control.estimator_mode == "broadband") return {1.0};
+        const Band simulated = band();  // kept: a range over a temporary's member would dangle
+        std::vector<double> weights;
+        for (const SubBand& s : simulated.sub_bands()) weights.push_back(s.weight());
+        return weights;
+    }
     /// The basis the calibration fits the aberrations on.
     template <class C>
     [[nodiscard]] CalibrationBasis calibration_basis(const OpticalModel<C>& model) const {
