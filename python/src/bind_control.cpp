@@ -632,6 +632,8 @@ as relinearization(model, hole) the Jacobian).)");
         .def_readonly("evaluations", &CalibrationReport::evaluations, "evaluations of the cost on the model")
         .def_readonly("coarse_iterations", &CalibrationReport::coarse_iterations, "L-BFGS iterations on the coarse model first (0: none)")
         .def_readonly("coarse_evaluations", &CalibrationReport::coarse_evaluations, "evaluations of the cost on the coarse model")
+        .def_readonly("coarse_kept", &CalibrationReport::coarse_kept,
+                      "whether the coarse search's maps were kept (the model found them better than its start; false when none ran)")
         .def_readonly("exposures", &CalibrationReport::exposures, "exposures fitted")
         .def_readonly("patch_exposures", &CalibrationReport::patch_exposures, "of those, the ones propagated as patches")
         .def_readonly("data_points", &CalibrationReport::data_points, "pixels × exposures compared, less the ones left out")

@@ -235,7 +235,8 @@ def test_a_calibration_searched_first_on_a_coarser_model_hands_its_maps_on(tiny)
         assert report.coarse_iterations == alone_report.iterations
         assert report.iterations <= refine
         assert report.stop.startswith("coarse search")
-        if refine == 0:
+        if refine == 0:  # the coarse maps themselves: kept
+            assert report.coarse_kept
             assert np.array_equal(two_step.coefficients, alone.coefficients)
     # a coarse model of another pupil is refused, naming what was expected
     other = dh.PupilGrid(32, 4.0)

@@ -185,6 +185,46 @@ TEST_CASE("a basis on a binned grid: the same functions, the maps binned, and ba
                          doctest::Contains("ModelCalibration::search_first_on coarse"), Error);
 }
 
+TEST_CASE("calibration: a coarse search whose maps the model does not keep is the last one") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const CalibrationBasis dm = CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
+    std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) exposures.push_back({p, truth.normalized_intensity(p)});
+    // the model near its own optimum, and a coarse calibration of optics that believe 1 rad rms more phase than the
+    // model's: its fit moves the maps towards another optimum, which this model's cost finds worse
+    ModelCalibration converged(model, dm, {.max_iterations = 40});
+    const Vector start = converged.calibrate(exposures).coefficients;
+    const Image offset = random_sinusoids(bench.pupil_grid, bench.pupil, 3, 8, 1.0, 11);
+    const auto misled = model.with_aberrations({.log_amplitude = {}, .phase = offset});
+    const int refine = 4;
+    ModelCalibration two_step(model, dm, {.max_iterations = 50, .refine_iterations = refine});
+    two_step.search_first_on(ModelCalibration(misled, dm, {.max_iterations = 10}));
+    two_step.set_coefficients(start);
+    const CalibrationReport first = two_step.calibrate(exposures);
+    CHECK(first.coarse_evaluations > 0);
+    CHECK_FALSE(first.coarse_kept);
+    // the next calibration searches on the model alone, for the refining iterations: the search a calibration with
+    // no coarse one makes from the same start, bit for bit
+    const Vector second_start = two_step.coefficients();
+    const CalibrationReport second = two_step.calibrate(exposures);
+    CHECK(second.coarse_evaluations == 0);
+    CHECK_FALSE(second.coarse_kept);
+    CHECK(second.stop.find("no coarse search") == 0);
+    ModelCalibration alone(model, dm, {.max_iterations = refine});
+    alone.set_coefficients(second_start);
+    const CalibrationReport plain = alone.calibrate(exposures);
+    CHECK(second.iterations == plain.iterations);
+    CHECK((second.coefficients.array() == plain.coefficients.array()).all());
+    // a new coarse calibration searches again, and one of the model's own optics is kept from the ideal model
+    two_step.search_first_on(ModelCalibration(model, dm, {.max_iterations = 10}));
+    two_step.set_coefficients(Vector::Zero(start.size()));
+    const CalibrationReport third = two_step.calibrate(exposures);
+    CHECK(third.coarse_evaluations > 0);
+    CHECK(third.coarse_kept);
+}
+
 TEST_CASE("calibration cost: the analytic gradient matches central differences, for both priors") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

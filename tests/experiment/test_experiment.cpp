@@ -238,6 +238,14 @@ TEST_CASE("[calibration] search_pupil_pixels: the coarse search it sets up, and 
     CHECK(patches("\"always\"") == CalibrationOptions::Patches::always);
     CHECK(patches("\"never\"") == CalibrationOptions::Patches::never);
     CHECK_THROWS_WITH_AS(patches("\"sometimes\""), doctest::Contains("calibration.patch_propagation"), ConfigError);
+    // the searches' tolerance: the library's by default, a fraction in [1e-15, 1) otherwise
+    const auto tolerance = [&](const std::string& value) {
+        return spec_from_toml(ConfigFile(file, {"calibration.tolerance=" + value})).control.calibration.options.tolerance;
+    };
+    CHECK(spec.control.calibration.options.tolerance == CalibrationOptions{}.tolerance);
+    CHECK(tolerance("3e-2") == 3e-2);
+    for (const std::string bad : {"0", "1", "-1e-3", "nan"})
+        CHECK_THROWS_WITH_AS(tolerance(bad), doctest::Contains("calibration.tolerance: expected a relative decrease in [1e-15, 1)"), ConfigError);
 }
 
 TEST_CASE("[control] method = \"adjoint\": the run takes the steps of the Tikhonov EFC run without its Jacobian, and what it refuses") {

@@ -228,6 +228,9 @@ struct CalibrationReport {
     int coarse_iterations = 0;
     /// Evaluations of the cost on the coarse model.
     int coarse_evaluations = 0;
+    /// Whether the coarse search's maps were kept (this model found them better than its start); false too when no
+    /// coarse search ran.
+    bool coarse_kept = false;
     /// Exposures fitted.
     Eigen::Index exposures = 0;
     /// Of those, the ones propagated as a patch relative to another (`CalibrationOptions::patch_propagation`).
@@ -462,6 +465,7 @@ public:
     /// coefficients), then refine on this model for at most `options().refine_iterations`. Binning a 256-pixel
     /// pupil by 2 makes each evaluation about 3× cheaper, and on the SPHERE case the maps it finds are as close to the
     /// truth; too coarse a sampling (48 pixels for SPHERE's 40 actuators) finds wrong maps: measure before using it.
+    /// Once this model finds a coarse fit's maps worse than its start, the later calibrations search on it alone.
     void search_first_on(ModelCalibration coarse) {
         detail::require(coarse.basis().size() == basis_.size(), "ModelCalibration::search_first_on coarse",
                         "a calibration on the same basis functions (CalibrationBasis::on_grid)", coarse.basis().size());
@@ -469,6 +473,7 @@ public:
                         "a calibration of the same images (detector grid and cameras)");
         detail::require(!coarse.coarse_, "ModelCalibration::search_first_on coarse", "a calibration without a coarse search of its own");
         coarse_.reset(std::move(coarse));
+        coarse_rejected_ = false;
     }
 
     /// Fits the aberrations to `exposures`, starting from the current coefficients; the believed model becomes the
@@ -490,16 +495,24 @@ public:
         report.evaluations = 1;
         double cost = report.initial_cost;
         int iterations = options_.max_iterations;
-        if (coarse_) {
+        if (coarse_ && coarse_rejected_) {
+            report.stop = "no coarse search (the last one's maps were not kept)";
+            iterations = options_.refine_iterations;
+        } else if (coarse_) {
             coarse_->set_coefficients(x);
             const CalibrationReport c = coarse_->calibrate(exposures, progress);
             report.coarse_iterations = c.iterations;
             report.coarse_evaluations = c.evaluations;
             report.stop = "coarse search: " + c.stop;
-            // the coarse fit's maps are kept only if this model agrees they are better
+            // the coarse fit's maps are kept only if this model agrees they are better; once it does not, the maps are
+            // nearer this model's optimum than the coarse model's is, and the later calibrations search on this model
+            // alone (in the main job over seeds 1-10, no coarse search after a refused one was kept: the same records
+            // without them)
             const double coarse_cost = evaluate(data, c.coefficients, gradient);
             ++report.evaluations;
-            if (coarse_cost < cost) x = c.coefficients, cost = coarse_cost;
+            report.coarse_kept = coarse_cost < cost;
+            if (report.coarse_kept) x = c.coefficients, cost = coarse_cost;
+            else coarse_rejected_ = true;
             iterations = options_.refine_iterations;
         }
         if (progress) progress(cost);
@@ -1047,8 +1060,10 @@ private:
     std::vector<detail::CalibrationCamera<C>> cameras_;
     // over a band: the band's model with the calibrated aberrations
     std::optional<typename detail::BandModelOf<C>::type> believed_band_;
-    // the calibration `search_first_on` set (a copy of this one copies it too)
+    // the calibration `search_first_on` set (a copy of this one copies it too), and whether its last result was
+    // not kept (it then searches no more; not in a loop's checkpoint: a resumed loop tries one coarse search again)
     detail::Owned<ModelCalibration> coarse_;
+    bool coarse_rejected_ = false;
     // with patches: one per camera wavelength (immutable, shared by copies)
     std::vector<std::shared_ptr<const Imaging>> imaging_;
 };

@@ -1006,7 +1006,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures", "sub_band_model", "search_pupil_pixels",
-                                             "refine_iterations", "relinearize_controller", "patch_propagation"});
+                                             "refine_iterations", "tolerance", "relinearize_controller", "patch_propagation"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -1033,6 +1033,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     cal.coarse_binning = search_pixels > 0 && search_pixels < pupil_pixels ? static_cast<int>(pupil_pixels / search_pixels) : 1;
     co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
                                                           "0 to 100000 optimiser iterations"));
+    co.tolerance = cal_s.number("tolerance", co.tolerance, [](double v) { return v >= 1e-15 && v < 1; }, "a relative decrease in [1e-15, 1)");
     cal.relinearize_controller = cal_s.boolean("relinearize_controller", true);
     const std::string patches = cal_s.choice("patch_propagation", "where_cheaper", {"where_cheaper", "always", "never"});
     co.patch_propagation = patches == "always"  ? CalibrationOptions::Patches::always
@@ -1121,7 +1122,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
                           {"sub_band_model", sub_band_model}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
-                          {"refine_iterations", co.refine_iterations}, {"relinearize_controller", cal.relinearize_controller},
+                          {"refine_iterations", co.refine_iterations}, {"tolerance", co.tolerance}, {"relinearize_controller", cal.relinearize_controller},
                           {"patch_propagation", patches}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
