@@ -215,10 +215,15 @@ inline FunctionInstrument python_instrument(const py::object& obj, std::vector<d
         return to_images(obj.attr("image")(to_numpy(command)), cameras == 1 ? "instrument.image(command)" : "instrument.image(command) over the band",
                          cameras, rows, cols);
     }, std::move(weights));
-    if (py::hasattr(obj, "images_taken"))
-        out.count = [obj] {
+    if (py::hasattr(obj, "images_taken"))  // a property by the accessor rule; a method is taken too, as for focal_grid
+        out.count = [obj, name] {
             py::gil_scoped_acquire gil;
-            return obj.attr("images_taken").cast<long>();
+            py::object taken = obj.attr("images_taken");
+            if (PyCallable_Check(taken.ptr())) taken = taken();
+            if (!py::isinstance<py::int_>(taken) || py::isinstance<py::bool_>(taken))
+                detail::fail(name + ".images_taken", "an integer count of exposures (a property, or a method returning it)", "an object of type ",
+                             std::string(py::str(py::type::of(taken).attr("__name__"))));
+            return taken.cast<long>();
         };
     if (py::hasattr(obj, "resume_after"))
         out.resume = [obj](long images) {

@@ -127,6 +127,23 @@ def test_a_python_instrument_that_returns_the_wrong_images_is_refused_by_name(tm
         dh.run_experiment(perfect, out=tmp_path / "perfect", instrument=PythonBench(perfect))
 
 
+def test_an_instruments_count_may_be_a_property_or_a_method_and_must_be_an_integer(tmp_path):
+    spec = small_spec()
+
+    class CountingMethod(PythonBench):
+        def images_taken(self):  # a method where the accessor rule has a property
+            return 1000 + self.calls
+
+    run = dh.run_experiment(spec, out=tmp_path / "method", checkpoint=False, instrument=CountingMethod(spec))
+    assert run.summary["images_taken"] == 1000 + 1 + 2 * 5
+
+    class CountingInWords(PythonBench):
+        images_taken = "eleven"
+
+    with pytest.raises(dh.Error, match=r"images_taken: expected an integer count of exposures.*got an object of type str"):
+        dh.run_experiment(spec, out=tmp_path / "words", checkpoint=False, instrument=CountingInWords(spec))
+
+
 def test_a_python_band_camera_drives_the_band_loop_as_the_simulated_one(tmp_path):
     # the loop of the library's parts over a band: the simulated cameras called in C++, or behind a Python class that
     # returns their cubes; the same records
