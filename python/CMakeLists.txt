@@ -16,7 +16,7 @@ set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
 # The bindings compile as an object library (one unity batch: the six sources instantiate the same darkhole and
 # Eigen templates, which a batch compiles once; their file-local helpers have distinct names), linked to interface
 # targets only, so they start compiling at once instead of waiting for the compiled experiment the module links.
-add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_band.cpp src/bind_instrument.cpp src/bind_experiment.cpp)
+add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_band.cpp src/bind_instrument.cpp src/bind_registration.cpp src/bind_experiment.cpp)
 target_link_libraries(darkhole_python_objects PUBLIC darkhole::experiment pybind11::module)
 target_compile_definitions(darkhole_python_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED DARKHOLE_VERSION="${PROJECT_VERSION}")
 set_target_properties(darkhole_python_objects PROPERTIES POSITION_INDEPENDENT_CODE ON CXX_VISIBILITY_PRESET hidden

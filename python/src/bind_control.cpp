@@ -120,16 +120,6 @@ std::vector<RadialWeight> rings_from(const std::vector<std::tuple<double, double
     return out;
 }
 
-/// A 1-D complex128 array of finite values as a `ComplexVector` (a copy).
-ComplexVector to_complex_vector(py::handle obj, const std::string& name) {
-    const auto a = py::array_t<std::complex<double>>(checked_array(obj, name, 1, true));
-    const auto v = a.unchecked<1>();
-    ComplexVector out(v.shape(0));
-    for (py::ssize_t i = 0; i < v.shape(0); ++i) out(i) = v(i);
-    detail::require(out.allFinite(), name, "finite values");
-    return out;
-}
-
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
@@ -256,6 +246,13 @@ void bind_control(py::module_& m) {
             py::gil_scoped_release release;
             return Pairwise(model, dark_hole, std::move(p), options);
         }), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
+        .def(py::init([](const Model& model, const Registration& registration, const std::vector<py::object>& probes, const PairwiseOptions& options) {
+            std::vector<Vector> p;
+            for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
+            py::gil_scoped_release release;
+            return Pairwise(model, registration, std::move(p), options);
+        }), py::arg("model"), py::arg("registration"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
+             "the same on a placed detector: the model's probe fields resampled at the registration's dark-hole pixels, images from that detector")
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"), "takes the ± probe images from the instrument and estimates")
         .def_property_readonly("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)")
         .def_property_readonly("flagged_count", &Pairwise::flagged_count, "dark-hole pixels flagged as ill-conditioned")
@@ -298,6 +295,18 @@ void bind_control(py::module_& m) {
     }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
           "The Jacobian around a command, through the fast plan, on all cores. progress: called with (columns done, columns) as they "
           "finish (darkhole.progress.bar draws it)");
+    m.def("jacobian", [](const Model& model, const Registration& registration, const py::object& command, const py::object& progress) {
+        const Vector c = to_vector(command, "jacobian command", model.actuator_count());
+        const PythonProgress hook(progress);
+        Jacobian g;
+        {
+            py::gil_scoped_release release;
+            g = jacobian(model, registration, c, hook.as<JacobianProgress>());
+        }
+        hook.rethrow();
+        return g;
+    }, py::arg("model"), py::arg("registration"), py::arg("command"), py::arg("progress") = py::none(),
+          "The same at the detector pixels of a registration's dark hole: the model-region Jacobian resampled.");
     py::class_<JacobianPlan<LyotCoronagraph>>(m, "JacobianPlan", "What every Jacobian of a coronagraph shares; call it for each DM state or aberrations.")
         .def(py::init([](const Model& model, const Region& dark_hole) {
             py::gil_scoped_release release;
@@ -501,8 +510,13 @@ void bind_control(py::module_& m) {
         return JacobianHook{band_relinearization(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
     }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
           "The same over a band: band_jacobian around each command (weights as band_jacobian's).");
+    m.def("relinearization", [](const Model& model, const Registration& registration) { return JacobianHook{relinearization(model, registration)}; },
+          py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(), "The same on a placed detector: each Jacobian resampled at its dark-hole pixels.");
     m.def("model_field", [](const Model& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; }, py::arg("model"),
           py::arg("dark_hole"), py::keep_alive<0, 1>(), "The loop's `model_field` for `model` over `dark_hole`.");
+    m.def("model_field", [](const Model& model, const Registration& registration) { return FieldHook{model_field(model, registration)}; },
+          py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(),
+          "The same on a placed detector: the field resampled at the registration's dark-hole pixels.");
     m.def("model_field", [](const Polychromatic& model, const Region& dark_hole, std::vector<double> weights) {
         return FieldHook{band_model_field(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
     }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
@@ -677,10 +691,14 @@ as relinearization(model, hole) the Jacobian).)");
 
     py::class_<Calibration>(m, "ModelCalibration",
                             "Learns the instrument: fits the model's entrance log-amplitude and phase to images and their DM commands (L-BFGS).")
+        .def(py::init([](const Model& model, const CalibrationBasis& basis, const Registration& registration, const CalibrationOptions& options) {
+            return Calibration(model, basis, registration, options);
+        }), py::arg("model"), py::arg("basis"), py::arg("registration"), py::arg("options") = CalibrationOptions{},
+             "on a placed detector: images from that detector, compared at registration.dark_hole's pixels (e.g. Registration.coverable_region's)")
         .def(py::init([](const Model& model, const std::variant<std::string, CalibrationBasis>& basis, int refinement, const std::optional<CalibrationOptions>& options,
                          std::optional<double> phase_rms_rad, std::optional<double> log_amplitude_rms, std::optional<bool> fit_log_amplitude,
                          std::optional<int> max_iterations, std::optional<double> peak_photons, std::optional<double> read_noise_e,
-                         std::optional<int> refine_iterations, const std::optional<std::string>& patch_propagation) {
+                         std::optional<int> refine_iterations, const std::optional<std::string>& patch_propagation, const std::optional<Region>& fit_region) {
             CalibrationOptions o = options.value_or(CalibrationOptions{});
             if (phase_rms_rad) o.phase_rms_rad = *phase_rms_rad;
             if (log_amplitude_rms) o.log_amplitude_rms = *log_amplitude_rms;
@@ -690,25 +708,25 @@ as relinearization(model, hole) the Jacobian).)");
             if (read_noise_e) o.read_noise_e = *read_noise_e;
             if (refine_iterations) o.refine_iterations = *refine_iterations;
             if (patch_propagation) o.patch_propagation = patches_from(*patch_propagation);
-            if (const auto* given = std::get_if<CalibrationBasis>(&basis)) return Calibration(model, *given, o);
+            if (const auto* given = std::get_if<CalibrationBasis>(&basis)) return Calibration(model, *given, o, fit_region);
             const std::string& name = std::get<std::string>(basis);
             const Image support = (model.entrance_amplitude() > 0).cast<double>();
-            if (name == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o);
-            if (name == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o);
+            if (name == "fine") return Calibration(model, CalibrationBasis::finer_than(model.dm(), support, refinement), o, fit_region);
+            if (name == "dm") return Calibration(model, CalibrationBasis::influence_functions(model.dm(), support), o, fit_region);
             if (name == "pixels") {
                 o.prior = CalibrationOptions::Prior::power_law;
-                return Calibration(model, CalibrationBasis::pixels(model.pupil_grid(), support), o);
+                return Calibration(model, CalibrationBasis::pixels(model.pupil_grid(), support), o, fit_region);
             }
             detail::fail("ModelCalibration basis", "a CalibrationBasis, or \"fine\", \"dm\" or \"pixels\"", "\"", name, "\"");
         }), py::arg("model"), py::arg("basis") = "fine", py::arg("refinement") = 2, py::arg("options") = py::none(),
              py::arg("phase_rms_rad") = py::none(), py::arg("log_amplitude_rms") = py::none(), py::arg("fit_log_amplitude") = py::none(),
              py::arg("max_iterations") = py::none(), py::arg("peak_photons") = py::none(), py::arg("read_noise_e") = py::none(),
-             py::arg("refine_iterations") = py::none(), py::arg("patch_propagation") = py::none(),
+             py::arg("refine_iterations") = py::none(), py::arg("patch_propagation") = py::none(), py::arg("fit_region") = py::none(),
              "basis: a CalibrationBasis, or by name: Gaussians `refinement` times as dense as the DM's actuators (\"fine\"), the DM's "
              "influence functions (\"dm\"), or pupil pixels (\"pixels\", with the power-law prior); "
              "options: a CalibrationOptions (default: CalibrationOptions()); the keywords, when given, take precedence over it "
              "(refine_iterations: after a coarse search, search_first_on, the search's iterations at most on this model; "
-             "patch_propagation: \"where_cheaper\", \"always\" or \"never\")")
+             "patch_propagation: \"where_cheaper\", \"always\" or \"never\"; fit_region: the detector pixels compared, default all)")
         .def(py::init([](const Polychromatic& band, const CalibrationBasis& basis, const std::optional<CalibrationOptions>& options,
                          const std::string& sub_band_model) {
             const SubBandFit fit = sub_band_fit_from(sub_band_model);

@@ -1,42 +1,11 @@
-// What driving a real bench needs, for Python: the detector's placement against the optics and the satellite spots
-// that measure it, the bench behind files, and command maps from heights to the hardware's own commands.
+// What driving a real bench needs, for Python: the satellite spots that measure the detector's placement (bound with
+// the registration), the bench behind files, and command maps from heights to the hardware's own commands.
 
 #include "convert.hpp"
 
 namespace darkhole::python {
 
 void bind_instrument(py::module_& m) {
-    py::class_<PixelPosition>(m, "PixelPosition", "A detector position in pixels: x along the columns, y along the rows.")
-        .def(py::init([](double x, double y) { return PixelPosition{x, y}; }), py::arg("x") = 0.0, py::arg("y") = 0.0)
-        .def_readwrite("x", &PixelPosition::x)
-        .def_readwrite("y", &PixelPosition::y)
-        .def("__repr__", [](const PixelPosition& p) { return repr_of("PixelPosition", {{"x", repr_value(p.x)}, {"y", repr_value(p.y)}}); });
-
-    py::class_<DetectorPlacement>(m, "DetectorPlacement",
-                                  "Where a detector's pixels sit on the optics' focal plane: the star's pixel, the sampling, and the detector's "
-                                  "rotation against the optics' axes (counter-clockwise), as satellite spots measure them.")
-        .def(py::init([](const PixelPosition& star, double pixels_per_lambda_d, double rotation_rad) {
-            DetectorPlacement p{star, pixels_per_lambda_d, rotation_rad};
-            p.validate();
-            return p;
-        }), py::arg("star"), py::arg("pixels_per_lambda_d"), py::arg("rotation_rad") = 0.0)
-        .def_static("of", &DetectorPlacement::of, py::arg("grid"), "the placement of a detector that is exactly `grid`")
-        .def("moved", &DetectorPlacement::moved, py::arg("dx_px"), py::arg("dy_px"), py::arg("turn_rad"),
-             "this placement with the star moved by (dx_px, dy_px) and the detector turned by turn_rad further")
-        .def("lambda_d", [](const DetectorPlacement& p, double col, double row) {
-            const FocalPosition f = p.lambda_d(col, row);
-            return std::make_tuple(f.x, f.y);
-        }, py::arg("col"), py::arg("row"), "the optics' focal-plane position (x, y in λ/D) a detector position sees")
-        .def("detector_grid", &DetectorPlacement::detector_grid, py::arg("rows"), py::arg("cols"),
-             "the detector's own grid: images from this detector, and dark holes drawn on them, live on it")
-        .def_readonly("star", &DetectorPlacement::star)
-        .def_readonly("pixels_per_lambda_d", &DetectorPlacement::pixels_per_lambda_d)
-        .def_readonly("rotation_rad", &DetectorPlacement::rotation_rad)
-        .def("__repr__", [](const DetectorPlacement& p) {
-            return repr_of("DetectorPlacement", {{"star", "PixelPosition(x=" + repr_value(p.star.x) + ", y=" + repr_value(p.star.y) + ")"},
-                                                 {"pixels_per_lambda_d", repr_value(p.pixels_per_lambda_d)}, {"rotation_rad", repr_value(p.rotation_rad)}});
-        });
-
     py::class_<CosinePattern>(m, "CosinePattern", "A cosine on the DM: `cycles` per pupil diameter at `angle_rad`, `amplitude_m` high, phase `phase_rad`.")
         .def(py::init([](double cycles, double angle_rad, double amplitude_m, double phase_rad) {
             return CosinePattern{.cycles = cycles, .angle_rad = angle_rad, .amplitude_m = amplitude_m, .phase_rad = phase_rad};

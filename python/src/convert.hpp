@@ -76,6 +76,16 @@ inline Field to_field(py::handle obj, const std::string& name, Eigen::Index rows
     return out;
 }
 
+/// A 1-D complex128 array of finite values as a `ComplexVector` (a copy).
+inline ComplexVector to_complex_vector(py::handle obj, const std::string& name) {
+    const auto a = py::array_t<std::complex<double>>(checked_array(obj, name, 1, true));
+    const auto v = a.unchecked<1>();
+    ComplexVector out(v.shape(0));
+    for (py::ssize_t i = 0; i < v.shape(0); ++i) out(i) = v(i);
+    detail::require(out.allFinite(), name, "finite values");
+    return out;
+}
+
 /// `[calibration] sub_band_model`'s names: each sub-band modelled at its centre, or at its wavelengths.
 inline SubBandFit sub_band_fit_from(const std::string& name) {
     if (name == "centre") return SubBandFit::centre;
@@ -315,6 +325,7 @@ void bind_band(py::module_& m);
 void bind_band_estimation(py::module_& m);
 void bind_instrument(py::module_& m);
 void bind_optics(py::module_& m);
+void bind_registration(py::module_& m);
 void bind_control(py::module_& m);
 void bind_experiment(py::module_& m);
 

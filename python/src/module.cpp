@@ -9,6 +9,7 @@ PYBIND11_MODULE(_darkhole, m) {
     py::register_exception<darkhole::Error>(m, "Error", PyExc_ValueError);
     m.attr("__version__") = DARKHOLE_VERSION;  // the CMake project's version
     darkhole::python::bind_optics(m);
+    darkhole::python::bind_registration(m);  // before the control, whose signatures name the registration
     darkhole::python::bind_band(m);  // before the control's signatures name its classes
     darkhole::python::bind_control(m);
     darkhole::python::bind_band_estimation(m);

@@ -143,3 +143,48 @@ def test_two_dms_in_one_plane_act_as_one_and_a_dm_out_of_it_is_propagated(tiny):
     far = out.detector_field(np.concatenate([zero, poke]))
     assert np.abs(far - one).max() > 1e-3 * np.abs(one).max()
     assert "PlacedDm(" in repr(dh.PlacedDm(dm, 0.3))
+
+
+def test_a_registration_resamples_the_models_fields_at_a_placed_detectors_pixels(tiny):
+    model, truth, hole, probes = tiny["model"], tiny["truth_model"], tiny["hole"], tiny["probes"]
+    grid = model.focal_grid
+    flat = model.flat_command()
+    # on a detector that is the model's own grid each detector pixel reads its own model pixel: the Jacobian, the
+    # estimator and the calibration over the registration are those over the dark hole, to the last bit
+    own = dh.DetectorPlacement.of(grid)
+    registration = dh.Registration.of(model, own, hole)
+    assert registration.dark_hole.count == hole.count and registration.taps == 8
+    assert np.array_equal(dh.jacobian(model, registration, flat).matrix, dh.jacobian(model, hole, flat).matrix)
+    instrument = dh.SimulatedInstrument(truth)
+    assert np.array_equal(dh.PairwiseEstimator(model, registration, probes).estimate(instrument, flat).field,
+                          dh.PairwiseEstimator(model, hole, probes).estimate(instrument, flat).field)
+    coverable = dh.Registration.coverable_region(grid, own, grid)
+    assert 0 < coverable.count < grid.rows * grid.cols  # the stencils' margin is left out
+    exposures = [(c, truth.normalized_intensity(c)) for c in [flat] + [flat + p for p in probes]]
+    basis = dh.CalibrationBasis.finer_than(model.dm(), model.entrance_amplitude)
+    options = dh.CalibrationOptions(max_iterations=5)
+    registered = dh.ModelCalibration(model, basis, dh.Registration.of(model, own, coverable), options)
+    on_region = dh.ModelCalibration(model, basis, options=options, fit_region=coverable)
+    assert registered.calibrate(exposures).final_cost == on_region.calibrate(exposures).final_cost
+    assert np.array_equal(registered.coefficients, on_region.coefficients)
+    # shifted by (0.3, -0.2) px and turned by 0.5 degrees: resample and its adjoint are adjoint, and the registered
+    # Jacobian is the derivative of the resampled model field
+    placement = own.moved(0.3, -0.2, math.radians(0.5))
+    detector_hole = dh.half_dark_hole(placement.detector_grid(48, 48), inner_edge=2.85, depth=3.0, width=8.0)
+    placed = dh.Registration.of(model, placement, detector_hole)
+    rng = np.random.default_rng(1)
+    f = rng.standard_normal((grid.rows, grid.cols)) + 1j * rng.standard_normal((grid.rows, grid.cols))
+    v = rng.standard_normal(detector_hole.count) + 1j * rng.standard_normal(detector_hole.count)
+    assert np.vdot(placed.resample(f), v) == pytest.approx(np.vdot(f, placed.resample_adjoint(v)), rel=1e-12)
+    g = dh.jacobian(model, placed, flat)
+    step = np.zeros(model.actuator_count)
+    step[g.actuators] = 1e-11 * rng.standard_normal(len(g.actuators))
+    change = placed.resample(model.detector_field(flat + step)) - placed.resample(model.detector_field(flat))
+    # first order in a 1e-4 rad step: the rest is of its order
+    assert np.linalg.norm(g.matrix @ step[g.actuators] - change) < 1e-3 * np.linalg.norm(change)
+    # the loop's hooks over a registration give its Jacobian and field
+    assert np.array_equal(dh.relinearization(model, placed)(flat).matrix, g.matrix)
+    assert np.array_equal(dh.model_field(model, placed)(flat), placed.resample(model.detector_field(flat)))
+    assert "Registration(pixels=" in repr(placed)
+    with pytest.raises(dh.Error, match="Registration.resample model_field: expected an array of shape"):
+        placed.resample(np.zeros((3, 3), dtype=complex))
