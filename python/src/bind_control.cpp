@@ -120,6 +120,20 @@ std::vector<RadialWeight> rings_from(const std::vector<std::tuple<double, double
     return out;
 }
 
+/// `jacobian(model, where, command)` over a dark hole or a registration, without the GIL, its progress told to Python.
+template <class Where>
+Jacobian jacobian_over(const Model& model, const Where& where, const py::object& command, const py::object& progress) {
+    const Vector c = to_vector(command, "jacobian command", model.actuator_count());
+    const PythonProgress hook(progress);
+    Jacobian g;
+    {
+        py::gil_scoped_release release;
+        g = jacobian(model, where, c, hook.as<JacobianProgress>());
+    }
+    hook.rethrow();
+    return g;
+}
+
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
@@ -282,30 +296,10 @@ void bind_control(py::module_& m) {
             return repr_of("Jacobian", {{"pixels", repr_value(g.matrix.rows())}, {"active_actuators", repr_value(g.matrix.cols())},
                                         {"actuator_count", repr_value(g.actuator_count)}, {"dms", repr_value(g.dm_columns.size())}});
         });
-    m.def("jacobian", [](const Model& model, const Region& dark_hole, const py::object& command, const py::object& progress) {
-        const Vector c = to_vector(command, "jacobian command", model.actuator_count());
-        const PythonProgress hook(progress);
-        Jacobian g;
-        {
-            py::gil_scoped_release release;
-            g = jacobian(model, dark_hole, c, hook.as<JacobianProgress>());
-        }
-        hook.rethrow();
-        return g;
-    }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
+    m.def("jacobian", &jacobian_over<Region>, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
           "The Jacobian around a command, through the fast plan, on all cores. progress: called with (columns done, columns) as they "
           "finish (darkhole.progress.bar draws it)");
-    m.def("jacobian", [](const Model& model, const Registration& registration, const py::object& command, const py::object& progress) {
-        const Vector c = to_vector(command, "jacobian command", model.actuator_count());
-        const PythonProgress hook(progress);
-        Jacobian g;
-        {
-            py::gil_scoped_release release;
-            g = jacobian(model, registration, c, hook.as<JacobianProgress>());
-        }
-        hook.rethrow();
-        return g;
-    }, py::arg("model"), py::arg("registration"), py::arg("command"), py::arg("progress") = py::none(),
+    m.def("jacobian", &jacobian_over<Registration>, py::arg("model"), py::arg("registration"), py::arg("command"), py::arg("progress") = py::none(),
           "The same at the detector pixels of a registration's dark hole: the model-region Jacobian resampled.");
     py::class_<JacobianPlan<LyotCoronagraph>>(m, "JacobianPlan", "What every Jacobian of a coronagraph shares; call it for each DM state or aberrations.")
         .def(py::init([](const Model& model, const Region& dark_hole) {
