@@ -13,7 +13,7 @@ if(NOT Python3_FOUND OR NOT pybind11_FOUND)
 endif()
 
 set(package_dir ${CMAKE_BINARY_DIR}/python/darkhole)
-# The bindings compile as an object library (one unity batch: the six sources instantiate the same darkhole and
+# The bindings compile as an object library (one unity batch: the seven sources instantiate the same darkhole and
 # Eigen templates, which a batch compiles once; their file-local helpers have distinct names), linked to interface
 # targets only, so they start compiling at once instead of waiting for the compiled experiment the module links.
 add_library(darkhole_python_objects OBJECT src/module.cpp src/bind_optics.cpp src/bind_control.cpp src/bind_band.cpp src/bind_instrument.cpp src/bind_registration.cpp src/bind_experiment.cpp)
