@@ -120,6 +120,16 @@ std::vector<RadialWeight> rings_from(const std::vector<std::tuple<double, double
     return out;
 }
 
+/// A pair-wise estimator over a dark hole or a registration, its probes checked against the model's actuators and the
+/// probe fields computed without the GIL.
+template <class Where>
+Pairwise pairwise_over(const Model& model, const Where& where, const std::vector<py::object>& probes, const PairwiseOptions& options) {
+    std::vector<Vector> p;
+    for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
+    py::gil_scoped_release release;
+    return Pairwise(model, where, std::move(p), options);
+}
+
 /// `jacobian(model, where, command)` over a dark hole or a registration, without the GIL, its progress told to Python.
 template <class Where>
 Jacobian jacobian_over(const Model& model, const Where& where, const py::object& command, const py::object& progress) {
@@ -254,18 +264,8 @@ void bind_control(py::module_& m) {
         });
 
     py::class_<Pairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
-        .def(py::init([](const Model& model, const Region& dark_hole, const std::vector<py::object>& probes, const PairwiseOptions& options) {
-            std::vector<Vector> p;
-            for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
-            py::gil_scoped_release release;
-            return Pairwise(model, dark_hole, std::move(p), options);
-        }), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
-        .def(py::init([](const Model& model, const Registration& registration, const std::vector<py::object>& probes, const PairwiseOptions& options) {
-            std::vector<Vector> p;
-            for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
-            py::gil_scoped_release release;
-            return Pairwise(model, registration, std::move(p), options);
-        }), py::arg("model"), py::arg("registration"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
+        .def(py::init(&pairwise_over<Region>), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
+        .def(py::init(&pairwise_over<Registration>), py::arg("model"), py::arg("registration"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
              "the same on a placed detector: the model's probe fields resampled at the registration's dark-hole pixels, images from that detector")
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"), "takes the ± probe images from the instrument and estimates")
         .def_property_readonly("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)")

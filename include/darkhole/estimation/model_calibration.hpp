@@ -494,10 +494,10 @@ public:
         report.initial_cost = evaluate(data, x, gradient);
         report.evaluations = 1;
         double cost = report.initial_cost;
-        int iterations = options_.max_iterations;
+        // after a coarse search, or in its place, the search on this model refines
+        const int iterations = coarse_ ? options_.refine_iterations : options_.max_iterations;
         if (coarse_ && coarse_rejected_) {
             report.stop = "no coarse search (the last one's maps were not kept)";
-            iterations = options_.refine_iterations;
         } else if (coarse_) {
             coarse_->set_coefficients(x);
             const CalibrationReport c = coarse_->calibrate(exposures, progress);
@@ -513,7 +513,6 @@ public:
             report.coarse_kept = coarse_cost < cost;
             if (report.coarse_kept) x = c.coefficients, cost = coarse_cost;
             else coarse_rejected_ = true;
-            iterations = options_.refine_iterations;
         }
         if (progress) progress(cost);
         const auto [best, best_cost] = search(data, x, cost, iterations, report, progress);
