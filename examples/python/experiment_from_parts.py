@@ -8,8 +8,9 @@ bit).
     PYTHONPATH=build/python python3 examples/python/experiment_from_parts.py examples/configs/sphere_band_10_calibrated.toml \
         --set optics.pupil_pixels=64 --set control.iterations=4
 
-The Lyot/APLC policy (an opaque focal-plane mask) is the one bound; an experiment with another runs through
-`darkhole.run_experiment`.
+Both policies are parts here: the Lyot/APLC model (an opaque focal-plane mask) and the phase-mask model (a vortex or
+four quadrants, `ExperimentSpec.model` gives the one the file names). The model calibration and the band are bound for the
+Lyot/APLC policy; a calibrated or broadband phase-mask experiment runs through `darkhole.run_experiment`.
 """
 
 from __future__ import annotations
@@ -25,8 +26,13 @@ def run_from_parts(spec: dh.ExperimentSpec) -> List[dh.IterationRecord]:
     """The loop `darkhole run` runs for `spec` (simulated, in process), assembled here from the bound parts."""
     if spec.control["method"] != "efc" or spec.control["estimator"] != "pairwise":
         raise ValueError("this example assembles pair-wise probing and EFC with a Jacobian ([control] method = \"efc\")")
-    model = spec.model()
+    # an OpticalModel or a PhaseMaskModel: the estimator, the Jacobian and the loop take both; the band and the
+    # calibration the first
+    model: Any = spec.model()
     hole = spec.dark_hole
+    if isinstance(model, dh.PhaseMaskModel) and (spec.calibration["enabled"] or spec.band.sub_band_count > 1):
+        raise ValueError("this example calibrates and spans a band with the Lyot/APLC model; run such a phase-mask experiment with "
+                         "darkhole.run_experiment")
     control, schedule = spec.control, spec.calibration
     flat = model.flat_command()
     over_band = spec.band.sub_band_count > 1

@@ -160,7 +160,8 @@ void bind_band_estimation(py::module_& m) {
         }, py::arg("instrument"), py::arg("command"), "takes the ± probe exposures (a cube each) and estimates every sub-band")
         .def("relinearize", [](BandPairwise& e, const py::object& command) { e.relinearize(to_vector(command, "BandPairwiseEstimator.relinearize command")); },
              py::arg("command"))
-        .def("sub_band", &BandPairwise::sub_band, py::arg("b"), py::return_value_policy::reference_internal, "the estimator of sub-band `b`")
+        .def("sub_band", [](const BandPairwise& e, std::size_t b) { return AnyPairwise{e.sub_band(b)}; }, py::arg("b"),
+             "the estimator of sub-band `b` (a copy)")
         .def_property_readonly("usable", &BandPairwise::usable, "per sub-band pixel: is its probe matrix well conditioned")
         .def_property_readonly("dark_hole", &BandPairwise::dark_hole)
         .def_property_readonly("weights", &BandPairwise::weights)

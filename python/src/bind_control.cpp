@@ -33,19 +33,12 @@ AnyEfc make_efc(const Jacobian& g, const py::object& regularization, const std::
     detail::fail("Efc regularization", "a TruncatedSvd or a Tikhonov");
 }
 
-/// The calibration options' `patch_propagation` as Python names it.
-std::string patches_name(CalibrationOptions::Patches p) {
-    switch (p) {
-        case CalibrationOptions::Patches::always: return "always";
-        case CalibrationOptions::Patches::never: return "never";
-        default: return "where_cheaper";
-    }
-}
+/// The calibration options' `patch_propagation` as Python names it (the configuration files' names).
+std::string patches_name(CalibrationOptions::Patches p) { return std::string(name_of(patch_propagation_names, p)); }
 CalibrationOptions::Patches patches_from(const std::string& name) {
-    if (name == "always") return CalibrationOptions::Patches::always;
-    if (name == "never") return CalibrationOptions::Patches::never;
-    if (name != "where_cheaper") detail::fail("CalibrationOptions patch_propagation", "\"where_cheaper\", \"always\" or \"never\"", "\"", name, "\"");
-    return CalibrationOptions::Patches::where_cheaper;
+    const auto p = enum_named<CalibrationOptions::Patches>(patch_propagation_names, name);
+    if (!p) detail::fail("CalibrationOptions patch_propagation", "\"where_cheaper\", \"always\" or \"never\"", "\"", name, "\"");
+    return *p;
 }
 
 using Adjoint = AdjointEfc<LyotCoronagraph>;
@@ -61,7 +54,7 @@ decltype(auto) with_controller(const py::object& obj, F&& f) {
 /// Calls `f(estimator)` with the C++ estimator behind `obj`.
 template <class F>
 decltype(auto) with_estimator(const py::object& obj, F&& f) {
-    if (py::isinstance<Pairwise>(obj)) return f(obj.cast<Pairwise&>());
+    if (py::isinstance<AnyPairwise>(obj)) return std::visit(f, obj.cast<AnyPairwise&>().estimator);
     if (py::isinstance<PerfectEstimator>(obj)) return f(obj.cast<PerfectEstimator&>());
     if (py::isinstance<BandPairwise>(obj)) return f(obj.cast<BandPairwise&>());
     if (py::isinstance<BroadbandPairwise>(obj)) return f(obj.cast<BroadbandPairwise&>());
@@ -122,17 +115,17 @@ std::vector<RadialWeight> rings_from(const std::vector<std::tuple<double, double
 
 /// A pair-wise estimator over a dark hole or a registration, its probes checked against the model's actuators and the
 /// probe fields computed without the GIL.
-template <class Where>
-Pairwise pairwise_over(const Model& model, const Where& where, const std::vector<py::object>& probes, const PairwiseOptions& options) {
+template <class C, class Where>
+AnyPairwise pairwise_over(const OpticalModel<C>& model, const Where& where, const std::vector<py::object>& probes, const PairwiseOptions& options) {
     std::vector<Vector> p;
     for (const auto& probe : probes) p.push_back(to_vector(probe, "PairwiseEstimator probes", model.actuator_count()));
     py::gil_scoped_release release;
-    return Pairwise(model, where, std::move(p), options);
+    return {PairwiseEstimator<C>(model, where, std::move(p), options)};
 }
 
 /// `jacobian(model, where, command)` over a dark hole or a registration, without the GIL, its progress told to Python.
-template <class Where>
-Jacobian jacobian_over(const Model& model, const Where& where, const py::object& command, const py::object& progress) {
+template <class C, class Where>
+Jacobian jacobian_over(const OpticalModel<C>& model, const Where& where, const py::object& command, const py::object& progress) {
     const Vector c = to_vector(command, "jacobian command", model.actuator_count());
     const PythonProgress hook(progress);
     Jacobian g;
@@ -263,20 +256,31 @@ void bind_control(py::module_& m) {
                                                {"outlier_factor", repr_value(o.outlier_factor)}});
         });
 
-    py::class_<Pairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
-        .def(py::init(&pairwise_over<Region>), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{})
-        .def(py::init(&pairwise_over<Registration>), py::arg("model"), py::arg("registration"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
+    py::class_<AnyPairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
+        .def(py::init(&pairwise_over<LyotCoronagraph, Region>), py::arg("model"), py::arg("dark_hole"), py::arg("probes"),
+             py::arg("options") = PairwiseOptions{})
+        .def(py::init(&pairwise_over<LyotCoronagraph, Registration>), py::arg("model"), py::arg("registration"), py::arg("probes"),
+             py::arg("options") = PairwiseOptions{},
              "the same on a placed detector: the model's probe fields resampled at the registration's dark-hole pixels, images from that detector")
+        .def(py::init(&pairwise_over<PhaseMask, Region>), py::arg("model"), py::arg("dark_hole"), py::arg("probes"),
+             py::arg("options") = PairwiseOptions{}, "the same through a phase-mask coronagraph")
         .def("estimate", &estimate_with, py::arg("instrument"), py::arg("command"), "takes the ± probe images from the instrument and estimates")
-        .def_property_readonly("usable", &Pairwise::usable, "per dark-hole pixel: is its probe matrix well conditioned (a view)")
-        .def_property_readonly("flagged_count", &Pairwise::flagged_count, "dark-hole pixels flagged as ill-conditioned")
-        .def("relinearize", [](Pairwise& p, const py::object& command) { p.relinearize(to_vector(command, "PairwiseEstimator.relinearize command")); },
-             py::arg("command"))
-        .def_property_readonly("dark_hole", &Pairwise::dark_hole, "the region estimated")
-        .def_property_readonly("probes", &Pairwise::probes)
-        .def("__repr__", [](const Pairwise& p) {
-            return repr_of("PairwiseEstimator", {{"probes", repr_value(p.probes().size())}, {"pixels", repr_value(p.dark_hole().count())},
-                                                 {"usable", repr_value(p.usable().count())}});
+        .def_property_readonly("usable", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return BoolMap(e.usable()); }, p.estimator); },
+                               "per dark-hole pixel: is its probe matrix well conditioned (a new array)")
+        .def_property_readonly("flagged_count", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.flagged_count(); }, p.estimator); },
+                               "dark-hole pixels flagged as ill-conditioned")
+        .def("relinearize", [](AnyPairwise& p, const py::object& command) {
+            const Vector c = to_vector(command, "PairwiseEstimator.relinearize command");
+            std::visit([&](auto& e) { e.relinearize(c); }, p.estimator);
+        }, py::arg("command"))
+        .def_property_readonly("dark_hole", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.dark_hole(); }, p.estimator); },
+                               "the region estimated")
+        .def_property_readonly("probes", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.probes(); }, p.estimator); })
+        .def("__repr__", [](const AnyPairwise& p) {
+            return std::visit([](const auto& e) {
+                return repr_of("PairwiseEstimator", {{"probes", repr_value(e.probes().size())}, {"pixels", repr_value(e.dark_hole().count())},
+                                                     {"usable", repr_value(e.usable().count())}});
+            }, p.estimator);
         });
 
     py::class_<PerfectEstimator>(m, "PerfectEstimator", "The simulation's true field (a diagnostic): the instrument must give true_field(command).")
@@ -296,10 +300,12 @@ void bind_control(py::module_& m) {
             return repr_of("Jacobian", {{"pixels", repr_value(g.matrix.rows())}, {"active_actuators", repr_value(g.matrix.cols())},
                                         {"actuator_count", repr_value(g.actuator_count)}, {"dms", repr_value(g.dm_columns.size())}});
         });
-    m.def("jacobian", &jacobian_over<Region>, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
+    m.def("jacobian", &jacobian_over<LyotCoronagraph, Region>, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
           "The Jacobian around a command, through the fast plan, on all cores. progress: called with (columns done, columns) as they "
           "finish (darkhole.progress.bar draws it)");
-    m.def("jacobian", &jacobian_over<Registration>, py::arg("model"), py::arg("registration"), py::arg("command"), py::arg("progress") = py::none(),
+    m.def("jacobian", &jacobian_over<PhaseMask, Region>, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("progress") = py::none(),
+          "The same through a phase-mask coronagraph (a propagation per actuator: no Babinet plan).");
+    m.def("jacobian", &jacobian_over<LyotCoronagraph, Registration>, py::arg("model"), py::arg("registration"), py::arg("command"), py::arg("progress") = py::none(),
           "The same at the detector pixels of a registration's dark hole: the model-region Jacobian resampled.");
     py::class_<JacobianPlan<LyotCoronagraph>>(m, "JacobianPlan", "What every Jacobian of a coronagraph shares; call it for each DM state or aberrations.")
         .def(py::init([](const Model& model, const Region& dark_hole) {
@@ -506,8 +512,12 @@ void bind_control(py::module_& m) {
           "The same over a band: band_jacobian around each command (weights as band_jacobian's).");
     m.def("relinearization", [](const Model& model, const Registration& registration) { return JacobianHook{relinearization(model, registration)}; },
           py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(), "The same on a placed detector: each Jacobian resampled at its dark-hole pixels.");
+    m.def("relinearization", [](const PhaseMaskModel& model, const Region& dark_hole) { return JacobianHook{relinearization(model, dark_hole)}; },
+          py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(), "The same through a phase-mask coronagraph.");
     m.def("model_field", [](const Model& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; }, py::arg("model"),
           py::arg("dark_hole"), py::keep_alive<0, 1>(), "The loop's `model_field` for `model` over `dark_hole`.");
+    m.def("model_field", [](const PhaseMaskModel& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; },
+          py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(), "The same through a phase-mask coronagraph.");
     m.def("model_field", [](const Model& model, const Registration& registration) { return FieldHook{model_field(model, registration)}; },
           py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(),
           "The same on a placed detector: the field resampled at the registration's dark-hole pixels.");

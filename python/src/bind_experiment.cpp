@@ -22,7 +22,7 @@ std::string toml_value(const py::handle& value, const std::string& key) {
         for (const py::handle& item : value) out += (out.size() > 1 ? ", " : "") + toml_value(item, key);
         return out + "]";
     }
-    detail::fail(key, "a bool, a number, a string or a list of them", std::string(py::str(py::type::of(value).attr("__name__"))));
+    detail::fail(key, "a bool, a number, a string or a list of them", type_name(value));
 }
 
 /// A JSON document as the Python objects `json.loads` makes of it.
@@ -48,7 +48,7 @@ ExperimentSpec spec_from_sections(const py::kwargs& sections) {
         const std::string s = py::str(name);
         const auto table = [&](const py::handle& keys, const std::string& header) {
             if (!py::isinstance<py::dict>(keys)) detail::fail<ConfigError>(s, "a dict of the section's keys (a list of dicts for [[" + s + "]])",
-                                                                           std::string(py::str(py::type::of(keys).attr("__name__"))));
+                                                                           type_name(keys));
             text += header + "\n";
             for (const auto& [key, value] : keys.cast<py::dict>()) {
                 const std::string k = py::str(key);
@@ -67,23 +67,6 @@ ExperimentSpec spec_from_sections(const py::kwargs& sections) {
 }  // namespace
 
 void bind_experiment(py::module_& m) {
-    py::class_<FunctionInstrument>(m, "FunctionInstrument",
-                                   "An instrument given as functions; here the bench an ExperimentSpec simulates (ExperimentSpec.simulated_bench), "
-                                   "called from C++ directly when handed to run_experiment.")
-        .def("image", [](FunctionInstrument& f, const py::object& command) -> py::array {
-            const Vector c = to_vector(command, "FunctionInstrument.image command");
-            if (f.cameras() == 1) return py::cast(f.image(c));
-            return to_cube(f.images(c));
-        }, py::arg("command"), "One exposure: a 2-D image from one camera, a (cameras, rows, columns) cube from a camera per sub-band.")
-        .def_property_readonly("focal_grid", &FunctionInstrument::focal_grid, "The detector grid.")
-        .def_property_readonly("cameras", &FunctionInstrument::cameras, "Images per exposure: 1, or one per sub-band.")
-        .def_property_readonly("weights", &FunctionInstrument::weights, "Each camera's share of the light.")
-        .def_property_readonly("images_taken", &FunctionInstrument::images_taken, "Exposures taken so far.")
-        .def("resume_after", &FunctionInstrument::resume_after, py::arg("images"), "Continues as if `images` exposures had been taken.")
-        .def("__repr__", [](const FunctionInstrument& f) {
-            return repr_of("FunctionInstrument", {{"cameras", repr_value(f.cameras())}, {"rows", repr_value(f.focal_grid().rows())},
-                                                  {"cols", repr_value(f.focal_grid().cols())}, {"images_taken", repr_value(f.images_taken())}});
-        });
     py::class_<ExperimentSpec>(m, "ExperimentSpec",
                                "An experiment as data: the bench, the simulated truth, the dark hole, the probes, the loop and where its "
                                "images come from; read from a configuration file of the `darkhole` program (examples/configs/).")
@@ -112,13 +95,12 @@ void bind_experiment(py::module_& m) {
         .def_property_readonly("iterations", [](const ExperimentSpec& s) { return s.control.iterations; })
         .def_property_readonly("dark_hole", [](const ExperimentSpec& s) { return s.dark_hole; })
         .def_property_readonly("config_hash", [](const ExperimentSpec& s) { return s.config_hash; })
-        .def("model", [](const ExperimentSpec& s) {
-            if (s.fpm_kind != "opaque_disk")
-                detail::fail<ConfigError>(s.config_file.string() + ": fpm.kind", "\"opaque_disk\" for ExperimentSpec.model (the Lyot/APLC policy "
-                                          "is the one bound; run_experiment runs every policy)", "\"" + s.fpm_kind + "\"");
+        .def("model", [](const ExperimentSpec& s) -> std::variant<Model, PhaseMaskModel> {
             py::gil_scoped_release release;
-            return s.model<LyotCoronagraph>();
-        }, "The model the controller believes (its DMs, no aberrations unless the configuration gives the model some): a new OpticalModel.")
+            if (s.fpm_kind == "opaque_disk") return s.model<LyotCoronagraph>();
+            return s.model<PhaseMask>();
+        }, "The model the controller believes (its DMs, no aberrations unless the configuration gives the model some): a new OpticalModel, "
+           "or a PhaseMaskModel for [fpm] kind = \"vortex\" or \"four_quadrant\".")
         .def_property_readonly("probes", [](const ExperimentSpec& s) { return s.probes; }, "The probe commands (heights, m).")
         .def_property_readonly("truth_aberrations", [](const ExperimentSpec& s) { return s.truth_aberrations; },
                                "The simulated bench's entrance aberrations, at the model's wavelength.")

@@ -35,6 +35,56 @@ FitsHeader header_from(const py::dict& keywords) {
     return header;
 }
 
+/// The methods every optical model has, whatever its coronagraph, on its Python class `cls` (`name` in errors).
+template <class M>
+void bind_model_methods(py::class_<M>& cls, const std::string& name) {
+    cls.def("dm_distance_m", &M::dm_distance_m, py::arg("i"), "DM i's distance from the pupil plane (m)")
+        .def_property_readonly("beam_diameter_m", &M::beam_diameter_m, "the pupil's diameter on the DMs (m); 0 with every DM in the pupil")
+        .def_property_readonly("actuator_count", &M::actuator_count)
+        .def_property_readonly("wavelength_m", &M::wavelength_m)
+        .def_property_readonly("dm_count", &M::dm_count)
+        .def("dm", [](const M& model, std::size_t i) -> const DeformableMirror& { return model.dm(i); }, py::arg("i") = 0,
+             py::return_value_policy::reference_internal)
+        .def_property_readonly("focal_grid", &M::focal_grid, "the detector grid")
+        .def_property_readonly("pupil_grid", &M::pupil_grid, "the pupil-plane grid")
+        .def("flat_command", &M::flat_command, "a command of zeros (every actuator of every DM)")
+        .def_property_readonly("aberrations", &M::aberrations, "the entrance aberrations the model knows")
+        .def_property_readonly("entrance_amplitude", &M::entrance_amplitude, "the pupil times the apodizer on the pupil grid")
+        .def("with_aberrations", &M::with_aberrations, py::arg("aberrations"), "the same bench with other aberrations")
+        .def("normalized_intensity", [name](const M& model, const py::object& command) {
+            const Vector c = to_vector(command, name + ".normalized_intensity command", model.actuator_count());
+            py::gil_scoped_release release;
+            return model.normalized_intensity(c);
+        }, py::arg("command"), "the image in units of the off-axis PSF's peak (a new array)")
+        .def("detector_field", [name](const M& model, const py::object& command) {
+            const Vector c = to_vector(command, name + ".detector_field command", model.actuator_count());
+            py::gil_scoped_release release;
+            return model.detector_field(c);
+        }, py::arg("command"), "the complex field on the detector, normalised like the image (a new array)")
+        .def("dm_phase", [name](const M& model, const py::object& command) {
+            return model.dm_phase(to_vector(command, name + ".dm_phase command", model.actuator_count()));
+        }, py::arg("command"))
+        .def("off_axis_psf", &M::off_axis_psf)
+        .def("__repr__", [name](const M& model) {
+            return repr_of(name, {{"wavelength_m", repr_value(model.wavelength_m())}, {"pupil_pixels", repr_value(model.pupil_grid().pixels_across())},
+                                  {"detector_rows", repr_value(model.focal_grid().rows())}, {"detector_cols", repr_value(model.focal_grid().cols())},
+                                  {"dms", repr_value(model.dm_count())}, {"actuator_count", repr_value(model.actuator_count())}});
+        });
+}
+
+/// A phase mask given from Python: a VortexMask or a FourQuadrantMask.
+AnyPhaseMask phase_mask_from(const py::object& fpm) {
+    if (py::isinstance<VortexMask>(fpm)) return fpm.cast<VortexMask>();
+    if (py::isinstance<FourQuadrantMask>(fpm)) return fpm.cast<FourQuadrantMask>();
+    detail::fail("PhaseMaskModel fpm", "a darkhole.VortexMask or a darkhole.FourQuadrantMask", "an object of type ", type_name(fpm));
+}
+
+/// `SimulatedInstrument(truth, noise)` of any bound policy: the simulated bench whose truth is `truth`.
+template <class C>
+AnySimulated simulated_of(OpticalModel<C> truth, const NoiseOptions& noise) {
+    return {SimulatedInstrument<C>(std::move(truth), noise)};
+}
+
 }  // namespace
 
 void bind_optics(py::module_& m) {
@@ -150,7 +200,8 @@ void bind_optics(py::module_& m) {
             return repr_of("PlacedDm", {{"actuators_across", repr_value(p.dm.actuators_across())}, {"distance_m", repr_value(p.distance_m)}});
         });
 
-    py::class_<Model>(m, "OpticalModel", "A coronagraph bench (here the Lyot/APLC policy) with its DMs: the model the estimator and the controller use.")
+    py::class_<Model> optical_model(m, "OpticalModel", "The Lyot/APLC bench (an opaque focal-plane mask) with its DMs: the model the estimator and the controller use.");
+    optical_model
         .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& entrance_amplitude, const py::object& lyot,
                          double fpm_radius_lambda_d, const DmGeometry& dm, double wavelength_m) {
             const Image amplitude = to_image(entrance_amplitude, "OpticalModel entrance_amplitude", pupil_grid.size(), pupil_grid.size());
@@ -171,39 +222,51 @@ void bind_optics(py::module_& m) {
         }), py::arg("pupil_grid"), py::arg("detector"), py::arg("pupil"), py::arg("apodizer"), py::arg("lyot_stop"), py::arg("fpm_radius_lambda_d"),
              py::arg("dms"), py::arg("beam_diameter_m"), py::arg("wavelength_m") = sphere::wavelength_m,
              "A Lyot/APLC bench with DMs in and out of the pupil (in command order; Fresnel propagation between their planes on a beam "
-             "`beam_diameter_m` wide), the apodizer after them.")
-        .def("dm_distance_m", &Model::dm_distance_m, py::arg("i"), "DM i's distance from the pupil plane (m)")
-        .def_property_readonly("beam_diameter_m", &Model::beam_diameter_m, "the pupil's diameter on the DMs (m); 0 with every DM in the pupil")
-        .def_property_readonly("actuator_count", &Model::actuator_count)
-        .def_property_readonly("wavelength_m", &Model::wavelength_m)
-        .def_property_readonly("dm_count", &Model::dm_count)
-        .def("dm", [](const Model& model, std::size_t i) -> const DeformableMirror& { return model.dm(i); }, py::arg("i") = 0,
-             py::return_value_policy::reference_internal)
-        .def_property_readonly("focal_grid", &Model::focal_grid, "the detector grid")
-        .def_property_readonly("pupil_grid", &Model::pupil_grid, "the pupil-plane grid")
-        .def("flat_command", &Model::flat_command, "a command of zeros (every actuator of every DM)")
-        .def_property_readonly("aberrations", &Model::aberrations, "the entrance aberrations the model knows")
-        .def_property_readonly("entrance_amplitude", &Model::entrance_amplitude, "the pupil times the apodizer on the pupil grid")
-        .def("with_aberrations", &Model::with_aberrations, py::arg("aberrations"), "the same bench with other aberrations")
-        .def("normalized_intensity", [](const Model& model, const py::object& command) {
-            const Vector c = to_vector(command, "OpticalModel.normalized_intensity command", model.actuator_count());
+             "`beam_diameter_m` wide), the apodizer after them.");
+    bind_model_methods(optical_model, "OpticalModel");
+
+    py::class_<VortexMask>(m, "VortexMask", "A vortex phase mask of topological `charge` (exp(i·charge·θ)); ideal and achromatic.")
+        .def(py::init<int>(), py::arg("charge") = 2)
+        .def_property_readonly("charge", &VortexMask::charge)
+        .def("__repr__", [](const VortexMask& v) { return repr_of("VortexMask", {{"charge", repr_value(v.charge())}}); });
+    py::class_<FourQuadrantMask>(m, "FourQuadrantMask", "The four-quadrant phase mask (Rouan et al. 2000): π in the quadrants where x·y < 0.")
+        .def(py::init<>())
+        .def("__repr__", [](const FourQuadrantMask&) { return std::string("FourQuadrantMask()"); });
+    py::class_<PhaseMaskModel> phase_mask_model(m, "PhaseMaskModel",
+                                                "A phase-mask coronagraph (a VortexMask or a FourQuadrantMask, then a Lyot stop) with its DMs: the "
+                                                "same estimator, Jacobian and loop as OpticalModel's.");
+    phase_mask_model
+        .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& entrance_amplitude, const py::object& lyot,
+                         const py::object& fpm, const DmGeometry& dm, double wavelength_m) {
+            const Image amplitude = to_image(entrance_amplitude, "PhaseMaskModel entrance_amplitude", pupil_grid.size(), pupil_grid.size());
+            const Image stop = to_image(lyot, "PhaseMaskModel lyot_stop", pupil_grid.size(), pupil_grid.size());
+            const AnyPhaseMask mask = phase_mask_from(fpm);
             py::gil_scoped_release release;
-            return model.normalized_intensity(c);
-        }, py::arg("command"), "the image in units of the off-axis PSF's peak (a new array)")
-        .def("detector_field", [](const Model& model, const py::object& command) {
-            const Vector c = to_vector(command, "OpticalModel.detector_field command", model.actuator_count());
+            return PhaseMaskModel(PhaseMask(pupil_grid, detector, mask, stop), amplitude, DeformableMirror(pupil_grid, dm), wavelength_m);
+        }), py::arg("pupil_grid"), py::arg("detector"), py::arg("entrance_amplitude"), py::arg("lyot_stop"), py::arg("fpm"),
+             py::arg("dm") = DmGeometry{}, py::arg("wavelength_m") = sphere::wavelength_m,
+             "A phase-mask bench from maps: entrance amplitude and Lyot stop on the pupil grid, the mask `fpm`, a DM in the pupil.")
+        .def(py::init([](const PupilGrid& pupil_grid, const FocalGrid& detector, const py::object& pupil, const py::object& apodizer, const py::object& lyot,
+                         const py::object& fpm, const std::vector<PlacedDm>& dms, double beam_diameter_m, double wavelength_m) {
+            const auto n = pupil_grid.size();
+            const Image p = to_image(pupil, "PhaseMaskModel pupil", n, n), a = to_image(apodizer, "PhaseMaskModel apodizer", n, n);
+            const Image stop = to_image(lyot, "PhaseMaskModel lyot_stop", n, n);
+            const AnyPhaseMask mask = phase_mask_from(fpm);
             py::gil_scoped_release release;
-            return model.detector_field(c);
-        }, py::arg("command"), "the complex field on the detector, normalised like the image (a new array)")
-        .def("dm_phase", [](const Model& model, const py::object& command) {
-            return model.dm_phase(to_vector(command, "OpticalModel.dm_phase command", model.actuator_count()));
-        }, py::arg("command"))
-        .def("off_axis_psf", &Model::off_axis_psf)
-        .def("__repr__", [](const Model& model) {
-            return repr_of("OpticalModel", {{"wavelength_m", repr_value(model.wavelength_m())}, {"pupil_pixels", repr_value(model.pupil_grid().pixels_across())},
-                                            {"detector_rows", repr_value(model.focal_grid().rows())}, {"detector_cols", repr_value(model.focal_grid().cols())},
-                                            {"dms", repr_value(model.dm_count())}, {"actuator_count", repr_value(model.actuator_count())}});
-        });
+            return PhaseMaskModel(PhaseMask(pupil_grid, detector, mask, stop), p, a, dms, beam_diameter_m, wavelength_m);
+        }), py::arg("pupil_grid"), py::arg("detector"), py::arg("pupil"), py::arg("apodizer"), py::arg("lyot_stop"), py::arg("fpm"), py::arg("dms"),
+             py::arg("beam_diameter_m"), py::arg("wavelength_m") = sphere::wavelength_m,
+             "A phase-mask bench with DMs in and out of the pupil (as OpticalModel's), the apodizer after them.")
+        .def_property_readonly("fpm", [](const PhaseMaskModel& model) -> std::variant<VortexMask, FourQuadrantMask> {
+            if (const VortexMask* v = model.coronagraph().fpm().vortex()) return *v;
+            return FourQuadrantMask{};
+        }, "the focal-plane mask");
+    bind_model_methods(phase_mask_model, "PhaseMaskModel");
+
+    py::class_<PlacedModel> placed_model(m, "PlacedDetectorModel",
+                                         "The Lyot/APLC bench imaged on a detector that is shifted, scaled and turned (on_placed_detector): the "
+                                         "truth of a simulated bench whose camera is not where the model's grid is.");
+    bind_model_methods(placed_model, "PlacedDetectorModel");  // its placement and on_placed_detector: with the registration
 
     py::class_<NoiseOptions>(m, "NoiseOptions", "Photon, read and background noise of a simulated camera (0 photons: noiseless).")
         .def(py::init([](double photons, double exposure, double read, double background, std::uint64_t seed) {
@@ -221,26 +284,39 @@ void bind_optics(py::module_& m) {
                                             {"seed", repr_value(o.seed)}});
         });
 
-    py::class_<Simulated>(m, "SimulatedInstrument", "The true bench in simulation: images of `truth` with noise.")
-        .def(py::init<Model, NoiseOptions>(), py::arg("truth"), py::arg("noise") = NoiseOptions{})
-        .def("image", [](Simulated& s, const py::object& command) {
-            const Vector c = to_vector(command, "SimulatedInstrument.image command", s.truth().actuator_count());
-            py::gil_scoped_release release;
-            return s.image(c);
+    py::class_<AnySimulated>(m, "SimulatedInstrument", "The true bench in simulation: images of `truth` with noise.")
+        .def(py::init(&simulated_of<LyotCoronagraph>), py::arg("truth"), py::arg("noise") = NoiseOptions{})
+        .def(py::init(&simulated_of<PhaseMask>), py::arg("truth"), py::arg("noise") = NoiseOptions{})
+        .def(py::init(&simulated_of<PlacedDetector<LyotCoronagraph>>), py::arg("truth"), py::arg("noise") = NoiseOptions{})
+        .def("image", [](AnySimulated& s, const py::object& command) {
+            return std::visit([&](auto& sim) {
+                const Vector c = to_vector(command, "SimulatedInstrument.image command", sim.truth().actuator_count());
+                py::gil_scoped_release release;
+                return sim.image(c);
+            }, s.instrument);
         }, py::arg("command"), "applies the command and takes an image (normalised intensity, a new array)")
-        .def("true_field", [](const Simulated& s, const py::object& command) {
-            const Vector c = to_vector(command, "SimulatedInstrument.true_field command", s.truth().actuator_count());
-            py::gil_scoped_release release;
-            return s.true_field(c);
+        .def("true_field", [](const AnySimulated& s, const py::object& command) {
+            return std::visit([&](const auto& sim) {
+                const Vector c = to_vector(command, "SimulatedInstrument.true_field command", sim.truth().actuator_count());
+                py::gil_scoped_release release;
+                return sim.true_field(c);
+            }, s.instrument);
         }, py::arg("command"))
-        .def_property_readonly("focal_grid", &Simulated::focal_grid, "the detector grid")
-        .def_property_readonly("truth", &Simulated::truth, py::return_value_policy::reference_internal)
-        .def_property_readonly("images_taken", &Simulated::images_taken)
-        .def("__repr__", [](const Simulated& s) {
-            return repr_of("SimulatedInstrument", {{"rows", repr_value(s.focal_grid().rows())}, {"cols", repr_value(s.focal_grid().cols())},
-                                                   {"images_taken", repr_value(s.images_taken())}});
+        .def_property_readonly("focal_grid", [](const AnySimulated& s) { return std::visit([](const auto& sim) { return sim.focal_grid(); }, s.instrument); },
+                               "the detector grid")
+        .def_property_readonly("truth", [](const AnySimulated& s) -> std::variant<const Model*, const PhaseMaskModel*, const PlacedModel*> {
+            return std::visit([](const auto& sim) -> std::variant<const Model*, const PhaseMaskModel*, const PlacedModel*> { return &sim.truth(); },
+                              s.instrument);
+        }, py::return_value_policy::reference_internal, "the bench's true model (an OpticalModel, a PhaseMaskModel or a PlacedDetectorModel)")
+        .def_property_readonly("images_taken", [](const AnySimulated& s) { return std::visit([](const auto& sim) { return sim.images_taken(); }, s.instrument); })
+        .def("resume_after", [](AnySimulated& s, long images) { std::visit([&](auto& sim) { sim.resume_after(images); }, s.instrument); },
+             py::arg("images"), "continues the noise and the count as if `images` exposures had been taken (a resumed run)")
+        .def("__repr__", [](const AnySimulated& s) {
+            return std::visit([](const auto& sim) {
+                return repr_of("SimulatedInstrument", {{"rows", repr_value(sim.focal_grid().rows())}, {"cols", repr_value(sim.focal_grid().cols())},
+                                                       {"images_taken", repr_value(sim.images_taken())}});
+            }, s.instrument);
         });
-
     py::module_ sphere_m = m.def_submodule("sphere", "VLT/SPHERE's numbers (Potier et al. 2020) and a bench built from them.");
     sphere_m.attr("wavelength_m") = sphere::wavelength_m;
     sphere_m.attr("diameter_m") = sphere::diameter_m;

@@ -1,6 +1,7 @@
 // A detector of its own against the optics, for Python: where its pixels sit on the focal plane (the placement the
 // satellite spots measure), and a model's fields resampled at its pixels (the registration the estimator, the
-// Jacobian and the calibration take). Bound before the control, whose signatures name them.
+// Jacobian and the calibration take), and a model imaged on such a detector (a simulated bench's truth). Bound before
+// the control, whose signatures name them.
 
 #include "convert.hpp"
 
@@ -37,6 +38,18 @@ void bind_registration(py::module_& m) {
             return repr_of("DetectorPlacement", {{"star", "PixelPosition(x=" + repr_value(p.star.x) + ", y=" + repr_value(p.star.y) + ")"},
                                                  {"pixels_per_lambda_d", repr_value(p.pixels_per_lambda_d)}, {"rotation_rad", repr_value(p.rotation_rad)}});
         });
+
+    // the placed-detector model's class is bound with the optics (SimulatedInstrument takes it); what names the
+    // placement is bound here, after it
+    auto placed_model = py::reinterpret_borrow<py::class_<PlacedModel>>(m.attr("PlacedDetectorModel"));
+    placed_model.def_property_readonly("placement", [](const PlacedModel& model) { return model.coronagraph().placement(); }, "where the detector sits");
+    m.def("on_placed_detector", [](const Model& model, const DetectorPlacement& placement, int rows, int cols) {
+        detail::require(rows >= 1 && cols >= 1, "on_placed_detector rows/cols", "a detector of at least one pixel", rows, " x ", cols);
+        py::gil_scoped_release release;
+        return on_placed_detector(model, placement, rows, cols);
+    }, py::arg("model"), py::arg("placement"), py::arg("rows"), py::arg("cols"),
+          "`model` (optics, DMs, aberrations) imaged on a rows x cols detector placed as `placement` says: the exact Fourier sum, for "
+          "any rotation (a simulated bench's truth; the estimator's model stays on its own grid, with a Registration).");
 
     py::class_<Registration>(m, "Registration",
                              "A model's detector fields resampled at the pixels of a dark hole on a placed detector: each detector pixel reads "

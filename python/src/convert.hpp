@@ -13,6 +13,7 @@
 #include <algorithm>
 #include <memory>
 #include <string>
+#include <variant>
 
 #include "darkhole/darkhole.hpp"
 #include "darkhole/io/io.hpp"
@@ -22,14 +23,32 @@ namespace darkhole::python {
 namespace py = pybind11;
 
 using Model = OpticalModel<LyotCoronagraph>;
-using Simulated = SimulatedInstrument<LyotCoronagraph>;
 using Pairwise = PairwiseEstimator<LyotCoronagraph>;
+/// The phase-mask policy, as the experiment room has it: one type for the vortex and the four-quadrant mask.
+using PhaseMask = PhaseMaskCoronagraph<AnyPhaseMask>;
+using PhaseMaskModel = OpticalModel<PhaseMask>;
+using PhaseMaskPairwise = PairwiseEstimator<PhaseMask>;
+/// The Lyot/APLC bench imaged on a shifted, scaled and turned detector: a simulation's truth.
+using PlacedModel = OpticalModel<PlacedDetector<LyotCoronagraph>>;
+
+/// Pair-wise probing over a model of either bound policy (Python has one PairwiseEstimator).
+struct AnyPairwise {
+    std::variant<Pairwise, PhaseMaskPairwise> estimator;
+};
+
+/// A simulated instrument whose truth is a model of any bound policy (Python has one SimulatedInstrument).
+struct AnySimulated {
+    std::variant<SimulatedInstrument<LyotCoronagraph>, SimulatedInstrument<PhaseMask>, SimulatedInstrument<PlacedDetector<LyotCoronagraph>>> instrument;
+};
+
+/// The name of `obj`'s type, for an error message.
+inline std::string type_name(const py::handle& obj) { return py::str(py::type::of(obj).attr("__name__")); }
 
 /// `obj` as a float64 (or complex128 when `complex`) numpy array of `ndim` dimensions; anything else is refused.
 inline py::array checked_array(py::handle obj, const std::string& name, int ndim, bool complex = false) {
     py::array a = py::array::ensure(obj);
     if (!a) detail::fail(name, std::string(complex ? "a complex128" : "a float64") + " numpy array", "an object of type ",
-                         std::string(py::str(py::type::of(obj).attr("__name__"))));
+                         type_name(obj));
     const py::dtype want = complex ? py::dtype::of<std::complex<double>>() : py::dtype::of<double>();
     if (!a.dtype().is(want))
         detail::fail(name, std::string(complex ? "a complex128" : "a float64") + " array", "dtype ", std::string(py::str(a.dtype())));
@@ -48,8 +67,9 @@ inline Vector to_vector(py::handle obj, const std::string& name, Eigen::Index si
     return out;
 }
 
-/// A 2-D float64 array (row = y, column = x) of finite values as an `Image` (a copy); `rows`/`cols` checked if ≥ 0.
-inline Image to_image(py::handle obj, const std::string& name, Eigen::Index rows = -1, Eigen::Index cols = -1) {
+/// A 2-D float64 array (row = y, column = x) as an `Image` (a copy), non-finite values kept (a raw frame's or a
+/// flat's bad pixels may hold anything); `rows`/`cols` checked if ≥ 0.
+inline Image to_frame(py::handle obj, const std::string& name, Eigen::Index rows = -1, Eigen::Index cols = -1) {
     const auto a = py::array_t<double>(checked_array(obj, name, 2));
     const auto v = a.unchecked<2>();
     if ((rows >= 0 && v.shape(0) != rows) || (cols >= 0 && v.shape(1) != cols))
@@ -58,6 +78,12 @@ inline Image to_image(py::handle obj, const std::string& name, Eigen::Index rows
     Image out(v.shape(0), v.shape(1));
     for (py::ssize_t r = 0; r < v.shape(0); ++r)
         for (py::ssize_t c = 0; c < v.shape(1); ++c) out(r, c) = v(r, c);
+    return out;
+}
+
+/// A 2-D float64 array (row = y, column = x) of finite values as an `Image` (a copy); `rows`/`cols` checked if ≥ 0.
+inline Image to_image(py::handle obj, const std::string& name, Eigen::Index rows = -1, Eigen::Index cols = -1) {
+    Image out = to_frame(obj, name, rows, cols);
     detail::require(out.allFinite(), name, "finite values");
     return out;
 }
@@ -88,12 +114,12 @@ inline ComplexVector to_complex_vector(py::handle obj, const std::string& name) 
 
 /// `[calibration] sub_band_model`'s names: each sub-band modelled at its centre, or at its wavelengths.
 inline SubBandFit sub_band_fit_from(const std::string& name) {
-    if (name == "centre") return SubBandFit::centre;
-    if (name == "wavelengths") return SubBandFit::wavelengths;
-    detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", name, "\"");
+    const auto fit = enum_named<SubBandFit>(sub_band_fit_names, name);
+    if (!fit) detail::fail("ModelCalibration sub_band_model", "\"centre\" or \"wavelengths\"", "\"", name, "\"");
+    return *fit;
 }
 /// The name of a `SubBandFit`, as `sub_band_fit_from` reads it.
-inline std::string sub_band_fit_name(SubBandFit fit) { return fit == SubBandFit::centre ? "centre" : "wavelengths"; }
+inline std::string sub_band_fit_name(SubBandFit fit) { return std::string(name_of(sub_band_fit_names, fit)); }
 
 /// An exposure's images: a 2-D float64 array for one camera, a (cameras, rows, columns) cube for several (copies).
 inline std::vector<Image> to_images(py::handle obj, const std::string& name, std::size_t cameras, Eigen::Index rows, Eigen::Index cols) {
@@ -196,16 +222,32 @@ inline py::array_t<double> to_numpy(const Vector& v) {
     return out;
 }
 
+/// `obj.focal_grid`, a property or a method, as a `FocalGrid`.
+inline FocalGrid grid_of(const py::object& obj, const std::string& name) {
+    py::object grid = obj.attr("focal_grid");
+    if (!py::isinstance<FocalGrid>(grid) && PyCallable_Check(grid.ptr())) grid = grid();
+    if (!py::isinstance<FocalGrid>(grid)) detail::fail(name + ".focal_grid", "a darkhole.FocalGrid");
+    return grid.cast<FocalGrid>();
+}
+
 /// An instrument object's detector grid: its `focal_grid`, a property (as the library's instruments have it) or a
 /// method (as many benches' own classes do).
 inline FocalGrid instrument_grid(const py::object& instrument, const std::string& name, const std::string& library_class) {
     if (!py::hasattr(instrument, "image") || !py::hasattr(instrument, "focal_grid"))
         detail::fail(name, "a " + library_class + " or an object with image(command) and focal_grid", "an object of type ",
-                     std::string(py::str(py::type::of(instrument).attr("__name__"))));
-    py::object grid = instrument.attr("focal_grid");
-    if (!py::isinstance<FocalGrid>(grid) && PyCallable_Check(grid.ptr())) grid = grid();
-    if (!py::isinstance<FocalGrid>(grid)) detail::fail(name + ".focal_grid", "a darkhole.FocalGrid");
-    return grid.cast<FocalGrid>();
+                     type_name(instrument));
+    return grid_of(instrument, name);
+}
+
+/// An instrument object's `images_taken`: a property by the accessor rule; a method is taken too, as for focal_grid.
+/// Called with the GIL held.
+inline long images_taken_of(const py::object& obj, const std::string& name) {
+    py::object taken = obj.attr("images_taken");
+    if (PyCallable_Check(taken.ptr())) taken = taken();
+    if (!py::isinstance<py::int_>(taken) || py::isinstance<py::bool_>(taken))
+        detail::fail(name + ".images_taken", "an integer count of exposures (a property, or a method returning it)", "an object of type ",
+                     type_name(taken));
+    return taken.cast<long>();
 }
 
 using Broadband = BroadbandInstrument<LyotCoronagraph>;
@@ -225,15 +267,10 @@ inline FunctionInstrument python_instrument(const py::object& obj, std::vector<d
         return to_images(obj.attr("image")(to_numpy(command)), cameras == 1 ? "instrument.image(command)" : "instrument.image(command) over the band",
                          cameras, rows, cols);
     }, std::move(weights));
-    if (py::hasattr(obj, "images_taken"))  // a property by the accessor rule; a method is taken too, as for focal_grid
+    if (py::hasattr(obj, "images_taken"))
         out.count = [obj, name] {
             py::gil_scoped_acquire gil;
-            py::object taken = obj.attr("images_taken");
-            if (PyCallable_Check(taken.ptr())) taken = taken();
-            if (!py::isinstance<py::int_>(taken) || py::isinstance<py::bool_>(taken))
-                detail::fail(name + ".images_taken", "an integer count of exposures (a property, or a method returning it)", "an object of type ",
-                             std::string(py::str(py::type::of(taken).attr("__name__"))));
-            return taken.cast<long>();
+            return images_taken_of(obj, name);
         };
     if (py::hasattr(obj, "resume_after"))
         out.resume = [obj](long images) {
@@ -251,9 +288,9 @@ class AnyInstrument {
 public:
     explicit AnyInstrument(py::object obj, std::vector<double> weights = {1.0}) : object_(std::move(obj)) {
         const std::size_t cameras = weights.size();
-        if (py::isinstance<Simulated>(object_)) {
-            simulated_ = object_.cast<Simulated*>();
-            grid_ = std::make_unique<FocalGrid>(simulated_->focal_grid());
+        if (py::isinstance<AnySimulated>(object_)) {
+            simulated_ = object_.cast<AnySimulated*>();
+            grid_ = std::make_unique<FocalGrid>(std::visit([](const auto& s) { return s.focal_grid(); }, simulated_->instrument));
             if (cameras != 1) detail::fail("instrument", "an instrument with a camera per sub-band for a band estimator", "a SimulatedInstrument");
             return;
         }
@@ -278,12 +315,12 @@ public:
     [[nodiscard]] const FocalGrid& focal_grid() const { return *grid_; }
 
     [[nodiscard]] Image image(const Vector& command) {
-        if (simulated_) return simulated_->image(command);
+        if (simulated_) return std::visit([&](auto& s) { return s.image(command); }, simulated_->instrument);
         if (broadband_) return broadband_->image(command);
         return function_->image(command);
     }
     [[nodiscard]] std::vector<Image> images(const Vector& command) {
-        if (simulated_) return {simulated_->image(command)};
+        if (simulated_) return {std::visit([&](auto& s) { return s.image(command); }, simulated_->instrument)};
         if (broadband_) return broadband_->images(command);
         return function_->images(command);
     }
@@ -294,7 +331,7 @@ public:
     }
 
     [[nodiscard]] Field true_field(const Vector& command) const {
-        if (simulated_) return simulated_->true_field(command);
+        if (simulated_) return std::visit([&](const auto& s) { return s.true_field(command); }, simulated_->instrument);
         py::gil_scoped_acquire gil;
         if (broadband_ || !py::hasattr(object_, "true_field"))
             detail::fail("instrument", "an object with true_field(command) for the PerfectEstimator");
@@ -302,19 +339,19 @@ public:
     }
 
     [[nodiscard]] long images_taken() const {
-        if (simulated_) return simulated_->images_taken();
+        if (simulated_) return std::visit([](const auto& s) { return s.images_taken(); }, simulated_->instrument);
         if (broadband_) return broadband_->images_taken();
         return function_->images_taken();
     }
     void resume_after(long images) {
-        if (simulated_) simulated_->resume_after(images);
+        if (simulated_) std::visit([&](auto& s) { s.resume_after(images); }, simulated_->instrument);
         else if (broadband_) broadband_->resume_after(images);
         else function_->resume_after(images);
     }
 
 private:
     py::object object_;
-    Simulated* simulated_ = nullptr;
+    AnySimulated* simulated_ = nullptr;
     Broadband* broadband_ = nullptr;
     FunctionInstrument* function_ = nullptr;
     std::unique_ptr<FunctionInstrument> own_;

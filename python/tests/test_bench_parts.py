@@ -188,3 +188,142 @@ def test_a_registration_resamples_the_models_fields_at_a_placed_detectors_pixels
     assert "Registration(pixels=" in repr(placed)
     with pytest.raises(dh.Error, match="Registration.resample model_field: expected an array of shape"):
         placed.resample(np.zeros((3, 3), dtype=complex))
+
+
+class RawBench:
+    """A camera that sends raw counts: the simulation's image times the peak rate and each pixel's gain, plus the background,
+    over the exposure; one hot pixel."""
+
+    def __init__(self, truth, peak_rate, gain, background, exposure_s, hot):
+        self.simulation = dh.SimulatedInstrument(truth)
+        self.focal_grid = truth.focal_grid
+        self.peak_rate, self.gain, self.background, self.exposure_s, self.hot = peak_rate, gain, background, exposure_s, hot
+
+    def image(self, command):
+        counts = (self.simulation.image(command) * self.peak_rate * self.gain + self.background) * self.exposure_s
+        counts[self.hot] = 1e30
+        return counts
+
+    @property
+    def images_taken(self):
+        return self.simulation.images_taken
+
+
+def tiny_loop(tiny, instrument):
+    model, hole, probes = tiny["model"], tiny["hole"], tiny["probes"]
+    estimator = dh.PairwiseEstimator(model, hole, probes)
+    controller = dh.Efc(tiny["jacobian"], dh.TruncatedSvd(60), gain=0.5)
+    controller.use_pixels(estimator.usable)
+    return dh.run_dark_hole_loop(instrument, estimator, controller, model.flat_command(), dh.LoopOptions(iterations=2))
+
+
+def assert_same_records(records, reference, rel):
+    assert len(records) == len(reference)
+    for a, b in zip(records, reference):
+        assert a.mean_normalized_intensity == pytest.approx(b.mean_normalized_intensity, rel=rel)
+
+
+def test_calibration_frames_turn_a_cameras_raw_counts_into_the_loops_normalised_intensity(tiny):
+    truth = tiny["truth_model"]
+    grid = truth.focal_grid
+    shape = (grid.rows, grid.cols)
+    rng = np.random.default_rng(2)
+    background, gain = 5.0 + rng.random(shape), 0.9 + 0.2 * rng.random(shape)
+    hot = (3, 4)  # far outside the dark hole
+    bad = np.zeros(shape)
+    bad[hot] = 1
+    peak_rate, exposure = 2e8, 0.5
+    # the off-axis PSF through a 1e-3 neutral density: its brightest pixel is the peak rate times the model's brightest-pixel share
+    psf = truth.off_axis_psf()
+    frame = (psf * peak_rate * 1e-3 * gain + background) * 0.1
+    frame[hot] = 1e30
+    peak = dh.DetectorCalibration.measure_peak(frame, 0.1, 1e-3, psf.max(), background, gain, bad)
+    assert peak.counts_per_second == pytest.approx(peak_rate, rel=1e-12)
+    calibration = dh.DetectorCalibration(background, peak, gain, bad)
+    camera = dh.CountingCamera(RawBench(truth, peak_rate, gain, background, exposure, hot), exposure)
+    instrument = dh.CalibratedInstrument(camera, calibration)
+    flat = truth.flat_command()
+    image, expected = instrument.image(flat), dh.SimulatedInstrument(truth).image(flat)
+    assert np.isnan(image[hot]) and np.isnan(calibration.normalize(camera.raw_image(flat), exposure)[hot])
+    good = bad == 0
+    assert np.allclose(image[good], expected[good], rtol=1e-10, atol=1e-14)
+    assert instrument.images_taken == camera.images_taken == 2
+    # the loop over the calibrated camera takes the same images as over the simulation: the same records
+    assert_same_records(tiny_loop(tiny, instrument), tiny_loop(tiny, dh.SimulatedInstrument(truth)), rel=1e-9)
+    assert "CalibratedInstrument(" in repr(instrument) and "DetectorCalibration(" in repr(calibration) and "CountingCamera(" in repr(camera)
+    with pytest.raises(dh.Error, match="CalibratedInstrument calibration: expected frames of the camera's shape"):
+        dh.CalibratedInstrument(camera, dh.DetectorCalibration(np.zeros((4, 4)), peak))
+    with pytest.raises(dh.Error, match="CalibratedInstrument camera: expected a CountingCamera or an object with raw_image"):
+        dh.CalibratedInstrument(RawBench(truth, peak_rate, gain, background, exposure, hot), calibration)
+    with pytest.raises(dh.Error, match="DetectorCalibration flat: expected a positive response on every good pixel"):
+        dh.DetectorCalibration(background, peak, np.zeros(shape))
+    with pytest.raises(dh.Error, match="measure_peak transmission"):
+        dh.DetectorCalibration.measure_peak(frame, 0.1, 0.0, 1.0, background)
+
+
+class SlopeBench:
+    """Hardware that takes its own commands (mapped = matrix · heights + offset) and images the truth at the heights they mean."""
+
+    def __init__(self, truth, matrix, offset):
+        self.simulation = dh.SimulatedInstrument(truth)
+        self.focal_grid = truth.focal_grid
+        self.matrix, self.offset = matrix, offset
+
+    def image(self, mapped):
+        return self.simulation.image(np.linalg.solve(self.matrix, mapped - self.offset))
+
+
+def test_a_mapped_instrument_sends_the_hardware_its_own_commands(tiny):
+    truth = tiny["truth_model"]
+    n = truth.actuator_count
+    rng = np.random.default_rng(3)
+    matrix, offset = 2.0 * np.eye(n) + 0.01 * rng.standard_normal((n, n)), 1e-7 * rng.standard_normal(n)
+    instrument = dh.MappedInstrument(SlopeBench(truth, matrix, offset), dh.LinearCommandMap(matrix, offset))
+    assert instrument.map.heights == n and instrument.images_taken == 0
+    assert_same_records(tiny_loop(tiny, instrument), tiny_loop(tiny, dh.SimulatedInstrument(truth)), rel=1e-9)
+    assert instrument.images_taken > 0 and "MappedInstrument(" in repr(instrument)
+    with pytest.raises(dh.Error, match="LinearCommandMap heights"):
+        instrument.image(np.zeros(n + 1))
+
+
+def test_a_model_on_a_placed_detector_images_as_the_exact_transform_and_a_registered_estimate_reads_it(tiny):
+    model, probes = tiny["truth_model"], tiny["probes"]
+    grid, flat = model.focal_grid, model.flat_command()
+    own = dh.DetectorPlacement.of(grid)
+    mft = model.detector_field(flat)
+    same = dh.on_placed_detector(model, own, grid.rows, grid.cols)
+    assert np.abs(same.detector_field(flat) - mft).max() < 1e-12 * np.abs(mft).max()
+    # turned counter-clockwise by 90 degrees about the array centre: detector pixel (row, col) sees the model's (N - 1 - col, row)
+    quarter = dh.on_placed_detector(model, own.moved(0.0, 0.0, math.pi / 2), grid.rows, grid.cols).detector_field(flat)
+    assert np.abs(quarter - mft[::-1, :].T).max() < 1e-12 * np.abs(mft).max()
+    # shifted by (0.3, -0.2) px and turned by 0.5 degrees: the estimate through the registration reads the placed detector's field
+    placement = own.moved(0.3, -0.2, math.radians(0.5))
+    placed = dh.on_placed_detector(model, placement, 48, 48)
+    bench = dh.SimulatedInstrument(placed)
+    assert isinstance(bench.truth, dh.PlacedDetectorModel) and placed.placement.rotation_rad == pytest.approx(math.radians(0.5))
+    hole = dh.half_dark_hole(placement.detector_grid(48, 48), inner_edge=2.85, depth=3.0, width=8.0)
+    registration = dh.Registration.of(model, placement, hole)
+    estimate = dh.PairwiseEstimator(model, registration, probes).estimate(bench, flat)
+    true = bench.true_field(flat).flatten(order="F")[registration.dark_hole.indices()]
+    usable = np.asarray(estimate.valid)
+    error = np.linalg.norm(estimate.field[usable] - true[usable]) / np.linalg.norm(true[usable])
+    assert usable.mean() > 0.9 and error < 1e-2
+    with pytest.raises(dh.Error, match="on_placed_detector rows/cols"):
+        dh.on_placed_detector(model, own, 0, 48)
+
+
+def test_a_charge_2_vortex_and_four_quadrants_cancel_a_clear_circular_pupil_and_an_odd_charge_does_not():
+    grid, detector = dh.PupilGrid(128, 8.0), dh.FocalGrid(3.0, 96)
+    pupil, stop = dh.circular_aperture(grid), dh.lyot_stop(grid, 0.95, 0.0, 0.0)
+    ring = dh.annulus(detector, 3.0, 15.0)
+    dm = dh.DmGeometry(actuators_across=13, pitch=1.0 / 12.0)
+
+    def leak(fpm):
+        model = dh.PhaseMaskModel(grid, detector, pupil, stop, fpm, dm)
+        assert repr(model.fpm) == repr(fpm)
+        return dh.mean_normalized_intensity(model.normalized_intensity(model.flat_command()), ring)
+
+    vortex, odd, quadrants = leak(dh.VortexMask(2)), leak(dh.VortexMask(1)), leak(dh.FourQuadrantMask())
+    assert vortex < 1e-8 and quadrants < 1e-6 and odd > 1e3 * vortex
+    with pytest.raises(dh.Error, match="PhaseMaskModel fpm: expected a darkhole.VortexMask or a darkhole.FourQuadrantMask"):
+        dh.PhaseMaskModel(grid, detector, pupil, stop, 2.15, dm)

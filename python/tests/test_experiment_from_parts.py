@@ -1,6 +1,6 @@
 """An experiment written in Python from the library's parts (examples/python/experiment_from_parts.py) gives the
-records of the same experiment run by the C++ experiment room: over a calibrated band, with two DMs, and in one
-wavelength with the calibration's coarse search."""
+records of the same experiment run by the C++ experiment room: over a calibrated band, with two DMs, through a vortex,
+and in one wavelength with the calibration's coarse search."""
 
 import importlib.util
 import pathlib
@@ -27,6 +27,8 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
     # two DMs, Tikhonov relaxed and bumped (the band re-linearises through the same hook)
     "two_dms": ("sphere_internal_full_two_dms.toml", {"optics.pupil_pixels": 48, "control.iterations": 2, "control.relinearize_every": 0,
                                                       "dm[2].actuators_across": 21, "dm[2].pitch": 0.05, "dark_hole.width_lambda_d": 16, **SMALL_DM}),
+    # a vortex (the phase-mask policy): a laboratory bench's clear pupil and Kilo-DM, Tikhonov relaxed and bumped
+    "vortex": ("lab_vortex_half.toml", {"optics.pupil_pixels": 64, "control.iterations": 2}),
     # the main job: spatial weights, the calibration searched first on the pupil binned to half its pixels
     "main_job": ("sphere_internal_half.toml", {"optics.pupil_pixels": 128, "calibration.search_pupil_pixels": 64,
                                                "control.iterations": 2, "calibration.iterations": 5, "calibration.every": 1, "control.modes": 200, **SMALL_DM}),

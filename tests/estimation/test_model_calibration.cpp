@@ -734,3 +734,15 @@ TEST_CASE("model calibration rejects bad input with a message naming the argumen
     options.calibrate_after = 0;
     CHECK_THROWS_WITH_AS(run_dark_hole_loop(instrument, estimator, efc, model.flat_command(), options), doctest::Contains("calibrate_after"), Error);
 }
+
+TEST_CASE("the calibration's option names read back as their enumerators, and a name of none as nothing") {
+    for (std::size_t i = 0; i < patch_propagation_names.size(); ++i) {
+        const auto p = static_cast<CalibrationOptions::Patches>(i);
+        CHECK(enum_named<CalibrationOptions::Patches>(patch_propagation_names, name_of(patch_propagation_names, p)) == p);
+    }
+    CHECK(name_of(patch_propagation_names, CalibrationOptions::Patches::never) == "never");
+    CHECK(name_of(sub_band_fit_names, SubBandFit::wavelengths) == "wavelengths");
+    CHECK(enum_named<SubBandFit>(sub_band_fit_names, "centre") == SubBandFit::centre);
+    CHECK_FALSE(enum_named<SubBandFit>(sub_band_fit_names, "center").has_value());
+    CHECK_FALSE(enum_named<CalibrationOptions::Patches>(patch_propagation_names, "").has_value());
+}

@@ -28,6 +28,7 @@
 #include <optional>
 #include <span>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <variant>
 #include <vector>
@@ -350,6 +351,24 @@ struct BandModelOf<C> {
 /// controller and the estimator linearise), or by every wavelength of the band's model in it (the spectrum within
 /// the sub-band; one propagation per wavelength per exposure).
 enum class SubBandFit { centre, wavelengths };
+
+/// The names of `CalibrationOptions::Patches`, in its order, as configuration files and the bindings spell them.
+inline constexpr std::array<std::string_view, 3> patch_propagation_names{"where_cheaper", "always", "never"};
+/// The names of `SubBandFit`, in its order, as configuration files and the bindings spell them.
+inline constexpr std::array<std::string_view, 2> sub_band_fit_names{"centre", "wavelengths"};
+
+/// The enumerator of `E` that `names` (the enumerators' names, in their order) calls `name`, if there is one.
+template <class E, std::size_t N>
+[[nodiscard]] constexpr std::optional<E> enum_named(const std::array<std::string_view, N>& names, std::string_view name) {
+    for (std::size_t i = 0; i < N; ++i)
+        if (names[i] == name) return static_cast<E>(i);
+    return std::nullopt;
+}
+/// The name `names` gives enumerator `e`.
+template <class E, std::size_t N>
+[[nodiscard]] constexpr std::string_view name_of(const std::array<std::string_view, N>& names, E e) {
+    return names[static_cast<std::size_t>(e)];
+}
 
 /// Calibrates the aberrations of an optical model from exposures. The model's own aberrations are the prior mean;
 /// the fit adds α and β on `basis`, and keeps its coefficients, so that the next calibration (on more exposures)

@@ -16,6 +16,7 @@
 #include <map>
 #include <optional>
 #include <set>
+#include <span>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -46,15 +47,21 @@ struct ConfigRecord {
 
     /// Notes section `name` and the keys it accepts (the first time only).
     void section(std::string name, std::initializer_list<std::string_view> keys) {
-        if (const auto open = name.find('['); open != std::string::npos) name.resize(open);
+        name = table_of(std::move(name));
         for (const auto& [known, _] : sections)
             if (known == name) return;
         sections.emplace_back(std::move(name), std::vector<std::string>(keys.begin(), keys.end()));
     }
     /// Notes how `key` of `section` was read (the first reading counts).
     void key(std::string section, const std::string& key, Reading reading) {
+        readings.try_emplace(table_of(std::move(section)) + "." + key, std::move(reading));
+    }
+
+private:
+    /// "dm[2]" as the table all [[dm]] entries share: "dm".
+    static std::string table_of(std::string section) {
         if (const auto open = section.find('['); open != std::string::npos) section.resize(open);
-        readings.try_emplace(section + "." + key, std::move(reading));
+        return section;
     }
 };
 
@@ -133,11 +140,13 @@ public:
     [[nodiscard]] std::string where(const std::string& key) const { return path_.string() + ": " + key; }
 
     /// Names joined with commas, for messages.
-    static std::string join(std::initializer_list<std::string_view> names) {
+    static std::string join(std::span<const std::string_view> names) {
         std::string out;
         for (auto n : names) out += (out.empty() ? "" : ", ") + std::string(n);
         return out;
     }
+    /// The same for a list written in place.
+    static std::string join(std::initializer_list<std::string_view> names) { return join(std::span(names.begin(), names.size())); }
     /// "a table", "a string", ...: a node's type for messages.
     static std::string type_name(const toml::node& node) {
         switch (node.type()) {
@@ -291,6 +300,10 @@ public:
     }
     /// One of `choices`.
     [[nodiscard]] std::string choice(const std::string& key, std::string fallback, std::initializer_list<std::string_view> choices) const {
+        return choice(key, std::move(fallback), std::span(choices.begin(), choices.size()));
+    }
+    /// The same with the choices in a table (an enum's names).
+    [[nodiscard]] std::string choice(const std::string& key, std::string fallback, std::span<const std::string_view> choices) const {
         const std::string expected = "one of " + ConfigFile::join(choices);
         note(key, "string", "\"" + fallback + "\"", expected);
         const toml::node* n = node(key);
@@ -1035,17 +1048,15 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                                           "0 to 100000 optimiser iterations"));
     co.tolerance = cal_s.number("tolerance", co.tolerance, [](double v) { return v >= 1e-15 && v < 1; }, "a relative decrease in [1e-15, 1)");
     cal.relinearize_controller = cal_s.boolean("relinearize_controller", true);
-    const std::string patches = cal_s.choice("patch_propagation", "where_cheaper", {"where_cheaper", "always", "never"});
-    co.patch_propagation = patches == "always"  ? CalibrationOptions::Patches::always
-                           : patches == "never" ? CalibrationOptions::Patches::never
-                                                : CalibrationOptions::Patches::where_cheaper;
+    co.patch_propagation = *enum_named<CalibrationOptions::Patches>(
+        patch_propagation_names, cal_s.choice("patch_propagation", std::string(name_of(patch_propagation_names, co.patch_propagation)), patch_propagation_names));
     cal.exposures = static_cast<std::size_t>(cal_s.integer("exposures", 64, [](auto v) { return v >= 1 && v <= 10000; },
                                                            "1 to 10000 images kept"));
     if (cal.basis == "pixels") co.prior = CalibrationOptions::Prior::power_law;
-    const std::string sub_band_model = cal_s.choice("sub_band_model", "centre", {"centre", "wavelengths"});
-    if (sub_band_model == "wavelengths" && !(cal.enabled && bandwidth_nm > 0))
+    cal.sub_band_fit = *enum_named<SubBandFit>(sub_band_fit_names, cal_s.choice("sub_band_model", std::string(name_of(sub_band_fit_names, cal.sub_band_fit)),
+                                                                                sub_band_fit_names));
+    if (cal.sub_band_fit == SubBandFit::wavelengths && !(cal.enabled && bandwidth_nm > 0))
         cal_s.fail("sub_band_model", "\"centre\" unless enabled = true over a band ([optics] bandwidth_nm above 0)", "\"wavelengths\"");
-    cal.sub_band_fit = sub_band_model == "wavelengths" ? SubBandFit::wavelengths : SubBandFit::centre;
     // the images' own noise sets the fit's weights; saturated and bad pixels stay out of it as out of the estimate
     if (noise.peak_photons_per_second > 0) {
         co.peak_photons = noise.peak_photons_per_second * noise.exposure_s;
@@ -1121,9 +1132,9 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"refinement", cal.refinement}, {"phase_prior_nm", phase_prior_nm}, {"log_amplitude_prior", co.log_amplitude_rms},
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
-                          {"sub_band_model", sub_band_model}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
+                          {"sub_band_model", name_of(sub_band_fit_names, cal.sub_band_fit)}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
                           {"refine_iterations", co.refine_iterations}, {"tolerance", co.tolerance}, {"relinearize_controller", cal.relinearize_controller},
-                          {"patch_propagation", patches}};
+                          {"patch_propagation", name_of(patch_propagation_names, co.patch_propagation)}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;
     all["configuration_file"] = cfg.path().string();
