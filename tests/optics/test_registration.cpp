@@ -95,6 +95,34 @@ TEST_CASE("registration resamples the model at a shifted, turned detector's pixe
     CHECK((identity.resample(field).array() == on_region(field, plain).array()).all());
 }
 
+TEST_CASE("a placed detector images two DMs, one out of the pupil, as the model does, and registration resamples their field") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 64, 32);
+    Aberrations ab = sphere::paper_aberrations(bench, 5);
+    ab.phase = without_tip_tilt(bench.pupil_grid, bench.pupil, ab.phase);
+    const auto model = bench.two_dm_model().with_aberrations(ab);
+    REQUIRE(model.dm_count() == 2);
+    REQUIRE(model.dm_distance_m(1) != 0.0);
+    // both DMs moved: a cosine on the first, another on the second
+    const Vector command = model.command_for_dm(cosine_command(model.dm(0), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9}), 0) +
+                           model.command_for_dm(cosine_command(model.dm(1), {.cycles = 4.0, .angle_rad = 1.1, .amplitude_m = 5e-9}), 1);
+    const Field mft = model.detector_field(command);
+    const auto same = on_placed_detector(model, DetectorPlacement::of(bench.detector), 32, 32);
+    REQUIRE(same.dm_count() == 2);
+    CHECK(same.dm_distance_m(1) == model.dm_distance_m(1));
+    CHECK((same.detector_field(command) - mft).abs().maxCoeff() < 1e-12 * mft.abs().maxCoeff());
+    // shifted and turned: the model's field resampled at the placed pixels is the placed detector's exact field
+    const DetectorPlacement placement = misplaced(bench.detector);
+    const auto placed = on_placed_detector(model, placement, 32, 32);
+    const FocalGrid detector = placement.detector_grid(32, 32);
+    const Region dh = half_dark_hole(detector, Side::right, 2.85, 2.5, 6.0) & Registration::coverable_region(model.focal_grid(), placement, detector);
+    REQUIRE(dh.count() > 20);
+    const Registration registration = Registration::of(model, placement, dh);
+    const ComplexVector exact = on_region(placed.detector_field(command), registration.dark_hole());
+    CHECK(field_error(registration.resample(mft), exact) < 1e-3);
+    CHECK_THROWS_WITH_AS((void)model.with_coronagraph(LyotCoronagraph(bench.pupil_grid.binned(2), bench.detector, bench.fpm, binned(bench.lyot_stop, bench.pupil_grid, 2))),
+                         doctest::Contains("OpticalModel::with_coronagraph coronagraph"), Error);
+}
+
 TEST_CASE("registration refuses dark holes off the model's grid, coarse model grids and foreign regions") {
     const auto bench = test::small_sphere(sphere::Source::internal, 64, 32);
     const auto model = bench.aplc_model();

@@ -1097,7 +1097,7 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
     const auto truth = model.with_aberrations(sb.truth);
     const bool misplaced = sb.offset_x_px != 0 || sb.offset_y_px != 0 || sb.rotation_deg != 0;
     if (misplaced && model.dm_count() > 1)
-        detail::fail<ConfigError>(where(x, "simulated_bench.offset_x_px"), "no detector offsets with several DMs (a placed detector takes one DM in the pupil)",
+        detail::fail<ConfigError>(where(x, "simulated_bench.offset_x_px"), "no detector offsets with several DMs yet (a two-DM session on a placed detector is not checked end to end)",
                                   std::to_string(model.dm_count()) + " DMs");
     const bool serving = !o.outbox.empty() || !o.inbox.empty();
     if (serving && (o.outbox.empty() || o.inbox.empty()))

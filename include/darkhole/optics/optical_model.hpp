@@ -152,6 +152,14 @@ public:
         return copy;
     }
 
+    /// The same pupil, apodizer, DMs (with their distances) and aberrations in front of another coronagraph
+    /// policy `coronagraph` on the same pupil grid: the same optics imaged on a placed detector, say.
+    template <Coronagraph D>
+    [[nodiscard]] OpticalModel<D> with_coronagraph(D coronagraph) const {
+        detail::require(coronagraph.pupil_grid() == pupil_grid(), "OpticalModel::with_coronagraph coronagraph", "a coronagraph on the model's pupil grid");
+        return {std::move(coronagraph), pupil_, apodizer_, dms_, beam_diameter_m_, wavelength_m_, aberrations_};
+    }
+
     /// The same bench at `wavelength_m`: pupil, apodizer, stops, masks, DMs and their distances are physical and
     /// stay; what is sampled in λ/D follows (see `ChromaticCoronagraph`); the aberration phase, an optical path,
     /// scales as this wavelength over the new one, and the log-amplitude stays. The normalisation is the new

@@ -96,11 +96,11 @@ private:
     double scale_ = 1.0;
 };
 
-/// `model` with its detector, `rows` × `cols` pixels, placed by `placement` (same optics, DM and aberrations).
+/// `model` with its detector, `rows` × `cols` pixels, placed by `placement` (same optics, DMs in and out of the pupil,
+/// and aberrations).
 template <Coronagraph C>
 OpticalModel<PlacedDetector<C>> on_placed_detector(const OpticalModel<C>& model, const DetectorPlacement& placement, int rows, int cols) {
-    return {PlacedDetector<C>(model.coronagraph(), placement, rows, cols), model.entrance_amplitude(), model.dm(), model.wavelength_m(),
-            model.aberrations()};
+    return model.with_coronagraph(PlacedDetector<C>(model.coronagraph(), placement, rows, cols));
 }
 
 }  // namespace darkhole
