@@ -137,6 +137,17 @@ Jacobian jacobian_over(const OpticalModel<C>& model, const Where& where, const p
     return g;
 }
 
+/// The loop's `jacobian` hook for a model of either policy over a dark hole or a registration.
+template <class C, class Where>
+JacobianHook relinearization_over(const OpticalModel<C>& model, const Where& where) {
+    return {relinearization(model, where)};
+}
+/// The loop's `model_field` hook for a model of either policy over a dark hole or a registration.
+template <class C, class Where>
+FieldHook model_field_over(const OpticalModel<C>& model, const Where& where) {
+    return {model_field(model, where)};
+}
+
 /// The loop's options from keyword arguments; Python callables are wrapped to run with the GIL.
 template <class R>
 LoopOptions<R> loop_options(int iterations, int relinearize_every, const py::object& jacobian_function, int max_rising, double max_rise_factor,
@@ -503,22 +514,22 @@ void bind_control(py::module_& m) {
             return h.function(c);
         }, py::arg("command"))
         .def("__repr__", [](const FieldHook&) { return std::string("FieldFunction()"); });
-    m.def("relinearization", [](const Model& model, const Region& dark_hole) { return JacobianHook{relinearization(model, dark_hole)}; },
+    m.def("relinearization", &relinearization_over<LyotCoronagraph, Region>,
           py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(),
           "The loop's `jacobian` for `model` over `dark_hole`: a Jacobian around each command, from one JacobianPlan.");
     m.def("relinearization", [](const Polychromatic& model, const Region& dark_hole, std::vector<double> weights) {
         return JacobianHook{band_relinearization(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
     }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
           "The same over a band: band_jacobian around each command (weights as band_jacobian's).");
-    m.def("relinearization", [](const Model& model, const Registration& registration) { return JacobianHook{relinearization(model, registration)}; },
+    m.def("relinearization", &relinearization_over<LyotCoronagraph, Registration>,
           py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(), "The same on a placed detector: each Jacobian resampled at its dark-hole pixels.");
-    m.def("relinearization", [](const PhaseMaskModel& model, const Region& dark_hole) { return JacobianHook{relinearization(model, dark_hole)}; },
+    m.def("relinearization", &relinearization_over<PhaseMask, Region>,
           py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(), "The same through a phase-mask coronagraph.");
-    m.def("model_field", [](const Model& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; }, py::arg("model"),
+    m.def("model_field", &model_field_over<LyotCoronagraph, Region>, py::arg("model"),
           py::arg("dark_hole"), py::keep_alive<0, 1>(), "The loop's `model_field` for `model` over `dark_hole`.");
-    m.def("model_field", [](const PhaseMaskModel& model, const Region& dark_hole) { return FieldHook{model_field(model, dark_hole)}; },
+    m.def("model_field", &model_field_over<PhaseMask, Region>,
           py::arg("model"), py::arg("dark_hole"), py::keep_alive<0, 1>(), "The same through a phase-mask coronagraph.");
-    m.def("model_field", [](const Model& model, const Registration& registration) { return FieldHook{model_field(model, registration)}; },
+    m.def("model_field", &model_field_over<LyotCoronagraph, Registration>,
           py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(),
           "The same on a placed detector: the field resampled at the registration's dark-hole pixels.");
     m.def("model_field", [](const Polychromatic& model, const Region& dark_hole, std::vector<double> weights) {

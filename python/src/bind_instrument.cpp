@@ -101,16 +101,7 @@ public:
         if (background.rows() != focal_grid().rows() || background.cols() != focal_grid().cols())
             detail::fail("CalibratedInstrument calibration", "frames of the camera's shape (" + std::to_string(focal_grid().rows()) + ", " +
                          std::to_string(focal_grid().cols()) + ")", "shape (", background.rows(), ", ", background.cols(), ")");
-        if (py::hasattr(raw_.object(), "images_taken"))
-            count = [this] {
-                py::gil_scoped_acquire gil;
-                return images_taken_of(raw_.object(), "CalibratedInstrument camera");
-            };
-        if (py::hasattr(raw_.object(), "resume_after"))
-            resume = [this](long images) {
-                py::gil_scoped_acquire gil;
-                raw_.object().attr("resume_after")(images);
-            };
+        follow_count(*this, raw_.object(), "CalibratedInstrument camera");
     }
     PythonCalibratedInstrument(const PythonCalibratedInstrument&) = delete;  // the functions point at this object
     PythonCalibratedInstrument& operator=(const PythonCalibratedInstrument&) = delete;

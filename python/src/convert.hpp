@@ -255,6 +255,21 @@ using Polychromatic = PolychromaticModel<LyotCoronagraph>;
 using BandPairwise = BandPairwiseEstimator<LyotCoronagraph>;
 using BroadbandPairwise = BroadbandPairwiseEstimator<LyotCoronagraph>;
 
+/// `instrument` counts and resumes as the bench `obj` does, when `obj` has `images_taken` and `resume_after` (called
+/// with the GIL taken); without them the instrument keeps its own count.
+inline void follow_count(FunctionInstrument& instrument, const py::object& obj, const std::string& name) {
+    if (py::hasattr(obj, "images_taken"))
+        instrument.count = [obj, name] {
+            py::gil_scoped_acquire gil;
+            return images_taken_of(obj, name);
+        };
+    if (py::hasattr(obj, "resume_after"))
+        instrument.resume = [obj](long images) {
+            py::gil_scoped_acquire gil;
+            obj.attr("resume_after")(images);
+        };
+}
+
 /// A Python object with image(command) and focal_grid as an instrument given as functions: called with the GIL held,
 /// its images (with several cameras, a (cameras, rows, columns) cube) checked and copied; `images_taken` and
 /// `resume_after` used when it has them. An exception it raises leaves the C++ caller as itself.
@@ -267,16 +282,7 @@ inline FunctionInstrument python_instrument(const py::object& obj, std::vector<d
         return to_images(obj.attr("image")(to_numpy(command)), cameras == 1 ? "instrument.image(command)" : "instrument.image(command) over the band",
                          cameras, rows, cols);
     }, std::move(weights));
-    if (py::hasattr(obj, "images_taken"))
-        out.count = [obj, name] {
-            py::gil_scoped_acquire gil;
-            return images_taken_of(obj, name);
-        };
-    if (py::hasattr(obj, "resume_after"))
-        out.resume = [obj](long images) {
-            py::gil_scoped_acquire gil;
-            obj.attr("resume_after")(images);
-        };
+    follow_count(out, obj, name);
     return out;
 }
 
