@@ -141,11 +141,16 @@ if(DARKHOLE_BUILD_TESTS)
   # experiment in process through a command map (without one: the capability matrix's files cells, MODE=same); a bench
   # that goes away after 8 images stops the run cleanly, its checkpoint kept, and a new bench with --resume finishes it;
   # a detector shifted and turned is found by centring (in the run, or by darkhole centre before it); a bench in counts
-  # is calibrated with its frames.
+  # is calibrated with its frames. The centring in the run is the two-DM bench's (both DMs registered, DM 2 out of the
+  # pupil, each command carrying both DMs' ranges).
   foreach(mode map timeout resume centre placement counts)
+    set(config sphere_file_bench)
+    if(mode STREQUAL "centre")
+      set(config sphere_file_bench_two_dms)
+    endif()
     add_test(NAME darkhole_bench_session_${mode}
       COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
-              -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
+              -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/${config}.toml
               -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_bench_session_${mode} -DMODE=${mode} -DIMAGES=8
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_bench_pair.cmake)
   endforeach()

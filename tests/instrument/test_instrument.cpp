@@ -295,6 +295,43 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
     CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "missing", dir / "inbox", detector), doctest::Contains("existing folder"), FileError);
 }
 
+TEST_CASE("a command for several DMs carries each DM's range, which the bench reads back and checks") {
+    const auto dir = exchange_test::folders("file_exchange_dms");
+    const FocalGrid detector(3.5, 16);
+    FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5, .dm_actuators = {5, 3}});
+    send_image(dir / "inbox", 1, Image::Zero(16, 16));
+    Vector command = Vector::LinSpaced(8, 1e-9, 8e-9);
+    (void)instrument.image(command);
+    const auto sent = next_command(dir / "outbox", 0, 1.0);
+    REQUIRE(sent.has_value());
+    CHECK(sent->values == command);
+    CHECK(sent->dm_actuators == std::vector<Eigen::Index>{5, 3});
+    // the heights must be every DM's
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(7)), doctest::Contains("dm_actuators"), Error);
+    CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "outbox", dir / "inbox", detector, {.dm_actuators = {4, 0}}),
+                         doctest::Contains("positive count"), Error);
+    // a command without ranges (one DM, or through a command map) reads back without them
+    write_fits(dir / "outbox" / exchange::command_name(5), Image::Zero(1, 8), {{"SEQUENCE", 5.0, ""}});
+    CHECK(next_command(dir / "outbox", 4, 1.0)->dm_actuators.empty());
+    // ranges that leave a gap, overlap, or do not cover the row are refused by name
+    const auto refused = [&](long n, const FitsHeader& ranges) {
+        FitsHeader header = {{"SEQUENCE", static_cast<double>(n), ""}};
+        header.insert(header.end(), ranges.begin(), ranges.end());
+        write_fits(dir / "outbox" / exchange::command_name(n), Image::Zero(1, 8), header);
+        try {
+            (void)next_command(dir / "outbox", n - 1, 1.0);
+        } catch (const FileError& e) {
+            return std::string(e.what());
+        }
+        return std::string("accepted");
+    };
+    CHECK_MESSAGE(refused(6, {{"NDM", 2L}, {"DM1FRST", 0L}, {"DM1CNT", 5L}, {"DM2FRST", 6L}, {"DM2CNT", 2L}}).find("DM2FRST") != std::string::npos, "a gap");
+    CHECK(refused(7, {{"NDM", 2L}, {"DM1FRST", 0L}, {"DM1CNT", 5L}, {"DM2FRST", 5L}, {"DM2CNT", 4L}}).find("DM2CNT") != std::string::npos);
+    CHECK(refused(8, {{"NDM", 2L}, {"DM1FRST", 0L}, {"DM1CNT", 5L}, {"DM2FRST", 5L}, {"DM2CNT", 2L}}).find("covering all 8") != std::string::npos);
+    CHECK(refused(9, {{"NDM", 2L}, {"DM1FRST", 0L}, {"DM1CNT", 5L}}).find("DM2FRST") != std::string::npos);
+    CHECK(refused(10, {{"NDM", 0L}}).find("from 1 to 9") != std::string::npos);
+}
+
 namespace {
 
 /// A camera in counts: the simulated normalised image times the off-axis peak rate and a flat, plus a background.

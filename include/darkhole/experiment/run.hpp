@@ -837,6 +837,16 @@ BroadbandInstrument<C> simulated_band_instrument(const ExperimentSpec& x, const 
                                x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band, x.noise);
 }
 
+/// The exchange's options for the spec's bench: its timeout, and each DM's range in every command (none through a
+/// command map, whose outputs are the bench's own vector).
+template <class M>
+FileExchangeOptions exchange_options(const ExperimentSpec& x, const M& model) {
+    FileExchangeOptions options{.timeout_s = x.instrument.timeout_s};
+    if (!x.command_map)
+        for (std::size_t k = 0; k < model.dm_count(); ++k) options.dm_actuators.push_back(model.dm(k).actuator_count());
+    return options;
+}
+
 /// The same on the spec's instrument: the simulation in process (its truth the model with the spec's aberrations), or
 /// the bench behind the spec's folders (told to stop once the loop is done).
 template <class R, class C>
@@ -844,7 +854,7 @@ json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& repor
               double& jacobian_seconds, bool& reused) {
     if (nominal.instrument.files()) {
         const ExperimentSpec& x = nominal;
-        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, exchange_options(x, model));
         report.line("bench behind files: commands to %s, images from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
                     x.instrument.inbox.c_str(), x.instrument.timeout_s);
         json result;
@@ -1070,7 +1080,7 @@ void centre_command(const RunOptions& o, Prepared<C> setup) {
                                   "[estimator] kind = \"pairwise\")", x.broadband() ? "a band" : "the perfect estimator");
     DetectorPlacement placement;
     if (x.instrument.files()) {
-        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, {.timeout_s = x.instrument.timeout_s});
+        FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, exchange_options(x, model));
         const fs::path out = open_output(o, x);
         if (x.command_map) {
             MappedInstrument mapped(instrument, *x.command_map);
@@ -1096,9 +1106,6 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
     const SimulatedBenchSettings& sb = x.simulated_bench;
     const auto truth = model.with_aberrations(sb.truth);
     const bool misplaced = sb.offset_x_px != 0 || sb.offset_y_px != 0 || sb.rotation_deg != 0;
-    if (misplaced && model.dm_count() > 1)
-        detail::fail<ConfigError>(where(x, "simulated_bench.offset_x_px"), "no detector offsets with several DMs yet (a two-DM session on a placed detector is not checked end to end)",
-                                  std::to_string(model.dm_count()) + " DMs");
     const bool serving = !o.outbox.empty() || !o.inbox.empty();
     if (serving && (o.outbox.empty() || o.inbox.empty()))
         detail::fail<ConfigError>(o.outbox.empty() ? "--outbox" : "--inbox", "both --outbox and --inbox to serve images", "one of them");
@@ -1156,9 +1163,19 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         }
         if (!serving) return ServedImages{};
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
+        const std::vector<Eigen::Index> bench_dms = exchange_options(x, model).dm_actuators;
+        const auto ranges_text = [](const std::vector<Eigen::Index>& counts) {
+            std::string text = std::to_string(counts.size()) + " DMs of";
+            for (const Eigen::Index c : counts) text += " " + std::to_string(c);
+            return text + " actuators";
+        };
         return serve_commands(o.outbox, o.inbox, o.bench_timeout_s, sb.images, [&](const SequencedCommand& command) {
             detail::require_count<Eigen::Index>(command.values.size(), expected, "command " + std::to_string(command.number),
                                                 x.command_map ? "bench commands (the command map's outputs)" : "heights (one per actuator)");
+            // a command laid out for other DMs (their order or sizes) is refused, not applied
+            if (!command.dm_actuators.empty() && command.dm_actuators != bench_dms)
+                detail::fail<FileError>("command " + std::to_string(command.number) + " NDM",
+                                        "the bench's DM ranges (" + ranges_text(bench_dms) + ")", ranges_text(command.dm_actuators));
             const Vector heights = unmap ? Vector(unmap->solve(command.values - x.command_map->offset())) : command.values;
             const Image image = instrument.image(heights);
             return sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image;

@@ -5,6 +5,10 @@
 // into the inbox. Both sides write through a temporary name and rename, so a half-written file never carries a
 // name the other side reads. `stop` in the outbox tells the bench to finish.
 //
+// With several DMs the row holds every DM's heights in turn, and the header says where each DM's are: NDM = the
+// number of DMs, DM<k>FRST = the first column of DM k (from 0) and DM<k>CNT = its actuators, k from 1. A bench reads
+// them with `next_command` (`SequencedCommand::dm_actuators`) and can refuse a command laid out for other DMs.
+//
 // Numbers only rise. The loop keeps the last number it used in `sequence` in the outbox (written before the
 // command), so a loop started again on the same folders (a resumed run, or a run after a centring) numbers above
 // every command sent before; the bench answers the lowest-numbered command above the last it answered.
@@ -12,11 +16,14 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <cmath>
 #include <fstream>
+#include <numeric>
 #include <optional>
 #include <string>
 #include <thread>
 #include <utility>
+#include <vector>
 
 #include "darkhole/core/concepts.hpp"
 #include "darkhole/io/atomic_file.hpp"
@@ -86,7 +93,56 @@ struct FileExchangeOptions {
     double timeout_s = 60.0;
     /// How often to look for it.
     double poll_interval_s = 0.002;
+    /// Each DM's actuators, in the command's order, written into every command's header (empty: no DM ranges; a
+    /// command through a command map is the bench's own vector and carries none).
+    std::vector<Eigen::Index> dm_actuators = {};
 };
+
+namespace detail {
+
+/// The header keywords of each DM's range in a command (NDM, DM<k>FRST, DM<k>CNT).
+inline FitsHeader dm_range_keywords(const std::vector<Eigen::Index>& dm_actuators) {
+    FitsHeader header;
+    if (dm_actuators.empty()) return header;
+    header.push_back({"NDM", static_cast<long>(dm_actuators.size()), "DMs in this command"});
+    Eigen::Index first = 0;
+    for (std::size_t k = 0; k < dm_actuators.size(); ++k) {
+        const std::string dm = "DM" + std::to_string(k + 1);
+        header.push_back({dm + "FRST", static_cast<long>(first), "first column of DM " + std::to_string(k + 1) + "'s heights"});
+        header.push_back({dm + "CNT", static_cast<long>(dm_actuators[k]), "its actuators"});
+        first += dm_actuators[k];
+    }
+    return header;
+}
+
+/// Each DM's actuators as the header of command `path` (`length` values) gives them; empty without NDM. A layout
+/// that does not tile the command in order is refused by name.
+inline std::vector<Eigen::Index> dm_ranges_of(const FitsData& data, const std::filesystem::path& path, Eigen::Index length) {
+    std::vector<Eigen::Index> counts;
+    if (!data.keywords.contains("NDM")) return counts;
+    const auto number = [&](const std::string& key) {
+        if (!data.keywords.contains(key)) fail<FileError>(path.string() + " " + key, "present in the header (NDM = " + data.text("NDM") + " DMs)");
+        return data.number(key);
+    };
+    const double ndm = number("NDM");
+    if (!(ndm >= 1 && ndm <= 9 && ndm == std::floor(ndm))) fail<FileError>(path.string() + " NDM", "a number of DMs from 1 to 9", data.text("NDM"));
+    Eigen::Index first = 0;
+    for (int k = 1; k <= static_cast<int>(ndm); ++k) {
+        const std::string dm = "DM" + std::to_string(k);
+        const double at = number(dm + "FRST"), count = number(dm + "CNT");
+        if (at != static_cast<double>(first))
+            fail<FileError>(path.string() + " " + dm + "FRST", "column " + std::to_string(first) + " (each DM's heights after the last's)", data.text(dm + "FRST"));
+        if (!(count >= 1 && count == std::floor(count) && first + count <= static_cast<double>(length)))
+            fail<FileError>(path.string() + " " + dm + "CNT", "a count of actuators within the command's " + std::to_string(length) + " values", data.text(dm + "CNT"));
+        counts.push_back(static_cast<Eigen::Index>(count));
+        first += counts.back();
+    }
+    if (first != length)
+        fail<FileError>(path.string() + " NDM", "DM ranges covering all " + std::to_string(length) + " values", std::to_string(first) + " covered");
+    return counts;
+}
+
+}  // namespace detail
 
 /// An `Instrument` whose images come from another process through two folders (see the header comment).
 class FileExchangeInstrument {
@@ -103,6 +159,10 @@ public:
                         "FileExchangeOptions timeout_s", "a timeout from 0 to 1e6 s", options_.timeout_s);
         detail::require(std::isfinite(options_.poll_interval_s) && options_.poll_interval_s > 0 && options_.poll_interval_s <= 10,
                         "FileExchangeOptions poll_interval_s", "an interval from 0 to 10 s", options_.poll_interval_s);
+        detail::require(options_.dm_actuators.size() <= 9, "FileExchangeOptions dm_actuators", "at most 9 DMs (the header's DM<k> keywords)",
+                        options_.dm_actuators.size());
+        for (const Eigen::Index count : options_.dm_actuators)
+            detail::require(count > 0, "FileExchangeOptions dm_actuators", "a positive count of actuators per DM", count);
         std::filesystem::remove(outbox_ / exchange::stop_name, ec);  // a stop left by a session before this one
         const std::filesystem::path kept = outbox_ / exchange::sequence_file;
         if (std::filesystem::exists(kept, ec)) {
@@ -134,11 +194,15 @@ public:
     /// Sends `command`, waits for the bench's image and returns it (the image file is removed once read).
     [[nodiscard]] Image image(const Vector& command) {
         detail::require(command.size() > 0 && command.allFinite(), "FileExchangeInstrument command", "finite heights");
+        if (!options_.dm_actuators.empty())
+            detail::require_count<Eigen::Index>(command.size(), std::accumulate(options_.dm_actuators.begin(), options_.dm_actuators.end(), Eigen::Index{0}),
+                                                "FileExchangeInstrument command", "heights (every DM's of FileExchangeOptions dm_actuators)");
         const long n = ++sequence_;
         // the number first: a loop killed between the two still numbers above this command when started again
         write_text_file(outbox_ / exchange::sequence_file, std::to_string(n) + "\n");
-        const FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"},
-                                   {"BUNIT", std::string("m"), "DM surface heights, one per actuator"}};
+        FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"},
+                             {"BUNIT", std::string("m"), "DM surface heights, one per actuator"}};
+        for (auto& keyword : detail::dm_range_keywords(options_.dm_actuators)) header.push_back(std::move(keyword));
         write_fits(outbox_ / exchange::command_name(n), Image(command.transpose().array()), header);
         const std::filesystem::path path = inbox_ / exchange::image_name(n);
         try {
@@ -177,6 +241,8 @@ struct SequencedCommand {
     long number = 0;
     /// The heights (or the bench's own commands, through a command map).
     Vector values;
+    /// Each DM's actuators in `values`, in order, as the header gives them (empty: the header gives none).
+    std::vector<Eigen::Index> dm_actuators = {};
 };
 
 /// The bench's side of the exchange: waits for the lowest-numbered command above `after` in `outbox` (or `stop`),
@@ -196,7 +262,9 @@ inline std::optional<SequencedCommand> next_command(const std::filesystem::path&
             const FitsData data = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
                 if (planes.size() != 1 || planes[0].rows() != 1) detail::fail<FileError>(path.string(), "a 1 x actuators command image");
             });
-            return SequencedCommand{n, Vector(data.planes[0].row(0).transpose().matrix())};
+            Vector values = data.planes[0].row(0).transpose().matrix();
+            std::vector<Eigen::Index> ranges = detail::dm_ranges_of(data, path, values.size());
+            return SequencedCommand{n, std::move(values), std::move(ranges)};
         }
         if (ec) detail::fail<FileError>(outbox.string(), "a readable folder for the exchange", ec.message());
         if (std::filesystem::exists(outbox / exchange::stop_name, ec)) return std::nullopt;
