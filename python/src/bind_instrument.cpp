@@ -196,18 +196,27 @@ void bind_instrument(py::module_& m) {
                                                {"pixels_per_lambda_d", repr_value(s.pixels_per_lambda_d)}, {"rotation_rad", repr_value(s.rotation_rad)},
                                                {"spots", repr_value(s.spots.size())}});
         });
-    m.def("measure_satellite_spots", [](const py::object& spots, const FocalGrid& grid, const std::vector<CosinePattern>& patterns) {
-        return measure_satellite_spots(to_image(spots, "measure_satellite_spots spots", grid.rows(), grid.cols()), grid, patterns);
-    }, py::arg("spots"), py::arg("grid"), py::arg("patterns"),
-          "The placement from a spot image (satellite_spot_image of the patterns summed) on the detector's nominal `grid`.");
+    m.def("measure_satellite_spots", [](const py::object& spots, const FocalGrid& grid, const std::vector<CosinePattern>& patterns,
+                                        const py::object& model_spots) {
+        const Image image = to_image(spots, "measure_satellite_spots spots", grid.rows(), grid.cols());
+        if (model_spots.is_none()) return measure_satellite_spots(image, grid, patterns);
+        const Image own = to_image(model_spots, "measure_satellite_spots model_spots", grid.rows(), grid.cols());
+        return measure_satellite_spots(image, grid, patterns, &own);
+    }, py::arg("spots"), py::arg("grid"), py::arg("patterns"), py::arg("model_spots") = py::none(),
+          "The placement from a spot image (satellite_spot_image of the patterns summed) on the detector's nominal `grid`; with "
+          "`model_spots` (the model's own spot image of the same patterns on `grid`) each spot is a fit of the model's spot, not a "
+          "windowed centroid.");
 
     py::class_<FileExchangeInstrument>(m, "FileExchangeInstrument",
                                        "A bench driven by another process through two folders: each command written as command-<n>.fits into "
                                        "`outbox`, each image awaited as image-<n>.fits in `inbox` (both through a temporary name, renamed).")
         .def(py::init([](const std::filesystem::path& outbox, const std::filesystem::path& inbox, const FocalGrid& detector, double timeout_s,
-                         double poll_interval_s) {
-            return FileExchangeInstrument(outbox, inbox, detector, {.timeout_s = timeout_s, .poll_interval_s = poll_interval_s});
-        }), py::arg("outbox"), py::arg("inbox"), py::arg("detector"), py::arg("timeout_s") = 60.0, py::arg("poll_interval_s") = 0.002)
+                         double poll_interval_s, const std::vector<Eigen::Index>& dm_actuators) {
+            return FileExchangeInstrument(outbox, inbox, detector, {.timeout_s = timeout_s, .poll_interval_s = poll_interval_s, .dm_actuators = dm_actuators});
+        }), py::arg("outbox"), py::arg("inbox"), py::arg("detector"), py::arg("timeout_s") = 60.0, py::arg("poll_interval_s") = 0.002,
+             py::arg("dm_actuators") = std::vector<Eigen::Index>{},
+             "dm_actuators: each DM's actuators in the command's order, written into every command's header as NDM, DM<k>FRST, DM<k>CNT "
+             "(empty: none)")
         .def("image", [](FileExchangeInstrument& f, const py::object& command) {
             const Vector c = to_vector(command, "FileExchangeInstrument.image command");
             py::gil_scoped_release release;

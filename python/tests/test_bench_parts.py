@@ -35,6 +35,23 @@ def test_satellite_spots_find_the_star_on_the_models_own_detector(tiny):
     assert "SpotMeasurement(" in repr(m)
 
 
+def test_the_models_own_spot_fitted_reads_a_placed_detector_back(tiny):
+    model = tiny["model"]
+    grid = model.focal_grid
+    patterns = [dh.CosinePattern(cycles=4.0, angle_rad=a, amplitude_m=5e-9) for a in (0.0, math.pi / 2)]
+    truth = dh.DetectorPlacement.of(grid).moved(0.3, -0.2, math.radians(0.5))
+    placed = dh.SimulatedInstrument(dh.on_placed_detector(model, truth, grid.rows, grid.cols))
+    own = spot_image(dh.SimulatedInstrument(model), model.dm(), patterns)
+    m = dh.measure_satellite_spots(spot_image(placed, model.dm(), patterns), grid, patterns, model_spots=own)
+    # noiseless and unaberrated: the fit is exact where the centroid reads the optics' asymmetries
+    assert m.centre.x == pytest.approx(truth.star.x, abs=1e-3)
+    assert m.centre.y == pytest.approx(truth.star.y, abs=1e-3)
+    assert m.pixels_per_lambda_d == pytest.approx(grid.pixels_per_lambda_d, rel=1e-4)
+    assert m.rotation_rad == pytest.approx(truth.rotation_rad, abs=math.radians(2e-3))
+    with pytest.raises(dh.Error, match="model_spots"):
+        dh.measure_satellite_spots(own, grid, patterns, model_spots=np.zeros((3, 3)))
+
+
 def test_a_placement_maps_pixels_to_the_optics_by_its_rotation_and_sampling():
     placement = dh.DetectorPlacement(dh.PixelPosition(40.3, 37.8), pixels_per_lambda_d=3.5, rotation_rad=math.radians(30))
     assert placement.lambda_d(40.3, 37.8) == pytest.approx((0.0, 0.0), abs=1e-15)
@@ -97,6 +114,14 @@ def test_a_bench_behind_files_played_in_python_gives_the_records_of_the_bench_in
     late = dh.FileExchangeInstrument(tmp_path / "late_out", tmp_path / "late_in", model.focal_grid, timeout_s=0.05)
     with pytest.raises(dh.Error, match="image-000001.fits: expected the bench's image within"):
         late.image(model.flat_command())
+    # each DM's range in the header of a command for several DMs; heights that are not every DM's are refused
+    ranged = dh.FileExchangeInstrument(tmp_path / "late_out", tmp_path / "late_in", model.focal_grid, timeout_s=0.05, dm_actuators=[3, 2])
+    with pytest.raises(dh.Error, match="dm_actuators"):
+        ranged.image(np.zeros(4))
+    dh.write_fits(tmp_path / "late_in" / "image-000002.fits", np.zeros((model.focal_grid.rows, model.focal_grid.cols)), {"SEQUENCE": 2})
+    ranged.image(np.arange(5.0) * 1e-9)
+    header = fits.getheader(tmp_path / "late_out" / "command-000002.fits")
+    assert [header[k] for k in ("NDM", "DM1FRST", "DM1CNT", "DM2FRST", "DM2CNT")] == [2, 0, 3, 3, 2]
 
 
 def test_a_command_map_is_its_matrix_and_offset_and_reads_from_fits(tmp_path):

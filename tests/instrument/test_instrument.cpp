@@ -4,6 +4,7 @@
 #include <sys/wait.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numeric>
 #include <random>
@@ -11,6 +12,7 @@
 #include "darkhole/instrument/instrument.hpp"
 #include "darkhole/io/command_map_file.hpp"
 #include "darkhole/io/file_exchange.hpp"
+#include "darkhole/optics/placed_detector.hpp"
 #include "sphere_fixture.hpp"
 #include "test_support.hpp"
 
@@ -62,6 +64,43 @@ TEST_CASE("satellite spots find a sub-pixel offset of the star with photon noise
     const SpotMeasurement r = measure_satellite_spots(turned_spots, bench.detector, patterns);
     MESSAGE("rotation read from a pattern turned by 0.5°: ", r.rotation_rad * 180 / pi, "°");
     CHECK(r.rotation_rad * 180 / pi == doctest::Approx(0.5).epsilon(0.1).scale(0));
+}
+
+TEST_CASE("the model's own spot, fitted, reads a shifted and turned detector back where a centroid is biased") {
+    // The model imaged on a detector placed by a known shift, turn and scale: the spots of its own optics (dead
+    // actuators, the pupil's spiders, the apodizer), without noise or aberrations, so any error is the method's.
+    const auto bench = test::small_sphere(sphere::Source::on_sky, 96, 64);
+    const OpticalModel<LyotCoronagraph> model(LyotCoronagraph(bench.pupil_grid, bench.detector, bench.fpm, bench.lyot_stop),
+                                              bench.pupil * bench.apodizer, DeformableMirror(bench.pupil_grid, bench.dm), sphere::wavelength_m);
+    const DeformableMirror& dm = model.dm();
+    const std::vector<CosinePattern> patterns = {{.cycles = 6.0, .angle_rad = 0.0, .amplitude_m = 10e-9},
+                                                 {.cycles = 6.0, .angle_rad = 0.5 * pi, .amplitude_m = 10e-9}};
+    const Vector pattern = cosine_command(dm, patterns[0]) + cosine_command(dm, patterns[1]);
+    DetectorPlacement truth = DetectorPlacement::of(bench.detector).moved(0.3, -0.2, 0.5 * pi / 180);
+    truth.pixels_per_lambda_d *= 1.002;
+    SimulatedInstrument placed(on_placed_detector(model, truth, static_cast<int>(bench.detector.rows()), static_cast<int>(bench.detector.cols())));
+    SimulatedInstrument own(model);
+    const Vector flat = Vector::Zero(dm.actuator_count());
+    const Image spots = satellite_spot_image(placed, flat, pattern), model_spots = satellite_spot_image(own, flat, pattern);
+    const SpotMeasurement fitted = measure_satellite_spots(spots, bench.detector, patterns, &model_spots);
+    const SpotMeasurement centroid = measure_satellite_spots(spots, bench.detector, patterns);
+    const auto errors = [&](const SpotMeasurement& m) {
+        return std::array{std::hypot(m.centre.x - truth.star.x, m.centre.y - truth.star.y), std::abs(m.pixels_per_lambda_d / truth.pixels_per_lambda_d - 1),
+                          std::abs(m.rotation_rad - truth.rotation_rad) * 180 / pi};
+    };
+    const auto [fit_centre, fit_scale, fit_rotation] = errors(fitted);
+    const auto [centroid_centre, centroid_scale, centroid_rotation] = errors(centroid);
+    MESSAGE("fit: centre ", fit_centre, " px, scale ", fit_scale, ", rotation ", fit_rotation, "°; centroid: ", centroid_centre, " px, ",
+            centroid_scale, ", ", centroid_rotation, "°");
+    CHECK(fit_centre < 1e-3);
+    CHECK(fit_scale < 1e-4);
+    CHECK(fit_rotation < 2e-3);
+    // the model's own spot on its own grid is where the model puts it
+    const SpotMeasurement itself = measure_satellite_spots(model_spots, bench.detector, patterns, &model_spots);
+    CHECK(std::hypot(itself.centre.x - 0.5 * (bench.detector.cols() - 1), itself.centre.y - 0.5 * (bench.detector.rows() - 1)) < 1e-9);
+    // a model spot image of another size is refused by name
+    const Image wrong = Image::Zero(8, 8);
+    CHECK_THROWS_WITH_AS((void)measure_satellite_spots(spots, bench.detector, patterns, &wrong), doctest::Contains("model_spots"), Error);
 }
 
 TEST_CASE("the spots' scatter tells the measurement's uncertainty: it covers the spread over noise draws and the true error") {

@@ -501,8 +501,13 @@ json centre_on_spots(const ExperimentSpec& x, const OpticalModel<C>& model, I& i
     const DeformableMirror& dm = model.dm(x.probe_dm);
     Vector heights = Vector::Zero(dm.actuator_count());
     for (const CosinePattern& p : x.centring.patterns) heights += cosine_command(dm, p);
-    const Image spots = satellite_spot_image(instrument, model.flat_command(), model.command_for_dm(heights, x.probe_dm));
-    const SpotMeasurement m = measure_satellite_spots(spots, x.detector, x.centring.patterns);
+    const Vector pattern = model.command_for_dm(heights, x.probe_dm);
+    const Image spots = satellite_spot_image(instrument, model.flat_command(), pattern);
+    // the model's own spots, which the measured ones are fitted with (noiseless, on the model's detector)
+    detail::require(model.focal_grid() == x.detector, "centring", "a model imaging on the [detector] grid");
+    SimulatedInstrument own(model);
+    const Image model_spots = satellite_spot_image(own, model.flat_command(), pattern);
+    const SpotMeasurement m = measure_satellite_spots(spots, x.detector, x.centring.patterns, &model_spots);
     write_fits(out / "satellite_spots.fits", spots, with(focal_header(x), {{"COMMENT", std::string("(I(+c) + I(-c))/2 - I(0), c the patterns"), ""}}));
     plot_image(out / "satellite_spots.png", spots,
                {.title = "Satellite spots: (I(+c) + I(-c))/2 - I(0)", .colorbar_label = "normalised intensity", .min = 1e-7, .max = 1e-3,

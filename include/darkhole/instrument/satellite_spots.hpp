@@ -3,7 +3,9 @@
 // star; their mid-point is the star's position on the detector, their separation the pixel scale, and their
 // direction against the pattern's the rotation between DM and detector.
 
+#include <Eigen/Dense>
 #include <cmath>
+#include <complex>
 #include <limits>
 #include <numeric>
 #include <vector>
@@ -107,12 +109,87 @@ inline PixelPosition windowed_centroid(const Image& image, PixelPosition guess, 
     return p;
 }
 
+namespace detail {
+
+/// The n × n matrix that moves a periodic signal of n samples, band-limited below Nyquist, by `shift` samples
+/// (a phase ramp between a DFT and its inverse; the Nyquist bin, ambiguous in sign, is left out), or with
+/// `derivative` that of its derivative with respect to `shift`.
+inline Eigen::MatrixXcd fourier_shift_matrix(Eigen::Index n, double shift, bool derivative = false) {
+    // circulant: entry (i, j) depends on i − j alone
+    const auto nd = static_cast<double>(n);
+    Eigen::VectorXcd kernel(n);
+    for (Eigen::Index d = 0; d < n; ++d) {
+        std::complex<double> sum = 0;
+        for (Eigen::Index k = 0; k < n; ++k) {
+            if (2 * k == n) continue;
+            const double f = static_cast<double>(k <= (n - 1) / 2 ? k : k - n) / nd;
+            const std::complex<double> term = std::polar(1.0, 2 * pi * f * (static_cast<double>(d) - shift));
+            sum += derivative ? term * std::complex<double>(0, -2 * pi * f) : term;
+        }
+        kernel(d) = sum / nd;
+    }
+    Eigen::MatrixXcd m(n, n);
+    for (Eigen::Index j = 0; j < n; ++j)
+        for (Eigen::Index i = 0; i < n; ++i) m(i, j) = kernel((i - j + n) % n);
+    return m;
+}
+
+/// `image` moved by (dx, dy) pixels, band-limited (rows then columns); with `d` = 1 or 2 its derivative along
+/// x or y instead.
+inline Image fourier_shifted(const Image& image, double dx, double dy, int d = 0) {
+    const Eigen::MatrixXcd along_rows = fourier_shift_matrix(image.rows(), dy, d == 2);
+    const Eigen::MatrixXcd along_cols = fourier_shift_matrix(image.cols(), dx, d == 1);
+    return (along_rows * image.matrix().cast<std::complex<double>>() * along_cols.transpose()).real().array();
+}
+
+/// Where the spot near `start` sits, from a least-squares fit of `model_spot` (the model's own spot image,
+/// whose spot sits at `model_position`) moved and scaled, over the pixels within `radius_px` of `start`
+/// (Gauss–Newton on the shift and the scale; non-finite pixels left out).
+inline PixelPosition fitted_spot(const Image& spots, const Image& model_spot, PixelPosition model_position, PixelPosition start,
+                                 double radius_px) {
+    std::vector<Eigen::Index> window;
+    for (Eigen::Index c = 0; c < spots.cols(); ++c)
+        for (Eigen::Index r = 0; r < spots.rows(); ++r)
+            if (std::hypot(static_cast<double>(c) - start.x, static_cast<double>(r) - start.y) <= radius_px && std::isfinite(spots(r, c)))
+                window.push_back(r + c * spots.rows());
+    require(window.size() >= 9, "satellite spot image", "finite pixels around each expected spot to fit the model's spot to");
+    double dx = start.x - model_position.x, dy = start.y - model_position.y, gain = 1;
+    for (int iteration = 0; iteration < 30; ++iteration) {
+        const Image t = fourier_shifted(model_spot, dx, dy), tx = fourier_shifted(model_spot, dx, dy, 1), ty = fourier_shifted(model_spot, dx, dy, 2);
+        const auto n = static_cast<Eigen::Index>(window.size());
+        Eigen::MatrixXd jac(n, 3);
+        Eigen::VectorXd residual(n);
+        for (Eigen::Index p = 0; p < n; ++p) {
+            const Eigen::Index i = window[static_cast<std::size_t>(p)];
+            residual(p) = spots(i) - gain * t(i);
+            jac(p, 0) = gain * tx(i), jac(p, 1) = gain * ty(i), jac(p, 2) = t(i);
+        }
+        const Eigen::Vector3d step = jac.colPivHouseholderQr().solve(residual);
+        require(step.allFinite(), "satellite spot image", "a spot the model's spot can be fitted to (the fit found no direction)");
+        dx += step(0), dy += step(1), gain += step(2);
+        require(std::hypot(dx + model_position.x - start.x, dy + model_position.y - start.y) < radius_px, "satellite spot image",
+                "a spot like the model's near its expected position (the fit ran away)");
+        if (std::hypot(step(0), step(1)) < 1e-7) break;
+    }
+    return {model_position.x + dx, model_position.y + dy};
+}
+
+}  // namespace detail
+
 /// Measures the star's position from a spot image of `patterns` (see `satellite_spot_image`) on `grid`, the
 /// detector sampling the model assumes (its centre is the first guess of the star's position). Each spot is
-/// found by a windowed centroid of width ≈ λ/D / 2; the centre is the mean of the spots' mid-points.
-inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGrid& grid, const std::vector<CosinePattern>& patterns) {
+/// found by a windowed centroid of width ≈ λ/D / 2, then, given `model_spots` (the model's own spot image of the
+/// same patterns on `grid`), by a least-squares fit of the model's spot moved there: the model's spots carry what
+/// a centroid would mistake for an offset (dead actuators, spiders, the apodizer), so the fit reads the model's
+/// own optics back exactly. The centre is the mean of the spots' mid-points.
+inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGrid& grid, const std::vector<CosinePattern>& patterns,
+                                               const Image* model_spots = nullptr) {
     detail::require_shape(spots, grid.rows(), grid.cols(), "measure_satellite_spots spots");
     detail::require(!patterns.empty(), "measure_satellite_spots patterns", "at least one cosine pattern");
+    if (model_spots) {
+        detail::require_shape(*model_spots, grid.rows(), grid.cols(), "measure_satellite_spots model_spots");
+        detail::require_finite(*model_spots, "measure_satellite_spots model_spots");
+    }
     const double ppl = grid.pixels_per_lambda_d();
     // Pixel of the optical axis on the assumed grid.
     const PixelPosition axis{0.5 * (grid.cols() - 1) - grid.center_x() * ppl, 0.5 * (grid.rows() - 1) - grid.center_y() * ppl};
@@ -121,8 +198,14 @@ inline SpotMeasurement measure_satellite_spots(const Image& spots, const FocalGr
     for (const auto& pattern : patterns) {
         detail::require(std::isfinite(pattern.cycles) && pattern.cycles > 0, "CosinePattern cycles", "a positive frequency", pattern.cycles);
         const double r = pattern.cycles * ppl, ux = std::cos(pattern.angle_rad), uy = std::sin(pattern.angle_rad);
-        const PixelPosition plus = windowed_centroid(spots, {axis.x + r * ux, axis.y + r * uy}, 0.5 * ppl);
-        const PixelPosition minus = windowed_centroid(spots, {axis.x - r * ux, axis.y - r * uy}, 0.5 * ppl);
+        const PixelPosition expected_plus{axis.x + r * ux, axis.y + r * uy}, expected_minus{axis.x - r * ux, axis.y - r * uy};
+        PixelPosition plus = windowed_centroid(spots, expected_plus, 0.5 * ppl);
+        PixelPosition minus = windowed_centroid(spots, expected_minus, 0.5 * ppl);
+        if (model_spots) {
+            // the model's spot in the model's spot image, over the core and first ring (1.5 λ/D)
+            plus = detail::fitted_spot(spots, *model_spots, expected_plus, plus, 1.5 * ppl);
+            minus = detail::fitted_spot(spots, *model_spots, expected_minus, minus, 1.5 * ppl);
+        }
         m.spots.push_back(plus);
         m.spots.push_back(minus);
         xs.push_back(0.5 * (plus.x + minus.x));
