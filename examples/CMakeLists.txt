@@ -225,6 +225,14 @@ if(DARKHOLE_BUILD_TESTS)
             --set control.relinearize_every=3 --set control.model_steps=3 --set control.model_iterations=2 --set control.step_limit_nm=5 --set estimator.saturation=1e-2
             --set noise.photons_per_second=1e10 --set noise.read_noise_e=2 --set calibration.iterations=5
             --set calibration.every=1 --set calibration.exposures=8)
+  # Through files: the bench session on its simulated bench (centring on its shifted, turned detector first), the run
+  # SIGKILLed 10 times at random moments and resumed each time, the bench living through it: the uninterrupted run's
+  # records, placement and images.
+  add_test(NAME darkhole_kill_and_resume_bench
+    COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
+            ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume_bench --bench 10
+            --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.iterations=12 --set control.modes=300
+            --set calibration.enabled=false)
   # The longest test under the sanitizers (in the suite on 2026-12-21: 142 s with 4 iterations, 161 s with 5): CTest
   # starts it first, so that it does not run alone at the end of a clean CI run, which has no timings of earlier runs
   # to order the tests by.

@@ -3,7 +3,13 @@
 // the Jacobian) and resumed with --resume
 // each time. Both must end with the same records, commands, images and estimates, bit for bit.
 //
-// Usage: kill_and_resume DARKHOLE CONFIG WORK_FOLDER [darkhole options...]
+// With --bench KILLS the runs drive a bench behind files, `darkhole simulate-bench` on their own folders (started
+// once per run, so it lives through the loop's deaths): the second run is killed KILLS times at random moments (a
+// seeded draw of how many commands it may send after starting, then of a delay of up to 30 ms) and resumed each
+// time. A noiseless bench answers each command the same, so the records must still be the uninterrupted run's:
+// no image is taken for the wrong command, and nothing is applied twice unless the resume says so.
+//
+// Usage: kill_and_resume DARKHOLE CONFIG WORK_FOLDER [--bench KILLS] [darkhole options...]
 
 #include <signal.h>
 #include <sys/wait.h>
@@ -12,6 +18,8 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
+#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -97,6 +105,31 @@ int run_and_kill(const std::vector<std::string>& args, const fs::path& checkpoin
     return checkpoint_iteration(checkpoint);
 }
 
+/// The number of the last command the loop sent through `outbox` (its `sequence` file), 0 before the first.
+long last_sent(const fs::path& outbox) {
+    std::ifstream in(outbox / "sequence");
+    long n = 0;
+    return in >> n ? n : 0;
+}
+
+/// Starts a run on a bench and kills it with SIGKILL once it has sent `commands` more commands than the folders
+/// held when it started, and `delay_s` after that. False if the run ended on its own first (it was not killed).
+bool run_on_bench_and_kill(const std::vector<std::string>& args, const fs::path& outbox, long commands, double delay_s) {
+    const long start = last_sent(outbox);
+    const pid_t pid = spawn(args);
+    while (last_sent(outbox) < start + commands) {
+        int status = 0;
+        if (::waitpid(pid, &status, WNOHANG) == pid) return false;
+        std::this_thread::sleep_for(std::chrono::microseconds(500));
+    }
+    std::this_thread::sleep_for(std::chrono::duration<double>(delay_s));
+    ::kill(pid, SIGKILL);
+    const int status = wait_for(pid);
+    if (WIFEXITED(status)) return false;  // it ended within the delay
+    check(WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL, "run killed by SIGKILL after command " + std::to_string(start + commands));
+    return true;
+}
+
 bool same_state(const LoopCheckpoint& a, const LoopCheckpoint& b) {
     if (a.records.size() != b.records.size() || a.command != b.command || a.best_command != b.best_command ||
         a.best_mean != b.best_mean || a.gain != b.gain || a.images_taken != b.images_taken)
@@ -129,7 +162,7 @@ bool same_planes(const fs::path& a, const fs::path& b) {
 
 int main(int argc, char** argv) {
     if (argc < 4) {
-        std::fprintf(stderr, "usage: kill_and_resume DARKHOLE CONFIG WORK_FOLDER [darkhole options...]\n");
+        std::fprintf(stderr, "usage: kill_and_resume DARKHOLE CONFIG WORK_FOLDER [--bench KILLS] [darkhole options...]\n");
         return 2;
     }
     const std::string program = argv[1], config = argv[2];
@@ -137,20 +170,84 @@ int main(int argc, char** argv) {
     fs::remove_all(work);
     fs::create_directories(work);
     std::vector<std::string> extra(argv + 4, argv + argc);
+    int bench_kills = 0;
+    if (extra.size() >= 2 && extra[0] == "--bench") {
+        bench_kills = std::stoi(extra[1]);
+        extra.erase(extra.begin(), extra.begin() + 2);
+    }
+    // a run's bench folders, under its output folder's name
+    const auto box = [&](const fs::path& out, const char* which) { return work / (out.filename().string() + "_bench") / which; };
+    const auto folders = [&](const fs::path& out) {
+        return std::vector<std::string>{"--set", "instrument.outbox=\"" + box(out, "outbox").string() + "\"", "--set",
+                                        "instrument.inbox=\"" + box(out, "inbox").string() + "\""};
+    };
     const auto args = [&](const fs::path& out, bool resume) {
         // one Jacobian cache: the uninterrupted run computes the Jacobian, every later start reads it (the same doubles)
         std::vector<std::string> a = {program, "run", config, "--out", out.string(), "--quiet", "--cache-dir", (work / "cache").string()};
         a.insert(a.end(), extra.begin(), extra.end());
+        if (bench_kills > 0)
+            for (const auto& f : folders(out)) a.push_back(f);
         if (resume) a.push_back("--resume");
         return a;
     };
+    const auto start_bench = [&](const fs::path& out) {
+        fs::create_directories(box(out, "outbox"));
+        fs::create_directories(box(out, "inbox"));
+        std::vector<std::string> a = {program, "simulate-bench", config, "--outbox", box(out, "outbox").string(), "--inbox",
+                                      box(out, "inbox").string(), "--timeout", "600", "--quiet"};
+        a.insert(a.end(), extra.begin(), extra.end());
+        return spawn(a);
+    };
     try {
         const fs::path whole = work / "whole", killed = work / "killed";
+        const pid_t whole_bench = bench_kills > 0 ? start_bench(whole) : 0;
         const int status = wait_for(spawn(args(whole, false)));
         check(WIFEXITED(status) && WEXITSTATUS(status) == 0, "uninterrupted run");
+        if (bench_kills > 0) {
+            const int bench_status = wait_for(whole_bench);
+            check(WIFEXITED(bench_status) && WEXITSTATUS(bench_status) == 0, "the uninterrupted run's bench stopped by its loop");
+        }
         const int iterations = checkpoint_iteration(whole / "checkpoint.fits");
 
         const fs::path checkpoint = killed / "checkpoint.fits";
+        if (bench_kills > 0) {
+            const long sent_whole = last_sent(box(whole, "outbox"));
+            const pid_t bench = start_bench(killed);
+            std::mt19937 rng(20261224);
+            // at most two iterations' commands per start (2 x count + 1 images each, read off the uninterrupted run)
+            const long per_iteration = std::max<long>(2, sent_whole / std::max(1, iterations));
+            std::uniform_int_distribution<long> commands(1, 2 * per_iteration);
+            std::uniform_real_distribution<double> delay(0.0, 0.03);
+            int kills = 0;
+            for (int k = 0; k < bench_kills; ++k) {
+                const long n = commands(rng);
+                if (!run_on_bench_and_kill(args(killed, k > 0), box(killed, "outbox"), n, delay(rng))) break;
+                ++kills;
+            }
+            check(kills == bench_kills, std::to_string(kills) + " of " + std::to_string(bench_kills) + " kills before the run could finish");
+            const int resumed = wait_for(spawn(args(killed, true)));
+            check(WIFEXITED(resumed) && WEXITSTATUS(resumed) == 0, "resumed run finished");
+            const int bench_status = wait_for(bench);
+            check(WIFEXITED(bench_status) && WEXITSTATUS(bench_status) == 0, "the killed run's bench lived through it and was stopped by its loop");
+            const CheckpointFile a = read_checkpoint(whole / "checkpoint.fits"), b = read_checkpoint(checkpoint);
+            check(a.state.iteration() == iterations && b.state.iteration() == iterations, "both runs reached iteration " + std::to_string(iterations));
+            // the bench saw more commands (each resume sends the checkpoint's command again), the records are the same
+            LoopCheckpoint same_count = b.state;
+            same_count.images_taken = a.state.images_taken;
+            check(same_state(a.state, same_count), "same records, commands, images, estimates and gain");
+            for (const char* f : {"images.fits", "dm_surfaces.fits", "contrast_curves.fits", "final_image.fits", "placement.json"})
+                if (std::string(f).ends_with(".json")) {
+                    std::ifstream x(whole / f), y(killed / f);
+                    const std::string tx((std::istreambuf_iterator<char>(x)), {}), ty((std::istreambuf_iterator<char>(y)), {});
+                    check(!tx.empty() && tx == ty, std::string("same ") + f);
+                } else {
+                    check(same_planes(whole / f, killed / f), std::string("same ") + f);
+                }
+            std::printf("%d kills; commands sent: %ld uninterrupted, %ld killed and resumed; final mean normalised intensity %.6e and %.6e\n", kills,
+                        sent_whole, last_sent(box(killed, "outbox")), a.state.records.back().mean_normalized_intensity,
+                        b.state.records.back().mean_normalized_intensity);
+            return failures == 0 ? 0 : 1;
+        }
         int at = run_and_kill(args(killed, false), checkpoint, -1, 0);
         check(at < iterations, "first kill before the run ended (checkpoint " + std::to_string(at) + ")");
         at = run_and_kill(args(killed, true), checkpoint, 2, 0.5);

@@ -41,6 +41,11 @@ set(bench ${PROGRAM} simulate-bench ${CONFIG} --set optics.pupil_pixels=64 --set
 set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
 if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
   list(APPEND small --set control.iterations=4)
+  if(MODE STREQUAL "centre")
+    # the two-DM bench re-linearises every 2nd iteration, and at 64 px each 2748-actuator decomposition costs about
+    # 20 s under the sanitizers; the test is of the centring and the registration, which the first Jacobian shows
+    list(APPEND small --set control.relinearize_every=0)
+  endif()
 else()
   list(APPEND bench_truth --set simulated_bench.offset_x_px=0 --set simulated_bench.offset_y_px=0 --set simulated_bench.rotation_deg=0)
   list(APPEND folders --set centring.before_loop=false)

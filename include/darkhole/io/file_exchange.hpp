@@ -14,9 +14,9 @@
 // every command sent before; the bench answers the lowest-numbered command above the last it answered.
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <cmath>
 #include <fstream>
 #include <numeric>
 #include <optional>
