@@ -154,6 +154,13 @@ if(DARKHOLE_BUILD_TESTS)
               -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_bench_session_${mode} -DMODE=${mode} -DIMAGES=8
               -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/run_bench_pair.cmake)
   endforeach()
+  # A bench that misbehaves, each case of `simulate-bench --fault` once, against a clean session: a wrong size, a
+  # stale image, an old number and a late image stop the run by name and a resume gives the clean records; NaN and
+  # saturated pixels are left out and counted; a bench that restarts mid-run changes nothing.
+  add_test(NAME darkhole_bench_faults
+    COMMAND ${CMAKE_COMMAND} -DPROGRAM=$<TARGET_FILE:darkhole_program> -DFITS_TOOL=$<TARGET_FILE:fits_tool>
+            -DCONFIG=${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml -DWORK=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_bench_faults
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/darkhole/tests/fault_table.cmake)
   # Two DMs, the second 0.6 m out of the pupil ([[dm]] tables): both surfaces are written. One run: the cache and
   # the probes subcommand are the one-DM configurations' to test, and each run's 2748-actuator decomposition costs
   # about 20 s under the sanitizers.

@@ -31,6 +31,9 @@ struct Options {
     fs::path outbox, inbox;
     double bench_timeout_s = 600.0;
     std::optional<fs::path> frames;
+    /// simulate-bench: the misbehaviour to play, and at which image.
+    std::string fault = "none";
+    long fault_at = 1;
 };
 
 fs::path cache_folder(const Options& o) {
@@ -53,6 +56,8 @@ RunOptions run_options(const Options& o) {
     r.inbox = o.inbox;
     r.bench_timeout_s = o.bench_timeout_s;
     r.frames = o.frames;
+    r.fault = *enum_named<BenchFault>(bench_fault_names, o.fault);  // CLI11 checked the name
+    r.fault_at = o.fault_at;
     if (o.quiet) return r;
     r.report = [](const std::string& line) {
         std::printf("%s\n", line.c_str());
@@ -121,6 +126,13 @@ int main(int argc, char** argv) {
     bench_app->add_option("--frames", o.frames, "first write the calibration frames of a bench in counts ([simulated_bench] counts = true) "
                                                 "into this folder: background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits");
     bench_app->add_option("--timeout", o.bench_timeout_s, "seconds to wait for each command")->check(CLI::Range(0.001, 1e6))->capture_default_str();
+    bench_app->add_option("--fault", o.fault, "misbehave once, to see what the loop does: wrong_size (an image a row short), nan_pixels "
+                                              "(20 NaN pixels in the dark hole), saturated (20 pixels at saturation there), stale (the "
+                                              "last image again), old_sequence (numbered as the command before) or late (after the "
+                                              "loop's timeout)")
+        ->check(CLI::IsMember(std::vector<std::string>(bench_fault_names.begin(), bench_fault_names.end())))
+        ->capture_default_str();
+    bench_app->add_option("--fault-at", o.fault_at, "the image the fault is played at, counted from 1")->check(CLI::Range(1L, 1000000000L))->capture_default_str();
     bench_app->add_flag("--quiet", o.quiet, "print nothing but errors");
     CLI::App* config_app = app.add_subcommand("config", "describe the configuration's keys");
     bool describe = false;

@@ -347,6 +347,12 @@ TEST_CASE("a command for several DMs carries each DM's range, which the bench re
     CHECK(sent->dm_actuators == std::vector<Eigen::Index>{5, 3});
     // the heights must be every DM's
     CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(7)), doctest::Contains("dm_actuators"), Error);
+    // an image that says which command it answers: accepted for that one, refused by name for another (a stale frame)
+    send_image(dir / "inbox", 2, Image::Zero(16, 16), detail::values_digest(2 * command));
+    (void)instrument.image(2 * command);
+    send_image(dir / "inbox", 3, Image::Zero(16, 16), detail::values_digest(2 * command));
+    CHECK_THROWS_WITH_AS((void)instrument.image(3 * command), doctest::Contains("CMDHASH"), FileError);
+    CHECK(detail::values_digest(command) != detail::values_digest(command + Vector::Constant(8, 1e-24)));
     CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "outbox", dir / "inbox", detector, {.dm_actuators = {4, 0}}),
                          doctest::Contains("positive count"), Error);
     // a command without ranges (one DM, or through a command map) reads back without them

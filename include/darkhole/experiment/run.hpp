@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <sys/resource.h>
 
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -24,6 +25,8 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <string_view>
+#include <thread>
 #include <type_traits>
 #include <variant>
 #include <vector>
@@ -34,6 +37,13 @@
 #include "darkhole/io/io.hpp"
 
 namespace darkhole {
+
+/// A misbehaviour `simulate_bench` plays on request, once, to show what the loop does with it: an image of the
+/// wrong size; NaN pixels in the dark hole; saturated pixels there; the last image again (made for the command
+/// before); an image numbered as the command before; an image after the loop's timeout.
+enum class BenchFault { none, wrong_size, nan_pixels, saturated, stale, old_sequence, late };
+/// Their names on the command line, in the enum's order.
+inline constexpr std::array<std::string_view, 7> bench_fault_names{"none", "wrong_size", "nan_pixels", "saturated", "stale", "old_sequence", "late"};
 
 /// How a run is carried out, besides what the spec says: where its files go, whether it resumes, the Jacobian
 /// cache, and where progress is reported.
@@ -60,6 +70,10 @@ struct RunOptions {
     double bench_timeout_s = 600.0;
     /// `simulate_bench` only: where it first writes the calibration frames of a bench in counts (none: no frames).
     std::optional<std::filesystem::path> frames = {};
+    /// `simulate_bench` only: a misbehaviour it plays once, at image `fault_at` (none: a bench that behaves).
+    BenchFault fault = BenchFault::none;
+    /// `simulate_bench` only: the image (counted from 1) the fault is played at.
+    long fault_at = 1;
 };
 
 /// What a run produced: summary.json's content and the loop's records.
@@ -1169,6 +1183,36 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         if (!serving) return ServedImages{};
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
         const std::vector<Eigen::Index> bench_dms = exchange_options(x, model).dm_actuators;
+        // the fault on request: the image it replaces, and the last answer (for a stale one)
+        long answered = 0;
+        BenchAnswer last_answer;
+        const auto misbehave = [&](const SequencedCommand& command, Image image) -> BenchAnswer {
+            BenchAnswer honest{image, -1, detail::values_digest(command.values)};
+            const bool now = ++answered == o.fault_at;
+            BenchAnswer a = honest;
+            if (now) {
+                const std::vector<Eigen::Index> hole = x.dark_hole.indices();
+                switch (o.fault) {
+                    case BenchFault::none: break;
+                    case BenchFault::wrong_size: a.image = Image(image.topRows(image.rows() - 1)); break;
+                    case BenchFault::nan_pixels:  // 20 pixels spread over the dark hole
+                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[k * hole.size() / 20]) = std::numeric_limits<double>::quiet_NaN();
+                        break;
+                    case BenchFault::saturated:  // 20 pixels at the saturation of a 16-bit detector, or of the off-axis peak
+                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[k * hole.size() / 20 + 1]) = sb.counts ? 65535.0 : 1.0;
+                        break;
+                    case BenchFault::stale:
+                        if (answered > 1) a = last_answer;
+                        break;
+                    case BenchFault::old_sequence: a.sequence = command.number - 1; break;
+                    case BenchFault::late: std::this_thread::sleep_for(std::chrono::duration<double>(x.instrument.timeout_s + 1.0)); break;
+                }
+                report.line("simulated bench: image %ld (answering command %ld) is the fault asked for: %s", answered, command.number,
+                            std::string(name_of(bench_fault_names, o.fault)).c_str());
+            }
+            last_answer = std::move(honest);
+            return a;
+        };
         const auto ranges_text = [](const std::vector<Eigen::Index>& counts) {
             std::string text = std::to_string(counts.size()) + " DMs of";
             for (const Eigen::Index c : counts) text += " " + std::to_string(c);
@@ -1183,7 +1227,7 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
                                         "the bench's DM ranges (" + ranges_text(bench_dms) + ")", ranges_text(command.dm_actuators));
             const Vector heights = unmap ? Vector(unmap->solve(command.values - x.command_map->offset())) : command.values;
             const Image image = instrument.image(heights);
-            return sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image;
+            return misbehave(command, sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image);
         });
     };
     if (serving)

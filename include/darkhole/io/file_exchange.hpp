@@ -9,6 +9,10 @@
 // number of DMs, DM<k>FRST = the first column of DM k (from 0) and DM<k>CNT = its actuators, k from 1. A bench reads
 // them with `next_command` (`SequencedCommand::dm_actuators`) and can refuse a command laid out for other DMs.
 //
+// A bench may echo CMDHASH, the digest of the command's values (`detail::values_digest`), in each image's header, as
+// `serve_commands` does: the loop then refuses an image made for another command under the right number (a stale
+// frame), by name.
+//
 // Numbers only rise. The loop keeps the last number it used in `sequence` in the outbox (written before the
 // command), so a loop started again on the same folders (a resumed run, or a run after a centring) numbers above
 // every command sent before; the bench answers the lowest-numbered command above the last it answered.
@@ -26,6 +30,7 @@
 #include <vector>
 
 #include "darkhole/core/concepts.hpp"
+#include "darkhole/core/digest.hpp"
 #include "darkhole/io/atomic_file.hpp"
 #include "darkhole/io/fits.hpp"
 
@@ -214,13 +219,19 @@ public:
             std::filesystem::remove(outbox_ / exchange::command_name(n), ec);
             throw;
         }
-        Image frame = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
-                          if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
-                              detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " +
-                                                                         std::to_string(detector_.cols()) + " image on the detector grid");
-                      }).planes[0];
+        FitsData answer = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
+            if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
+                detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " + std::to_string(detector_.cols()) +
+                                                           " image on the detector grid");
+        });
+        if (answer.keywords.contains("CMDHASH")) {
+            const std::string sent = detail::values_digest(command);
+            if (answer.text("CMDHASH") != sent)
+                detail::fail<FileError>(path.string() + " CMDHASH", sent + ", the digest of command " + std::to_string(n) + " (an image made for it)",
+                                        answer.text("CMDHASH"));
+        }
         ++images_;
-        return frame;
+        return std::move(answer.planes[0]);
     }
 
     /// Tells the bench to finish (writes `stop` into the outbox).
@@ -275,10 +286,24 @@ inline std::optional<SequencedCommand> next_command(const std::filesystem::path&
     }
 }
 
-/// The bench's answer to command `n`: the image, written atomically into `inbox`.
-inline void send_image(const std::filesystem::path& inbox, long n, const Image& image) {
-    write_fits(inbox / exchange::image_name(n), image, {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"}});
+/// The bench's answer to command `n`: the image, written atomically into `inbox`, with the digest of the command it
+/// answers (`detail::values_digest`) when given.
+inline void send_image(const std::filesystem::path& inbox, long n, const Image& image, const std::string& command_digest = {}) {
+    FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"}};
+    if (!command_digest.empty()) header.push_back({"CMDHASH", command_digest, "digest of the command this image answers"});
+    write_fits(inbox / exchange::image_name(n), image, header);
 }
+
+/// What a bench's `answer` may return instead of an image: the image with the number and command digest to write
+/// in its header (−1 and empty: the command's own), so that a bench can be made to misbehave on purpose.
+struct BenchAnswer {
+    /// The image.
+    Image image;
+    /// The SEQUENCE written (−1: the command's number).
+    long sequence = -1;
+    /// The CMDHASH written (empty: the digest of the command).
+    std::string command_digest = {};
+};
 
 /// How a bench's serving ended: the images it sent, and whether the loop told it to stop.
 struct ServedImages {
@@ -289,8 +314,8 @@ struct ServedImages {
 };
 
 /// The bench's side of a session: answers each command (the lowest-numbered above the last answered) with the image
-/// `answer(command)` returns, until the loop writes `stop`, or after `max_images` images (0: no limit). A stop an
-/// earlier session left is removed first.
+/// `answer(command)` returns (or a `BenchAnswer`), its header carrying the command's number and digest, until the
+/// loop writes `stop`, or after `max_images` images (0: no limit). A stop an earlier session left is removed first.
 template <class Answer>
 ServedImages serve_commands(const std::filesystem::path& outbox, const std::filesystem::path& inbox, double timeout_s, long max_images,
                             Answer&& answer) {
@@ -301,7 +326,11 @@ ServedImages serve_commands(const std::filesystem::path& outbox, const std::file
         const auto command = next_command(outbox, last, timeout_s);
         if (!command) return served.stopped = true, served;
         last = command->number;
-        send_image(inbox, last, answer(*command));
+        BenchAnswer a{answer(*command)};
+        const long sequence = a.sequence < 0 ? last : a.sequence;
+        const std::string digest = a.command_digest.empty() ? detail::values_digest(command->values) : a.command_digest;
+        write_fits(inbox / exchange::image_name(last), a.image,
+                   {{"SEQUENCE", static_cast<double>(sequence), "image number of the exchange"}, {"CMDHASH", digest, "digest of the command this image answers"}});
     }
     return served;
 }
