@@ -234,12 +234,12 @@ if(DARKHOLE_BUILD_TESTS)
             --set calibration.every=1 --set calibration.exposures=8)
   # Through files: the bench session on its simulated bench (centring on its shifted, turned detector first), the run
   # SIGKILLed 10 times at random moments and resumed each time, the bench living through it: the uninterrupted run's
-  # records, placement and images.
+  # records, placement and images. A 21 x 21 DM: every start decomposes the Jacobian again.
   add_test(NAME darkhole_kill_and_resume_bench
     COMMAND kill_and_resume $<TARGET_FILE:darkhole_program> ${CMAKE_CURRENT_SOURCE_DIR}/configs/sphere_file_bench.toml
             ${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_kill_and_resume_bench --bench 10
-            --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.iterations=12 --set control.modes=300
-            --set calibration.enabled=false)
+            --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.iterations=12 --set control.modes=200
+            --set dm.actuators_across=21 --set dm.pitch=0.05 "--set" "dm.dead_actuators=[]" --set calibration.enabled=false)
   # The longest test under the sanitizers (in the suite on 2026-12-21: 142 s with 4 iterations, 161 s with 5): CTest
   # starts it first, so that it does not run alone at the end of a clean CI run, which has no timings of earlier runs
   # to order the tests by.

@@ -11,8 +11,9 @@
 cmake_policy(SET CMP0054 NEW)
 include(${CMAKE_CURRENT_LIST_DIR}/session_checks.cmake)
 file(REMOVE_RECURSE ${WORK})
-set(size --set optics.pupil_pixels=64 --set detector.pixels=64)
-set(common ${size} --set control.modes=300 --set control.iterations=3 --set calibration.enabled=false
+# a 21 x 21 DM (SPHERE's is 41 x 41): every start decomposes the Jacobian, and the faults are the exchange's
+set(size --set optics.pupil_pixels=64 --set detector.pixels=64 --set dm.actuators_across=21 --set dm.pitch=0.05 --set "dm.dead_actuators=[]")
+set(common ${size} --set control.modes=200 --set control.iterations=3 --set calibration.enabled=false
     --set simulated_bench.offset_x_px=0 --set simulated_bench.offset_y_px=0 --set simulated_bench.rotation_deg=0
     --set centring.before_loop=false --set instrument.timeout_s=4 --set estimator.saturation=0.5)
 # image 8 is in iteration 2 (image 1 before the loop, five per iteration: two probe pairs and the corrected image)

@@ -42,9 +42,12 @@ set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"
 if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
   list(APPEND small --set control.iterations=4)
   if(MODE STREQUAL "centre")
-    # the two-DM bench re-linearises every 2nd iteration, and at 64 px each 2748-actuator decomposition costs about
-    # 20 s under the sanitizers; the test is of the centring and the registration, which the first Jacobian shows
-    list(APPEND small --set control.relinearize_every=0)
+    # the two-DM bench with two 21 x 21 DMs, not re-linearised: a decomposition of its 2748 actuators costs about 20 s
+    # under the sanitizers, and the test is of the centring and the registration
+    set(small_dms --set dm[1].actuators_across=21 --set dm[1].pitch=0.05 "--set" "dm[1].dead_actuators=[]" --set dm[2].actuators_across=21
+        --set dm[2].pitch=0.05 --set probes.ring_radius=7 --set dark_hole.width_lambda_d=16)
+    list(APPEND small --set control.relinearize_every=0 ${small_dms})
+    list(APPEND bench ${small_dms})
   endif()
 else()
   list(APPEND bench_truth --set simulated_bench.offset_x_px=0 --set simulated_bench.offset_y_px=0 --set simulated_bench.rotation_deg=0)
