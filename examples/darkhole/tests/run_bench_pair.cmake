@@ -11,9 +11,10 @@
 # intensity recorded with it), and the records are the in-process ones. MODE=centre: the configuration's bench (the
 # two-DM one in the suite), its detector shifted by (0.3, -0.2) px and turned by 0.5°; the run centres on satellite
 # spots first: placement.json must put the star within 0.05 px and the rotation within 0.05°, and the final intensity
-# must be within 2x of the in-process run's. MODE=placement: the same bench serves `darkhole centre` and then a run given its placement.json
-# ([centring] placement_file), one process after the other: the numbering goes on across them, the run calibrates its
-# model through the registration (the configuration's [calibration]), and the same checks hold. MODE=counts: a bench
+# must be within 2x of the in-process run's. MODE=placement: the same bench serves `darkhole centre` and then a run
+# given its placement.json ([centring] placement_file), one process after the other: the numbering goes on across
+# them, the run calibrates its model through the registration (the configuration's [calibration]), and the same
+# checks hold. MODE=counts: a bench
 # with photon noise whose images are detector counts (a flat, a dark rate, hot and dead pixels), its calibration frames
 # written first by `simulate-bench --frames`; the run calibrates them ([calibration_frames]). The PSF frame is of the
 # unaberrated optics, the simulation's own reference (a bench's frame through its aberrations makes normalised intensity
