@@ -1199,7 +1199,7 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
                         for (std::size_t k = 0; k < 20; ++k) a.image(hole[k * hole.size() / 20]) = std::numeric_limits<double>::quiet_NaN();
                         break;
                     case BenchFault::saturated:  // 20 pixels at the saturation of a 16-bit detector, or of the off-axis peak
-                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[k * hole.size() / 20 + 1]) = sb.counts ? 65535.0 : 1.0;
+                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[std::min(k * hole.size() / 20 + 1, hole.size() - 1)]) = sb.counts ? 65535.0 : 1.0;
                         break;
                     case BenchFault::stale:
                         if (answered > 1) a = last_answer;
