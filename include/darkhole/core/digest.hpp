@@ -10,8 +10,10 @@
 
 namespace darkhole::detail {
 
-/// 64-bit FNV-1a: a digest that stays the same across compilers, machines and runs.
-inline std::uint64_t fnv1a(std::string_view bytes, std::uint64_t h = 1469598103934665603ull) {
+/// FNV-1a's 64-bit offset basis: the digest of nothing, where every digest starts.
+inline constexpr std::uint64_t fnv1a_basis = 1469598103934665603ull;
+/// 64-bit FNV-1a: a digest that stays the same across compilers, machines and runs; `h` continues an earlier one.
+inline std::uint64_t fnv1a(std::string_view bytes, std::uint64_t h = fnv1a_basis) {
     for (unsigned char c : bytes) h = (h ^ c) * 1099511628211ull;
     return h;
 }
@@ -23,7 +25,7 @@ inline std::string hex(std::uint64_t h) {
 }
 /// Digest of a vector's values, each written to 17 significant digits (exact for a double, whatever the byte order).
 inline std::string values_digest(const Vector& values) {
-    std::uint64_t h = 1469598103934665603ull;
+    std::uint64_t h = fnv1a_basis;
     char buffer[32];
     for (Eigen::Index i = 0; i < values.size(); ++i) {
         const int n = std::snprintf(buffer, sizeof buffer, "%.17g ", values(i));

@@ -134,13 +134,19 @@ inline Eigen::MatrixXcd fourier_shift_matrix(Eigen::Index n, double shift, bool 
     return m;
 }
 
-/// `image` moved by (dx, dy) pixels, band-limited (rows then columns); with `d` = 1 or 2 its derivative along
-/// x or y instead.
-inline Image fourier_shifted(const Image& image, double dx, double dy, int d = 0) {
-    const Eigen::MatrixXcd along_rows = fourier_shift_matrix(image.rows(), dy, d == 2);
-    const Eigen::MatrixXcd along_cols = fourier_shift_matrix(image.cols(), dx, d == 1);
-    return (along_rows * image.matrix().cast<std::complex<double>>() * along_cols.transpose()).real().array();
-}
+/// `image` moved by (dx, dy) pixels, band-limited, and its derivatives along x and y, from one shift matrix and its
+/// derivative per axis.
+struct ShiftedImage {
+    Image value, d_dx, d_dy;
+    ShiftedImage(const Image& image, double dx, double dy) {
+        const Eigen::MatrixXcd rows = fourier_shift_matrix(image.rows(), dy), rows_d = fourier_shift_matrix(image.rows(), dy, true);
+        const Eigen::MatrixXcd cols = fourier_shift_matrix(image.cols(), dx), cols_d = fourier_shift_matrix(image.cols(), dx, true);
+        const Eigen::MatrixXcd along_rows = rows * image.matrix().cast<std::complex<double>>();
+        value = (along_rows * cols.transpose()).real().array();
+        d_dx = (along_rows * cols_d.transpose()).real().array();
+        d_dy = (rows_d * image.matrix().cast<std::complex<double>>() * cols.transpose()).real().array();
+    }
+};
 
 /// Where the spot near `start` sits, from a least-squares fit of `model_spot` (the model's own spot image,
 /// whose spot sits at `model_position`) moved and scaled, over the pixels within `radius_px` of `start`
@@ -155,7 +161,8 @@ inline PixelPosition fitted_spot(const Image& spots, const Image& model_spot, Pi
     require(window.size() >= 9, "satellite spot image", "finite pixels around each expected spot to fit the model's spot to");
     double dx = start.x - model_position.x, dy = start.y - model_position.y, gain = 1;
     for (int iteration = 0; iteration < 30; ++iteration) {
-        const Image t = fourier_shifted(model_spot, dx, dy), tx = fourier_shifted(model_spot, dx, dy, 1), ty = fourier_shifted(model_spot, dx, dy, 2);
+        const ShiftedImage shifted(model_spot, dx, dy);
+        const Image &t = shifted.value, &tx = shifted.d_dx, &ty = shifted.d_dy;
         const auto n = static_cast<Eigen::Index>(window.size());
         Eigen::MatrixXd jac(n, 3);
         Eigen::VectorXd residual(n);

@@ -286,10 +286,12 @@ inline std::optional<SequencedCommand> next_command(const std::filesystem::path&
     }
 }
 
-/// The bench's answer to command `n`: the image, written atomically into `inbox`, with the digest of the command it
-/// answers (`detail::values_digest`) when given.
-inline void send_image(const std::filesystem::path& inbox, long n, const Image& image, const std::string& command_digest = {}) {
-    FitsHeader header = {{"SEQUENCE", static_cast<double>(n), "image number of the exchange"}};
+/// The bench's answer to command `n`: the image, written atomically into `inbox` as image `n`, with the digest of the
+/// command it answers (`detail::values_digest`) when given. Its SEQUENCE is `n` unless `sequence` says otherwise (a
+/// bench made to misbehave).
+inline void send_image(const std::filesystem::path& inbox, long n, const Image& image, const std::string& command_digest = {},
+                       long sequence = -1) {
+    FitsHeader header = {{"SEQUENCE", static_cast<double>(sequence < 0 ? n : sequence), "image number of the exchange"}};
     if (!command_digest.empty()) header.push_back({"CMDHASH", command_digest, "digest of the command this image answers"});
     write_fits(inbox / exchange::image_name(n), image, header);
 }
@@ -327,10 +329,7 @@ ServedImages serve_commands(const std::filesystem::path& outbox, const std::file
         if (!command) return served.stopped = true, served;
         last = command->number;
         BenchAnswer a{answer(*command)};
-        const long sequence = a.sequence < 0 ? last : a.sequence;
-        const std::string digest = a.command_digest.empty() ? detail::values_digest(command->values) : a.command_digest;
-        write_fits(inbox / exchange::image_name(last), a.image,
-                   {{"SEQUENCE", static_cast<double>(sequence), "image number of the exchange"}, {"CMDHASH", digest, "digest of the command this image answers"}});
+        send_image(inbox, last, a.image, a.command_digest.empty() ? detail::values_digest(command->values) : a.command_digest, a.sequence);
     }
     return served;
 }
