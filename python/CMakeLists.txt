@@ -44,7 +44,7 @@ if(DARKHOLE_BUILD_TESTS)
   # The sanitized build loads the extension into an unsanitized interpreter: the sanitizer runtime must be loaded
   # first, and the interpreter's own allocations are not ours to report.
   set(test_env PYTHONPATH=${CMAKE_BINARY_DIR}/python)
-  if(TARGET darkhole_program)
+  if(DARKHOLE_BUILD_EXAMPLES)  # the `darkhole` program (examples/, configured after this directory)
     list(APPEND test_env DARKHOLE_PROGRAM=$<TARGET_FILE:darkhole_program>)
   endif()
   if(DARKHOLE_SANITIZE)
@@ -72,7 +72,7 @@ if(DARKHOLE_BUILD_TESTS)
   set_tests_properties(python_notebook PROPERTIES ENVIRONMENT "${test_env}" COST 9000)
   # started first: it is one of the longest tests and would otherwise run alone at the end
   set_tests_properties(python_tests PROPERTIES ENVIRONMENT "${test_env}" COST 10000)
-  if(TARGET darkhole_program)
+  if(DARKHOLE_BUILD_EXAMPLES)
     # the capability matrix's cells again through run_experiment, after `darkhole run` has run them all (the fixture);
     # in two halves, one a core (the whole took 187 s under the sanitizers)
     foreach(part 1 2)

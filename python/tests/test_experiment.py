@@ -18,7 +18,9 @@ import darkhole as dh
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "examples" / "configs"
 SCHEMA = json.loads((ROOT / "docs" / "summary.schema.json").read_text())
-SMALL = {"optics.pupil_pixels": 64, "detector.pixels": 64, "control.iterations": 2, "control.modes": 300}
+# a 21 x 21 DM (SPHERE's HODM is 41 x 41): the same code at a fraction of the Jacobian's and the decompositions' cost
+SMALL = {"optics.pupil_pixels": 64, "detector.pixels": 64, "control.iterations": 2, "control.modes": 300, "dm[1].actuators_across": 21,
+         "dm[1].pitch": 0.05, "dm[1].dead_actuators": [], "probes.ring_radius": 7}
 
 # one wavelength with the main job's calibration (the band, two DMs, the vortex and the file bench: tests/matrix)
 CASES = {"main_job": ("sphere_internal_half.toml", {"calibration.iterations": 5})}
@@ -97,12 +99,13 @@ def test_a_broken_configuration_is_refused_by_name(tmp_path):
         dh.ExperimentSpec.from_toml(tmp_path / "absent.toml")
 
 
-SMALL_SECTIONS = {"optics": {"pupil_pixels": 64}, "detector": {"pixels": 48}, "control": {"iterations": 1, "modes": 50}}
+SMALL_SECTIONS: dict[str, dict[str, float]] = {"optics": {"pupil_pixels": 64}, "detector": {"pixels": 48}, "dm": {"actuators_across": 21, "pitch": 0.05},
+                                               "control": {"iterations": 1, "modes": 50}}
 
 
 def test_a_spec_from_keywords_is_the_spec_of_the_same_file(tmp_path):
     config = tmp_path / "small.toml"
-    config.write_text("[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[control]\niterations = 1\nmodes = 50\n")
+    config.write_text("[optics]\npupil_pixels = 64\n[detector]\npixels = 48\n[dm]\nactuators_across = 21\npitch = 0.05\n[control]\niterations = 1\nmodes = 50\n")
     from_file = dh.ExperimentSpec.from_toml(config)
     from_keywords = dh.ExperimentSpec(**SMALL_SECTIONS)
     assert from_keywords.config == {k: dict(v) for k, v in SMALL_SECTIONS.items()}

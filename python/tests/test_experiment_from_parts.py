@@ -22,15 +22,18 @@ _spec.loader.exec_module(parts)
 SMALL_DM: dict[str, Any] = {"dm[1].actuators_across": 21, "dm[1].pitch": 0.05, "dm[1].dead_actuators": [], "probes.ring_radius": 7}
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
     # 3 sub-band cameras, calibrated after iteration 1, two corrections per image in 3 steps each through the calibrated band's field
-    "band": ("sphere_band_10_calibrated.toml", {"optics.pupil_pixels": 64, "optics.wavelengths": 3, "optics.sampling_check": False, "control.subbands": 3,
-                                                "control.iterations": 2, "control.model_iterations": 2, "calibration.iterations": 5, **SMALL_DM}),
+    "band": ("sphere_band_10_calibrated.toml", {"optics.pupil_pixels": 48, "detector.pixels": 64, "optics.wavelengths": 3, "optics.sampling_check": False,
+                                                "control.subbands": 3, "control.iterations": 2, "control.model_iterations": 2, "calibration.iterations": 3,
+                                                **SMALL_DM}),
     # two DMs, Tikhonov relaxed and bumped (the band re-linearises through the same hook)
     "two_dms": ("sphere_internal_full_two_dms.toml", {"optics.pupil_pixels": 48, "control.iterations": 2, "control.relinearize_every": 0,
                                                       "dm[2].actuators_across": 21, "dm[2].pitch": 0.05, "dark_hole.width_lambda_d": 16, **SMALL_DM}),
-    # a vortex (the phase-mask policy): a laboratory bench's clear pupil and Kilo-DM, Tikhonov relaxed and bumped
-    "vortex": ("lab_vortex_half.toml", {"optics.pupil_pixels": 64, "control.iterations": 2}),
+    # a vortex (the phase-mask policy): a laboratory bench's clear pupil, Tikhonov relaxed and bumped; the Kilo-DM made
+    # 21 x 21 and the dark hole 3-9 λ/D inside the 10 λ/D it controls
+    "vortex": ("lab_vortex_half.toml", {"optics.pupil_pixels": 48, "detector.pixels": 72, "control.iterations": 2, "dark_hole.depth_lambda_d": 6,
+                                        "dark_hole.width_lambda_d": 12, **SMALL_DM, "probes.ring_radius": 6}),
     # the main job: spatial weights, the calibration searched first on the pupil binned to half its pixels
-    "main_job": ("sphere_internal_half.toml", {"optics.pupil_pixels": 128, "calibration.search_pupil_pixels": 64,
+    "main_job": ("sphere_internal_half.toml", {"optics.pupil_pixels": 96, "calibration.search_pupil_pixels": 48,
                                                "control.iterations": 2, "calibration.iterations": 5, "calibration.every": 1, "control.modes": 200, **SMALL_DM}),
 }
 

@@ -13,6 +13,8 @@ import darkhole as dh
 
 SMALL = {"pupil_pixels": 64}
 CONTROL = {"modes": 50, "iterations": 2}
+# a 21 x 21 DM (SPHERE's HODM is 41 x 41): the same code at a fraction of the Jacobian's and the decompositions' cost
+SMALL_DM = {"actuators_across": 21, "pitch": 0.05, "dead_actuators": []}
 
 
 def small_spec(band=False, photons=1e10, calibration=False):
@@ -21,9 +23,10 @@ def small_spec(band=False, photons=1e10, calibration=False):
     if band:
         optics.update(bandwidth_fraction=0.1, wavelengths=3)
         control["subbands"] = 3
-    sections: dict[str, Any] = dict(optics=optics, detector={"pixels": 48}, control=control, noise={"photons_per_second": photons})
+    sections: dict[str, Any] = dict(optics=optics, detector={"pixels": 48}, dm=dict(SMALL_DM), probes={"ring_radius": 7}, control=control,
+                                    noise={"photons_per_second": photons})
     if calibration:
-        sections["calibration"] = {"enabled": True, "iterations": 10}
+        sections["calibration"] = {"enabled": True, "iterations": 3}
     return dh.ExperimentSpec(**sections)
 
 
