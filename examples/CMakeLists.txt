@@ -180,8 +180,8 @@ if(DARKHOLE_BUILD_TESTS)
   # The capability matrix: {1, 2 DMs} x {one wavelength, a 10 % band} x {APLC, vortex} x {calibration off, on} x {in process,
   # behind files with `darkhole simulate-bench`}, each cell 2 iterations of `darkhole run` on the matrix's small bench
   # (matrix_bench.toml), which must dig 2x (measured 29-41x, Release, 2026-12-21). A cell behind files must also give its
-  # in-process twin's records (1e-9), and runs after it. A band behind files is refused before anything is written: a
-  # bench returns one image per command, not one per sub-band camera.
+  # in-process twin's records (1e-9), and runs after it; over the band each of its images is a cube of the sub-band
+  # cameras' images.
   # The cells share one Jacobian cache (a twin behind files and the Python matrix reuse the Jacobian its cell
   # computed), emptied before the cells run so that a rebuilt program never reads a Jacobian of the last build.
   add_test(NAME darkhole_matrix_cache COMMAND ${CMAKE_COMMAND} -E rm -rf ${CMAKE_CURRENT_BINARY_DIR}/matrix_jacobian_cache)
@@ -194,9 +194,7 @@ if(DARKHOLE_BUILD_TESTS)
             set(cell ${dms}dm_${light}_${fpm}_calibration_${calibration}_${instrument})
             set(twin ${dms}dm_${light}_${fpm}_calibration_${calibration}_simulated)
             set(extra -DDEEPER_BY=2)
-            if(light STREQUAL "band" AND instrument STREQUAL "files")
-              set(extra "-DREFUSE=optics.bandwidth_fraction: expected 0 with \\[instrument\\] kind = \"files\"")
-            elseif(instrument STREQUAL "files")
+            if(instrument STREQUAL "files")
               list(APPEND extra -DTWIN=${CMAKE_CURRENT_BINARY_DIR}/test_darkhole_matrix_${twin})
             endif()
             add_test(NAME darkhole_matrix_${cell}
@@ -209,8 +207,6 @@ if(DARKHOLE_BUILD_TESTS)
             # every cell sets up python_matrix's fixture (python/CMakeLists.txt), which runs them again from Python
             if(instrument STREQUAL "simulated")
               set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP "darkhole_matrix;matrix_${twin}")
-            elseif(light STREQUAL "band")
-              set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix)
             else()
               set_tests_properties(darkhole_matrix_${cell} PROPERTIES FIXTURES_SETUP darkhole_matrix FIXTURES_REQUIRED "matrix_cache;matrix_${twin}")
             endif()

@@ -211,17 +211,25 @@ void bind_instrument(py::module_& m) {
                                        "A bench driven by another process through two folders: each command written as command-<n>.fits into "
                                        "`outbox`, each image awaited as image-<n>.fits in `inbox` (both through a temporary name, renamed).")
         .def(py::init([](const std::filesystem::path& outbox, const std::filesystem::path& inbox, const FocalGrid& detector, double timeout_s,
-                         double poll_interval_s, const std::vector<Eigen::Index>& dm_actuators) {
-            return FileExchangeInstrument(outbox, inbox, detector, {.timeout_s = timeout_s, .poll_interval_s = poll_interval_s, .dm_actuators = dm_actuators});
+                         double poll_interval_s, const std::vector<Eigen::Index>& dm_actuators, const std::vector<double>& wavelengths) {
+            return FileExchangeInstrument(outbox, inbox, detector, {.timeout_s = timeout_s, .poll_interval_s = poll_interval_s, .dm_actuators = dm_actuators,
+                                                                    .wavelengths = wavelengths});
         }), py::arg("outbox"), py::arg("inbox"), py::arg("detector"), py::arg("timeout_s") = 60.0, py::arg("poll_interval_s") = 0.002,
-             py::arg("dm_actuators") = std::vector<Eigen::Index>{},
+             py::arg("dm_actuators") = std::vector<Eigen::Index>{}, py::arg("wavelengths") = std::vector<double>{},
              "dm_actuators: each DM's actuators in the command's order, written into every command's header as NDM, DM<k>FRST, DM<k>CNT "
-             "(empty: none)")
-        .def("image", [](FileExchangeInstrument& f, const py::object& command) {
+             "(empty: none); wavelengths: each sub-band camera's centre wavelength [m], evenly spaced, when every image is a cube of "
+             "sub-band images (CTYPE3 = 'WAVE', CRVAL3, CDELT3; empty: one image per command)")
+        .def("image", [](FileExchangeInstrument& f, const py::object& command) -> py::array {
             const Vector c = to_vector(command, "FileExchangeInstrument.image command");
-            py::gil_scoped_release release;
-            return f.image(c);
-        }, py::arg("command"), "sends `command`, waits for the bench's image and returns it")
+            std::vector<Image> planes;
+            {
+                py::gil_scoped_release release;
+                planes = f.images(c);
+            }
+            if (planes.size() == 1) return py::cast(std::move(planes.front()));
+            return to_cube(planes);
+        }, py::arg("command"), "sends `command`, waits for the bench's answer and returns it: a 2-D image, or with `wavelengths` a "
+                               "(sub-bands, rows, columns) cube")
         .def_property_readonly("focal_grid", &FileExchangeInstrument::focal_grid)
         .def_property_readonly("images_taken", &FileExchangeInstrument::images_taken)
         .def_property_readonly("sequence", &FileExchangeInstrument::sequence, "the number of the last command sent through these folders")

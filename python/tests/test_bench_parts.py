@@ -124,6 +124,31 @@ def test_a_bench_behind_files_played_in_python_gives_the_records_of_the_bench_in
     assert [header[k] for k in ("NDM", "DM1FRST", "DM1CNT", "DM2FRST", "DM2CNT")] == [2, 0, 3, 3, 2]
 
 
+def test_over_a_band_a_bench_behind_files_answers_with_a_cube_whose_spectral_axis_names_the_sub_bands(tmp_path, tiny):
+    grid = tiny["model"].focal_grid
+    (tmp_path / "out").mkdir()
+    (tmp_path / "in").mkdir()
+    centres = [1600e-9, 1650e-9, 1700e-9]
+    files = dh.FileExchangeInstrument(tmp_path / "out", tmp_path / "in", grid, timeout_s=5.0, wavelengths=centres)
+    cube = np.stack([np.full((grid.rows, grid.cols), 1e-6 * (b + 1)) for b in range(3)])
+
+    def answer(n, first, step, ctype="WAVE"):
+        # written by astropy, as a bench's own software would: the FITS spectral axis, plane k at CRVAL3 + (k - CRPIX3) CDELT3
+        header = fits.Header({"SEQUENCE": n, "CTYPE3": ctype, "CUNIT3": "m", "CRPIX3": 1.0, "CRVAL3": first, "CDELT3": step})
+        fits.PrimaryHDU(cube, header=header).writeto(tmp_path / "in" / f"image-{n:06d}.fits")
+
+    answer(1, 1600e-9, 50e-9)
+    got = files.image(np.zeros(5))
+    assert got.shape == (3, grid.rows, grid.cols)
+    np.testing.assert_array_equal(got, cube)
+    answer(2, 1550e-9, 50e-9)  # other sub-bands
+    with pytest.raises(dh.Error, match=r"image-000002.fits CRVAL3, CDELT3: expected the sub-bands' centre wavelengths 1600.0+ 1650.0+ 1700.0+ nm"):
+        files.image(np.zeros(5))
+    answer(3, 1600e-9, 50e-9, ctype="FREQ")
+    with pytest.raises(dh.Error, match="image-000003.fits CTYPE3: expected 'WAVE'"):
+        files.image(np.zeros(5))
+
+
 def test_a_command_map_is_its_matrix_and_offset_and_reads_from_fits(tmp_path):
     rng = np.random.default_rng(5)
     matrix, offset = rng.standard_normal((7, 5)), rng.standard_normal(7)

@@ -19,7 +19,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "examples" / "configs"
 SCHEMA = json.loads((ROOT / "docs" / "summary.schema.json").read_text())
 # a 21 x 21 DM (SPHERE's HODM is 41 x 41): the same code at a fraction of the Jacobian's and the decompositions' cost
-SMALL = {"optics.pupil_pixels": 64, "detector.pixels": 64, "control.iterations": 2, "control.modes": 300, "dm[1].actuators_across": 21,
+SMALL = {"optics.pupil_pixels": 64, "detector.pixels": 64, "control.iterations": 2, "control.modes": 150, "dm[1].actuators_across": 21,
          "dm[1].pitch": 0.05, "dm[1].dead_actuators": [], "probes.ring_radius": 7}
 
 # one wavelength with the main job's calibration (the band, two DMs, the vortex and the file bench: tests/matrix)

@@ -334,6 +334,41 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
     CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "missing", dir / "inbox", detector), doctest::Contains("existing folder"), FileError);
 }
 
+TEST_CASE("over a band each answer is a cube of the sub-band images, its spectral axis checked against the loop's sub-bands") {
+    const auto dir = exchange_test::folders("file_exchange_band");
+    const FocalGrid detector(3.5, 16);
+    // three sub-bands of a 10 % band at 1667 nm: centres 1639.2, 1667 and 1694.8 nm
+    const std::vector<double> centres = {1667e-9 * (1 - 0.1 / 3), 1667e-9, 1667e-9 * (1 + 0.1 / 3)};
+    FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5, .wavelengths = centres});
+    std::vector<Image> cube;
+    for (int b = 0; b < 3; ++b) cube.push_back(Image::Constant(16, 16, 1e-6 * (b + 1)));
+    send_images(dir / "inbox", 1, cube, centres);
+    const std::vector<Image> got = instrument.images(Vector::Zero(9));
+    REQUIRE(got.size() == 3);
+    for (int b = 0; b < 3; ++b) CHECK(got[static_cast<std::size_t>(b)](5, 7) == 1e-6 * (b + 1));
+    // the file as any FITS reader sees it: a 16 x 16 x 3 cube whose third axis is the wavelength, plane k at
+    // CRVAL3 + (k - CRPIX3) CDELT3
+    send_images(dir / "inbox", 2, cube, centres);
+    const FitsData written = read_fits(dir / "inbox" / exchange::image_name(2));
+    CHECK(written.planes.size() == 3);
+    CHECK(written.text("CTYPE3") == "WAVE");
+    CHECK(written.number("CRVAL3") + (3 - written.number("CRPIX3")) * written.number("CDELT3") == doctest::Approx(centres[2]).epsilon(1e-12));
+    (void)instrument.images(Vector::Zero(9));
+    // one image where a cube is due, a cube of other sub-bands, planes in the wrong order: refused by name
+    send_image(dir / "inbox", 3, Image::Zero(16, 16));
+    CHECK_THROWS_WITH_AS((void)instrument.images(Vector::Zero(9)), doctest::Contains("a cube of 3 16 x 16 planes"), FileError);
+    send_images(dir / "inbox", 4, cube, {1500e-9, 1550e-9, 1600e-9});
+    CHECK_THROWS_WITH_AS((void)instrument.images(Vector::Zero(9)), doctest::Contains("CRVAL3, CDELT3"), FileError);
+    send_images(dir / "inbox", 5, cube, {centres[2], centres[1], centres[0]});
+    CHECK_THROWS_WITH_AS((void)instrument.images(Vector::Zero(9)), doctest::Contains("sub-bands' centre wavelengths"), FileError);
+    write_fits(dir / "inbox" / exchange::image_name(6), cube, {{"SEQUENCE", 6.0, ""}});
+    CHECK_THROWS_WITH_AS((void)instrument.images(Vector::Zero(9)), doctest::Contains("CTYPE3"), FileError);
+    // one image per command is image(); a cube's instrument says so
+    CHECK_THROWS_WITH_AS((void)instrument.image(Vector::Zero(9)), doctest::Contains("images()"), Error);
+    CHECK_THROWS_WITH_AS(FileExchangeInstrument(dir / "outbox", dir / "inbox", detector, {.wavelengths = {1.6e-6, 1.7e-6, 1.9e-6}}),
+                         doctest::Contains("evenly spaced"), Error);
+}
+
 TEST_CASE("a command for several DMs carries each DM's range, which the bench reads back and checks") {
     const auto dir = exchange_test::folders("file_exchange_dms");
     const FocalGrid detector(3.5, 16);

@@ -94,8 +94,10 @@ expect_failure(bench_drift_negative "[instrument]\nkind = \"files\"\noutbox = \"
                "bench_drift_negative.toml:6: simulated_bench.drift_wavefront_nm: expected a drift of 0 to 100 nm rms of the entrance wavefront")
 expect_failure(maintenance_broadband "[optics]\nbandwidth_nm = 167\n[estimator]\nmode = \"broadband\"\n[maintenance]\nenabled = true\n"
                "maintenance_broadband.toml:6: maintenance.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
-expect_failure(files_over_band "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n"
-               "files_over_band.toml:2: optics.bandwidth_nm: expected 0 with \\[instrument\\] kind = \"files\"")
+expect_failure(files_over_band_placed "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[simulated_bench]\noffset_x_px = 0.3\n"
+               "files_over_band_placed.toml:8: simulated_bench.offset_x_px: expected 0 over a band \\(the registration of a placed detector is monochromatic\\)")
+expect_failure(files_over_band_frames "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"x.fits\"\n"
+               "files_over_band_frames.toml:7: calibration_frames: expected no \\[calibration_frames\\] over a band")
 expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"
                "command_map_in_process.toml:1: command_map: expected \\[command_map\\] only with \\[instrument\\] kind = \"files\"")
 expect_failure(command_map_wrong_size "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[command_map]\nfile = \"small_pupil.fits\"\n"

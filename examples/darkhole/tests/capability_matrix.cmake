@@ -64,7 +64,8 @@ if(DEFINED REFUSE)  # exit 1, a message matching REFUSE, no output folder
 endif()
 if(instrument STREQUAL "files")
   execute_process(
-    COMMAND ${PROGRAM} simulate-bench ${config} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 120 ${sets}
+    # quiet: execute_process pipes the bench's output into the loop, which may be gone when the bench prints its last line
+    COMMAND ${PROGRAM} simulate-bench ${config} --outbox ${WORK}/outbox --inbox ${WORK}/inbox --timeout 120 --quiet ${sets}
     COMMAND ${loop}
     RESULTS_VARIABLE results OUTPUT_VARIABLE stdout ERROR_VARIABLE stderr)
   if(NOT results STREQUAL "0;0")

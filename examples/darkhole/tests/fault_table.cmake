@@ -6,7 +6,9 @@
 #   lost, no image used for the wrong command;
 # - nan_pixels, saturated (with [estimator] saturation): the run goes on, leaves the pixels out of that iteration's
 #   estimate and counts them (the record's bad_pixels), and ends;
-# - restart: the bench goes away after 8 images and a new one starts while the loop waits: the clean records.
+# - restart: the bench goes away after 8 images and a new one starts while the loop waits: the clean records;
+# - a loop whose commands are laid out for other DMs than the bench's (DM 1 and DM 2 swapped, the same count of
+#   heights): the bench refuses the first command by name and applies nothing; the loop stops on its timeout.
 # Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK.
 cmake_policy(SET CMP0054 NEW)
 include(${CMAKE_CURRENT_LIST_DIR}/session_checks.cmake)
@@ -21,13 +23,13 @@ set(at 8)
 
 # session(NAME FAULT [run options...]): a bench playing FAULT (quiet: execute_process pipes its output into the
 # loop, which may be gone when it prints) and a run, side by side, on the folders and output folder
-# in WORK/NAME; the loop's wrapper writes `stop` when it ends, whatever its exit, so that the bench ends too. Sets
-# NAME_results, NAME_out, NAME_err.
+# in WORK/NAME; the loop's wrapper writes `stop` when it ends, whatever its exit, so that the bench ends too. The
+# caller's `bench_args` go to the bench only. Sets NAME_results, NAME_out, NAME_err.
 function(session name fault)
   set(dir ${WORK}/${name})
   file(MAKE_DIRECTORY ${dir}/outbox ${dir}/inbox)
   set(folders --set "instrument.outbox=\"${dir}/outbox\"" --set "instrument.inbox=\"${dir}/inbox\"")
-  set(bench ${PROGRAM} simulate-bench ${CONFIG} --outbox ${dir}/outbox --inbox ${dir}/inbox --timeout 60 --quiet ${common} --fault ${fault} --fault-at ${at})
+  set(bench ${PROGRAM} simulate-bench ${CONFIG} --outbox ${dir}/outbox --inbox ${dir}/inbox --timeout 60 --quiet ${common} ${bench_args} --fault ${fault} --fault-at ${at})
   if(fault STREQUAL "restart")
     # the first bench goes away after 8 images, a second takes over
     set(script "")
@@ -108,4 +110,20 @@ endif()
 file(READ ${WORK}/restart/out/summary.json restarted)
 check_same_records("${restarted}" "${clean}" ${FITS_TOOL} 1e-12 "restart:\n${restart_out}")
 string(APPEND table "restart: the loop waited, the new bench answered, the clean records\n")
+
+# DM 1 of 17 x 17 and DM 2 of 21 x 21 in the loop, the other way round on the bench: 730 heights either way
+set(bench_args --set "dm[2].actuators_across=17" --set "dm[2].pitch=0.0625" --set "dm[2].dead_actuators=[]")
+session(layout none --set dm.actuators_across=17 --set dm.pitch=0.0625 --set "dm[2].actuators_across=21" --set "dm[2].pitch=0.05"
+        --set "dm[2].dead_actuators=[]")
+unset(bench_args)
+set(pattern "command 1 NDM: expected the bench's DM ranges \\(2 DMs of 441 289 actuators\\), got 2 DMs of 289 441 actuators")
+if(NOT layout_results STREQUAL "1;1" OR NOT "${layout_err}" MATCHES "${pattern}" OR NOT "${layout_err}" MATCHES "expected the bench's image within 4")
+  message(FATAL_ERROR "layout: expected exit codes 1;1 (bench;loop), the bench saying /${pattern}/ and the loop its timeout; got "
+                      "${layout_results}:\n${layout_out}\n${layout_err}")
+endif()
+file(GLOB answered ${WORK}/layout/inbox/image-*)
+if(answered OR EXISTS ${WORK}/layout/out/summary.json)
+  message(FATAL_ERROR "layout: the bench answered a command laid out for other DMs (${answered}), or the run wrote a summary")
+endif()
+string(APPEND table "layout: the bench refused command 1 by name (DM ranges 289 441 for its 441 289) and applied nothing; the loop stopped on its timeout\n")
 message(STATUS "fault table:\n${table}")

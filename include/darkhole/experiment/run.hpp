@@ -987,10 +987,27 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
     return with_controller(controller);
 }
 
-/// The same on the spec's simulated band.
+/// The same on the spec's band: simulated, or the bench behind the spec's folders, whose answer to each command is a
+/// cube of the sub-band cameras' images (or, with broadband probing, one image), told to stop once the loop is done.
 template <class R, class C>
 json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, double& jacobian_seconds,
                    bool& reused) {
+    if (x.instrument.files()) {
+        FileExchangeOptions options = exchange_options(x, model);
+        options.wavelengths = x.sub_band_filter_centres();
+        FileExchangeInstrument files(x.instrument.outbox, x.instrument.inbox, x.detector, options);
+        report.line("bench behind files over the band: commands to %s, %s from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
+                    options.wavelengths.empty() ? "images" : "cubes of sub-band images", x.instrument.inbox.c_str(), x.instrument.timeout_s);
+        // the one instrument type the experiment room compiles for cameras of a band given from outside
+        std::optional<LinearCommandMap> map = x.command_map;
+        FunctionInstrument instrument(x.detector, [&files, map](const Vector& command) { return files.images(map ? (*map)(command) : command); },
+                                      x.camera_weights());
+        instrument.count = [&files] { return files.images_taken(); };
+        instrument.resume = [&files](long images) { files.resume_after(images); };
+        json result = run_band_on<R>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+        files.stop_bench();
+        return result;
+    }
     BroadbandInstrument instrument = simulated_band_instrument(x, model);
     return run_band_on<R>(x, o, report, model, instrument, &instrument.truth(), jacobian_seconds, reused);
 }
@@ -1160,7 +1177,10 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         return counts;
     };
     const auto serve = [&](auto& instrument) {
-        if (o.frames) {
+        if constexpr (!requires { instrument.truth().coronagraph(); }) {
+            // over a band: no frames in counts (the spec refuses [simulated_bench] counts = true with a band)
+            if (o.frames) detail::fail<ConfigError>("--frames", "a monochromatic bench ([optics] bandwidth_nm = 0) for calibration frames", "a band");
+        } else if (o.frames) {
             // what the bench team measures: the dark rate with the source off, the flat, the bad pixels, and the off-axis
             // PSF (the star off the mask) through the neutral density, where the star falls on this detector
             fs::create_directories(*o.frames);
@@ -1186,20 +1206,27 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         // the fault on request: the image it replaces, and the last answer (for a stale one)
         long answered = 0;
         BenchAnswer last_answer;
-        const auto misbehave = [&](const SequencedCommand& command, Image image) -> BenchAnswer {
-            BenchAnswer honest{image, -1, detail::values_digest(command.values)};
+        // over a band with a camera per sub-band, a cube with the sub-bands' centre wavelengths
+        const std::vector<double> wavelengths = x.sub_band_filter_centres();
+        const auto misbehave = [&](const SequencedCommand& command, std::vector<Image> planes) -> BenchAnswer {
+            BenchAnswer honest{std::move(planes), wavelengths, -1, detail::values_digest(command.values)};
             const bool now = ++answered == o.fault_at;
             BenchAnswer a = honest;
             if (now) {
                 const std::vector<Eigen::Index> hole = x.dark_hole.indices();
+                // a fault in every plane of a cube
                 switch (o.fault) {
                     case BenchFault::none: break;
-                    case BenchFault::wrong_size: a.image = Image(image.topRows(image.rows() - 1)); break;
+                    case BenchFault::wrong_size:
+                        for (Image& image : a.planes) image = Image(image.topRows(image.rows() - 1));
+                        break;
                     case BenchFault::nan_pixels:  // 20 pixels spread over the dark hole
-                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[k * hole.size() / 20]) = std::numeric_limits<double>::quiet_NaN();
+                        for (Image& image : a.planes)
+                            for (std::size_t k = 0; k < 20; ++k) image(hole[k * hole.size() / 20]) = std::numeric_limits<double>::quiet_NaN();
                         break;
                     case BenchFault::saturated:  // 20 pixels at the saturation of a 16-bit detector, or of the off-axis peak
-                        for (std::size_t k = 0; k < 20; ++k) a.image(hole[std::min(k * hole.size() / 20 + 1, hole.size() - 1)]) = sb.counts ? 65535.0 : 1.0;
+                        for (Image& image : a.planes)
+                            for (std::size_t k = 0; k < 20; ++k) image(hole[std::min(k * hole.size() / 20 + 1, hole.size() - 1)]) = sb.counts ? 65535.0 : 1.0;
                         break;
                     case BenchFault::stale:
                         if (answered > 1) a = last_answer;
@@ -1226,15 +1253,23 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
                 detail::fail<FileError>("command " + std::to_string(command.number) + " NDM",
                                         "the bench's DM ranges (" + ranges_text(bench_dms) + ")", ranges_text(command.dm_actuators));
             const Vector heights = unmap ? Vector(unmap->solve(command.values - x.command_map->offset())) : command.values;
-            const Image image = instrument.image(heights);
-            return misbehave(command, sb.counts ? in_counts(image, sb.noise.exposure_s, 1.0) : image);
+            std::vector<Image> planes;
+            if constexpr (requires { instrument.images(heights); }) planes = instrument.images(heights);
+            else planes.push_back(instrument.image(heights));
+            if (sb.counts)
+                for (Image& image : planes) image = in_counts(image, sb.noise.exposure_s, 1.0);
+            return misbehave(command, std::move(planes));
         });
     };
     if (serving)
         report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
                     misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
     ServedImages served;
-    if (misplaced) {
+    if (x.broadband()) {  // the spec refuses a placed detector over a band: the registration is monochromatic
+        BroadbandInstrument instrument(PolychromaticModel<C>(truth, x.band()),
+                                       x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band, sb.noise, sb.drift);
+        served = serve(instrument);
+    } else if (misplaced) {
         const DetectorPlacement placement =
             DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
         SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise, sb.drift);

@@ -378,6 +378,16 @@ struct ExperimentSpec {
     [[nodiscard]] Band band() const {
         return broadband() ? Band::with_wavelengths(wavelength_m, fractional_bandwidth, control.subbands, wavelengths) : Band::monochromatic(wavelength_m);
     }
+    /// The centre of each sub-band camera's filter [m]: the band cut into `control.subbands` equal sub-bands, bluest
+    /// first (what a cube of sub-band images behind files names its planes by); empty for one camera (one wavelength,
+    /// or broadband probing). The model images a sub-band at the mean of its simulated wavelengths, which may differ.
+    [[nodiscard]] std::vector<double> sub_band_filter_centres() const {
+        std::vector<double> centres;
+        if (!broadband() || control.estimator_mode == "broadband") return centres;
+        const double first = wavelength_m * (1 - fractional_bandwidth / 2), width = wavelength_m * fractional_bandwidth / control.subbands;
+        for (int b = 0; b < control.subbands; ++b) centres.push_back(first + (b + 0.5) * width);
+        return centres;
+    }
     /// Each camera's share of the light in the simulated bench: {1} for one camera (one wavelength, or broadband
     /// probing), else one per sub-band of `band()`.
     [[nodiscard]] std::vector<double> camera_weights() const {

@@ -914,10 +914,12 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                    {"bad_pixels", simulated.bad_pixels}, {"defects_seed", simulated.defects_seed},
                                    {"nd_transmission", simulated.nd_transmission}, {"psf_exposure_s", simulated.psf_exposure_s},
                                    {"psf_through_aberrations", simulated.psf_through_aberrations}});
+        // over a band the bench answers with a cube of sub-band images, normalised, on a detector where the model puts it
         if (bandwidth_nm > 0) {
-            const std::string key = optics.has("bandwidth_fraction") ? "bandwidth_fraction" : "bandwidth_nm";
-            optics.fail(key, "0 with [instrument] kind = \"files\" (a bench behind files returns one image per command, not a cube of sub-band images)",
-                        key == "bandwidth_nm" ? std::to_string(bandwidth_nm) : std::to_string(fractional_bandwidth));
+            if (simulated.counts) sb_s.fail("counts", "false over a band (calibration frames are monochromatic)", "true");
+            for (const auto& [key, value] : {std::pair{"offset_x_px", simulated.offset_x_px}, std::pair{"offset_y_px", simulated.offset_y_px},
+                                             std::pair{"rotation_deg", simulated.rotation_deg}})
+                if (value != 0) sb_s.fail(key, "0 over a band (the registration of a placed detector is monochromatic)", std::to_string(value));
         }
     }
     std::optional<LinearCommandMap> command_map;
@@ -944,6 +946,9 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
         if (!instrument.files())
             detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "[calibration_frames] only with [instrument] kind = \"files\" "
                                       "(a simulation's images are normalised already)", "kind = \"simulated\"");
+        if (bandwidth_nm > 0)
+            detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "no [calibration_frames] over a band (the frames are of one "
+                                      "camera; the bench sends each sub-band's images normalised)", "[optics] bandwidth_nm above 0");
         const Section fr_s(cfg, "calibration_frames", {"background_file", "flat_file", "bad_pixel_file", "psf_file", "psf_exposure_s",
                                                        "nd_transmission", "exposure_s"});
         CalibrationFrames f;

@@ -9,6 +9,12 @@
 // number of DMs, DM<k>FRST = the first column of DM k (from 0) and DM<k>CNT = its actuators, k from 1. A bench reads
 // them with `next_command` (`SequencedCommand::dm_actuators`) and can refuse a command laid out for other DMs.
 //
+// Over a band with a camera per sub-band, each image is a cube with one plane per sub-band, in the band's order, its
+// spectral axis given by the FITS world-coordinate keywords: CTYPE3 = 'WAVE', CUNIT3 = 'm', CRPIX3 = 1, CRVAL3 = the
+// centre of the first sub-band's filter and CDELT3 = the step between sub-bands (the band is cut into equal
+// sub-bands, so a linear axis is exact; per-plane keywords would stop at nine planes in FITS's eight-character names).
+// The loop refuses a cube whose planes or wavelengths are not its sub-bands', by name (`FileExchangeOptions::wavelengths`).
+//
 // A bench may echo CMDHASH, the digest of the command's values (`detail::values_digest`), in each image's header, as
 // `serve_commands` does: the loop then refuses an image made for another command under the right number (a stale
 // frame), by name.
@@ -17,6 +23,7 @@
 // command), so a loop started again on the same folders (a resumed run, or a run after a centring) numbers above
 // every command sent before; the bench answers the lowest-numbered command above the last it answered.
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -26,6 +33,7 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -101,6 +109,9 @@ struct FileExchangeOptions {
     /// Each DM's actuators, in the command's order, written into every command's header (empty: no DM ranges; a
     /// command through a command map is the bench's own vector and carries none).
     std::vector<Eigen::Index> dm_actuators = {};
+    /// The centre of each sub-band camera's filter [m], evenly spaced and rising: every image is then a cube of one
+    /// plane per sub-band with this spectral axis (empty: one image per command).
+    std::vector<double> wavelengths = {};
 };
 
 namespace detail {
@@ -147,6 +158,43 @@ inline std::vector<Eigen::Index> dm_ranges_of(const FitsData& data, const std::f
     return counts;
 }
 
+/// The spectral axis of a cube of sub-band images (CTYPE3, CUNIT3, CRPIX3, CRVAL3, CDELT3) for `wavelengths` [m],
+/// evenly spaced; nothing for none.
+inline FitsHeader spectral_axis_keywords(const std::vector<double>& wavelengths) {
+    FitsHeader header;
+    if (wavelengths.empty()) return header;
+    header.push_back({"CTYPE3", std::string("WAVE"), "the cube's planes are sub-bands"});
+    header.push_back({"CUNIT3", std::string("m"), ""});
+    header.push_back({"CRPIX3", 1.0, "plane of CRVAL3 (from 1)"});
+    header.push_back({"CRVAL3", wavelengths.front(), "first sub-band's centre wavelength [m]"});
+    if (wavelengths.size() > 1)
+        header.push_back({"CDELT3", (wavelengths.back() - wavelengths.front()) / static_cast<double>(wavelengths.size() - 1), "step between sub-bands [m]"});
+    return header;
+}
+
+/// Checks that cube `data` from `path` carries the spectral axis of `wavelengths` (relative 1e-6), by name.
+inline void check_spectral_axis(const FitsData& data, const std::filesystem::path& path, const std::vector<double>& wavelengths) {
+    const auto expected_axis = [&] {
+        std::string text = "the sub-bands' centre wavelengths";
+        for (const double w : wavelengths) text += " " + std::to_string(w * 1e9);
+        return text + " nm in order (CTYPE3 = 'WAVE', CUNIT3 = 'm', CRPIX3, CRVAL3, CDELT3)";
+    };
+    for (const char* key : {"CTYPE3", "CRVAL3"})
+        if (!data.keywords.contains(key)) fail<FileError>(path.string() + " " + key, "present: " + expected_axis());
+    if (!data.text("CTYPE3").starts_with("WAVE")) fail<FileError>(path.string() + " CTYPE3", "'WAVE': " + expected_axis(), data.text("CTYPE3"));
+    if (data.keywords.contains("CUNIT3") && data.text("CUNIT3") != "m")
+        fail<FileError>(path.string() + " CUNIT3", "'m' (wavelengths in metres)", data.text("CUNIT3"));
+    if (wavelengths.size() > 1 && !data.keywords.contains("CDELT3")) fail<FileError>(path.string() + " CDELT3", "present: " + expected_axis());
+    const double reference = data.keywords.contains("CRPIX3") ? data.number("CRPIX3") : 1.0;
+    const double first = data.number("CRVAL3"), step = wavelengths.size() > 1 ? data.number("CDELT3") : 0.0;
+    for (std::size_t k = 0; k < wavelengths.size(); ++k) {
+        const double at = first + (static_cast<double>(k) + 1 - reference) * step;
+        if (!(std::abs(at - wavelengths[k]) <= 1e-6 * wavelengths[k]))
+            fail<FileError>(path.string() + " CRVAL3, CDELT3", expected_axis(),
+                            "plane " + std::to_string(k + 1) + " at " + std::to_string(at * 1e9) + " nm");
+    }
+}
+
 }  // namespace detail
 
 /// An `Instrument` whose images come from another process through two folders (see the header comment).
@@ -168,6 +216,13 @@ public:
                         options_.dm_actuators.size());
         for (const Eigen::Index count : options_.dm_actuators)
             detail::require(count > 0, "FileExchangeOptions dm_actuators", "a positive count of actuators per DM", count);
+        const std::vector<double>& w = options_.wavelengths;
+        for (std::size_t k = 0; k < w.size(); ++k) {
+            detail::require(std::isfinite(w[k]) && w[k] > 0, "FileExchangeOptions wavelengths", "positive wavelengths in m", w[k]);
+            if (k >= 1)
+                detail::require(w[k] > w[k - 1] && std::abs((w[k] - w[k - 1]) - (w[1] - w[0])) <= 1e-9 * w[k], "FileExchangeOptions wavelengths",
+                                "rising, evenly spaced centre wavelengths (the cube's linear spectral axis)", w[k]);
+        }
         std::filesystem::remove(outbox_ / exchange::stop_name, ec);  // a stop left by a session before this one
         const std::filesystem::path kept = outbox_ / exchange::sequence_file;
         if (std::filesystem::exists(kept, ec)) {
@@ -196,8 +251,17 @@ public:
         sequence_ = std::max(sequence_, images);
     }
 
-    /// Sends `command`, waits for the bench's image and returns it (the image file is removed once read).
+    /// Sends `command`, waits for the bench's image and returns it (the image file is removed once read). One image
+    /// per command: a cube of sub-band images comes through `images`.
     [[nodiscard]] Image image(const Vector& command) {
+        detail::require(options_.wavelengths.empty(), "FileExchangeInstrument::image", "one image per command (FileExchangeOptions wavelengths "
+                        "empty); a cube of sub-band images comes through images()", std::to_string(options_.wavelengths.size()) + " sub-bands");
+        return std::move(images(command).front());
+    }
+
+    /// Sends `command`, waits for the bench's answer and returns its planes: one image, or one per sub-band camera
+    /// (`FileExchangeOptions::wavelengths`), each on the detector grid.
+    [[nodiscard]] std::vector<Image> images(const Vector& command) {
         detail::require(command.size() > 0 && command.allFinite(), "FileExchangeInstrument command", "finite heights");
         if (!options_.dm_actuators.empty())
             detail::require_count<Eigen::Index>(command.size(), std::accumulate(options_.dm_actuators.begin(), options_.dm_actuators.end(), Eigen::Index{0}),
@@ -219,11 +283,19 @@ public:
             std::filesystem::remove(outbox_ / exchange::command_name(n), ec);
             throw;
         }
+        const std::size_t planes_expected = std::max<std::size_t>(1, options_.wavelengths.size());
         FitsData answer = detail::take_sequenced(path, n, [&](const std::vector<Image>& planes) {
-            if (planes.size() != 1 || planes[0].rows() != detector_.rows() || planes[0].cols() != detector_.cols())
-                detail::fail<FileError>(path.string(), "one " + std::to_string(detector_.rows()) + " x " + std::to_string(detector_.cols()) +
-                                                           " image on the detector grid");
+            const std::string size = std::to_string(detector_.rows()) + " x " + std::to_string(detector_.cols());
+            bool fits = planes.size() == planes_expected;
+            for (const Image& plane : planes) fits = fits && plane.rows() == detector_.rows() && plane.cols() == detector_.cols();
+            if (!fits)
+                detail::fail<FileError>(path.string(), options_.wavelengths.empty()
+                                                           ? "one " + size + " image on the detector grid"
+                                                           : "a cube of " + std::to_string(planes_expected) + " " + size + " planes on the detector grid, one per sub-band",
+                                        (planes.size() == 1 ? std::string("one ") : std::to_string(planes.size()) + " planes of ") +
+                                            std::to_string(planes.front().rows()) + " x " + std::to_string(planes.front().cols()));
         });
+        if (!options_.wavelengths.empty()) detail::check_spectral_axis(answer, path, options_.wavelengths);
         if (answer.keywords.contains("CMDHASH")) {
             const std::string sent = detail::values_digest(command);
             if (answer.text("CMDHASH") != sent)
@@ -231,7 +303,7 @@ public:
                                         answer.text("CMDHASH"));
         }
         ++images_;
-        return std::move(answer.planes[0]);
+        return std::move(answer.planes);
     }
 
     /// Tells the bench to finish (writes `stop` into the outbox).
@@ -286,21 +358,30 @@ inline std::optional<SequencedCommand> next_command(const std::filesystem::path&
     }
 }
 
-/// The bench's answer to command `n`: the image, written atomically into `inbox` as image `n`, with the digest of the
-/// command it answers (`detail::values_digest`) when given. Its SEQUENCE is `n` unless `sequence` says otherwise (a
-/// bench made to misbehave).
-inline void send_image(const std::filesystem::path& inbox, long n, const Image& image, const std::string& command_digest = {},
-                       long sequence = -1) {
+/// The bench's answer to command `n`: its planes (one image, or a cube of one per sub-band at `wavelengths` [m]),
+/// written atomically into `inbox` as image `n`, with the digest of the command it answers (`detail::values_digest`)
+/// when given. Its SEQUENCE is `n` unless `sequence` says otherwise (a bench made to misbehave).
+inline void send_images(const std::filesystem::path& inbox, long n, const std::vector<Image>& planes, const std::vector<double>& wavelengths = {},
+                        const std::string& command_digest = {}, long sequence = -1) {
     FitsHeader header = {{"SEQUENCE", static_cast<double>(sequence < 0 ? n : sequence), "image number of the exchange"}};
     if (!command_digest.empty()) header.push_back({"CMDHASH", command_digest, "digest of the command this image answers"});
-    write_fits(inbox / exchange::image_name(n), image, header);
+    for (auto& keyword : detail::spectral_axis_keywords(wavelengths)) header.push_back(std::move(keyword));
+    write_fits(inbox / exchange::image_name(n), planes, header);
+}
+/// The same for one image.
+inline void send_image(const std::filesystem::path& inbox, long n, const Image& image, const std::string& command_digest = {},
+                       long sequence = -1) {
+    send_images(inbox, n, {image}, {}, command_digest, sequence);
 }
 
-/// What a bench's `answer` may return instead of an image: the image with the number and command digest to write
-/// in its header (−1 and empty: the command's own), so that a bench can be made to misbehave on purpose.
+/// What a bench's `answer` may return instead of an image: the image (or a cube of sub-band images and their
+/// wavelengths) with the number and command digest to write in its header (−1 and empty: the command's own), so that
+/// a bench can be made to misbehave on purpose.
 struct BenchAnswer {
-    /// The image.
-    Image image;
+    /// The planes: one image, or one per sub-band.
+    std::vector<Image> planes;
+    /// Each plane's centre wavelength [m] for a cube of sub-band images (empty: one image).
+    std::vector<double> wavelengths = {};
     /// The SEQUENCE written (−1: the command's number).
     long sequence = -1;
     /// The CMDHASH written (empty: the digest of the command).
@@ -328,8 +409,12 @@ ServedImages serve_commands(const std::filesystem::path& outbox, const std::file
         const auto command = next_command(outbox, last, timeout_s);
         if (!command) return served.stopped = true, served;
         last = command->number;
-        BenchAnswer a{answer(*command)};
-        send_image(inbox, last, a.image, a.command_digest.empty() ? detail::values_digest(command->values) : a.command_digest, a.sequence);
+        auto given = answer(*command);
+        BenchAnswer a;
+        if constexpr (std::is_same_v<std::decay_t<decltype(given)>, BenchAnswer>) a = std::move(given);
+        else a.planes.push_back(Image(std::move(given)));
+        send_images(inbox, last, a.planes, a.wavelengths, a.command_digest.empty() ? detail::values_digest(command->values) : a.command_digest,
+                    a.sequence);
     }
     return served;
 }

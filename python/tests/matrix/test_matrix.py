@@ -21,9 +21,9 @@ MATRIX = os.environ.get("DARKHOLE_MATRIX", "")
 ALL_CELLS = sorted(p.name for p in pathlib.Path(MATRIX).glob("test_darkhole_matrix_*")) if MATRIX else []
 # DARKHOLE_MATRIX_PART "k/n": every n-th cell from the k-th, so that n tests share the cells
 PART, PARTS = (int(v) for v in os.environ.get("DARKHOLE_MATRIX_PART", "1/1").split("/"))
-# Behind files only the APLC cells with calibration: the exchange from Python is the program's (the C++ cells run every
-# files cell against its in-process twin), and each such cell costs a second process
-IN_PYTHON = [c for c in ALL_CELLS if not c.endswith("_files") or "_band_" in c or ("_aplc_" in c and "calibration_on" in c)]
+# Behind files only the APLC cells with calibration (in one wavelength and over the band): the exchange from Python is the
+# program's (the C++ cells run every files cell against its in-process twin), and each such cell costs a second process
+IN_PYTHON = [c for c in ALL_CELLS if not c.endswith("_files") or ("_aplc_" in c and "calibration_on" in c)]
 CELLS = [c for i, c in enumerate(IN_PYTHON) if (i + i // PARTS) % PARTS == PART - 1]  # a cell behind files and one in process in turn
 
 
