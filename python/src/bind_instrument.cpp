@@ -217,7 +217,7 @@ void bind_instrument(py::module_& m) {
         }), py::arg("outbox"), py::arg("inbox"), py::arg("detector"), py::arg("timeout_s") = 60.0, py::arg("poll_interval_s") = 0.002,
              py::arg("dm_actuators") = std::vector<Eigen::Index>{}, py::arg("wavelengths") = std::vector<double>{},
              "dm_actuators: each DM's actuators in the command's order, written into every command's header as NDM, DM<k>FRST, DM<k>CNT "
-             "(empty: none); wavelengths: each sub-band camera's centre wavelength [m], evenly spaced, when every image is a cube of "
+             "(empty: none); wavelengths: the centre of each sub-band camera's filter [m], evenly spaced, when every image is a cube of "
              "sub-band images (CTYPE3 = 'WAVE', CRVAL3, CDELT3; empty: one image per command)")
         .def("image", [](FileExchangeInstrument& f, const py::object& command) -> py::array {
             const Vector c = to_vector(command, "FileExchangeInstrument.image command");

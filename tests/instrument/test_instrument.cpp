@@ -337,7 +337,7 @@ TEST_CASE("the file exchange times out clearly, refuses foreign images and stops
 TEST_CASE("over a band each answer is a cube of the sub-band images, its spectral axis checked against the loop's sub-bands") {
     const auto dir = exchange_test::folders("file_exchange_band");
     const FocalGrid detector(3.5, 16);
-    // three sub-bands of a 10 % band at 1667 nm: centres 1639.2, 1667 and 1694.8 nm
+    // three sub-bands of a 10 % band at 1667 nm: centres 1611.4, 1667 and 1722.6 nm
     const std::vector<double> centres = {1667e-9 * (1 - 0.1 / 3), 1667e-9, 1667e-9 * (1 + 0.1 / 3)};
     FileExchangeInstrument instrument(dir / "outbox", dir / "inbox", detector, {.timeout_s = 5, .wavelengths = centres});
     std::vector<Image> cube;
@@ -352,7 +352,7 @@ TEST_CASE("over a band each answer is a cube of the sub-band images, its spectra
     const FitsData written = read_fits(dir / "inbox" / exchange::image_name(2));
     CHECK(written.planes.size() == 3);
     CHECK(written.text("CTYPE3") == "WAVE");
-    CHECK(written.number("CRVAL3") + (3 - written.number("CRPIX3")) * written.number("CDELT3") == doctest::Approx(centres[2]).epsilon(1e-12));
+    CHECK(written.number("CRVAL3") + (3 - written.number("CRPIX3")) * written.number("CDELT3") == doctest::Approx(centres[2]).epsilon(1e-12).scale(0));
     (void)instrument.images(Vector::Zero(9));
     // one image where a cube is due, a cube of other sub-bands, planes in the wrong order: refused by name
     send_image(dir / "inbox", 3, Image::Zero(16, 16));

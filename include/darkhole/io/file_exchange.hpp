@@ -166,7 +166,7 @@ inline FitsHeader spectral_axis_keywords(const std::vector<double>& wavelengths)
     header.push_back({"CTYPE3", std::string("WAVE"), "the cube's planes are sub-bands"});
     header.push_back({"CUNIT3", std::string("m"), ""});
     header.push_back({"CRPIX3", 1.0, "plane of CRVAL3 (from 1)"});
-    header.push_back({"CRVAL3", wavelengths.front(), "first sub-band's centre wavelength [m]"});
+    header.push_back({"CRVAL3", wavelengths.front(), "centre of the first sub-band's filter [m]"});
     if (wavelengths.size() > 1)
         header.push_back({"CDELT3", (wavelengths.back() - wavelengths.front()) / static_cast<double>(wavelengths.size() - 1), "step between sub-bands [m]"});
     return header;
