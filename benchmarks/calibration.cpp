@@ -49,6 +49,14 @@ double evaluation_flops(const CalibrationCase& c) {
     return 8.0 * 2.0 * propagation * static_cast<double>(c.exposures.size());
 }
 
+// The calibrated maps' errors against the truth, 3-15 cycles per pupil through the Lyot stop, as fractions of its rms.
+void map_errors(benchmark::State& state, const CalibrationCase& c, const CalibrationReport& report) {
+    const Aberrations truth = sphere::paper_aberrations(c.bench);
+    state.counters["phase error"] = compare_in_band(report.aberrations.phase, truth.phase, c.bench.pupil_grid, c.bench.lyot_stop, 3.0, 15.0).relative_error;
+    state.counters["log-amplitude error"] =
+        compare_in_band(report.aberrations.log_amplitude, truth.log_amplitude, c.bench.pupil_grid, c.bench.lyot_stop, 3.0, 15.0).relative_error;
+}
+
 // `cost()`: the exposures prepared (their DM phasors and weights), then one cost and gradient.
 void calibration_cost(benchmark::State& state) {
     const auto& c = calibration_case();
@@ -77,12 +85,13 @@ void calibration_full(benchmark::State& state) {
     state.counters["iterations"] = report.iterations;
     state.counters["exposures"] = static_cast<double>(c.exposures.size());
     state.counters["ms/evaluation"] = benchmark::Counter(1e3 * evaluation_seconds, benchmark::Counter::kAvgIterations);
+    map_errors(state, c, report);
     state.counters["evaluation flop/s"] = benchmark::Counter(evaluation_flops(c) / (evaluation_seconds / static_cast<double>(state.iterations())));
     set_threads(2);
 }
 
-// The same calibration searched first on the model binned to 128 pupil pixels, then refined for at most 10
-// iterations at 256 (`ModelCalibration::search_first_on`).
+// The same calibration searched first on the model at 128 pupil pixels, then refined for at most 10 iterations at
+// 256 (`ModelCalibration::search_first_on`), the coarse search in double (range(1) = 0) or single precision (1).
 void calibration_full_coarse(benchmark::State& state) {
     const auto& c = calibration_case();
     set_threads(static_cast<int>(state.range(0)));
@@ -91,21 +100,22 @@ void calibration_full_coarse(benchmark::State& state) {
     CalibrationReport report;
     for (auto _ : state) {
         auto calibration = c.calibration(100);
-        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100}});
+        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100, .single_precision = state.range(1) == 1}});
         report = calibration.calibrate(c.exposures);
         benchmark::DoNotOptimize(report.final_cost);
     }
     state.counters["coarse evaluations"] = report.coarse_evaluations;
     state.counters["evaluations"] = report.evaluations;
     state.counters["exposures"] = static_cast<double>(c.exposures.size());
+    map_errors(state, c, report);
     set_threads(2);
 }
 
 // One evaluation of the cost and gradient against the pupil sampling and the number of exposures: the SPHERE bench at
 // range(0) pupil pixels, range(1) exposures (the flat image, then ± each probe on a DM state that changes by a
 // smooth 5 nm rms command every 5 exposures, as the loop's are), the probe images as patches (range(2) = 1) or
-// wholly propagated (0), the time of a 3-iteration search over its evaluations, the preparation left out. A whole
-// calibration is about 105 of them (100 L-BFGS iterations).
+// wholly propagated (0), or wholly propagated and imaged in single precision (2), the time of a 3-iteration search
+// over its evaluations, the preparation left out. A whole calibration is about 105 of them (100 L-BFGS iterations).
 void calibration_evaluation(benchmark::State& state) {
     const int pixels = static_cast<int>(state.range(0));
     const auto exposure_count = static_cast<std::size_t>(state.range(1));
@@ -131,7 +141,7 @@ void calibration_evaluation(benchmark::State& state) {
     for (auto _ : state) {
         const auto patches = state.range(2) == 1 ? CalibrationOptions::Patches::always : CalibrationOptions::Patches::never;
         ModelCalibration<LyotCoronagraph> calibration(model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()),
-                                                      {.max_iterations = 3, .patch_propagation = patches});
+                                                      {.max_iterations = 3, .patch_propagation = patches, .single_precision = state.range(2) == 2});
         const CalibrationReport report = calibration.calibrate(exposures);
         per_evaluation = (report.seconds - report.seconds_preparation) / report.evaluations;
         state.SetIterationTime(per_evaluation);
@@ -152,9 +162,9 @@ void calibration_jacobian(benchmark::State& state) {
 
 BENCHMARK(calibration_cost)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(calibration_full)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
-BENCHMARK(calibration_full_coarse)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(calibration_full_coarse)->Args({2, 0})->Args({2, 1})->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(calibration_evaluation)
-    ->ArgsProduct({{128, 256, 512}, {16, 32, 64}, {0, 1}})
+    ->ArgsProduct({{128, 256, 512}, {16, 32, 64}, {0, 1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->Iterations(1)
     ->UseManualTime();

@@ -48,7 +48,8 @@ def run_from_parts(spec: dh.ExperimentSpec) -> List[dh.IterationRecord]:
             calibration = dh.ModelCalibration(believed, spec.calibration_basis(model), spec.calibration_options, schedule["sub_band_model"])
             coarse = spec.coarse_model(model)
             if coarse is not None:
-                calibration.search_first_on(dh.PolychromaticModel(coarse, spec.band), schedule["sub_band_model"])
+                calibration.search_first_on(dh.PolychromaticModel(coarse, spec.band), schedule["sub_band_model"],
+                                            single_precision=schedule["search_precision"] == "single")
         linearized: Any = calibration.band_model if calibration else believed
     else:
         bench = dh.SimulatedInstrument(model.with_aberrations(spec.truth_aberrations), spec.noise)
@@ -58,7 +59,7 @@ def run_from_parts(spec: dh.ExperimentSpec) -> List[dh.IterationRecord]:
             calibration = dh.ModelCalibration(model, spec.calibration_basis(model), options=spec.calibration_options)
             coarse = spec.coarse_model(model)
             if coarse is not None:
-                calibration.search_first_on(coarse)
+                calibration.search_first_on(coarse, single_precision=schedule["search_precision"] == "single")
         linearized = calibration.model if calibration else model
     options = spec.efc_options
     if spec.spatial_weights:

@@ -610,15 +610,16 @@ as relinearization(model, hole) the Jacobian).)");
     py::class_<CalibrationOptions>(m, "CalibrationOptions", "How a model calibration weighs the data and its prior, and how long it searches.")
         .def(py::init([](double phase_rms_rad, double log_amplitude_rms, bool fit_log_amplitude, double peak_photons, double read_noise_e,
                          double saturation, int max_iterations, int memory, double tolerance, int refine_iterations,
-                         const std::string& patch_propagation) {
+                         const std::string& patch_propagation, bool single_precision) {
             return CalibrationOptions{.phase_rms_rad = phase_rms_rad, .log_amplitude_rms = log_amplitude_rms, .fit_log_amplitude = fit_log_amplitude,
                                       .peak_photons = peak_photons, .read_noise_e = read_noise_e, .saturation = saturation,
                                       .max_iterations = max_iterations, .memory = memory, .tolerance = tolerance,
-                                      .refine_iterations = refine_iterations, .patch_propagation = patches_from(patch_propagation)};
+                                      .refine_iterations = refine_iterations, .patch_propagation = patches_from(patch_propagation),
+                                      .single_precision = single_precision};
         }), py::arg("phase_rms_rad") = 0.5, py::arg("log_amplitude_rms") = 0.15, py::arg("fit_log_amplitude") = true,
              py::arg("peak_photons") = 1e10, py::arg("read_noise_e") = 0.0, py::arg("saturation") = std::numeric_limits<double>::infinity(),
              py::arg("max_iterations") = 100, py::arg("memory") = 10, py::arg("tolerance") = 1e-6, py::arg("refine_iterations") = 10,
-             py::arg("patch_propagation") = "where_cheaper")
+             py::arg("patch_propagation") = "where_cheaper", py::arg("single_precision") = false)
         .def_readwrite("phase_rms_rad", &CalibrationOptions::phase_rms_rad, "prior rms of the fitted phase over the pupil, radians")
         .def_readwrite("log_amplitude_rms", &CalibrationOptions::log_amplitude_rms, "prior rms of the fitted log-amplitude")
         .def_readwrite("fit_log_amplitude", &CalibrationOptions::fit_log_amplitude, "fit the log-amplitude as well as the phase")
@@ -629,6 +630,8 @@ as relinearization(model, hole) the Jacobian).)");
         .def_readwrite("memory", &CalibrationOptions::memory, "correction pairs L-BFGS keeps")
         .def_readwrite("tolerance", &CalibrationOptions::tolerance, "the relative decrease over 5 iterations below which the search stops")
         .def_readwrite("refine_iterations", &CalibrationOptions::refine_iterations, "after a coarse search, the iterations at most on the model itself")
+        .def_readwrite("single_precision", &CalibrationOptions::single_precision,
+                       "image the Lyot plane on the detector in single precision (about twice as fast; for a coarse search)")
         .def_property("prior", [](const CalibrationOptions& o) { return o.prior == CalibrationOptions::Prior::white ? "white" : "power_law"; },
                       [](CalibrationOptions& o, const std::string& name) {
                           if (name == "white") o.prior = CalibrationOptions::Prior::white;
@@ -753,15 +756,20 @@ as relinearization(model, hole) the Jacobian).)");
         .def_property_readonly("options", &Calibration::options, "the data weights, prior and search settings in use")
         .def_property_readonly("band_model", &Calibration::band_model, "over a band, the band with the calibrated aberrations")
         .def_property_readonly("cameras", &Calibration::camera_count, "images per exposure: 1, or one per sub-band")
-        .def("search_first_on", [](Calibration& c, const Model& coarse) {
-            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), c.options()));
-        }, py::arg("coarse_model"),
+        .def("search_first_on", [](Calibration& c, const Model& coarse, bool single_precision) {
+            CalibrationOptions options = c.options();
+            options.single_precision = single_precision;
+            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.pupil_grid()), options));
+        }, py::arg("coarse_model"), py::arg("single_precision") = false,
              "makes calibrate() search first on `coarse_model` (the same optics on a coarser pupil grid, e.g. half the pixels), on this "
-             "calibration's basis functions sampled there, then refine on this model")
-        .def("search_first_on", [](Calibration& c, const Polychromatic& coarse, const std::string& sub_band_model) {
-            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.reference().pupil_grid()), c.options(), std::nullopt,
+             "calibration's basis functions sampled there, then refine on this model; single_precision: the coarse search images in "
+             "single precision (as [calibration] search_precision = \"single\" does)")
+        .def("search_first_on", [](Calibration& c, const Polychromatic& coarse, const std::string& sub_band_model, bool single_precision) {
+            CalibrationOptions options = c.options();
+            options.single_precision = single_precision;
+            c.search_first_on(Calibration(coarse, c.basis().on_grid(coarse.reference().pupil_grid()), options, std::nullopt,
                                           sub_band_fit_from(sub_band_model)));
-        }, py::arg("coarse_band_model"), py::arg("sub_band_model") = "centre",
+        }, py::arg("coarse_band_model"), py::arg("sub_band_model") = "centre", py::arg("single_precision") = false,
              "the same over a band: search first on the band of a coarser model (with the sub-band model of this calibration)")
         .def_property_readonly("model", &Calibration::model, "the model with the calibrated aberrations")
         .def_property_readonly("basis", &Calibration::basis, "the functions the maps are sums of")

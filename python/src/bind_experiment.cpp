@@ -132,10 +132,11 @@ void bind_experiment(py::module_& m) {
             py::dict d;
             d["enabled"] = c.enabled, d["after"] = c.after, d["every"] = c.every, d["basis"] = c.basis, d["refinement"] = c.refinement;
             d["exposures"] = c.exposures, d["sub_band_model"] = sub_band_fit_name(c.sub_band_fit);
-            d["coarse_binning"] = c.coarse_binning, d["relinearize_controller"] = c.relinearize_controller;
+            d["coarse_binning"] = c.coarse_binning, d["search_precision"] = c.coarse_single_precision ? "single" : "double";
+            d["relinearize_controller"] = c.relinearize_controller;
             return d;
         }, "The calibration's schedule as read: enabled, after, every, basis, refinement, exposures, sub_band_model, coarse_binning, "
-           "relinearize_controller.")
+           "search_precision, relinearize_controller.")
         .def_property_readonly("calibration_options", [](const ExperimentSpec& s) { return s.control.calibration.options; })
         .def("coarse_model", [](const ExperimentSpec& s, const Model& model) -> std::optional<Model> {
             const int factor = s.control.calibration.coarse_binning;

@@ -225,6 +225,70 @@ TEST_CASE("calibration: a coarse search whose maps the model does not keep is th
     CHECK(third.coarse_kept);
 }
 
+TEST_CASE("calibration: a coarse search is retired once the model's refined maps fit no better than the coarse model fitted itself") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const CalibrationBasis dm = CalibrationBasis::influence_functions(model.dm(), model.entrance_amplitude());
+    const Aberrations true_maps = sphere::paper_aberrations(bench, 3);
+    const auto truth = model.with_aberrations(true_maps);
+    std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) exposures.push_back({p, truth.normalized_intensity(p)});
+    // both searches start from coefficients of 0.3 rms, far from the ideal model
+    const Vector start = 0.3 * Vector(test::random_field(2 * dm.size(), 1, 5).real().matrix());
+    const CalibrationOptions options{.max_iterations = 50, .refine_iterations = 4};
+    SUBCASE("a coarse model that fits the images better than the model can (the truth's own optics) searches once") {
+        ModelCalibration two_step(model, dm, options);
+        two_step.search_first_on(ModelCalibration(truth, dm, {.max_iterations = 30}));
+        two_step.set_coefficients(start);
+        const CalibrationReport first = two_step.calibrate(exposures);
+        CHECK(first.coarse_evaluations > 0);
+        CHECK(first.coarse_kept);
+        const CalibrationReport second = two_step.calibrate(exposures);
+        CHECK(second.coarse_evaluations == 0);
+        CHECK(second.stop.find("no coarse search") == 0);
+    }
+    SUBCASE("a coarse model of the same optics, whose maps the model refines further, searches again") {
+        ModelCalibration two_step(model, dm, options);
+        two_step.search_first_on(ModelCalibration(model, dm, {.max_iterations = 5}));
+        two_step.set_coefficients(start);
+        const CalibrationReport first = two_step.calibrate(exposures);
+        CHECK(first.coarse_kept);
+        CHECK(first.final_cost < first.initial_cost);
+        const CalibrationReport second = two_step.calibrate(exposures);
+        CHECK(second.coarse_evaluations > 0);
+    }
+}
+
+TEST_CASE("calibration in single precision: the cost and gradient of double precision to float's rounding") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const auto truth = model.with_aberrations(sphere::paper_aberrations(bench, 3));
+    const auto probes = probes_below_obstruction(model.dm(), 0.20, 400e-9);
+    const CalibrationBasis basis = CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude());
+    const Vector at = 0.02 * Vector(test::random_field(2 * basis.size(), 1, 6).real().matrix());
+    const CalibrationOptions single{.patch_propagation = CalibrationOptions::Patches::never, .single_precision = true},
+        twice{.patch_propagation = CalibrationOptions::Patches::never};
+    // float's 6e-8 on each product, summed over about a thousand terms: far below 1e-5 of the cost, and not zero
+    const auto compare = [&](const auto& a, const auto& b, const std::vector<Exposure>& data) {
+        Vector g_single, g_double;
+        const double f_single = a.cost(data, at, &g_single), f_double = b.cost(data, at, &g_double);
+        CHECK(f_single == doctest::Approx(f_double).epsilon(1e-5).scale(0));
+        CHECK(f_single != f_double);
+        CHECK((g_single - g_double).norm() < 1e-4 * g_double.norm());
+    };
+    std::vector<Exposure> exposures{{model.flat_command(), truth.normalized_intensity(model.flat_command())}};
+    for (const auto& p : probes) exposures.push_back({p, truth.normalized_intensity(p)});
+    SUBCASE("Lyot coronagraph") { compare(ModelCalibration(model, basis, single), ModelCalibration(model, basis, twice), exposures); }
+    SUBCASE("vortex coronagraph (its own adjoint of the mask's transform)") {
+        const OpticalModel<VortexCoronagraph> vortex(VortexCoronagraph(bench.pupil_grid, bench.detector, VortexMask(2), bench.lyot_stop),
+                                                     bench.pupil, DeformableMirror(bench.pupil_grid, bench.dm), model.wavelength_m());
+        const auto vortex_truth = vortex.with_aberrations(truth.aberrations());
+        std::vector<Exposure> data{{vortex.flat_command(), vortex_truth.normalized_intensity(vortex.flat_command())}};
+        for (const auto& p : probes) data.push_back({p, vortex_truth.normalized_intensity(p)});
+        compare(ModelCalibration(vortex, basis, single), ModelCalibration(vortex, basis, twice), data);
+    }
+}
+
 TEST_CASE("calibration cost: the analytic gradient matches central differences, for both priors") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();

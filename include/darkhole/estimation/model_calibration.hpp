@@ -209,6 +209,11 @@ struct CalibrationOptions {
     enum class Patches { where_cheaper, always, never };
     /// Where exposures are propagated as patches.
     Patches patch_propagation = Patches::where_cheaper;
+    /// Image the Lyot plane on the detector (most of a propagation's products), and a Lyot coronagraph's Babinet term,
+    /// in single precision: about twice as fast, the detector field's error about 1e-7 of its norm. Meant for a
+    /// coarse search, whose binned model is further from the truth than that; exposures propagated as patches stay
+    /// in double precision.
+    bool single_precision = false;
 };
 
 /// What a calibration found and how it got there.
@@ -326,6 +331,68 @@ private:
 
 inline Region whole_grid(const FocalGrid& grid) { return {grid, BoolMap::Constant(grid.rows(), grid.cols(), true)}; }
 
+/// The Lyot plane imaged on the detector through the stop, and back, in single precision (the transform's
+/// kernels and the products in complex<float>; fields in and out in double). Of a Lyot coronagraph, its Babinet
+/// term too: the whole propagation from the entrance pupil.
+class SinglePrecisionImaging {
+public:
+    using ComplexF = std::complex<float>;
+    explicit SinglePrecisionImaging(const detail::LyotPlaneImaging& c)
+        : ky_(c.detector_mft().kernel_y().template cast<ComplexF>()), kx_t_(c.detector_mft().kernel_x().transpose().template cast<ComplexF>()),
+          ky_h_(ky_.adjoint()), kx_c_(kx_t_.transpose().conjugate()), stop_(c.lyot_stop().template cast<float>()) {}
+    explicit SinglePrecisionImaging(const LyotCoronagraph& c) : SinglePrecisionImaging(static_cast<const detail::LyotPlaneImaging&>(c)) {
+        babinet_ = Babinet{.ay = c.fpm_kernel_y().a.template cast<ComplexF>(), .ax_t = c.fpm_kernel_x().a.transpose().template cast<ComplexF>(),
+                           .ay_h = c.fpm_kernel_y().a.adjoint().template cast<ComplexF>(), .ax_c = c.fpm_kernel_x().a.conjugate().template cast<ComplexF>(),
+                           .vy = c.fpm_kernel_y().v.template cast<ComplexF>(), .vx_t = c.fpm_kernel_x().v.transpose().template cast<ComplexF>(),
+                           .vy_h = c.fpm_kernel_y().v.adjoint().template cast<ComplexF>(), .vx_c = c.fpm_kernel_x().v.conjugate().template cast<ComplexF>(),
+                           .area = c.fpm_area().template cast<float>()};
+    }
+    /// The detector field of a Lyot-plane field (before the stop).
+    [[nodiscard]] Field image(const Field& lyot_plane) const { return detector(lyot_plane.matrix().template cast<ComplexF>()); }
+    /// The adjoint of `image`.
+    [[nodiscard]] Field back(const Field& detector) const { return lyot_plane(detector).template cast<Complex>().array(); }
+    /// The detector field of an entrance field, through the Babinet term (built from a `LyotCoronagraph`).
+    [[nodiscard]] Field propagate(const Field& entrance) const { return detector(babinet(entrance.matrix().template cast<ComplexF>())); }
+    /// The adjoint of `propagate` (the Babinet term is self-adjoint).
+    [[nodiscard]] Field propagate_adjoint(const Field& d) const { return babinet(lyot_plane(d)).template cast<Complex>().array(); }
+
+private:
+    struct Babinet {
+        Eigen::MatrixXcf ay, ax_t, ay_h, ax_c, vy, vx_t, vy_h, vx_c;
+        Eigen::ArrayXXf area;
+    };
+    [[nodiscard]] Field detector(const Eigen::MatrixXcf& lyot_plane) const {
+        const Eigen::MatrixXcf l = (lyot_plane.array() * stop_).matrix();
+        return (ky_ * l * kx_t_).template cast<Complex>().array();
+    }
+    [[nodiscard]] Eigen::MatrixXcf lyot_plane(const Field& detector) const {
+        const Eigen::MatrixXcf d = detector.matrix().template cast<ComplexF>();
+        return ((ky_h_ * d * kx_c_).array() * stop_).matrix();
+    }
+    // E − B⁻¹[M·B[E]] as `LyotCoronagraph::lyot_plane_field` computes it
+    [[nodiscard]] Eigen::MatrixXcf babinet(const Eigen::MatrixXcf& e) const {
+        const Babinet& b = *babinet_;
+        const Eigen::MatrixXcf y = b.vy_h * (e * b.vx_c);
+        const Eigen::MatrixXcf on_mask = ((b.ay * y * b.ax_t).array() * b.area).matrix();
+        const Eigen::MatrixXcf z = b.ay_h * on_mask * b.ax_c;
+        Eigen::MatrixXcf out = e;
+        out.noalias() -= b.vy * (z * b.vx_t);
+        return out;
+    }
+
+    Eigen::MatrixXcf ky_, kx_t_, ky_h_, kx_c_;
+    Eigen::ArrayXXf stop_;
+    std::optional<Babinet> babinet_;
+};
+
+/// The adjoint of `c.lyot_plane_field`: the Babinet form and the perfect projection are self-adjoint, a phase mask's
+/// multi-scale transform has its own.
+template <class C>
+Field lyot_plane_field_adjoint(const C& c, const Field& lyot_plane) {
+    if constexpr (requires { c.focal_mask().apply_adjoint(lyot_plane); }) return c.focal_mask().apply_adjoint(lyot_plane);
+    else return c.lyot_plane_field(lyot_plane);
+}
+
 /// One camera's image as a calibration models it: its wavelengths' images weighted by the spectrum within it.
 template <class C>
 struct CalibrationCamera {
@@ -388,6 +455,7 @@ public:
             detail::require(!fit_region->empty(), "ModelCalibration fit_region", "a region with at least one pixel");
         }
         build_patch_imaging();
+        build_single_precision();
     }
     /// Exposures on a detector the model is registered on; `registration.dark_hole()` holds the detector pixels
     /// compared (e.g. `coverable_region`: all that the model's grid reaches).
@@ -396,6 +464,7 @@ public:
         detail::require(registration.model_region().grid() == model.focal_grid(), "ModelCalibration registration",
                         "a registration of the model's focal grid");
         build_patch_imaging();
+        build_single_precision();
     }
     /// Exposures over `band`'s detector grid from a camera per sub-band (`Exposure::sub_band_images`, in the band's
     /// order); the maps are fitted at the band's reference wavelength, `options.phase_rms_rad` too, and
@@ -431,6 +500,7 @@ public:
         }
         believed_band_.emplace(band);
         build_patch_imaging();
+        build_single_precision();
     }
 
     /// The believed model: the original with the calibrated aberrations (over a band: its reference wavelength's).
@@ -515,8 +585,9 @@ public:
         double cost = report.initial_cost;
         // after a coarse search, or in its place, the search on this model refines
         const int iterations = coarse_ ? options_.refine_iterations : options_.max_iterations;
+        double coarse_final = std::numeric_limits<double>::infinity();
         if (coarse_ && coarse_rejected_) {
-            report.stop = "no coarse search (the last one's maps were not kept)";
+            report.stop = "no coarse search (retired: its last maps were not kept, or this model already fitted as well as it)";
         } else if (coarse_) {
             coarse_->set_coefficients(x);
             const CalibrationReport c = coarse_->calibrate(exposures, progress);
@@ -530,11 +601,15 @@ public:
             const double coarse_cost = evaluate(data, c.coefficients, gradient);
             ++report.evaluations;
             report.coarse_kept = coarse_cost < cost;
-            if (report.coarse_kept) x = c.coefficients, cost = coarse_cost;
+            if (report.coarse_kept) x = c.coefficients, cost = coarse_cost, coarse_final = c.final_cost;
             else coarse_rejected_ = true;
         }
         if (progress) progress(cost);
         const auto [best, best_cost] = search(data, x, cost, iterations, report, progress);
+        // the coarse model's own error is what it cannot fit: once this model's refined maps fit the same images as
+        // well as the coarse model fits them, its next search would end at its own optimum, no nearer this one's (in
+        // the main job the next coarse search's maps were then not kept)
+        if (best_cost >= coarse_final) coarse_rejected_ = true;
         set_coefficients(best);
         report.final_cost = best_cost;
         report.coefficients = coefficients_;
@@ -628,6 +703,35 @@ private:
                     }
                 }
         }
+    }
+
+    static constexpr bool shared_imaging = std::is_base_of_v<detail::LyotPlaneImaging, C>;
+    /// With `single_precision`: the single-precision imaging of every camera wavelength's model.
+    void build_single_precision() {
+        if (!options_.single_precision) return;
+        if constexpr (shared_imaging) {
+            for (const auto& camera : cameras_)
+                for (const OpticalModel<C>& m : camera.models) single_.push_back(std::make_shared<const detail::SinglePrecisionImaging>(m.coronagraph()));
+        } else {
+            throw Error("CalibrationOptions single_precision: expected false for a coronagraph that does not image its Lyot plane through "
+                        "detail::LyotPlaneImaging");
+        }
+    }
+
+    /// The detector field of `entrance` through camera wavelength `l`'s model `m`, and its adjoint.
+    [[nodiscard]] Field detector_field(const OpticalModel<C>& m, std::size_t l, const Field& entrance) const {
+        if constexpr (lyot)
+            if (!single_.empty()) return single_[l]->propagate(entrance);
+        if constexpr (shared_imaging)
+            if (!single_.empty()) return single_[l]->image(m.coronagraph().lyot_plane_field(entrance));
+        return m.coronagraph().detector_field(entrance);
+    }
+    [[nodiscard]] Field detector_field_adjoint(const OpticalModel<C>& m, std::size_t l, const Field& detector) const {
+        if constexpr (lyot)
+            if (!single_.empty()) return single_[l]->propagate_adjoint(detector);
+        if constexpr (shared_imaging)
+            if (!single_.empty()) return detail::lyot_plane_field_adjoint(m.coronagraph(), single_[l]->back(detector));
+        return m.coronagraph().detector_field_adjoint(detector);
     }
 
     /// The box of the pupil where the DMs' phase for command `a` differs from that for `b` (the union of the
@@ -832,7 +936,7 @@ private:
                 const OpticalModel<C>& m = camera.models[s];
                 const Field entrance = product && m.dms_in_pupil() ? Field(w[l] * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l])
                                                                    : m.through_dms(w[l], phasors(k, l));
-                e[s] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
+                e[s] = pixels_.sample(detector_field(m, l, entrance)) * m.field_scale();
                 intensity += camera.weights[s] * e[s].array().abs2();
             }
             const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
@@ -842,7 +946,7 @@ private:
             for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
                 const OpticalModel<C>& m = camera.models[s];
                 const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
-                const Field entrance = m.coronagraph().detector_field_adjoint(pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
+                const Field entrance = detector_field_adjoint(m, l, pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
                 backs[l] = product && m.dms_in_pupil() ? Field(entrance * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
                                                        : m.through_dms_adjoint(entrance, phasors(k, l));
             }
@@ -1078,12 +1182,15 @@ private:
     std::vector<detail::CalibrationCamera<C>> cameras_;
     // over a band: the band's model with the calibrated aberrations
     std::optional<typename detail::BandModelOf<C>::type> believed_band_;
-    // the calibration `search_first_on` set (a copy of this one copies it too), and whether its last result was
-    // not kept (it then searches no more; not in a loop's checkpoint: a resumed loop tries one coarse search again)
+    // the calibration `search_first_on` set (a copy of this one copies it too), and whether it is retired: its last
+    // maps were not kept, or this model's refined maps fitted no better than it fitted itself (it then searches no
+    // more; not in a loop's checkpoint: a resumed loop tries one coarse search again)
     detail::Owned<ModelCalibration> coarse_;
     bool coarse_rejected_ = false;
     // with patches: one per camera wavelength (immutable, shared by copies)
     std::vector<std::shared_ptr<const Imaging>> imaging_;
+    // with single_precision: one per camera wavelength (immutable, shared by copies)
+    std::vector<std::shared_ptr<const detail::SinglePrecisionImaging>> single_;
 };
 
 }  // namespace darkhole

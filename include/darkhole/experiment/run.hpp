@@ -433,14 +433,17 @@ inline fs::path open_output(const RunOptions& o, const ExperimentSpec& x) {
 }
 
 /// With [calibration] search_pupil_pixels below the model's (`coarse_binning` above 1), `calibration` searches first
-/// on `model` with its pupil planes binned that much: `make(coarse model, basis on its grid)` builds the coarse calibration as `calibration` was built.
+/// on `model` with its pupil planes binned that much: `make(coarse model, basis on its grid, options)` builds the
+/// coarse calibration as `calibration` was built, in single precision where [calibration] search_precision says so.
 template <class C, class Make>
 void search_coarsely(const ExperimentSpec& x, const OpticalModel<C>& model, ModelCalibration<C>& calibration, Make make) {
     const int factor = x.control.calibration.coarse_binning;
     if (factor <= 1) return;
     const ExperimentSpec coarse = x.binned_pupil(factor);
     OpticalModel<C> m = coarse.template model<C>().with_aberrations(binned(model.aberrations(), x.pupil_grid, factor));
-    calibration.search_first_on(make(m, calibration.basis().on_grid(m.pupil_grid())));
+    CalibrationOptions options = x.control.calibration.options;
+    options.single_precision = x.control.calibration.coarse_single_precision;
+    calibration.search_first_on(make(m, calibration.basis().on_grid(m.pupil_grid()), options));
 }
 
 /// Says when and on what the loop calibrates its model.
@@ -760,14 +763,14 @@ json run_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report,
         if (!x.control.spatial_weights.empty()) efc.pixel_weights = radial_weights(x.dark_hole, x.control.spatial_weights);
         std::optional<ModelCalibration<C>> calibration;
         if (x.control.calibration.enabled) {
-            const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis) {
+            const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis, const CalibrationOptions& options) {
                 if (x.registration)  // every detector pixel the model's grid reaches
                     return ModelCalibration<C>(m, std::move(basis),
                                                Registration::of(m, *x.placement, Registration::coverable_region(m.focal_grid(), *x.placement, x.image_grid())),
-                                               x.control.calibration.options);
-                return ModelCalibration<C>(m, std::move(basis), x.control.calibration.options);
+                                               options);
+                return ModelCalibration<C>(m, std::move(basis), options);
             };
-            calibration.emplace(make(model, x.calibration_basis(model)));
+            calibration.emplace(make(model, x.calibration_basis(model), x.control.calibration.options));
             search_coarsely(x, model, *calibration, make);
             report_calibration(report, x, *calibration);
         }
@@ -908,11 +911,10 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
     // one set of maps fitted through every sub-band's model to the sub-band cameras' images
     std::optional<ModelCalibration<C>> calibration;
     if (x.control.calibration.enabled) {
-        const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis) {
-            return ModelCalibration<C>(PolychromaticModel<C>(m, band), std::move(basis), x.control.calibration.options, std::nullopt,
-                                       x.control.calibration.sub_band_fit);
+        const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis, const CalibrationOptions& options) {
+            return ModelCalibration<C>(PolychromaticModel<C>(m, band), std::move(basis), options, std::nullopt, x.control.calibration.sub_band_fit);
         };
-        calibration.emplace(make(believed.reference(), x.calibration_basis(model)));
+        calibration.emplace(make(believed.reference(), x.calibration_basis(model), x.control.calibration.options));
         search_coarsely(x, believed.reference(), *calibration, make);
         report_calibration(report, x, *calibration);
     }

@@ -46,6 +46,9 @@ struct CalibrationSettings {
     /// The search runs first on the model with this many pupil pixels merged per side (1: on the model alone), then
     /// `options.refine_iterations` on the model itself. ([calibration] search_pupil_pixels sets it.)
     int coarse_binning = 1;
+    /// The coarse search images in single precision (`CalibrationOptions::single_precision`; [calibration]
+    /// search_precision).
+    bool coarse_single_precision = true;
     /// After each calibration the controller's Jacobian is recomputed on the calibrated model too (else only the
     /// estimator follows it).
     bool relinearize_controller = true;

@@ -1024,7 +1024,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
 
     const Section cal_s(cfg, "calibration", {"enabled", "after", "every", "basis", "refinement", "phase_prior_nm", "log_amplitude_prior",
                                              "fit_amplitude", "iterations", "exposures", "sub_band_model", "search_pupil_pixels",
-                                             "refine_iterations", "tolerance", "relinearize_controller", "patch_propagation"});
+                                             "refine_iterations", "search_precision", "tolerance", "relinearize_controller", "patch_propagation"});
     CalibrationSettings& cal = control.calibration;
     cal.enabled = cal_s.boolean("enabled", false);
     if (cal.enabled && bandwidth_nm > 0 && control.estimator_mode == "broadband")
@@ -1049,6 +1049,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     }, "0 (none) or 32 pupil pixels or more that divide [optics] pupil_pixels (" + std::to_string(pupil_pixels) +
            ") by a factor that also divides the pupil array's side (" + std::to_string(grid_pixels) + ")");
     cal.coarse_binning = search_pixels > 0 && search_pixels < pupil_pixels ? static_cast<int>(pupil_pixels / search_pixels) : 1;
+    cal.coarse_single_precision = cal_s.choice("search_precision", std::string("single"), {"single", "double"}) == "single";
     co.refine_iterations = static_cast<int>(cal_s.integer("refine_iterations", co.refine_iterations, [](auto v) { return v >= 0 && v <= 100000; },
                                                           "0 to 100000 optimiser iterations"));
     co.tolerance = cal_s.number("tolerance", co.tolerance, [](double v) { return v >= 1e-15 && v < 1; }, "a relative decrease in [1e-15, 1)");
@@ -1138,7 +1139,7 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                           {"fit_amplitude", co.fit_log_amplitude}, {"iterations", co.max_iterations}, {"exposures", cal.exposures},
                           {"weights_peak_photons", co.peak_photons}, {"weights_read_noise_e", co.read_noise_e},
                           {"sub_band_model", name_of(sub_band_fit_names, cal.sub_band_fit)}, {"search_pupil_pixels", search_pixels}, {"coarse_binning", cal.coarse_binning},
-                          {"refine_iterations", co.refine_iterations}, {"tolerance", co.tolerance}, {"relinearize_controller", cal.relinearize_controller},
+                          {"search_precision", cal.coarse_single_precision ? "single" : "double"}, {"refine_iterations", co.refine_iterations}, {"tolerance", co.tolerance}, {"relinearize_controller", cal.relinearize_controller},
                           {"patch_propagation", name_of(patch_propagation_names, co.patch_propagation)}};
     if (instrument.files()) all["simulated_bench"] = simulated_json;
     else all["noise"] = noise_json;

@@ -158,6 +158,8 @@ inline const std::vector<std::pair<std::string_view, std::string_view>>& config_
         {"calibration.sub_band_model", "with a band: each sub-band camera modelled at its centre wavelength (\"centre\") or at every simulated wavelength in it (\"samples\")"},
         {"calibration.search_pupil_pixels", "search first on the model binned to this many pupil pixels (128 of 256: each evaluation about 3x cheaper), then refine_iterations on the model itself; 0, or no more than [optics] pupil_pixels: none"},
         {"calibration.refine_iterations", "after a coarse search: iterations at most of the refining search at full sampling"},
+        {"calibration.search_precision", "\"single\" or \"double\": the coarse search images the Lyot plane on the detector in single precision "
+                                         "(an evaluation about 1.7x faster at 128 pupil pixels, the same maps) or in double"},
         {"calibration.tolerance", "each search stops when its cost falls by less than this fraction over 5 iterations"},
         {"calibration.relinearize_controller", "after each calibration recompute the controller's Jacobian on the calibrated model too"},
         {"calibration.patch_propagation", "a probe image as the image it probes around plus its probe's patch of the pupil: the"},
