@@ -387,8 +387,9 @@ struct ExperimentSpec {
     [[nodiscard]] std::vector<double> sub_band_filter_centres() const {
         std::vector<double> centres;
         if (!broadband() || control.estimator_mode == "broadband") return centres;
-        const double first = wavelength_m * (1 - fractional_bandwidth / 2), width = wavelength_m * fractional_bandwidth / control.subbands;
-        for (int b = 0; b < control.subbands; ++b) centres.push_back(first + (b + 0.5) * width);
+        // the middles of the equal sub-bands, as the one-sample uniform band models them
+        const Band filters = Band::uniform(wavelength_m, fractional_bandwidth, control.subbands);
+        for (const SubBand& sub : filters.sub_bands()) centres.push_back(sub.center_m);
         return centres;
     }
     /// Each camera's share of the light in the simulated bench: {1} for one camera (one wavelength, or broadband
