@@ -21,9 +21,10 @@ MATRIX = os.environ.get("DARKHOLE_MATRIX", "")
 ALL_CELLS = sorted(p.name for p in pathlib.Path(MATRIX).glob("test_darkhole_matrix_*")) if MATRIX else []
 # DARKHOLE_MATRIX_PART "k/n": every n-th cell from the k-th, so that n tests share the cells
 PART, PARTS = (int(v) for v in os.environ.get("DARKHOLE_MATRIX_PART", "1/1").split("/"))
-# Behind files only the APLC cells with calibration (in one wavelength and over the band): the exchange from Python is the
-# program's (the C++ cells run every files cell against its in-process twin), and each such cell costs a second process
-IN_PYTHON = [c for c in ALL_CELLS if not c.endswith("_files") or ("_aplc_" in c and "calibration_on" in c)]
+# The cells with calibration: each runs its calibration-off twin's loop and the calibration besides (the C++ cells run
+# every cell). Behind files only the APLC ones (in one wavelength and over the band): the exchange from Python is the
+# program's (the C++ cells run every files cell against its in-process twin), and each such cell costs a second process.
+IN_PYTHON = [c for c in ALL_CELLS if "calibration_on" in c and (not c.endswith("_files") or "_aplc_" in c)]
 CELLS = [c for i, c in enumerate(IN_PYTHON) if (i + i // PARTS) % PARTS == PART - 1]  # a cell behind files and one in process in turn
 
 
