@@ -120,6 +120,12 @@ if(DARKHOLE_WITH_IO AND (DARKHOLE_BUILD_EXAMPLES OR DARKHOLE_BUILD_PYTHON OR DAR
   # the Python module is a shared object
   set_target_properties(darkhole_experiment_compiled PROPERTIES POSITION_INDEPENDENT_CODE ON)
   target_compile_options(darkhole_experiment_compiled PRIVATE -Wno-maybe-uninitialized)
+  # In the suite's sanitized build, one unit for both policies: they share most instantiations (under the sanitizers
+  # 287 s of CPU against 206 + 169 s as two units, 2026-12-25), and the other core has the tests' batch to compile
+  # meanwhile. The Release build keeps two, so that the main job's first build has the program on both cores.
+  if(DARKHOLE_SANITIZE)
+    set_target_properties(darkhole_experiment_compiled PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
+  endif()
 endif()
 
 if(DARKHOLE_BUILD_TESTS)

@@ -40,9 +40,10 @@ add_library(darkhole_test_objects OBJECT
 # the experiment room's own instantiations come compiled (src/experiment/): the tests instantiate only what they add
 target_link_libraries(darkhole_test_objects PUBLIC darkhole::experiment doctest::doctest)
 target_compile_definitions(darkhole_test_objects PUBLIC DARKHOLE_EXPERIMENT_COMPILED)
-# Two unity batches: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once;
-# two batches keep both cores of a CI machine busy.
-set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 16)
+# One unity batch: the suites instantiate the same Eigen and darkhole templates, which a batch compiles once. Under
+# the sanitizers one batch took 357 s of CPU against 155 + 323 s for two of 16 files (2026-12-25, 7.4 GB at most);
+# the other core has the compiled experiment, the Python module and the examples to build meanwhile.
+set_target_properties(darkhole_test_objects PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 target_include_directories(darkhole_test_objects PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 # -Wno-maybe-uninitialized: GCC 12 warns falsely inside its own AVX-512 intrinsics as Eigen uses them.
 target_compile_options(darkhole_test_objects PRIVATE -Wall -Wextra -Wpedantic -Wno-maybe-uninitialized)
