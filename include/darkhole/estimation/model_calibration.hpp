@@ -688,20 +688,21 @@ private:
         if constexpr (patch_imaging_policy<C>) {
             using Patches = CalibrationOptions::Patches;
             if (options_.patch_propagation == Patches::never || !base_.dms_in_pupil() || wavelength_count() > 8) return;
+            if (options_.patch_propagation == Patches::where_cheaper) {
+                // judged on the first camera wavelength's model before any is built (building one costs about as
+                // much as a few propagations)
+                const OpticalModel<C>& m = cameras_.front().models.front();
+                const auto [modes, rank] = Imaging::babinet_size(m.coronagraph());
+                const auto n = static_cast<double>(m.pupil_grid().size());
+                const FocalGrid& focal = m.focal_grid();
+                const double whole = n * n * (2 * static_cast<double>(rank) + static_cast<double>(focal.rows())) +
+                                     n * static_cast<double>(focal.rows() * focal.cols());
+                const double patch = static_cast<double>(pixels_.model_region(focal).count()) * static_cast<double>(modes);
+                if (3 * patch > whole) return;
+            }
             for (const auto& camera : cameras_)
-                for (const OpticalModel<C>& m : camera.models) {
+                for (const OpticalModel<C>& m : camera.models)
                     imaging_.push_back(std::make_shared<const Imaging>(m.coronagraph(), pixels_.model_region(m.focal_grid())));
-                    if (imaging_.size() > 1 || options_.patch_propagation == Patches::always) continue;
-                    const auto n = static_cast<double>(m.pupil_grid().size());
-                    const FocalGrid& focal = m.focal_grid();
-                    const double rank = static_cast<double>(imaging_.front()->mask_kernel_ranks().first);
-                    const double whole = n * n * (2 * rank + static_cast<double>(focal.rows())) + n * static_cast<double>(focal.rows() * focal.cols());
-                    const double patch = static_cast<double>(imaging_.front()->pixels()) * static_cast<double>(imaging_.front()->babinet_modes());
-                    if (3 * patch > whole) {
-                        imaging_.clear();
-                        return;
-                    }
-                }
         }
     }
 

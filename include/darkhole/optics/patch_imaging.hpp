@@ -124,6 +124,14 @@ public:
     [[nodiscard]] Eigen::Index babinet_modes() const { return modes_to_region_.cols(); }
     /// Lyot coronagraph: the ranks kept of the mask-grid MFT kernels along y and x (0 for other policies).
     [[nodiscard]] std::pair<Eigen::Index, Eigen::Index> mask_kernel_ranks() const { return {vy_h_.rows(), vx_c_.cols()}; }
+    /// The number R of Babinet modes and the rank r_y of the mask kernel along y that a `PatchImaging` of
+    /// `coronagraph` keeps (0 and 0 for other policies), without building one: what judges its cost.
+    [[nodiscard]] static std::pair<Eigen::Index, Eigen::Index> babinet_size(const C& coronagraph) {
+        if constexpr (lyot)
+            return {babinet_factor(coronagraph).cols(), coronagraph.fpm_kernel_y().v.cols()};
+        else
+            return {0, 0};
+    }
     /// Lyot coronagraph: the length r_y·r_x of a patch's coefficients Y (0 for other policies).
     [[nodiscard]] Eigen::Index coefficient_count() const { return vy_h_.rows() * vx_c_.cols(); }
 
@@ -254,15 +262,13 @@ private:
         return v;
     }
 
-    void build_babinet() {
-        const detail::LowRankKernel &ky = coronagraph_.fpm_kernel_y(), &kx = coronagraph_.fpm_kernel_x();
-        const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols(), n = coronagraph_.pupil_grid().size();
-        vy_h_ = ky.v.adjoint();
-        vx_c_ = kx.v.conjugate();
-
-        // N maps the coefficients Y of B[X] = A_y·Y·A_xᵀ to those of the field back in the Lyot plane,
-        // B⁻¹[M·B[X]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·A_y·Y·A_xᵀ)·conj(A_x); N = (A ⊗ A)ᴴ·diag(M)·(A ⊗ A) is Hermitian.
-        const Eigen::MatrixXcd mask = coronagraph_.fpm_area().template cast<Complex>().matrix();
+    /// N maps the coefficients Y of B[X] = A_y·Y·A_xᵀ to those of the field back in the Lyot plane,
+    /// B⁻¹[M·B[X]] = V_y·Ẑ·V_xᵀ with Ẑ = A_yᴴ·(M·A_y·Y·A_xᵀ)·conj(A_x); N = (A ⊗ A)ᴴ·diag(M)·(A ⊗ A) is Hermitian.
+    /// Returns F, N ≈ F·Fᴴ (its columns the Babinet modes).
+    static Eigen::MatrixXcd babinet_factor(const C& coronagraph) {
+        const detail::LowRankKernel &ky = coronagraph.fpm_kernel_y(), &kx = coronagraph.fpm_kernel_x();
+        const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols();
+        const Eigen::MatrixXcd mask = coronagraph.fpm_area().template cast<Complex>().matrix();
         const Eigen::MatrixXcd ax_conj = kx.a.conjugate();
         Eigen::MatrixXcd n_map(ry * rx, ry * rx);
 #pragma omp parallel for
@@ -272,7 +278,15 @@ private:
             const Eigen::MatrixXcd z_hat = ky.a.adjoint() * z * ax_conj;
             n_map.col(col) = Eigen::Map<const Eigen::VectorXcd>(z_hat.data(), ry * rx);
         }
-        const Eigen::MatrixXcd factor = detail::pivoted_cholesky(n_map, detail::babinet_rank_tolerance);
+        return detail::pivoted_cholesky(n_map, detail::babinet_rank_tolerance);
+    }
+
+    void build_babinet() {
+        const detail::LowRankKernel &ky = coronagraph_.fpm_kernel_y(), &kx = coronagraph_.fpm_kernel_x();
+        const Eigen::Index ry = ky.a.cols(), rx = kx.a.cols(), n = coronagraph_.pupil_grid().size();
+        vy_h_ = ky.v.adjoint();
+        vx_c_ = kx.v.conjugate();
+        const Eigen::MatrixXcd factor = babinet_factor(coronagraph_);
         const Eigen::Index modes = factor.cols();
         mode_coefficients_ = factor.adjoint();
 
