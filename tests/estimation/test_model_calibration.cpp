@@ -810,3 +810,49 @@ TEST_CASE("the calibration's option names read back as their enumerators, and a 
     CHECK_FALSE(enum_named<SubBandFit>(sub_band_fit_names, "center").has_value());
     CHECK_FALSE(enum_named<CalibrationOptions::Patches>(patch_propagation_names, "").has_value());
 }
+
+TEST_CASE("calibration over a band on a registered detector: the gradient, and the truth's images fitted at the true maps") {
+    const auto bench = test::small_sphere(sphere::Source::internal, 96, 64);
+    const auto model = bench.aplc_model();
+    const DetectorPlacement placement = DetectorPlacement::of(bench.detector).moved(0.3, -0.2, 0.5 * pi / 180);
+    const Band band = Band::uniform(model.wavelength_m(), 0.10, 3);
+    const PolychromaticModel<LyotCoronagraph> ideal(model, band);
+    const FocalGrid detector = placement.detector_grid(64, 64);
+    const Region covered = half_dark_hole(detector, Side::right, 2.85, 4.5, 12.0);
+    const std::vector<Registration> registrations = sub_band_registrations(ideal, placement, covered);
+    // the truth on the placed detector, each wavelength through its own exact transform
+    const Aberrations true_maps = sphere::paper_aberrations(bench, 4);
+    const PolychromaticModel<PlacedDetector<LyotCoronagraph>> truth(on_placed_detector(model.with_aberrations(true_maps), placement, 64, 64), band);
+    std::vector<Exposure> exposures;
+    std::vector<Vector> commands{model.flat_command()};
+    for (const auto& p : probes_below_obstruction(model.dm(), 0.20, 100e-9)) commands.push_back(p);
+    for (const Vector& a : commands) {
+        std::vector<Image> sub_bands = truth.sub_band_intensities(a);
+        exposures.push_back({a, weighted_by_sub_band(band, sub_bands), std::move(sub_bands)});
+    }
+    const ModelCalibration calibration(ideal, registrations, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()));
+    CHECK(calibration.camera_count() == 3);
+    CHECK(calibration.image_grid().pixels_per_lambda_d() == doctest::Approx(detector.pixels_per_lambda_d()).epsilon(1e-14).scale(0));
+    CHECK(calibration.image_grid().center_x() == doctest::Approx(detector.center_x()).epsilon(1e-14).scale(1));
+    check_gradient(calibration, exposures, 14);
+    // at the true maps (a point of the pixel basis) what is left beside the prior is the resampling's error: a
+    // millionth of the misfit of the ideal model, and far below what the detector's pixels read unregistered leave
+    const Image& support = model.entrance_amplitude();
+    const CalibrationBasis pixels = CalibrationBasis::pixels(bench.pupil_grid, support);
+    const ModelCalibration exact(ideal, registrations, pixels);
+    const auto [coefficients, prior] = pixel_coefficients(support, true_maps);
+    const double data_points = static_cast<double>(exposures.size() * 3 * covered.count());
+    const double at_truth = exact.cost(exposures, coefficients) - prior / data_points, at_ideal = exact.cost(exposures, Vector::Zero(coefficients.size()));
+    const ModelCalibration unregistered(ideal, pixels, {}, covered.on(model.focal_grid()));
+    const double misread = unregistered.cost(exposures, coefficients) - prior / data_points;
+    MESSAGE("misfit at the true maps: ", at_truth, " registered, ", misread, " unregistered; at the ideal model ", at_ideal);
+    CHECK(std::abs(at_truth) < 1e-6 * at_ideal);
+    CHECK(misread > 1e4 * std::abs(at_truth));
+    // registrations of other sub-bands, or of another dark hole, are refused by name
+    std::vector<Registration> swapped = registrations;
+    std::swap(swapped[0], swapped[2]);
+    CHECK_THROWS_WITH_AS(ModelCalibration(ideal, swapped, pixels), doctest::Contains("ModelCalibration registrations"), Error);
+    std::vector<Registration> other = registrations;
+    other[1] = sub_band_registrations(ideal, placement, covered & rectangle(detector, 3, 6, -3, 3))[1];
+    CHECK_THROWS_WITH_AS(ModelCalibration(ideal, other, pixels), doctest::Contains("ModelCalibration registrations"), Error);
+}

@@ -238,3 +238,103 @@ TEST_CASE("tip and tilt leave the phase, what is orthogonal to them stays") {
     CHECK(((left - astigmatism) * bench.pupil).abs().maxCoeff() < 1e-12);
     CHECK_THROWS_WITH_AS(without_tip_tilt(bench.pupil_grid, bench.pupil, Image::Zero(3, 3)), doctest::Contains("without_tip_tilt phase"), Error);
 }
+
+namespace {
+
+/// The misplaced detector over a 10 % band of three sub-bands of one wavelength each: the true bench on it (each
+/// wavelength's placed detector built from its own sampling), the model's band and its sub-bands' registrations.
+struct MisplacedBand {
+    MisplacedDetector mono;
+    Band band = Band::uniform(mono.model.wavelength_m(), 0.10, 3);
+    PolychromaticModel<LyotCoronagraph> model{mono.model, band};
+    PolychromaticModel<PlacedDetector<LyotCoronagraph>> truth{mono.truth, band};
+    std::vector<Registration> registrations = sub_band_registrations(model, mono.placement, mono.dh);
+};
+
+}  // namespace
+
+TEST_CASE("over a band each sub-band's registration resamples its model as the placed detector images that wavelength") {
+    const MisplacedBand f;
+    REQUIRE(f.registrations.size() == 3);
+    const Vector command = cosine_command(f.model.dm(), {.cycles = 5.0, .angle_rad = 0.3, .amplitude_m = 5e-9});
+    const Registration reference = Registration::of(f.mono.model, f.mono.placement, f.mono.dh);
+    for (std::size_t b = 0; b < 3; ++b) {
+        const double ratio = f.model.sub_band_model(b).wavelength_m() / f.model.reference().wavelength_m();
+        // the detector seen at the sub-band's wavelength: the same star and rotation, ratio times the pixels per λ/D
+        const DetectorPlacement& seen = f.registrations[b].placement();
+        CHECK(seen.pixels_per_lambda_d == doctest::Approx(ratio * f.mono.placement.pixels_per_lambda_d).epsilon(1e-14).scale(0));
+        CHECK(seen.star.x == f.mono.placement.star.x);
+        CHECK(seen.rotation_rad == f.mono.placement.rotation_rad);
+        CHECK((f.registrations[b].dark_hole().map() == f.mono.dh.map()).all());
+        // the truth's exact transform at that wavelength (kernels of its own sampling) against the resampled model
+        const ComplexVector exact = on_region(f.truth.sub_band_model(b).detector_field(command), f.mono.dh);
+        const Field model_field = f.model.sub_band_model(b).detector_field(command);
+        const double error = field_error(f.registrations[b].resample(model_field), exact);
+        MESSAGE("sub-band ", b, " (λ/λ0 = ", ratio, "): resampled against the exact transform ", error);
+        CHECK(error < 1e-4);
+        // the detector's pixels and the model's are both fixed on the sky, so each sub-band reads the model pixels
+        // the reference wavelength reads, with the same weights (the band limit per pixel changes by the ratio alone)
+        CHECK((f.registrations[b].weights(17) - reference.weights(17)).cwiseAbs().maxCoeff() < 1e-3);
+        CHECK(f.registrations[b].model_region().count() == reference.model_region().count());
+        // and the model's own pixels, read as if the detector were where the model puts it, are far off
+        CHECK(field_error(on_region(model_field, f.mono.dh), exact) > 0.05);
+    }
+    CHECK_THROWS_WITH_AS(Registration::over_band(f.model.focal_grid(), 0.48, f.mono.placement, f.mono.dh, {}), doctest::Contains("Registration::over_band ratios"), Error);
+    CHECK_THROWS_WITH_AS((void)DetectorPlacement(f.mono.placement).at_wavelength_ratio(0), doctest::Contains("DetectorPlacement::at_wavelength_ratio ratio"), Error);
+}
+
+TEST_CASE("over a band on a registered detector, sub-band probing, the band's Jacobian and its response see the detector's pixels") {
+    const MisplacedBand f;
+    const std::vector<double> weights = sub_band_weights(f.band);
+    // a model that knows the aberrations: each sub-band's estimate is its true field on the turned detector
+    BroadbandInstrument instrument(f.truth, BandCamera::per_sub_band);
+    const auto probes = probes_below_obstruction(f.model.dm(), 0.20, 20e-9);
+    BandPairwiseEstimator estimator(f.model, f.mono.dh, f.registrations, probes);
+    const Vector flat = f.model.flat_command();
+    const FieldEstimate e = estimator.estimate(instrument, flat);
+    const Eigen::Index n = f.mono.dh.count();
+    REQUIRE(e.field.size() == 3 * n);
+    for (std::size_t b = 0; b < 3; ++b) {
+        const ComplexVector exact = std::sqrt(weights[b]) * on_region(f.truth.sub_band_model(b).detector_field(flat), f.mono.dh);
+        double error = 0, norm = 0;
+        for (Eigen::Index p = 0; p < n; ++p)
+            if (e.valid(static_cast<Eigen::Index>(b) * n + p)) error += std::norm(e.field(static_cast<Eigen::Index>(b) * n + p) - exact(p)), norm += std::norm(exact(p));
+        MESSAGE("sub-band ", b, ": registered estimate against the true field ", std::sqrt(error / norm));
+        CHECK(std::sqrt(error / norm) < 1e-3);
+    }
+    // the stacked Jacobian: each sub-band's block against central differences of that wavelength's exact transform
+    const Jacobian j = band_jacobian(f.model, f.registrations, flat, weights);
+    REQUIRE(j.matrix.rows() == 3 * n);
+    const double h = 1e-10;
+    const int column = 700;
+    Vector step = Vector::Zero(f.model.dm().actuator_count());
+    step(j.actuators[static_cast<std::size_t>(column)]) = h;
+    for (std::size_t b = 0; b < 3; ++b) {
+        const auto& truth = f.truth.sub_band_model(b);
+        const ComplexVector difference =
+            std::sqrt(weights[b]) * (on_region(truth.detector_field(step), f.mono.dh) - on_region(truth.detector_field(-step), f.mono.dh)) / (2 * h);
+        CHECK(field_error(j.matrix.col(column).segment(static_cast<Eigen::Index>(b) * n, n), difference) < 1e-4);
+    }
+    // re-linearisation, the model-field hook and the adjoint controller's response go through the same registrations
+    CHECK((band_relinearization(f.model, f.registrations, weights)(flat).matrix - j.matrix).norm() < 1e-12 * j.matrix.norm());
+    const Vector command = cosine_command(f.model.dm(), {.cycles = 6.0, .angle_rad = 0.2, .amplitude_m = 5e-9});
+    const ComplexVector hooked = band_model_field(f.model, f.registrations, weights)(command);
+    REQUIRE(hooked.size() == 3 * n);
+    for (std::size_t b = 0; b < 3; ++b)
+        CHECK(field_error(hooked.segment(static_cast<Eigen::Index>(b) * n, n),
+                          std::sqrt(weights[b]) * on_region(f.truth.sub_band_model(b).detector_field(command), f.mono.dh)) < 1e-4);
+    ModelResponse response(f.model, f.registrations, weights);
+    response.linearize(flat);
+    Vector v = Vector::Zero(static_cast<Eigen::Index>(j.actuators.size()));
+    for (Eigen::Index k = 0; k < v.size(); ++k) v(k) = 1e-9 * std::sin(0.3 * static_cast<double>(k));
+    const ComplexVector product = j.matrix * v.cast<Complex>();
+    CHECK(field_error(response.times(v), product) < 1e-10);
+    // registrations of another band, or too few, are refused by name
+    const std::vector<Registration> two(f.registrations.begin(), f.registrations.begin() + 2);
+    CHECK_THROWS_WITH_AS((void)band_jacobian(f.model, two, flat, weights), doctest::Contains("band_jacobian registrations"), Error);
+    std::vector<Registration> swapped = f.registrations;
+    std::swap(swapped[0], swapped[2]);
+    CHECK_THROWS_WITH_AS((void)band_relinearization(f.model, swapped, weights), doctest::Contains("band_relinearization registrations"), Error);
+    CHECK_THROWS_WITH_AS(BandPairwiseEstimator(f.model, f.mono.dh, two, probes), doctest::Contains("BandPairwiseEstimator registrations"), Error);
+    CHECK_THROWS_WITH_AS(ModelResponse(f.model, swapped, weights), doctest::Contains("ModelResponse registrations"), Error);
+}

@@ -98,6 +98,30 @@ Jacobian band_jacobian(const PolychromaticModel<C>& model, const Region& dark_ho
     });
 }
 
+namespace detail {
+
+/// Checks that `registrations` are the sub-band models' of `model`, one each in the band's order.
+template <ChromaticCoronagraph C>
+void require_sub_band_registrations(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations, const char* argument) {
+    require_count(registrations.size(), model.sub_band_count(), argument, "registrations (one per sub-band, sub_band_registrations)");
+    for (std::size_t b = 0; b < registrations.size(); ++b)
+        require(registrations[b].model_region().grid() == model.sub_band_model(b).focal_grid(), argument,
+                "each sub-band model's registration, in the band's order (sub_band_registrations)");
+}
+
+}  // namespace detail
+
+/// The same on a detector each sub-band's model is registered on (`sub_band_registrations`): each sub-band's
+/// Jacobian over its registration's model region, resampled at the detector's dark-hole pixels.
+template <ChromaticCoronagraph C>
+Jacobian band_jacobian(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations, const Vector& command,
+                       const std::vector<double>& weights) {
+    detail::require_count(weights.size(), model.sub_band_count(), "band_jacobian weights", "weights (one per sub-band)");
+    detail::require_sub_band_registrations(model, registrations, "band_jacobian registrations");
+    return detail::stacked_over_sub_bands(model.sub_band_count(), weights,
+                                          [&](std::size_t b) { return jacobian(model.sub_band_model(b), registrations[b], command); });
+}
+
 /// `radial_weights` for the rows of `band_jacobian`: each sub-band's dark-hole pixels on its own sampling, the
 /// rings given in λ/D at the reference wavelength (a pixel r λ₀/D from the star is r·λ₀/λ from it in λ/D).
 template <ChromaticCoronagraph C>
@@ -134,6 +158,19 @@ std::function<Jacobian(const Vector&)> band_relinearization(const PolychromaticM
     };
 }
 
+/// The same on a detector each sub-band's model is registered on (`sub_band_registrations`).
+template <ChromaticCoronagraph C>
+std::function<Jacobian(const Vector&)> band_relinearization(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations,
+                                                            std::vector<double> weights) {
+    detail::require_count(weights.size(), model.sub_band_count(), "band_relinearization weights", "weights (one per sub-band)");
+    detail::require_sub_band_registrations(model, registrations, "band_relinearization registrations");
+    std::vector<std::function<Jacobian(const Vector&)>> per_sub_band;
+    for (std::size_t b = 0; b < model.sub_band_count(); ++b) per_sub_band.push_back(relinearization(model.sub_band_model(b), registrations[b]));
+    return [per_sub_band, weights = std::move(weights)](const Vector& command) {
+        return detail::stacked_over_sub_bands(per_sub_band.size(), weights, [&](std::size_t b) { return per_sub_band[b](command); });
+    };
+}
+
 /// A hook for `LoopOptions::model_field` over a band: each sub-band model's field at `dark_hole`'s pixels, times
 /// √w, stacked as `band_jacobian` stacks the rows. `model` must outlive the hook.
 template <ChromaticCoronagraph C>
@@ -149,6 +186,23 @@ std::function<ComplexVector(const Vector&)> band_model_field(const Polychromatic
             const double scale = std::sqrt(weights[b]);
             for (Eigen::Index p = 0; p < n; ++p) out(static_cast<Eigen::Index>(b) * n + p) = scale * f(pixels[static_cast<std::size_t>(p)]);
         }
+        return out;
+    };
+}
+
+/// The same on a detector each sub-band's model is registered on (`sub_band_registrations`): each sub-band model's
+/// field resampled at the detector's dark-hole pixels. `model` must outlive the hook.
+template <ChromaticCoronagraph C>
+std::function<ComplexVector(const Vector&)> band_model_field(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations,
+                                                             std::vector<double> weights) {
+    detail::require_count(weights.size(), model.sub_band_count(), "band_model_field weights", "weights (one per sub-band)");
+    detail::require_sub_band_registrations(model, registrations, "band_model_field registrations");
+    return [&model, registrations, weights = std::move(weights)](const Vector& command) {
+        const Eigen::Index n = registrations.front().dark_hole().count();
+        ComplexVector out(n * static_cast<Eigen::Index>(weights.size()));
+#pragma omp parallel for schedule(static)
+        for (std::size_t b = 0; b < weights.size(); ++b)
+            out.segment(static_cast<Eigen::Index>(b) * n, n) = std::sqrt(weights[b]) * registrations[b].resample(model.sub_band_model(b).detector_field(command));
         return out;
     };
 }

@@ -215,6 +215,13 @@ struct DetectorPlacement {
         return {{star.x + dx_px, star.y + dy_px}, pixels_per_lambda_d, rotation_rad + turn_rad};
     }
 
+    /// The same detector seen at `ratio` times the wavelength: the star's pixel and the rotation kept, `ratio` times
+    /// more pixels per λ/D (the pixels are fixed on the sky, λ/D grows with λ).
+    [[nodiscard]] DetectorPlacement at_wavelength_ratio(double ratio) const {
+        detail::require_wavelength_ratio(ratio, "DetectorPlacement::at_wavelength_ratio ratio");
+        return {star, pixels_per_lambda_d * ratio, rotation_rad};
+    }
+
     /// Throws unless every number is finite and the sampling positive.
     void validate() const {
         detail::require(std::isfinite(star.x) && std::isfinite(star.y), "DetectorPlacement star", "finite pixel coordinates");

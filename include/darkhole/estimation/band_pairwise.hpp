@@ -21,16 +21,14 @@ public:
     /// `probes` are DM commands (the same for every sub-band); `weights` as in `sub_band_weights`.
     BandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, std::vector<Vector> probes,
                           PairwiseOptions options = {}, std::vector<double> weights = {})
-        : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
+        : BandPairwiseEstimator(model, dark_hole, nullptr, std::move(probes), options, std::move(weights)) {
         detail::require(dark_hole.grid() == model.focal_grid(), "BandPairwiseEstimator dark_hole", "a region on the band's detector grid");
-        // one probe height for the whole band: each sub-band's own rule would give each its own probes
-        detail::require(!options.adaptive.enabled, "BandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
-        for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
-            const OpticalModel<C>& m = model.sub_band_model(b);
-            estimators_.emplace_back(m, dark_hole.on(m.focal_grid()), probes, options);
-            wavelength_ratios_.push_back(m.wavelength_m() / model.reference().wavelength_m());
-        }
     }
+    /// The same on a detector each sub-band's model is registered on (`sub_band_registrations`, in the band's
+    /// order); images are the detector's, `dark_hole` the registrations' pixels on its grid at the reference wavelength.
+    BandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<Registration>& registrations,
+                          std::vector<Vector> probes, PairwiseOptions options = {}, std::vector<double> weights = {})
+        : BandPairwiseEstimator(model, dark_hole, &registrations, std::move(probes), options, std::move(weights)) {}
 
     /// The dark hole on the band's detector grid.
     [[nodiscard]] const Region& dark_hole() const { return dark_hole_; }
@@ -106,6 +104,29 @@ public:
     }
 
 private:
+    BandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<Registration>* registrations,
+                          std::vector<Vector> probes, PairwiseOptions options, std::vector<double> weights)
+        : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
+        // one probe height for the whole band: each sub-band's own rule would give each its own probes
+        detail::require(!options.adaptive.enabled, "BandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
+        if (registrations)
+            detail::require_count(registrations->size(), model.sub_band_count(), "BandPairwiseEstimator registrations",
+                                  "registrations (one per sub-band, sub_band_registrations)");
+        for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
+            const OpticalModel<C>& m = model.sub_band_model(b);
+            if (registrations) {
+                const Registration& r = (*registrations)[b];
+                detail::require(r.dark_hole().map().rows() == dark_hole.map().rows() && r.dark_hole().map().cols() == dark_hole.map().cols() &&
+                                    (r.dark_hole().map() == dark_hole.map()).all(),
+                                "BandPairwiseEstimator registrations", "registrations of the estimator's dark hole (the same detector pixels)");
+                estimators_.emplace_back(m, r, probes, options);
+            } else {
+                estimators_.emplace_back(m, dark_hole.on(m.focal_grid()), probes, options);
+            }
+            wavelength_ratios_.push_back(m.wavelength_m() / model.reference().wavelength_m());
+        }
+    }
+
     Region dark_hole_;
     Band band_;
     std::vector<double> weights_;

@@ -331,6 +331,19 @@ private:
 
 inline Region whole_grid(const FocalGrid& grid) { return {grid, BoolMap::Constant(grid.rows(), grid.cols(), true)}; }
 
+/// The dark hole of sub-band registrations on the detector grid at `band`'s reference wavelength (each
+/// registration's grid is the detector at its sub-band's sampling).
+template <class Band>
+Region reference_region(const Band& band, const std::vector<Registration>& registrations) {
+    require_count(registrations.size(), band.sub_band_count(), "ModelCalibration registrations", "registrations (one per sub-band)");
+    const Region& first = registrations.front().dark_hole();
+    for (const Registration& r : registrations)
+        require(r.dark_hole().map().rows() == first.map().rows() && r.dark_hole().map().cols() == first.map().cols() &&
+                    (r.dark_hole().map() == first.map()).all(), "ModelCalibration registrations", "registrations of one dark hole (the same detector pixels)");
+    const double ratio = band.sub_band_model(0).wavelength_m() / band.reference().wavelength_m();
+    return first.on(first.grid().at_wavelength_ratio(1 / ratio));
+}
+
 /// The Lyot plane imaged on the detector through the stop, and back, in single precision (the transform's
 /// kernels and the products in complex<float>; fields in and out in double). Of a Lyot coronagraph, its Babinet
 /// term too: the whole propagation from the entrance pupil.
@@ -479,26 +492,24 @@ public:
             detail::require(fit_region->grid() == band.focal_grid(), "ModelCalibration fit_region", "a region on the band's detector grid");
             detail::require(!fit_region->empty(), "ModelCalibration fit_region", "a region with at least one pixel");
         }
-        cameras_.clear();
-        const double reference = band.reference().wavelength_m();
-        for (std::size_t b = 0; b < band.sub_band_count(); ++b) {
-            const SubBand& sub = band.band().sub_bands()[b];
-            detail::CalibrationCamera<C> camera;
-            camera.light = sub.weight();
-            if (fit == SubBandFit::centre) {
-                camera.models.push_back(band.sub_band_model(b));
-                camera.weights.push_back(1.0);
-                camera.phase_scales.push_back(reference / sub.center_m);
-            } else {
-                for (std::size_t k = 0; k < sub.samples.size(); ++k) {
-                    camera.models.push_back(band.sample_models(b)[k]);
-                    camera.weights.push_back(sub.samples[k].weight / sub.weight());
-                    camera.phase_scales.push_back(reference / sub.samples[k].wavelength_m);
-                }
-            }
-            cameras_.push_back(std::move(camera));
+        set_band(band, fit);
+        build_patch_imaging();
+        build_single_precision();
+    }
+    /// The same on a detector each sub-band's model is registered on (`sub_band_registrations`, in the band's order,
+    /// given before the basis: a braced `{}` after it is the options):
+    /// the registrations' dark hole, the same pixels in each, holds the detector pixels compared. Each camera is
+    /// modelled at its sub-band's centre (the registration's wavelength).
+    ModelCalibration(const PolychromaticModel<C>& band, const std::vector<Registration>& registrations, CalibrationBasis basis,
+                     CalibrationOptions options = {})
+        requires ChromaticCoronagraph<C>
+        : ModelCalibration(band.reference(), std::move(basis), std::move(options), detail::CalibrationPixels(detail::reference_region(band, registrations)), true) {
+        set_band(band, SubBandFit::centre);
+        for (std::size_t b = 0; b < registrations.size(); ++b) {
+            detail::require(registrations[b].model_region().grid() == band.sub_band_model(b).focal_grid(), "ModelCalibration registrations",
+                            "each sub-band model's registration, in the band's order (sub_band_registrations)");
+            camera_pixels_.emplace_back(registrations[b]);
         }
-        believed_band_.emplace(band);
         build_patch_imaging();
         build_single_precision();
     }
@@ -674,6 +685,34 @@ private:
         std::vector<Field> step;                        // (exposure · wavelengths + wavelength): exp(i·s·Δφ) − 1 on the box
     };
 
+    /// Over a band: a camera per sub-band, modelled as `fit` says, and the believed band.
+    void set_band(const PolychromaticModel<C>& band, SubBandFit fit)
+        requires ChromaticCoronagraph<C>
+    {
+        cameras_.clear();
+        const double reference = band.reference().wavelength_m();
+        for (std::size_t b = 0; b < band.sub_band_count(); ++b) {
+            const SubBand& sub = band.band().sub_bands()[b];
+            detail::CalibrationCamera<C> camera;
+            camera.light = sub.weight();
+            if (fit == SubBandFit::centre) {
+                camera.models.push_back(band.sub_band_model(b));
+                camera.weights.push_back(1.0);
+                camera.phase_scales.push_back(reference / sub.center_m);
+            } else {
+                for (std::size_t k = 0; k < sub.samples.size(); ++k) {
+                    camera.models.push_back(band.sample_models(b)[k]);
+                    camera.weights.push_back(sub.samples[k].weight / sub.weight());
+                    camera.phase_scales.push_back(reference / sub.samples[k].wavelength_m);
+                }
+            }
+            cameras_.push_back(std::move(camera));
+        }
+        believed_band_.emplace(band);
+    }
+    /// The data pixels of camera `c`: its own registration's, or every camera's.
+    [[nodiscard]] const detail::CalibrationPixels& pixels_of(std::size_t c) const { return camera_pixels_.empty() ? pixels_ : camera_pixels_[c]; }
+
     /// Nothing to hold where `PatchImaging` does not serve the policy.
     struct NoPatchImaging {};
     using Imaging = typename patch_imaging_or<C, NoPatchImaging>::type;
@@ -692,17 +731,18 @@ private:
                 // judged on the first camera wavelength's model before any is built (building one costs about as
                 // much as a few propagations)
                 const OpticalModel<C>& m = cameras_.front().models.front();
+                const detail::CalibrationPixels& pixels = pixels_of(0);
                 const auto [modes, rank] = Imaging::babinet_size(m.coronagraph());
                 const auto n = static_cast<double>(m.pupil_grid().size());
                 const FocalGrid& focal = m.focal_grid();
                 const double whole = n * n * (2 * static_cast<double>(rank) + static_cast<double>(focal.rows())) +
                                      n * static_cast<double>(focal.rows() * focal.cols());
-                const double patch = static_cast<double>(pixels_.model_region(focal).count()) * static_cast<double>(modes);
+                const double patch = static_cast<double>(pixels.model_region(focal).count()) * static_cast<double>(modes);
                 if (3 * patch > whole) return;
             }
-            for (const auto& camera : cameras_)
-                for (const OpticalModel<C>& m : camera.models)
-                    imaging_.push_back(std::make_shared<const Imaging>(m.coronagraph(), pixels_.model_region(m.focal_grid())));
+            for (std::size_t c = 0; c < cameras_.size(); ++c)
+                for (const OpticalModel<C>& m : cameras_[c].models)
+                    imaging_.push_back(std::make_shared<const Imaging>(m.coronagraph(), pixels_of(c).model_region(m.focal_grid())));
         }
     }
 
@@ -937,7 +977,7 @@ private:
                 const OpticalModel<C>& m = camera.models[s];
                 const Field entrance = product && m.dms_in_pupil() ? Field(w[l] * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l])
                                                                    : m.through_dms(w[l], phasors(k, l));
-                e[s] = pixels_.sample(detector_field(m, l, entrance)) * m.field_scale();
+                e[s] = pixels_of(static_cast<std::size_t>(cam)).sample(detector_field(m, l, entrance)) * m.field_scale();
                 intensity += camera.weights[s] * e[s].array().abs2();
             }
             const Eigen::ArrayXd residual = intensity - data.measured.col(k * cameras + cam).array();
@@ -947,7 +987,7 @@ private:
             for (std::size_t s = 0; s < camera.models.size(); ++s, ++l) {
                 const OpticalModel<C>& m = camera.models[s];
                 const ComplexVector g = ((camera.weights[s] * wr).template cast<Complex>() * e[s].array()).matrix() * m.field_scale();
-                const Field entrance = detector_field_adjoint(m, l, pixels_.sample_adjoint(g, focal.rows(), focal.cols()));
+                const Field entrance = detector_field_adjoint(m, l, pixels_of(static_cast<std::size_t>(cam)).sample_adjoint(g, focal.rows(), focal.cols()));
                 backs[l] = product && m.dms_in_pupil() ? Field(entrance * data.dm_phasor[static_cast<std::size_t>(k * wavelengths) + l].conjugate())
                                                        : m.through_dms_adjoint(entrance, phasors(k, l));
             }
@@ -994,7 +1034,7 @@ private:
                 for (std::size_t l = 0; l < L; ++l) {
                     const OpticalModel<C>& m = model_of(l);
                     const Field entrance = w[l] * phasor(group.front(), l);
-                    base_field[static_cast<std::size_t>(g)][l] = pixels_.sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
+                    base_field[static_cast<std::size_t>(g)][l] = pixels_of(camera_of[l].first).sample(m.coronagraph().detector_field(entrance)) * m.field_scale();
                     for (std::size_t i = 1; i < group.size(); ++i) {
                         const Eigen::Index k = group[i], q = first_relative[static_cast<std::size_t>(g)] + static_cast<Eigen::Index>(i) - 1;
                         const detail::Box& box = data.box[static_cast<std::size_t>(k)];
@@ -1021,13 +1061,14 @@ private:
                 for (Eigen::Index cam = 0; cam < cameras; ++cam) {
                     const auto& camera = cameras_[static_cast<std::size_t>(cam)];
                     const std::size_t l0 = l, count = camera.models.size();
+                    const detail::CalibrationPixels& pixels = pixels_of(static_cast<std::size_t>(cam));
                     std::vector<std::vector<ComplexVector>> e(group.size(), std::vector<ComplexVector>(count));
                     std::vector<Eigen::ArrayXd> wr(group.size());
                     for (std::size_t i = 0; i < group.size(); ++i) {
                         Eigen::ArrayXd intensity = Eigen::ArrayXd::Zero(pixels_.count());
                         for (std::size_t s = 0; s < count; ++s) {
                             const ComplexVector& base = base_field[static_cast<std::size_t>(g)][l0 + s];
-                            e[i][s] = i == 0 ? base : ComplexVector(base + pixels_.sample_region(fields[l0 + s].col(column(i))) * model_of(l0 + s).field_scale());
+                            e[i][s] = i == 0 ? base : ComplexVector(base + pixels.sample_region(fields[l0 + s].col(column(i))) * model_of(l0 + s).field_scale());
                             intensity += camera.weights[s] * e[i][s].array().abs2();
                         }
                         const Eigen::Index k = group[i];
@@ -1040,8 +1081,8 @@ private:
                         Field summed = Field::Zero(focal.rows(), focal.cols());
                         for (std::size_t i = 0; i < group.size(); ++i) {
                             const ComplexVector gi = ((camera.weights[s] * wr[i]).template cast<Complex>() * e[i][s].array()).matrix() * m.field_scale();
-                            summed += pixels_.sample_adjoint(gi, focal.rows(), focal.cols());
-                            if (i > 0) adjoint_values[l].col(column(i)) = pixels_.sample_region_adjoint(gi);
+                            summed += pixels.sample_adjoint(gi, focal.rows(), focal.cols());
+                            if (i > 0) adjoint_values[l].col(column(i)) = pixels.sample_region_adjoint(gi);
                         }
                         backs[static_cast<std::size_t>(g)][l] = m.coronagraph().detector_field_adjoint(summed) * phasor(group.front(), l).conjugate();
                     }
@@ -1176,6 +1217,7 @@ private:
     CalibrationBasis basis_;
     CalibrationOptions options_;
     detail::CalibrationPixels pixels_;
+    std::vector<detail::CalibrationPixels> camera_pixels_;  // over a band on a placed detector: each sub-band camera's registration
     Image support_;  // 1 where the entrance amplitude is non-zero
     Vector prior_precision_;
     std::array<double, 2> gradient_precision_ = {0, 0};

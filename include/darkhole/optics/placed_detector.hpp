@@ -61,6 +61,15 @@ public:
     /// The Lyot stop.
     [[nodiscard]] const Image& lyot_stop() const { return coronagraph_.lyot_stop(); }
 
+    /// The same optics and detector at `ratio` times the wavelength (the detector's pixels fixed on the sky): a
+    /// placed detector over a band.
+    [[nodiscard]] PlacedDetector at_wavelength_ratio(double ratio) const
+        requires ChromaticCoronagraph<C>
+    {
+        return {coronagraph_.at_wavelength_ratio(ratio), placement_.at_wavelength_ratio(ratio), static_cast<int>(detector_.rows()),
+                static_cast<int>(detector_.cols())};
+    }
+
     /// The Lyot-plane field before the stop.
     [[nodiscard]] Field lyot_plane_field(const Field& entrance) const { return coronagraph_.lyot_plane_field(entrance); }
     /// The field on the placed detector.

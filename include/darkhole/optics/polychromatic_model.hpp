@@ -7,6 +7,7 @@
 
 #include "darkhole/optics/band.hpp"
 #include "darkhole/optics/optical_model.hpp"
+#include "darkhole/optics/registration.hpp"
 
 namespace darkhole {
 
@@ -121,5 +122,15 @@ private:
     std::vector<OpticalModel<C>> centres_;
     std::vector<std::vector<OpticalModel<C>>> samples_;
 };
+
+/// Each sub-band model's registration on one detector placed by `placement` (given at the band's reference
+/// wavelength), `dark_hole` on its detector grid: see `Registration::over_band`.
+template <ChromaticCoronagraph C>
+std::vector<Registration> sub_band_registrations(const PolychromaticModel<C>& band, const DetectorPlacement& placement, const Region& dark_hole,
+                                                 int taps = Registration::default_taps) {
+    std::vector<double> ratios;
+    for (std::size_t b = 0; b < band.sub_band_count(); ++b) ratios.push_back(band.sub_band_model(b).wavelength_m() / band.reference().wavelength_m());
+    return Registration::over_band(band.focal_grid(), detail::detector_band_limit(band.reference()), placement, dark_hole, ratios, taps);
+}
 
 }  // namespace darkhole

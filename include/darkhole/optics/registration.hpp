@@ -143,6 +143,22 @@ public:
         return {model.focal_grid(), detail::detector_band_limit(model), placement, dark_hole, taps};
     }
 
+    /// Over a band: the registration of each sub-band's model on one detector, `ratios` the sub-bands' centre
+    /// wavelengths over the reference's. `model_grid` and `placement` are given at the reference wavelength; each
+    /// sub-band sees its own sampling of both (`at_wavelength_ratio`: the pixels are fixed on the sky), the band limit
+    /// in cycles per λ/D is every wavelength's, and `dark_hole` (on `placement`'s detector grid) keeps its pixels.
+    static std::vector<Registration> over_band(const FocalGrid& model_grid, double band_limit, const DetectorPlacement& placement,
+                                               const Region& dark_hole, const std::vector<double>& ratios, int taps = default_taps) {
+        detail::require(!ratios.empty(), "Registration::over_band ratios", "one wavelength ratio per sub-band");
+        std::vector<Registration> out;
+        for (const double r : ratios) {
+            const DetectorPlacement seen = placement.at_wavelength_ratio(r);
+            out.emplace_back(model_grid.at_wavelength_ratio(r), band_limit, seen,
+                             dark_hole.on(seen.detector_grid(static_cast<int>(dark_hole.grid().rows()), static_cast<int>(dark_hole.grid().cols()))), taps);
+        }
+        return out;
+    }
+
     /// The detector placement it resamples to.
     [[nodiscard]] const DetectorPlacement& placement() const { return placement_; }
     /// The dark hole, on the detector.
