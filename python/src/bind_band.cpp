@@ -152,6 +152,14 @@ void bind_band_estimation(py::module_& m) {
             return BandPairwise(model, dark_hole, std::move(p), options, std::move(weights));
         }), py::arg("model"), py::arg("dark_hole"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
              py::arg("weights") = std::vector<double>{})
+        .def(py::init([](const Polychromatic& model, const Region& dark_hole, const std::vector<Registration>& registrations, const py::list& probes,
+                         const PairwiseOptions& options, std::vector<double> weights) {
+            std::vector<Vector> p = probes_from(probes, model, "BandPairwiseEstimator");
+            py::gil_scoped_release release;
+            return BandPairwise(model, dark_hole, registrations, std::move(p), options, std::move(weights));
+        }), py::arg("model"), py::arg("dark_hole"), py::arg("registrations"), py::arg("probes"), py::arg("options") = PairwiseOptions{},
+             py::arg("weights") = std::vector<double>{},
+             "on a placed detector: each sub-band's model through its registration (sub_band_registrations); dark_hole on the placed detector's grid")
         .def("estimate", [](BandPairwise& e, const py::object& instrument, const py::object& command) {
             AnyInstrument inst(instrument, std::vector<double>(e.sub_band_count(), 1.0 / static_cast<double>(e.sub_band_count())));
             const Vector c = to_vector(command, "BandPairwiseEstimator.estimate command");
@@ -206,6 +214,18 @@ void bind_band_estimation(py::module_& m) {
     }, py::arg("model"), py::arg("dark_hole"), py::arg("command"), py::arg("weights") = std::vector<double>{},
           "The Jacobian over a band: each sub-band's at its centre, stacked sub-band by sub-band, each times the square root of its weight "
           "(the sub-bands' light if no weights are given).");
+    m.def("band_jacobian", [](const Polychromatic& model, const std::vector<Registration>& registrations, const py::object& command, std::vector<double> weights) {
+        const Vector c = to_vector(command, "band_jacobian command", model.reference().actuator_count());
+        const std::vector<double> w = sub_band_weights(model.band(), std::move(weights));
+        py::gil_scoped_release release;
+        return band_jacobian(model, registrations, c, w);
+    }, py::arg("model"), py::arg("registrations"), py::arg("command"), py::arg("weights") = std::vector<double>{},
+          "The same on a placed detector: each sub-band's Jacobian resampled through its registration (sub_band_registrations).");
+    m.def("sub_band_registrations", [](const Polychromatic& model, const DetectorPlacement& placement, const Region& dark_hole, int taps) {
+        return sub_band_registrations(model, placement, dark_hole, taps);
+    }, py::arg("model"), py::arg("placement"), py::arg("dark_hole"), py::arg("taps") = Registration::default_taps,
+          "Each sub-band model's registration on one detector placed by `placement` (measured at the band's centre wavelength), "
+          "`dark_hole` on placement.detector_grid(rows, cols): each sub-band sees the detector at its own sampling.");
 }
 
 }  // namespace darkhole::python

@@ -479,6 +479,10 @@ void bind_control(py::module_& m) {
         return band_radial_weights(model, dark_hole, rings_from(rings));
     }, py::arg("band_model"), py::arg("dark_hole"), py::arg("rings"),
           "The same over a band: each sub-band's rings in its own λ/D, stacked as band_jacobian's rows.");
+    m.def("band_radial_weights", [](const Polychromatic& model, const std::vector<Registration>& registrations,
+                                    const std::vector<std::tuple<double, double, double>>& rings) {
+        return band_radial_weights(model, registrations, rings_from(rings));
+    }, py::arg("band_model"), py::arg("registrations"), py::arg("rings"), "The same on a placed detector (sub_band_registrations).");
     m.def("radial_weights", [](const Region& dark_hole, const std::vector<std::tuple<double, double, double>>& rings) {
         return radial_weights(dark_hole, rings_from(rings));
     }, py::arg("dark_hole"), py::arg("rings"),
@@ -521,6 +525,10 @@ void bind_control(py::module_& m) {
         return JacobianHook{band_relinearization(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
     }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
           "The same over a band: band_jacobian around each command (weights as band_jacobian's).");
+    m.def("relinearization", [](const Polychromatic& model, const std::vector<Registration>& registrations, std::vector<double> weights) {
+        return JacobianHook{band_relinearization(model, registrations, sub_band_weights(model.band(), std::move(weights)))};
+    }, py::arg("model"), py::arg("registrations"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
+          "The same over a band on a placed detector (sub_band_registrations).");
     m.def("relinearization", &relinearization_over<LyotCoronagraph, Registration>,
           py::arg("model"), py::arg("registration"), py::keep_alive<0, 1>(), "The same on a placed detector: each Jacobian resampled at its dark-hole pixels.");
     m.def("relinearization", &relinearization_over<PhaseMask, Region>,
@@ -536,6 +544,10 @@ void bind_control(py::module_& m) {
         return FieldHook{band_model_field(model, dark_hole, sub_band_weights(model.band(), std::move(weights)))};
     }, py::arg("model"), py::arg("dark_hole"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
           "The same over a band: each sub-band's field times the square root of its weight, stacked as band_jacobian's rows.");
+    m.def("model_field", [](const Polychromatic& model, const std::vector<Registration>& registrations, std::vector<double> weights) {
+        return FieldHook{band_model_field(model, registrations, sub_band_weights(model.band(), std::move(weights)))};
+    }, py::arg("model"), py::arg("registrations"), py::arg("weights") = std::vector<double>{}, py::keep_alive<0, 1>(),
+          "The same over a band on a placed detector (sub_band_registrations).");
 
     py::class_<IterationRecord>(m, "IterationRecord", "What one loop iteration did and measured (iteration 0: the starting image).")
         .def_readonly("iteration", &IterationRecord::iteration)
@@ -753,6 +765,13 @@ as relinearization(model, hole) the Jacobian).)");
         }), py::arg("band_model"), py::arg("basis"), py::arg("options") = py::none(), py::arg("sub_band_model") = "centre",
              "One set of maps fitted through every sub-band's model to a camera per sub-band: exposures are (command, cube) with a "
              "(sub-bands, rows, columns) cube; sub_band_model: each sub-band modelled at its centre (\"centre\") or at its wavelengths")
+        .def(py::init([](const Polychromatic& band, const std::vector<Registration>& registrations, const CalibrationBasis& basis,
+                         const std::optional<CalibrationOptions>& options) {
+            py::gil_scoped_release release;
+            return Calibration(band, registrations, basis, options.value_or(CalibrationOptions{}));
+        }), py::arg("band_model"), py::arg("registrations"), py::arg("basis"), py::arg("options") = py::none(),
+             "The same on a placed detector: each sub-band camera through its sub-band model's registration (sub_band_registrations; "
+             "each modelled at its centre), the registrations' dark hole the pixels compared")
         .def_property_readonly("options", &Calibration::options, "the data weights, prior and search settings in use")
         .def_property_readonly("band_model", &Calibration::band_model, "over a band, the band with the calibrated aberrations")
         .def_property_readonly("cameras", &Calibration::camera_count, "images per exposure: 1, or one per sub-band")

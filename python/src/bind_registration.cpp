@@ -29,6 +29,8 @@ void bind_registration(py::module_& m) {
             const FocalPosition f = p.lambda_d(col, row);
             return std::make_tuple(f.x, f.y);
         }, py::arg("col"), py::arg("row"), "the optics' focal-plane position (x, y in λ/D) a detector position sees")
+        .def("at_wavelength_ratio", &DetectorPlacement::at_wavelength_ratio, py::arg("ratio"),
+             "the same detector seen at `ratio` times the wavelength: star and rotation kept, ratio times the pixels per λ/D")
         .def("detector_grid", &DetectorPlacement::detector_grid, py::arg("rows"), py::arg("cols"),
              "the detector's own grid: images from this detector, and dark holes drawn on them, live on it")
         .def_readonly("star", &DetectorPlacement::star)

@@ -377,3 +377,45 @@ def test_a_charge_2_vortex_and_four_quadrants_cancel_a_clear_circular_pupil_and_
     assert vortex < 1e-8 and quadrants < 1e-6 and odd > 1e3 * vortex
     with pytest.raises(dh.Error, match="PhaseMaskModel fpm: expected a darkhole.VortexMask or a darkhole.FourQuadrantMask"):
         dh.PhaseMaskModel(grid, detector, pupil, stop, 2.15, dm)
+
+
+def test_over_a_band_each_sub_bands_registration_reads_the_placed_detector_at_that_wavelength(tiny):
+    model, probes = tiny["truth_model"], tiny["probes"]
+    grid, flat = model.focal_grid, model.flat_command()
+    band = dh.PolychromaticModel(model, dh.Band.uniform(model.wavelength_m, 0.10, 3))
+    placement = dh.DetectorPlacement.of(grid).moved(0.3, -0.2, math.radians(0.5))
+    hole = dh.half_dark_hole(placement.detector_grid(48, 48), inner_edge=2.85, depth=3.0, width=8.0)
+    registrations = dh.sub_band_registrations(band, placement, hole)
+    assert len(registrations) == 3
+    # the truth at each sub-band's wavelength built here: that wavelength's model on the detector at its own sampling
+    ratios = [band.sub_band_model(b).wavelength_m / model.wavelength_m for b in range(3)]
+    truths = [dh.on_placed_detector(band.sub_band_model(b), placement.at_wavelength_ratio(ratios[b]), 48, 48) for b in range(3)]
+    assert truths[2].placement.pixels_per_lambda_d == pytest.approx(ratios[2] * placement.pixels_per_lambda_d, rel=1e-14)
+    pixels = hole.indices()
+    for b in range(3):
+        exact = truths[b].detector_field(flat).flatten(order="F")[pixels]
+        resampled = registrations[b].resample(band.sub_band_model(b).detector_field(flat))
+        assert np.linalg.norm(resampled - exact) < 1e-4 * np.linalg.norm(exact)
+
+    class PlacedCameras:
+        """A camera per sub-band on the placed detector: a cube of the sub-bands' images."""
+
+        focal_grid = placement.detector_grid(48, 48)
+
+        def image(self, command):
+            return np.stack([t.normalized_intensity(command) for t in truths])
+
+    estimate = dh.BandPairwiseEstimator(band, hole, registrations, probes).estimate(PlacedCameras(), flat)
+    weights = dh.sub_band_weights(band.band)
+    true = np.concatenate([math.sqrt(weights[b]) * truths[b].detector_field(flat).flatten(order="F")[pixels] for b in range(3)])
+    usable = np.asarray(estimate.valid)
+    assert usable.mean() > 0.9
+    assert np.linalg.norm(estimate.field[usable] - true[usable]) < 1e-2 * np.linalg.norm(true[usable])
+    g = dh.band_jacobian(band, registrations, flat)
+    assert g.matrix.shape[0] == 3 * len(pixels)
+    assert np.abs(dh.relinearization(band, registrations)(flat).matrix - g.matrix).max() <= 1e-12 * np.abs(g.matrix).max()
+    assert np.abs(dh.model_field(band, registrations)(flat) - true).max() < 1e-4 * np.abs(true).max()
+    calibration = dh.ModelCalibration(band, registrations, dh.CalibrationBasis.finer_than(model.dm(), model.entrance_amplitude, 2))
+    assert calibration.cameras == 3
+    with pytest.raises(dh.Error, match="band_jacobian registrations"):
+        dh.band_jacobian(band, registrations[:2], flat)

@@ -94,8 +94,6 @@ expect_failure(bench_drift_negative "[instrument]\nkind = \"files\"\noutbox = \"
                "bench_drift_negative.toml:6: simulated_bench.drift_wavefront_nm: expected a drift of 0 to 100 nm rms of the entrance wavefront")
 expect_failure(maintenance_broadband "[optics]\nbandwidth_nm = 167\n[estimator]\nmode = \"broadband\"\n[maintenance]\nenabled = true\n"
                "maintenance_broadband.toml:6: maintenance.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
-expect_failure(files_over_band_placed "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[simulated_bench]\noffset_x_px = 0.3\n"
-               "files_over_band_placed.toml:8: simulated_bench.offset_x_px: expected 0 over a band \\(the registration of a placed detector is monochromatic\\)")
 expect_failure(files_over_band_frames "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"x.fits\"\n"
                "files_over_band_frames.toml:7: calibration_frames: expected no \\[calibration_frames\\] over a band")
 expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"
@@ -108,8 +106,10 @@ expect_failure(centring_one_pattern "[centring]\nbefore_loop = true\npatterns = 
                "centring_one_pattern.toml:3: centring.patterns: expected at least 2 patterns \\(their scatter is the measurement's uncertainty\\)")
 expect_failure(centring_spots_off_detector "[centring]\nbefore_loop = true\npatterns = [[19, 10, 0], [10, 10, 90]]\n"
                "centring_spots_off_detector.toml:3: centring.patterns: expected \\[cycles per pupil, amplitude nm, angle degrees\\] rows: 0 < cycles < 16.7")
-expect_failure(centring_over_band "[optics]\nbandwidth_nm = 54\n[centring]\nbefore_loop = true\n"
-               "centring_over_band.toml:4: centring.before_loop: expected no centring over a band")
+expect_failure(centring_over_band_broadband "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[centring]\nbefore_loop = true\n"
+               "centring_over_band_broadband.toml:6: centring.before_loop: expected no centring with \\[estimator\\] mode = \"broadband\"")
+expect_failure(centring_over_band_wavelengths "[optics]\nbandwidth_nm = 54\n[calibration]\nenabled = true\nsub_band_model = \"wavelengths\"\n[centring]\nbefore_loop = true\n"
+               "centring_over_band_wavelengths.toml:5: calibration.sub_band_model: expected \"centre\" with \\[centring\\]")
 expect_failure(centring_junk_placement "[centring]\nplacement_file = \"junk.fits\"\n"
                "junk.fits: expected a JSON placement")
 expect_failure(frames_in_process "[calibration_frames]\nbackground_file = \"small_pupil.fits\"\n"

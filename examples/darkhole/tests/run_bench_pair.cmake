@@ -19,7 +19,10 @@
 # written first by `simulate-bench --frames`; the run calibrates them ([calibration_frames]). The PSF frame is of the
 # unaberrated optics, the simulation's own reference (a bench's frame through its aberrations makes normalised intensity
 # relative to their lower peak, and the loop's path differs by that factor): the records must be the in-process run's
-# (the same noise draws) to 1 %, scaled by the measured off-axis peak.
+# (the same noise draws) to 1 %, scaled by the measured off-axis peak. MODE=band_centre: the band's bench session
+# (three sub-band cameras here), its detector shifted and turned; the run centres on each sub-band camera's spots and
+# calibrates every sub-band's model through its registration: the same placement checks, each sub-band's sampling
+# within 0.5 % of scaling with λ, the maps written, and the final intensity within 2x of the in-process run's.
 # Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
 cmake_policy(SET CMP0054 NEW)  # quoted strings are strings
 file(REMOVE_RECURSE ${WORK})
@@ -28,7 +31,7 @@ set(small --set optics.pupil_pixels=64 --set detector.pixels=64 --set control.mo
 # The configuration calibrates its model from the bench's images. MODE=placement keeps that (the fit through the
 # registration on a shifted, turned detector); the other modes test the exchange itself, and a calibration would
 # triple their time and turn the last bits a command map's round trip changes into 1e-6 of the records (L-BFGS).
-if(NOT MODE STREQUAL "placement")
+if(NOT MODE STREQUAL "placement" AND NOT MODE STREQUAL "band_centre")
   list(APPEND small --set calibration.enabled=false)
 endif()
 set(truth phase_rms_nm=50 amplitude_rms=0.05 seed=3 remove_tip_tilt=true)
@@ -39,8 +42,13 @@ foreach(t IN LISTS truth)
   list(APPEND in_process_truth --set aberrations.${t})
 endforeach()
 set(bench ${PROGRAM} simulate-bench ${CONFIG} --set optics.pupil_pixels=64 --set detector.pixels=64)
+if(MODE STREQUAL "band_centre")
+  set(band --set control.subbands=3 --set optics.wavelengths=3)
+  list(APPEND small ${band})
+  list(APPEND bench ${band})
+endif()
 set(folders --set instrument.outbox=\"${WORK}/outbox\" --set instrument.inbox=\"${WORK}/inbox\")
-if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement" OR MODE STREQUAL "band_centre")
   list(APPEND small --set control.iterations=4)
   if(MODE STREQUAL "centre")
     # the two-DM bench with two 21 x 21 DMs, not re-linearised: a decomposition of its 2748 actuators costs about 20 s
@@ -138,6 +146,20 @@ endif()
 if(NOT results STREQUAL "0;0")
   message(FATAL_ERROR "exit codes ${results} (bench;loop):\n${out}\n${err}")
 endif()
+if(MODE STREQUAL "band_centre")
+  file(READ ${placement_json} placement_text)
+  string(JSON cameras LENGTH "${placement_text}" sub_bands)
+  string(JSON departure GET "${placement_text}" lambda_scaling_largest_departure)
+  execute_process(COMMAND awk "BEGIN { print (${departure} < 0.005) ? 1 : 0 }" OUTPUT_VARIABLE scales OUTPUT_STRIP_TRAILING_WHITESPACE)
+  if(NOT cameras EQUAL 3 OR NOT scales)
+    message(FATAL_ERROR "placement.json has ${cameras} sub-band measurements (expected 3), the sampling departing ${departure} from λ-scaling:\n${placement_text}")
+  endif()
+  file(READ ${WORK}/out/summary.json summary)
+  string(JSON calibrated GET "${summary}" iterations 1 calibrated)
+  if(NOT calibrated OR NOT EXISTS ${WORK}/out/calibrated_phase_nm.fits)
+    message(FATAL_ERROR "the band's run behind files did not calibrate after iteration 1 and write its maps:\n${out}")
+  endif()
+endif()
 if(MODE STREQUAL "placement")
   file(READ ${WORK}/out/summary.json summary)
   string(JSON from GET "${summary}" centring read_from)
@@ -150,7 +172,7 @@ if(MODE STREQUAL "placement")
     message(FATAL_ERROR "the run behind files did not calibrate after iteration 1 and write its maps:\n${out}")
   endif()
 endif()
-if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement" OR MODE STREQUAL "band_centre")
   file(READ ${placement_json} placement_text)
   string(JSON dx GET "${placement_text}" star_offset_from_array_centre_px 0)
   string(JSON dy GET "${placement_text}" star_offset_from_array_centre_px 1)
@@ -192,7 +214,7 @@ if(MODE STREQUAL "counts")
   message(STATUS "${frames_out}\n${out}")
   return()
 endif()
-if(MODE STREQUAL "centre" OR MODE STREQUAL "placement")
+if(MODE STREQUAL "centre" OR MODE STREQUAL "placement" OR MODE STREQUAL "band_centre")
   string(JSON a GET "${through_files}" final_mean_normalized_intensity)
   string(JSON b GET "${in_process}" final_mean_normalized_intensity)
   execute_process(COMMAND awk "BEGIN { print (${a} < 2 * ${b}) ? 1 : 0 }" OUTPUT_VARIABLE deep OUTPUT_STRIP_TRAILING_WHITESPACE)

@@ -122,24 +122,40 @@ Jacobian band_jacobian(const PolychromaticModel<C>& model, const std::vector<Reg
                                           [&](std::size_t b) { return jacobian(model.sub_band_model(b), registrations[b], command); });
 }
 
-/// `radial_weights` for the rows of `band_jacobian`: each sub-band's dark-hole pixels on its own sampling, the
-/// rings given in λ/D at the reference wavelength (a pixel r λ₀/D from the star is r·λ₀/λ from it in λ/D).
-template <ChromaticCoronagraph C>
-Vector band_radial_weights(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<RadialWeight>& rings) {
+namespace detail {
+
+/// `radial_weights` of each sub-band's dark hole, `region_of(b)` on that sub-band's sampling, stacked.
+template <ChromaticCoronagraph C, class F>
+Vector stacked_radial_weights(const PolychromaticModel<C>& model, const std::vector<RadialWeight>& rings, F&& region_of) {
     std::vector<Vector> parts;
     Eigen::Index rows = 0;
     for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
-        const OpticalModel<C>& m = model.sub_band_model(b);
-        const double scale = model.reference().wavelength_m() / m.wavelength_m();
+        const double scale = model.reference().wavelength_m() / model.sub_band_model(b).wavelength_m();
         std::vector<RadialWeight> scaled = rings;
         for (RadialWeight& r : scaled) r.inner_lambda_d *= scale, r.outer_lambda_d *= scale;
-        parts.push_back(radial_weights(dark_hole.on(m.focal_grid()), scaled));
+        parts.push_back(radial_weights(region_of(b), scaled));
         rows += parts.back().size();
     }
     Vector out(rows);
     Eigen::Index at = 0;
     for (const Vector& p : parts) out.segment(at, p.size()) = p, at += p.size();
     return out;
+}
+
+}  // namespace detail
+
+/// `radial_weights` for the rows of `band_jacobian`: each sub-band's dark-hole pixels on its own sampling, the
+/// rings given in λ/D at the reference wavelength (a pixel r λ₀/D from the star is r·λ₀/λ from it in λ/D).
+template <ChromaticCoronagraph C>
+Vector band_radial_weights(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<RadialWeight>& rings) {
+    return detail::stacked_radial_weights(model, rings, [&](std::size_t b) { return dark_hole.on(model.sub_band_model(b).focal_grid()); });
+}
+/// The same on a detector each sub-band's model is registered on (`sub_band_registrations`): each registration's
+/// dark hole, on the placed detector at its sub-band's sampling.
+template <ChromaticCoronagraph C>
+Vector band_radial_weights(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations, const std::vector<RadialWeight>& rings) {
+    detail::require_sub_band_registrations(model, registrations, "band_radial_weights registrations");
+    return detail::stacked_radial_weights(model, rings, [&](std::size_t b) { return registrations[b].dark_hole(); });
 }
 
 /// A hook for `LoopOptions::jacobian` over a band: `band_jacobian` around each command it is given, every sub-band's

@@ -154,7 +154,9 @@ Jacobian obtain_jacobian(const ExperimentSpec& x, const OpticalModel<C>& model, 
         }
         report.line("Jacobian: cached file %s does not match this model; recomputing", cached.c_str());
     }
-    if (x.broadband())
+    if (x.broadband() && !x.sub_band_registrations.empty())  // each sub-band's model resampled on the placed detector
+        j = band_jacobian(PolychromaticModel<C>(model, band), x.sub_band_registrations, model.flat_command(), weights);
+    else if (x.broadband())
         j = band_jacobian(PolychromaticModel<C>(model, band), x.dark_hole, model.flat_command(), weights);
     else if (x.registration)  // over the model pixels the detector's dark hole reads, resampled onto it
         j = jacobian(model, *x.registration, model.flat_command(),
@@ -511,7 +513,10 @@ inline DetectorPlacement read_placement(const fs::path& path, const ExperimentSp
 }
 
 /// Satellite spots of [centring]'s patterns on the probing DM, around the flat command, through `instrument`: the
-/// star's pixel, the sampling and the rotation. The spot image and placement.json go into `out`.
+/// star's pixel, the sampling and the rotation. The spot image and placement.json go into `out`. Over a band with a
+/// camera per sub-band each camera's spots are measured at its sub-band's sampling, and the placement is their mean
+/// at the centre wavelength (each sub-band's pixels per λ/D over its wavelength ratio); placement.json then says each
+/// sub-band's, and how far the sampling departs from scaling with λ.
 template <class C, class I>
 json centre_on_spots(const ExperimentSpec& x, const OpticalModel<C>& model, I& instrument, const fs::path& out, Session& report,
                      DetectorPlacement& placement) {
@@ -519,23 +524,93 @@ json centre_on_spots(const ExperimentSpec& x, const OpticalModel<C>& model, I& i
     Vector heights = Vector::Zero(dm.actuator_count());
     for (const CosinePattern& p : x.centring.patterns) heights += cosine_command(dm, p);
     const Vector pattern = model.command_for_dm(heights, x.probe_dm);
-    const Image spots = satellite_spot_image(instrument, model.flat_command(), pattern);
-    // the model's own spots, which the measured ones are fitted with (noiseless, on the model's detector)
     detail::require(model.focal_grid() == x.detector, "centring", "a model imaging on the [detector] grid");
-    SimulatedInstrument own(model);
-    const Image model_spots = satellite_spot_image(own, model.flat_command(), pattern);
-    const SpotMeasurement m = measure_satellite_spots(spots, x.detector, x.centring.patterns, &model_spots);
-    write_fits(out / "satellite_spots.fits", spots, with(focal_header(x), {{"COMMENT", std::string("(I(+c) + I(-c))/2 - I(0), c the patterns"), ""}}));
-    plot_image(out / "satellite_spots.png", spots,
-               {.title = "Satellite spots: (I(+c) + I(-c))/2 - I(0)", .colorbar_label = "normalised intensity", .min = 1e-7, .max = 1e-3,
-                .axes = PlotAxes::of(x.detector)});
+    // the model's own spots, which the measured ones are fitted with (noiseless, on the model's detector)
+    const auto model_spots = [&](const OpticalModel<C>& m) {
+        SimulatedInstrument own(m);
+        return satellite_spot_image(own, m.flat_command(), pattern);
+    };
+    std::vector<Image> spots;  // one per camera
+    std::vector<SpotMeasurement> measured;
+    std::vector<double> ratios;  // each camera's wavelength over the centre's
+    if (x.broadband()) {
+        if constexpr (SubBandInstrument<I>) {
+            const Vector flat = model.flat_command();
+            const std::vector<Image> plus = instrument.images(flat + pattern), minus = instrument.images(flat - pattern), zero = instrument.images(flat);
+            const Band band = x.band();
+            detail::require_count(zero.size(), band.sub_bands().size(), "centring images", "images (one per sub-band camera)");
+            for (std::size_t b = 0; b < zero.size(); ++b) {
+                const double ratio = band.sub_bands()[b].center_m / x.wavelength_m;
+                const OpticalModel<C> at = model.at_wavelength(band.sub_bands()[b].center_m);
+                const Image own = model_spots(at);
+                spots.push_back(0.5 * (plus[b] + minus[b]) - zero[b]);
+                measured.push_back(measure_satellite_spots(spots.back(), at.focal_grid(), x.centring.patterns, &own));
+                ratios.push_back(ratio);
+            }
+        } else {
+            detail::fail<ConfigError>(where(x, "centring"), "an instrument with a camera per sub-band to centre over a band", "one camera");
+        }
+    } else {
+        const Image own = model_spots(model);
+        spots.push_back(satellite_spot_image(instrument, model.flat_command(), pattern));
+        measured.push_back(measure_satellite_spots(spots.back(), x.detector, x.centring.patterns, &own));
+        ratios.push_back(1.0);
+    }
+    // the mean over the cameras, each one's sampling taken to the centre wavelength; its standard error from theirs
+    SpotMeasurement m = measured[measured.size() / 2];
+    const auto count = static_cast<double>(measured.size());
+    if (measured.size() > 1) {
+        m.centre = {0, 0}, m.pixels_per_lambda_d = 0, m.rotation_rad = 0;
+        double ux = 0, uy = 0, us = 0, ur = 0;
+        for (std::size_t b = 0; b < measured.size(); ++b) {
+            const SpotMeasurement& k = measured[b];
+            m.centre.x += k.centre.x / count, m.centre.y += k.centre.y / count;
+            m.pixels_per_lambda_d += k.pixels_per_lambda_d / ratios[b] / count, m.rotation_rad += k.rotation_rad / count;
+            ux += std::pow(k.centre_uncertainty.x, 2), uy += std::pow(k.centre_uncertainty.y, 2);
+            us += std::pow(k.pixels_per_lambda_d_uncertainty / ratios[b], 2), ur += std::pow(k.rotation_uncertainty_rad, 2);
+        }
+        m.centre_uncertainty = {std::sqrt(ux) / count, std::sqrt(uy) / count};
+        m.pixels_per_lambda_d_uncertainty = std::sqrt(us) / count, m.rotation_uncertainty_rad = std::sqrt(ur) / count;
+    }
+    const FitsHeader header = with(focal_header(x), {{"COMMENT", std::string("(I(+c) + I(-c))/2 - I(0), c the patterns"), ""}});
+    if (spots.size() > 1) write_fits(out / "satellite_spots.fits", spots, with(header, {{"COMMENT", std::string("one plane per sub-band camera, bluest first"), ""}}));
+    else write_fits(out / "satellite_spots.fits", spots.front(), header);
+    plot_image(out / "satellite_spots.png", spots.size() > 1 ? weighted_by_sub_band(x.band(), spots) : spots.front(),
+               {.title = spots.size() > 1 ? "Satellite spots over the band: (I(+c) + I(-c))/2 - I(0)" : "Satellite spots: (I(+c) + I(-c))/2 - I(0)",
+                .colorbar_label = "normalised intensity", .min = 1e-7, .max = 1e-3, .axes = PlotAxes::of(x.detector)});
     json j = placement_json(m, x);
+    if (measured.size() > 1) {
+        // the λ-scaling check: each sub-band's sampling over its wavelength ratio is the centre's, for a detector whose
+        // pixels are fixed on the sky
+        json sub_bands = json::array();
+        double worst = 0;
+        for (std::size_t b = 0; b < measured.size(); ++b) {
+            const SpotMeasurement& k = measured[b];
+            const double at_centre = k.pixels_per_lambda_d / ratios[b];
+            worst = std::max(worst, std::abs(at_centre / m.pixels_per_lambda_d - 1));
+            sub_bands.push_back({{"wavelength_nm", ratios[b] * x.wavelength_m * 1e9},
+                                 {"star_px", {k.centre.x, k.centre.y}},
+                                 {"star_px_uncertainty", {k.centre_uncertainty.x, k.centre_uncertainty.y}},
+                                 {"pixels_per_lambda_d", k.pixels_per_lambda_d},
+                                 {"pixels_per_lambda_d_uncertainty", k.pixels_per_lambda_d_uncertainty},
+                                 {"pixels_per_lambda_d_at_centre_wavelength", at_centre},
+                                 {"rotation_deg", k.rotation_rad * 180 / pi},
+                                 {"rotation_deg_uncertainty", k.rotation_uncertainty_rad * 180 / pi}});
+        }
+        j["sub_bands"] = sub_bands;
+        j["lambda_scaling_largest_departure"] = worst;
+        j["combined"] = "star_px, pixels_per_lambda_d (at the centre wavelength) and rotation_deg: the sub-band cameras' means";
+    }
     write_text_file(out / "placement.json", j.dump(2) + "\n");
+    char cameras[160] = "";
+    if (measured.size() > 1)
+        std::snprintf(cameras, sizeof cameras, " (the mean of %zu sub-band cameras, each one's sampling within %.2f %% of scaling with λ)",
+                      measured.size(), 100 * j["lambda_scaling_largest_departure"].get<double>());
     report.line("centring: star at (%+.3f ± %.3f, %+.3f ± %.3f) px from the array centre, %.4f ± %.4f px per λ/D (model %.4f), rotation "
-                "%+.3f ± %.3f°; placement.json in %s", j["star_offset_from_array_centre_px"][0].get<double>(), m.centre_uncertainty.x,
+                "%+.3f ± %.3f°%s; placement.json in %s", j["star_offset_from_array_centre_px"][0].get<double>(), m.centre_uncertainty.x,
                 j["star_offset_from_array_centre_px"][1].get<double>(), m.centre_uncertainty.y, m.pixels_per_lambda_d,
                 m.pixels_per_lambda_d_uncertainty, x.detector.pixels_per_lambda_d(), m.rotation_rad * 180 / pi,
-                m.rotation_uncertainty_rad * 180 / pi, out.c_str());
+                m.rotation_uncertainty_rad * 180 / pi, cameras, out.c_str());
     placement = m.placement();
     return j;
 }
@@ -897,21 +972,34 @@ json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& repor
 
 /// The loop over a band on `instrument` (a camera per sub-band, or one with broadband probing), the controller's
 /// model per sub-band at its centre, the sub-bands' Jacobians stacked; `truth` is the simulation's band (null for a
-/// bench, judged by the images it returns).
+/// bench, judged by the images it returns). With [centring] the sub-band cameras' spots place the detector first,
+/// and every sub-band's model is registered on it.
 template <class R, class C, class I>
-json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
+json run_band_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
                  const std::type_identity_t<PolychromaticModel<C>>* truth, double& jacobian_seconds, bool& reused) {
+    ExperimentSpec x = nominal;  // the dark hole and the registrations follow the placement, when there is one
+    json centring = nullptr;
+    if (x.centring.registers()) centring = place_detector(x, model, instrument, o, report);
+    const std::vector<Registration>& registrations = x.sub_band_registrations;
+    const bool registered = !registrations.empty();
     const Band band = x.band();
     // with [control] jacobian_model = "truth" the controller's band knows the simulation's aberrations (a diagnostic)
     const PolychromaticModel<C> believed(truth && x.control.jacobian_model == "truth" ? truth->reference() : model, band);
     const bool broadband_probes = x.control.estimator_mode == "broadband";
     EfcOptions efc = x.control.efc;
-    if (!x.control.spatial_weights.empty()) efc.pixel_weights = band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
+    if (!x.control.spatial_weights.empty())
+        efc.pixel_weights = registered ? band_radial_weights(believed, registrations, x.control.spatial_weights)
+                                       : band_radial_weights(believed, x.dark_hole, x.control.spatial_weights);
     const std::vector<double> weights = sub_band_weights(band);
     // one set of maps fitted through every sub-band's model to the sub-band cameras' images
     std::optional<ModelCalibration<C>> calibration;
     if (x.control.calibration.enabled) {
         const auto make = [&](const OpticalModel<C>& m, CalibrationBasis basis, const CalibrationOptions& options) {
+            if (registered)  // every detector pixel the model's grid reaches in every sub-band
+                return ModelCalibration<C>(PolychromaticModel<C>(m, band),
+                                           Registration::over_band(m.focal_grid(), detail::detector_band_limit(m), *x.placement,
+                                                                   x.covered_by(m.focal_grid(), *x.placement), x.sub_band_ratios()),
+                                           std::move(basis), options);
             return ModelCalibration<C>(PolychromaticModel<C>(m, band), std::move(basis), options, std::nullopt, x.control.calibration.sub_band_fit);
         };
         calibration.emplace(make(believed.reference(), x.calibration_basis(model), x.control.calibration.options));
@@ -921,8 +1009,8 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
     ModelCalibration<C>* calibrating = calibration ? &*calibration : nullptr;
     // one plan per sub-band for every re-linearisation, of the calibrated band when there is one
     const PolychromaticModel<C>& linearized = calibration ? calibration->band_model() : believed;
-    auto relinearize = band_relinearization(linearized, x.dark_hole, weights);
-    auto field = band_model_field(linearized, x.dark_hole, weights);
+    auto relinearize = registered ? band_relinearization(linearized, registrations, weights) : band_relinearization(linearized, x.dark_hole, weights);
+    auto field = registered ? band_model_field(linearized, registrations, weights) : band_model_field(linearized, x.dark_hole, weights);
     const auto with_controller = [&](auto& controller) -> json {
         report.line("band: %zu sub-bands, %zu simulated wavelengths, %s", band.sub_bands().size(), band.sample_count(),
                     x.control.estimator == "perfect" ? "the true sub-band fields" : broadband_probes ? "broadband probing (one camera)" : "a camera per sub-band");
@@ -959,6 +1047,7 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
             write_invertibility(out, shown.inverse_smallest_singular_value(), x);
             json result = run_loop(x, o, report, model, truth, instrument, estimator, controller, calibrating, out, std::move(relinearize), std::move(field));
             result["flagged_pixels"] = flagged;
+            if (!centring.is_null()) result["centring"] = centring;
             // a filter per sub-band needs a camera per sub-band (the spec refuses maintenance with broadband probing)
             if constexpr (std::is_same_v<std::decay_t<decltype(estimator)>, BandPairwiseEstimator<C>>)
                 if (x.maintenance.enabled && truth)
@@ -970,7 +1059,8 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
             return run(estimator, estimator.broadband());
         }
         if constexpr (SubBandInstrument<I>) {
-            BandPairwiseEstimator estimator(believed, x.dark_hole, x.probes, x.control.pairwise);
+            BandPairwiseEstimator estimator = registered ? BandPairwiseEstimator(believed, x.dark_hole, registrations, x.probes, x.control.pairwise)
+                                                         : BandPairwiseEstimator(believed, x.dark_hole, x.probes, x.control.pairwise);
             return run(estimator, estimator.sub_band(estimator.sub_band_count() / 2));
         } else {  // run_on_instrument refuses it first
             detail::fail<ConfigError>(where(x, "estimator.mode"), "\"broadband\" with an instrument of one camera", "\"per_subband\"");
@@ -978,8 +1068,8 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
     };
     if constexpr (std::is_same_v<R, Tikhonov>)
         if (x.control.method == "adjoint") {
-            AdjointEfc<C> controller(ModelResponse<C>(linearized, x.dark_hole, weights), std::get<Tikhonov>(x.control.regularization), efc,
-                                     x.control.adjoint);
+            AdjointEfc<C> controller(registered ? ModelResponse<C>(linearized, registrations, weights) : ModelResponse<C>(linearized, x.dark_hole, weights),
+                                     std::get<Tikhonov>(x.control.regularization), efc, x.control.adjoint);
             report.line("control: adjoint EFC, no Jacobian formed (%zu actuators, %ld rows over %zu sub-bands)", controller.response().actuators().size(),
                         static_cast<long>(controller.response().rows()), band.sub_bands().size());
             return with_controller(controller);
@@ -989,27 +1079,35 @@ json run_band_on(const ExperimentSpec& x, const RunOptions& o, Session& report, 
     return with_controller(controller);
 }
 
-/// The same on the spec's band: simulated, or the bench behind the spec's folders, whose answer to each command is a
-/// cube of the sub-band cameras' images (or, with broadband probing, one image), told to stop once the loop is done.
+/// The bench behind the spec's folders over its band, its answer to each command a cube of the sub-band cameras'
+/// images (or, with broadband probing, one image), given to `use` as the one instrument type the experiment room
+/// compiles for cameras of a band given from outside; then `use`'s result.
+template <class C, class F>
+auto on_band_files(const ExperimentSpec& x, const OpticalModel<C>& model, Session& report, F&& use) {
+    FileExchangeOptions options = exchange_options(x, model);
+    options.wavelengths = x.sub_band_filter_centres();
+    FileExchangeInstrument files(x.instrument.outbox, x.instrument.inbox, x.detector, options);
+    report.line("bench behind files over the band: commands to %s, %s from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
+                options.wavelengths.empty() ? "images" : "cubes of sub-band images", x.instrument.inbox.c_str(), x.instrument.timeout_s);
+    std::optional<LinearCommandMap> map = x.command_map;
+    FunctionInstrument instrument(x.detector, [&files, map](const Vector& command) { return files.images(map ? (*map)(command) : command); },
+                                  x.camera_weights());
+    instrument.count = [&files] { return files.images_taken(); };
+    instrument.resume = [&files](long images) { files.resume_after(images); };
+    return use(instrument, files);
+}
+
+/// The same on the spec's band: simulated, or the bench behind the spec's folders (`on_band_files`), told to stop
+/// once the loop is done.
 template <class R, class C>
 json run_band_with(const ExperimentSpec& x, const RunOptions& o, Session& report, const OpticalModel<C>& model, double& jacobian_seconds,
                    bool& reused) {
-    if (x.instrument.files()) {
-        FileExchangeOptions options = exchange_options(x, model);
-        options.wavelengths = x.sub_band_filter_centres();
-        FileExchangeInstrument files(x.instrument.outbox, x.instrument.inbox, x.detector, options);
-        report.line("bench behind files over the band: commands to %s, %s from %s (waiting at most %.0f s for each)", x.instrument.outbox.c_str(),
-                    options.wavelengths.empty() ? "images" : "cubes of sub-band images", x.instrument.inbox.c_str(), x.instrument.timeout_s);
-        // the one instrument type the experiment room compiles for cameras of a band given from outside
-        std::optional<LinearCommandMap> map = x.command_map;
-        FunctionInstrument instrument(x.detector, [&files, map](const Vector& command) { return files.images(map ? (*map)(command) : command); },
-                                      x.camera_weights());
-        instrument.count = [&files] { return files.images_taken(); };
-        instrument.resume = [&files](long images) { files.resume_after(images); };
-        json result = run_band_on<R>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
-        files.stop_bench();
-        return result;
-    }
+    if (x.instrument.files())
+        return on_band_files(x, model, report, [&](auto& instrument, FileExchangeInstrument& files) {
+            json result = run_band_on<R>(x, o, report, model, instrument, nullptr, jacobian_seconds, reused);
+            files.stop_bench();
+            return result;
+        });
     BroadbandInstrument instrument = simulated_band_instrument(x, model);
     return run_band_on<R>(x, o, report, model, instrument, &instrument.truth(), jacobian_seconds, reused);
 }
@@ -1113,10 +1211,20 @@ template <class C>
 void centre_command(const RunOptions& o, Prepared<C> setup) {
     auto& [x, model] = setup;
     Session report(o);
-    if (x.control.estimator == "perfect" || x.broadband())
-        detail::fail<ConfigError>(where(x, "centring"), "a monochromatic pair-wise configuration to centre ([optics] bandwidth_nm = 0, "
-                                  "[estimator] kind = \"pairwise\")", x.broadband() ? "a band" : "the perfect estimator");
+    if (x.control.estimator == "perfect" || (x.broadband() && x.control.estimator_mode == "broadband"))
+        detail::fail<ConfigError>(where(x, "centring"), "a pair-wise configuration with a camera per sub-band to centre ([estimator] kind = "
+                                  "\"pairwise\", over a band mode = \"per_subband\")", x.broadband() ? "broadband probing" : "the perfect estimator");
     DetectorPlacement placement;
+    if (x.broadband()) {
+        const fs::path out = open_output(o, x);
+        if (x.instrument.files()) {
+            on_band_files(x, model, report, [&](auto& instrument, FileExchangeInstrument&) { return centre_on_spots(x, model, instrument, out, report, placement); });
+        } else {
+            BroadbandInstrument instrument = simulated_band_instrument(x, model);
+            centre_on_spots(x, model, instrument, out, report, placement);
+        }
+        return;
+    }
     if (x.instrument.files()) {
         FileExchangeInstrument instrument(x.instrument.outbox, x.instrument.inbox, x.detector, exchange_options(x, model));
         const fs::path out = open_output(o, x);
@@ -1267,13 +1375,16 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
                     misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
     ServedImages served;
-    if (x.broadband()) {  // the spec refuses a placed detector over a band: the registration is monochromatic
-        BroadbandInstrument instrument(PolychromaticModel<C>(truth, x.band()),
-                                       x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band, sb.noise, sb.drift);
+    const BandCamera cameras = x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band;
+    const DetectorPlacement placement = DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
+    if (x.broadband() && misplaced) {  // every wavelength's exact transform to the placed detector
+        BroadbandInstrument instrument(PolychromaticModel<PlacedDetector<C>>(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), x.band()),
+                                       cameras, sb.noise, sb.drift);
+        served = serve(instrument);
+    } else if (x.broadband()) {
+        BroadbandInstrument instrument(PolychromaticModel<C>(truth, x.band()), cameras, sb.noise, sb.drift);
         served = serve(instrument);
     } else if (misplaced) {
-        const DetectorPlacement placement =
-            DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
         SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise, sb.drift);
         served = serve(instrument);
     } else {

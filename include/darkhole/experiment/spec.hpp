@@ -325,22 +325,51 @@ struct ExperimentSpec {
     std::optional<DetectorPlacement> placement = {};
     /// The model's resampling on the placed detector.
     std::optional<Registration> registration = {};
+    /// Over a band with a camera per sub-band: each sub-band model's resampling on the placed detector, in the band's
+    /// order (`sub_band_registrations`).
+    std::vector<Registration> sub_band_registrations = {};
 
     /// The grid the images arrive on: the model's `detector`, or the placed one.
     [[nodiscard]] FocalGrid image_grid() const { return registration ? registration->dark_hole().grid() : detector; }
     /// Registers `model` on the detector `p` describes: the dark hole is drawn again on its grid, and the placement
     /// becomes part of what the Jacobian depends on.
+    /// Over a band with a camera per sub-band, `p` is the placement at the centre wavelength, and each sub-band's
+    /// model is registered on the detector at its own sampling (`sub_band_registrations`).
     template <class C>
     void place_detector(const DetectorPlacement& p, const OpticalModel<C>& model) {
         // the pixels of the dark hole the model's grid reaches (with the resampling's margin)
         const FocalGrid placed = p.detector_grid(detector.rows(), detector.cols());
-        dark_hole = dark_hole_shape.draw(placed) & Registration::coverable_region(model.focal_grid(), p, placed);
+        dark_hole = dark_hole_shape.draw(placed) & covered_by(model.focal_grid(), p);
         if (dark_hole.empty())
             detail::fail<ConfigError>("[dark_hole]", "a dark hole with pixels on the placed detector that the model's grid covers", "an empty region");
         registration = Registration::of(model, p, dark_hole);
+        sub_band_registrations.clear();
+        if (const std::vector<double> ratios = sub_band_ratios(); !ratios.empty())
+            sub_band_registrations = Registration::over_band(model.focal_grid(), detail::detector_band_limit(model), p, dark_hole, ratios);
         placement = p;
         model_description["placement"] = {{"star_px", {p.star.x, p.star.y}}, {"pixels_per_lambda_d", p.pixels_per_lambda_d},
                                           {"rotation_rad", p.rotation_rad}};
+    }
+
+    /// Over a band with a camera per sub-band: each sub-band model's wavelength over the centre wavelength, in the
+    /// band's order; empty otherwise.
+    [[nodiscard]] std::vector<double> sub_band_ratios() const {
+        std::vector<double> ratios;
+        if (sub_band_filter_centres().empty()) return ratios;
+        const Band simulated = band();  // kept: a range over a temporary's member would dangle
+        for (const SubBand& sub : simulated.sub_bands()) ratios.push_back(sub.center_m / wavelength_m);
+        return ratios;
+    }
+    /// The pixels of the detector placed by `p` whose resampling stencils fall inside `model_grid`, in every sub-band
+    /// over a band (each sees both grids at its own sampling).
+    [[nodiscard]] Region covered_by(const FocalGrid& model_grid, const DetectorPlacement& p) const {
+        const FocalGrid placed = p.detector_grid(detector.rows(), detector.cols());
+        Region covered = Registration::coverable_region(model_grid, p, placed);
+        for (const double r : sub_band_ratios()) {
+            const DetectorPlacement seen = p.at_wavelength_ratio(r);
+            covered = covered & Registration::coverable_region(model_grid.at_wavelength_ratio(r), seen, seen.detector_grid(detector.rows(), detector.cols())).on(placed);
+        }
+        return covered;
     }
 
     /// The coronagraph: `LyotCoronagraph` for the opaque disk, `PhaseMaskCoronagraph<AnyPhaseMask>` for both phase

@@ -914,13 +914,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                    {"bad_pixels", simulated.bad_pixels}, {"defects_seed", simulated.defects_seed},
                                    {"nd_transmission", simulated.nd_transmission}, {"psf_exposure_s", simulated.psf_exposure_s},
                                    {"psf_through_aberrations", simulated.psf_through_aberrations}});
-        // over a band the bench answers with a cube of sub-band images, normalised, on a detector where the model puts it
-        if (bandwidth_nm > 0) {
-            if (simulated.counts) sb_s.fail("counts", "false over a band (calibration frames are monochromatic)", "true");
-            for (const auto& [key, value] : {std::pair{"offset_x_px", simulated.offset_x_px}, std::pair{"offset_y_px", simulated.offset_y_px},
-                                             std::pair{"rotation_deg", simulated.rotation_deg}})
-                if (value != 0) sb_s.fail(key, "0 over a band (the registration of a placed detector is monochromatic)", std::to_string(value));
-        }
+        // over a band the bench answers with a cube of sub-band images, normalised
+        if (bandwidth_nm > 0 && simulated.counts) sb_s.fail("counts", "false over a band (calibration frames are monochromatic)", "true");
     }
     std::optional<LinearCommandMap> command_map;
     if (const toml::node* node = cfg.table().get("command_map")) {
@@ -1011,8 +1006,11 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
         if (centring.patterns.size() < 2) cen_s.fail("patterns", "at least 2 patterns (their scatter is the measurement's uncertainty)", "1");
     }
     if (centring.registers()) {
-        if (bandwidth_nm > 0) cen_s.fail(centring.before_loop ? "before_loop" : "placement_file",
-                                         "no centring over a band ([optics] bandwidth_nm = 0: the registration is monochromatic)", "a band");
+        // over a band each sub-band camera's spots give its sampling, and each sub-band's model is registered
+        if (bandwidth_nm > 0 && control.estimator_mode == "broadband")
+            cen_s.fail(centring.before_loop ? "before_loop" : "placement_file",
+                       "no centring with [estimator] mode = \"broadband\" (one image of the whole band: each wavelength's spots land elsewhere)",
+                       "\"broadband\"");
         if (control.estimator == "perfect")
             cen_s.fail(centring.before_loop ? "before_loop" : "placement_file",
                        "no centring with [estimator] kind = \"perfect\" (it reads the simulation's field on the model's own grid)", "\"perfect\"");
@@ -1063,6 +1061,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                                                                 sub_band_fit_names));
     if (cal.sub_band_fit == SubBandFit::wavelengths && !(cal.enabled && bandwidth_nm > 0))
         cal_s.fail("sub_band_model", "\"centre\" unless enabled = true over a band ([optics] bandwidth_nm above 0)", "\"wavelengths\"");
+    if (cal.sub_band_fit == SubBandFit::wavelengths && centring.registers())
+        cal_s.fail("sub_band_model", "\"centre\" with [centring] (each sub-band camera is registered at its sub-band's centre)", "\"wavelengths\"");
     // the images' own noise sets the fit's weights; saturated and bad pixels stay out of it as out of the estimate
     if (noise.peak_photons_per_second > 0) {
         co.peak_photons = noise.peak_photons_per_second * noise.exposure_s;

@@ -142,7 +142,7 @@ inline const std::vector<std::pair<std::string_view, std::string_view>>& config_
         {"calibration_frames.psf_exposure_s", "exposure of the PSF frame [s]"},
         {"calibration_frames.nd_transmission", "transmission of the neutral density the PSF frame is taken through"},
         {"calibration_frames.exposure_s", "exposure of the science images [s] (counts are divided by it)"},
-        {"centring.before_loop", "centre before the loop and register the model on the result (placement.json in the output)"},
+        {"centring.before_loop", "centre before the loop and register the model on the result (placement.json in the output); over a band each sub-band camera's spots are measured and every sub-band's model registered"},
         {"centring.placement_file", "or: use the placement an earlier `darkhole centre` wrote (not with before_loop)"},
         {"centring.patterns", "[cycles per pupil, amplitude nm, angle degrees] of each cosine put on the probing DM, all at once; its satellite spots give the star, the sampling and the rotation"},
         {"calibration.enabled", "calibrate the controller's model (absent: false); writes calibrated_phase_nm.fits, calibrated_log_amplitude.fits"},
