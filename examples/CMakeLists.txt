@@ -143,12 +143,12 @@ if(DARKHOLE_BUILD_TESTS)
   # a detector shifted and turned is found by centring (in the run, or by darkhole centre before it); a bench in counts
   # is calibrated with its frames. The centring in the run is the two-DM bench's (both DMs registered, DM 2 out of the
   # pupil, each command carrying both DMs' ranges). Over a band (band_centre) each sub-band camera's spots are measured,
-  # and every sub-band's model is registered and calibrated.
-  foreach(mode map timeout resume centre placement counts band_centre)
+  # and every sub-band's model is registered and calibrated; band_counts calibrates each sub-band camera's counts.
+  foreach(mode map timeout resume centre placement counts band_centre band_counts)
     set(config sphere_file_bench)
     if(mode STREQUAL "centre")
       set(config sphere_file_bench_two_dms)
-    elseif(mode STREQUAL "band_centre")
+    elseif(mode MATCHES "^band_")
       set(config sphere_file_bench_band)
     endif()
     add_test(NAME darkhole_bench_session_${mode}

@@ -94,8 +94,8 @@ expect_failure(bench_drift_negative "[instrument]\nkind = \"files\"\noutbox = \"
                "bench_drift_negative.toml:6: simulated_bench.drift_wavefront_nm: expected a drift of 0 to 100 nm rms of the entrance wavefront")
 expect_failure(maintenance_broadband "[optics]\nbandwidth_nm = 167\n[estimator]\nmode = \"broadband\"\n[maintenance]\nenabled = true\n"
                "maintenance_broadband.toml:6: maintenance.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
-expect_failure(files_over_band_frames "[optics]\nbandwidth_nm = 54\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"x.fits\"\n"
-               "files_over_band_frames.toml:7: calibration_frames: expected no \\[calibration_frames\\] over a band")
+expect_failure(files_over_band_frames "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[calibration_frames]\nbackground_file = \"x.fits\"\n"
+               "files_over_band_frames.toml:9: calibration_frames: expected \\[calibration_frames\\] over a band with a camera per sub-band")
 expect_failure(command_map_in_process "[command_map]\nfile = \"map.fits\"\n"
                "command_map_in_process.toml:1: command_map: expected \\[command_map\\] only with \\[instrument\\] kind = \"files\"")
 expect_failure(command_map_wrong_size "[instrument]\nkind = \"files\"\noutbox = \"a\"\ninbox = \"b\"\n[command_map]\nfile = \"small_pupil.fits\"\n"

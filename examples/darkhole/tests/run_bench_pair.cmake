@@ -23,6 +23,10 @@
 # (three sub-band cameras here), its detector shifted and turned; the run centres on each sub-band camera's spots and
 # calibrates every sub-band's model through its registration: the same placement checks, each sub-band's sampling
 # within 0.5 % of scaling with λ, the maps written, and the final intensity within 2x of the in-process run's.
+# MODE=band_counts: the band's bench in counts (each sub-band camera its own flat, dark rate and bad pixels, its
+# share of the photons), its frames cubes written by `simulate-bench --frames`: each camera's measured off-axis peak
+# must be its share of the photons, and the records the in-process run's to 1 % (without bad pixels, which would
+# leave pixels out of one side only).
 # Inputs: PROGRAM, FITS_TOOL, CONFIG, WORK, MODE, IMAGES.
 cmake_policy(SET CMP0054 NEW)  # quoted strings are strings
 file(REMOVE_RECURSE ${WORK})
@@ -42,7 +46,7 @@ foreach(t IN LISTS truth)
   list(APPEND in_process_truth --set aberrations.${t})
 endforeach()
 set(bench ${PROGRAM} simulate-bench ${CONFIG} --set optics.pupil_pixels=64 --set detector.pixels=64)
-if(MODE STREQUAL "band_centre")
+if(MODE STREQUAL "band_centre" OR MODE STREQUAL "band_counts")
   set(band --set control.subbands=3 --set optics.wavelengths=3)
   list(APPEND small ${band})
   list(APPEND bench ${band})
@@ -66,11 +70,16 @@ if(MODE STREQUAL "timeout" OR MODE STREQUAL "resume")
   set(bench_goes_away --set simulated_bench.images=${IMAGES})
   list(APPEND folders --set instrument.timeout_s=3)
 endif()
-if(MODE STREQUAL "counts")
+if(MODE STREQUAL "counts" OR MODE STREQUAL "band_counts")
   set(photons 1e9)
   list(APPEND bench_truth --set simulated_bench.counts=true --set simulated_bench.photons_per_second=${photons}
        --set simulated_bench.psf_through_aberrations=false)
   list(APPEND in_process_truth --set noise.photons_per_second=${photons})
+  if(MODE STREQUAL "band_counts")
+    # no bad pixels: a NaN in any camera leaves that pixel out of the band's image and of its estimate, which moves
+    # the loop's path by design (with the default ones, 9 % apart at iteration 2)
+    list(APPEND bench_truth --set simulated_bench.bad_pixels=0)
+  endif()
   execute_process(COMMAND ${bench} --frames ${WORK}/frames ${bench_truth}
                   RESULT_VARIABLE rc OUTPUT_VARIABLE frames_out ERROR_VARIABLE frames_err)
   if(NOT rc EQUAL 0)
@@ -196,19 +205,34 @@ if(NOT rc EQUAL 0)
 endif()
 file(READ ${WORK}/out/summary.json through_files)
 file(READ ${WORK}/in_process/summary.json in_process)
-if(MODE STREQUAL "counts")
-  string(JSON peak GET "${through_files}" calibration_frames peak_counts_per_second)
+if(MODE STREQUAL "counts" OR MODE STREQUAL "band_counts")
+  if(MODE STREQUAL "band_counts")
+    # each camera's peak is its sub-band's share of the photons (a third each: a flat spectrum over equal sub-bands),
+    # which makes its images that sub-band's normalised intensity
+    foreach(b RANGE 2)
+      string(JSON peak GET "${through_files}" calibration_frames peak_counts_per_second ${b})
+      execute_process(COMMAND awk "BEGIN { d = ${peak} / (${photons} / 3) - 1; if (d < 0) d = -d; print (d < 1e-6) ? 1 : 0 }"
+                      OUTPUT_VARIABLE share OUTPUT_STRIP_TRAILING_WHITESPACE)
+      if(NOT share)
+        message(FATAL_ERROR "camera ${b}'s off-axis peak is ${peak} counts/s, not a third of ${photons}:\n${out}")
+      endif()
+    endforeach()
+    set(scale 1)
+  else()
+    string(JSON peak GET "${through_files}" calibration_frames peak_counts_per_second)
+    set(scale "${peak} / ${photons}")
+  endif()
   string(JSON iterations LENGTH "${through_files}" iterations)
   math(EXPR last "${iterations} - 1")
   foreach(i RANGE ${last})
     string(JSON a GET "${through_files}" iterations ${i} measured_mean_normalized_intensity)
     string(JSON b GET "${in_process}" iterations ${i} measured_mean_normalized_intensity)
-    execute_process(COMMAND awk "BEGIN { d = (${a} * ${peak} / ${photons} - ${b}) / ${b}; if (d < 0) d = -d; printf \"%.4f\", d }"
+    execute_process(COMMAND awk "BEGIN { d = (${a} * ${scale} - ${b}) / ${b}; if (d < 0) d = -d; printf \"%.4f\", d }"
                     OUTPUT_VARIABLE d OUTPUT_STRIP_TRAILING_WHITESPACE)
     execute_process(COMMAND awk "BEGIN { print (${d} < 0.01) ? 1 : 0 }" OUTPUT_VARIABLE same OUTPUT_STRIP_TRAILING_WHITESPACE)
-    message(STATUS "iteration ${i}: ${a} from counts (x ${peak} / ${photons} for the measured peak), ${b} normalised: ${d} apart")
+    message(STATUS "iteration ${i}: ${a} from counts (x ${scale} for the measured peak), ${b} normalised: ${d} apart")
     if(NOT same)
-      message(FATAL_ERROR "iteration ${i}: ${a} from counts, ${b} from normalised images (peak ${peak} counts/s for ${photons})\n${out}")
+      message(FATAL_ERROR "iteration ${i}: ${a} from counts, ${b} from normalised images (x ${scale} for the measured peak)\n${out}")
     endif()
   endforeach()
   message(STATUS "${frames_out}\n${out}")

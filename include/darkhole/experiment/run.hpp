@@ -604,7 +604,7 @@ json centre_on_spots(const ExperimentSpec& x, const OpticalModel<C>& model, I& i
     write_text_file(out / "placement.json", j.dump(2) + "\n");
     char cameras[160] = "";
     if (measured.size() > 1)
-        std::snprintf(cameras, sizeof cameras, " (the mean of %zu sub-band cameras, each one's sampling within %.2f %% of scaling with λ)",
+        std::snprintf(cameras, sizeof cameras, " (the mean of %zu sub-band cameras, each one's sampling within %.4f %% of scaling with λ)",
                       measured.size(), 100 * j["lambda_scaling_largest_departure"].get<double>());
     report.line("centring: star at (%+.3f ± %.3f, %+.3f ± %.3f) px from the array centre, %.4f ± %.4f px per λ/D (model %.4f), rotation "
                 "%+.3f ± %.3f°%s; placement.json in %s", j["star_offset_from_array_centre_px"][0].get<double>(), m.centre_uncertainty.x,
@@ -975,11 +975,8 @@ json run_with(const ExperimentSpec& nominal, const RunOptions& o, Session& repor
 /// bench, judged by the images it returns). With [centring] the sub-band cameras' spots place the detector first,
 /// and every sub-band's model is registered on it.
 template <class R, class C, class I>
-json run_band_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
-                 const std::type_identity_t<PolychromaticModel<C>>* truth, double& jacobian_seconds, bool& reused) {
-    ExperimentSpec x = nominal;  // the dark hole and the registrations follow the placement, when there is one
-    json centring = nullptr;
-    if (x.centring.registers()) centring = place_detector(x, model, instrument, o, report);
+json run_band_loop(ExperimentSpec& x, const json& centring, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
+                   const std::type_identity_t<PolychromaticModel<C>>* truth, double& jacobian_seconds, bool& reused) {
     const std::vector<Registration>& registrations = x.sub_band_registrations;
     const bool registered = !registrations.empty();
     const Band band = x.band();
@@ -1077,6 +1074,62 @@ json run_band_on(const ExperimentSpec& nominal, const RunOptions& o, Session& re
     // with [control] jacobian_model = "truth" the Jacobian knows the simulation's aberrations
     Efc<R> controller(obtain_jacobian(x, believed.reference(), o, report, jacobian_seconds, reused), std::get<R>(x.control.regularization), efc);
     return with_controller(controller);
+}
+
+/// `run_band_loop` on `instrument`, centred first if [centring] says so; behind [calibration_frames] each sub-band
+/// camera's counts are calibrated with its own frames and its sub-band's off-axis peak (the brightest-pixel fraction
+/// of that sub-band's model where the star falls at its sampling), before the centring and again once it has placed
+/// the detector.
+template <class R, class C, class I>
+json run_band_on(const ExperimentSpec& nominal, const RunOptions& o, Session& report, const OpticalModel<C>& model, I& instrument,
+                 const std::type_identity_t<PolychromaticModel<C>>* truth, double& jacobian_seconds, bool& reused) {
+    ExperimentSpec x = nominal;  // the dark hole and the registrations follow the placement, when there is one
+    json centring = nullptr;
+    if (!x.frames) {
+        if (x.centring.registers()) centring = place_detector(x, model, instrument, o, report);
+        return run_band_loop<R>(x, centring, o, report, model, instrument, truth, jacobian_seconds, reused);
+    }
+    if constexpr (SubBandInstrument<I>) {
+        const Band band = x.band();
+        std::vector<OpticalModel<C>> sub_band_models;
+        for (const SubBand& sub : band.sub_bands()) sub_band_models.push_back(model.at_wavelength(sub.center_m));
+        detail::require_count(x.frames->cameras.size(), sub_band_models.size(), "[calibration_frames]", "frames (one set per sub-band camera)");
+        const auto calibrated = [&](const ExperimentSpec& e) {
+            const DetectorPlacement p = e.placement ? *e.placement : DetectorPlacement::of(e.detector);
+            std::vector<DetectorCalibration> calibrations;
+            for (std::size_t b = 0; b < sub_band_models.size(); ++b) {
+                const double ratio = band.sub_bands()[b].center_m / e.wavelength_m;
+                calibrations.push_back(e.frames->cameras[b].calibration(brightest_pixel_fraction(sub_band_models[b], p.at_wavelength_ratio(ratio))));
+            }
+            const double exposure = e.frames->exposure_s;
+            FunctionInstrument out(e.detector, [&instrument, calibrations, exposure](const Vector& command) {
+                std::vector<Image> raw = instrument.images(command);
+                detail::require_count(raw.size(), calibrations.size(), "the bench's images", "images (one per sub-band camera)");
+                for (std::size_t b = 0; b < raw.size(); ++b) raw[b] = calibrations[b].normalize(raw[b], exposure);
+                return raw;
+            }, x.camera_weights());
+            // the bench's count, and a resumed run's, go through to it
+            if constexpr (requires { instrument.images_taken(); }) out.count = [&instrument] { return instrument.images_taken(); };
+            if constexpr (requires { instrument.resume_after(0L); }) out.resume = [&instrument](long images) { instrument.resume_after(images); };
+            return std::pair{std::move(out), std::move(calibrations)};
+        };
+        if (x.centring.registers()) {
+            auto before = calibrated(x);
+            centring = place_detector(x, model, before.first, o, report);
+        }
+        auto [calibrated_instrument, calibrations] = calibrated(x);
+        json peaks = json::array();
+        long bad = 0;
+        for (const DetectorCalibration& c : calibrations) peaks.push_back(c.peak().counts_per_second), bad += static_cast<long>((c.bad_pixels() != 0).count());
+        report.line("calibration frames: each sub-band camera's images in counts over %.3g s; off-axis peaks %s counts per second (through ND "
+                    "%.3g for %.3g s), %ld bad pixels over the cameras", x.frames->exposure_s, peaks.dump().c_str(), x.frames->nd_transmission,
+                    x.frames->psf_exposure_s, bad);
+        json result = run_band_loop<R>(x, centring, o, report, model, calibrated_instrument, truth, jacobian_seconds, reused);
+        result["calibration_frames"] = {{"peak_counts_per_second", peaks}, {"bad_pixels", bad}, {"exposure_s", x.frames->exposure_s}};
+        return result;
+    } else {  // the spec refuses frames with one camera over a band
+        detail::fail<ConfigError>(where(x, "calibration_frames"), "a camera per sub-band for calibration frames over a band", "one camera");
+    }
 }
 
 /// The bench behind the spec's folders over its band, its answer to each command a cube of the sub-band cameras'
@@ -1266,49 +1319,76 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
     // for a map of full column rank)
     std::optional<Eigen::ColPivHouseholderQR<Eigen::MatrixXd>> unmap;
     if (x.command_map) unmap.emplace(x.command_map->matrix());
-    // a detector in counts: a flat, a dark rate, bad pixels (hot and dead, alternately), one count per photon
+    // a detector in counts: a flat, a dark rate, bad pixels (hot and dead, alternately), one count per photon; over a
+    // band each sub-band camera its own, and its share of the light
     const Eigen::Index rows = x.detector.rows(), cols = x.detector.cols();
-    Image flat = Image::Ones(rows, cols), dark = Image::Constant(rows, cols, sb.dark_counts_per_s), bad = Image::Zero(rows, cols);
+    const std::vector<double> shares = x.camera_weights();
+    const std::size_t cameras = shares.size();
+    std::vector<Image> flat(cameras, Image::Ones(rows, cols)), dark(cameras, Image::Constant(rows, cols, sb.dark_counts_per_s)),
+        bad(cameras, Image::Zero(rows, cols));
     if (sb.counts) {
         std::mt19937_64 rng(sb.defects_seed);
         std::normal_distribution<double> normal;
-        for (Eigen::Index i = 0; i < flat.size(); ++i) flat(i) = 1 + sb.flat_rms * normal(rng), dark(i) *= std::max(0.0, 1 + 0.1 * normal(rng));
-        std::uniform_int_distribution<Eigen::Index> pick(0, flat.size() - 1);
-        for (long k = 0; k < sb.bad_pixels;) {
-            const Eigen::Index i = pick(rng);
-            if (bad(i) == 0) bad(i) = k++ % 2 == 0 ? 1 : 2;  // 1: hot, 2: dead
+        for (std::size_t c = 0; c < cameras; ++c) {
+            for (Eigen::Index i = 0; i < flat[c].size(); ++i) flat[c](i) = 1 + sb.flat_rms * normal(rng), dark[c](i) *= std::max(0.0, 1 + 0.1 * normal(rng));
+            std::uniform_int_distribution<Eigen::Index> pick(0, flat[c].size() - 1);
+            for (long k = 0; k < sb.bad_pixels;) {
+                const Eigen::Index i = pick(rng);
+                if (bad[c](i) == 0) bad[c](i) = k++ % 2 == 0 ? 1 : 2;  // 1: hot, 2: dead
+            }
         }
     }
     const double rate = sb.noise.peak_photons_per_second;
-    const auto in_counts = [&](const Image& normalized, double exposure_s, double transmission) {
-        Image counts = (normalized * (rate * transmission) * flat + dark) * exposure_s;
+    const auto in_counts = [&](const Image& normalized, double exposure_s, double transmission, std::size_t c) {
+        Image counts = (normalized * (rate * (cameras > 1 ? shares[c] : 1.0) * transmission) * flat[c] + dark[c]) * exposure_s;
         for (Eigen::Index i = 0; i < counts.size(); ++i)
-            if (bad(i) != 0) counts(i) = bad(i) == 1 ? 6.5e4 : 0.0;
+            if (bad[c](i) != 0) counts(i) = bad[c](i) == 1 ? 6.5e4 : 0.0;
         return counts;
     };
+    // the bench's own off-axis PSF, through its aberrations; or the unaberrated one the simulation's normalised
+    // intensity is relative to
+    const auto off_axis_psf = [&](const auto& bench) {
+        return sb.psf_through_aberrations ? Image((bench.coronagraph().off_axis_field(bench.entrance_field(bench.flat_command())) * bench.field_scale()).abs2())
+                                          : Image(bench.off_axis_psf());
+    };
     const auto serve = [&](auto& instrument) {
-        if constexpr (!requires { instrument.truth().coronagraph(); }) {
-            // over a band: no frames in counts (the spec refuses [simulated_bench] counts = true with a band)
-            if (o.frames) detail::fail<ConfigError>("--frames", "a monochromatic bench ([optics] bandwidth_nm = 0) for calibration frames", "a band");
-        } else if (o.frames) {
+        if (o.frames) {
             // what the bench team measures: the dark rate with the source off, the flat, the bad pixels, and the off-axis
-            // PSF (the star off the mask) through the neutral density, where the star falls on this detector
+            // PSF (the star off the mask) through the neutral density, where the star falls on this detector; over a band
+            // a cube of each, a plane per sub-band camera (its PSF its sub-band's light, each wavelength's peak 1)
             fs::create_directories(*o.frames);
-            // the bench's own off-axis PSF, through its aberrations; or the unaberrated one the simulation's normalised
-            // intensity is relative to
-            const auto& bench = instrument.truth();
-            const Image psf = sb.psf_through_aberrations
-                                  ? Image((bench.coronagraph().off_axis_field(bench.entrance_field(bench.flat_command())) * bench.field_scale()).abs2())
-                                  : bench.off_axis_psf();
-            const FitsHeader common = {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
-            write_fits(*o.frames / "background.fits", dark, with(common, {{"BUNIT", std::string("counts/s"), "dark rate, source off"}}));
-            write_fits(*o.frames / "flat.fits", flat, with(common, {{"BUNIT", std::string("relative response"), ""}}));
-            write_fits(*o.frames / "bad_pixels.fits", Image((bad != 0).cast<double>()), with(common, {{"BUNIT", std::string("1: bad"), ""}}));
-            write_fits(*o.frames / "off_axis_psf.fits", in_counts(psf, sb.psf_exposure_s, sb.nd_transmission),
-                       with(common, {{"BUNIT", std::string("counts"), "off-axis PSF, star off the mask"},
-                                     {"EXPTIME", sb.psf_exposure_s, "exposure [s]"}, {"NDTRANS", sb.nd_transmission, "neutral-density transmission"}}));
-            report.line("simulated bench: calibration frames in %s (background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits); the "
-                        "true off-axis PSF's brightest pixel is %.5f of the unaberrated peak", o.frames->c_str(), psf.maxCoeff());
+            std::vector<Image> psf;
+            if constexpr (requires { instrument.truth().coronagraph(); }) {
+                psf.push_back(off_axis_psf(instrument.truth()));
+            } else {
+                const auto& band = instrument.truth();
+                for (std::size_t b = 0; b < band.sub_band_count(); ++b) {
+                    const SubBand& sub = band.band().sub_bands()[b];
+                    Image sum = Image::Zero(rows, cols);
+                    for (std::size_t k = 0; k < sub.samples.size(); ++k) sum += sub.samples[k].weight / sub.weight() * off_axis_psf(band.sample_models(b)[k]);
+                    psf.push_back(std::move(sum));
+                }
+            }
+            std::vector<Image> psf_counts, bad_map;
+            for (std::size_t c = 0; c < cameras; ++c)
+                psf_counts.push_back(in_counts(psf[c], sb.psf_exposure_s, sb.nd_transmission, c)), bad_map.push_back((bad[c] != 0).cast<double>());
+            FitsHeader common = {{"CFGHASH", x.config_hash, "FNV-1a of the configuration"}};
+            if (cameras > 1) common.push_back({"COMMENT", std::string("one plane per sub-band camera, bluest first"), ""});
+            const auto write = [&](const char* name, const std::vector<Image>& planes, const FitsHeader& header) {
+                if (planes.size() == 1) write_fits(*o.frames / name, planes.front(), header);
+                else write_fits(*o.frames / name, planes, header);
+            };
+            write("background.fits", dark, with(common, {{"BUNIT", std::string("counts/s"), "dark rate, source off"}}));
+            write("flat.fits", flat, with(common, {{"BUNIT", std::string("relative response"), ""}}));
+            write("bad_pixels.fits", bad_map, with(common, {{"BUNIT", std::string("1: bad"), ""}}));
+            write("off_axis_psf.fits", psf_counts,
+                  with(common, {{"BUNIT", std::string("counts"), "off-axis PSF, star off the mask"},
+                                {"EXPTIME", sb.psf_exposure_s, "exposure [s]"}, {"NDTRANS", sb.nd_transmission, "neutral-density transmission"}}));
+            double brightest = 0;
+            for (const Image& p : psf) brightest = std::max(brightest, p.maxCoeff());
+            report.line("simulated bench: calibration frames in %s (background.fits, flat.fits, bad_pixels.fits, off_axis_psf.fits%s); the "
+                        "true off-axis PSF's brightest pixel is %.5f of the unaberrated peak", o.frames->c_str(),
+                        cameras > 1 ? ", each a cube of the sub-band cameras' frames" : "", brightest);
         }
         if (!serving) return ServedImages{};
         const Eigen::Index expected = x.command_map ? x.command_map->outputs() : model.actuator_count();
@@ -1367,7 +1447,7 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
             if constexpr (requires { instrument.images(heights); }) planes = instrument.images(heights);
             else planes.push_back(instrument.image(heights));
             if (sb.counts)
-                for (Image& image : planes) image = in_counts(image, sb.noise.exposure_s, 1.0);
+                for (std::size_t c = 0; c < planes.size(); ++c) planes[c] = in_counts(planes[c], sb.noise.exposure_s, 1.0, c);
             return misbehave(command, std::move(planes));
         });
     };
@@ -1375,14 +1455,14 @@ void simulate_bench_command(const RunOptions& o, Prepared<C> setup) {
         report.line("simulated bench: commands from %s, images to %s%s%s", o.outbox.c_str(), o.inbox.c_str(),
                     misplaced ? " (its detector shifted and turned as [simulated_bench] says)" : "", sb.counts ? ", in counts" : "");
     ServedImages served;
-    const BandCamera cameras = x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band;
+    const BandCamera camera_kind = x.control.estimator_mode == "broadband" ? BandCamera::broadband : BandCamera::per_sub_band;
     const DetectorPlacement placement = DetectorPlacement::of(x.detector).moved(sb.offset_x_px, sb.offset_y_px, sb.rotation_deg * pi / 180);
     if (x.broadband() && misplaced) {  // every wavelength's exact transform to the placed detector
         BroadbandInstrument instrument(PolychromaticModel<PlacedDetector<C>>(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), x.band()),
-                                       cameras, sb.noise, sb.drift);
+                                       camera_kind, sb.noise, sb.drift);
         served = serve(instrument);
     } else if (x.broadband()) {
-        BroadbandInstrument instrument(PolychromaticModel<C>(truth, x.band()), cameras, sb.noise, sb.drift);
+        BroadbandInstrument instrument(PolychromaticModel<C>(truth, x.band()), camera_kind, sb.noise, sb.drift);
         served = serve(instrument);
     } else if (misplaced) {
         SimulatedInstrument instrument(on_placed_detector(truth, placement, x.detector.rows(), x.detector.cols()), sb.noise, sb.drift);

@@ -123,6 +123,9 @@ struct CalibrationFrames {
     double nd_transmission = 0.0;
     /// Exposure of the science images, seconds.
     double exposure_s = 0.0;
+    /// Over a band with a camera per sub-band: each camera's frames, in the band's order (the planes of the frame
+    /// cubes; a single frame is every camera's); empty for one camera.
+    std::vector<CalibrationFrames> cameras = {};
     /// The calibration, the off-axis peak rate measured from `psf` with the brightest-pixel fraction the model
     /// predicts for where the star falls on the pixels.
     [[nodiscard]] DetectorCalibration calibration(double peak_fraction) const {

@@ -915,7 +915,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
                                    {"nd_transmission", simulated.nd_transmission}, {"psf_exposure_s", simulated.psf_exposure_s},
                                    {"psf_through_aberrations", simulated.psf_through_aberrations}});
         // over a band the bench answers with a cube of sub-band images, normalised
-        if (bandwidth_nm > 0 && simulated.counts) sb_s.fail("counts", "false over a band (calibration frames are monochromatic)", "true");
+        if (bandwidth_nm > 0 && simulated.counts && control.estimator_mode == "broadband")
+            sb_s.fail("counts", "false with [estimator] mode = \"broadband\" (over a band the frames are each sub-band camera's)", "true");
     }
     std::optional<LinearCommandMap> command_map;
     if (const toml::node* node = cfg.table().get("command_map")) {
@@ -941,20 +942,31 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
         if (!instrument.files())
             detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "[calibration_frames] only with [instrument] kind = \"files\" "
                                       "(a simulation's images are normalised already)", "kind = \"simulated\"");
-        if (bandwidth_nm > 0)
-            detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "no [calibration_frames] over a band (the frames are of one "
-                                      "camera; the bench sends each sub-band's images normalised)", "[optics] bandwidth_nm above 0");
+        if (bandwidth_nm > 0 && control.estimator_mode == "broadband")
+            detail::fail<ConfigError>(cfg.where(*node, "calibration_frames"), "[calibration_frames] over a band with a camera per sub-band "
+                                      "([estimator] mode = \"per_subband\": each camera's frames, its sub-band's PSF)", "mode = \"broadband\"");
+        // over a band a frame file is a cube with a plane per sub-band camera, or one frame every camera shares
+        const std::size_t cameras = bandwidth_nm > 0 ? static_cast<std::size_t>(control.subbands) : 1;
+        std::vector<std::vector<Image>> planes;  // per frame key, per camera
         const Section fr_s(cfg, "calibration_frames", {"background_file", "flat_file", "bad_pixel_file", "psf_file", "psf_exposure_s",
                                                        "nd_transmission", "exposure_s"});
         CalibrationFrames f;
         json fj;
         const auto frame = [&](const std::string& key, bool required) {
             const auto path = required ? std::optional(fr_s.required_file(key, "(a frame on the [detector] grid)")) : fr_s.file(key);
+            planes.emplace_back(cameras);
             if (!path) return Image();
             FitsData data = read_fits(*path);
-            if (data.planes.size() != 1 || data.planes[0].rows() != detector.rows() || data.planes[0].cols() != detector.cols())
-                detail::fail<FileError>(path->string(), "one " + std::to_string(detector.rows()) + " x " + std::to_string(detector.cols()) +
-                                        " frame on the [detector] grid");
+            const std::string size = std::to_string(detector.rows()) + " x " + std::to_string(detector.cols());
+            // a PSF is each sub-band's own; the detector's frames may be one every camera shares
+            bool fits = (data.planes.size() == 1 && (cameras == 1 || key != "psf_file")) || (cameras > 1 && data.planes.size() == cameras);
+            for (const Image& p : data.planes) fits = fits && p.rows() == detector.rows() && p.cols() == detector.cols();
+            if (!fits)
+                detail::fail<FileError>(path->string(), cameras == 1 ? "one " + size + " frame on the [detector] grid"
+                                        : key == "psf_file" ? "a cube of " + std::to_string(cameras) + " " + size + " frames, each sub-band camera's off-axis PSF in the band's order"
+                                                            : "one " + size + " frame every sub-band camera shares, or a cube of " + std::to_string(cameras) +
+                                                                  " (one per camera, in the band's order)");
+            for (std::size_t b = 0; b < cameras; ++b) planes.back()[b] = data.planes[data.planes.size() == 1 ? 0 : b];
             fj[key] = path->string();
             fj[key + "_digest"] = detail::file_digest(*path);
             if (key == "psf_file") {  // its exposure and neutral density, when the file says them
@@ -974,8 +986,15 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
         if (f.psf_exposure_s <= 0) fr_s.fail("psf_exposure_s", "the PSF frame's exposure in s (here, or EXPTIME in its file)", "neither");
         if (f.nd_transmission <= 0) fr_s.fail("nd_transmission", "the PSF frame's neutral-density transmission (here, or NDTRANS in its file)", "neither");
         if (f.exposure_s <= 0) fr_s.fail("exposure_s", "the exposure in s of every image the bench sends", "nothing");
+        if (cameras > 1)
+            for (std::size_t b = 0; b < cameras; ++b) {
+                CalibrationFrames c = f;
+                c.background_rate = planes[0][b], c.flat = planes[1][b], c.bad_pixels = planes[2][b], c.psf = planes[3][b];
+                f.cameras.push_back(std::move(c));
+            }
         // every frame is checked now, before anything is written (the peak fraction comes with the model)
         (void)f.calibration(1.0);
+        for (const CalibrationFrames& c : f.cameras) (void)c.calibration(1.0);
         fj.update({{"psf_exposure_s", f.psf_exposure_s}, {"nd_transmission", f.nd_transmission}, {"exposure_s", f.exposure_s}});
         all["calibration_frames"] = fj;
         frames = std::move(f);
