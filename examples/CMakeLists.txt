@@ -265,5 +265,6 @@ if(DARKHOLE_BUILD_TESTS)
                        darkhole_run_band darkhole_run_sphere_paper_broadband example_file_bench_simulator_through_files
                        darkhole_run_sphere_internal_half darkhole_run_sphere_vlt_half darkhole_run_lab_vortex_half darkhole_run_large_two_dm_vortex
                        darkhole_bench_session_placement  # 57 s since it calibrates, and the last test to end on 2026-12-21
+                       darkhole_bench_session_band_centre darkhole_bench_session_band_counts  # 163 s and 59 s, the last to end on 2026-12-25
                        PROPERTIES COST 5000)
 endif()

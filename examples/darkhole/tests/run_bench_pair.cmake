@@ -47,7 +47,9 @@ foreach(t IN LISTS truth)
 endforeach()
 set(bench ${PROGRAM} simulate-bench ${CONFIG} --set optics.pupil_pixels=64 --set detector.pixels=64)
 if(MODE STREQUAL "band_centre" OR MODE STREQUAL "band_counts")
-  set(band --set control.subbands=3 --set optics.wavelengths=3)
+  # three sub-bands of a wavelength each, a 21 x 21 DM (under the sanitizers the SPHERE DM's took 163 s)
+  set(band --set control.subbands=3 --set optics.wavelengths=3 --set dm.actuators_across=21 --set dm.pitch=0.05 "--set" "dm.dead_actuators=[]"
+      --set probes.ring_radius=7 --set dark_hole.width_lambda_d=16)
   if(MODE STREQUAL "band_centre")
     # one calibration (after iteration 1, at most 40 iterations): the test is of the registrations it fits through
     list(APPEND band --set calibration.iterations=40 --set calibration.every=0)
