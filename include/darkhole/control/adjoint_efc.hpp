@@ -62,11 +62,9 @@ public:
         requires ChromaticCoronagraph<C>
         : band_(&model) {
         detail::require_count(weights.size(), model.sub_band_count(), "ModelResponse weights", "weights (one per sub-band)");
-        detail::require_count(registrations.size(), model.sub_band_count(), "ModelResponse registrations", "registrations (one per sub-band)");
+        detail::require_sub_band_registrations(model, registrations, "ModelResponse registrations");
         for (std::size_t b = 0; b < weights.size(); ++b) {
             detail::require(std::isfinite(weights[b]) && weights[b] >= 0, "ModelResponse weights", "non-negative weights", weights[b]);
-            detail::require(registrations[b].model_region().grid() == model.sub_band_model(b).focal_grid(), "ModelResponse registrations",
-                            "each sub-band model's registration, in the band's order (sub_band_registrations)");
             parts_.push_back({{}, registrations[b], std::sqrt(weights[b]), {}});
         }
         set_columns(model.reference());

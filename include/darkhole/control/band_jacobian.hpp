@@ -98,19 +98,6 @@ Jacobian band_jacobian(const PolychromaticModel<C>& model, const Region& dark_ho
     });
 }
 
-namespace detail {
-
-/// Checks that `registrations` are the sub-band models' of `model`, one each in the band's order.
-template <ChromaticCoronagraph C>
-void require_sub_band_registrations(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations, const char* argument) {
-    require_count(registrations.size(), model.sub_band_count(), argument, "registrations (one per sub-band, sub_band_registrations)");
-    for (std::size_t b = 0; b < registrations.size(); ++b)
-        require(registrations[b].model_region().grid() == model.sub_band_model(b).focal_grid(), argument,
-                "each sub-band model's registration, in the band's order (sub_band_registrations)");
-}
-
-}  // namespace detail
-
 /// The same on a detector each sub-band's model is registered on (`sub_band_registrations`): each sub-band's
 /// Jacobian over its registration's model region, resampled at the detector's dark-hole pixels.
 template <ChromaticCoronagraph C>

@@ -109,9 +109,7 @@ private:
         : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
         // one probe height for the whole band: each sub-band's own rule would give each its own probes
         detail::require(!options.adaptive.enabled, "BandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
-        if (registrations)
-            detail::require_count(registrations->size(), model.sub_band_count(), "BandPairwiseEstimator registrations",
-                                  "registrations (one per sub-band, sub_band_registrations)");
+        if (registrations) detail::require_sub_band_registrations(model, *registrations, "BandPairwiseEstimator registrations");
         for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
             const OpticalModel<C>& m = model.sub_band_model(b);
             if (registrations) {

@@ -504,12 +504,9 @@ public:
                      CalibrationOptions options = {})
         requires ChromaticCoronagraph<C>
         : ModelCalibration(band.reference(), std::move(basis), std::move(options), detail::CalibrationPixels(detail::reference_region(band, registrations)), true) {
+        detail::require_sub_band_registrations(band, registrations, "ModelCalibration registrations");
         set_band(band, SubBandFit::centre);
-        for (std::size_t b = 0; b < registrations.size(); ++b) {
-            detail::require(registrations[b].model_region().grid() == band.sub_band_model(b).focal_grid(), "ModelCalibration registrations",
-                            "each sub-band model's registration, in the band's order (sub_band_registrations)");
-            camera_pixels_.emplace_back(registrations[b]);
-        }
+        for (const Registration& r : registrations) camera_pixels_.emplace_back(r);
         build_patch_imaging();
         build_single_precision();
     }

@@ -123,6 +123,19 @@ private:
     std::vector<std::vector<OpticalModel<C>>> samples_;
 };
 
+namespace detail {
+
+/// Checks that `registrations` are the sub-band models' of `model`, one each in the band's order.
+template <ChromaticCoronagraph C>
+void require_sub_band_registrations(const PolychromaticModel<C>& model, const std::vector<Registration>& registrations, const char* argument) {
+    require_count(registrations.size(), model.sub_band_count(), argument, "registrations (one per sub-band, sub_band_registrations)");
+    for (std::size_t b = 0; b < registrations.size(); ++b)
+        require(registrations[b].model_region().grid() == model.sub_band_model(b).focal_grid(), argument,
+                "each sub-band model's registration, in the band's order (sub_band_registrations)");
+}
+
+}  // namespace detail
+
 /// Each sub-band model's registration on one detector placed by `placement` (given at the band's reference
 /// wavelength), `dark_hole` on its detector grid: see `Registration::over_band`.
 template <ChromaticCoronagraph C>
