@@ -1,6 +1,7 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <limits>
 
 #include "darkhole/darkhole.hpp"
 #include "sphere_fixture.hpp"
@@ -251,6 +252,44 @@ TEST_CASE("sub_band_estimate: one sub-band's values and flags out of a stacked e
     CHECK_THROWS_WITH_AS(sub_band_estimate(stacked, 0, {0.2, 0.2, 0.2, 0.4}), doctest::Contains("sub_band_estimate stacked"), Error);
 }
 
+TEST_CASE("adaptive probes over a band: one scale for every sub-band, by the rule on the probes' intensity weighted by the band's light") {
+    const auto bench = test::small_sphere();
+    const auto model = bench.aplc_model();
+    const PolychromaticModel<LyotCoronagraph> poly(model, Band::uniform(sphere::wavelength_m, 0.1, 3));
+    const Region dark_hole = test::small_half_dark_hole(bench.detector);
+    const std::vector<Vector> probes = probes_below_obstruction(model.dm(), 0.20, 20e-9);
+    // control weights other than the light's: the rule weighs by the light, as the dark hole's mean does
+    BandPairwiseEstimator adaptive(poly, dark_hole, probes, {.adaptive = {.enabled = true, .reference = 1e-5, .min_scale = 0.05}}, {0.7, 0.2, 0.1});
+    // I₀ from estimators with the given heights: each sub-band's mean probe intensity, weighted by its share of the light
+    const BandPairwiseEstimator fixed(poly, dark_hole, probes);
+    double light = 0, nominal = 0;
+    for (const SubBand& sub : poly.band().sub_bands()) light += sub.weight();
+    for (std::size_t b = 0; b < 3; ++b)
+        nominal += poly.band().sub_bands()[b].weight() / light * fixed.sub_band(b).probe_fields().cwiseAbs2().mean();
+    const double mean = 1e-10, expected = std::sqrt(std::sqrt(mean * 1e-5) / nominal);
+    REQUIRE(expected > 0.05);
+    REQUIRE(expected < 1.0);
+    CHECK(adaptive.probe_scale() == 1.0);
+    adaptive.follow_intensity(mean);
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12));
+    for (std::size_t b = 0; b < 3; ++b) {
+        CHECK(adaptive.sub_band(b).probe_scale() == adaptive.probe_scale());
+        CHECK((adaptive.sub_band(b).probes()[1] - expected * probes[1]).norm() <= 1e-12 * probes[1].norm());
+        // the probe fields recomputed at the new heights: a 20 nm poke (0.15 rad) is nearly linear, its intensity as the height squared
+        CHECK(adaptive.sub_band(b).probe_fields().cwiseAbs2().mean() ==
+              doctest::Approx(expected * expected * fixed.sub_band(b).probe_fields().cwiseAbs2().mean()).epsilon(0.01));
+    }
+    adaptive.follow_intensity(std::numeric_limits<double>::quiet_NaN());
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12));
+    adaptive.follow_intensity(1e-20);
+    CHECK(adaptive.probe_scale() == 0.05);
+    BandPairwiseEstimator off(poly, dark_hole, probes);
+    off.follow_intensity(mean);
+    CHECK(off.probe_scale() == 1.0);
+    PairwiseEstimator single(model, dark_hole, probes);
+    CHECK_THROWS_WITH_AS(single.set_probe_scale(0.0), doctest::Contains("set_probe_scale"), Error);
+}
+
 TEST_CASE("band control and estimation refuse bad input with a message naming the argument") {
     const auto bench = test::small_sphere();
     const auto model = bench.aplc_model();
@@ -267,8 +306,6 @@ TEST_CASE("band control and estimation refuse bad input with a message naming th
     moved.command(3) = 1e-9;
     CHECK_THROWS_WITH_AS(stack_sub_bands({j, moved}, {0.5, 0.5}), doctest::Contains("same DM command"), Error);
     const std::vector<Vector> probes = probes_on_ring(model.dm(), 4, 12, 50e-9);
-    CHECK_THROWS_WITH_AS(BandPairwiseEstimator(poly, dark_hole, probes, {.adaptive = {.enabled = true}}),
-                         doctest::Contains("BandPairwiseEstimator options"), Error);
     CHECK_THROWS_WITH_AS(BandPairwiseEstimator(poly, dark_hole.on(FocalGrid(2.0, 64)), probes), doctest::Contains("BandPairwiseEstimator dark_hole"),
                          Error);
     CHECK_THROWS_WITH_AS(BroadbandPairwiseEstimator(poly, dark_hole, probes, {.adaptive = {.enabled = true}}),

@@ -74,6 +74,8 @@ expect_failure(calibration_enabled_type "[calibration]\nenabled = \"yes\"\n"
                "calibration_enabled_type.toml:2: calibration.enabled: expected true or false, got a string")
 expect_failure(adaptive_scale "[probes]\nadaptive = true\nadaptive_min_scale = 1.5\n"
                "adaptive_scale.toml:3: probes.adaptive_min_scale: expected a fraction of the probe height in \\(0, 1\\], got 1.5")
+expect_failure(adaptive_broadband "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[probes]\nadaptive = true\n"
+               "adaptive_broadband.toml:6: probes.adaptive: expected false with \\[estimator\\] mode = \"broadband\"")
 expect_failure(band_with_calibration "[optics]\nbandwidth_nm = 54\n[estimator]\nmode = \"broadband\"\n[calibration]\nenabled = true\n"
                "band_with_calibration.toml:6: calibration.enabled: expected false with \\[estimator\\] mode = \"broadband\"")
 expect_failure(charge_with_disk "[fpm]\nkind = \"opaque_disk\"\ncharge = 2\n"

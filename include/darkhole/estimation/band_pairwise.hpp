@@ -43,6 +43,19 @@ public:
     }
     /// The probe commands (heights, m), the same in every sub-band.
     [[nodiscard]] const std::vector<Vector>& probes() const { return estimators_.front().probes(); }
+    /// The factor the given probes are scaled by (1 unless adaptive).
+    [[nodiscard]] double probe_scale() const { return estimators_.front().probe_scale(); }
+    /// Adaptive probes over the band: one scale for every sub-band (the probes are one set of DM commands), by the
+    /// rule of `AdaptiveProbes` with the band's mean intensity and the sub-bands' nominal probe intensities weighted
+    /// by their light; nothing if adaptive probes are off or the intensity is not a finite number.
+    void follow_intensity(double mean_intensity) {
+        if (!adaptive_.enabled || !std::isfinite(mean_intensity)) return;
+        const std::vector<double> light = sub_band_weights(band_);
+        double nominal = 0;
+        for (std::size_t b = 0; b < estimators_.size(); ++b) nominal += light[b] * estimators_[b].nominal_probe_intensity();
+        const double scale = adaptive_.scale_for(mean_intensity, nominal);
+        for (PairwiseEstimator<C>& e : estimators_) e.set_probe_scale(scale);
+    }
     /// Pixels whose estimate can be used, sub-band by sub-band (the rows of the band's Jacobian).
     [[nodiscard]] Eigen::Array<bool, Eigen::Dynamic, 1> usable() const {
         Eigen::Array<bool, Eigen::Dynamic, 1> out(static_cast<Eigen::Index>(estimators_.size()) * dark_hole_.count());
@@ -106,9 +119,10 @@ public:
 private:
     BandPairwiseEstimator(const PolychromaticModel<C>& model, const Region& dark_hole, const std::vector<Registration>* registrations,
                           std::vector<Vector> probes, PairwiseOptions options, std::vector<double> weights)
-        : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm) {
-        // one probe height for the whole band: each sub-band's own rule would give each its own probes
-        detail::require(!options.adaptive.enabled, "BandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
+        : dark_hole_(dark_hole), band_(model.band()), weights_(sub_band_weights(model.band(), std::move(weights))), follow_dm_(options.follow_dm),
+          adaptive_(options.adaptive) {
+        // one probe height for the whole band (`follow_intensity`): each sub-band's own rule would give each its own probes
+        options.adaptive.enabled = false;
         if (registrations) detail::require_sub_band_registrations(model, *registrations, "BandPairwiseEstimator registrations");
         for (std::size_t b = 0; b < model.sub_band_count(); ++b) {
             const OpticalModel<C>& m = model.sub_band_model(b);
@@ -129,6 +143,7 @@ private:
     Band band_;
     std::vector<double> weights_;
     bool follow_dm_;
+    AdaptiveProbes adaptive_;
     std::vector<PairwiseEstimator<C>> estimators_;
     std::vector<double> wavelength_ratios_;  // each sub-band's centre over the reference wavelength
 };
@@ -180,7 +195,7 @@ private:
         return out;
     }
     static PairwiseOptions checked(PairwiseOptions options) {
-        detail::require(!options.adaptive.enabled, "BroadbandPairwiseEstimator options", "fixed probe heights (adaptive probes are monochromatic)");
+        detail::require(!options.adaptive.enabled, "BroadbandPairwiseEstimator options", "fixed probe heights (adaptive probes over a band take a camera per sub-band)");
         return options;
     }
     template <class A>

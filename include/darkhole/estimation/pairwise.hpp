@@ -33,6 +33,12 @@ struct AdaptiveProbes {
     double min_scale = 0.1;
     /// The largest scale of the probes' heights.
     double max_scale = 1.0;
+    /// The scale s for a dark hole of mean `mean_intensity` and probes of mean model intensity `nominal_intensity` at
+    /// their given heights.
+    [[nodiscard]] double scale_for(double mean_intensity, double nominal_intensity) const {
+        const double target = std::sqrt(std::max(mean_intensity, 0.0) * reference);
+        return std::clamp(std::sqrt(target / nominal_intensity), min_scale, max_scale);
+    }
 };
 
 /// Tuning of the pair-wise estimator.
@@ -326,15 +332,21 @@ public:
     /// `AdaptiveProbes`) and recomputes the probe fields if the scale changed; nothing if adaptive probes are off
     /// or the intensity is not a finite number.
     void follow_intensity(double mean_intensity) {
-        const AdaptiveProbes& ad = options_.adaptive;
-        if (!ad.enabled || !std::isfinite(mean_intensity)) return;
-        const double target = std::sqrt(std::max(mean_intensity, 0.0) * ad.reference);
-        const double scale = std::clamp(std::sqrt(target / nominal_intensity_), ad.min_scale, ad.max_scale);
+        if (!options_.adaptive.enabled || !std::isfinite(mean_intensity)) return;
+        set_probe_scale(options_.adaptive.scale_for(mean_intensity, nominal_intensity_));
+    }
+    /// Scales the given probes by `scale` (over a band, every sub-band's estimator takes the band's one scale) and
+    /// recomputes the probe fields if it changed.
+    void set_probe_scale(double scale) {
+        detail::require(std::isfinite(scale) && scale > 0, "PairwiseEstimator::set_probe_scale scale", "a positive finite factor", scale);
         if (scale == probe_scale_) return;
         probe_scale_ = scale;
         for (std::size_t m = 0; m < probes_.size(); ++m) probes_[m] = scale * nominal_probes_[m];
         relinearize(linearized_at_);
     }
+    /// The probes' mean model intensity over the dark hole at their given heights and the flat DM (the I₀ of
+    /// `AdaptiveProbes`).
+    [[nodiscard]] double nominal_probe_intensity() const { return nominal_intensity_; }
     /// Model probe fields P_m over the dark hole's pixels (one column per probe).
     [[nodiscard]] const Eigen::MatrixXcd& probe_fields() const { return probe_fields_; }
     /// Pixels whose M is well enough conditioned to estimate.

@@ -816,8 +816,8 @@ inline ExperimentSpec spec_from_toml(const ConfigFile& cfg) {
     control.estimator_mode = est_s.choice("mode", "per_subband", {"per_subband", "broadband"});
     if (control.estimator_mode == "broadband" && (bandwidth_nm == 0 || control.estimator == "perfect"))
         est_s.fail("mode", "\"per_subband\" unless [optics] bandwidth_nm is above 0 and kind = \"pairwise\"", "\"broadband\"");
-    if (bandwidth_nm > 0 && adaptive.enabled)
-        pr_s.fail("adaptive", "false with [optics] bandwidth_nm above 0 (adaptive probes are monochromatic)", "true");
+    if (control.estimator_mode == "broadband" && adaptive.enabled)
+        pr_s.fail("adaptive", "false with [estimator] mode = \"broadband\" (one image over the band: a camera per sub-band takes them)", "true");
     control.pairwise.max_condition = est_s.number("max_condition", 20.0, [](double v) { return v > 1; }, "a condition number above 1");
     control.pairwise.follow_dm = est_s.boolean("follow_dm", false);
     control.pairwise.saturation = est_s.number("saturation", std::numeric_limits<double>::infinity(), positive,
