@@ -17,14 +17,14 @@ struct CalibrationCase {
     OpticalModel<LyotCoronagraph> model = bench.aplc_model();
     Region dark_hole = half_dark_hole(bench.detector);
     std::vector<Exposure> exposures;
-    CalibrationCase() {
+    explicit CalibrationCase(int iterations = 10) {
         SimulatedInstrument instrument(model.with_aberrations(sphere::paper_aberrations(bench)));
         PairwiseEstimator estimator(model, dark_hole, probes_below_obstruction(model.dm(), 0.20, sphere::probe_height_m));
         Efc<TruncatedSvd> controller(jacobian(model, dark_hole, model.flat_command()), {sphere::modes_half_dark_hole});
         controller.use_pixels(estimator.usable());
         Vector command = model.flat_command();
         exposures.push_back({command, instrument.image(command)});
-        for (int it = 0; it < 10; ++it) {
+        for (int it = 0; it < iterations; ++it) {
             const FieldEstimate e = estimator.estimate(instrument, command);
             for (std::size_t i = 0; i < e.images.size(); ++i) exposures.push_back({e.commands[i], e.images[i]});
             command = controller.correct(e, command).command;
@@ -37,6 +37,12 @@ struct CalibrationCase {
 };
 const CalibrationCase& calibration_case() {
     static const CalibrationCase c;
+    return c;
+}
+
+// 13 iterations of the same loop (66 exposures), for the calibrations a loop makes as it goes.
+const CalibrationCase& long_calibration_case() {
+    static const CalibrationCase c(13);
     return c;
 }
 
@@ -111,6 +117,35 @@ void calibration_full_coarse(benchmark::State& state) {
     set_threads(2);
 }
 
+// The calibrations the program's loop makes, one calibration going on from the last one's maps: after iterations 1,
+// 4, …, 13 of the case (the main job's `after = 1`, `every = 3`) on the latest 64 images at most (6, 21, …, 64),
+// each searched first at 128 pupil pixels in single precision and refined at 256 (the main job's settings). The
+// time reported is the last one's, on 64 exposures; every calibration's seconds are counters, the maps' errors are
+// the last ones'.
+void calibration_in_loop(benchmark::State& state) {
+    const auto& c = long_calibration_case();
+    const OpticalModel<LyotCoronagraph> coarse = sphere::bench({.pupil_pixels = c.bench.pupil_grid.pixels_across() / 2}).aplc_model();
+    CalibrationReport report;
+    for (auto _ : state) {
+        auto calibration = c.calibration(100);
+        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100, .single_precision = true}});
+        double largest = 0;
+        for (int after = 1; 1 + 5 * after <= static_cast<int>(c.exposures.size()); after += 3) {
+            const auto end = c.exposures.begin() + 1 + 5 * after;
+            const std::vector<Exposure> kept(end - std::min<std::ptrdiff_t>(64, end - c.exposures.begin()), end);
+            report = calibration.calibrate(kept);
+            largest = std::max(largest, report.seconds);
+            state.counters["s after " + std::to_string(after)] = report.seconds;
+        }
+        state.SetIterationTime(report.seconds);
+        state.counters["largest s"] = largest;
+        benchmark::DoNotOptimize(report.final_cost);
+    }
+    state.counters["exposures"] = static_cast<double>(report.exposures);
+    state.counters["evaluations"] = report.evaluations + report.coarse_evaluations;
+    map_errors(state, c, report);
+}
+
 // One evaluation of the cost and gradient against the pupil sampling and the number of exposures: the SPHERE bench at
 // range(0) pupil pixels, range(1) exposures (the flat image, then ± each probe on a DM state that changes by a
 // smooth 5 nm rms command every 5 exposures, as the loop's are), the probe images as patches (range(2) = 1) or
@@ -163,6 +198,7 @@ void calibration_jacobian(benchmark::State& state) {
 BENCHMARK(calibration_cost)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(calibration_full)->Arg(1)->Arg(2)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 BENCHMARK(calibration_full_coarse)->Args({2, 0})->Args({2, 1})->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+BENCHMARK(calibration_in_loop)->Unit(benchmark::kSecond)->Iterations(1)->UseManualTime();
 BENCHMARK(calibration_evaluation)
     ->ArgsProduct({{128, 256, 512}, {16, 32, 64}, {0, 1, 2}})
     ->Unit(benchmark::kMillisecond)
