@@ -175,6 +175,9 @@ void bind_band_estimation(py::module_& m) {
         .def_property_readonly("weights", &BandPairwise::weights)
         .def_property_readonly("sub_band_count", &BandPairwise::sub_band_count)
         .def_property_readonly("probes", &BandPairwise::probes)
+        .def_property_readonly("probe_scale", &BandPairwise::probe_scale, "the factor the given probes are scaled by (1 unless adaptive)")
+        .def("follow_intensity", &BandPairwise::follow_intensity, py::arg("mean_intensity"),
+             "adaptive probes: one scale for every sub-band, from the band's mean and the sub-bands' probe intensities weighted by their light")
         .def("__repr__", [](const BandPairwise& e) {
             return repr_of("BandPairwiseEstimator", {{"sub_bands", repr_value(e.sub_band_count())}, {"probes", repr_value(e.probes().size())},
                                                      {"pixels", repr_value(e.dark_hole().count())}, {"usable", repr_value(e.usable().count())}});

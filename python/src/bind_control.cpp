@@ -251,20 +251,39 @@ void bind_control(py::module_& m) {
                                              {"bad_pixels", repr_value(e.bad_pixels)}});
         });
 
+    py::class_<AdaptiveProbes>(m, "AdaptiveProbes",
+                               "Probe heights that follow the dark hole (FALCO's rule): each probe scaled by s = sqrt(sqrt(mean x reference) / I0), "
+                               "I0 the probes' mean model intensity at their given heights, clamped to [min_scale, max_scale].")
+        .def(py::init([](bool enabled, double reference, double min_scale, double max_scale) {
+            return AdaptiveProbes{.enabled = enabled, .reference = reference, .min_scale = min_scale, .max_scale = max_scale};
+        }), py::arg("enabled") = false, py::arg("reference") = 1e-5, py::arg("min_scale") = 0.1, py::arg("max_scale") = 1.0)
+        .def_readwrite("enabled", &AdaptiveProbes::enabled)
+        .def_readwrite("reference", &AdaptiveProbes::reference)
+        .def_readwrite("min_scale", &AdaptiveProbes::min_scale)
+        .def_readwrite("max_scale", &AdaptiveProbes::max_scale)
+        .def("scale_for", &AdaptiveProbes::scale_for, py::arg("mean_intensity"), py::arg("nominal_intensity"),
+             "the scale for a dark hole of this mean and probes of this mean model intensity at their given heights")
+        .def("__repr__", [](const AdaptiveProbes& a) {
+            return repr_of("AdaptiveProbes", {{"enabled", repr_value(a.enabled)}, {"reference", repr_value(a.reference)},
+                                              {"min_scale", repr_value(a.min_scale)}, {"max_scale", repr_value(a.max_scale)}});
+        });
+
     py::class_<PairwiseOptions>(m, "PairwiseOptions", "Settings of pair-wise probing.")
-        .def(py::init([](double max_condition, bool follow_dm, double outlier_factor) {
+        .def(py::init([](double max_condition, bool follow_dm, double outlier_factor, const AdaptiveProbes& adaptive) {
             PairwiseOptions o;
             o.max_condition = max_condition;
             o.follow_dm = follow_dm;
             o.outlier_factor = outlier_factor;
+            o.adaptive = adaptive;
             return o;
-        }), py::arg("max_condition") = 20.0, py::arg("follow_dm") = false, py::arg("outlier_factor") = 0.0)
+        }), py::arg("max_condition") = 20.0, py::arg("follow_dm") = false, py::arg("outlier_factor") = 0.0, py::arg("adaptive") = AdaptiveProbes{})
         .def_readwrite("max_condition", &PairwiseOptions::max_condition)
         .def_readwrite("follow_dm", &PairwiseOptions::follow_dm)
         .def_readwrite("outlier_factor", &PairwiseOptions::outlier_factor)
+        .def_readwrite("adaptive", &PairwiseOptions::adaptive)
         .def("__repr__", [](const PairwiseOptions& o) {
             return repr_of("PairwiseOptions", {{"max_condition", repr_value(o.max_condition)}, {"follow_dm", repr_value(o.follow_dm)},
-                                               {"outlier_factor", repr_value(o.outlier_factor)}});
+                                               {"outlier_factor", repr_value(o.outlier_factor)}, {"adaptive", repr_value(o.adaptive)}});
         });
 
     py::class_<AnyPairwise>(m, "PairwiseEstimator", "Pair-wise probing (Potier et al. 2020, Sect. 3.1): ± probe images → the dark-hole field.")
@@ -287,6 +306,14 @@ void bind_control(py::module_& m) {
         .def_property_readonly("dark_hole", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.dark_hole(); }, p.estimator); },
                                "the region estimated")
         .def_property_readonly("probes", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.probes(); }, p.estimator); })
+        .def_property_readonly("probe_scale", [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.probe_scale(); }, p.estimator); },
+                               "the factor the given probes are scaled by (1 unless adaptive)")
+        .def_property_readonly("nominal_probe_intensity",
+                               [](const AnyPairwise& p) { return std::visit([](const auto& e) { return e.nominal_probe_intensity(); }, p.estimator); },
+                               "the probes' mean model intensity over the dark hole at their given heights and the flat DM")
+        .def("follow_intensity", [](AnyPairwise& p, double mean_intensity) {
+            std::visit([&](auto& e) { e.follow_intensity(mean_intensity); }, p.estimator);
+        }, py::arg("mean_intensity"), "adaptive probes: scales them for a dark hole of this mean (the loop does it before each estimate)")
         .def("__repr__", [](const AnyPairwise& p) {
             return std::visit([](const auto& e) {
                 return repr_of("PairwiseEstimator", {{"probes", repr_value(e.probes().size())}, {"pixels", repr_value(e.dark_hole().count())},

@@ -144,10 +144,11 @@ def test_every_public_class_has_a_repr_that_names_it(small):
     assert len(classes) > 20
     assert [c.__name__ for c in classes if "__repr__" not in vars(c)] == []
     # option objects read back as themselves
-    for options in (dh.PairwiseOptions(max_condition=12.5, follow_dm=True, outlier_factor=4.0), dh.Tikhonov(0.02), dh.TruncatedSvd(modes=300),
+    for options in (dh.PairwiseOptions(max_condition=12.5, follow_dm=True, outlier_factor=4.0,
+                                       adaptive=dh.AdaptiveProbes(enabled=True, reference=1e-7, min_scale=0.2)), dh.Tikhonov(0.02), dh.TruncatedSvd(modes=300),
                     dh.EfcOptions(gain=0.3, step_limit_m=5e-9, dms=[dh.DmControlOptions(weight=2.0), dh.DmControlOptions(stroke_limit_m=1e-6)]),
                     dh.CalibrationOptions(max_iterations=7, saturation=0.5, patch_propagation="never", fit_log_amplitude=False)):
-        names = ("PairwiseOptions", "Tikhonov", "TruncatedSvd", "EfcOptions", "DmControlOptions", "CalibrationOptions")
+        names = ("PairwiseOptions", "AdaptiveProbes", "Tikhonov", "TruncatedSvd", "EfcOptions", "DmControlOptions", "CalibrationOptions")
         again = eval(repr(options), {name: getattr(dh, name) for name in names})
         assert repr(again) == repr(options) and type(again) is type(options)
     g = small["jacobian"]

@@ -400,3 +400,29 @@ def test_a_calibration_basis_is_an_object_whose_project_is_the_adjoint_of_its_ma
     assert options.prior == "power_law"
     with pytest.raises(dh.Error, match="CalibrationOptions prior"):
         options.prior = "flat"
+
+
+def test_adaptive_probes_follow_the_dark_hole_in_the_loop_and_over_a_band(tiny):
+    """FALCO's rule from Python: the scale computed here from the estimator's own I0, the loop's records following it."""
+    nominal = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"]).nominal_probe_intensity
+    # a reference that puts the 20 nm probes at half height for a dark hole of 1e-4 (this bench's first ones: 5e-5 to 2e-5)
+    reference = (0.25 * nominal) ** 2 / 1e-4
+    options = dh.PairwiseOptions(adaptive=dh.AdaptiveProbes(enabled=True, reference=reference, min_scale=0.05))
+    estimator = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"], options)
+    controller = dh.Efc(tiny["jacobian"], dh.Tikhonov(alpha=1e-2), gain=0.5)
+    instrument = dh.SimulatedInstrument(tiny["truth_model"])
+    records = dh.run_dark_hole_loop(instrument, estimator, controller, tiny["model"].flat_command(), iterations=3)
+    for before, r in zip(records, records[1:]):
+        expected = min(1.0, max(0.05, np.sqrt(np.sqrt(before.mean_normalized_intensity * reference) / nominal)))
+        assert r.probe_scale == pytest.approx(expected, rel=1e-12)
+    assert records[-1].probe_scale < records[1].probe_scale < 1.0  # the probes shrank as the dark hole deepened
+    assert estimator.probe_scale == records[-1].probe_scale
+    # over a band: one scale for every sub-band, from the probes' intensity weighted by the band's light
+    band = dh.PolychromaticModel(tiny["truth_model"], dh.Band.uniform(tiny["model"].wavelength_m, 0.10, 3))
+    fixed = dh.BandPairwiseEstimator(band, tiny["hole"], tiny["probes"])
+    adaptive = dh.BandPairwiseEstimator(band, tiny["hole"], tiny["probes"], options)
+    light = np.array(band.band.weights)
+    nominal_band = float(np.sum(light / light.sum() * [fixed.sub_band(b).nominal_probe_intensity for b in range(3)]))
+    adaptive.follow_intensity(1e-5)
+    assert adaptive.probe_scale == pytest.approx(np.sqrt(np.sqrt(1e-5 * reference) / nominal_band), rel=1e-12)
+    assert all(adaptive.sub_band(b).probe_scale == adaptive.probe_scale for b in range(3))
