@@ -403,7 +403,7 @@ def test_a_calibration_basis_is_an_object_whose_project_is_the_adjoint_of_its_ma
 
 
 def test_adaptive_probes_follow_the_dark_hole_in_the_loop_and_over_a_band(tiny):
-    """FALCO's rule from Python: the scale computed here from the estimator's own I0, the loop's records following it."""
+    """FALCO's rule from Python: the scale computed here from I0 read off an estimator of the same model, the loop's records following it."""
     nominal = dh.PairwiseEstimator(tiny["truth_model"], tiny["hole"], tiny["probes"]).nominal_probe_intensity
     # a reference that puts the 20 nm probes at half height for a dark hole of 1e-4 (this bench's first ones: 5e-5 to 2e-5)
     reference = (0.25 * nominal) ** 2 / 1e-4

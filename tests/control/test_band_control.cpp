@@ -271,16 +271,16 @@ TEST_CASE("adaptive probes over a band: one scale for every sub-band, by the rul
     REQUIRE(expected < 1.0);
     CHECK(adaptive.probe_scale() == 1.0);
     adaptive.follow_intensity(mean);
-    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12));
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12).scale(0));
     for (std::size_t b = 0; b < 3; ++b) {
         CHECK(adaptive.sub_band(b).probe_scale() == adaptive.probe_scale());
         CHECK((adaptive.sub_band(b).probes()[1] - expected * probes[1]).norm() <= 1e-12 * probes[1].norm());
         // the probe fields recomputed at the new heights: a 20 nm poke (0.15 rad) is nearly linear, its intensity as the height squared
         CHECK(adaptive.sub_band(b).probe_fields().cwiseAbs2().mean() ==
-              doctest::Approx(expected * expected * fixed.sub_band(b).probe_fields().cwiseAbs2().mean()).epsilon(0.01));
+              doctest::Approx(expected * expected * fixed.sub_band(b).probe_fields().cwiseAbs2().mean()).epsilon(0.01).scale(0));
     }
     adaptive.follow_intensity(std::numeric_limits<double>::quiet_NaN());
-    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12));
+    CHECK(adaptive.probe_scale() == doctest::Approx(expected).epsilon(1e-12).scale(0));
     adaptive.follow_intensity(1e-20);
     CHECK(adaptive.probe_scale() == 0.05);
     BandPairwiseEstimator off(poly, dark_hole, probes);
