@@ -34,6 +34,17 @@ struct CalibrationCase {
     [[nodiscard]] ModelCalibration<LyotCoronagraph> calibration(int iterations) const {
         return {model, CalibrationBasis::finer_than(model.dm(), model.entrance_amplitude()), {.max_iterations = iterations}};
     }
+    /// The model at half the pupil sampling, for a coarse search.
+    [[nodiscard]] OpticalModel<LyotCoronagraph> coarse_model() const {
+        return sphere::bench({.pupil_pixels = bench.pupil_grid.pixels_across() / 2}).aplc_model();
+    }
+    /// A calibration searched first on `coarse` for at most 100 iterations, then refined for at most 10
+    /// (`ModelCalibration::search_first_on`), the coarse search in double or single precision.
+    [[nodiscard]] ModelCalibration<LyotCoronagraph> calibration_searched_first(const OpticalModel<LyotCoronagraph>& coarse, bool single_precision) const {
+        auto out = calibration(100);
+        out.search_first_on({coarse, out.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100, .single_precision = single_precision}});
+        return out;
+    }
 };
 const CalibrationCase& calibration_case() {
     static const CalibrationCase c;
@@ -101,12 +112,10 @@ void calibration_full(benchmark::State& state) {
 void calibration_full_coarse(benchmark::State& state) {
     const auto& c = calibration_case();
     set_threads(static_cast<int>(state.range(0)));
-    const sphere::Bench coarse_bench = sphere::bench({.pupil_pixels = c.bench.pupil_grid.pixels_across() / 2});
-    const OpticalModel<LyotCoronagraph> coarse = coarse_bench.aplc_model();
+    const OpticalModel<LyotCoronagraph> coarse = c.coarse_model();
     CalibrationReport report;
     for (auto _ : state) {
-        auto calibration = c.calibration(100);
-        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100, .single_precision = state.range(1) == 1}});
+        auto calibration = c.calibration_searched_first(coarse, state.range(1) == 1);
         report = calibration.calibrate(c.exposures);
         benchmark::DoNotOptimize(report.final_cost);
     }
@@ -124,11 +133,10 @@ void calibration_full_coarse(benchmark::State& state) {
 // the last ones'.
 void calibration_in_loop(benchmark::State& state) {
     const auto& c = long_calibration_case();
-    const OpticalModel<LyotCoronagraph> coarse = sphere::bench({.pupil_pixels = c.bench.pupil_grid.pixels_across() / 2}).aplc_model();
+    const OpticalModel<LyotCoronagraph> coarse = c.coarse_model();
     CalibrationReport report;
     for (auto _ : state) {
-        auto calibration = c.calibration(100);
-        calibration.search_first_on({coarse, calibration.basis().on_grid(coarse.pupil_grid()), {.max_iterations = 100, .single_precision = true}});
+        auto calibration = c.calibration_searched_first(coarse, true);
         double largest = 0;
         for (int after = 1; 1 + 5 * after <= static_cast<int>(c.exposures.size()); after += 3) {
             const auto end = c.exposures.begin() + 1 + 5 * after;
